@@ -1,0 +1,26 @@
+# The two user commands: `make test` (and, with the dashboard, `make serve`).
+# Both build .venv from nothing when it is missing or older than pyproject.toml.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: test lint bench clean
+
+$(BIN)/rwp-twin: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $@
+
+test: $(BIN)/rwp-twin
+	$(BIN)/ruff check rwp_twin tests benchmarks
+	$(BIN)/python -m pytest
+
+lint: $(BIN)/rwp-twin
+	$(BIN)/ruff check rwp_twin tests benchmarks
+
+bench: $(BIN)/rwp-twin
+	$(BIN)/rwp-twin bench size
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

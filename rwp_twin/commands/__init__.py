@@ -1,0 +1,1 @@
+"""Sub-commands of the ``rwp-twin`` CLI, one module each (see :mod:`rwp_twin.cli`)."""

@@ -1,0 +1,55 @@
+"""Options and helpers that several sub-commands share."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from rwp_twin.errors import UserError
+from rwp_twin.params import PRESETS, Params, resolve
+
+
+def add_params_options(parser: argparse.ArgumentParser) -> None:
+    """``--preset NAME | --params FILE`` (mutually exclusive; default preset design-study)."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        help="built-in parameter set (default: design-study)",
+    )
+    group.add_argument(
+        "--params", metavar="FILE", help="parameter file in TOML (DESIGN.md §6 format)"
+    )
+
+
+def params_from_args(args: argparse.Namespace) -> Params:
+    """The parameters selected by :func:`add_params_options`."""
+    return resolve(args.preset, args.params)
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if hasattr(value, "tolist"):
+        return _json_safe(value.tolist())
+    return value
+
+
+def write_json(path: str | Path, data: Any) -> None:
+    """Write ``data`` as JSON (NaN and infinities become null); a bad path is a UserError."""
+    try:
+        Path(path).write_text(json.dumps(_json_safe(data), indent=2) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise UserError(f"{path}: cannot write: {exc.strerror}") from None
+
+
+def dumps_json(data: Any) -> str:
+    """``data`` as indented JSON text with non-finite floats as null."""
+    return json.dumps(_json_safe(data), indent=2)
