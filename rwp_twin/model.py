@@ -77,7 +77,7 @@ def accelerations(
 
 @njit(cache=True)
 def voltage_mode_torque(c: PlantConstants, voltage: float, wheel_speed: float) -> float:
-    """Motor torque [N·m] at terminal voltage [V] with inductance neglected: (k/R)·U − (k²/R)·θ̇_r."""
+    """Motor torque [N·m] at terminal voltage [V], inductance neglected: (k/R)·U − (k²/R)·θ̇_r."""
     return (c.k / c.R) * (voltage - c.k * wheel_speed)
 
 
@@ -131,7 +131,7 @@ def derivative_voltage_inductance(params: Params, x: np.ndarray, voltage: float)
 
 
 def energy(params: Params, x: np.ndarray) -> float:
-    """Total mechanical energy [J] of state x = (θ_r, θ, θ̇_r, θ̇, ...), zero of potential at the pivot."""
+    """Total mechanical energy [J] of x = (θ_r, θ, θ̇_r, θ̇, ...); potential zero at the pivot."""
     jr, j = params.rotor_inertia, params.J
     kinetic = 0.5 * j * x[3] ** 2 + 0.5 * jr * (x[2] + x[3]) ** 2
     return kinetic + params.ml * params.gravity * math.cos(x[1])
@@ -155,7 +155,9 @@ def linearize_voltage(params: Params) -> tuple[np.ndarray, np.ndarray]:
     return _linearize(params, params.flywheel.friction + k * k / r, k / r)
 
 
-def _linearize(params: Params, rotor_damping: float, torque_gain: float) -> tuple[np.ndarray, np.ndarray]:
+def _linearize(
+    params: Params, rotor_damping: float, torque_gain: float
+) -> tuple[np.ndarray, np.ndarray]:
     j, jr, a1, cp = params.J, params.rotor_inertia, params.a1, params.pendulum.friction
     ratio = (j + jr) / (j * jr)
     a = np.array(

@@ -253,7 +253,9 @@ def _check_number(where: str, section: str, key: str, value: Any) -> float | int
         raise ParameterError(f"{where}: [{section}] {key}: must be finite, got {value!r}")
     if (section, key) in _INTEGER_KEYS:
         if not float(value).is_integer():
-            raise ParameterError(f"{where}: [{section}] {key}: must be a whole number, got {value!r}")
+            raise ParameterError(
+                f"{where}: [{section}] {key}: must be a whole number, got {value!r}"
+            )
         value = int(value)
     if key in _POSITIVE.get(section, ()) and value <= 0:
         raise ParameterError(f"{where}: [{section}] {key}: must be positive, got {value!r}")
