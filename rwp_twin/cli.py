@@ -19,6 +19,7 @@ from rwp_twin.errors import UserError
 COMMAND_MODULES = (
     "rwp_twin.commands.params",
     "rwp_twin.commands.bench",
+    "rwp_twin.commands.size",
 )
 
 

@@ -8,7 +8,9 @@ from __future__ import annotations
 import argparse
 import importlib
 
-BENCH_MODULES: tuple[str, ...] = ()
+BENCH_MODULES: tuple[str, ...] = (
+    "rwp_twin.bench.size",
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
