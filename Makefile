@@ -13,11 +13,11 @@ $(BIN)/rwp-twin: pyproject.toml
 	touch $@
 
 test: $(BIN)/rwp-twin
-	$(BIN)/ruff check rwp_twin tests benchmarks
+	$(BIN)/ruff check rwp_twin tests
 	$(BIN)/python -m pytest
 
 lint: $(BIN)/rwp-twin
-	$(BIN)/ruff check rwp_twin tests benchmarks
+	$(BIN)/ruff check rwp_twin tests
 
 bench: $(BIN)/rwp-twin
 	$(BIN)/rwp-twin bench size
