@@ -10,6 +10,7 @@ import importlib
 
 BENCH_MODULES: tuple[str, ...] = (
     "rwp_twin.bench.size",
+    "rwp_twin.bench.estimators",
 )
 
 

@@ -1,0 +1,72 @@
+"""Kind ``homd-bias``: the HOMD with bias estimation, the authors' final design (DESIGN.md §4).
+
+    e_p = x̂1 + d̂ − y,
+    x̂1' = x̂2 − k1·⌈e_p⌋^α,
+    x̂2' = f_p(y − d̂, I) − k2·⌈e_p⌋^(2α−1),
+    d̂'  = −L·k2·⌈e_p⌋^(2α−1).
+
+Linearised about upright the error polynomial is
+s³ + (k1 + L·k2)·s² + k2·s − a1·L·k2, so L must be negative (the authors ran
+L = −0.033 with α = 0.75, k = (7, 12)). L is stored at P_GAIN_0.
+
+Discretisation: within a sample d̂ is held, so the pendulum HOMD runs on the
+bias-corrected measurement y − d̂ (its x̂1 then estimates the true angle), and
+d̂ is updated afterwards with the error the HOMD step used. Treating d̂
+implicitly too would put h·(h + L)·k2 in front of ⌈e⌋^(2α−1) in the implicit
+equation, which is negative for L < −h and would break its uniqueness.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from rwp_twin.estimators.homd_kernels import signed_power
+from rwp_twin.estimators.homd_pair import pendulum_homd_step, wheel_homd_step
+from rwp_twin.estimators.layout import (
+    OUT_BIAS,
+    OUT_THETA,
+    OUT_THETA_DOT,
+    OUT_WHEEL_SPEED,
+    P_A1,
+    P_B1,
+    P_GAIN_0,
+    P_PENDULUM_ALPHA,
+    P_PENDULUM_K2,
+    S_BIAS,
+    S_PENDULUM_1,
+    S_PENDULUM_2,
+    S_PREVIOUS_THETA,
+    S_WHEEL_2,
+)
+
+
+@njit(cache=True)
+def homd_bias_step(
+    state: np.ndarray,
+    p: np.ndarray,
+    y_theta: float,
+    y_wheel: float,
+    current: float,
+    h: float,
+    out: np.ndarray,
+) -> None:
+    """One sample of kind ``homd-bias``."""
+    bias = state[S_BIAS]
+    theta_start = state[S_PREVIOUS_THETA] - bias
+    theta_end = y_theta - bias
+    drive = p[P_B1] * current
+    a1 = p[P_A1]
+    e = pendulum_homd_step(
+        state, p, theta_end, drive + a1 * math.sin(theta_start), drive + a1 * math.sin(theta_end), h
+    )
+    beta = 2.0 * p[P_PENDULUM_ALPHA] - 1.0
+    state[S_BIAS] = bias - h * p[P_GAIN_0] * p[P_PENDULUM_K2] * signed_power(e, beta)
+    wheel_homd_step(state, p, y_wheel, theta_start, theta_end, current, h)
+    state[S_PREVIOUS_THETA] = y_theta
+    out[OUT_THETA] = state[S_PENDULUM_1]
+    out[OUT_THETA_DOT] = state[S_PENDULUM_2]
+    out[OUT_WHEEL_SPEED] = state[S_WHEEL_2]
+    out[OUT_BIAS] = state[S_BIAS]

@@ -1,0 +1,90 @@
+"""Array layouts shared by every estimator kernel, the dispatcher and the closed loop.
+
+One preallocated ``state`` array of :data:`STATE_SIZE` and one ``est_params``
+array of :data:`PARAM_SIZE` fit every estimator, so the loop can switch the
+estimator at run time without allocating. The indices below are module-level
+integers that numba freezes into the compiled kernels.
+"""
+
+from __future__ import annotations
+
+ESTIMATE_SIZE = 4
+"""Length of the estimate vector ``out`` written by every step."""
+OUT_THETA = 0
+"""out[0]: θ̂, estimate of the true pendulum angle [rad] (bias removed when estimated)."""
+OUT_THETA_DOT = 1
+"""out[1]: estimate of θ̇ [rad/s]."""
+OUT_WHEEL_SPEED = 2
+"""out[2]: estimate of θ̇_r, wheel speed relative to the pendulum [rad/s]."""
+OUT_BIAS = 3
+"""out[3]: d̂, estimate of the pendulum encoder bias [rad]; NaN when not estimated."""
+
+KIND_TRUE = 0
+KIND_HOMD = 1
+KIND_HOMD_BIAS = 2
+KIND_CONSTANT_GAIN = 3
+KIND_CANONICAL = 4
+KIND_REDUCED = 5
+KIND_FINITE_DIFFERENCE = 6
+
+ESTIMATOR_NAMES = {
+    "true": KIND_TRUE,
+    "homd": KIND_HOMD,
+    "homd-bias": KIND_HOMD_BIAS,
+    "constant-gain": KIND_CONSTANT_GAIN,
+    "canonical": KIND_CANONICAL,
+    "reduced": KIND_REDUCED,
+    "finite-difference": KIND_FINITE_DIFFERENCE,
+}
+"""CLI name (``--estimator``) → integer kind."""
+
+BIAS_KINDS = (KIND_HOMD_BIAS, KIND_CONSTANT_GAIN, KIND_CANONICAL, KIND_REDUCED)
+"""Kinds whose out[3] carries a bias estimate."""
+
+# --- state vector -------------------------------------------------------------
+STATE_SIZE = 8
+S_PENDULUM_1 = 0
+"""Pendulum position estimate: x̂1 of the HOMD, or θ̂ of a bias observer [rad]."""
+S_PENDULUM_2 = 1
+"""Pendulum velocity estimate x̂2 [rad/s]."""
+S_BIAS = 2
+"""Bias estimate d̂ [rad]."""
+S_WHEEL_1 = 3
+"""Wheel HOMD position estimate [rad]."""
+S_WHEEL_2 = 4
+"""Wheel HOMD velocity estimate [rad/s]."""
+S_PREVIOUS_THETA = 5
+"""Last measured pendulum angle (finite difference) [rad]."""
+S_PREVIOUS_WHEEL = 6
+"""Last measured wheel angle (finite difference) [rad]."""
+
+# --- parameter vector -----------------------------------------------------------
+PARAM_SIZE = 16
+P_A1 = 0
+"""a1 = ml·g/J [1/s²]."""
+P_B1 = 1
+"""b1 = −k/J [rad/(s²·A)]."""
+P_B2 = 2
+"""b2 = (J + J_r)·k/(J·J_r) [rad/(s²·A)]."""
+P_SCHEME = 3
+"""Discretisation of the differentiators: SCHEME_EULER or SCHEME_IMPLICIT."""
+P_MAX_SUBSTEP = 4
+"""Largest integration sub-step of the linear bias observers [s]."""
+P_PENDULUM_ALPHA = 5
+P_PENDULUM_K1 = 6
+P_PENDULUM_K2 = 7
+P_WHEEL_ALPHA = 8
+P_WHEEL_K1 = 9
+P_WHEEL_K2 = 10
+P_GAIN_0 = 11
+"""First kind-specific gain (see each kind's module)."""
+P_GAIN_1 = 12
+P_GAIN_2 = 13
+P_GAIN_3 = 14
+
+SCHEME_EULER = 0.0
+"""Explicit Euler: the correction uses the error before the step."""
+SCHEME_IMPLICIT = 1.0
+"""Implicit: the correction uses the error after the step (solved per sample)."""
+SCHEMES = {"euler": SCHEME_EULER, "implicit": SCHEME_IMPLICIT}
+"""Name (``discretization=``) → code stored at P_SCHEME."""
