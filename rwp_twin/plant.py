@@ -1,0 +1,238 @@
+"""The simulated plant: the rig's mechanics, motor current loop and encoders.
+
+:class:`SimulatedPlant` is the simulation backend of the control loop. Per
+sample, the loop calls :meth:`~SimulatedPlant.measure` (what the encoders
+read), computes a current command, then :meth:`~SimulatedPlant.advance` (hold
+that command for ``dt``). Each call is one compiled kernel on preallocated
+arrays. The physics and the sensor model are documented in
+:mod:`rwp_twin.plant_kernels` and :mod:`rwp_twin.sensors`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from rwp_twin.model import energy, plant_constants
+from rwp_twin.noise import new_rng_state
+from rwp_twin.params import Params
+from rwp_twin.plant_kernels import (
+    P_COULOMB_PENDULUM,
+    P_COULOMB_SPEED,
+    P_COULOMB_WHEEL,
+    P_CURRENT_LAG,
+    P_MAX_CURRENT,
+    P_SUBSTEP,
+    PLANT_PARAM_SIZE,
+    PLANT_STATE_SIZE,
+    plant_advance,
+    plant_kick,
+    substep_limit,
+)
+from rwp_twin.sensors import (
+    S_BIAS,
+    S_NOISE_STD,
+    S_PENDULUM_CPR,
+    S_WHEEL_CPR,
+    new_delay_ring,
+    ring_fill,
+    ring_oldest,
+    ring_push,
+    sense,
+    sensor_params,
+)
+
+DEFAULT_MAX_SUBSTEP = 1e-3
+"""Default longest RK4 sub-step [s]: one per 1 kHz sample; 1e-11 rad from solve_ivp over 10 s
+of closed loop (the fastest closed-loop pole is far below 1/h, so RK4's h⁵ error is tiny)."""
+DEFAULT_COULOMB_SPEED = 1e-3
+"""Default velocity scale of the tanh friction law [rad/s]."""
+
+
+def _non_negative(name: str, value: float) -> float:
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+    return float(value)
+
+
+def plant_params(
+    params: Params,
+    *,
+    current_lag: float = 0.0,
+    coulomb_pendulum: float = 0.0,
+    coulomb_wheel: float = 0.0,
+    coulomb_speed: float = DEFAULT_COULOMB_SPEED,
+    max_current: float | None = None,
+    max_substep: float = DEFAULT_MAX_SUBSTEP,
+) -> np.ndarray:
+    """The plant parameter vector of :mod:`rwp_twin.plant_kernels` (SI units).
+
+    ``max_current`` defaults to ``params.motor.max_current``; viscous friction
+    comes from ``params``. Raises ValueError naming a bad argument.
+    """
+    limit = params.motor.max_current if max_current is None else max_current
+    if not (math.isfinite(limit) and limit > 0):
+        raise ValueError(f"max_current must be finite and > 0, got {limit!r}")
+    if not (math.isfinite(coulomb_speed) and coulomb_speed > 0):
+        raise ValueError(f"coulomb_speed must be finite and > 0, got {coulomb_speed!r}")
+    if not (math.isfinite(max_substep) and max_substep > 0):
+        raise ValueError(f"max_substep must be finite and > 0, got {max_substep!r}")
+    constants = plant_constants(params)
+    p = np.zeros(PLANT_PARAM_SIZE)
+    p[: len(constants)] = constants
+    p[P_MAX_CURRENT] = limit
+    p[P_CURRENT_LAG] = _non_negative("current_lag", current_lag)
+    p[P_COULOMB_PENDULUM] = _non_negative("coulomb_pendulum", coulomb_pendulum)
+    p[P_COULOMB_WHEEL] = _non_negative("coulomb_wheel", coulomb_wheel)
+    p[P_COULOMB_SPEED] = coulomb_speed
+    p[P_SUBSTEP] = substep_limit(
+        constants, max_substep, p[P_COULOMB_PENDULUM], p[P_COULOMB_WHEEL], coulomb_speed
+    )
+    return p
+
+
+@njit(cache=True)
+def advance_and_sense(
+    p: np.ndarray,
+    s: np.ndarray,
+    x: np.ndarray,
+    rng: np.ndarray,
+    ring: np.ndarray,
+    head: np.ndarray,
+    command: float,
+    dt: float,
+) -> float:
+    """Integrate one sample, then take the sensor reading at its end; returns the mean current."""
+    applied = plant_advance(p, x, command, dt)
+    y_theta, y_wheel = sense(s, x, rng)
+    ring_push(ring, head, y_theta, y_wheel)
+    return applied
+
+
+class SimulatedPlant:
+    """The nonlinear plant with current loop and encoders, stepped one sample at a time.
+
+    ``state`` is x = (θ_r, θ, θ̇_r, θ̇, I) [rad, rad, rad/s, rad/s, A], θ_r the
+    rotor angle relative to the pendulum, I the current actually flowing.
+    Sensor settings default to ``params.sensors``; ``current_lag`` is the
+    current loop's time constant [s] (0 = ideal); ``coulomb_*`` are Coulomb
+    friction torques [N·m]; ``delay_samples`` delays the readings by whole
+    samples; ``rng_seed`` makes the noise reproducible.
+    """
+
+    def __init__(
+        self,
+        params: Params,
+        *,
+        rng_seed: int | None = None,
+        current_lag: float = 0.0,
+        coulomb_pendulum: float = 0.0,
+        coulomb_wheel: float = 0.0,
+        coulomb_speed: float = DEFAULT_COULOMB_SPEED,
+        delay_samples: int = 0,
+        max_current: float | None = None,
+        max_substep: float = DEFAULT_MAX_SUBSTEP,
+    ) -> None:
+        self.params = params
+        self.plant_params = plant_params(
+            params,
+            current_lag=current_lag,
+            coulomb_pendulum=coulomb_pendulum,
+            coulomb_wheel=coulomb_wheel,
+            coulomb_speed=coulomb_speed,
+            max_current=max_current,
+            max_substep=max_substep,
+        )
+        sensors = params.sensors
+        self.sensor_params = sensor_params(
+            sensors.pendulum_bias, sensors.noise_std, sensors.pendulum_cpr, sensors.wheel_cpr
+        )
+        self.rng_state = new_rng_state(rng_seed)
+        self.ring, self.ring_head = new_delay_ring(delay_samples)
+        self.state = np.zeros(PLANT_STATE_SIZE)
+        self.time = 0.0
+        """Simulated time since the last reset [s]."""
+        self.applied_current = 0.0
+        """Mean current over the last sample [A] (what the estimators' model parts need)."""
+        start = self.rng_state.copy()
+        self.reset()
+        # Rewind, so that seed s gives the same noise whether or not the user
+        # resets again (and the same as scenario s of a batch).
+        self.rng_state[:] = start
+
+    @property
+    def delay_samples(self) -> int:
+        """Measurement delay in samples."""
+        return self.ring.shape[0] - 1
+
+    def reset(
+        self,
+        theta0: float = 0.0,
+        theta_dot0: float = 0.0,
+        wheel_speed0: float = 0.0,
+        wheel_angle0: float = 0.0,
+        current0: float = 0.0,
+    ) -> None:
+        """Restart at the given state (rad, rad/s, A); the delay line holds this reading."""
+        values = (wheel_angle0, theta0, wheel_speed0, theta_dot0, current0)
+        names = ("wheel_angle0", "theta0", "wheel_speed0", "theta_dot0", "current0")
+        for name, value in zip(names, values, strict=True):
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value!r}")
+        self.state[:] = values
+        self.time = 0.0
+        self.applied_current = float(current0)
+        y_theta, y_wheel = sense(self.sensor_params, self.state, self.rng_state)
+        ring_fill(self.ring, self.ring_head, y_theta, y_wheel)
+
+    def advance(self, current_command: float, dt: float) -> None:
+        """Hold ``current_command`` [A] for ``dt`` [s] (clamped, through the current lag)."""
+        if not dt > 0.0 or not math.isfinite(current_command):
+            raise ValueError(
+                f"advance needs dt > 0 and a finite command, got dt={dt!r}, "
+                f"current_command={current_command!r}"
+            )
+        self.applied_current = advance_and_sense(
+            self.plant_params,
+            self.sensor_params,
+            self.state,
+            self.rng_state,
+            self.ring,
+            self.ring_head,
+            current_command,
+            dt,
+        )
+        self.time += dt
+
+    def measure(self) -> tuple[float, float]:
+        """(y_θ, y_θr) [rad]: the encoder readings, ``delay_samples`` samples old."""
+        return ring_oldest(self.ring, self.ring_head)
+
+    def kick(self, impulse: float) -> None:
+        """An angular impulse [N·m·s] on the pendulum (a tap), applied now."""
+        if not math.isfinite(impulse):
+            raise ValueError(f"kick impulse must be finite, got {impulse!r}")
+        plant_kick(self.plant_params, self.state, impulse)
+
+    def set_sensors(
+        self,
+        *,
+        bias: float | None = None,
+        noise_std: float | None = None,
+        pendulum_cpr: int | None = None,
+        wheel_cpr: int | None = None,
+    ) -> None:
+        """Change some sensor settings (δ [rad], σ [rad], counts per revolution); None keeps."""
+        old = self.sensor_params
+        self.sensor_params[:] = sensor_params(
+            old[S_BIAS] if bias is None else bias,
+            old[S_NOISE_STD] if noise_std is None else noise_std,
+            int(old[S_PENDULUM_CPR]) if pendulum_cpr is None else pendulum_cpr,
+            int(old[S_WHEEL_CPR]) if wheel_cpr is None else wheel_cpr,
+        )
+
+    def energy(self) -> float:
+        """Mechanical energy [J] of the current state (potential zero at the pivot height)."""
+        return energy(self.params, self.state)
