@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "rwp_twin.commands.params",
     "rwp_twin.commands.bench",
     "rwp_twin.commands.size",
+    "rwp_twin.commands.simulate",
 )
 
 

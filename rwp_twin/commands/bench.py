@@ -11,6 +11,7 @@ import importlib
 BENCH_MODULES: tuple[str, ...] = (
     "rwp_twin.bench.size",
     "rwp_twin.bench.estimators",
+    "rwp_twin.bench.sim",
 )
 
 

@@ -1,0 +1,244 @@
+"""``rwp-twin simulate``: one closed-loop run on the simulated plant; summary and JSON."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+
+from rwp_twin.commands.common import add_params_options, params_from_args, write_json
+from rwp_twin.controller import ControllerConfig
+from rwp_twin.errors import UserError
+from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
+from rwp_twin.metrics import LoopMetrics, Tolerances, estimation_errors, loop_metrics
+from rwp_twin.params import Params
+from rwp_twin.runner import Trajectory, simulate
+
+_ESTIMATE_SERIES = ("theta_hat", "theta_dot_hat", "wheel_speed_hat", "bias_hat")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``simulate`` sub-command."""
+    parser = subparsers.add_parser(
+        "simulate",
+        help="run the balancing loop on the simulated plant",
+        description="Closed loop: simulated plant → encoders → estimator → LQR, headless.",
+    )
+    add_params_options(parser)
+    add = parser.add_argument
+    add(
+        "--estimator",
+        choices=list(ESTIMATOR_NAMES),
+        default="homd-bias",
+        help="velocity/bias estimator (default: homd-bias)",
+    )
+    add(
+        "--discretization",
+        choices=("implicit", "euler"),
+        help="differentiator scheme of the HOMD-based estimators (default: theirs)",
+    )
+    add("--theta0", type=float, default=0.02, metavar="RAD", help="initial tilt (default 0.02)")
+    add("--theta-dot0", type=float, default=0.0, metavar="RAD/S", help="initial tilt rate")
+    add("--wheel-speed0", type=float, default=0.0, metavar="RAD/S", help="initial wheel speed")
+    add("--bias", type=float, metavar="RAD", help="pendulum encoder bias δ (default: params)")
+    add("--noise", type=float, metavar="STD", help="encoder noise σ [rad] (default: params)")
+    add("--pendulum-cpr", type=int, metavar="N", help="pendulum encoder counts/rev (0 = ideal)")
+    add("--wheel-cpr", type=int, metavar="N", help="motor encoder counts/rev (0 = ideal)")
+    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate (default 1000)")
+    add("--duration", type=float, default=10.0, metavar="S", help="run length (default 10)")
+    add("--seed", type=int, default=0, help="noise seed (default 0)")
+    add(
+        "--kick",
+        action="append",
+        default=[],
+        metavar="T:IMPULSE",
+        help="angular impulse [N·m·s] on the pendulum at time T [s]; repeatable",
+    )
+    add(
+        "--current-lag",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="current-loop time constant (default 0 = ideal)",
+    )
+    add("--delay", type=int, default=0, metavar="SAMPLES", help="measurement delay (default 0)")
+    add("--coulomb-pendulum", type=float, default=0.0, metavar="NM", help="pivot Coulomb friction")
+    add("--coulomb-wheel", type=float, default=0.0, metavar="NM", help="bearing Coulomb friction")
+    add("--gains", metavar="K1,K2,K3", help="state-feedback gains instead of the LQR design")
+    add("--json", metavar="PATH", help="write gains, metrics and time series as JSON")
+    parser.set_defaults(func=run)
+
+
+def _check(args: argparse.Namespace) -> None:
+    positive = {"--rate": args.rate, "--duration": args.duration}
+    for option, value in positive.items():
+        if not (math.isfinite(value) and value > 0):
+            raise UserError(f"{option}: must be a positive number, got {value!r}")
+    if args.duration * args.rate < 2:
+        raise UserError(f"--duration: {args.duration} s at {args.rate} Hz is under 2 samples")
+    finite = {
+        "--theta0": args.theta0,
+        "--theta-dot0": args.theta_dot0,
+        "--wheel-speed0": args.wheel_speed0,
+        "--bias": args.bias,
+    }
+    for option, value in finite.items():
+        if value is not None and not math.isfinite(value):
+            raise UserError(f"{option}: must be a finite number, got {value!r}")
+    if abs(args.theta0) >= math.pi:
+        raise UserError(f"--theta0: must be within (-pi, pi) rad, got {args.theta0!r}")
+    non_negative = {
+        "--noise": args.noise,
+        "--pendulum-cpr": args.pendulum_cpr,
+        "--wheel-cpr": args.wheel_cpr,
+        "--current-lag": args.current_lag,
+        "--delay": args.delay,
+        "--coulomb-pendulum": args.coulomb_pendulum,
+        "--coulomb-wheel": args.coulomb_wheel,
+    }
+    for option, value in non_negative.items():
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise UserError(f"{option}: must be a number >= 0, got {value!r}")
+
+
+def _kicks(texts: list[str], duration: float) -> list[tuple[float, float]]:
+    kicks = []
+    for text in texts:
+        try:
+            time_text, impulse_text = text.split(":")
+            time, impulse = float(time_text), float(impulse_text)
+        except ValueError:
+            raise UserError(f"--kick: expected T:IMPULSE such as 2.0:0.01, got {text!r}") from None
+        if not (math.isfinite(time) and math.isfinite(impulse) and 0 <= time < duration):
+            raise UserError(f"--kick: time must be in [0, {duration}) s, got {text!r}")
+        kicks.append((time, impulse))
+    return kicks
+
+
+def _controller(args: argparse.Namespace, params: Params, dt: float) -> ControllerConfig:
+    if args.gains is None:
+        return ControllerConfig.from_params(params, dt=dt)
+    try:
+        gains = np.array([float(v) for v in args.gains.split(",")])
+    except ValueError:
+        raise UserError(f"--gains: expected three numbers K1,K2,K3, got {args.gains!r}") from None
+    if gains.shape != (3,) or not np.isfinite(gains).all():
+        raise UserError(f"--gains: expected three finite numbers K1,K2,K3, got {args.gains!r}")
+    return ControllerConfig.from_params(params, K=gains)
+
+
+def _with_sensors(args: argparse.Namespace, params: Params) -> Params:
+    changes = {
+        "pendulum_bias": args.bias,
+        "noise_std": args.noise,
+        "pendulum_cpr": args.pendulum_cpr,
+        "wheel_cpr": args.wheel_cpr,
+    }
+    changes = {key: value for key, value in changes.items() if value is not None}
+    return dataclasses.replace(params, sensors=dataclasses.replace(params.sensors, **changes))
+
+
+def series(trajectory: Trajectory) -> dict[str, Any]:
+    """Time series for JSON: truth, applied current and the estimates the estimator makes."""
+    data: dict[str, Any] = {
+        "t": trajectory.t,
+        "theta": trajectory.theta,
+        "theta_dot": trajectory.theta_dot,
+        "wheel_speed": trajectory.wheel_speed,
+        "current": trajectory.current,
+        "command": trajectory.command,
+        "y_theta": trajectory.measurement[:, 0],
+        "y_wheel": trajectory.measurement[:, 1],
+    }
+    made = estimation_errors(trajectory)
+    for column, (name, quantity) in enumerate(
+        zip(_ESTIMATE_SERIES, ("theta", "theta_dot", "wheel_speed", "bias"), strict=True)
+    ):
+        if quantity in made:
+            data[name] = trajectory.estimate[:, column]
+    return data
+
+
+def run(args: argparse.Namespace) -> int:
+    """Simulate, print a summary, optionally write JSON."""
+    _check(args)
+    params = _with_sensors(args, params_from_args(args))
+    kicks = _kicks(args.kick, args.duration)
+    dt = 1.0 / args.rate
+    controller = _controller(args, params, dt)
+    options = {} if args.discretization is None else {"discretization": args.discretization}
+    estimator = make_estimator(args.estimator, params, dt, **options)
+    trajectory = simulate(
+        params,
+        estimator=estimator,
+        controller=controller,
+        rate=args.rate,
+        duration=args.duration,
+        theta0=args.theta0,
+        theta_dot0=args.theta_dot0,
+        wheel_speed0=args.wheel_speed0,
+        kicks=kicks,
+        rng_seed=args.seed,
+        current_lag=args.current_lag,
+        delay_samples=args.delay,
+        coulomb_pendulum=args.coulomb_pendulum,
+        coulomb_wheel=args.coulomb_wheel,
+    )
+    metrics = loop_metrics(trajectory)
+    gains = np.asarray(controller.K, dtype=float)
+    bias = params.sensors.pendulum_bias
+    predicted = -bias * gains[0] / gains[2] + 0.0  # + 0.0: no "-0" for δ = 0
+    _print_summary(args, params, gains, predicted, metrics)
+    if metrics.max_abs_theta > controller.tilt_limit:
+        print(
+            f"FELL               |θ| passed the {controller.tilt_limit:g} rad tilt limit, "
+            "where the controller cuts the current"
+        )
+    if args.json:
+        write_json(
+            args.json,
+            {
+                "estimator": args.estimator,
+                "rate": args.rate,
+                "duration": args.duration,
+                "theta0": args.theta0,
+                "bias": bias,
+                "seed": args.seed,
+                "params": params.to_dict(),
+                "K": gains,
+                "predicted_wheel_speed": predicted,
+                "metrics": metrics.to_dict(),
+                "fell": metrics.max_abs_theta > controller.tilt_limit,
+                **series(trajectory),
+            },
+        )
+    return 0
+
+
+def _fmt(value: float | None, unit: str) -> str:
+    return "not reached" if value is None else f"{value:.4g} {unit}"
+
+
+def _print_summary(
+    args: argparse.Namespace,
+    params: Params,
+    gains: np.ndarray,
+    predicted: float,
+    metrics: LoopMetrics,
+) -> None:
+    print(f"estimator          {args.estimator}  at {args.rate:g} Hz for {args.duration:g} s")
+    print(f"K                  {gains[0]:.6g}, {gains[1]:.6g}, {gains[2]:.6g}")
+    print(f"bias δ             {params.sensors.pendulum_bias:.6g} rad")
+    print(f"predicted wheel    {predicted:.6g} rad/s  (−δ·k1/k3)")
+    print(f"steady wheel speed {metrics.steady_wheel_speed:.6g} rad/s  (mean over last 1 s)")
+    band = Tolerances().settle_theta
+    print(f"settling time      {_fmt(metrics.settling_time, 's')}  (|θ| ≤ {band:g} rad for good)")
+    print(f"max |θ|            {metrics.max_abs_theta:.4g} rad")
+    print(f"RMS current        {metrics.rms_current:.4g} A")
+    units = {"theta": "rad", "theta_dot": "rad/s", "wheel_speed": "rad/s", "bias": "rad"}
+    for name, time in metrics.convergence_time.items():
+        error = metrics.final_estimate_error[name]
+        print(f"converged {name:<12} {_fmt(time, 's'):<11}  final error {error:+.3g} {units[name]}")
