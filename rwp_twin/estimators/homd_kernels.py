@@ -103,14 +103,28 @@ def implicit_error_2(c: float, alpha: float, a1: float, a2: float) -> tuple[floa
     p1 = alpha / beta
     u = min(magnitude**beta, (magnitude / a1) ** (beta / alpha), magnitude / a2)
     for _ in range(_NEWTON_ITERATIONS):
-        t0 = u**p0
-        t1 = a1 * u**p1
+        t0 = _power(u, p0)
+        t1 = a1 * _power(u, p1)
         slope = (p0 * t0 + p1 * t1) / u + a2
         step = (t0 + t1 + a2 * u - magnitude) / slope
         u = max(u - step, 0.5 * u)
         if abs(step) <= _NEWTON_RELATIVE_STEP * u:
             break
-    return math.copysign(u**p0, c), math.copysign(u, c)
+    return math.copysign(_power(u, p0), c), math.copysign(u, c)
+
+
+@njit(cache=True)
+def _power(u: float, p: float) -> float:
+    """u^p for u ≥ 0, without the general pow for the exponents of the note's α = 0.75.
+
+    α = 0.75 gives p = 2 and 1.5 in :func:`implicit_error_2`; pow costs ~20 ns
+    a call and the Newton solve makes two per iteration on every tick.
+    """
+    if p == 2.0:
+        return u * u
+    if p == 1.5:
+        return u * math.sqrt(u)
+    return u**p
 
 
 @njit(cache=True)
