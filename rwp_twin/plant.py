@@ -136,15 +136,15 @@ class SimulatedPlant:
         max_substep: float = DEFAULT_MAX_SUBSTEP,
     ) -> None:
         self.params = params
-        self.plant_params = plant_params(
-            params,
-            current_lag=current_lag,
-            coulomb_pendulum=coulomb_pendulum,
-            coulomb_wheel=coulomb_wheel,
-            coulomb_speed=coulomb_speed,
-            max_current=max_current,
-            max_substep=max_substep,
-        )
+        self._physics_options = {
+            "current_lag": current_lag,
+            "coulomb_pendulum": coulomb_pendulum,
+            "coulomb_wheel": coulomb_wheel,
+            "coulomb_speed": coulomb_speed,
+            "max_current": max_current,
+            "max_substep": max_substep,
+        }
+        self.plant_params = plant_params(params, **self._physics_options)
         sensors = params.sensors
         self.sensor_params = sensor_params(
             sensors.pendulum_bias, sensors.noise_std, sensors.pendulum_cpr, sensors.wheel_cpr
@@ -161,6 +161,15 @@ class SimulatedPlant:
         # Rewind, so that seed s gives the same noise whether or not the user
         # resets again (and the same as scenario s of a batch).
         self.rng_state[:] = start
+
+    def set_params(self, params: Params) -> None:
+        """Swap the physical parameters (a new flywheel, say) between samples.
+
+        State, sensor settings, noise stream and delay line carry on; the
+        sensor settings stay those in force, not ``params.sensors``.
+        """
+        self.plant_params = plant_params(params, **self._physics_options)
+        self.params = params
 
     @property
     def delay_samples(self) -> int:

@@ -14,6 +14,7 @@ from rwp_twin.model import energy, linearize_current
 from rwp_twin.params import Params, rig
 from rwp_twin.plant import SimulatedPlant, plant_params
 from rwp_twin.plant_kernels import FRICTION_STEP_FACTOR, P_SUBSTEP, mean_current
+from rwp_twin.sensors import S_BIAS
 
 
 def ideal_sensors(params: Params, **changes: float) -> Params:
@@ -209,3 +210,22 @@ def test_bad_arguments_are_rejected():
         plant.advance(float("nan"), 1e-3)
     with pytest.raises(ValueError, match="theta0"):
         plant.reset(theta0=float("inf"))
+
+
+def test_set_params_swaps_physics_and_keeps_state_and_sensors():
+    from rwp_twin.params import design_study
+
+    plant = SimulatedPlant(rig(), rng_seed=3)
+    plant.set_sensors(bias=0.02)
+    plant.reset(theta0=0.1)
+    plant.advance(1.0, 1e-3)
+    before = plant.state.copy()
+    heavier = design_study().with_diameter(0.2)
+    plant.set_params(heavier)
+    np.testing.assert_array_equal(plant.state, before)
+    assert plant.sensor_params[S_BIAS] == 0.02
+    twin = SimulatedPlant(heavier, rng_seed=3)
+    twin.state[:] = before
+    plant.advance(0.5, 1e-3)
+    twin.advance(0.5, 1e-3)
+    np.testing.assert_allclose(plant.state, twin.state, rtol=0, atol=1e-15)
