@@ -1,0 +1,210 @@
+"""The command channel between clients and the loop: JSON messages on a Unix socket.
+
+The loop listens on an ``AF_UNIX`` ``SOCK_SEQPACKET`` socket: connection
+oriented (the loop sees a client vanish, even after ``kill -9``) and message
+oriented (one ``send`` is one command, no framing needed). The socket file is
+created with mode 0600 inside a 0700 directory, so only the same user can
+connect; that is the authentication.
+
+A request is ``{"id": n, "command": name, "args": {...}}``; every request gets
+exactly one reply, ``{"id": n, "ok": true, "result": ...}`` or
+``{"id": n, "ok": false, "error": reason}``. The loop side never blocks: it
+polls with a timeout that ends before the next tick, and a client that does
+not read its replies is dropped.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import os
+import select
+import socket
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from rwp_twin.errors import UserError
+
+MAX_MESSAGE = 1 << 16
+"""Largest message either side sends or accepts [bytes]."""
+
+Handler = Callable[[str, dict[str, Any]], Any]
+"""``handler(command, args) -> result``; raises :class:`CommandRejectedError` to refuse."""
+
+
+class CommandRejectedError(UserError):
+    """The loop refused a command; the message says why."""
+
+
+class LoopUnavailableError(UserError):
+    """No loop answers on the channel (not started, stopped, or not responding)."""
+
+
+class CommandServer:
+    """The loop's end: accepts clients and answers their commands without blocking."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        if self.path.exists():
+            if _answers(self.path):
+                raise LoopUnavailableError(f"{self.path}: another loop is already listening here")
+            self.path.unlink()
+        self._listener = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        old_umask = os.umask(0o177)
+        try:
+            self._listener.bind(str(self.path))
+        finally:
+            os.umask(old_umask)
+        self._listener.listen(16)
+        self._listener.setblocking(False)
+        self._clients: list[socket.socket] = []
+        self.connections = 0
+        """Clients that have connected since the start."""
+
+    @property
+    def clients(self) -> int:
+        """Clients connected now."""
+        return len(self._clients)
+
+    def serve(self, handler: Handler, timeout: float) -> int:
+        """Wait up to ``timeout`` [s] for traffic; accept and answer what arrived.
+
+        Returns the number of commands handled (0 on a plain timeout).
+        """
+        ready, _, _ = select.select([self._listener, *self._clients], [], [], max(timeout, 0.0))
+        handled = 0
+        for sock in ready:
+            if sock is self._listener:
+                self._accept()
+            else:
+                handled += self._answer(sock, handler)
+        return handled
+
+    def close(self) -> None:
+        """Disconnect every client and remove the socket file."""
+        for sock in [*self._clients, self._listener]:
+            sock.close()
+        self._clients.clear()
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()
+
+    def _accept(self) -> None:
+        with contextlib.suppress(BlockingIOError, InterruptedError):
+            sock, _ = self._listener.accept()
+            sock.setblocking(False)
+            self._clients.append(sock)
+            self.connections += 1
+
+    def _answer(self, sock: socket.socket, handler: Handler) -> int:
+        try:
+            data = sock.recv(MAX_MESSAGE)
+        except (BlockingIOError, InterruptedError):
+            return 0
+        except OSError:
+            data = b""
+        if not data:
+            self._drop(sock)
+            return 0
+        reply = _handle(data, handler)
+        try:
+            sock.send(json.dumps(reply, default=_plain).encode())
+        except OSError:  # full buffer or gone: a client that does not read is dropped
+            self._drop(sock)
+        return 1
+
+    def _drop(self, sock: socket.socket) -> None:
+        self._clients.remove(sock)
+        sock.close()
+
+
+def _handle(data: bytes, handler: Handler) -> dict[str, Any]:
+    """Decode one request, run it, and build the reply."""
+    try:
+        request = json.loads(data)
+    except ValueError as exc:
+        return {"id": None, "ok": False, "error": f"not a JSON request: {exc}"}
+    ident = request.get("id") if isinstance(request, dict) else None
+    try:
+        if not isinstance(request, dict) or not isinstance(request.get("command"), str):
+            raise CommandRejectedError("a request is an object with a string 'command'")
+        args = request.get("args") or {}
+        if not isinstance(args, dict):
+            raise CommandRejectedError("'args' must be an object")
+        return {"id": ident, "ok": True, "result": handler(request["command"], args)}
+    except CommandRejectedError as exc:
+        return {"id": ident, "ok": False, "error": str(exc)}
+
+
+def _plain(value: Any) -> Any:
+    """JSON fallback for numpy scalars and arrays."""
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    return str(value)
+
+
+def _answers(path: Path) -> bool:
+    """Whether something accepts connections on ``path``."""
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    try:
+        probe.connect(str(path))
+    except OSError:
+        return False
+    finally:
+        probe.close()
+    return True
+
+
+class CommandClient:
+    """A client's end: one connection, one request at a time (thread-safe)."""
+
+    def __init__(self, path: Path, timeout: float = 2.0) -> None:
+        self.path = Path(path)
+        self.timeout = timeout
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        try:
+            self._sock.connect(str(self.path))
+        except OSError as exc:
+            self._sock.close()
+            raise LoopUnavailableError(f"{self.path}: no loop listening ({exc.strerror})") from None
+        self._ids = itertools.count(1)
+        self._lock = threading.Lock()
+
+    def request(self, command: str, **args: Any) -> Any:
+        """Send ``command`` and wait for its reply; returns the result.
+
+        Raises :class:`CommandRejectedError` with the loop's reason, or
+        :class:`LoopUnavailableError` if no reply comes within ``timeout``.
+        """
+        with self._lock:
+            ident = next(self._ids)
+            message = {"id": ident, "command": command, "args": args}
+            try:
+                self._sock.send(json.dumps(message, default=_plain).encode())
+                reply = self._receive(ident)
+            except OSError as exc:
+                raise LoopUnavailableError(f"{self.path}: connection lost ({exc})") from None
+        if not reply.get("ok"):
+            raise CommandRejectedError(f"{command}: {reply.get('error')}")
+        return reply.get("result")
+
+    def _receive(self, ident: int) -> dict[str, Any]:
+        deadline = time.monotonic() + self.timeout
+        while True:
+            remaining = deadline - time.monotonic()
+            ready, _, _ = select.select([self._sock], [], [], max(remaining, 0.0))
+            if not ready:
+                raise LoopUnavailableError(f"{self.path}: no reply within {self.timeout:g} s")
+            data = self._sock.recv(MAX_MESSAGE)
+            if not data:
+                raise LoopUnavailableError(f"{self.path}: the loop closed the connection")
+            reply = json.loads(data)
+            if reply.get("id") == ident:
+                return reply
+
+    def close(self) -> None:
+        """Disconnect."""
+        self._sock.close()

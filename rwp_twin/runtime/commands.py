@@ -1,0 +1,127 @@
+"""What clients may ask of a running loop, checked and carried out between ticks.
+
+Every command either returns a result or raises :class:`CommandRejectedError`
+with the reason; each one (but ``status`` and ``timing``, which clients poll)
+is recorded as an event with its outcome. The wire format is in
+:mod:`rwp_twin.runtime.channel`; the table of commands in docs/runtime.md.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+from rwp_twin.runtime.channel import CommandRejectedError
+from rwp_twin.runtime.supervisor import MODE_NAMES
+from rwp_twin.runtime.tunables import SIMULATION_FIELDS, from_wire
+
+if TYPE_CHECKING:
+    from rwp_twin.runtime.engine import LoopEngine
+
+MAX_KICK = 0.5
+"""Largest kick accepted [N·m·s]: far beyond anything the rig's wheel can catch."""
+_UNRECORDED = ("status", "timing")
+
+
+class CommandHandler:
+    """The commands of one :class:`~rwp_twin.runtime.engine.LoopEngine`."""
+
+    def __init__(self, engine: LoopEngine) -> None:
+        self.engine = engine
+        self._actions: dict[str, Callable[[dict[str, Any]], Any]] = {
+            "status": lambda args: engine.status(),
+            "timing": self._timing,
+            "arm": self._arm,
+            "disarm": lambda args: engine.supervisor.disarm("disarm requested by a client"),
+            "estop": lambda args: engine.supervisor.estop("e-stop requested by a client"),
+            "reset": self._reset,
+            "kick": self._kick,
+            "set_tunables": self._set_tunables,
+            "shutdown": self._shutdown,
+        }
+
+    def handle(self, command: str, args: dict[str, Any]) -> Any:
+        """Run ``command``; its result, or CommandRejectedError with the reason."""
+        action = self._actions.get(command)
+        if action is None:
+            raise CommandRejectedError(
+                f"unknown command {command!r} (expected one of {', '.join(self._actions)})"
+            )
+        emit = self.engine.emit
+        recorded = command not in _UNRECORDED
+        try:
+            result = action(args)
+        except (ValueError, TypeError) as exc:  # CommandRejectedError and TunablesError too
+            if recorded:
+                emit("command", command, f"rejected: {exc}", args=_brief(args))
+            raise CommandRejectedError(str(exc)) from None
+        except Exception as exc:  # a bug in a handler must not stop the loop
+            emit("fault", "command failed", f"{type(exc).__name__}: {exc}", command=command)
+            raise CommandRejectedError(f"internal error: {type(exc).__name__}: {exc}") from None
+        if recorded:
+            emit("command", command, "accepted", args=_brief(args))
+        return result
+
+    def _arm(self, args: dict[str, Any]) -> dict[str, Any]:
+        engine = self.engine
+        refused = engine.supervisor.arm(engine.now, engine.measurement, "arm requested by a client")
+        if refused is not None:
+            raise CommandRejectedError(refused)
+        return {"mode": MODE_NAMES[engine.supervisor.mode]}
+
+    def _reset(self, args: dict[str, Any]) -> dict[str, Any]:
+        engine = self.engine
+        theta0 = float(args.get("theta0", 0.0))
+        if not (math.isfinite(theta0) and abs(theta0) < math.pi):
+            raise CommandRejectedError(f"theta0 must be a finite angle within ±π, got {theta0!r}")
+        if engine.sim is None and theta0 != 0.0:
+            raise CommandRejectedError("theta0 needs the simulated plant: a rig cannot be moved")
+        engine.supervisor.disarm("reset")
+        engine.supervisor.clear_estop()
+        if engine.sim is not None:
+            engine.sim.reset(theta0=theta0)
+        engine.restart_estimation()
+        return {"mode": MODE_NAMES[engine.supervisor.mode]}
+
+    def _kick(self, args: dict[str, Any]) -> dict[str, Any]:
+        sim = self.engine.sim
+        if sim is None:
+            raise CommandRejectedError("kick needs the simulated plant")
+        impulse = float(args.get("impulse", 0.0))
+        if not (math.isfinite(impulse) and abs(impulse) <= MAX_KICK):
+            raise CommandRejectedError(
+                f"impulse must be finite and within ±{MAX_KICK:g} N·m·s, got {impulse!r}"
+            )
+        sim.kick(impulse)
+        return {"impulse": impulse}
+
+    def _set_tunables(self, args: dict[str, Any]) -> dict[str, Any]:
+        engine = self.engine
+        prepared = from_wire(args, engine.params)
+        if engine.sim is None:
+            old = engine.prepared.tunables
+            for name in SIMULATION_FIELDS:
+                if getattr(prepared.tunables, name) != getattr(old, name):
+                    raise CommandRejectedError(
+                        f"tunable {name} needs the simulated plant (backend {engine.backend.name})"
+                    )
+        version = engine.queue_tunables(prepared)
+        return {"version": version, "applies_at_tick": engine.next_tick}
+
+    def _timing(self, args: dict[str, Any]) -> dict[str, Any]:
+        """Timing figures of the current window; ``reset: true`` then starts a new window."""
+        scheduler = self.engine.scheduler
+        summary = scheduler.stats.summary()
+        if args.get("reset"):
+            scheduler.reset_stats()
+        return summary
+
+    def _shutdown(self, args: dict[str, Any]) -> dict[str, Any]:
+        self.engine.request_stop("shutdown requested by a client")
+        return {"stopping": True}
+
+
+def _brief(args: dict[str, Any]) -> dict[str, Any]:
+    """Command arguments for the event log, without the bulky prepared arrays."""
+    return {k: v for k, v in args.items() if k != "estimator_params"}

@@ -1,0 +1,78 @@
+"""How a loop runs: its rate, duration, scheduling, safety limits and client policy."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from rwp_twin.runtime.scheduler import DEFAULT_SPIN, validate_rate
+from rwp_twin.runtime.supervisor import SafetyLimits
+
+CLIENT_POLICIES = ("keep-balancing", "disarm", "shutdown")
+"""What a loop does once every client that attached has gone."""
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """How the loop runs (fixed for its life)."""
+
+    rate: float = 1000.0
+    """Tick rate [Hz], 100–2000."""
+    duration: float | None = None
+    """Stop after this long [s]; None runs until told to stop."""
+    rt_priority: int = 50
+    """SCHED_FIFO priority to ask for (1–99); 0 does not ask."""
+    cpu: int | None = None
+    """Pin the loop to this CPU; None lets the OS choose."""
+    spin: float = DEFAULT_SPIN
+    """Busy-wait before each deadline [s]."""
+    limits: SafetyLimits | None = None
+    """Safety limits; None: defaults with the motor's current limit."""
+    ring_seconds: float = 20.0
+    """Telemetry kept in shared memory [s]."""
+    on_clients_gone: str = "keep-balancing"
+    """Once clients attached and all left, for ``client_timeout``: keep balancing, disarm
+    (and wait for a new client), or shut down (zero current, exit)."""
+    client_timeout: float = 2.0
+    """Grace time before ``on_clients_gone`` acts [s]."""
+    arm: bool = True
+    """Arm at the first tick (refused, and recorded, if unsafe)."""
+    status_interval: float | None = None
+    """Print a one-line status this often [s] (a TTY's carriage-return line); None: never."""
+
+    def __post_init__(self) -> None:
+        try:
+            validate_rate(self.rate)
+        except ValueError as exc:
+            raise ValueError(f"rate: {exc}") from None
+        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"duration must be positive, got {self.duration!r}")
+        if not (0 <= self.rt_priority <= 99):
+            raise ValueError(f"rt_priority must be 0–99, got {self.rt_priority!r}")
+        if self.on_clients_gone not in CLIENT_POLICIES:
+            raise ValueError(
+                f"on_clients_gone must be one of {', '.join(CLIENT_POLICIES)}, "
+                f"got {self.on_clients_gone!r}"
+            )
+        for name in ("spin", "ring_seconds", "client_timeout"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive, got {value!r}")
+
+    @property
+    def period(self) -> float:
+        """Tick period [s]."""
+        return 1.0 / self.rate
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data; :meth:`from_dict` reads it back."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> LoopConfig:
+        """A config from :meth:`to_dict` data."""
+        values = dict(data)
+        if isinstance(values.get("limits"), dict):
+            values["limits"] = SafetyLimits(**values["limits"])
+        return cls(**values)

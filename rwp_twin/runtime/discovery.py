@@ -1,0 +1,62 @@
+"""How clients find a running loop by name: an announcement file beside its socket.
+
+A loop called ``name`` writes ``<runtime dir>/<name>.json`` (its pid, socket,
+telemetry segment, rate and base parameters) once it listens, and removes it
+when it stops. An announcement whose pid is dead is stale and ignored. This
+module imports nothing heavy, so a light client (a recorder, a plotter) starts
+quickly.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from rwp_twin.runtime.channel import LoopUnavailableError
+from rwp_twin.runtime.shm import check_name, pid_alive, runtime_directory
+
+
+def announcement_path(name: str) -> Path:
+    """Where the loop called ``name`` announces itself."""
+    return runtime_directory() / f"{check_name(name)}.json"
+
+
+def socket_path(name: str) -> Path:
+    """The command socket of the loop called ``name``."""
+    return runtime_directory() / f"{check_name(name)}.sock"
+
+
+def read_announcement(name: str) -> dict[str, Any]:
+    """The announcement of a live loop; LoopUnavailableError when none runs under ``name``."""
+    path = announcement_path(name)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        raise LoopUnavailableError(f"no loop named {name!r} is running") from None
+    if not pid_alive(int(data.get("pid", 0))):
+        raise LoopUnavailableError(
+            f"no loop named {name!r} is running (stale announcement of pid {data.get('pid')})"
+        )
+    return data
+
+
+def ensure_name_free(name: str) -> None:
+    """LoopUnavailableError if a live loop already runs under ``name``."""
+    try:
+        other = read_announcement(name)
+    except LoopUnavailableError:
+        return
+    raise LoopUnavailableError(
+        f"a loop named {name!r} is already running (pid {other['pid']}); choose another name"
+    )
+
+
+def write_announcement(name: str, data: dict[str, Any]) -> Path:
+    """Announce a loop (atomically); LoopUnavailableError if a live loop has the name."""
+    ensure_name_free(name)
+    path = announcement_path(name)
+    temporary = path.with_suffix(".tmp")
+    temporary.write_text(json.dumps(data), encoding="utf-8")
+    temporary.replace(path)
+    return path

@@ -1,0 +1,484 @@
+"""The loop engine: one tick code path, run in real time or headless.
+
+Per tick, in this order and nothing else::
+
+    backend.poll(now) → backend.latest() → (pending tunables swapped in)
+      → ControlStep.tick (estimator, controller) → Supervisor.command → telemetry row
+
+Between ticks, in the slack before the next deadline, the engine answers
+commands from the channel, collects garbage if it is due and prints the live
+status line; each of these runs only when enough slack remains. A command's
+effect lands at a tick boundary, so a tunables snapshot swapped in by one
+command is in force from the very next tick.
+
+Real time (:meth:`LoopEngine.run_realtime`) waits on the :class:`Scheduler`;
+headless (:meth:`LoopEngine.run_headless`, :meth:`LoopEngine.step`) steps the
+same :meth:`LoopEngine.tick` on a virtual clock with no waiting.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, TextIO
+
+import numpy as np
+
+from rwp_twin.loop import ControlStep
+from rwp_twin.params import Params
+from rwp_twin.runtime.backend import Backend, Measurement, SimulationControls
+from rwp_twin.runtime.channel import CommandServer
+from rwp_twin.runtime.commands import CommandHandler
+from rwp_twin.runtime.config import LoopConfig
+from rwp_twin.runtime.scheduler import (
+    IdleCollector,
+    RealtimeStatus,
+    Scheduler,
+    gc_paused,
+    pin_to_cpu,
+    request_realtime,
+)
+from rwp_twin.runtime.signals import stop_signals
+from rwp_twin.runtime.supervisor import MODE_ARMED, MODE_NAMES, SafetyLimits, Supervisor
+from rwp_twin.runtime.telemetry import (
+    STATE_FAULTED,
+    STATE_RUNNING,
+    STATE_STOPPED,
+    TelemetryWriter,
+)
+from rwp_twin.runtime.tunables import PreparedTunables
+
+IDLE_WORK_BUDGET = 300e-6
+"""Slack that must remain before the engine does any idle work (a command, gc, status) [s]."""
+_ESTIMATE_NAMES = ("theta", "theta_dot", "wheel_speed", "bias")
+_STATE_NAMES = ("wheel_angle", "theta", "wheel_speed", "theta_dot", "current")
+
+
+@dataclass
+class _Clients:
+    """Tracks whether any client is connected, for ``on_clients_gone``."""
+
+    alone_since: float | None = None
+    acted: bool = False
+
+
+@dataclass
+class _Status:
+    stop_reason: str | None = None
+    faulted: bool = False
+    error: str | None = None
+    events: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=1000))
+
+
+class LoopEngine:
+    """Backend, supervisor, control step and telemetry, ticking at ``config.rate``."""
+
+    def __init__(
+        self,
+        params: Params,
+        backend: Backend,
+        prepared: PreparedTunables,
+        config: LoopConfig,
+        *,
+        telemetry: TelemetryWriter | None = None,
+        server: CommandServer | None = None,
+        status_stream: TextIO | None = None,
+    ) -> None:
+        self.params = params
+        """The base parameters (tunables may override the flywheel)."""
+        self.backend = backend
+        self.config = config
+        self.period = config.period
+        self.prepared = prepared
+        self.version = 1
+        """Serial number of the tunables snapshot in force."""
+        self.step = ControlStep(
+            prepared.params, prepared.estimator, prepared.controller, self.period
+        )
+        limits = _narrowed(config.limits or SafetyLimits.for_params(params), backend)
+        self.supervisor = Supervisor(backend, limits, self.emit)
+        self.telemetry = telemetry or TelemetryWriter.private(
+            rate=config.rate, seconds=config.ring_seconds
+        )
+        self.server = server
+        self.scheduler = Scheduler(self.period, spin=config.spin)
+        self.sim: SimulationControls | None = (
+            backend if isinstance(backend, SimulationControls) else None
+        )
+        """The backend's simulation controls, when it is a simulated plant."""
+        self.realtime_status = RealtimeStatus(0, False, "headless: no real-time scheduling")
+        self._status = _Status()
+        self._clients = _Clients()
+        self._pending: PreparedTunables | None = None
+        self._arm_next_tick = config.arm
+        self._primed = False
+        self._stopped = False
+        self._realtime = False
+        self._index = -1
+        self._ticks = 0
+        self._t = 0.0
+        self._now = 0.0
+        self._measurement: Measurement | None = None
+        self._row_clock = time.perf_counter
+        self._status_stream = status_stream
+        self._next_status = 0.0
+        self._collector: IdleCollector | None = None
+        if self.sim is not None:
+            tunables = prepared.tunables
+            self.sim.set_sensors(bias=tunables.sensor_bias, noise_std=tunables.noise_std)
+            if prepared.params != params:
+                self.sim.set_params(prepared.params)
+        self.commands = CommandHandler(self)
+        self.handle = self.commands.handle
+        """``handle(command, args)``: run one client command between ticks."""
+
+    # --- the tick -----------------------------------------------------------------
+
+    def tick(self, index: int, now: float, t: float, lateness: float) -> None:
+        """One tick at loop clock ``now`` [s]; ``t`` [s] loop time, ``lateness`` [s]."""
+        started = self._row_clock()
+        self._index, self._now, self._t = index, now, t
+        self._ticks += 1
+        backend = self.backend
+        backend.poll(now)
+        m = backend.latest()
+        self._measurement = m
+        if self._pending is not None:
+            self._apply(self._pending)
+        if self._arm_next_tick:
+            self._arm_next_tick = False
+            refused = self.supervisor.arm(now, m, "armed at start")
+            if refused is not None:
+                self.emit("safety", "arm refused", refused)
+        step = self.step
+        request = 0.0
+        if m is not None:
+            if not self._primed:
+                step.reset(m.theta, m.wheel_angle)
+                self._primed = True
+            # A backend that cannot report the current: what the supervisor last sent.
+            applied = self.supervisor.current if math.isnan(m.current) else m.current
+            request = step.tick(m.theta, m.wheel_angle, applied, m.true_state)
+        current = self.supervisor.command(now, m, request)
+        self._write_row(m, request, current, lateness, self._row_clock() - started)
+
+    def _write_row(
+        self, m: Measurement | None, request: float, current: float, lateness: float, compute: float
+    ) -> None:
+        nan = math.nan
+        est = self.step.estimate
+        sup = self.supervisor
+        truth = m.true_state if m is not None else None
+        if m is None:
+            measured = (nan, nan, nan, nan)
+        else:
+            measured = (m.theta, m.wheel_angle, self._now - m.timestamp, m.current)
+        if truth is None:
+            true_values = (nan, nan, nan, nan, nan, nan)
+        else:
+            bias = self.sim.sensor_bias() if self.sim is not None else nan
+            true_values = (truth[1], truth[3], truth[0], truth[2], truth[4], bias)
+        row = (
+            self._index, self._t, lateness, compute, self.scheduler.overruns,
+            measured[0], measured[1], measured[2],
+            est[0], est[1], est[2], est[3],
+            request, current, measured[3], sup.wheel_speed,
+            1.0 if sup.mode == MODE_ARMED else 0.0, sup.mode, self.version,
+            *true_values,
+        )
+        self.telemetry.write(row, self._now)
+        if compute > 0.0:
+            self.scheduler.stats.compute.add(compute)
+
+    def _apply(self, prepared: PreparedTunables) -> None:
+        """Swap a snapshot in (at a tick boundary); records what changed."""
+        old = self.prepared
+        if prepared.estimator != old.estimator:
+            self.step.configure(
+                estimator=prepared.estimator, reset=prepared.estimator.kind != old.estimator.kind
+            )
+        if prepared.controller != old.controller:
+            self.step.configure(controller=prepared.controller)
+        if self.sim is not None:
+            new, before = prepared.tunables, old.tunables
+            if (new.sensor_bias, new.noise_std) != (before.sensor_bias, before.noise_std):
+                self.sim.set_sensors(bias=new.sensor_bias, noise_std=new.noise_std)
+            if prepared.params != old.params:
+                self.sim.set_params(prepared.params)
+        self.prepared = prepared
+        self._pending = None
+        self.version += 1
+        before_d, after_d = old.tunables.to_dict(), prepared.tunables.to_dict()
+        changed = {k: [before_d[k], v] for k, v in after_d.items() if before_d[k] != v}
+        self.emit("tunables", "applied", f"snapshot {self.version}", changes=changed)
+
+    # --- runs -----------------------------------------------------------------------
+
+    def step_headless(self) -> None:
+        """One headless tick on the virtual clock (tick k at k·period); faults stop the loop."""
+        if self._status.stop_reason is not None:
+            raise RuntimeError(f"the loop has stopped: {self._status.stop_reason}")
+        index = self._index + 1
+        now = index * self.period
+        if index == 0:
+            self._start()
+        self._guarded(self.tick, index, now, now, 0.0)
+
+    def run_headless(self, ticks: int) -> dict[str, Any]:
+        """``ticks`` headless ticks as fast as the CPU allows (or until a stop); the summary."""
+        try:
+            for _ in range(ticks):
+                if self._status.stop_reason is not None:
+                    break
+                self.step_headless()
+            self.request_stop("ticks done")
+        finally:
+            self.stop("interrupted")
+        return self.summary()
+
+    def run_realtime(self) -> dict[str, Any]:
+        """Run on the wall clock until the duration, a shutdown, a signal or a fault."""
+        config = self.config
+        self._realtime = True
+        self.realtime_status = request_realtime(config.rt_priority)
+        if config.rt_priority > 0 and not self.realtime_status.granted:
+            print(f"rwp-twin loop: {self.realtime_status.message}", file=sys.stderr)
+        if config.cpu is not None:
+            pin_to_cpu(config.cpu)
+        self._warm_up()
+        scheduler = self.scheduler
+        last = None if config.duration is None else round(config.duration * config.rate) - 1
+        with stop_signals(self.request_stop), gc_paused():
+            origin = scheduler.start()
+            self._collector = IdleCollector(origin)
+            self._next_status = origin
+            self._start()
+            try:
+                while self._status.stop_reason is None:
+                    index, wake = scheduler.wait(self._idle)
+                    lateness = wake - scheduler.deadline(index)
+                    self._guarded(self.tick, index, wake, wake - origin, lateness)
+                    if last is not None and index >= last:
+                        self.request_stop("duration reached")
+            except KeyboardInterrupt:
+                self.request_stop("interrupted (SIGINT)")
+            except Exception as exc:  # idle work failed: as unsafe as a failed tick
+                self._fault(exc)
+            finally:
+                self._t = time.monotonic() - origin
+                self.stop("interrupted")
+        return self.summary()
+
+    def _warm_up(self) -> None:
+        """Make the first real tick as fast as the others: numba loads compiled code on a
+        function's first call, which takes milliseconds."""
+        prepared = self.prepared
+        spare = ControlStep(prepared.params, prepared.estimator, prepared.controller, self.period)
+        spare.reset(0.0, 0.0)
+        spare.tick(0.0, 0.0, 0.0, np.zeros(5))
+        warm_up = getattr(self.backend, "warm_up", None)
+        if warm_up is not None:
+            warm_up(self.period)
+
+    def _start(self) -> None:
+        self.telemetry.set_state(STATE_RUNNING)
+        self._clients.alone_since = None
+        self.emit("status", "started", f"loop at {self.config.rate:g} Hz")
+
+    def _guarded(self, tick: Callable[[int, float, float, float], None], *args: Any) -> None:
+        try:
+            tick(*args)
+        except Exception as exc:
+            self._fault(exc)
+
+    def _fault(self, exc: Exception) -> None:
+        """Zero current, disarm, report once, and stop the loop."""
+        self.supervisor.fault(exc)
+        self._status.faulted = True
+        self._status.error = f"{type(exc).__name__}: {exc}"
+        self.request_stop(f"fault: {self._status.error}")
+
+    def stop(self, reason: str) -> None:
+        """Zero current, disarm, close the backend, write the last row; idempotent."""
+        if self._stopped:
+            return
+        self._stopped = True
+        self.request_stop(reason)
+        self.supervisor.shutdown(self._status.stop_reason)
+        self._index += 1
+        if not self._realtime:
+            self._t = self._index * self.period
+        self._write_row(self._measurement, 0.0, self.supervisor.current, 0.0, 0.0)
+        self.telemetry.set_state(STATE_FAULTED if self._status.faulted else STATE_STOPPED)
+
+    # --- idle work ----------------------------------------------------------------
+
+    def _idle(self, budget: float) -> None:
+        """Between ticks: at most one piece of idle work, else wait for commands or sleep."""
+        if budget > IDLE_WORK_BUDGET:
+            now = time.monotonic()
+            if self._collector is not None and self._collector.maybe_collect(now, budget):
+                return
+            if self._status_stream is not None and now >= self._next_status:
+                self._print_status()
+                self._next_status = now + (self.config.status_interval or 1.0)
+                return
+            self._check_clients(now)
+            if self.server is not None:
+                self.server.serve(self.handle, budget - IDLE_WORK_BUDGET)
+                return
+        time.sleep(budget)
+
+    def _check_clients(self, now: float) -> None:
+        """Apply ``on_clients_gone`` once every client that ever attached has gone."""
+        if self.server is None or self.server.clients > 0 or self.server.connections == 0:
+            self._clients.alone_since, self._clients.acted = None, False
+            return
+        if self._clients.alone_since is None:
+            self._clients.alone_since = now
+        config = self.config
+        if self._clients.acted or now - self._clients.alone_since < config.client_timeout:
+            return
+        self._clients.acted = True
+        reason = f"no client connected for {config.client_timeout:g} s"
+        if config.on_clients_gone == "disarm":
+            self.supervisor.disarm(reason)
+        elif config.on_clients_gone == "shutdown":
+            self.request_stop(reason)
+
+    def _print_status(self) -> None:
+        m, est, sup = self._measurement, self.step.estimate, self.supervisor
+        late = self.scheduler.stats.lateness.percentiles((99.0,))[0]
+        theta = m.theta if m is not None else math.nan
+        line = (
+            f"\rt {self._t:7.2f} s  {MODE_NAMES[sup.mode]:<8}  θ {theta:+.4f} rad  "
+            f"θ̇r {est[2]:+8.2f} rad/s  I {sup.current:+6.3f} A  "
+            f"late p99 {1e6 * late:6.0f} µs  overruns {self.scheduler.overruns}"
+        )
+        stream = self._status_stream
+        assert stream is not None
+        try:
+            stream.write(line)
+            stream.flush()
+        except OSError:  # a closed terminal or pipe: the loop carries on without status
+            self._status_stream = None
+
+    # --- what commands need ----------------------------------------------------------
+
+    @property
+    def now(self) -> float:
+        """Loop clock time of the last tick [s]."""
+        return self._now
+
+    @property
+    def measurement(self) -> Measurement | None:
+        """The measurement of the last tick."""
+        return self._measurement
+
+    @property
+    def next_tick(self) -> int:
+        """Index of the tick that a change made now takes effect at."""
+        return self._index + 1
+
+    def queue_tunables(self, prepared: PreparedTunables) -> int:
+        """Swap ``prepared`` in at the start of the next tick; the version it will have."""
+        self._pending = prepared
+        return self.version + 1
+
+    def restart_estimation(self) -> None:
+        """Re-initialise the estimator from the next measurement and forget encoder history."""
+        self._primed = False
+        self.supervisor.restart_speed()
+
+    def request_stop(self, reason: str) -> None:
+        """Stop after the current tick (the first reason given is kept)."""
+        self._status.stop_reason = self._status.stop_reason or reason
+
+    # --- events and reports -------------------------------------------------------
+
+    def emit(self, kind: str, what: str, reason: str, **details: Any) -> None:
+        record = {"t": self._t, "tick": self._index, "kind": kind, "what": what, "reason": reason}
+        record.update(details)
+        self._status.events.append(record)
+        self.telemetry.event(record)
+
+    def status(self) -> dict[str, Any]:
+        """What a client sees: mode, time, estimate, tunables, recent safety events."""
+        m = self._measurement
+        return {
+            "mode": MODE_NAMES[self.supervisor.mode],
+            "tick": self._index,
+            "t": self._t,
+            "rate": self.config.rate,
+            "current": self.supervisor.current,
+            "estimate": self.step.estimate.tolist(),
+            "measurement": None if m is None else [m.timestamp, m.theta, m.wheel_angle],
+            "tunables": self.prepared.tunables.to_dict(),
+            "tunables_version": self.version,
+            "clients": 0 if self.server is None else self.server.clients,
+            "overruns": self.scheduler.overruns,
+            "realtime": self.realtime_status.message,
+            "stop_reason": self._status.stop_reason,
+            "safety_events": self.safety_events()[-20:],
+        }
+
+    def safety_events(self) -> list[dict[str, Any]]:
+        """Safety and fault events so far (the newest 1000 events are kept)."""
+        return [e for e in self._status.events if e["kind"] in ("safety", "fault")]
+
+    @property
+    def stop_reason(self) -> str | None:
+        """Why the loop stopped (None while running)."""
+        return self._status.stop_reason
+
+    @property
+    def faulted(self) -> bool:
+        """Whether an exception stopped the loop."""
+        return self._status.faulted
+
+    def summary(self) -> dict[str, Any]:
+        """End-of-run report: timing, safety events, final state."""
+        return {
+            "stop_reason": self._status.stop_reason,
+            "faulted": self._status.faulted,
+            "error": self._status.error,
+            "ticks": self._ticks,
+            "duration": self._t,
+            "rate": self.config.rate,
+            "backend": self.backend.describe(),
+            "realtime": asdict(self.realtime_status),
+            "timing": self.scheduler.stats.summary(),
+            "safety_events": self.safety_events(),
+            "final": self._final_state(),
+            "tunables": self.prepared.tunables.to_dict(),
+            "tunables_version": self.version,
+        }
+
+    def _final_state(self) -> dict[str, Any]:
+        m = self._measurement
+        estimate = dict(zip(_ESTIMATE_NAMES, self.step.estimate.tolist(), strict=True))
+        truth = None if m is None else m.true_state
+        return {
+            "mode": MODE_NAMES[self.supervisor.mode],
+            "current": self.supervisor.current,
+            "estimate": estimate,
+            "measured": None if m is None else {"theta": m.theta, "wheel_angle": m.wheel_angle},
+            "true_state": None if truth is None else dict(
+                zip(_STATE_NAMES, truth.tolist(), strict=True)
+            ),
+        }
+
+
+def _narrowed(limits: SafetyLimits, backend: Backend) -> SafetyLimits:
+    """``limits`` tightened by the backend's own (``safety_overrides()``, optional): the
+    stricter of the two values wins, so a rig file can only make the loop safer."""
+    overrides = getattr(backend, "safety_overrides", None)
+    if overrides is None:
+        return limits
+    current = asdict(limits)
+    tighter = {k: min(current[k], float(v)) for k, v in overrides().items() if k in current}
+    return replace(limits, **tighter)

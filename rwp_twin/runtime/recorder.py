@@ -1,0 +1,279 @@
+"""Recording a run as it happens, in its own process, and loading a recording back.
+
+A recording is a directory that common tools open directly::
+
+    meta.json       written at the start: format, columns with units, parameters,
+                    initial tunables, loop config, backend, software versions
+    telemetry.csv   header ``name [unit]``, then one row per tick (``nan``: no value)
+    events.jsonl    one JSON object per line: t, tick, kind, what, reason, details;
+                    commands, tunables changes, safety events and faults
+
+The recorder is a separate process that copies new rows and events out of the
+loop's shared-memory ring every 50 ms and flushes both files each time, so a
+killed recorder loses at most the last 50 ms. When the *loop* dies (even by
+SIGKILL), the ring stays readable and the recorder drains it completely before
+writing a final ``{"kind": "recording", "what": "end"}`` event. The loader
+tolerates a truncated last line in either file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import platform
+import select
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from rwp_twin.errors import UserError
+from rwp_twin.runtime.shm import pid_alive
+from rwp_twin.runtime.telemetry import TELEMETRY_COLUMNS, TelemetryReader
+
+FORMAT = "rwp-twin recording"
+FORMAT_VERSION = 1
+FLUSH_INTERVAL = 0.05
+"""How often the recorder copies and flushes [s]: the most a killed recorder loses."""
+_ROW_FORMAT = "%.12g"
+
+
+class RecordingError(UserError):
+    """A recording cannot be written or read; the message names the path and the reason."""
+
+
+def software_versions() -> dict[str, str]:
+    """Versions that shape a run's numbers."""
+    import numba
+    import scipy
+
+    from rwp_twin import __version__
+
+    return {
+        "rwp_twin": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "numba": numba.__version__,
+    }
+
+
+def recording_meta(**sections: Any) -> dict[str, Any]:
+    """``meta.json`` content: format header, columns, versions, then ``sections``."""
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "host": platform.node(),
+        "versions": software_versions(),
+        "columns": [c.__dict__ for c in TELEMETRY_COLUMNS],
+        **sections,
+    }
+
+
+def check_new_recording(path: str | Path) -> Path:
+    """``path`` as a Path if a recording can be created there, else RecordingError."""
+    path = Path(path)
+    if path.exists() and (not path.is_dir() or any(path.iterdir())):
+        raise RecordingError(f"{path}: already exists and is not an empty directory")
+    if not path.parent.exists():
+        raise RecordingError(f"{path}: parent directory {path.parent} does not exist")
+    return path
+
+
+def _header(columns: Any) -> str:
+    return ",".join(
+        c["name"] if c["unit"] in ("", "1") else f"{c['name']} [{c['unit']}]" for c in columns
+    )
+
+
+class Recorder:
+    """Copies a loop's telemetry ring and event log into a recording directory."""
+
+    def __init__(self, path: str | Path, reader: TelemetryReader, meta: dict[str, Any]) -> None:
+        self.path = check_new_recording(path)
+        self.path.mkdir(exist_ok=True)
+        (self.path / "meta.json").write_text(json.dumps(meta, indent=2, default=str) + "\n")
+        self.reader = reader
+        self._csv: TextIO = open(self.path / "telemetry.csv", "w", encoding="utf-8")
+        self._events: TextIO = open(self.path / "events.jsonl", "w", encoding="utf-8")
+        self._csv.write(_header(meta["columns"]) + "\n")
+        self._csv.flush()
+        self._next_row = 0
+        self._next_event = 0
+        self.rows = 0
+        self.rows_lost = 0
+
+    def drain(self) -> int:
+        """Write the rows and events that arrived since the last call, then flush; row count."""
+        start, rows, lost = self.reader.rows_since(self._next_row)
+        if len(rows):
+            buffer = io.StringIO()
+            np.savetxt(buffer, rows, fmt=_ROW_FORMAT, delimiter=",")
+            self._csv.write(buffer.getvalue())
+        self._next_row = start + len(rows)
+        events, self._next_event, events_lost = self.reader.events_since(self._next_event)
+        if lost or events_lost:
+            self.rows_lost += lost
+            events.append({
+                "kind": "recording", "what": "lost", "reason": "recorder fell behind the ring",
+                "rows": lost, "events": events_lost,
+            })
+        for event in events:
+            self._events.write(json.dumps(event, default=str) + "\n")
+        self._csv.flush()
+        self._events.flush()
+        self.rows += len(rows)
+        return len(rows)
+
+    def run(self, writer_alive: Callable[[], bool]) -> str:
+        """Record until the loop stops or vanishes; returns how it ended."""
+        while True:
+            self.drain()
+            if self.reader.state in ("stopped", "faulted"):
+                ended = f"loop {self.reader.state}"
+                break
+            if not writer_alive():
+                ended = "loop process vanished"
+                break
+            time.sleep(FLUSH_INTERVAL)
+        self.drain()
+        self.close(ended)
+        return ended
+
+    def close(self, ended: str) -> None:
+        """Write the end event and close both files."""
+        end = {
+            "kind": "recording", "what": "end", "reason": ended,
+            "rows": self.rows, "rows_lost": self.rows_lost,
+        }
+        self._events.write(json.dumps(end) + "\n")
+        self._csv.close()
+        self._events.close()
+
+
+def start_recorder(
+    path: Path, segment: str, meta: dict[str, Any], timeout: float = 30.0
+) -> subprocess.Popen:
+    """Spawn a recorder process on telemetry segment ``segment``; returns once it attached."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rwp_twin.runtime.recorder"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        # A terminal's Ctrl-C must reach only the loop, which then ends the recording.
+        start_new_session=True,
+    )
+    assert proc.stdin is not None and proc.stdout is not None
+    proc.stdin.write(json.dumps({"path": str(path), "segment": segment, "meta": meta}, default=str))
+    proc.stdin.close()
+    line = _read_line(proc, timeout)
+    reply = json.loads(line) if line else {"error": "recorder exited before it was ready"}
+    if "error" in reply:
+        proc.wait(timeout)
+        raise RecordingError(f"{path}: {reply['error']}")
+    return proc
+
+
+def _read_line(proc: subprocess.Popen, timeout: float) -> str:
+    assert proc.stdout is not None
+    ready, _, _ = select.select([proc.stdout], [], [], timeout)
+    return proc.stdout.readline() if ready else ""
+
+
+def _main() -> int:
+    """Recorder process: spec on stdin, one ready line on stdout, then record."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    spec = json.loads(sys.stdin.read())
+    try:
+        reader = TelemetryReader.attach(spec["segment"])
+        recorder = Recorder(spec["path"], reader, spec["meta"])
+    except (OSError, ValueError) as exc:
+        print(json.dumps({"error": str(exc)}), flush=True)
+        return 1
+    print(json.dumps({"ready": True}), flush=True)
+    with contextlib.suppress(OSError):
+        sys.stdout.close()
+    pid = reader.writer_pid
+    recorder.run(lambda: pid_alive(pid))
+    return 0
+
+
+# --- loading ------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Recording:
+    """A loaded recording."""
+
+    path: Path
+    meta: dict[str, Any]
+    telemetry: dict[str, np.ndarray]
+    """Column name → 1-D array, one entry per tick."""
+    events: list[dict[str, Any]]
+    complete: bool
+    """Whether the recorder wrote its end event (False after it was killed)."""
+    truncated_lines: int
+    """Partial last lines dropped (0, 1 or 2)."""
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.telemetry[name]
+
+    @property
+    def units(self) -> dict[str, str]:
+        """Column name → unit."""
+        return {c["name"]: c["unit"] for c in self.meta["columns"]}
+
+
+def _complete_lines(text: str) -> tuple[list[str], int]:
+    """Lines of ``text`` without a partial (unterminated) last line; (lines, dropped)."""
+    lines = text.split("\n")
+    tail = lines.pop()  # "" when the text ends with a newline
+    return [line for line in lines if line], int(bool(tail))
+
+
+def load_recording(path: str | Path) -> Recording:
+    """Read a recording directory; RecordingError naming the file and the reason."""
+    path = Path(path)
+    try:
+        meta = json.loads((path / "meta.json").read_text(encoding="utf-8"))
+        csv_text = (path / "telemetry.csv").read_text(encoding="utf-8")
+        events_text = (path / "events.jsonl").read_text(encoding="utf-8")
+    except FileNotFoundError as exc:
+        missing = Path(exc.filename).name
+        raise RecordingError(f"{path}: not a recording ({missing} missing)") from None
+    except (OSError, ValueError) as exc:
+        raise RecordingError(f"{path}: cannot read: {exc}") from None
+    if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
+        raise RecordingError(f"{path}: meta.json is not an {FORMAT} of version {FORMAT_VERSION}")
+    lines, dropped = _complete_lines(csv_text)
+    names = [c["name"] for c in meta["columns"]]
+    rows = [line for line in lines[1:] if line.count(",") == len(names) - 1]
+    dropped += len(lines) - 1 - len(rows)
+    data = np.loadtxt(io.StringIO("\n".join(rows)), delimiter=",", ndmin=2) if rows else None
+    telemetry = {
+        name: data[:, i].copy() if data is not None else np.zeros(0)
+        for i, name in enumerate(names)
+    }
+    event_lines, events_dropped = _complete_lines(events_text)
+    events = []
+    for line in event_lines:
+        try:
+            events.append(json.loads(line))
+        except ValueError:
+            events_dropped += 1
+    last = events[-1] if events else {}
+    complete = last.get("kind") == "recording" and last.get("what") == "end"
+    return Recording(path, meta, telemetry, events, complete, dropped + events_dropped)
+
+
+if __name__ == "__main__":
+    sys.exit(_main())

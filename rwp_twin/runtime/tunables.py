@@ -1,0 +1,275 @@
+"""Tunables: what clients may change while the loop runs, as one frozen, validated snapshot.
+
+A change goes through two stages so that nothing slow ever runs in the loop:
+
+1. :func:`prepare` (in the client, or before the loop starts) validates the
+   values, designs the LQR gains and builds the estimator. These checks take
+   milliseconds (Riccati equations, eigenvalues), more than a 1 kHz tick has.
+2. The result travels as plain data (:meth:`PreparedTunables.to_wire`); the
+   loop checks it cheaply with :func:`from_wire` (types, ranges, array sizes,
+   microseconds) and swaps the whole snapshot in at the next tick.
+
+An estimator needs only its kind and its flat parameter array in the loop
+(:class:`PackedEstimator`); the controller only K and its two limits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from rwp_twin.controller import DEFAULT_Q, DEFAULT_R, ControllerConfig, design_lqr
+from rwp_twin.errors import UserError
+from rwp_twin.estimators import ESTIMATOR_NAMES, PARAM_SIZE, estimator_options, make_estimator
+from rwp_twin.params import Flywheel, ParameterError, Params
+
+FLYWHEEL_KEYS = tuple(f.name for f in dataclasses.fields(Flywheel))
+SIMULATION_FIELDS = ("sensor_bias", "noise_std")
+"""Tunables that only a simulated plant can honour."""
+MAX_TILT_LIMIT = 1.0
+"""Largest controller tilt cut-off accepted [rad]: beyond it the linear design is meaningless."""
+
+
+class TunablesError(UserError):
+    """A tunables snapshot was rejected; the message names the field and the reason."""
+
+
+def _number(name: str, value: Any, *, low: float = -math.inf, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise TunablesError(f"tunable {name}: expected a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise TunablesError(f"tunable {name}: must be finite, got {value!r}")
+    if positive and value <= 0:
+        raise TunablesError(f"tunable {name}: must be positive, got {value!r}")
+    if value < low:
+        raise TunablesError(f"tunable {name}: must be at least {low:g}, got {value!r}")
+    return value
+
+
+def _vector(name: str, value: Any, size: int, **checks: Any) -> tuple[float, ...]:
+    if isinstance(value, str) or not hasattr(value, "__len__") or len(value) != size:
+        raise TunablesError(f"tunable {name}: expected {size} numbers, got {value!r}")
+    return tuple(_number(f"{name}[{i}]", v, **checks) for i, v in enumerate(value))
+
+
+def _option_value(name: str, value: Any) -> Any:
+    """An estimator option as an immutable JSON-able value (numbers, strings, lists of numbers)."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, list | tuple):
+        return tuple(_number(name, v) for v in value)
+    return _number(name, value)
+
+
+@dataclass(frozen=True)
+class Tunables:
+    """Everything a client may change at run time (SI units)."""
+
+    estimator: str = "homd-bias"
+    """Estimator name, one of ``rwp_twin.estimators.ESTIMATOR_NAMES``."""
+    estimator_options: tuple[tuple[str, Any], ...] = ()
+    """Keyword options of that estimator (gains, alpha, …) as sorted (name, value) pairs."""
+    Q: tuple[float, float, float] = tuple(np.diag(DEFAULT_Q).tolist())
+    """LQR diagonal weights on (θ, θ̇, θ̇_r)."""
+    R: float = DEFAULT_R
+    """LQR weight on the current [1/A²]."""
+    K: tuple[float, float, float] | None = None
+    """Direct state-feedback gains; None designs them by LQR from Q and R."""
+    max_current: float = 5.0
+    """The controller's current clamp [A] (the supervisor's hardware clamp still applies)."""
+    tilt_limit: float = 0.3
+    """|θ̂| beyond which the controller commands zero [rad]."""
+    sensor_bias: float = 0.0
+    """Simulated pendulum encoder bias δ [rad]."""
+    noise_std: float = 0.0
+    """Simulated encoder noise σ [rad]."""
+    flywheel: tuple[tuple[str, float | None], ...] = ()
+    """Overrides of the flywheel's parameters (``[flywheel]`` keys of a parameter file)."""
+
+    def __post_init__(self) -> None:
+        if self.estimator not in ESTIMATOR_NAMES:
+            raise TunablesError(
+                f"tunable estimator: unknown {self.estimator!r} "
+                f"(expected one of {', '.join(ESTIMATOR_NAMES)})"
+            )
+        options = dict(self.estimator_options)
+        allowed = estimator_options(self.estimator)
+        for key in options:
+            if key not in allowed:
+                raise TunablesError(
+                    f"tunable estimator_options: {self.estimator!r} has no option {key!r} "
+                    f"(expected one of {', '.join(allowed) or 'none'})"
+                )
+        normal = tuple(sorted((k, _option_value(k, v)) for k, v in options.items()))
+        object.__setattr__(self, "estimator_options", normal)
+        object.__setattr__(self, "Q", _vector("Q", self.Q, 3, low=0.0))
+        object.__setattr__(self, "R", _number("R", self.R, positive=True))
+        if self.K is not None:
+            object.__setattr__(self, "K", _vector("K", self.K, 3))
+        current = _number("max_current", self.max_current, positive=True)
+        object.__setattr__(self, "max_current", current)
+        tilt = _number("tilt_limit", self.tilt_limit, positive=True)
+        if tilt > MAX_TILT_LIMIT:
+            raise TunablesError(f"tunable tilt_limit: at most {MAX_TILT_LIMIT:g} rad, got {tilt!r}")
+        object.__setattr__(self, "tilt_limit", tilt)
+        object.__setattr__(self, "sensor_bias", _number("sensor_bias", self.sensor_bias))
+        object.__setattr__(self, "noise_std", _number("noise_std", self.noise_std, low=0.0))
+        object.__setattr__(self, "flywheel", _flywheel_overrides(self.flywheel))
+
+    @classmethod
+    def defaults(cls, params: Params, **changes: Any) -> Tunables:
+        """The defaults for ``params`` (its current limit and sensor settings), then ``changes``."""
+        base = cls(
+            max_current=params.motor.max_current,
+            sensor_bias=params.sensors.pendulum_bias,
+            noise_std=params.sensors.noise_std,
+        )
+        return base.replace(**changes)
+
+    def replace(self, **changes: Any) -> Tunables:
+        """A validated copy with ``changes``; ``estimator_options``/``flywheel`` may be dicts."""
+        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise TunablesError(f"unknown tunable {unknown[0]!r}")
+        for key in ("estimator_options", "flywheel"):
+            if isinstance(changes.get(key), Mapping):
+                changes[key] = tuple(changes[key].items())
+        if "estimator" in changes and "estimator_options" not in changes:
+            if changes["estimator"] != self.estimator:
+                changes["estimator_options"] = ()
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able data; :meth:`from_dict` reads it back."""
+        data = dataclasses.asdict(self)
+        data["estimator_options"] = {
+            k: list(v) if isinstance(v, tuple) else v for k, v in self.estimator_options
+        }
+        data["flywheel"] = dict(self.flywheel)
+        data["Q"] = list(self.Q)
+        data["K"] = None if self.K is None else list(self.K)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Tunables:
+        """Validated tunables from :meth:`to_dict` data; unknown keys are rejected."""
+        if not isinstance(data, Mapping):
+            raise TunablesError(f"tunables must be an object, got {data!r}")
+        return cls().replace(**dict(data))
+
+
+def _flywheel_overrides(value: Any) -> tuple[tuple[str, float | None], ...]:
+    pairs = dict(value.items() if isinstance(value, Mapping) else value)
+    out = []
+    for key, v in sorted(pairs.items()):
+        if key not in FLYWHEEL_KEYS:
+            expected = ", ".join(FLYWHEEL_KEYS)
+            raise TunablesError(f"tunable flywheel: unknown key {key!r} (expected {expected})")
+        out.append((key, None if v is None else _number(f"flywheel.{key}", v)))
+    return tuple(out)
+
+
+def model_params(base: Params, tunables: Tunables) -> Params:
+    """``base`` with the tunables' flywheel overrides, validated like a parameter file.
+
+    Also rejects a controller clamp above what the motor can take.
+    """
+    if tunables.max_current > base.motor.max_current:
+        raise TunablesError(
+            f"tunable max_current: {tunables.max_current:g} A exceeds the motor's "
+            f"{base.motor.max_current:g} A"
+        )
+    if not tunables.flywheel:
+        return base
+    try:
+        return base.with_flywheel(**dict(tunables.flywheel))
+    except ParameterError as exc:
+        raise TunablesError(f"tunable flywheel: {exc}") from None
+
+
+@dataclass(frozen=True)
+class PackedEstimator:
+    """An estimator as the loop runs it: its kind and flat parameter array."""
+
+    name: str
+    kind: int
+    values: tuple[float, ...]
+
+    def params_array(self) -> np.ndarray:
+        """The parameter vector for the compiled kernels."""
+        return np.array(self.values, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class PreparedTunables:
+    """A snapshot ready for the loop: the tunables and what was built from them."""
+
+    tunables: Tunables
+    params: Params
+    """The model parameters (flywheel overrides applied)."""
+    estimator: PackedEstimator
+    controller: ControllerConfig
+
+    def to_wire(self) -> dict[str, Any]:
+        """Plain data for the command channel."""
+        return {
+            "tunables": self.tunables.to_dict(),
+            "estimator_kind": self.estimator.kind,
+            "estimator_params": list(self.estimator.values),
+            "K": list(self.controller.K),
+        }
+
+
+def prepare(tunables: Tunables, base: Params, dt: float) -> PreparedTunables:
+    """Validate ``tunables`` fully and build the estimator and controller (milliseconds).
+
+    Raises :class:`TunablesError` with the reason; runs outside the loop.
+    """
+    params = model_params(base, tunables)
+    try:
+        estimator = make_estimator(
+            tunables.estimator, params, dt, **dict(tunables.estimator_options)
+        )
+        gains = design_lqr(params, tunables.Q, tunables.R, dt) if tunables.K is None else tunables.K
+    except (UserError, TypeError, ValueError) as exc:
+        raise TunablesError(f"tunables: {exc}") from None
+    packed = PackedEstimator(
+        tunables.estimator, int(estimator.kind), tuple(estimator.params_array().tolist())
+    )
+    controller = ControllerConfig(
+        K=tuple(np.asarray(gains, dtype=float).tolist()),
+        max_current=tunables.max_current,
+        tilt_limit=tunables.tilt_limit,
+    )
+    return PreparedTunables(tunables, params, packed, controller)
+
+
+def from_wire(data: Any, base: Params) -> PreparedTunables:
+    """The loop's check of a prepared snapshot (microseconds); TunablesError on anything wrong."""
+    if not isinstance(data, Mapping):
+        raise TunablesError(f"a prepared snapshot must be an object, got {data!r}")
+    missing = [k for k in ("tunables", "estimator_kind", "estimator_params", "K") if k not in data]
+    if missing:
+        raise TunablesError(
+            f"prepared snapshot lacks {missing[0]!r} (build it with runtime.tunables.prepare)"
+        )
+    tunables = Tunables.from_dict(data["tunables"])
+    params = model_params(base, tunables)
+    kind = data["estimator_kind"]
+    if kind != ESTIMATOR_NAMES[tunables.estimator]:
+        raise TunablesError(
+            f"prepared snapshot: estimator kind {kind!r} is not that of {tunables.estimator!r}"
+        )
+    values = _vector("estimator_params", data["estimator_params"], PARAM_SIZE)
+    gains = _vector("K", data["K"], 3)
+    if tunables.K is not None and gains != tunables.K:
+        raise TunablesError(f"prepared snapshot: K {list(gains)} differs from tunable K")
+    controller = ControllerConfig(gains, tunables.max_current, tunables.tilt_limit)
+    packed = PackedEstimator(tunables.estimator, kind, values)
+    return PreparedTunables(tunables, params, packed, controller)

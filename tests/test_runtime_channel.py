@@ -1,0 +1,108 @@
+"""The command channel: replies, rejections, bad input, disconnects, one loop per socket."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+
+import pytest
+
+from rwp_twin.runtime.channel import (
+    CommandClient,
+    CommandRejectedError,
+    CommandServer,
+    LoopUnavailableError,
+)
+
+
+def handler(command: str, args: dict) -> object:
+    if command == "echo":
+        return args
+    raise CommandRejectedError(f"no such thing as {command!r}")
+
+
+@pytest.fixture
+def server(tmp_path):
+    server = CommandServer(tmp_path / "loop.sock")
+    stop = threading.Event()
+
+    def serve() -> None:
+        while not stop.is_set():
+            server.serve(handler, 0.01)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    yield server
+    stop.set()
+    thread.join()
+    server.close()
+
+
+def test_a_request_gets_its_result(server):
+    with_client = CommandClient(server.path)
+    assert with_client.request("echo", x=1.5, name="a") == {"x": 1.5, "name": "a"}
+    with_client.close()
+
+
+def test_a_rejection_carries_the_reason(server):
+    client = CommandClient(server.path)
+    with pytest.raises(CommandRejectedError, match="frobnicate: no such thing as 'frobnicate'"):
+        client.request("frobnicate")
+    client.close()
+
+
+def test_malformed_requests_are_answered_not_fatal(server):
+    raw = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    raw.connect(str(server.path))
+    raw.send(b"{not json")
+    assert "not a JSON request" in json.loads(raw.recv(65536))["error"]
+    raw.send(json.dumps({"id": 7, "args": {}}).encode())
+    reply = json.loads(raw.recv(65536))
+    assert reply["id"] == 7 and not reply["ok"] and "string 'command'" in reply["error"]
+    raw.close()
+    client = CommandClient(server.path)  # the server still answers
+    assert client.request("echo") == {}
+    client.close()
+
+
+def test_the_server_sees_clients_come_and_go(server):
+    client = CommandClient(server.path)
+    client.request("echo")
+    assert server.clients == 1
+    client.close()
+    deadline = time.monotonic() + 2.0
+    while server.clients and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert server.clients == 0 and server.connections == 1
+
+
+def test_a_second_loop_cannot_take_a_live_socket(server):
+    with pytest.raises(LoopUnavailableError, match="already listening"):
+        CommandServer(server.path)
+
+
+def test_a_stale_socket_file_is_replaced(tmp_path):
+    path = tmp_path / "stale.sock"
+    dead = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    dead.bind(str(path))
+    dead.close()  # the file stays, nobody listens
+    server = CommandServer(path)
+    assert path.stat().st_mode & 0o777 == 0o600
+    server.close()
+    assert not path.exists()
+
+
+def test_no_server_is_a_clear_error(tmp_path):
+    with pytest.raises(LoopUnavailableError, match="no loop listening"):
+        CommandClient(tmp_path / "nothing.sock")
+
+
+def test_a_silent_server_times_out(tmp_path):
+    server = CommandServer(tmp_path / "mute.sock")  # never serves
+    client = CommandClient(server.path, timeout=0.2)
+    with pytest.raises(LoopUnavailableError, match=r"no reply within 0\.2 s"):
+        client.request("echo")
+    client.close()
+    server.close()

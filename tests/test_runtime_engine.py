@@ -1,0 +1,249 @@
+"""The loop engine, headless: one code path with the simulator, faults, commands, tunables."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from rwp_twin.params import rig
+from rwp_twin.runner import simulate
+from rwp_twin.runtime.backend import SimBackend
+from rwp_twin.runtime.channel import CommandClient, CommandRejectedError, CommandServer
+from rwp_twin.runtime.config import LoopConfig
+from rwp_twin.runtime.engine import LoopEngine
+from rwp_twin.runtime.faults import FaultInjector
+from rwp_twin.runtime.telemetry import COLUMN_INDEX, TelemetryReader
+from rwp_twin.runtime.tunables import Tunables, prepare
+from rwp_twin.sensors import S_NOISE_STD
+from tests.runtime_fakes import ScriptedBackend
+
+RATE = 1000.0
+PERIOD = 1.0 / RATE
+
+
+def biased_rig(bias: float = 0.01):
+    params = rig()
+    sensors = dataclasses.replace(params.sensors, pendulum_bias=bias)
+    return dataclasses.replace(params, sensors=sensors)
+
+
+def make_engine(params=None, theta0=0.05, faults=False, **tunables):
+    params = params or biased_rig()
+    backend = SimBackend(params, theta0=theta0, fixed_step=PERIOD, rng_seed=1)
+    if faults:
+        backend = FaultInjector(backend)
+    prepared = prepare(Tunables.defaults(params, **tunables), params, PERIOD)
+    engine = LoopEngine(params, backend, prepared, LoopConfig(rate=RATE))
+    return engine, backend
+
+
+def rows(engine):
+    return TelemetryReader(engine.telemetry.buffer).latest(10**9)
+
+
+def column(table, name):
+    return table[:, COLUMN_INDEX[name]]
+
+
+def test_headless_engine_is_the_simulator_tick_for_tick():
+    """The runtime runs ControlStep, not a loop of its own: same trajectory as the simulator."""
+    params = biased_rig()
+    engine, _ = make_engine(params)
+    for _ in range(2000):
+        engine.step_headless()
+    table = rows(engine)
+    reference = simulate(
+        params, estimator="homd-bias", rate=RATE, duration=2.0, theta0=0.05, rng_seed=1
+    )
+    np.testing.assert_allclose(column(table, "theta"), reference.theta, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(column(table, "current_command"), reference.command, atol=1e-12)
+    np.testing.assert_allclose(column(table, "bias_hat"), reference.estimate[:, 3], atol=1e-12)
+    assert np.all(column(table, "armed") == 1.0)
+
+
+def test_frozen_measurement_gives_zero_current_within_the_stale_limit():
+    engine, backend = make_engine(faults=True)
+    for _ in range(500):
+        engine.step_headless()
+    frozen_at = engine.summary()["ticks"]
+    backend.freeze()
+    for _ in range(100):
+        engine.step_headless()
+    table = rows(engine)
+    after = table[frozen_at:]
+    age = column(after, "measurement_age")
+    current = column(after, "current_command")
+    limit = engine.supervisor.limits.stale_limit
+    first_zero = int(np.argmax(current == 0.0))
+    # Current flows while the reading is young enough, and is zero from the first tick beyond.
+    assert np.all(current[:first_zero] != 0.0)
+    assert age[first_zero] > limit and age[first_zero - 1] <= limit + 1e-12
+    assert np.all(current[first_zero:] == 0.0)
+    assert engine.supervisor.mode == 0
+    (stale,) = [e for e in engine.safety_events() if e["what"] == "stale measurement"]
+    assert stale["tick"] == frozen_at + first_zero
+
+
+class ExplodingStep:
+    """Wraps the real ControlStep; its tick raises once ``calls`` ticks have run."""
+
+    def __init__(self, step, calls):
+        self.inner, self.calls = step, calls
+
+    def tick(self, *args):
+        self.calls -= 1
+        if self.calls < 0:
+            raise FloatingPointError("injected estimator failure")
+        return self.inner.tick(*args)
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+def test_an_exception_in_the_estimator_zeroes_the_current_and_stops_the_loop():
+    engine, backend = make_engine(faults=True)
+    engine.step = ExplodingStep(engine.step, calls=300)
+    summary = engine.run_headless(1000)
+    assert summary["faulted"] and summary["ticks"] == 301
+    assert summary["stop_reason"] == "fault: FloatingPointError: injected estimator failure"
+    faults = [e for e in summary["safety_events"] if e["kind"] == "fault"]
+    assert len(faults) == 1 and "test_runtime_engine.py" in faults[0]["where"]
+    # The fault zeroes and disarms at once; the exit path does it again and closes.
+    calls = [c for c, _ in backend.commands]
+    assert calls[-6:] == ["apply_current"] * 2 + ["disarm", "apply_current", "disarm", "close"]
+    currents = [v for c, v in backend.commands if c == "apply_current"]
+    assert currents[-3] != 0.0 and currents[-2:] == [0.0, 0.0]
+    assert column(rows(engine), "current_command")[-1] == 0.0
+    with pytest.raises(RuntimeError, match="the loop has stopped"):
+        engine.step_headless()
+
+
+def test_a_backend_error_takes_the_same_fault_path():
+    engine, backend = make_engine(faults=True)
+    for _ in range(10):
+        engine.step_headless()
+    backend.fail()
+    engine.step_headless()
+    assert engine.faulted and "injected backend error" in engine.stop_reason
+    assert engine.supervisor.current == 0.0
+
+
+def test_a_tunables_change_is_in_force_at_the_next_tick():
+    params = biased_rig()
+    engine, _ = make_engine(params)
+    for _ in range(1000):
+        engine.step_headless()
+    gains = (-25.0, -3.5, -0.08)
+    new = prepare(engine.prepared.tunables.replace(K=gains), params, PERIOD)
+    reply = engine.handle("set_tunables", new.to_wire())
+    assert reply == {"version": 2, "applies_at_tick": 1000}
+    engine.step_headless()
+    table = rows(engine)
+    before, after = table[999], table[1000]
+    assert before[COLUMN_INDEX["tunables_version"]] == 1
+    assert after[COLUMN_INDEX["tunables_version"]] == 2
+    estimate = after[[COLUMN_INDEX[n] for n in ("theta_hat", "theta_dot_hat", "wheel_speed_hat")]]
+    expected = -float(np.dot(gains, estimate))
+    assert after[COLUMN_INDEX["current_request"]] == pytest.approx(expected, rel=1e-12)
+    (applied,) = [e for e in engine._status.events if e["kind"] == "tunables"]
+    assert applied["changes"]["K"] == [None, list(gains)] and applied["tick"] == 1000
+
+
+def test_invalid_tunables_are_rejected_with_a_reason_and_change_nothing():
+    engine, _ = make_engine()
+    engine.step_headless()
+    wire = engine.prepared.to_wire()
+    wire["tunables"] = {**wire["tunables"], "noise_std": -1.0}
+    with pytest.raises(CommandRejectedError, match="noise_std: must be at least 0"):
+        engine.handle("set_tunables", wire)
+    engine.step_headless()
+    assert engine.version == 1
+
+
+def test_a_rig_backend_refuses_simulation_only_tunables():
+    params = rig()
+    backend = ScriptedBackend()
+    backend.set(0.0)
+    prepared = prepare(Tunables.defaults(params), params, PERIOD)
+    engine = LoopEngine(params, backend, prepared, LoopConfig(rate=RATE, arm=False))
+    engine.step_headless()
+    wire = prepare(prepared.tunables.replace(sensor_bias=0.02), params, PERIOD).to_wire()
+    with pytest.raises(CommandRejectedError, match="sensor_bias needs the simulated plant"):
+        engine.handle("set_tunables", wire)
+    with pytest.raises(CommandRejectedError, match="kick needs the simulated plant"):
+        engine.handle("kick", {"impulse": 0.01})
+
+
+def test_estop_reset_arm_and_kick_commands():
+    engine, _ = make_engine(theta0=0.0)
+    for _ in range(10):
+        engine.step_headless()
+    engine.handle("estop", {})
+    engine.step_headless()
+    assert engine.status()["mode"] == "e-stop" and engine.supervisor.current == 0.0
+    with pytest.raises(CommandRejectedError, match="e-stop is latched"):
+        engine.handle("arm", {})
+    engine.handle("reset", {"theta0": 0.45})
+    engine.step_headless()
+    with pytest.raises(CommandRejectedError, match="tilt"):
+        engine.handle("arm", {})
+    engine.handle("reset", {"theta0": 0.02})
+    engine.step_headless()
+    assert engine.handle("arm", {}) == {"mode": "armed"}
+    theta_dot = engine.summary()["final"]["true_state"]["theta_dot"]
+    engine.handle("kick", {"impulse": 0.01})
+    engine.step_headless()
+    kicked = engine.summary()["final"]["true_state"]["theta_dot"]
+    assert kicked - theta_dot == pytest.approx(0.01 / rig().J, rel=0.05)
+    with pytest.raises(CommandRejectedError, match=r"within ±0\.5"):
+        engine.handle("kick", {"impulse": 3.0})
+    with pytest.raises(CommandRejectedError, match="unknown command 'dance'"):
+        engine.handle("dance", {})
+    engine.handle("shutdown", {})
+    assert engine.stop_reason == "shutdown requested by a client"
+
+
+def test_stop_leaves_zero_current_and_a_final_row():
+    engine, _ = make_engine()
+    engine.run_headless(200)
+    table = rows(engine)
+    assert column(table, "current_command")[-1] == 0.0
+    assert column(table, "armed")[-1] == 0.0
+    assert math.isclose(column(table, "t")[-1], 200 * PERIOD)
+
+
+def test_sensor_settings_of_the_tunables_reach_the_plant_at_start():
+    _, backend = make_engine(rig(), sensor_bias=0.02, noise_std=1e-4)
+    assert backend.sensor_bias() == 0.02
+    assert backend.plant.sensor_params[S_NOISE_STD] == 1e-4
+
+
+def test_shutdown_policy_stops_the_loop_once_its_clients_are_gone(tmp_path):
+    """In real time, in this process: a client comes and goes; the loop then stops by itself."""
+    params = rig()
+    backend = SimBackend(params, theta0=0.02)
+    prepared = prepare(Tunables.defaults(params), params, 1 / 200.0)
+    server = CommandServer(tmp_path / "loop.sock")
+    config = LoopConfig(
+        rate=200.0, duration=10.0, rt_priority=0, on_clients_gone="shutdown", client_timeout=0.3
+    )
+    engine = LoopEngine(params, backend, prepared, config, server=server)
+
+    def visit() -> None:
+        client = CommandClient(server.path, timeout=10.0)
+        client.request("status")
+        client.close()
+
+    visitor = threading.Thread(target=visit)
+    visitor.start()
+    try:
+        summary = engine.run_realtime()
+    finally:
+        visitor.join()
+        server.close()
+    assert summary["stop_reason"] == "no client connected for 0.3 s"
+    assert summary["final"]["current"] == 0.0 and 0.3 < summary["duration"] < 5.0

@@ -1,0 +1,99 @@
+"""Tunables: validation with reasons, preparation (LQR, estimator), the loop-side wire check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rwp_twin.controller import design_lqr
+from rwp_twin.estimators import make_estimator
+from rwp_twin.params import design_study, rig
+from rwp_twin.runtime.tunables import Tunables, TunablesError, from_wire, prepare
+
+DT = 1e-3
+
+
+@pytest.mark.parametrize(
+    ("changes", "reason"),
+    [
+        ({"estimator": "kalman"}, "unknown 'kalman'"),
+        ({"R": 0.0}, "R: must be positive"),
+        ({"Q": [1.0, 2.0]}, "Q: expected 3 numbers"),
+        ({"Q": [1.0, -2.0, 1.0]}, r"Q\[1\]: must be at least 0"),
+        ({"K": [1.0, float("nan"), 3.0]}, r"K\[1\]: must be finite"),
+        ({"noise_std": -0.1}, "noise_std: must be at least 0"),
+        ({"sensor_bias": "big"}, "sensor_bias: expected a number"),
+        ({"tilt_limit": 2.0}, "tilt_limit: at most 1 rad"),
+        ({"estimator_options": {"alpha": 0.8, "nope": 1}}, "has no option 'nope'"),
+        ({"flywheel": {"colour": 1.0}}, "unknown key 'colour'"),
+        ({"speed": 3}, "unknown tunable 'speed'"),
+    ],
+)
+def test_invalid_values_are_rejected_with_the_field_and_reason(changes, reason):
+    with pytest.raises(TunablesError, match=reason):
+        Tunables.defaults(rig()).replace(**changes)
+
+
+@pytest.mark.parametrize(
+    ("changes", "reason"),
+    [
+        ({"max_current": 8.0}, "exceeds the motor's 5 A"),
+        ({"estimator": "homd", "estimator_options": {"alpha": 1.5}}, "alpha"),
+        ({"flywheel": {"mass": -1.0}}, "flywheel.*mass: must be positive"),
+        ({"Q": [0.0, 0.0, 0.0]}, "LQR"),
+    ],
+)
+def test_values_invalid_for_the_rig_are_rejected_by_prepare(changes, reason):
+    tunables = Tunables.defaults(rig()).replace(**changes)
+    with pytest.raises(TunablesError, match=reason):
+        prepare(tunables, rig(), DT)
+
+
+def test_prepare_builds_what_the_design_functions_build():
+    params = rig()
+    tunables = Tunables.defaults(
+        params, estimator="homd-bias", estimator_options={"bias_gain": -0.05}, Q=[1.0, 0.5, 0.4]
+    )
+    prepared = prepare(tunables, params, DT)
+    np.testing.assert_array_equal(
+        prepared.controller.K, design_lqr(params, [1.0, 0.5, 0.4], 1.0, DT)
+    )
+    expected = make_estimator("homd-bias", params, DT, bias_gain=-0.05)
+    assert prepared.estimator.kind == expected.kind
+    np.testing.assert_array_equal(prepared.estimator.params_array(), expected.params_array())
+
+
+def test_direct_gains_bypass_the_lqr():
+    prepared = prepare(Tunables.defaults(rig(), K=[-30.0, -4.0, -0.1]), rig(), DT)
+    assert prepared.controller.K == (-30.0, -4.0, -0.1)
+
+
+def test_flywheel_override_changes_the_model_parameters():
+    params = design_study()
+    prepared = prepare(Tunables.defaults(params, flywheel={"diameter": 0.15}), params, DT)
+    assert prepared.params.flywheel.diameter == 0.15
+    assert prepared.params.rotor_inertia > params.rotor_inertia
+
+
+def test_wire_round_trip_is_exact_and_cheap_checks_catch_tampering():
+    params = rig()
+    prepared = prepare(Tunables.defaults(params, estimator="reduced"), params, DT)
+    wire = prepared.to_wire()
+    assert from_wire(wire, params) == prepared
+    with pytest.raises(TunablesError, match="is not that of 'reduced'"):
+        from_wire({**wire, "estimator_kind": 1}, params)
+    with pytest.raises(TunablesError, match="estimator_params: expected 16 numbers"):
+        from_wire({**wire, "estimator_params": [0.0] * 3}, params)
+    with pytest.raises(TunablesError, match="lacks 'K'"):
+        from_wire({k: v for k, v in wire.items() if k != "K"}, params)
+    direct = prepare(Tunables.defaults(params, K=[-30.0, -4.0, -0.1]), params, DT).to_wire()
+    with pytest.raises(TunablesError, match="differs from tunable K"):
+        from_wire({**direct, "K": [-31.0, -4.0, -0.1]}, params)
+
+
+def test_changing_the_estimator_drops_the_old_ones_options():
+    tunables = Tunables.defaults(
+        rig(), estimator="homd-bias", estimator_options={"bias_gain": -0.05}
+    )
+    assert tunables.replace(estimator="homd").estimator_options == ()
+    assert Tunables.from_dict(tunables.to_dict()) == tunables
