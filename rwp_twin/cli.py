@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "rwp_twin.commands.bench",
     "rwp_twin.commands.size",
     "rwp_twin.commands.simulate",
+    "rwp_twin.commands.run",
 )
 
 

@@ -1,0 +1,263 @@
+"""``rwp-twin run``: the real-time loop against a backend, in this process.
+
+The loop runs at a fixed rate on the wall clock (SCHED_FIFO where the OS
+grants it), shows a live one-line status on a terminal, optionally records the
+run, and ends with a summary: timing, safety events, final state. While it
+runs, other processes can attach by ``--name`` (dashboard, scripts). Ctrl-C or
+SIGTERM stop it cleanly: zero current, recording completed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from typing import Any
+
+from rwp_twin.commands.common import add_params_options, params_from_args, write_json
+from rwp_twin.errors import UserError
+from rwp_twin.estimators import ESTIMATOR_NAMES
+from rwp_twin.runtime.backend import BACKENDS
+from rwp_twin.runtime.config import CLIENT_POLICIES, LoopConfig
+from rwp_twin.runtime.faults import FAULTS, parse_injection
+from rwp_twin.runtime.process import LoopSpec, open_loop
+from rwp_twin.runtime.scheduler import validate_rate
+from rwp_twin.runtime.supervisor import SafetyLimits
+from rwp_twin.runtime.tunables import Tunables
+
+_EXIT_BY_SIGNAL = {"stopped by SIGINT": 130, "interrupted (SIGINT)": 130, "stopped by SIGTERM": 143}
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``run`` sub-command."""
+    parser = subparsers.add_parser(
+        "run",
+        help="run the real-time balancing loop against a backend",
+        description="The real-time loop: backend → estimator → LQR → supervisor → backend.",
+    )
+    add_params_options(parser)
+    add = parser.add_argument
+    add("--backend", choices=sorted(BACKENDS), default="sim", help="plant to run (default sim)")
+    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate, 100–2000 (1000)")
+    add("--duration", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
+    add("--record", metavar="PATH", help="record the run into directory PATH (must not exist)")
+    add("--json", metavar="PATH", help="write the end-of-run summary as JSON")
+    add("--name", default="default", help="name clients attach by (default 'default')")
+    add("--rig", metavar="FILE", help="rig file of --backend can (e.g. hardware/*.toml)")
+    tunables = parser.add_argument_group("tunables (clients may change them while it runs)")
+    add = tunables.add_argument
+    add("--estimator", choices=list(ESTIMATOR_NAMES), default="homd-bias", help="(homd-bias)")
+    add("--estimator-option", action="append", default=[], metavar="KEY=VALUE",
+        help="estimator option, e.g. bias_gain=-0.033 or gains=7,12; repeatable")
+    add("--gains", metavar="K1,K2,K3", help="state-feedback gains instead of the LQR design")
+    add("--q", metavar="Q1,Q2,Q3", help="LQR weights on (θ, θ̇, θ̇_r) (default 0.9,0.6,0.6)")
+    add("--r", type=float, metavar="R", help="LQR weight on the current (default 1)")
+    add("--max-current", type=float, metavar="A", help="controller clamp (default: motor's)")
+    add("--tilt-limit", type=float, default=0.3, metavar="RAD",
+        help="controller cut-off and supervisor trip angle (default 0.3)")
+    add("--bias", type=float, metavar="RAD", help="simulated encoder bias δ (default: params)")
+    add("--noise", type=float, metavar="STD", help="simulated encoder noise σ [rad]")
+    add("--diameter", type=float, metavar="M", help="flywheel disk diameter (geometry presets)")
+    sim = parser.add_argument_group("simulated plant")
+    sim.add_argument("--theta0", type=float, default=0.0, metavar="RAD", help="initial tilt (0)")
+    sim.add_argument("--seed", type=int, help="noise seed (default: random)")
+    sim.add_argument("--current-lag", type=float, metavar="S", help="current-loop time constant")
+    sim.add_argument("--delay", type=int, metavar="SAMPLES", help="measurement delay")
+    safety = parser.add_argument_group("safety and scheduling (fixed for the run)")
+    add = safety.add_argument
+    add("--stale-limit", type=float, default=0.02, metavar="S",
+        help="oldest measurement acted on (default 0.02)")
+    add("--wheel-speed-limit", type=float, default=500.0, metavar="RAD/S",
+        help="wheel speed that trips the supervisor (default 500)")
+    add("--no-arm", action="store_true", help="start disarmed (a client arms)")
+    add("--rt-priority", type=int, default=50, metavar="N",
+        help="SCHED_FIFO priority to ask for, 1–99; 0 = do not ask (default 50)")
+    add("--cpu", type=int, metavar="N", help="pin the loop to CPU N")
+    add("--on-clients-gone", choices=CLIENT_POLICIES, default="keep-balancing",
+        help="once every client that attached has been gone for --client-timeout")
+    add("--client-timeout", type=float, default=2.0, metavar="S", help="(default 2)")
+    add("--no-status", action="store_true", help="no live status line")
+    add("--inject", action="append", default=[], metavar="FAULT@S",
+        help=f"inject a backend fault at loop time S: {', '.join(FAULTS)}; repeatable")
+    parser.set_defaults(func=run)
+
+
+def _floats(option: str, text: str | None, size: int) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    problem = f"{option}: expected {size} comma-separated numbers, got {text!r}"
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise UserError(problem) from None
+    if len(values) != size:
+        raise UserError(problem)
+    return values
+
+
+def _option_value(text: str) -> Any:
+    """An estimator option value: JSON (number, list), else comma-separated numbers, else text."""
+    try:
+        return json.loads(text)
+    except ValueError:
+        pass
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        return text
+
+
+def _estimator_options(texts: list[str]) -> dict[str, Any]:
+    options = {}
+    for text in texts:
+        key, sep, value = text.partition("=")
+        if not sep or not key:
+            raise UserError(f"--estimator-option: expected KEY=VALUE, got {text!r}")
+        options[key.strip()] = _option_value(value.strip())
+    return options
+
+
+def _tunables(args: argparse.Namespace, params: Any) -> Tunables:
+    changes: dict[str, Any] = {
+        "estimator": args.estimator,
+        "estimator_options": _estimator_options(args.estimator_option),
+        "tilt_limit": args.tilt_limit,
+    }
+    optional = {
+        "K": _floats("--gains", args.gains, 3),
+        "Q": _floats("--q", args.q, 3),
+        "R": args.r,
+        "max_current": args.max_current,
+        "sensor_bias": args.bias,
+        "noise_std": args.noise,
+    }
+    changes.update({k: v for k, v in optional.items() if v is not None})
+    if args.diameter is not None:
+        changes["flywheel"] = {"diameter": args.diameter, "mass": None, "inertia": None}
+    return Tunables.defaults(params, **changes)
+
+
+def _check(args: argparse.Namespace) -> None:
+    try:
+        validate_rate(args.rate)
+    except ValueError as exc:
+        raise UserError(f"--rate: {exc}") from None
+    positive = {
+        "--duration": args.duration,
+        "--tilt-limit": args.tilt_limit,
+        "--stale-limit": args.stale_limit,
+        "--wheel-speed-limit": args.wheel_speed_limit,
+        "--client-timeout": args.client_timeout,
+    }
+    for option, value in positive.items():
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise UserError(f"{option}: must be a positive number, got {value!r}")
+    cpus = sorted(os.sched_getaffinity(0))
+    if args.cpu is not None and args.cpu not in cpus:
+        raise UserError(f"--cpu: CPU {args.cpu} is not available (this process may use {cpus})")
+    if not (0 <= args.rt_priority <= 99):
+        raise UserError(f"--rt-priority: must be 0–99, got {args.rt_priority!r}")
+    if not (math.isfinite(args.theta0) and abs(args.theta0) < math.pi):
+        raise UserError(f"--theta0: must be a finite angle within ±π rad, got {args.theta0!r}")
+
+
+def _spec(args: argparse.Namespace) -> LoopSpec:
+    _check(args)
+    params = params_from_args(args)
+    try:
+        limits = SafetyLimits.for_params(
+            params,
+            tilt_limit=args.tilt_limit,
+            stale_limit=args.stale_limit,
+            wheel_speed_limit=args.wheel_speed_limit,
+        )
+        config = LoopConfig(
+            rate=args.rate,
+            duration=args.duration,
+            rt_priority=args.rt_priority,
+            cpu=args.cpu,
+            limits=limits,
+            on_clients_gone=args.on_clients_gone,
+            client_timeout=args.client_timeout,
+            arm=not args.no_arm,
+            status_interval=0.25,
+        )
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    plant = {"theta0": args.theta0, "rng_seed": args.seed, "current_lag": args.current_lag,
+             "delay_samples": args.delay}
+    if args.backend == "sim":
+        options = {k: v for k, v in plant.items() if v is not None}
+    elif args.rig is None:
+        raise UserError(f"--backend {args.backend}: needs --rig FILE")
+    else:
+        options = {"rig": args.rig}
+    return LoopSpec(
+        params=params,
+        tunables=_tunables(args, params),
+        config=config,
+        name=args.name,
+        backend=args.backend,
+        backend_options=options,
+        record=args.record,
+        inject=tuple(parse_injection(text) for text in args.inject),
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the loop; print (and with --json write) the summary. Exit 1 on a fault."""
+    spec = _spec(args)
+    status = sys.stderr if sys.stderr.isatty() and not args.no_status else None
+    with open_loop(spec, realtime=True, status_stream=status) as engine:
+        summary = engine.run_realtime()
+    if status is not None:
+        status.write("\n")
+    summary["recording"] = spec.record
+    print(format_summary(summary))
+    if args.json:
+        write_json(args.json, summary)
+    if summary["faulted"]:
+        print(f"rwp-twin run: error: {summary['stop_reason']}", file=sys.stderr)
+        return 1
+    return _EXIT_BY_SIGNAL.get(summary["stop_reason"], 0)
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """The end-of-run summary as text."""
+    timing = summary["timing"]
+    late, compute, period = timing["lateness_us"], timing["compute_us"], timing["period_us"]
+    final = summary["final"]
+    lines = [
+        f"run: {summary['duration']:.2f} s at {summary['rate']:g} Hz on "
+        f"{summary['backend']['backend']}; stopped: {summary['stop_reason']}",
+        f"  scheduling: {summary['realtime']['message']}",
+        f"  ticks {timing['ticks']}, overruns {timing['overruns']}, "
+        f"ticks > 1 period late {timing['late_ticks']} ({100 * timing['late_fraction']:.3f} %)",
+        f"  lateness [µs]: p50 {late['p50']:.1f}  p99 {late['p99']:.1f}  "
+        f"p99.9 {late['p999']:.1f}  max {late['max']:.1f}",
+        f"  compute  [µs]: p50 {compute['p50']:.1f}  p99 {compute['p99']:.1f}  "
+        f"max {compute['max']:.1f}",
+        f"  period   [µs]: mean {period['mean']:.2f}  std {period['std']:.2f}  "
+        f"min {period['min']:.1f}  max {period['max']:.1f}",
+        f"  safety events: {len(summary['safety_events'])}",
+    ]
+    lines += [
+        f"    t {e['t']:8.3f} s  {e['what']}: {e['reason']}" for e in summary["safety_events"]
+    ]
+    est = final["estimate"]
+    lines.append(
+        f"  final: {final['mode']}, current {final['current']:+.3f} A; estimate θ "
+        f"{est['theta']:+.5f} rad, θ̇ {est['theta_dot']:+.4f} rad/s, θ̇r "
+        f"{est['wheel_speed']:+.3f} rad/s, bias {est['bias']:+.5f} rad"
+    )
+    truth = final["true_state"]
+    if truth is not None:
+        lines.append(
+            f"  true:  θ {truth['theta']:+.5f} rad, θ̇ {truth['theta_dot']:+.4f} rad/s, "
+            f"θ̇r {truth['wheel_speed']:+.3f} rad/s, I {truth['current']:+.3f} A"
+        )
+    if summary.get("recording"):
+        lines.append(f"  recording: {summary['recording']}")
+    return "\n".join(lines)

@@ -1,0 +1,142 @@
+"""``rwp-twin run`` as a user runs it: signals, kill -9, injected faults, bad options."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from rwp_twin.cli import main
+from rwp_twin.runtime.recorder import load_recording
+from tests.runtime_helpers import (
+    attach_telemetry,
+    children_of,
+    clean_up_loop,
+    start_run,
+    unique_name,
+    wait_for,
+)
+
+
+@pytest.mark.parametrize(("signum", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_stops_the_run_with_zero_current_and_a_complete_recording(
+    tmp_path, signum, status
+):
+    name = unique_name("sig")
+    record = tmp_path / "run"
+    proc = start_run(name, "--theta0", "0.05", "--record", str(record), "--json",
+                     str(tmp_path / "summary.json"))
+    reader = attach_telemetry(name)
+    proc.send_signal(signum)
+    out, err = proc.communicate(timeout=30)
+    reader.close()
+    assert proc.returncode == status, err
+    signame = signal.Signals(signum).name
+    assert f"stopped: stopped by {signame}" in out
+    recording = load_recording(record)
+    assert recording.complete and recording.truncated_lines == 0
+    current, armed = recording["current_command"], recording["armed"]
+    assert np.any(current != 0.0) and armed[0] == 1.0  # it was balancing...
+    assert current[-1] == 0.0 and armed[-1] == 0.0  # ...and left the motor at zero
+    exit_events = [e for e in recording.events if e["what"] == "zero current on exit"]
+    assert exit_events[-1]["reason"] == f"stopped by {signame}"
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["final"]["current"] == 0.0 and summary["stop_reason"].endswith(signame)
+
+
+def test_sigkill_of_the_run_loses_no_recorded_telemetry(tmp_path):
+    name = unique_name("kill")
+    record = tmp_path / "run"
+    proc = start_run(name, "--record", str(record))
+    reader = attach_telemetry(name)
+    try:
+        proc.kill()
+        proc.wait(10)
+        # The loop is gone; its ring is still mapped here and by the recorder, which drains it.
+        recording = wait_for(lambda: _complete(record), 20, "recorder to finish")
+        final = reader.latest(1)[0]
+        assert recording["tick"][-1] == final[0]
+        assert recording.events[-1]["reason"] == "loop process vanished"
+    finally:
+        reader.close()
+        clean_up_loop(name, reader)
+
+
+def test_sigkill_of_run_and_recorder_together_loses_under_a_tenth_of_a_second(tmp_path):
+    name = unique_name("kill2")
+    record = tmp_path / "run"
+    proc = start_run(name, "--record", str(record))
+    reader = attach_telemetry(name)
+    try:
+        wait_for(lambda: reader.head > 200, 20, "a second of telemetry")
+        (recorder,) = children_of(proc.pid)
+        os.kill(recorder, signal.SIGKILL)
+        proc.kill()
+        proc.wait(10)
+        last_t = reader.latest(1)[0][1]
+        recording = load_recording(record)
+        assert not recording.complete
+        lost = last_t - recording["t"][-1]
+        assert 0.0 <= lost < 0.1
+    finally:
+        reader.close()
+        clean_up_loop(name, reader)
+
+
+def _complete(path):
+    try:
+        recording = load_recording(path)
+    except Exception:
+        return None
+    return recording if recording.complete else None
+
+
+def test_frozen_measurement_injected_in_a_real_time_run_trips_the_stale_cut_off(tmp_path):
+    name = unique_name("freeze")
+    proc = start_run(name, "--duration", "1.5", "--theta0", "0.05", "--inject", "freeze@0.5",
+                     "--record",
+                     str(tmp_path / "run"))
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    recording = load_recording(tmp_path / "run")
+    (stale,) = [e for e in recording.events if e["what"] == "stale measurement"]
+    t, age, current = recording["t"], recording["measurement_age"], recording["current_command"]
+    tripped = int(np.argmax(t >= stale["t"]))
+    assert age[tripped] > 0.02 and current[tripped] == 0.0
+    assert np.all(current[tripped:] == 0.0)
+    assert np.any(current[t < 0.5] != 0.0)
+
+
+def test_a_fault_in_the_tick_is_reported_once_and_exits_1(tmp_path):
+    name = unique_name("fault")
+    proc = start_run(name, "--duration", "5", "--inject", "backend-error@0.3", "--record",
+                     str(tmp_path / "run"))
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1
+    message = "fault: InjectedFault: injected backend error: the driver stopped answering"
+    assert err.strip().splitlines()[-1] == f"rwp-twin run: error: {message}"
+    recording = load_recording(tmp_path / "run")
+    faults = [e for e in recording.events if e["kind"] == "fault"]
+    assert len(faults) == 1 and "faults.py" in faults[0]["where"]
+    assert recording["current_command"][-1] == 0.0
+    assert recording["t"][-1] < 1.0  # stopped at the fault, not at the end of --duration
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--rate", "50"], "--rate: loop rate 50.0 Hz is outside 100–2000 Hz"),
+        (["--rate", "2500"], "outside 100–2000 Hz"),
+        (["--duration", "-1"], "--duration: must be a positive number"),
+        (["--inject", "melt@1"], "--inject: expected FAULT@SECONDS"),
+        (["--gains", "1,2"], "--gains: expected 3 comma-separated numbers"),
+        (["--estimator-option", "bias_gain"], "--estimator-option: expected KEY=VALUE"),
+    ],
+)
+def test_bad_options_are_one_line_errors(args, message, capsys):
+    assert main(["run", *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
