@@ -12,6 +12,7 @@ BENCH_MODULES: tuple[str, ...] = (
     "rwp_twin.bench.size",
     "rwp_twin.bench.estimators",
     "rwp_twin.bench.sim",
+    "rwp_twin.bench.loop",
 )
 
 
