@@ -1,0 +1,155 @@
+"""What a motor-driver protocol provides to the CAN backend, in SI units.
+
+A protocol module (ODrive CAN Simple first; CANopen CiA 402, T-motor MIT mode
+or moteus later) implements :class:`DriveProtocol`: it turns a current command
+into frames, knows the frames that enable and disable a drive, and decodes
+received frames into the typed feedback events below. Everything it returns
+is in SI units (rad, rad/s, A); the backend never sees revolutions, counts or
+N·m-per-A conversions. Timestamps are the frames' own receive times
+(``can.Message.timestamp``, seconds of the wall clock).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import can
+
+
+@dataclass(frozen=True, slots=True)
+class DriveStatus:
+    """A drive's periodic status (ODrive: Heartbeat)."""
+
+    node: int
+    """Node id of the drive or axis."""
+    timestamp: float
+    """Receive time of the frame [s, wall clock]."""
+    state: int
+    """Protocol-specific state number (ODrive: axis state)."""
+    state_name: str
+    """Readable state, e.g. ``CLOSED_LOOP_CONTROL``."""
+    enabled: bool
+    """True when the drive applies the commanded current."""
+    errors: int
+    """Error bitmask as the drive reports it; 0 means no error."""
+
+
+@dataclass(frozen=True, slots=True)
+class EncoderEstimate:
+    """Position and speed of an encoder as the drive estimates them."""
+
+    node: int
+    """Node id of the drive or axis."""
+    timestamp: float
+    """Receive time of the frame [s, wall clock]."""
+    position: float
+    """Angle [rad], unwrapped, in the drive's own direction and zero."""
+    velocity: float
+    """Angular speed [rad/s], in the drive's own direction."""
+
+
+@dataclass(frozen=True, slots=True)
+class DriveErrors:
+    """A drive's detailed error report (ODrive: Get_Error)."""
+
+    node: int
+    """Node id of the drive or axis."""
+    timestamp: float
+    """Receive time of the frame [s, wall clock]."""
+    active_errors: int
+    """Errors present now (bitmask)."""
+    disarm_reason: int
+    """Errors that caused the last disarm (bitmask)."""
+
+
+@dataclass(frozen=True, slots=True)
+class CurrentEstimate:
+    """The drive's current set-point and measured current, as motor current."""
+
+    node: int
+    """Node id of the drive or axis."""
+    timestamp: float
+    """Receive time of the frame [s, wall clock]."""
+    target: float
+    """Current the drive is aiming for [A], in the drive's direction."""
+    measured: float
+    """Current the drive measures [A], in the drive's direction."""
+
+
+@dataclass(frozen=True, slots=True)
+class Ignored:
+    """A well-formed frame that carries no feedback for us (e.g. our own command, echoed)."""
+
+    reason: str
+    """The counter it is filed under, e.g. ``host_command`` or ``remote_frame``."""
+
+
+FeedbackEvent = DriveStatus | EncoderEstimate | DriveErrors | CurrentEstimate
+"""Any decoded drive-to-host frame."""
+
+
+@dataclass
+class FrameCounters:
+    """Tallies of a receive path: every frame lands in exactly one of these."""
+
+    decoded: int = 0
+    """Frames decoded into a feedback event."""
+    ignored: Counter[str] = field(default_factory=Counter)
+    """Well-formed frames that are not feedback for us, by reason (e.g. our own commands)."""
+    malformed: Counter[str] = field(default_factory=Counter)
+    """Dropped frames by reason (wrong_dlc, unknown_command, non_finite, unknown_node, ...)."""
+
+    @property
+    def total(self) -> int:
+        """Every frame counted."""
+        return self.decoded + sum(self.ignored.values()) + sum(self.malformed.values())
+
+    def as_dict(self) -> dict[str, object]:
+        """Plain data for JSON summaries."""
+        return {
+            "decoded": self.decoded,
+            "ignored": dict(self.ignored),
+            "malformed": dict(self.malformed),
+            "malformed_total": sum(self.malformed.values()),
+        }
+
+
+class DriveProtocol(Protocol):
+    """One motor-driver protocol on a CAN bus, host side.
+
+    ``decode`` returns :class:`Ignored` for a well-formed frame that is not
+    feedback and raises
+    :class:`~rwp_twin.can.errors.MalformedFrame` for a bad one; the receive pump
+    counts both and never lets either reach the control loop.
+    """
+
+    name: str
+    """Short protocol name as written in rig files (``odrive``)."""
+
+    def decode(self, message: can.Message) -> FeedbackEvent | Ignored:
+        """The feedback event a received frame carries, or why it carries none."""
+        ...
+
+    def startup_frames(
+        self, node: int, current_limit: float, speed_limit: float
+    ) -> list[can.Message]:
+        """Frames that put the drive in current (torque) mode with these limits and enable it.
+
+        ``current_limit`` [A], ``speed_limit`` [rad/s]. The backend then waits for a
+        :class:`DriveStatus` with ``enabled`` before it commands anything but zero.
+        """
+        ...
+
+    def current_frame(self, node: int, current: float) -> can.Message:
+        """The frame that commands motor current ``current`` [A] (drive direction)."""
+        ...
+
+    def shutdown_frames(self, node: int, estop: bool = False) -> list[can.Message]:
+        """Frames that command zero current and disable the drive (or e-stop it)."""
+        ...
+
+    def describe_errors(self, errors: int) -> str:
+        """A readable name for an error bitmask (``WATCHDOG_TIMER_EXPIRED``), '' for 0."""
+        ...
