@@ -22,6 +22,8 @@ COMMAND_MODULES = (
     "rwp_twin.commands.size",
     "rwp_twin.commands.simulate",
     "rwp_twin.commands.run",
+    "rwp_twin.commands.emulate",
+    "rwp_twin.commands.can_check",
 )
 
 

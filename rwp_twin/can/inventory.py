@@ -1,0 +1,165 @@
+"""Listen to a bus without sending anything and list what is on it.
+
+Used by ``rwp-twin can-check``: which nodes talk, in which state, with which
+errors, at which message rates, and whether that matches the rig file.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+
+from rwp_twin.can.odrive import MAX_NODE
+from rwp_twin.can.protocol import (
+    CurrentEstimate,
+    DriveErrors,
+    DriveProtocol,
+    DriveStatus,
+    EncoderEstimate,
+    FeedbackEvent,
+)
+from rwp_twin.can.registry import protocol_for
+from rwp_twin.can.rig import Rig
+from rwp_twin.can.transport import ReceivePump
+
+_KINDS: dict[type, str] = {
+    DriveStatus: "heartbeat",
+    EncoderEstimate: "encoder",
+    DriveErrors: "errors",
+    CurrentEstimate: "torques",
+}
+
+RATE_TOLERANCE = 0.9
+"""A cyclic message arriving at less than this fraction of its configured rate is a problem."""
+
+
+@dataclass
+class NodeReport:
+    """Everything heard from one node."""
+
+    node: int
+    counts: Counter[str] = field(default_factory=Counter)
+    first: dict[str, float] = field(default_factory=dict)
+    last: dict[str, float] = field(default_factory=dict)
+    status: DriveStatus | None = None
+    encoder: EncoderEstimate | None = None
+    errors: DriveErrors | None = None
+
+    def add(self, event: FeedbackEvent) -> None:
+        kind = _KINDS[type(event)]
+        self.counts[kind] += 1
+        self.first.setdefault(kind, event.timestamp)
+        self.last[kind] = event.timestamp
+        if isinstance(event, DriveStatus):
+            self.status = event
+        elif isinstance(event, EncoderEstimate):
+            self.encoder = event
+        elif isinstance(event, DriveErrors):
+            self.errors = event
+
+    def rate(self, kind: str, duration: float) -> float:
+        """Messages per second [Hz]: from first to last arrival, or count/duration for one."""
+        count = self.counts[kind]
+        span = self.last.get(kind, 0.0) - self.first.get(kind, 0.0)
+        if count >= 3 and span > 0:
+            return (count - 1) / span
+        return count / duration
+
+
+@dataclass
+class Inventory:
+    """The result of listening to a bus."""
+
+    duration: float
+    nodes: dict[int, NodeReport]
+    counters: dict[str, Any]
+    bus_error: str | None
+    problems: list[str]
+
+    def as_dict(self, protocol: DriveProtocol) -> dict[str, Any]:
+        """Plain data for ``--json``."""
+        return {
+            "duration": self.duration,
+            "bus_error": self.bus_error,
+            "frames": self.counters,
+            "problems": self.problems,
+            "nodes": {
+                str(n): _node_dict(r, self.duration, protocol)
+                for n, r in sorted(self.nodes.items())
+            },
+        }
+
+
+def _node_dict(report: NodeReport, duration: float, protocol: DriveProtocol) -> dict[str, Any]:
+    status, encoder = report.status, report.encoder
+    return {
+        "rates_hz": {k: report.rate(k, duration) for k in report.counts},
+        "state": status.state_name if status else None,
+        "errors": protocol.describe_errors(status.errors) if status else None,
+        "position_rad": encoder.position if encoder else None,
+        "velocity_rad_s": encoder.velocity if encoder else None,
+    }
+
+
+def listen(
+    bus: can.BusABC,
+    protocol: DriveProtocol,
+    duration: float,
+    *,
+    timestamps: str = "frame",
+    clock: Callable[[], float] = time.monotonic,
+) -> tuple[dict[int, NodeReport], ReceivePump]:
+    """Drain ``bus`` for ``duration`` [s] and group what was heard by node; sends nothing."""
+    pump = ReceivePump(bus, protocol.decode, timestamps=timestamps, clock=clock)
+    nodes: dict[int, NodeReport] = {}
+    end = clock() + duration
+    while clock() < end and pump.bus_error is None:
+        for event in pump.drain():
+            nodes.setdefault(event.node, NodeReport(event.node)).add(event)
+        time.sleep(0.001)
+    return nodes, pump
+
+
+def check_rig(rig: Rig, duration: float, bus: can.BusABC) -> Inventory:
+    """Listen on ``bus`` as ``rig`` describes it and list what does not match the rig file."""
+    protocol = protocol_for(rig, nodes=range(MAX_NODE + 1))
+    nodes, pump = listen(bus, protocol, duration, timestamps=rig.bus.timestamps)
+    problems = _problems(rig, nodes, duration, protocol)
+    if pump.counters.ignored.get("host_command"):
+        problems.append(
+            f"{pump.counters.ignored['host_command']} host commands seen: "
+            "another controller is talking on this bus"
+        )
+    if pump.bus_error:
+        problems.append(pump.bus_error)
+    return Inventory(duration, nodes, pump.counters.as_dict(), pump.bus_error, problems)
+
+
+def _problems(
+    rig: Rig, nodes: dict[int, NodeReport], duration: float, protocol: DriveProtocol
+) -> list[str]:
+    problems = []
+    expected = {"heartbeat": rig.messages.heartbeat, "encoder": rig.messages.encoder}
+    for role, node in (("wheel", rig.wheel.node), ("pendulum", rig.pendulum.node)):
+        report = nodes.get(node)
+        if report is None:
+            problems.append(f"{role} node {node}: nothing heard")
+            continue
+        if report.status and report.status.errors:
+            names = protocol.describe_errors(report.status.errors)
+            problems.append(f"{role} node {node}: reports errors {names}")
+        for kind, period in expected.items():
+            # Too short a listen cannot judge a slow message.
+            if period <= 0 or duration < 3 * period:
+                continue
+            rate, wanted = report.rate(kind, duration), 1.0 / period
+            if rate < RATE_TOLERANCE * wanted:
+                problems.append(
+                    f"{role} node {node}: {kind} at {rate:.1f} Hz, rig file expects {wanted:.1f} Hz"
+                )
+    return problems

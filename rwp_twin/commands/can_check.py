@@ -1,0 +1,93 @@
+"""``rwp-twin can-check --rig FILE``: list what is on the bus, without moving anything.
+
+Opens the rig's bus, listens (sends no frame at all), and prints every node
+heard with its state, errors, message rates and last encoder reading, then
+what does not match the rig file. Exit status 0 when the rig looks ready, 1
+when something is missing or wrong, 2 for a bad rig file or bus.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from rwp_twin.can.inventory import Inventory, check_rig
+from rwp_twin.can.registry import protocol_for
+from rwp_twin.can.rig import Rig, load_rig
+from rwp_twin.can.transport import close_bus, open_bus
+from rwp_twin.commands.common import write_json
+from rwp_twin.errors import UserError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``can-check`` sub-command."""
+    parser = subparsers.add_parser(
+        "can-check", help="list the nodes on a rig's CAN bus without moving anything"
+    )
+    parser.add_argument("--rig", metavar="FILE", required=True, help="rig file (hardware/*.toml)")
+    parser.add_argument(
+        "--duration", type=float, default=1.0, metavar="S", help="how long to listen (default 1)"
+    )
+    parser.add_argument("--json", metavar="PATH", help="also write the listing as JSON")
+    parser.set_defaults(func=run)
+
+
+def _role(rig: Rig, node: int) -> str:
+    if node == rig.wheel.node:
+        return " (wheel)"
+    if node == rig.pendulum.node:
+        return " (pendulum)"
+    return " (not in the rig file)"
+
+
+def _print(rig: Rig, inventory: Inventory) -> None:
+    frames = inventory.counters
+    print(
+        f"bus {rig.bus.describe()}: listened {inventory.duration:g} s, "
+        f"{frames['decoded']} feedback frames"
+    )
+    protocol = protocol_for(rig)
+    for node, report in sorted(inventory.nodes.items()):
+        rates = ", ".join(
+            f"{kind} {report.rate(kind, inventory.duration):.1f} Hz"
+            for kind in sorted(report.counts)
+        )
+        status = report.status
+        state = (
+            f"{status.state_name}, errors {protocol.describe_errors(status.errors) or 'none'}"
+            if status
+            else "no heartbeat"
+        )
+        line = f"  node {node}{_role(rig, node)}: {state}; {rates}"
+        if report.encoder:
+            # + 0.0 turns the −0.0 of a sign-flipped zero into 0.0 for printing.
+            line += (
+                f"; position {report.encoder.position + 0.0:+.4f} rad, "
+                f"velocity {report.encoder.velocity + 0.0:+.3f} rad/s"
+            )
+        print(line)
+    for kind in ("ignored", "malformed"):
+        if frames[kind]:
+            detail = ", ".join(f"{k} {v}" for k, v in sorted(frames[kind].items()))
+            print(f"  {kind}: {detail}")
+    if inventory.problems:
+        print("problems:")
+        for problem in inventory.problems:
+            print(f"  - {problem}")
+    else:
+        print("ok: every node of the rig file is there, error-free, at its configured rates")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Listen, print, and return 0 if the rig looks ready, 1 otherwise."""
+    if not args.duration > 0:
+        raise UserError(f"--duration must be positive, got {args.duration!r}")
+    rig = load_rig(args.rig)
+    bus = open_bus(rig.bus)
+    try:
+        inventory = check_rig(rig, args.duration, bus)
+    finally:
+        close_bus(bus)
+    _print(rig, inventory)
+    if args.json:
+        write_json(args.json, inventory.as_dict(protocol_for(rig)))
+    return 1 if inventory.problems else 0

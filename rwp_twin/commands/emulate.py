@@ -1,0 +1,211 @@
+"""``rwp-twin emulate``: serve an emulated ODrive rig on a CAN bus until stopped.
+
+With no options it serves hardware/emulated-odrive.toml on udp_multicast;
+``--rig FILE`` serves another rig file's nodes, signs, offsets and rates, and
+the individual options override either.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import signal
+import sys
+import threading
+from typing import Any
+
+from rwp_twin.can.emulator import (
+    DEFAULT_BUS,
+    EmulatorConfig,
+    FaultPlan,
+    OdriveEmulator,
+    run_emulator,
+)
+from rwp_twin.can.rig import load_rig
+from rwp_twin.can.transport import BusConfig, close_bus, open_bus
+from rwp_twin.commands.common import write_json
+from rwp_twin.errors import UserError
+from rwp_twin.params import PRESETS, Params, preset, resolve
+from rwp_twin.runtime.scheduler import gc_paused, request_realtime
+
+DEFAULT_RT_PRIORITY = 40
+"""SCHED_FIFO priority the emulator asks for: below the loop's own default (50)."""
+
+# option dest → EmulatorConfig field
+_CONFIG_OPTIONS = {
+    "node": "wheel_node",
+    "pendulum_node": "pendulum_node",
+    "watchdog": "watchdog_timeout",
+    "encoder_period": "encoder_period",
+    "heartbeat_period": "heartbeat_period",
+    "torques_period": "torques_period",
+    "errors_period": "errors_period",
+    "theta0": "theta0",
+}
+_FAULT_OPTIONS = (
+    "drop",
+    "latency",
+    "freeze_after",
+    "silent_after",
+    "error_after",
+    "error_bits",
+    "garbage_rate",
+    "garbage_count",
+)
+
+
+def _hex_int(text: str) -> int:
+    try:
+        return int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected an integer such as 0x20, got {text!r}"
+        ) from None
+
+
+def _add_bus_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("bus (default: hardware/emulated-odrive.toml's)")
+    group.add_argument("--rig", metavar="FILE", help="serve this rig file's nodes, signs and rates")
+    group.add_argument(
+        "--interface", help=f"python-can interface (default {DEFAULT_BUS.interface})"
+    )
+    group.add_argument("--channel", help=f"channel (default {DEFAULT_BUS.channel})")
+    group.add_argument("--port", type=int, help="udp_multicast port (default 43113)")
+    group.add_argument("--bitrate", type=int, help="bit rate of a physical bus [bit/s]")
+
+
+def _add_drive_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("drives")
+    group.add_argument("--node", type=int, metavar="N", help="wheel axis node id (default 0)")
+    group.add_argument(
+        "--pendulum-node", type=int, metavar="M", help="pendulum encoder node id (default 1)"
+    )
+    group.add_argument("--watchdog", type=float, metavar="S", help="watchdog timeout, 0 = off")
+    for name in ("encoder", "heartbeat", "torques", "errors"):
+        group.add_argument(
+            f"--{name}-period", type=float, metavar="S", help=f"{name} message period, 0 = off"
+        )
+    group.add_argument(
+        "--theta0", type=float, metavar="RAD", help="where the pendulum is held before arming"
+    )
+    group.add_argument(
+        "--let-fall", action="store_true", help="let the pendulum fall when the axis disarms"
+    )
+    group.add_argument("--seed", type=int, help="random seed (sensor noise, drops, garbage)")
+
+
+def _add_fault_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("faults (times count from the first closed loop)")
+    group.add_argument(
+        "--drop", type=float, metavar="FRACTION", help="drop this fraction of frames"
+    )
+    group.add_argument("--latency", type=float, metavar="S", help="delay every frame sent")
+    group.add_argument("--freeze-after", type=float, metavar="S", help="freeze encoder values")
+    group.add_argument("--silent-after", type=float, metavar="S", help="stop sending anything")
+    group.add_argument("--error-after", type=float, metavar="S", help="raise an axis error")
+    group.add_argument(
+        "--error-bits",
+        type=_hex_int,
+        metavar="BITS",
+        help="error to raise (default 0x20 DRV_FAULT)",
+    )
+    group.add_argument("--garbage-rate", type=float, metavar="HZ", help="malformed frames per s")
+    group.add_argument("--garbage-count", type=int, metavar="N", help="stop after N malformed")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``emulate`` sub-command."""
+    parser = subparsers.add_parser(
+        "emulate", help="serve an emulated ODrive rig (simulated plant) on a CAN bus"
+    )
+    plant = parser.add_mutually_exclusive_group()
+    plant.add_argument(
+        "--preset", choices=sorted(PRESETS), help="plant parameters (default: the rig's, else rig)"
+    )
+    plant.add_argument("--params", metavar="FILE", help="plant parameter file (TOML)")
+    _add_bus_options(parser)
+    _add_drive_options(parser)
+    _add_fault_options(parser)
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument(
+        "--rt-priority",
+        type=int,
+        default=DEFAULT_RT_PRIORITY,
+        metavar="P",
+        help=f"SCHED_FIFO priority to ask for, 0 = normal (default {DEFAULT_RT_PRIORITY})",
+    )
+    parser.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    parser.set_defaults(func=run)
+
+
+def _bus(args: argparse.Namespace, base: BusConfig) -> BusConfig:
+    options = dict(base.options)
+    if args.port is not None:
+        options["port"] = args.port
+    return dataclasses.replace(
+        base,
+        interface=args.interface or base.interface,
+        channel=args.channel if args.channel is not None else base.channel,
+        bitrate=args.bitrate if args.bitrate is not None else base.bitrate,
+        options=options,
+    )
+
+
+def _setup(args: argparse.Namespace) -> tuple[Params, EmulatorConfig, FaultPlan, BusConfig]:
+    overrides: dict[str, Any] = {
+        field: getattr(args, dest)
+        for dest, field in _CONFIG_OPTIONS.items()
+        if getattr(args, dest) is not None
+    }
+    if args.let_fall:
+        overrides["hold_when_idle"] = False
+    if args.rig:
+        rig = load_rig(args.rig)
+        config = EmulatorConfig.from_rig(rig, **overrides)
+        params, bus = rig.params, _bus(args, rig.bus)
+    else:
+        config = EmulatorConfig(**overrides)
+        params, bus = preset("rig"), _bus(args, DEFAULT_BUS)
+    if args.preset or args.params:
+        params = resolve(args.preset, args.params)
+    faults = {
+        name: getattr(args, name) for name in _FAULT_OPTIONS if getattr(args, name) is not None
+    }
+    try:
+        return params, config, FaultPlan(**faults), bus
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+def run(args: argparse.Namespace) -> int:
+    """Serve until ``--duration``, Ctrl-C or SIGTERM; print the summary."""
+    params, config, faults, bus_config = _setup(args)
+    try:
+        emulator = OdriveEmulator(params, config, faults, rng_seed=args.seed)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    bus = open_bus(bus_config)
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    realtime = request_realtime(args.rt_priority)
+    print(
+        f"emulate: ODrive node {config.wheel_node} (wheel) and node {config.pendulum_node} "
+        f"(pendulum encoder) on {bus_config.describe()}; watchdog {config.watchdog_timeout:g} s; "
+        f"{realtime.message}",
+        file=sys.stderr,
+        flush=True,
+    )
+    try:
+        with gc_paused():
+            summary = run_emulator(emulator, bus, duration=args.duration, stop=stop)
+    except KeyboardInterrupt:
+        summary = emulator.summary()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        close_bus(bus)
+    summary["realtime"] = realtime.message
+    if args.json:
+        write_json(args.json, summary)
+    print(json.dumps(summary, indent=2))
+    return 0

@@ -1,0 +1,132 @@
+"""``rwp-twin can-check`` and ``rwp-twin emulate`` from the command line."""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+
+from rwp_twin.can.emulator import EmulatorConfig, FaultPlan, OdriveEmulator, run_emulator
+from rwp_twin.cli import main
+from rwp_twin.params import rig
+
+RIG_TEMPLATE = """
+[rig]
+preset = "rig"
+[bus]
+interface = "{interface}"
+channel = "{channel}"
+[wheel]
+node = 0
+sign = -1
+[pendulum]
+node = {pendulum}
+sign = -1
+offset = 0.5
+[messages]
+# Half the rates the test emulator sends: a busy machine must not fail the rate check.
+encoder_period = 0.004
+heartbeat_period = 0.1
+"""
+
+
+@pytest.fixture
+def served() -> Iterator[OdriveEmulator]:
+    """An emulator on the virtual channel ``rwp-test-cli`` (encoder 2 ms, heartbeat 50 ms)."""
+    bus = can.Bus(interface="virtual", channel="rwp-test-cli")
+    config = EmulatorConfig(encoder_period=0.002, heartbeat_period=0.05)
+    emulator = OdriveEmulator(rig(), config, FaultPlan(), rng_seed=3)
+    stop = threading.Event()
+    thread = threading.Thread(
+        target=run_emulator, args=(emulator, bus), kwargs={"stop": stop}, daemon=True
+    )
+    thread.start()
+    yield emulator
+    stop.set()
+    thread.join(2.0)
+    bus.shutdown()
+
+
+def _rig_file(tmp_path: Path, interface: str = "virtual", pendulum: int = 1) -> Path:
+    path = tmp_path / "rig.toml"
+    text = RIG_TEMPLATE.format(interface=interface, channel="rwp-test-cli", pendulum=pendulum)
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_can_check_lists_the_nodes_and_sends_nothing(
+    served: OdriveEmulator, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out_json = tmp_path / "check.json"
+    status = main(
+        ["can-check", "--rig", str(_rig_file(tmp_path)), "--duration", "0.5", "--json",
+         str(out_json)]
+    )  # fmt: skip
+    text = capsys.readouterr().out
+    assert status == 0, text
+    assert "node 0 (wheel): IDLE, errors none" in text
+    assert "node 1 (pendulum): IDLE, errors none" in text
+    # The pendulum is held at theta0 = 0.02 rad: reported as raw −θ + 0.5 rad.
+    assert "position +0.4799 rad" in text or "position +0.4800 rad" in text
+    assert text.strip().endswith("at its configured rates")
+    assert served.stats.received.total == 0  # it never sent a single frame
+    data = json.loads(out_json.read_text(encoding="utf-8"))
+    assert data["problems"] == []
+    assert data["nodes"]["0"]["state"] == "IDLE"
+    assert 250 < data["nodes"]["1"]["rates_hz"]["encoder"] <= 500 * 1.05
+
+
+def test_can_check_says_what_is_missing_and_exits_1(
+    served: OdriveEmulator, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    status = main(["can-check", "--rig", str(_rig_file(tmp_path, pendulum=5)), "--duration", "0.3"])
+    text = capsys.readouterr().out
+    assert status == 1
+    assert "node 1 (not in the rig file)" in text
+    assert "pendulum node 5: nothing heard" in text
+
+
+def test_can_check_reports_drive_errors(
+    served: OdriveEmulator, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    served.wheel.raise_error(0x01000000)
+    status = main(["can-check", "--rig", str(_rig_file(tmp_path)), "--duration", "0.3"])
+    text = capsys.readouterr().out
+    assert status == 1
+    assert "wheel node 0: reports errors WATCHDOG_TIMER_EXPIRED" in text
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["can-check", "--rig", "/nonexistent/rig.toml"], "no such rig file"),
+        (["can-check", "--rig", "{rig}", "--duration", "0"], "--duration must be positive"),
+        (["emulate", "--interface", "sockcan", "--duration", "0.1"], "unknown CAN interface"),
+        (["emulate", "--drop", "1.5", "--duration", "0.1"], "drop must be in 0..1"),
+        (["emulate", "--node", "3", "--pendulum-node", "3"], "different node ids"),
+        (["emulate", "--rig", "/nonexistent.toml"], "no such rig file"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    path = _rig_file(tmp_path)
+    argv = [a.replace("{rig}", str(path)) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err and err.startswith("rwp-twin ")
+
+
+def test_can_check_on_a_bus_that_cannot_open_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = _rig_file(tmp_path, interface="socketcan")
+    status = main(["can-check", "--rig", str(path), "--duration", "0.1"])
+    err = capsys.readouterr().err.strip()
+    if status != 2:
+        pytest.skip("this machine has SocketCAN and a can0")
+    assert "cannot open CAN bus socketcan" in err and "\n" not in err

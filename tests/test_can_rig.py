@@ -1,0 +1,162 @@
+"""Rig files: the two shipped ones load, bad ones fail with one line naming file, key, reason."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from rwp_twin.can.dbc import HARDWARE_DIR
+from rwp_twin.can.emulator import DEFAULT_BUS, EmulatorConfig
+from rwp_twin.can.errors import CanConfigError
+from rwp_twin.can.rig import load_rig
+from rwp_twin.params import load_params, rig
+
+EMULATED = HARDWARE_DIR / "emulated-odrive.toml"
+AUTHORS = HARDWARE_DIR / "authors-rig-odrive.toml"
+
+MINIMAL = """
+[rig]
+preset = "rig"
+[bus]
+interface = "virtual"
+channel = "x"
+[wheel]
+node = 3
+[pendulum]
+node = 4
+"""
+
+
+def _write(tmp_path: Path, text: str, name: str = "rig.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_emulated_rig_file_is_what_emulate_serves_by_default() -> None:
+    loaded = load_rig(EMULATED)
+    assert loaded.bus == DEFAULT_BUS
+    assert EmulatorConfig.from_rig(loaded) == EmulatorConfig()
+    assert loaded.params == rig()
+
+
+def test_authors_rig_file_is_the_rig_preset_on_socketcan() -> None:
+    loaded = load_rig(AUTHORS)
+    assert loaded.params == rig()
+    assert (loaded.bus.interface, loaded.bus.channel, loaded.bus.bitrate) == (
+        "socketcan",
+        "can0",
+        1_000_000,
+    )
+    assert loaded.wheel.torque_constant == rig().motor.torque_constant
+    assert loaded.wheel.current_limit == rig().motor.max_current
+    assert loaded.messages.encoder == 0.001
+
+
+def test_defaults_come_from_the_parameter_preset(tmp_path: Path) -> None:
+    loaded = load_rig(_write(tmp_path, MINIMAL))
+    assert loaded.wheel.node == 3 and loaded.pendulum.node == 4
+    assert loaded.wheel.sign == loaded.pendulum.sign == 1
+    assert loaded.wheel.torque_constant == 0.0369
+    assert loaded.wheel.current_limit == 5.0
+    assert loaded.protocol == "odrive" and loaded.pendulum.source == "odrive"
+    assert loaded.name == "rig"
+
+
+def test_params_file_is_resolved_next_to_the_rig_file(tmp_path: Path) -> None:
+    params_text = (HARDWARE_DIR / "params" / "rig.toml").read_text(encoding="utf-8")
+    (tmp_path / "sub").mkdir()
+    _write(tmp_path / "sub", params_text.replace("mass = 0.578", "mass = 0.6"), "mine.toml")
+    text = MINIMAL.replace('preset = "rig"', 'params = "sub/mine.toml"')
+    loaded = load_rig(_write(tmp_path, text))
+    assert loaded.params.pendulum.mass == 0.6
+    assert loaded.params_file == (tmp_path / "sub" / "mine.toml").resolve()
+    assert loaded.params == load_params(tmp_path / "sub" / "mine.toml")
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (
+            ("[wheel]\nnode = 3", "[wheel]\nnode = 64"),
+            r"\[wheel\] node: must be in 0\.\.63, got 64",
+        ),
+        (("node = 4", "node = 3"), r"\[pendulum\] node: 3 is the wheel's node"),
+        (("[wheel]\nnode = 3", "[wheel]\nnode = 3\nsign = 2"), r"\[wheel\] sign: must be 1 or -1"),
+        (("[wheel]\nnode = 3", "[wheel]\nnode = 3\nsign = true"), r"\[wheel\] sign: must be 1"),
+        (
+            ("[wheel]\nnode = 3", "[wheel]\nnod = 3"),
+            r"\[wheel\] nod: unknown key \(expected one of node, sign",
+        ),
+        (("[pendulum]\nnode = 4", "[pendulum]\n"), r"\[pendulum\] node: missing key"),
+        (("[wheel]\nnode = 3", "[wheel]\nnode = 3.0"), r"\[wheel\] node: expected a whole number"),
+        (
+            ("[wheel]\nnode = 3", "[wheel]\nnode = 3\ncurrent_limit = -1"),
+            r"\[wheel\] current_limit: must be greater than 0",
+        ),
+        (
+            ("[wheel]\nnode = 3", "[wheel]\nnode = 3\nspeed_limit = nan"),
+            r"\[wheel\] speed_limit: must be finite",
+        ),
+        (
+            ("[wheel]\nnode = 3", "[wheel]\nnode = 3\noffset = 'zero'"),
+            r"\[wheel\] offset: expected a number",
+        ),
+        (('preset = "rig"', 'preset = "nope"'), r"\[rig\] preset: expected one of"),
+        (('preset = "rig"', 'preset = "rig"\nparams = "x.toml"'), r"\[rig\] params: give preset"),
+        (('preset = "rig"', 'protocol = "canopen"'), r"\[rig\] protocol: expected one of odrive"),
+        (('channel = "x"', 'channel = "x"\ntimestamps = "adapter"'), r"\[bus\] timestamps"),
+        (('channel = "x"', 'channel = "x"\nbitrate = 5'), r"\[bus\] bitrate: must be in"),
+        (('interface = "virtual"', ""), r"\[bus\] interface: missing key"),
+        (("[bus]", "[buss]"), r"\[buss\]: unknown section"),
+        (
+            ("[pendulum]\nnode = 4", "[pendulum]\nnode = 4\nsource = 'imu'"),
+            r"\[pendulum\] source: expected one of odrive",
+        ),
+    ],
+)
+def test_bad_rig_files_give_one_line_naming_file_key_and_reason(
+    tmp_path: Path, edit: tuple[str, str], message: str
+) -> None:
+    old, new = edit
+    assert old in MINIMAL
+    path = _write(tmp_path, MINIMAL.replace(old, new, 1))
+    with pytest.raises(CanConfigError, match=message) as info:
+        load_rig(path)
+    text = str(info.value)
+    assert text.startswith(str(path)) and "\n" not in text
+
+
+def test_missing_sections_and_files(tmp_path: Path) -> None:
+    with pytest.raises(CanConfigError, match="no such rig file"):
+        load_rig(tmp_path / "absent.toml")
+    with pytest.raises(CanConfigError, match=r"\[wheel\]: missing section"):
+        load_rig(_write(tmp_path, MINIMAL.replace("[wheel]\nnode = 3\n", "")))
+    with pytest.raises(CanConfigError, match="not valid TOML"):
+        load_rig(_write(tmp_path, "[rig\n"))
+
+
+def test_a_bad_parameter_file_named_by_the_rig_is_reported_through_the_rig(
+    tmp_path: Path,
+) -> None:
+    _write(tmp_path, "[pendulum]\nmass = -1\n", "bad-params.toml")
+    path = _write(tmp_path, MINIMAL.replace('preset = "rig"', 'params = "bad-params.toml"'))
+    with pytest.raises(CanConfigError, match=r"\[rig\] params: .*bad-params.toml") as info:
+        load_rig(path)
+    assert "\n" not in str(info.value)
+
+
+def test_optional_sections_and_zero_periods(tmp_path: Path) -> None:
+    text = MINIMAL + (
+        "[messages]\nencoder_period = 0.002\ntorques_period = 0\n"
+        "[safety]\nshutdown = 'estop'\nstale_limit = 0.02\n"
+        "[bus.options]\nport = 40000\n"
+    )
+    loaded = load_rig(_write(tmp_path, text))
+    assert loaded.messages.encoder == 0.002 and loaded.messages.torques == 0.0
+    assert loaded.safety.shutdown == "estop" and math.isclose(loaded.safety.stale_limit, 0.02)
+    assert loaded.bus.options == {"port": 40000}
+    with pytest.raises(CanConfigError, match=r"\[messages\] encoder_period: must be greater"):
+        load_rig(_write(tmp_path, MINIMAL + "[messages]\nencoder_period = 0\n"))
