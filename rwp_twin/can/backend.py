@@ -1,0 +1,401 @@
+"""The CAN rig behind the loop's Backend interface (:mod:`rwp_twin.runtime.backend`).
+
+Per tick the loop calls :meth:`CanBackend.poll` (drain the bus, watch the
+drives), :meth:`CanBackend.latest` (the newest reading) and, through the
+supervisor, :meth:`CanBackend.apply_current` (one torque frame). The drive
+protocol is pluggable (:class:`~rwp_twin.can.protocol.DriveProtocol`); signs
+and offsets of both encoders come from the rig file.
+
+Arming is not blocking: after :meth:`arm` the next :meth:`apply_current`
+sends the start-up frames, and every tick after it a zero-torque frame
+(feeding the drive's watchdog) until a heartbeat received after the request
+reports closed loop; only then does the commanded current flow. A drive that
+does not get there within ``startup_timeout``, that leaves closed loop or
+reports an error while armed, a node whose heartbeat stops, or a failing bus
+is a fault: the backend sends zero torque and IDLE (or Estop) at once,
+latches the reason in :attr:`CanBackend.fault` and raises
+:class:`DriveFaultError` (a one-line :class:`~rwp_twin.can.errors.CanBusError`)
+from that one call; the loop records it and stops. Staleness of the encoder
+feedback is the supervisor's check, on ``Measurement.timestamp`` = the older
+of the two encoders' frame times.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import can
+
+from rwp_twin.can.errors import CanBusError
+from rwp_twin.can.protocol import (
+    CurrentEstimate,
+    DriveErrors,
+    DriveProtocol,
+    DriveStatus,
+    EncoderEstimate,
+    FeedbackEvent,
+)
+from rwp_twin.can.registry import protocol_for
+from rwp_twin.can.rig import Rig, load_rig
+from rwp_twin.can.transport import ReceivePump, close_bus, open_bus, send_frame
+from rwp_twin.params import Params
+from rwp_twin.runtime.backend import Measurement
+from rwp_twin.runtime.stats import LogHistogram
+
+DISARMED, ARMING, ENABLED = "disarmed", "arming", "enabled"
+"""Backend states: drive idle, waiting for closed loop, current flowing."""
+
+ROUND_TRIP_MATCH = 1e-5
+"""Relative tolerance matching a reported torque target to a command sent (float32 rounding)."""
+
+
+class DriveFaultError(CanBusError):
+    """The rig is unsafe to drive: the drive was already told zero torque and IDLE."""
+
+
+class CanBackend:
+    """A rig on a CAN bus as a loop Backend; see the module docstring."""
+
+    name = "can"
+
+    def __init__(
+        self,
+        rig: Rig,
+        *,
+        bus: can.BusABC | None = None,
+        protocol: DriveProtocol | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
+        wait: bool = True,
+    ) -> None:
+        self.rig = rig
+        self.protocol = protocol or protocol_for(rig)
+        self._owns_bus = bus is None
+        self.bus = bus if bus is not None else open_bus(rig.bus)
+        self.clock = clock
+        self.pump = ReceivePump(
+            self.bus,
+            self.protocol.decode,
+            timestamps=rig.bus.timestamps,
+            clock=clock,
+            wall_clock=wall_clock,
+        )
+        self.state = DISARMED
+        self.fault: str | None = None
+        """The reason of the last fault, one line; None if none happened."""
+        self.events: list[tuple[float, str]] = []
+        """(time [s], what happened) for arming, enabling, faults and exits."""
+        self._roles = {rig.wheel.node: "wheel", rig.pendulum.node: "pendulum"}
+        self._status: dict[int, DriveStatus] = {}
+        self._drive_errors: dict[int, DriveErrors] = {}
+        self._wheel: EncoderEstimate | None = None
+        self._pendulum: EncoderEstimate | None = None
+        self._latest: Measurement | None = None
+        self._applied = 0.0
+        self._arm_time = math.inf
+        self._startup_pending = False
+        self._bus_failed = False
+        self._sent: deque[tuple[float, float]] = deque(maxlen=64)
+        self.round_trip = LogHistogram()
+        """Command-to-feedback time [s]: torque sent → the drive reporting it as its target."""
+        self.feedback_age = LogHistogram()
+        """Age of the newest reading at each poll [s] (now − its frame time)."""
+        self.late_polls = 0
+        """Polls whose reading is older than one encoder period plus the time since the last poll:
+        at least one encoder frame that should have arrived had not."""
+        self._last_poll: float | None = None
+        if wait:
+            self.wait_for_feedback(rig.safety.startup_timeout)
+
+    def wait_for_feedback(self, timeout: float) -> Measurement:
+        """Block until both encoders have reported (before the loop starts); CanBusError if not.
+
+        Sends nothing. On failure the bus is released and the message says which
+        node stayed silent.
+        """
+        deadline = self.clock() + timeout
+        try:
+            while self.clock() < deadline:
+                self.poll(self.clock())
+                if self._latest is not None:
+                    return self._latest
+                time.sleep(0.002)
+        except CanBusError:
+            if self._owns_bus:
+                close_bus(self.bus)
+            raise
+        silent = [
+            f"{role} node {node}"
+            for node, role in self._roles.items()
+            if (self._wheel if role == "wheel" else self._pendulum) is None
+        ]
+        if self._owns_bus:
+            close_bus(self.bus)
+        raise CanBusError(
+            f"no encoder estimates from the {' or the '.join(silent)} within {timeout:g} s "
+            f"on {self.rig.bus.describe()} (is the drive, or `rwp-twin emulate`, running?)"
+        )
+
+    def safety_overrides(self) -> dict[str, float]:
+        """Supervisor limits this rig implies: stale limit, current clamp, wheel speed."""
+        return {
+            "stale_limit": self.rig.safety.stale_limit,
+            "max_current": min(self.rig.wheel.current_limit, self.rig.params.motor.max_current),
+            "wheel_speed_limit": self.rig.wheel.speed_limit,
+        }
+
+    # --- the Backend interface ------------------------------------------------------
+
+    def poll(self, now: float) -> None:
+        """Drain the bus, update the reading, watch the drives; may raise DriveFaultError once."""
+        events = self.pump.drain()
+        for event in events:
+            self._take(event)
+        if self.pump.bus_error and not self._bus_failed:
+            self._bus_failed = True
+            self._fail(self.pump.bus_error)
+        wheel, pendulum = self._wheel, self._pendulum
+        if events and wheel is not None and pendulum is not None:
+            self._latest = self._measurement(wheel, pendulum)
+        self._record_age(now)
+        if self.state == ARMING:
+            self._watch_arming(now)
+        elif self.state == ENABLED:
+            self._watch_enabled(now)
+
+    def latest(self) -> Measurement | None:
+        """The newest reading (None until both encoders have reported)."""
+        return self._latest
+
+    def apply_current(self, current: float) -> None:
+        """Send one torque frame: ``current`` [A] once enabled, zero while arming, none idle."""
+        if self.state == DISARMED or self._bus_failed:
+            self._applied = 0.0
+            return
+        if self.state == ARMING:
+            if self._startup_pending:
+                self._send_startup()
+                return
+            current = 0.0
+        limit = self.rig.wheel.current_limit
+        current = max(-limit, min(limit, current))
+        frame = self.protocol.current_frame(self.rig.wheel.node, self.rig.wheel.sign * current)
+        self._send(frame)
+        self._applied = current
+        if current != 0.0:
+            self._sent.append((self.clock(), current))
+
+    def arm(self) -> None:
+        """Start arming: the start-up frames go out with the next :meth:`apply_current`.
+
+        Deferring them to the end of the tick means no slow first tick (a
+        compile, a collection) can starve the drive's watchdog between the
+        closed-loop request and the first torque frame.
+        """
+        if self._bus_failed:
+            raise CanBusError(f"cannot arm: {self.fault}")
+        self.state = ARMING
+        self.fault = None
+        self._startup_pending = True
+        self._arm_time = math.inf
+        self._log("arming requested")
+
+    def _send_startup(self) -> None:
+        wheel = self.rig.wheel
+        self._startup_pending = False
+        self._arm_time = self.clock()
+        for frame in self.protocol.startup_frames(
+            wheel.node, wheel.current_limit, wheel.speed_limit
+        ):
+            self._send(frame)
+        self._applied = 0.0
+        self._log("arming: start-up frames sent")
+
+    def disarm(self) -> None:
+        """Zero torque, then IDLE (or Estop, per the rig file); safe to call in any state."""
+        was = self.state
+        self.state = DISARMED
+        self._applied = 0.0
+        self._shutdown_frames()
+        if was != DISARMED:
+            self._log(f"disarmed from {was}")
+
+    def close(self) -> None:
+        """Leave the drive safe and release the bus."""
+        try:
+            self.disarm()
+        finally:
+            self._log("closed")
+            if self._owns_bus:
+                close_bus(self.bus)
+
+    def describe(self) -> dict[str, Any]:
+        """Rig, bus, state, frame counters, round-trip figures and faults as plain data."""
+        return {
+            "backend": self.name,
+            "rig": self.rig.name,
+            "rig_file": str(self.rig.path),
+            "protocol": self.protocol.name,
+            "bus": self.rig.bus.describe(),
+            "nodes": {str(n): role for n, role in self._roles.items()},
+            "state": self.state,
+            "fault": self.fault,
+            "frames": self.pump.counters.as_dict(),
+            "round_trip_us": {"samples": self.round_trip.count, **self.round_trip.summary_us()},
+            "feedback_age_us": {"polls": self.feedback_age.count, **self.feedback_age.summary_us()},
+            "late_polls": self.late_polls,
+            "drives": {str(n): self._drive_dict(n) for n in self._roles},
+            "events": [{"time": t, "what": what} for t, what in self.events],
+        }
+
+    # --- internals ------------------------------------------------------------------
+
+    def _take(self, event: FeedbackEvent) -> None:
+        node = event.node
+        if isinstance(event, EncoderEstimate):
+            if node == self.rig.wheel.node:
+                self._wheel = event
+            elif node == self.rig.pendulum.node:
+                self._pendulum = event
+        elif isinstance(event, DriveStatus):
+            self._status[node] = event
+        elif isinstance(event, DriveErrors):
+            self._drive_errors[node] = event
+        elif isinstance(event, CurrentEstimate) and node == self.rig.wheel.node:
+            self._match_round_trip(event)
+
+    def _record_age(self, now: float) -> None:
+        last, self._last_poll = self._last_poll, now
+        if self._latest is None or last is None:
+            return
+        age = now - self._latest.timestamp
+        self.feedback_age.add(max(age, 0.0))
+        if age > self.rig.messages.encoder + (now - last):
+            self.late_polls += 1
+
+    def _measurement(self, wheel: EncoderEstimate, pendulum: EncoderEstimate) -> Measurement:
+        w, p = self.rig.wheel, self.rig.pendulum
+        return Measurement(
+            timestamp=min(wheel.timestamp, pendulum.timestamp),
+            theta=p.sign * (pendulum.position - p.offset),
+            wheel_angle=w.sign * (wheel.position - w.offset),
+            current=self._applied,
+            wheel_speed=w.sign * wheel.velocity,
+        )
+
+    def _match_round_trip(self, event: CurrentEstimate) -> None:
+        target = self.rig.wheel.sign * event.target
+        for index, (sent_at, current) in enumerate(self._sent):
+            if abs(target - current) <= ROUND_TRIP_MATCH * abs(current):
+                self.round_trip.add(max(event.timestamp - sent_at, 0.0))
+                for _ in range(index + 1):
+                    self._sent.popleft()
+                return
+
+    def _heard_since_arming(self, node: int) -> DriveStatus | None:
+        status = self._status.get(node)
+        return status if status is not None and status.timestamp >= self._arm_time else None
+
+    def _watch_arming(self, now: float) -> None:
+        node = self.rig.wheel.node
+        status = self._heard_since_arming(node)
+        # Errors in a heartbeat sent before Clear_Errors took effect are old news: wait on.
+        if status is not None and status.enabled and not status.errors:
+            self.state = ENABLED
+            self._log(f"enabled: node {node} reports {status.state_name}")
+            return
+        if self._startup_pending:
+            return
+        if now - self._arm_time > self.rig.safety.startup_timeout:
+            seen = self._status_text(node)
+            self._fail(
+                f"wheel drive (node {node}) did not reach closed loop within "
+                f"{self.rig.safety.startup_timeout:g} s ({seen})",
+            )
+
+    def _watch_enabled(self, now: float) -> None:
+        for node, role in self._roles.items():
+            status = self._status.get(node)
+            if status is None:
+                self._fail(f"no heartbeat from the {role} node {node} at all")
+            elif now - status.timestamp > self.rig.safety.heartbeat_timeout:
+                age = 1e3 * (now - status.timestamp)
+                self._fail(f"no heartbeat from the {role} node {node} for {age:.0f} ms")
+            elif status.errors:
+                self._fail(f"{role} node {node} reports {self._status_text(node)}")
+        wheel = self._status[self.rig.wheel.node]
+        if not wheel.enabled:
+            self._fail(f"wheel drive (node {wheel.node}) left closed loop: now {wheel.state_name}")
+
+    def _status_text(self, node: int) -> str:
+        status = self._status.get(node)
+        if status is None:
+            return "no heartbeat heard"
+        errors = self.protocol.describe_errors(status.errors) or "no errors"
+        return f"state {status.state_name}, {errors}"
+
+    def _fail(self, reason: str) -> None:
+        self.fault = reason
+        self.state = DISARMED
+        self._applied = 0.0
+        self._log(f"fault: {reason}")
+        self._shutdown_frames()
+        raise DriveFaultError(reason)
+
+    def _shutdown_frames(self) -> None:
+        estop = self.rig.safety.shutdown == "estop"
+        for frame in self.protocol.shutdown_frames(self.rig.wheel.node, estop=estop):
+            try:
+                send_frame(self.bus, frame)
+            except CanBusError:  # already failing: the drive's watchdog is the last line
+                break
+
+    def _send(self, frame: can.Message) -> None:
+        try:
+            send_frame(self.bus, frame)
+        except CanBusError as exc:
+            self._bus_failed = True
+            self.fault = str(exc)
+            self.state = DISARMED
+            self._applied = 0.0
+            self._log(f"fault: {exc}")
+            raise
+
+    def _log(self, what: str) -> None:
+        self.events.append((self.clock(), what))
+
+    def _drive_dict(self, node: int) -> dict[str, Any]:
+        status = self._status.get(node)
+        errors = self._drive_errors.get(node)
+        return {
+            "state": status.state_name if status else None,
+            "errors": self.protocol.describe_errors(status.errors) if status else None,
+            "active_errors": errors.active_errors if errors else None,
+            "disarm_reason": errors.disarm_reason if errors else None,
+        }
+
+
+def can_backend(
+    params: Params, *, fixed_step: float | None = None, rig: str | Path, wait: bool = True
+) -> CanBackend:
+    """Backend factory for the loop's registry: ``--backend can --rig FILE``.
+
+    ``params`` are the loop's (its LQR and estimators are designed for them);
+    they must be the rig file's, or the controller would be tuned for another
+    plant. A CAN rig runs in real time only (``fixed_step`` must be None).
+    """
+    if fixed_step is not None:
+        raise ValueError("the CAN backend runs in real time only (no headless stepping)")
+    loaded = load_rig(rig)
+    if loaded.params != params:
+        source = f"preset {loaded.preset}" if loaded.preset else f"params {loaded.params_file}"
+        raise ValueError(
+            f"{loaded.path}: the rig's parameters ({source}) are not the loop's; "
+            "give the loop the same parameters"
+        )
+    return CanBackend(loaded, wait=wait)
