@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "rwp_twin.commands.run",
     "rwp_twin.commands.emulate",
     "rwp_twin.commands.can_check",
+    "rwp_twin.commands.serve",
 )
 
 

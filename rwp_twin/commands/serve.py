@@ -1,0 +1,58 @@
+"""``rwp-twin serve``: the dashboard in a browser, on a loop it starts or finds running."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from pathlib import Path
+
+from rwp_twin.commands.common import add_params_options, params_from_args
+from rwp_twin.errors import UserError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``serve`` sub-command."""
+    parser = subparsers.add_parser(
+        "serve",
+        help="open the dashboard (3D twin, live tuning and plots) on a loop",
+        description="Start the viser dashboard. It attaches to the loop running under --name, "
+        "or starts one (simulated plant unless --backend can). Killing the dashboard leaves "
+        "the loop running under its supervisor; Ctrl-C stops a loop it started "
+        "(unless --keep-loop).",
+    )
+    add = parser.add_argument
+    add("--backend", choices=("sim", "can"),
+        help="plant to start: sim (default) or can; with a loop already running, must match it")
+    add("--rig", metavar="FILE", type=Path,
+        help="rig file for the CAN backend (hardware/*.toml); alone it selects --backend can")
+    add_params_options(parser)
+    add("--host", default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1: this machine only)")
+    add("--port", type=int, default=8080, help="port (default 8080; the next free one if busy)")
+    add("--name", default="default", help="loop name to attach to or start (default 'default')")
+    add("--rate", type=float, default=1000.0, metavar="HZ", help="rate of a loop it starts")
+    add("--record", metavar="PATH", type=Path, help="record a loop it starts into PATH")
+    add("--recordings", metavar="DIR", type=Path, default=Path("recordings"),
+        help="folder whose recordings the Replay tab lists (default ./recordings)")
+    add("--keep-loop", action="store_true", help="leave a loop it started running on exit")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Serve until Ctrl-C or SIGTERM."""
+    from rwp_twin.dashboard.app import serve  # viser loads only for this command
+    from rwp_twin.dashboard.launch import LoopRequest
+
+    if not 0 <= args.port <= 65535:
+        raise UserError(f"--port: must be 0–65535, got {args.port}")
+    # A rig file alone means the rig; with --backend sim it is what the Plant folder's
+    # backend switch will drive.
+    backend = "can" if args.rig is not None and args.backend is None else args.backend
+    request = LoopRequest(name=args.name, backend=backend, params=params_from_args(args),
+                          rig=args.rig, record=args.record, rate=args.rate)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    return serve(request, host=args.host, port=args.port, keep_loop=args.keep_loop,
+                 recordings=args.recordings, stop=stop)

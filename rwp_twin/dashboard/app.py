@@ -1,0 +1,228 @@
+"""The dashboard: one viser server showing one loop (or a replay) to every browser.
+
+:class:`Dashboard` lays out the 3D twin in the middle, the control folders
+docked on the right and the live plots docked on the left, and runs the
+publishing thread. All browsers share the server's GUI and scene, so a change
+from one shows in all. The dashboard holds a :class:`LoopLink` but never runs
+a loop: stopping it leaves the loop (and the rig) as they were.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+import viser
+
+from rwp_twin.dashboard.launch import LoopRequest, connect, loop_spec, start, stop_owned
+from rwp_twin.dashboard.link import LoopLink, LoopStatus
+from rwp_twin.dashboard.panels import BACKEND_LABELS, BackendSwitch, Panels
+from rwp_twin.dashboard.plots import LivePlots
+from rwp_twin.dashboard.publisher import Feed, Publisher
+from rwp_twin.dashboard.replay import Loader, ReplayPanel
+from rwp_twin.dashboard.scene import TwinGeometry, TwinScene, place_camera
+from rwp_twin.dashboard.session import Session
+from rwp_twin.errors import UserError
+from rwp_twin.runtime.recorder import load_recording
+
+PLOTS_WIDTH = 460
+"""Width of the docked plots panel [px]."""
+
+
+def _no_switch(name: str) -> str:
+    raise UserError(f"backend {name}: this dashboard attached to a running loop; stop that loop "
+                    f"and start `rwp-twin serve --backend {name}` to switch")
+
+
+class Dashboard:
+    """See the module docstring. ``switch_backend`` replaces the loop (the app owns it)."""
+
+    def __init__(
+        self,
+        link: LoopLink,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        switch_backend: BackendSwitch | None = None,
+        recordings: Callable[[], list[str]] | None = None,
+        load_recording: Loader | None = None,
+    ) -> None:
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner regardless
+            self.server = viser.ViserServer(host=host, port=port, label="rwp-twin",
+                                            verbose=False)
+        self.server.gui.configure_theme(control_width="large", show_share_button=False,
+                                        brand_color=(40, 110, 200))
+        self._switch = switch_backend or _no_switch
+        self._recordings = recordings
+        self._load_recording = load_recording
+        self._lock = threading.RLock()
+        self.publisher: Publisher | None = None
+        self._build(link)
+
+    # --- layout -----------------------------------------------------------------------------
+
+    def _build(self, link: LoopLink) -> None:
+        self.link = link
+        self.session = Session(link)
+        geometry = TwinGeometry.from_params(self.session.params)
+        self.scene = TwinScene(self.server.scene, geometry, BACKEND_LABELS[link.backend])
+        place_camera(self.server, geometry)
+        gui = self.server.gui
+        gui.main_panel.dock_right()
+        self.panels = Panels(gui, self.session, self._switch)
+        plots_panel = gui.add_panel()
+        with plots_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
+            self.plots = LivePlots(gui)
+        with plots_panel.add_tab("Replay", viser.Icon.PLAYER_PLAY):
+            self.replay = ReplayPanel(gui, self.scene, self._recordings, self._load_recording)
+        plots_panel.dock_left()
+        plots_panel.set_width(PLOTS_WIDTH)
+        self.publisher = Publisher(
+            self.server, self.scene, self.plots, self._feed,
+            geometry=lambda: TwinGeometry.from_params(self.session.params),
+            wheel_speed_per_bias=lambda: self.session.wheel_speed_per_bias,
+            on_status=self._show_status,
+            on_resync=self.panels.sync,
+        )
+        self.publisher.start()
+
+    def _feed(self) -> Feed:
+        return self.replay if self.replay.active else self.link
+
+    def _show_status(self, status: LoopStatus) -> None:
+        if not self.replay.active:
+            self.panels.show_status(status)
+
+    def attach(self, link: LoopLink) -> None:
+        """Show another loop (after a backend switch): rebuild GUI and scene for it."""
+        with self._lock:
+            if self.publisher is not None:
+                self.publisher.stop()
+            self.server.gui.reset()
+            self.server.scene.reset()
+            self._build(link)
+
+    # --- lifetime ---------------------------------------------------------------------------
+
+    @property
+    def port(self) -> int:
+        """The port actually bound (viser moves to the next free one if asked for a busy one)."""
+        return self.server.get_port()
+
+    def stop(self) -> None:
+        """Stop publishing and serving; the loop is left running and untouched."""
+        if self.publisher is not None:
+            self.publisher.stop()
+        with contextlib.redirect_stdout(io.StringIO()):  # viser's "Server stopped" line
+            self.server.stop()
+
+
+# --- rwp-twin serve ---------------------------------------------------------------------------
+
+
+def _notify_all(server: viser.ViserServer, title: str, body: str, color: str) -> None:
+    for client in server.get_clients().values():
+        client.add_notification(title=title, body=body, color=color, auto_close_seconds=10.0)
+
+
+class BackendSwitcher:
+    """Replaces the loop this dashboard started by one on another backend."""
+
+    def __init__(self, request: LoopRequest) -> None:
+        self.request = request
+        self.dashboard: Dashboard | None = None
+
+    def __call__(self, backend: str) -> str:
+        dashboard = self.dashboard
+        assert dashboard is not None
+        old = dashboard.link
+        if backend == old.backend:
+            return f"already on the {BACKEND_LABELS[backend]}"
+        if getattr(old, "process", None) is None:
+            _no_switch(backend)
+        loop_spec(self.request, backend)  # a missing rig file or backend fails here, first
+        threading.Thread(target=self._switch, args=(dashboard, backend), daemon=True).start()
+        return f"switching to the {BACKEND_LABELS[backend]}…"
+
+    def _switch(self, dashboard: Dashboard, backend: str) -> None:
+        """Stop the old loop (zero current), start the new one; fall back if it fails."""
+        previous = dashboard.link.backend
+        stop_owned(dashboard.link)  # type: ignore[arg-type]
+        try:
+            link = start(self.request, backend)
+        except UserError as exc:
+            dashboard.attach(start(self.request, previous))
+            _notify_all(dashboard.server, f"{BACKEND_LABELS[backend]} unavailable", str(exc),
+                        "red")
+            return
+        dashboard.attach(link)
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` only accepts connections from this machine."""
+    return host in ("localhost", "::1") or host.startswith("127.")
+
+
+def serve(request: LoopRequest, *, host: str = "127.0.0.1", port: int = 8080,
+          keep_loop: bool = False, recordings: Path | None = None,
+          ready: Callable[[Dashboard], None] | None = None,
+          stop: threading.Event | None = None) -> int:
+    """Run the dashboard until ``stop`` is set (SIGINT/SIGTERM set it under the CLI).
+
+    On the way out the dashboard stops; a loop it started is stopped too unless
+    ``keep_loop`` (a later ``serve`` then re-attaches to it).
+    """
+    link = connect(request)
+    switcher = BackendSwitcher(request)
+    try:
+        dashboard = Dashboard(link, host=host, port=port, switch_backend=switcher,
+                              recordings=lambda: list_recordings(recordings),
+                              load_recording=load_recording)
+    except BaseException:
+        if keep_loop:
+            link.close()
+        else:
+            stop_owned(link)
+        raise
+    switcher.dashboard = dashboard
+    try:
+        announce(dashboard, host, port)
+        if ready is not None:
+            ready(dashboard)
+        (stop or threading.Event()).wait()
+    finally:
+        dashboard.stop()
+        final = dashboard.link
+        if keep_loop:
+            final.close()
+        else:
+            stop_owned(final)  # type: ignore[arg-type]
+    return 0
+
+
+def announce(dashboard: Dashboard, host: str, port: int) -> None:
+    """Print the address, and the warnings a user must see."""
+    bound = dashboard.port
+    shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+    print(f"rwp-twin dashboard: http://{shown}:{bound}  "
+          f"({BACKEND_LABELS[dashboard.link.backend]}; Ctrl-C to stop)", flush=True)
+    if bound != port and port != 0:
+        print(f"rwp-twin serve: warning: port {port} is busy, using {bound}", file=sys.stderr)
+    if not is_loopback(host):
+        rig = dashboard.link.backend == "can"
+        what = "a CAN rig is attached: anyone who can reach this address can drive it" if rig \
+            else "anyone who can reach this address can change the loop"
+        print(f"rwp-twin serve: warning: listening on {host} (not loopback); {what}",
+              file=sys.stderr, flush=True)
+
+
+def list_recordings(folder: Path | None) -> list[str]:
+    """Recording directories (with a meta.json) directly inside ``folder``, newest first."""
+    if folder is None or not folder.is_dir():
+        return []
+    found = [p for p in folder.iterdir() if (p / "meta.json").is_file()]
+    return [str(p) for p in sorted(found, key=lambda p: p.stat().st_mtime, reverse=True)]

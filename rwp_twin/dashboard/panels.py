@@ -1,0 +1,310 @@
+"""The GUI folders of the control panel: Plant, Flywheel, Controller, Sensors, Estimators, Sizing.
+
+Every input goes through a :class:`~rwp_twin.dashboard.inputs.Guard` to a
+:class:`~rwp_twin.dashboard.session.Session` setter: the value is checked,
+derived quantities recomputed and the loop asked to take it; a refusal at any
+step puts the input back and shows the reason under the folder. viser keeps
+every input in sync across browsers, and the read-only text (K, m_r, J_r,
+θ0 max) is redrawn from the session after each accepted change.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import viser
+
+from rwp_twin.dashboard.flywheel import DIAMETER_RANGE, MATERIALS, THICKNESS_RANGE
+from rwp_twin.dashboard.inputs import Guard, StatusLine
+from rwp_twin.dashboard.link import LoopStatus
+from rwp_twin.dashboard.session import GAIN_MODES, MAX_BIAS, MAX_KICK, MAX_NOISE, Session
+from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
+
+BACKEND_LABELS = {"sim": "simulated plant", "can": "CAN rig"}
+"""Backend id → what the Plant panel and the scene call it."""
+BackendSwitch = Callable[[str], str]
+"""Switch the dashboard to backend 'sim' or 'can'; returns a report or raises UserError."""
+
+
+def _vector(values: Any) -> str:
+    return "(" + ", ".join(f"{v:.4g}" for v in values) + ")"
+
+
+def _rounded(values: Any) -> tuple[float, ...]:
+    """Values to 9 significant digits (0.3·3 shows as 0.9, not 0.8999999999999999)."""
+    return tuple(float(f"{v:.9g}") for v in values)
+
+
+class Panels:
+    """All folders; :meth:`show_status` is the only call made after construction."""
+
+    def __init__(self, gui: viser.GuiApi, session: Session, switch_backend: BackendSwitch) -> None:
+        self.gui = gui
+        self.session = session
+        self._switch_backend = switch_backend
+        self.guards: dict[str, Guard] = {}
+        self._lock = threading.RLock()
+        self.inputs: dict[str, Any] = {}
+        """Input handles by a stable key (tests and the browser test use these)."""
+        self._build_plant()
+        self._build_flywheel()
+        self._build_controller()
+        self._build_sensors()
+        self._build_estimators()
+        self._build_sizing()
+        self._refresh_derived()
+        self._show_backend(session.link.backend)
+
+    def _folder(self, key: str, label: str, expand: bool = True) -> tuple[Any, Guard]:
+        folder = self.gui.add_folder(label, expand_by_default=expand)
+        with folder:
+            guard = Guard(StatusLine(self.gui, order=1000.0), self._lock)
+        self.guards[key] = guard
+        return folder, guard
+
+    def _bind(self, guard: Guard, key: str, handle: Any, accept: Callable[[Any], str]) -> None:
+        self.inputs[key] = handle
+
+        def accept_and_refresh(value: Any) -> str:
+            report = accept(value)
+            self._refresh_derived()
+            return report
+
+        guard.bind(handle, accept_and_refresh)
+
+    # --- Plant ------------------------------------------------------------------------------
+
+    def _build_plant(self) -> None:
+        folder, guard = self._folder("plant", "Plant")
+        s = self.session
+        with folder:
+            backend = self.gui.add_dropdown("backend", tuple(BACKEND_LABELS.values()),
+                                            initial_value=BACKEND_LABELS[s.link.backend])
+            self._bind(guard, "backend", backend, lambda v: self._switch_backend(
+                {label: key for key, label in BACKEND_LABELS.items()}.get(v, v)))
+            self.connection = self.gui.add_markdown("")
+            buttons = (("arm", "Arm", "green"), ("disarm", "Disarm", "gray"),
+                       ("estop", "E-STOP", "red"), ("reset", "Reset", None),
+                       ("kick", "Kick", None))
+            for name, label, color in buttons:
+                button = self.gui.add_button(label, color=color)
+                self.inputs[f"button_{name}"] = button
+                guard.bind_button(button, self._command(name))
+            self.inputs["reset_tilt"] = self.gui.add_number(
+                "reset tilt θ0 [rad]", 0.05, min=-0.3, max=0.3, step=0.01)
+            self.inputs["kick_impulse"] = self.gui.add_number(
+                "kick impulse [N·m·s]", 0.01, min=-MAX_KICK, max=MAX_KICK, step=0.001)
+
+    def _command(self, name: str) -> Callable[[], str]:
+        def run() -> str:
+            value = 0.0
+            if name == "reset":
+                value = self.inputs["reset_tilt"].value
+            elif name == "kick":
+                value = self.inputs["kick_impulse"].value
+            return self.session.command(name, value)
+        return run
+
+    # --- Flywheel ---------------------------------------------------------------------------
+
+    def _build_flywheel(self) -> None:
+        folder, guard = self._folder("flywheel", "Flywheel")
+        s = self.session
+        fly = s.params.flywheel
+        with folder:
+            diameter = self.gui.add_slider(
+                "diameter D [m]", min=DIAMETER_RANGE[0], max=DIAMETER_RANGE[1], step=0.001,
+                initial_value=float(np.clip(round(fly.display_diameter, 3), *DIAMETER_RANGE)))
+            self._bind(guard, "diameter", diameter, lambda v: s.set_flywheel(diameter=v))
+            thickness = self.gui.add_number(
+                "thickness [m]", round(s.thickness, 4), min=THICKNESS_RANGE[0],
+                max=THICKNESS_RANGE[1], step=0.001)
+            self._bind(guard, "thickness", thickness, lambda v: s.set_flywheel(thickness=v))
+            material = self.gui.add_dropdown("material", tuple(MATERIALS),
+                                             initial_value=s.material)
+            self._bind(guard, "material", material, lambda v: s.set_flywheel(material=v))
+            self.flywheel_text = self.gui.add_markdown("")
+
+    # --- Controller -------------------------------------------------------------------------
+
+    def _build_controller(self) -> None:
+        folder, guard = self._folder("controller", "Controller")
+        s = self.session
+        c, tun = s.prepared.controller, s.tunables
+        with folder:
+            mode = self.gui.add_dropdown("gains", GAIN_MODES, initial_value=s.gain_mode)
+            self._bind(guard, "gain_mode", mode, s.set_gain_mode)
+            q = self.gui.add_vector3("Q diag (θ, θ̇, θ̇r)", _rounded(tun.Q),
+                                     min=(0.0, 0.0, 0.0), step=0.01)
+            self._bind(guard, "q", q, s.set_q)
+            r = self.gui.add_number("R [1/A²]", tun.R, min=1e-6, step=0.01)
+            self._bind(guard, "r", r, s.set_r)
+            k = self.gui.add_vector3("K direct", c.K, step=0.01)
+            self._bind(guard, "k", k, s.set_direct_gains)
+            limit = self.gui.add_number("current limit [A]", c.max_current, min=0.1,
+                                        max=s.link.max_current, step=0.1)
+            self._bind(guard, "current_limit", limit, s.set_current_limit)
+            tilt = self.gui.add_number("tilt cut-off [rad]", c.tilt_limit, min=0.01,
+                                       max=s.link.tilt_limit, step=0.01)
+            self._bind(guard, "tilt_cutoff", tilt, s.set_tilt_cutoff)
+            self.controller_text = self.gui.add_markdown("")
+
+    # --- Sensors ----------------------------------------------------------------------------
+
+    def _build_sensors(self) -> None:
+        folder, guard = self._folder("sensors", "Sensors (simulated)")
+        s = self.session
+        tun, sensors = s.tunables, s.params.sensors
+        with folder:
+            bias = self.gui.add_slider("bias δ [rad]", min=-MAX_BIAS, max=MAX_BIAS, step=0.0005,
+                                       initial_value=float(tun.sensor_bias))
+            self._bind(guard, "bias", bias, s.set_bias)
+            noise = self.gui.add_number("noise σ [rad]", float(tun.noise_std), min=0.0,
+                                        max=MAX_NOISE, step=1e-4)
+            self._bind(guard, "noise", noise, s.set_noise)
+            pcpr = self.gui.add_number("pendulum encoder [counts/rev]", sensors.pendulum_cpr,
+                                       min=0, step=1)
+            self._bind(guard, "pendulum_cpr", pcpr, lambda v: s.set_resolution("pendulum", v))
+            wcpr = self.gui.add_number("wheel encoder [counts/rev]", sensors.wheel_cpr,
+                                       min=0, step=1)
+            self._bind(guard, "wheel_cpr", wcpr, lambda v: s.set_resolution("wheel", v))
+            self.sensors_text = self.gui.add_markdown("")
+
+    # --- Estimators -------------------------------------------------------------------------
+
+    def _build_estimators(self) -> None:
+        folder, guard = self._folder("estimators", "Estimators")
+        s = self.session
+        opts = dict(s.tunables.estimator_options)
+        with folder:
+            name = self.gui.add_dropdown("estimator", tuple(ESTIMATOR_NAMES),
+                                         initial_value=s.tunables.estimator)
+            self._bind(guard, "estimator", name, lambda v: s.set_estimator(v))
+            alpha = self.gui.add_number("α", float(opts.get("alpha", 0.75)), min=0.5, max=1.0,
+                                        step=0.01)
+            self._bind(guard, "alpha", alpha, lambda v: s.set_estimator(alpha=v))
+            gains = self.gui.add_vector2("HOMD k (k1, k2)", tuple(opts.get("gains", (7.0, 12.0))),
+                                         step=0.1)
+            self._bind(guard, "homd_gains", gains, lambda v: s.set_estimator(gains=tuple(v)))
+            bias_gain = self.gui.add_number("bias gain L", float(opts.get("bias_gain", -0.033)),
+                                            step=0.001)
+            self._bind(guard, "bias_gain", bias_gain, lambda v: s.set_estimator(bias_gain=v))
+            observer = self.gui.add_vector3(
+                "observer L (l1, l2, l3)",
+                tuple(opts.get("observer_gains", (546.0, 1100.0, -508.0))), step=1.0)
+            self._bind(guard, "observer_gains", observer,
+                       lambda v: s.set_estimator(observer_gains=tuple(v)))
+            reset = self.gui.add_button("Reset estimator")
+            self.inputs["button_reset_estimator"] = reset
+            guard.bind_button(reset, lambda: s.command("reset_estimator"))
+
+    # --- Sizing -----------------------------------------------------------------------------
+
+    def _build_sizing(self) -> None:
+        folder = self.gui.add_folder("Sizing", expand_by_default=False)
+        with folder:
+            self.sizing_text = self.gui.add_markdown("")
+            self.sizing_plot = self.gui.add_uplot(
+                data=(np.array([0.0, 1.0]),) + (np.zeros(2),) * 3,
+                series=({"label": "D [m]"},
+                        {"label": "θ0 linear", "stroke": "#1f77b4", "width": 1.5},
+                        {"label": "θ0 nonlinear", "stroke": "#ff7f0e", "width": 1.5,
+                         "dash": [6, 4]},
+                        {"label": "this wheel", "stroke": "#d62728", "width": 0,
+                         "points": {"show": True, "size": 9, "fill": "#d62728"}}),
+                title="max recoverable tilt θ0 [rad] vs diameter",
+                scales={"x": {"time": False}, "y": {"range": (0.0, 1.0)}},
+                aspect=1.6,
+            )
+
+    # --- read-only text ---------------------------------------------------------------------
+
+    def _refresh_derived(self) -> None:
+        s = self.session
+        params, controller = s.params, s.prepared.controller
+        fw = params.flywheel
+        curve = s.sizing()
+        explicit = " (mass and inertia from the parameters)" if fw.inertia is not None else ""
+        self.flywheel_text.content = (
+            f"m_r = {fw.total_mass:.3f} kg, J_r = {fw.total_inertia:.3e} kg·m²{explicit}  \n"
+            f"max recoverable tilt θ0 = {curve.current_nonlinear:.3f} rad (nonlinear), "
+            f"{curve.current_linear:.3f} rad (linear)")
+        self.controller_text.content = (
+            f"K = {_vector(controller.K)}  \n−k1/k3 = {s.wheel_speed_per_bias:.4g} (rad/s)/rad")
+        self._show_gain_inputs()
+        self._show_estimator_inputs()
+        self._show_sizing(curve)
+
+    def _show_gain_inputs(self) -> None:
+        s = self.session
+        lqr = s.gain_mode == GAIN_MODES[0]
+        self.inputs["q"].visible = lqr
+        self.inputs["r"].visible = lqr
+        self.inputs["k"].visible = not lqr
+        guard = self.guards["controller"]
+        guard.set(self.inputs["k"], tuple(s.gains))
+        guard.set(self.inputs["gain_mode"], s.gain_mode)
+        guard.set(self.inputs["q"], _rounded(s.tunables.Q))
+        guard.set(self.inputs["r"], s.tunables.R)
+
+    def _show_estimator_inputs(self) -> None:
+        allowed = set(estimator_options(self.session.tunables.estimator))
+        for key, option in (("alpha", "alpha"), ("homd_gains", "gains"),
+                            ("bias_gain", "bias_gain"), ("observer_gains", "observer_gains")):
+            self.inputs[key].visible = option in allowed
+
+    def _show_sizing(self, curve: Any) -> None:
+        marker = np.full(len(curve.diameters), np.nan)
+        marker[curve.current_index] = curve.current_nonlinear
+        top = float(np.nanmax(np.concatenate((curve.linear, curve.nonlinear))))
+        # A fixed y range: uPlot's autoscale turns NaN (the marker's gaps) into an empty plot.
+        self.sizing_plot.scales = {"x": {"time": False}, "y": {"range": (0.0, 1.1 * top)}}
+        self.sizing_plot.data = (curve.diameters, np.nan_to_num(curve.linear),
+                                 curve.nonlinear, marker)
+        best = int(np.nanargmax(curve.nonlinear))
+        self.sizing_text.content = (
+            f"this wheel: D = {curve.current_diameter:.3f} m, θ0 = "
+            f"{curve.current_nonlinear:.3f} rad; best disk: D = {curve.diameters[best]:.3f} m, "
+            f"θ0 = {curve.nonlinear[best]:.3f} rad")
+
+    def sync(self) -> None:
+        """Show the session's values in every input (after another client changed the loop)."""
+        s = self.session
+        tun, controller, fly = s.tunables, s.prepared.controller, s.params.flywheel
+        opts = dict(tun.estimator_options)
+        values = {
+            ("flywheel", "diameter"): round(fly.display_diameter, 3),
+            ("flywheel", "thickness"): round(fly.thickness or s.thickness, 4),
+            ("flywheel", "material"): s.material,
+            ("controller", "current_limit"): controller.max_current,
+            ("controller", "tilt_cutoff"): controller.tilt_limit,
+            ("sensors", "bias"): tun.sensor_bias,
+            ("sensors", "noise"): tun.noise_std,
+            ("estimators", "estimator"): tun.estimator,
+            ("estimators", "alpha"): float(opts.get("alpha", 0.75)),
+            ("estimators", "bias_gain"): float(opts.get("bias_gain", -0.033)),
+        }
+        for (folder, key), value in values.items():
+            self.guards[folder].set(self.inputs[key], value)
+        self._refresh_derived()
+
+    # --- status -----------------------------------------------------------------------------
+
+    def _show_backend(self, backend: str) -> None:
+        simulated = backend == "sim"
+        for key in ("bias", "noise", "pendulum_cpr", "wheel_cpr", "diameter", "thickness",
+                    "material", "kick_impulse", "button_kick"):
+            self.inputs[key].disabled = not simulated
+        self.sensors_text.content = "" if simulated else (
+            "The CAN rig's encoders are real: these settings apply to the simulated plant only.")
+
+    def show_status(self, status: LoopStatus) -> None:
+        """Connection, loop and drive state in the Plant folder."""
+        link = "connected" if status.connected else "**not connected**"
+        fault = f" — **{status.fault}**" if status.fault else ""
+        self.connection.content = (
+            f"{BACKEND_LABELS.get(status.backend, status.backend)} · loop {link}, "
+            f"{status.state} · supervisor **{status.mode}**{fault}  \n{status.detail}")

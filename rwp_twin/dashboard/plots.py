@@ -1,0 +1,237 @@
+"""Live uPlot charts of the loop: a 10 s window scrolling right to left.
+
+Six charts: θ with θ̂; velocity-estimation errors; bias estimate against the
+injected δ; wheel speed with −δ·k1/k3; current; loop lateness and overruns.
+The x axis is time relative to the newest sample [s]. On the simulated plant
+the errors are against the true state; on the CAN rig, against a centred
+finite difference of the encoder angles (:func:`centred_difference`).
+
+Each update sends whole arrays (uPlot has no append), decimated to
+:data:`MAX_POINTS` per series: more points than a panel has pixels buy nothing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+
+from rwp_twin.dashboard.telemetry import (
+    TelemetryWindow,
+    bucket_max,
+    centred_difference,
+    decimation_indices,
+)
+
+SIMULATED_CHANNELS = ("theta", "theta_dot", "wheel_angle", "wheel_speed", "bias_injected")
+"""Optional channels a simulated plant's window carries; the initial layout."""
+WINDOW_SECONDS = 10.0
+"""Length of the scrolling window [s]."""
+MAX_POINTS = 500
+"""Most samples sent per series per update."""
+PENDULUM_FD_BASELINE = 0.010
+"""Finite-difference baseline for θ̇ on the rig [s]: 10000 cpr gives 0.06 rad/s resolution."""
+WHEEL_FD_BASELINE = 0.050
+"""Finite-difference baseline for θ̇_r on the rig [s]: 48 cpr gives 2.6 rad/s resolution."""
+
+_BLUE, _ORANGE, _GREEN, _RED, _GREY, _PURPLE = (
+    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#7f7f7f", "#9467bd"
+)
+
+
+@dataclass(frozen=True)
+class Curve:
+    """One series of a chart: its legend label, colour and how to compute it."""
+
+    label: str
+    color: str
+    values: Callable[[TelemetryWindow, np.ndarray, float], np.ndarray]
+    """(window, decimation indices, −k1/k3) → y values at those indices."""
+    dash: bool = False
+    scale: str = "y"
+
+
+@dataclass(frozen=True)
+class Chart:
+    """A chart: title, y unit and its curves."""
+
+    key: str
+    title: str
+    curves: tuple[Curve, ...]
+    right_axis: str | None = None
+    """Label of a second y axis (scale 'right') if any curve uses it."""
+
+
+def _channel(name: str, factor: float = 1.0) -> Callable[..., np.ndarray]:
+    return lambda w, i, _ratio: factor * getattr(w, name)[i]
+
+
+def _reference(w: TelemetryWindow, true_name: str, angle_name: str, baseline: float) -> np.ndarray:
+    """True velocity if known, else the centred finite difference of the measured angle."""
+    truth = getattr(w, true_name)
+    if truth is not None:
+        return truth
+    return centred_difference(w.t, getattr(w, angle_name), baseline)
+
+
+def _theta_dot_error(w: TelemetryWindow, i: np.ndarray, _ratio: float) -> np.ndarray:
+    ref = _reference(w, "theta_dot", "theta_measured", PENDULUM_FD_BASELINE)
+    return w.theta_dot_hat[i] - ref[i]
+
+
+def _wheel_speed_error(w: TelemetryWindow, i: np.ndarray, _ratio: float) -> np.ndarray:
+    ref = _reference(w, "wheel_speed", "wheel_angle_measured", WHEEL_FD_BASELINE)
+    return w.wheel_speed_hat[i] - ref[i]
+
+
+def _wheel_speed_reference(w: TelemetryWindow, i: np.ndarray, _ratio: float) -> np.ndarray:
+    return _reference(w, "wheel_speed", "wheel_angle_measured", WHEEL_FD_BASELINE)[i]
+
+
+def _bias_speed(w: TelemetryWindow, i: np.ndarray, ratio: float) -> np.ndarray:
+    """−δ·k1/k3 with the injected δ, or with d̂ where δ is unknown (the rig)."""
+    bias = w.bias_injected if w.bias_injected is not None else w.bias_hat
+    return ratio * bias[i]
+
+
+def _lateness_ms(w: TelemetryWindow, i: np.ndarray, _ratio: float) -> np.ndarray:
+    return 1e3 * bucket_max(w.lateness, i)
+
+
+def charts(optional: frozenset[str]) -> tuple[Chart, ...]:
+    """The chart set for a window whose optional channels present are ``optional``.
+
+    The simulated plant brings the true state and δ; the rig brings a measured current.
+    """
+    has_truth = {"theta", "theta_dot", "wheel_speed"} <= optional
+    ref = "true" if has_truth else "finite diff."
+    theta_curves = (Curve("θ true", _GREY, _channel("theta")),) if "theta" in optional else ()
+    bias_curves = (
+        (Curve("δ injected", _GREY, _channel("bias_injected"), dash=True),)
+        if "bias_injected" in optional else ()
+    )
+    current_curves = (
+        (Curve("I measured", _ORANGE, _channel("current_measured")),)
+        if "current_measured" in optional else ()
+    )
+    return (
+        Chart("theta", "θ and θ̂ [rad]", (
+            *theta_curves,
+            Curve("y measured", _ORANGE, _channel("theta_measured")),
+            Curve("θ̂", _BLUE, _channel("theta_hat")),
+        )),
+        Chart("velocity_error", f"velocity-estimation error vs {ref} [rad/s]", (
+            Curve("θ̇̂ − θ̇", _BLUE, _theta_dot_error),
+            Curve("θ̇̂r − θ̇r", _GREEN, _wheel_speed_error),
+        )),
+        Chart("bias", "bias: d̂ vs δ [rad]", (
+            *bias_curves,
+            Curve("d̂", _PURPLE, _channel("bias_hat")),
+        )),
+        Chart("wheel_speed", "wheel speed θ̇r [rad/s]", (
+            Curve(f"θ̇r {ref}", _GREY, _wheel_speed_reference),
+            Curve("θ̇̂r", _GREEN, _channel("wheel_speed_hat")),
+            Curve("−δ·k1/k3" if bias_curves else "−d̂·k1/k3", _RED, _bias_speed, dash=True),
+        )),
+        Chart("current", "current [A]", (
+            Curve("I command", _BLUE, _channel("current_command")),
+            *current_curves,
+        )),
+        Chart("timing", "loop lateness [ms] and overruns", (
+            Curve("lateness (max)", _BLUE, _lateness_ms),
+            Curve("overruns", _RED, _channel("overruns"), scale="right"),
+        ), right_axis="overruns"),
+    )
+
+
+def _series(chart: Chart) -> tuple[dict, ...]:
+    out: list[dict] = [{"label": "t [s]"}]
+    for curve in chart.curves:
+        series: dict = {"label": curve.label, "stroke": curve.color, "width": 1.5,
+                        "scale": curve.scale}
+        if curve.dash:
+            series["dash"] = [6, 4]
+        out.append(series)
+    return tuple(out)
+
+
+def _axes(chart: Chart) -> tuple[dict, ...] | None:
+    if chart.right_axis is None:
+        return None
+    return ({}, {"scale": "y"}, {"scale": "right", "side": 1, "label": chart.right_axis,
+                                 "grid": {"show": False}})
+
+
+class LivePlots:
+    """The six charts in a GUI folder; :meth:`update` pushes a window."""
+
+    def __init__(self, gui: viser.GuiApi, order: float = 100.0) -> None:
+        self._gui = gui
+        self._order = order
+        self._handles: dict[str, viser.GuiUplotHandle] = {}
+        self._charts: tuple[Chart, ...] = ()
+        # The charts go into the container current at construction (a tab, a folder).
+        self._container = gui.add_folder(None, order=order)
+        self.configure(frozenset(SIMULATED_CHANNELS))
+
+    @property
+    def optional_channels(self) -> frozenset[str]:
+        """The optional channels the charts are laid out for."""
+        return self._optional
+
+    @property
+    def handles(self) -> dict[str, viser.GuiUplotHandle]:
+        """Chart key → uPlot handle (for tests and the browser test)."""
+        return dict(self._handles)
+
+    def configure(self, optional: frozenset[str]) -> None:
+        """(Re)build the charts for windows with the ``optional`` channels present."""
+        for handle in self._handles.values():
+            handle.remove()
+        self._handles.clear()
+        self._optional = optional
+        self._charts = charts(optional)
+        empty = np.zeros(2)
+        with self._container:
+            for k, chart in enumerate(self._charts):
+                self._handles[chart.key] = self._gui.add_uplot(
+                    data=(np.array([-WINDOW_SECONDS, 0.0]),) + (empty,) * len(chart.curves),
+                    series=_series(chart),
+                    title=chart.title,
+                    scales={"x": {"time": False, "range": (-WINDOW_SECONDS, 0.0)},
+                            "y": {"auto": True}, "right": {"auto": True}},
+                    axes=_axes(chart),
+                    # Live legend values would change on hover only; labels are what matter.
+                    legend={"live": False},
+                    aspect=2.8,
+                    order=self._order + k,
+                )
+
+    def update(self, window: TelemetryWindow, wheel_speed_per_bias: float) -> None:
+        """Push the newest :data:`WINDOW_SECONDS` of ``window``.
+
+        ``wheel_speed_per_bias`` is −k1/k3 of the gains in use [(rad/s)/rad].
+        """
+        if len(window) < 2:
+            return
+        if window.optional_channels != self._optional:
+            self.configure(window.optional_channels)
+        recent = window.since(window.t[-1] - WINDOW_SECONDS)
+        indices = decimation_indices(recent.tick, MAX_POINTS)
+        x = recent.t[indices] - recent.t[-1]
+        for chart in self._charts:
+            ys = tuple(
+                _drawable(c.values(recent, indices, wheel_speed_per_bias)) for c in chart.curves
+            )
+            self._handles[chart.key].data = (x, *ys)
+
+
+def _drawable(values: np.ndarray) -> np.ndarray:
+    """float64 with undefined samples (an estimate right after a reset, NaN) drawn as 0.
+
+    uPlot takes a NaN into its autoscaled y range and then draws nothing, and a
+    Float64Array cannot carry uPlot's null gaps.
+    """
+    return np.nan_to_num(np.asarray(values, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)

@@ -1,0 +1,156 @@
+"""The publishing thread: reads telemetry at 30 Hz and updates the scene and the plots.
+
+It runs in the dashboard process, never in the loop: each frame it takes one
+telemetry window from its :class:`Feed` (the live loop or a replay), poses
+the twin, pushes the plots and, a few times a second, the status text. It
+keeps an absolute schedule (frame k at t0 + k/rate) so a slow frame does not
+shift the next ones, and it skips frames it is too late for rather than
+queueing them. Its own CPU time is measured so that the publishing cost can
+be reported (``rwp-twin bench dashboard``).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import viser
+
+from rwp_twin.dashboard.link import LoopStatus
+from rwp_twin.dashboard.plots import WINDOW_SECONDS, LivePlots
+from rwp_twin.dashboard.scene import TwinGeometry, TwinScene
+from rwp_twin.dashboard.telemetry import TelemetryWindow
+
+FRAME_RATE = 30.0
+"""Scene and plot updates per second."""
+STATUS_EVERY = 6
+"""Frames between status refreshes (5 per second at 30 Hz)."""
+
+
+class Feed(Protocol):
+    """Where frames come from: a live loop link or a replay."""
+
+    def window(self, seconds: float) -> TelemetryWindow | None:
+        """The newest ``seconds`` of telemetry (None: nothing yet)."""
+
+    def status(self) -> LoopStatus:
+        """Connection and supervisor state to show."""
+
+    def changed_elsewhere(self) -> bool:
+        """Whether the settings shown are stale (another client changed the loop)."""
+
+
+@dataclass
+class PublisherStats:
+    """Counters since the publisher started."""
+
+    frames: int = 0
+    """Frames published."""
+    skipped: int = 0
+    """Frames dropped because the previous one ran past their time."""
+    empty: int = 0
+    """Frames with no telemetry to show."""
+    cpu: float = 0.0
+    """CPU time of the publishing thread [s]."""
+    wall: float = 0.0
+    """Wall time since the start [s]."""
+
+    @property
+    def cpu_fraction(self) -> float:
+        """CPU time over wall time of the publishing thread (1.0 = one core)."""
+        return self.cpu / self.wall if self.wall > 0 else math.nan
+
+
+def pose_of(window: TelemetryWindow) -> tuple[float, float, float | None]:
+    """(θ drawn, θ_r drawn, θ̂ for the ghost) [rad] from the newest sample.
+
+    The solid pendulum is the true state when the plant is simulated and the
+    encoder reading on the rig; the ghost is the estimate (None while undefined).
+    """
+    theta = window.last("theta") if window.theta is not None else window.last("theta_measured")
+    wheel = (window.last("wheel_angle") if window.wheel_angle is not None
+             else window.last("wheel_angle_measured"))
+    estimate = window.last("theta_hat")
+    return theta, wheel, estimate if math.isfinite(estimate) else None
+
+
+class Publisher:
+    """Publishes ``feed()`` into ``scene`` and ``plots`` from a daemon thread."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        scene: TwinScene,
+        plots: LivePlots,
+        feed: Callable[[], Feed],
+        *,
+        geometry: Callable[[], TwinGeometry],
+        wheel_speed_per_bias: Callable[[], float],
+        on_status: Callable[[LoopStatus], None],
+        on_resync: Callable[[], None] = lambda: None,
+        rate: float = FRAME_RATE,
+    ) -> None:
+        self._server = server
+        self._scene, self._plots = scene, plots
+        self._feed, self._geometry = feed, geometry
+        self._ratio, self._on_status, self._on_resync = wheel_speed_per_bias, on_status, on_resync
+        self._period = 1.0 / rate
+        self._stop = threading.Event()
+        self.stats = PublisherStats()
+        self.errors: list[str] = []
+        """Messages of exceptions a frame raised (the thread carries on)."""
+        self._thread = threading.Thread(target=self._run, name="dashboard-publisher", daemon=True)
+
+    def start(self) -> None:
+        """Start the thread."""
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the thread and wait for it."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(5.0)
+
+    def frame(self, index: int) -> None:
+        """Publish one frame (called by the thread; tests call it directly)."""
+        feed = self._feed()
+        window = feed.window(WINDOW_SECONDS)
+        with self._server.atomic():
+            self._scene.set_geometry(self._geometry())
+            if index % STATUS_EVERY == 0:
+                status = feed.status()
+                self._scene.show_status(status.armed, status.fault)
+                self._on_status(status)
+                if feed.changed_elsewhere():
+                    self._on_resync()
+            if window is None or len(window) == 0:
+                self.stats.empty += 1
+                return
+            self._scene.show_pose(*pose_of(window))
+            self._plots.update(window, self._ratio())
+
+    def _run(self) -> None:
+        start, cpu0 = time.perf_counter(), time.thread_time()
+        index = 0
+        while not self._stop.is_set():
+            try:
+                self.frame(index)
+            except Exception as exc:  # a frame's failure must not end the dashboard
+                self.errors.append(f"{type(exc).__name__}: {exc}")
+                del self.errors[:-20]
+            self.stats.frames += 1
+            index += 1
+            now = time.perf_counter()
+            due = start + index * self._period
+            if now > due:  # late: skip to the next slot instead of bunching frames up
+                missed = math.floor((now - due) / self._period) + 1
+                self.stats.skipped += missed
+                index += missed
+                due = start + index * self._period
+            self.stats.cpu = time.thread_time() - cpu0
+            self.stats.wall = now - start
+            self._stop.wait(max(due - time.perf_counter(), 0.0))

@@ -1,0 +1,258 @@
+"""The dashboard's state of what the user asked for, and how a change reaches the loop.
+
+One :class:`Session` per dashboard process, shared by every browser: the GUI
+callbacks call its ``set_*`` methods. Each checks the value, builds the next
+:class:`~rwp_twin.runtime.tunables.Tunables` snapshot, has the link prepare
+it (the LQR design and the estimator's own checks run there) and send it; the
+session commits only once the loop acknowledged. Each returns a one-line
+report or raises :class:`~rwp_twin.errors.UserError` saying why nothing changed.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Sequence
+from typing import Any
+
+from rwp_twin.dashboard import validation as check
+from rwp_twin.dashboard.flywheel import (
+    DEFAULT_THICKNESS,
+    DIAMETER_RANGE,
+    MATERIALS,
+    THICKNESS_RANGE,
+    SizingCurve,
+    material_of,
+    sizing_curve,
+)
+from rwp_twin.dashboard.link import LoopLink
+from rwp_twin.errors import UserError
+from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
+from rwp_twin.params import Params
+from rwp_twin.runtime.tunables import PreparedTunables, Tunables, model_params
+
+GAIN_MODES = ("LQR (Q, R)", "direct K")
+"""How the controller gains are set."""
+MAX_BIAS = 0.1
+"""Largest simulated encoder bias |δ| offered [rad] (≈ 5.7°)."""
+MAX_NOISE = 0.01
+"""Largest simulated angle noise σ offered [rad]."""
+MAX_KICK = 0.05
+"""Largest kick impulse offered [N·m·s]."""
+
+
+def _fmt_vector(values: Sequence[float]) -> str:
+    return "(" + ", ".join(f"{v:.4g}" for v in values) + ")"
+
+
+class Session:
+    """See the module docstring. Thread-safe: browser callbacks come from a thread pool."""
+
+    def __init__(self, link: LoopLink) -> None:
+        self._link = link
+        self._lock = threading.RLock()
+        fly = self.params.flywheel
+        self._thickness = fly.thickness or DEFAULT_THICKNESS
+        self._material = material_of(fly.density)
+        self._curve: SizingCurve | None = None
+
+    # --- what is in force -----------------------------------------------------------------
+
+    @property
+    def link(self) -> LoopLink:
+        """The loop this session drives."""
+        return self._link
+
+    @property
+    def prepared(self) -> PreparedTunables:
+        """The snapshot the loop acknowledged last, with its K and model parameters."""
+        return self._link.tunables
+
+    @property
+    def tunables(self) -> Tunables:
+        """The tunables in force."""
+        return self.prepared.tunables
+
+    @property
+    def params(self) -> Params:
+        """The rig parameters in force (flywheel overrides applied)."""
+        return self.prepared.params
+
+    @property
+    def gain_mode(self) -> str:
+        """'LQR (Q, R)' when K is designed from the weights, else 'direct K'."""
+        return GAIN_MODES[0] if self.tunables.K is None else GAIN_MODES[1]
+
+    @property
+    def gains(self) -> tuple[float, float, float]:
+        """K in force [A/rad, A·s/rad, A·s/rad]."""
+        return self.prepared.controller.K
+
+    @property
+    def thickness(self) -> float:
+        """Disk thickness offered for flywheel edits [m]."""
+        return self._thickness
+
+    @property
+    def material(self) -> str:
+        """Disk material offered for flywheel edits."""
+        return self._material
+
+    @property
+    def wheel_speed_per_bias(self) -> float:
+        """−k1/k3: steady wheel speed per radian of encoder bias [(rad/s)/rad] (seed §3.3)."""
+        k = self.gains
+        return -k[0] / k[2] if k[2] != 0 else math.nan
+
+    def sizing(self) -> SizingCurve:
+        """Max recoverable tilt versus diameter for the current disk family (cached)."""
+        with self._lock:
+            if self._curve is None:
+                density = MATERIALS[self._material]
+                self._curve = sizing_curve(self.params, self._thickness, density)
+            return self._curve
+
+    # --- applying a change ------------------------------------------------------------------
+
+    def _apply(self, **changes: Any) -> PreparedTunables:
+        """Send the tunables in force with ``changes``; the link commits once acknowledged."""
+        return self._link.apply(self.tunables.replace(**changes))
+
+    def _require_sim(self, what: str) -> None:
+        if self._link.backend != "sim":
+            raise UserError(f"{what}: the CAN rig's hardware is real; this is a simulation "
+                            "setting (change the rig's parameter file instead)")
+
+    # --- flywheel ---------------------------------------------------------------------------
+
+    def set_flywheel(self, diameter: Any = None, thickness: Any = None,
+                     material: Any = None) -> str:
+        """Replace the wheel by a solid disk on the hub; the loop re-derives its model and
+        (in LQR mode) redesigns K, and the simulated plant takes the new wheel."""
+        with self._lock:
+            self._require_sim("flywheel")
+            fly = self.params.flywheel
+            d = check.in_range("diameter D", fly.display_diameter if diameter is None
+                               else diameter, *DIAMETER_RANGE, "m")
+            t = check.in_range("thickness", self._thickness if thickness is None
+                               else thickness, *THICKNESS_RANGE, "m")
+            m = check.choice("material", self._material if material is None else material,
+                             tuple(MATERIALS))
+            disk = {"diameter": d, "thickness": t, "density": MATERIALS[m],
+                    "mass": None, "inertia": None}
+            candidate = self.tunables.replace(flywheel=disk)
+            if candidate.K is not None:
+                check.stabilising_gains(model_params(self._link.params, candidate), candidate.K)
+            prepared = self._link.apply(candidate)
+            self._thickness, self._material = t, m
+            self._curve = None  # the family and/or the current wheel's point moved
+            fw = prepared.params.flywheel
+            return (f"D = {d:.3f} m, {t * 1e3:.0f} mm {m}: m_r = {fw.total_mass:.3f} kg, "
+                    f"J_r = {fw.total_inertia:.3e} kg·m², K = {_fmt_vector(self.gains)}")
+
+    # --- controller -------------------------------------------------------------------------
+
+    def set_gain_mode(self, mode: Any) -> str:
+        """'LQR (Q, R)' designs K from the weights; 'direct K' freezes the K in force."""
+        with self._lock:
+            mode = check.choice("gains", mode, GAIN_MODES)
+            direct = None if mode == GAIN_MODES[0] else self.gains
+            self._apply(K=direct)
+            return f"{mode}: K = {_fmt_vector(self.gains)}"
+
+    def set_q(self, q: Any) -> str:
+        """LQR weights on (θ, θ̇, θ̇_r), each ≥ 0 (the design rejects an unstabilisable Q)."""
+        with self._lock:
+            weights = tuple(check.in_range(f"Q[{i + 1}]", v, 0.0, 1e6) for i, v in enumerate(q))
+            if len(weights) != 3:
+                raise UserError(f"Q: expected 3 weights, got {len(weights)}")
+            self._apply(Q=weights, K=None)
+            return f"Q = {_fmt_vector(weights)}: K = {_fmt_vector(self.gains)}"
+
+    def set_r(self, r: Any) -> str:
+        """LQR weight on the current [1/A²], > 0."""
+        with self._lock:
+            weight = check.in_range("R", r, 0.0, 1e6, low_open=True)
+            self._apply(R=weight, K=None)
+            return f"R = {weight:g}: K = {_fmt_vector(self.gains)}"
+
+    def set_direct_gains(self, k: Any) -> str:
+        """K typed directly; must make A − B·K Hurwitz for the model in force."""
+        with self._lock:
+            gains = check.stabilising_gains(self.params, tuple(k))
+            self._apply(K=gains)
+            return f"K = {_fmt_vector(self.gains)} (direct)"
+
+    def set_current_limit(self, limit: Any) -> str:
+        """Controller clamp on |I| [A], up to the loop's fixed safety clamp."""
+        with self._lock:
+            value = check.in_range("current limit", limit, 0.0, self._link.max_current, "A",
+                                   low_open=True)
+            self._apply(max_current=value)
+            return f"current limit {value:g} A"
+
+    def set_tilt_cutoff(self, cutoff: Any) -> str:
+        """Controller tilt cut-off [rad], up to the loop's fixed safety limit."""
+        with self._lock:
+            value = check.in_range("tilt cut-off", cutoff, 0.0, self._link.tilt_limit, "rad",
+                                   low_open=True)
+            self._apply(tilt_limit=value)
+            return f"tilt cut-off {value:g} rad"
+
+    # --- sensors ----------------------------------------------------------------------------
+
+    def set_bias(self, bias: Any) -> str:
+        """Simulated pendulum encoder bias δ [rad]."""
+        with self._lock:
+            self._require_sim("bias δ")
+            value = check.in_range("bias δ", bias, -MAX_BIAS, MAX_BIAS, "rad")
+            self._apply(sensor_bias=value)
+            return (f"δ = {value:g} rad: expect θ̇r → −δ·k1/k3 = "
+                    f"{value * self.wheel_speed_per_bias:.3g} rad/s without bias estimation")
+
+    def set_noise(self, noise_std: Any) -> str:
+        """Simulated encoder noise σ [rad]."""
+        with self._lock:
+            self._require_sim("noise σ")
+            value = check.in_range("noise σ", noise_std, 0.0, MAX_NOISE, "rad")
+            self._apply(noise_std=value)
+            return f"σ = {value:g} rad"
+
+    def set_resolution(self, which: str, counts: Any) -> str:
+        """Encoder resolution: fixed for the life of a loop by the runtime (not a tunable)."""
+        check.whole_number(f"{which} encoder", counts, 0, 1 << 24)
+        raise UserError(
+            f"{which} encoder resolution is fixed when the loop starts "
+            f"([sensors] {which}_cpr in the parameter file); the running loop cannot change it")
+
+    # --- estimator --------------------------------------------------------------------------
+
+    def set_estimator(self, name: Any = None, **options: Any) -> str:
+        """Switch estimator and/or change options; options the estimator lacks are dropped."""
+        with self._lock:
+            current = self.tunables
+            name = check.choice("estimator", current.estimator if name is None else name,
+                                tuple(ESTIMATOR_NAMES))
+            allowed = set(estimator_options(name))
+            bad = sorted(set(options) - allowed)
+            if bad:
+                raise UserError(f"estimator {name!r} has no option {bad[0]!r}")
+            merged = {**dict(current.estimator_options), **options}
+            kept = {key: value for key, value in merged.items() if key in allowed}
+            self._apply(estimator=name, estimator_options=kept)
+            shown = ", ".join(f"{k} = {v}" for k, v in options.items())
+            return f"estimator {name}" + (f": {shown}" if shown else "")
+
+    # --- commands ---------------------------------------------------------------------------
+
+    def command(self, name: str, value: float = 0.0) -> str:
+        """arm, disarm, estop, reset (tilt ``value`` [rad]), kick (``value`` [N·m·s]) or
+        reset_estimator, passed to the loop, which acknowledges or refuses."""
+        with self._lock:
+            if name == "kick":
+                self._require_sim("kick")
+                value = check.in_range("kick impulse", value, -MAX_KICK, MAX_KICK, "N·m·s")
+            if name == "reset":
+                value = check.in_range("reset tilt θ0", value, -self._link.tilt_limit,
+                                       self._link.tilt_limit, "rad")
+            return self._link.command(name, value)

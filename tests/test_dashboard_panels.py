@@ -1,0 +1,182 @@
+"""Panels and session: GUI values reach the tunables; invalid values are rejected and reverted."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import viser
+
+from rwp_twin.controller import design_lqr
+from rwp_twin.dashboard.link import LoopStatus
+from rwp_twin.dashboard.panels import Panels
+from rwp_twin.dashboard.session import Session
+from rwp_twin.errors import UserError
+from rwp_twin.params import design_study
+from rwp_twin.runtime.tunables import Tunables, prepare
+
+
+class FakeLink:
+    """A loop that prepares and keeps tunables like the runtime, and logs commands."""
+
+    def __init__(self, params, backend="sim", dt=1e-3):
+        self.backend = backend
+        self.dt = dt
+        self.params = params
+        self.max_current = params.motor.max_current
+        self.tilt_limit = 0.3
+        self.tunables = prepare(Tunables.defaults(params), params, dt)
+        self.commands: list[tuple[str, float]] = []
+        self.refuse: str | None = None
+        self.applied = 0
+
+    def apply(self, tunables):
+        prepared = prepare(tunables, self.params, self.dt)
+        if self.refuse:
+            raise UserError(self.refuse)
+        self.tunables = prepared
+        self.applied += 1
+        return prepared
+
+    def command(self, name, value=0.0):
+        if self.refuse:
+            raise UserError(self.refuse)
+        self.commands.append((name, value))
+        return f"{name}: ok"
+
+    def window(self, seconds):
+        return None
+
+    def status(self):
+        return LoopStatus(connected=True, backend=self.backend, state="running")
+
+    def changed_elsewhere(self):
+        return False
+
+    def close(self):
+        pass
+
+
+@pytest.fixture
+def server():
+    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield srv
+    srv.stop()
+
+
+def make_panels(server, backend="sim"):
+    link = FakeLink(design_study(), backend=backend)
+    session = Session(link)
+    switched = []
+    panels = Panels(server.gui, session, lambda name: switched.append(name) or f"now {name}")
+    return link, session, panels
+
+
+def test_bias_slider_reaches_the_tunables(server):
+    link, _, panels = make_panels(server)
+    panels.inputs["bias"].value = 0.02
+    assert link.tunables.tunables.sensor_bias == 0.02
+    assert not panels.guards["sensors"].status.rejected
+    assert "−δ·k1/k3" in panels.guards["sensors"].status.text
+
+
+def test_out_of_range_bias_is_rejected_and_reverted(server):
+    link, _, panels = make_panels(server)
+    panels.inputs["bias"].value = 0.01
+    panels.inputs["bias"].value = 0.5  # viser does not clamp: the slider accepts it
+    assert panels.inputs["bias"].value == 0.01
+    assert link.tunables.tunables.sensor_bias == 0.01
+    status = panels.guards["sensors"].status
+    assert status.rejected and "bias δ: 0.5 rad is outside [-0.1, 0.1] rad" in status.text
+
+
+def test_diameter_redesigns_the_controller(server):
+    _link, session, panels = make_panels(server)
+    before = session.gains
+    panels.inputs["diameter"].value = 0.15
+    params = session.params
+    assert params.flywheel.diameter == 0.15
+    expected_mass = 2698.9 * 0.020 * math.pi * 0.075**2
+    assert params.flywheel.total_mass == pytest.approx(expected_mass)
+    np.testing.assert_allclose(session.gains, design_lqr(params, None, None, dt=1e-3))
+    assert not np.allclose(session.gains, before)
+    assert f"{expected_mass:.3f} kg" in panels.flywheel_text.content
+    assert f"{session.gains[0]:.4g}" in panels.controller_text.content
+    # The sizing curve marks exactly this wheel.
+    curve = session.sizing()
+    assert curve.current_diameter == pytest.approx(0.15)
+    assert panels.sizing_plot.data[3][curve.current_index] == curve.current_nonlinear
+
+
+def test_material_outside_the_options_is_rejected(server):
+    link, _session, panels = make_panels(server)
+    panels.inputs["material"].value = "unobtainium"
+    assert panels.inputs["material"].value == "aluminium"
+    assert "not one of aluminium" in panels.guards["flywheel"].status.text
+    assert link.applied == 0
+
+
+def test_unstabilisable_q_is_rejected(server):
+    link, session, panels = make_panels(server)
+    k = session.gains
+    panels.inputs["q"].value = (1.0, 1.0, 0.0)  # the wheel speed mode left unweighted
+    assert session.gains == k
+    assert panels.inputs["q"].value == pytest.approx(tuple(link.tunables.tunables.Q))
+    status = panels.guards["controller"].status
+    assert status.rejected and "LQR: no solution" in status.text
+
+
+def test_direct_gains_must_stabilise(server):
+    link, session, panels = make_panels(server)
+    panels.inputs["gain_mode"].value = "direct K"
+    assert link.tunables.tunables.K == pytest.approx(session.gains)
+    panels.inputs["k"].value = (1.0, 1.0, 1.0)  # wrong sign: pushes the pendulum over
+    status = panels.guards["controller"].status
+    assert status.rejected and "does not stabilise" in status.text
+    good = tuple(1.2 * g for g in session.gains)
+    panels.inputs["k"].value = good
+    assert session.gains == pytest.approx(good)
+
+
+def test_current_limit_cannot_exceed_the_safety_clamp(server):
+    link, _session, panels = make_panels(server)
+    panels.inputs["current_limit"].value = 9.0
+    assert "outside (0, 5] A" in panels.guards["controller"].status.text
+    panels.inputs["current_limit"].value = 3.0
+    assert link.tunables.controller.max_current == 3.0
+
+
+def test_estimator_options_are_checked_by_the_estimator(server):
+    link, _session, panels = make_panels(server)
+    panels.inputs["alpha"].value = 0.4  # α must lie in (1/2, 1) for a 2nd-order HOMD
+    assert panels.guards["estimators"].status.rejected
+    assert dict(link.tunables.tunables.estimator_options).get("alpha", 0.75) == 0.75
+    panels.inputs["alpha"].value = 0.8
+    assert dict(link.tunables.tunables.estimator_options)["alpha"] == 0.8
+    panels.inputs["estimator"].value = "constant-gain"
+    assert link.tunables.tunables.estimator == "constant-gain"
+    assert not panels.inputs["alpha"].visible and panels.inputs["observer_gains"].visible
+
+
+def test_loop_refusal_reverts_the_input(server):
+    link, _session, panels = make_panels(server)
+    link.refuse = "loop says no"
+    panels.inputs["noise"].value = 0.001
+    assert panels.inputs["noise"].value == 0.0
+    assert panels.guards["sensors"].status.text == "loop says no"
+
+
+def test_simulation_settings_are_refused_on_the_rig(server):
+    link, _session, panels = make_panels(server, backend="can")
+    assert panels.inputs["bias"].disabled
+    panels.inputs["bias"].value = 0.01  # a browser could still send it
+    assert link.tunables.tunables.sensor_bias == 0.0
+    assert "CAN rig's hardware is real" in panels.guards["sensors"].status.text
+
+
+def test_resolution_is_reported_as_fixed(server):
+    _link, _session, panels = make_panels(server)
+    panels.inputs["pendulum_cpr"].value = 4096
+    assert panels.inputs["pendulum_cpr"].value == 10000
+    assert "fixed when the loop starts" in panels.guards["sensors"].status.text
