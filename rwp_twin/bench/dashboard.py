@@ -1,0 +1,193 @@
+"""``rwp-twin bench dashboard``: what the dashboard costs and what a client receives.
+
+One loop process (simulated plant, encoder bias δ = 0.01 rad so that the wheel
+spins and every frame moves the twin; or with ``--rig FILE`` a CAN rig, armed)
+and, in this process, phases of ``--duration`` seconds each:
+
+1. ``loop alone``: no dashboard; the loop's own timing is the baseline;
+2. ``dashboard + ws client``: the dashboard publishing, a scripted websocket
+   client (:mod:`rwp_twin.dashboard.probe`) counting scene and chart updates;
+3. ``+ chromium`` (``--browser``): a headless Chromium page on the dashboard too.
+
+For each phase: updates per second at the client, CPU of the publishing thread
+and of the whole dashboard process (viser's threads included) as a fraction of
+one core, the browser's CPU, and the loop's lateness percentiles with their
+ratio to phase 1 (figures of one run on a shared machine; nothing here passes
+or fails).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import shutil
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from rwp_twin.bench.loop import RATIO_FLOOR_US
+from rwp_twin.commands.common import add_params_options, params_from_args, write_json
+from rwp_twin.dashboard.app import Dashboard
+from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
+from rwp_twin.dashboard.probe import Probe
+from rwp_twin.dashboard.runtime_link import RuntimeLink
+from rwp_twin.errors import UserError
+
+BIAS = 0.01
+"""Encoder bias during the benchmark [rad]: the wheel settles at −δ·k1/k3, never still."""
+CHROMIUM_FLAGS = (
+    "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader", "--disable-background-networking",
+    "--disable-component-update", "--no-first-run",
+)
+
+
+def register(targets: argparse._SubParsersAction) -> None:
+    """Add the ``dashboard`` target."""
+    parser = targets.add_parser("dashboard", help="dashboard update rates, CPU and loop timing")
+    add_params_options(parser)
+    add = parser.add_argument
+    add("--duration", type=float, default=10.0, metavar="S", help="seconds per phase (10)")
+    add("--browser", action="store_true", help="add a phase with headless Chromium attached")
+    add("--rig", metavar="FILE", type=Path,
+        help="run on this CAN rig instead of the simulated plant (armed, no bias injected)")
+    add("--json", metavar="PATH", help="also write the figures as JSON")
+    parser.set_defaults(func=run)
+
+
+def _cpu_seconds(pid: int) -> float:
+    """user + system CPU time of process ``pid`` [s] (0 if it is gone)."""
+    try:
+        fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (Linux /proc)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            with contextlib.suppress(OSError, IndexError, ValueError):
+                ppid = int(open(f"/proc/{entry}/stat").read().rsplit(")", 1)[1].split()[1])
+                children.setdefault(ppid, []).append(int(entry))
+    out, todo = [], [pid]
+    while todo:
+        kids = children.get(todo.pop(), [])
+        out += kids
+        todo += kids
+    return out
+
+
+def _loop_timing(link: RuntimeLink, reset: bool = False) -> dict[str, Any]:
+    return link.client.request("timing", reset=reset)
+
+
+def _measure(link: RuntimeLink, board: Dashboard | None, probe: Probe | None,
+             seconds: float, browser_pids: list[int]) -> dict[str, Any]:
+    """One phase: client rates, CPU fractions and the loop's timing over ``seconds``."""
+    _loop_timing(link, reset=True)
+    stats = board.publisher.stats if board is not None else None
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    pub0 = stats.cpu if stats else 0.0
+    browser0 = sum(_cpu_seconds(p) for p in browser_pids)
+    rates = probe.rates(seconds) if probe is not None else {}
+    if probe is None:
+        time.sleep(seconds)
+    wall = time.perf_counter() - wall0
+    out: dict[str, Any] = {
+        "client_rates": rates,
+        "dashboard_cpu": (time.process_time() - cpu0) / wall if board else 0.0,
+        "publisher_cpu": (stats.cpu - pub0) / wall if stats else 0.0,
+        "browser_cpu": (sum(_cpu_seconds(p) for p in browser_pids) - browser0) / wall,
+        "loop": _loop_timing(link),
+    }
+    return out
+
+
+@contextlib.contextmanager
+def _chromium_page(url: str) -> Iterator[list[int]]:
+    """A headless Chromium on ``url``; yields the browser's process ids."""
+    executable = shutil.which("chromium")
+    if executable is None:
+        raise UserError("--browser: Chromium not found (apt-get install -y chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=executable,
+                                             args=list(CHROMIUM_FLAGS), headless=True)
+        try:
+            page = browser.new_context(viewport={"width": 1400, "height": 900}).new_page()
+            page.goto(url)
+            page.get_by_text("Sizing", exact=True).first.wait_for(timeout=120_000)
+            pids = [p for p in _descendants(os.getpid())
+                    if "chrom" in open(f"/proc/{p}/comm").read()]
+            yield pids
+        finally:
+            browser.close()
+
+
+def _phases(args: argparse.Namespace, link: RuntimeLink) -> dict[str, dict[str, Any]]:
+    seconds = args.duration
+    phases = {"loop alone": _measure(link, None, None, seconds, [])}
+    board = Dashboard(link, port=0)
+    try:
+        url = f"http://127.0.0.1:{board.port}"
+        with Probe(url.replace("http", "ws")) as probe:
+            time.sleep(1.0)  # backlog first
+            phases["dashboard + ws client"] = _measure(link, board, probe, seconds, [])
+            if args.browser:
+                with _chromium_page(url) as pids:
+                    time.sleep(2.0)
+                    phases["+ chromium"] = _measure(link, board, probe, seconds, pids)
+    finally:
+        board.stop()
+    return phases
+
+
+def _print(phases: dict[str, dict[str, Any]]) -> None:
+    base = phases["loop alone"]["loop"]["lateness_us"]
+    for name, figures in phases.items():
+        loop = figures["loop"]
+        late, compute = loop["lateness_us"], loop["compute_us"]
+        # Floored at 1 µs like `bench loop`: a spinning loop's sub-µs lateness is the clock read.
+        ratio = max(late["p99"], RATIO_FLOOR_US) / max(base["p99"], RATIO_FLOOR_US)
+        print(f"{name}:")
+        print(f"  loop lateness p50 {late['p50']:.1f} µs, p99 {late['p99']:.1f} µs "
+              f"({ratio:.2f}× alone), p99.9 {late['p999']:.0f} µs, max {late['max']:.0f} µs; "
+              f"compute p99 {compute['p99']:.0f} µs; overruns {loop['overruns']} of "
+              f"{loop['ticks']} ticks")
+        rates = figures["client_rates"]
+        if rates:
+            charts = [v for k, v in rates.items() if k.startswith("plot:") and v > 0]
+            print(f"  at the client: scene {rates['scene']:.1f}/s, charts "
+                  f"{min(charts):.1f}–{max(charts):.1f}/s ({len(charts)} streaming), "
+                  f"{rates['bytes'] / 1e6:.2f} MB/s")
+            print(f"  CPU (1.0 = one core): publisher thread {figures['publisher_cpu']:.3f}, "
+                  f"dashboard process {figures['dashboard_cpu']:.3f}"
+                  + (f", chromium {figures['browser_cpu']:.2f}" if figures["browser_cpu"] else ""))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the phases and print their figures."""
+    if not args.duration >= 1.0:
+        raise UserError(f"--duration: at least 1 s, got {args.duration!r}")
+    request = LoopRequest(name=f"bench-dashboard-{os.getpid()}", params=params_from_args(args),
+                          rig=args.rig)
+    link = start(request, "sim" if args.rig is None else "can")
+    try:
+        if args.rig is None:
+            link.apply(link.tunables.tunables.replace(sensor_bias=BIAS))
+        else:
+            link.command("arm")
+        time.sleep(1.0)
+        phases = _phases(args, link)
+    finally:
+        stop_owned(link)
+    _print(phases)
+    if args.json:
+        write_json(args.json, phases)
+    return 0

@@ -1,0 +1,93 @@
+"""Real-browser testing: Debian's Chromium driven by Playwright for Python.
+
+No browser is downloaded: Playwright launches ``/usr/bin/chromium`` (apt
+package ``chromium``) through ``executable_path``. When the browser or
+Playwright is missing, a test using these fixtures FAILS if the environment
+variable ``CI`` is ``"true"`` (CI must run it) and is skipped otherwise.
+
+Use from a test module::
+
+    from browser import browser_page, chromium_browser  # noqa: F401  (fixtures)
+
+or suite-wide with ``pytest_plugins = ["browser"]`` in ``tests/conftest.py``.
+Screenshots go to ``test-artifacts/`` (git-ignored) via :func:`artifact_path`.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+CHROMIUM_FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    # WebGL through SwiftShader: software rendering, slow (1–2 fps) but correct.
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+)
+"""Launch flags that work on a headless machine without a GPU (../shared/notes/viser.md)."""
+VIEWPORT = {"width": 1400, "height": 900}
+"""Page size: every pixel of the 3D view costs CPU under software WebGL."""
+ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
+
+
+def chromium_executable() -> str | None:
+    """Path of Debian's Chromium, or None."""
+    found = shutil.which("chromium")
+    if found:
+        return found
+    return "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None
+
+
+def unavailable(reason: str) -> None:
+    """Fail under CI (the browser test must run there), skip elsewhere."""
+    if os.environ.get("CI") == "true":
+        pytest.fail(f"{reason} (CI=true: the browser test must run; "
+                    "install it with `apt-get install -y chromium`)")
+    pytest.skip(reason)
+
+
+def artifact_path(name: str) -> Path:
+    """``test-artifacts/<name>``, creating the folder."""
+    ARTIFACTS.mkdir(exist_ok=True)
+    return ARTIFACTS / name
+
+
+@pytest.fixture(scope="module")
+def chromium_browser() -> Iterator[Any]:
+    """A headless Chromium (Playwright ``Browser``) shared by a module's tests."""
+    executable = chromium_executable()
+    if executable is None:
+        unavailable("Chromium not found (Debian package chromium)")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        unavailable("Playwright for Python is not installed")
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(
+            executable_path=executable, args=list(CHROMIUM_FLAGS), headless=True
+        )
+        try:
+            yield browser
+        finally:
+            browser.close()
+
+
+@pytest.fixture
+def browser_page(chromium_browser: Any) -> Iterator[Any]:
+    """A fresh page (own context) in the shared browser, closed after the test."""
+    context = chromium_browser.new_context(viewport=VIEWPORT)
+    page = context.new_page()
+    try:
+        yield page
+    finally:
+        context.close()

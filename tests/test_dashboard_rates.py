@@ -1,0 +1,75 @@
+"""What a websocket client receives from a dashboard on a running loop: scene and plot updates.
+
+A scripted viser client (:mod:`rwp_twin.dashboard.probe`) counts the frames that move
+the twin and the data updates of each chart. The assertion is structural, not a speed
+target: every published frame must reach the client as one scene update and one update
+of every chart (viser merges updates only when a client falls a whole frame behind,
+hence the tolerance of half the frames). The rates are printed; ``rwp-twin bench
+dashboard`` reports them with the loop's timing.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+
+from rwp_twin.dashboard.app import Dashboard
+from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
+from rwp_twin.dashboard.probe import Probe
+from rwp_twin.params import design_study
+
+SECONDS = 3.0
+
+
+@pytest.fixture(scope="module")
+def dashboard():
+    link = start(LoopRequest(name=f"test-rates-{os.getpid()}", params=design_study()), "sim")
+    board = Dashboard(link, port=0)
+    board.session.set_bias(0.01)  # the wheel spins: the scene moves every frame
+    yield board
+    board.stop()
+    stop_owned(link)
+
+
+def test_every_frame_reaches_the_client(dashboard):
+    with Probe(f"ws://127.0.0.1:{dashboard.port}") as probe:
+        time.sleep(1.0)  # the backlog (scene, GUI) arrives first
+        frames_before = dashboard.publisher.stats.frames
+        rates = probe.rates(SECONDS)
+        frames = (dashboard.publisher.stats.frames - frames_before) / SECONDS
+    print(f"\npublisher {frames:.1f} frames/s; at the client: " +
+          ", ".join(f"{k} {v:.1f}/s" for k, v in rates.items() if k != "bytes") +
+          f", {rates['bytes'] / 1e6:.2f} MB/s")
+    assert frames > 0
+    assert rates["scene"] >= 0.5 * frames
+    charts = {k: v for k, v in rates.items() if k.startswith("plot:") and "recoverable" not in k}
+    assert len(charts) == 6
+    for name, rate in charts.items():
+        assert rate >= 0.5 * frames, name
+    assert dashboard.publisher.errors == []
+
+
+def _wait_until(predicate, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not predicate():
+        time.sleep(0.02)
+    return predicate()
+
+
+def test_two_clients_see_one_shared_state(dashboard):
+    """A change from one browser shows in all: viser keeps inputs in sync for every client."""
+    url = f"ws://127.0.0.1:{dashboard.port}"
+    label = "noise σ [rad]"
+    with Probe(url) as first, Probe(url) as second:
+        time.sleep(1.0)
+        first.set_value(label, 0.0005)
+        assert _wait_until(lambda: second.gui_values.get(label) == 0.0005)
+        assert dashboard.link.tunables.tunables.noise_std == 0.0005
+        # Out of range: rejected; the revert reaches the sender and everyone else.
+        first.set_value(label, 0.5)
+        assert _wait_until(lambda: first.gui_values.get(label) == 0.0005)
+        assert second.gui_values.get(label) == 0.0005
+        assert dashboard.panels.guards["sensors"].status.rejected
+        assert dashboard.link.tunables.tunables.noise_std == 0.0005
