@@ -1,16 +1,20 @@
-# The two user commands: `make test` (and, with the dashboard, `make serve`).
+# The two user commands: `make serve` (the dashboard on the simulated plant at
+# http://127.0.0.1:8080) and `make test` (the whole suite).
 # Both build .venv from nothing when it is missing or older than pyproject.toml.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: test lint bench clean
+.PHONY: serve test lint bench clean
 
 $(BIN)/rwp-twin: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $@
+
+serve: $(BIN)/rwp-twin
+	$(BIN)/rwp-twin serve --host 127.0.0.1 --port 8080
 
 test: $(BIN)/rwp-twin
 	$(BIN)/ruff check rwp_twin tests
