@@ -1,4 +1,4 @@
-"""Shared machinery of the linear-injection bias observers (seed §5, DESIGN.md §4).
+"""The linear-injection bias observers, kinds ``constant-gain`` and ``canonical`` (seed §5).
 
 State (θ̂, θ̂', d̂) of the pendulum model with output y = θ + d:
 
@@ -16,6 +16,34 @@ when the observer is built: one sub-step at 1 kHz with the default gains),
 with y interpolated linearly between the previous and the new measurement
 and I held. First-order Euler would leave a velocity bias of about h·θ̈/2
 along accelerating motion (0.025 rad/s at 1 kHz and 50 rad/s²).
+
+**Kind ``constant-gain``**: bias observer with a constant injection L = (l1, l2, l3).
+
+No constant L is stable for both cos q = +1 and −1 (the constant term of the
+error polynomial, −a1·cos q·l3, changes sign); for the upper half-plane the
+note's LMI design gives L = (546, 1100, −508). L at P_GAIN_0..2.
+
+**Kind ``canonical``**: bias observer through the observable canonical form (seed §5.0.2).
+
+With z = T(q)·x, T(q) = [[0, 0, −a1·cos q], [0, 1, 0], [1, 0, 1]], the error
+system becomes a constant triple integrator in canonical form, so a constant
+L0 places its poles. Back in x the injection is L(q) = −T⁻¹(q)·L0; written
+with the desired error polynomial s³ + c2·s² + c1·s + c0 it is
+
+    l1 = c0/(a1·cos q) + c2,   l2 = c1,   l3 = −c0/(a1·cos q),
+
+and the frozen-q error polynomial s³ + (l1 + l3)·s² + l2·s − a1·cos q·l3 is
+exactly the desired one for every q with cos q ≠ 0.
+
+Guard near cos q = 0 (T(q) singular, the bias unobservable, the gains 1/cos q
+unbounded): cos q is replaced by cₛ = sign(cos q)·max(|cos q|, ε). For
+|cos q| ≥ ε nothing changes. For |cos q| < ε the frozen-q polynomial becomes
+s³ + c2·s² + c1·s + c0·|cos q|/ε: the velocity modes keep their design, the
+bias mode slows down towards 0 as the information vanishes, the polynomial
+stays Hurwitz (c2·c1 > c0 ≥ c0·|cos q|/ε), and |l1|, |l3| stay below
+c0/(a1·ε) + c2. c0, c1, c2 at P_GAIN_0..2, ε at P_GAIN_3; the gains are
+recomputed from q = y − d̂ at every stage of the integration
+(``canonical_gains`` below).
 """
 
 from __future__ import annotations
@@ -25,6 +53,7 @@ import math
 import numpy as np
 from numba import njit
 
+from rwp_twin.estimators.homd_pair import wheel_homd_step
 from rwp_twin.estimators.layout import (
     P_A1,
     P_B1,
@@ -36,6 +65,9 @@ from rwp_twin.estimators.layout import (
     S_BIAS,
     S_PENDULUM_1,
     S_PENDULUM_2,
+    S_PREVIOUS_THETA,
+    S_WHEEL_2,
+    write_estimate,
 )
 
 _MAX_SUBSTEPS = 1000
@@ -54,7 +86,7 @@ def substep_count(h: float, max_substep: float) -> int:
 def canonical_gains(
     a1: float, cos_q: float, c0: float, c1: float, c2: float, guard: float
 ) -> tuple[float, float, float]:
-    """Injection (l1, l2, l3) = −T⁻¹(q)·L0 with cos q guarded (see ``canonical.py``)."""
+    """Injection (l1, l2, l3) = −T⁻¹(q)·L0 with cos q guarded (module docstring)."""
     guarded = math.copysign(max(abs(cos_q), guard), cos_q)
     ratio = c0 / (a1 * guarded)
     return ratio + c2, c1, -ratio
@@ -131,3 +163,27 @@ def max_substep_for(matrices: list[np.ndarray]) -> float:
     """
     radius = max(float(np.max(np.abs(np.linalg.eigvals(m)))) for m in matrices)
     return 0.2 / radius if radius > 0 else math.inf
+
+
+@njit(cache=True)
+def linear_observer_step(
+    state: np.ndarray,
+    p: np.ndarray,
+    canonical: bool,
+    y_theta: float,
+    y_wheel: float,
+    current: float,
+    h: float,
+    out: np.ndarray,
+) -> None:
+    """One sample of kind ``constant-gain`` (``canonical`` False) or ``canonical`` (True).
+
+    The observer gives (θ̂, θ̇̂, d̂); the wheel speed comes from the wheel HOMD,
+    whose model part uses the bias-corrected angle y − d̂.
+    """
+    bias = state[S_BIAS]
+    y_previous = state[S_PREVIOUS_THETA]
+    integrate_observer(state, p, canonical, y_previous, y_theta, current, h)
+    wheel_homd_step(state, p, y_wheel, y_previous - bias, y_theta - bias, current, h)
+    state[S_PREVIOUS_THETA] = y_theta
+    write_estimate(out, state[S_PENDULUM_1], state[S_PENDULUM_2], state[S_WHEEL_2], state[S_BIAS])

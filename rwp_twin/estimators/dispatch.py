@@ -16,8 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-from rwp_twin.estimators.canonical import canonical_step
-from rwp_twin.estimators.constant_gain import constant_gain_step
+from rwp_twin.estimators.bias_observer import linear_observer_step
 from rwp_twin.estimators.finite_difference import finite_difference_step
 from rwp_twin.estimators.homd_bias import homd_bias_step
 from rwp_twin.estimators.homd_pair import homd_pair_step
@@ -80,10 +79,9 @@ def estimator_step(
         homd_pair_step(state, est_params, y_theta, y_wheel, current, dt, out)
     elif kind == KIND_HOMD_BIAS:
         homd_bias_step(state, est_params, y_theta, y_wheel, current, dt, out)
-    elif kind == KIND_CONSTANT_GAIN:
-        constant_gain_step(state, est_params, y_theta, y_wheel, current, dt, out)
-    elif kind == KIND_CANONICAL:
-        canonical_step(state, est_params, y_theta, y_wheel, current, dt, out)
+    elif kind == KIND_CONSTANT_GAIN or kind == KIND_CANONICAL:
+        canonical = kind == KIND_CANONICAL
+        linear_observer_step(state, est_params, canonical, y_theta, y_wheel, current, dt, out)
     elif kind == KIND_REDUCED:
         reduced_order_step(state, est_params, y_theta, y_wheel, current, dt, out)
     elif kind == KIND_FINITE_DIFFERENCE:

@@ -15,16 +15,13 @@ import numpy as np
 from numba import njit
 
 from rwp_twin.estimators.layout import (
-    OUT_BIAS,
-    OUT_THETA,
-    OUT_THETA_DOT,
-    OUT_WHEEL_SPEED,
     P_GAIN_0,
     P_GAIN_1,
     S_PENDULUM_2,
     S_PREVIOUS_THETA,
     S_PREVIOUS_WHEEL,
     S_WHEEL_2,
+    write_estimate,
 )
 
 
@@ -56,7 +53,4 @@ def finite_difference_step(
     )
     state[S_PREVIOUS_THETA] = y_theta
     state[S_PREVIOUS_WHEEL] = y_wheel
-    out[OUT_THETA] = y_theta
-    out[OUT_THETA_DOT] = state[S_PENDULUM_2]
-    out[OUT_WHEEL_SPEED] = state[S_WHEEL_2]
-    out[OUT_BIAS] = math.nan
+    write_estimate(out, y_theta, state[S_PENDULUM_2], state[S_WHEEL_2], math.nan)

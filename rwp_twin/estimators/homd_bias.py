@@ -26,10 +26,6 @@ from numba import njit
 from rwp_twin.estimators.homd_kernels import signed_power
 from rwp_twin.estimators.homd_pair import pendulum_homd_step, wheel_homd_step
 from rwp_twin.estimators.layout import (
-    OUT_BIAS,
-    OUT_THETA,
-    OUT_THETA_DOT,
-    OUT_WHEEL_SPEED,
     P_A1,
     P_B1,
     P_GAIN_0,
@@ -40,6 +36,7 @@ from rwp_twin.estimators.layout import (
     S_PENDULUM_2,
     S_PREVIOUS_THETA,
     S_WHEEL_2,
+    write_estimate,
 )
 
 
@@ -66,7 +63,4 @@ def homd_bias_step(
     state[S_BIAS] = bias - h * p[P_GAIN_0] * p[P_PENDULUM_K2] * signed_power(e, beta)
     wheel_homd_step(state, p, y_wheel, theta_start, theta_end, current, h)
     state[S_PREVIOUS_THETA] = y_theta
-    out[OUT_THETA] = state[S_PENDULUM_1]
-    out[OUT_THETA_DOT] = state[S_PENDULUM_2]
-    out[OUT_WHEEL_SPEED] = state[S_WHEEL_2]
-    out[OUT_BIAS] = state[S_BIAS]
+    write_estimate(out, state[S_PENDULUM_1], state[S_PENDULUM_2], state[S_WHEEL_2], state[S_BIAS])

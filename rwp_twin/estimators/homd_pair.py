@@ -17,10 +17,6 @@ from numba import njit
 
 from rwp_twin.estimators.homd_kernels import homd2_step
 from rwp_twin.estimators.layout import (
-    OUT_BIAS,
-    OUT_THETA,
-    OUT_THETA_DOT,
-    OUT_WHEEL_SPEED,
     P_A1,
     P_B1,
     P_B2,
@@ -36,6 +32,7 @@ from rwp_twin.estimators.layout import (
     S_PREVIOUS_THETA,
     S_WHEEL_1,
     S_WHEEL_2,
+    write_estimate,
 )
 
 
@@ -114,7 +111,4 @@ def homd_pair_step(
     )
     wheel_homd_step(state, p, y_wheel, previous, y_theta, current, h)
     state[S_PREVIOUS_THETA] = y_theta
-    out[OUT_THETA] = state[S_PENDULUM_1]
-    out[OUT_THETA_DOT] = state[S_PENDULUM_2]
-    out[OUT_WHEEL_SPEED] = state[S_WHEEL_2]
-    out[OUT_BIAS] = math.nan
+    write_estimate(out, state[S_PENDULUM_1], state[S_PENDULUM_2], state[S_WHEEL_2], math.nan)

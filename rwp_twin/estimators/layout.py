@@ -8,6 +8,9 @@ integers that numba freezes into the compiled kernels.
 
 from __future__ import annotations
 
+import numpy as np
+from numba import njit
+
 ESTIMATE_SIZE = 4
 """Length of the estimate vector ``out`` written by every step."""
 OUT_THETA = 0
@@ -88,3 +91,14 @@ SCHEME_IMPLICIT = 1.0
 """Implicit: the correction uses the error after the step (solved per sample)."""
 SCHEMES = {"euler": SCHEME_EULER, "implicit": SCHEME_IMPLICIT}
 """Name (``discretization=``) → code stored at P_SCHEME."""
+
+
+@njit(cache=True)
+def write_estimate(
+    out: np.ndarray, theta: float, theta_dot: float, wheel_speed: float, bias: float
+) -> None:
+    """Fill an estimate vector: θ̂ [rad], θ̇̂ [rad/s], θ̇_r̂ [rad/s], d̂ [rad] (NaN if not made)."""
+    out[OUT_THETA] = theta
+    out[OUT_THETA_DOT] = theta_dot
+    out[OUT_WHEEL_SPEED] = wheel_speed
+    out[OUT_BIAS] = bias
