@@ -4,8 +4,8 @@ One emulator process serves two runs of the real loop engine: a short
 balancing run, then a run during which the emulator is killed with SIGKILL.
 The limits are generous (0.5 s stale limit and watchdog) so that a busy
 machine cannot fail the test; the tight figures are measured by
-``rwp-twin bench can`` instead. A random multicast port keeps concurrent runs
-on this machine apart.
+``rwp-twin bench loop --backend can`` instead. A random multicast port keeps
+concurrent runs on this machine apart.
 """
 
 from __future__ import annotations

@@ -1,96 +1,189 @@
-"""``rwp-twin bench can``: the twin balancing an emulated ODrive rig in another process.
+"""The CAN cases of ``rwp-twin bench loop --backend can --rig FILE``.
 
-The emulator (``rwp-twin emulate``) runs in a child process on
-``udp_multicast``; this process runs the real loop engine with the
-:class:`~rwp_twin.can.backend.CanBackend`. Scenarios, each with a fresh
-emulator on its own multicast port:
+The loop engine runs in this process with the rig file's
+:class:`~rwp_twin.can.backend.CanBackend`, as ``rwp-twin run --backend can``
+runs it. What answers on the bus, for each run afresh:
 
-- ``balance`` at every ``--rates`` value for ``--duration`` seconds;
-- ``garbage``: the same at the last rate while the emulator injects
-  ``--garbage`` malformed frames; its loop timing is reported as a ratio to
-  the clean run at that rate, and every bad frame must be counted;
-- ``kill``: the emulator is killed with SIGKILL after 2 s; reported: how long
-  after the kill the supervisor declared the feedback stale, against the
-  bound of three loop periods plus the stale limit;
-- ``freeze``: the loop stalls for ``--freeze`` seconds after 2 s; reported:
-  whether the emulated drive's watchdog tripped, how long after its timeout,
-  and what the twin said when it woke.
+- rig file on ``udp_multicast``: ``rwp-twin emulate --rig FILE`` in a child
+  process, on a multicast port of its own so that it can never meet another
+  emulator (one serving the file's port by hand, another bench);
+- rig file on ``virtual``: the emulator in a thread of this process on a
+  channel of its own (python-can's virtual bus does not leave the process;
+  the emulator then shares this process's interpreter, so its timing is
+  pessimistic);
+- a physical bus, or ``--attach``: whatever already serves the rig file's
+  bus as it stands (the drives, or an emulator started by hand); only the
+  ``alone`` case, the others need an emulator the bench controls.
+
+Cases (``bare``, the scheduler alone, is run by :mod:`rwp_twin.bench.loop`):
+
+- ``alone``: balance for ``--duration`` seconds;
+- ``garbage``: the same while the emulator injects ``--garbage`` malformed
+  frames over 80 % of the run; every one must be counted;
+- ``kill``: the emulator is killed (SIGKILL; the thread just stops) 2 s into
+  the loop; reported: how long after the kill the supervisor declared the
+  feedback stale, against three loop periods plus the stale limit;
+- ``freeze``: the loop stalls for ``--freeze`` seconds 2 s in; reported:
+  the emulated drive's watchdog trips and how long after its timeout, and
+  what the twin said when it woke.
 
 A *stale tick* is a tick whose newest reading is older than one encoder
 period plus the time since the previous tick: a frame that should have
-arrived had not. Figures only, never pass/fail.
+arrived had not. The round trip is a torque command → the drive's next
+``Get_Torques`` reporting it as its target. Figures only, never pass/fail.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import itertools
 import json
 import os
 import random
+import select
 import signal
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
+from rwp_twin.bench.loop import timing_figures
 from rwp_twin.can.backend import CanBackend
-from rwp_twin.can.dbc import HARDWARE_DIR
-from rwp_twin.can.rig import Rig, load_rig
-from rwp_twin.commands.common import write_json
+from rwp_twin.can.emulator import EmulatorConfig, FaultPlan, OdriveEmulator, run_emulator
+from rwp_twin.can.rig import Rig
+from rwp_twin.can.transport import SIMULATED_INTERFACES, close_bus, open_bus
 from rwp_twin.errors import UserError
 from rwp_twin.loop import ControlStep
 from rwp_twin.runtime.engine import LoopConfig, LoopEngine
-from rwp_twin.runtime.scheduler import validate_rate
 from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.tunables import Tunables, prepare
 
-SCENARIOS = ("balance", "garbage", "kill", "freeze")
+EMULATOR_CASES = frozenset({"garbage", "kill", "freeze"})
+"""Cases that need an emulator this bench starts and controls."""
 FAULT_AT = 2.0
 """When the kill or the freeze happens [s after the loop starts]."""
+EMULATOR_START_TIMEOUT = 60.0
+"""Longest wait for ``rwp-twin emulate`` to open its bus [s] (a cold numba cache compiles)."""
+FEEDBACK_TIMEOUT = 5.0
+"""Longest wait for both encoders once the bus is served [s]."""
+_STOP_SIGNALS = ("stopped by SIGINT", "stopped by SIGTERM", "interrupted (SIGINT)")
 
 
-def register(targets: argparse._SubParsersAction) -> None:
-    """Add the ``can`` target."""
-    parser = targets.add_parser("can", help="the twin on an emulated ODrive rig over udp_multicast")
-    add = parser.add_argument
-    add(
-        "--rig",
-        default=str(HARDWARE_DIR / "emulated-odrive.toml"),
-        metavar="FILE",
-        help="rig file the emulator serves (default hardware/emulated-odrive.toml)",
-    )
-    add("--rates", default="500,1000", metavar="HZ,HZ", help="loop rates (default 500,1000)")
-    add("--duration", type=float, default=60.0, metavar="S", help="seconds per run (default 60)")
-    add("--garbage", type=int, default=10_000, metavar="N", help="malformed frames (10000)")
-    add("--freeze", type=float, default=0.3, metavar="S", help="loop stall (default 0.3)")
-    add("--scenarios", default=",".join(SCENARIOS), help=f"subset of {','.join(SCENARIOS)}")
-    add("--rt-priority", type=int, default=50, metavar="N", help="loop SCHED_FIFO; 0: none")
-    add("--json", metavar="PATH", help="also write the figures as JSON")
-    parser.set_defaults(func=run)  # fmt: skip
+def emulator_priority(loop_priority: int) -> int:
+    """The emulator's SCHED_FIFO priority: ten below the loop's (40 for the default 50)."""
+    return max(loop_priority - 10, 0)
 
 
-class _Emulator:
-    """``rwp-twin emulate`` in a child process on a port of its own."""
+def attached(rig: Rig, args: argparse.Namespace) -> bool:
+    """Whether the bench uses what already serves the bus instead of starting an emulator."""
+    return bool(args.attach) or rig.bus.interface not in SIMULATED_INTERFACES
 
-    def __init__(self, rig: Rig, *options: str) -> None:
-        self.port = random.Random(time.time_ns()).randrange(40_000, 60_000)
-        self.rig = dataclasses.replace(
-            rig, bus=dataclasses.replace(rig.bus, options={"port": self.port})
+
+def check_cases(rig: Rig, args: argparse.Namespace, cases: list[str]) -> None:
+    """Refuse cases that need an emulator when the bench attaches to the bus."""
+    needing = [c for c in cases if c in EMULATOR_CASES]
+    if attached(rig, args) and needing:
+        why = "--attach" if args.attach else f"the {rig.bus.interface} bus of {rig.path}"
+        raise UserError(
+            f"--cases {needing[0]}: needs an emulator the bench starts, not with {why} "
+            f"(emulated buses: {', '.join(sorted(SIMULATED_INTERFACES))})"
         )
-        self.json = Path(tempfile.mkstemp(prefix="rwp-emulate-", suffix=".json")[1])
-        command = [
-            sys.executable, "-m", "rwp_twin", "emulate", "--rig", str(rig.path),
-            "--port", str(self.port), "--torques-period", "0.001", "--seed", "1",
-            "--json", str(self.json), *options,
-        ]  # fmt: skip
-        self.process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def served_by(rig: Rig, args: argparse.Namespace) -> str:
+    """What answers on the bus, in words, for the report."""
+    if attached(rig, args):
+        return f"attached to whatever serves {rig.bus.describe()}"
+    if rig.bus.interface == "virtual":
+        return "an emulator in a thread of this process, virtual channel of its own per run"
+    return "rwp-twin emulate in a child process, udp_multicast port of its own per run"
+
+
+# --- what serves the bus --------------------------------------------------------
+
+
+class _Serving(Protocol):
+    """What answers on the bus during one run."""
+
+    rig: Rig
+    """The rig file as this run uses it (an emulator's own port or channel)."""
+
+    def kill(self) -> None:
+        """Go silent at once, as a killed drive would."""
 
     def finish(self) -> dict[str, Any] | None:
-        """Stop it and return its summary (None if it was killed)."""
+        """Stop; the emulator's summary, or None (none, or killed)."""
+
+
+class _Attached:
+    """The rig's bus as it stands."""
+
+    def __init__(self, rig: Rig) -> None:
+        self.rig = rig
+
+    def kill(self) -> None:
+        raise UserError("cannot kill what serves an attached bus")
+
+    def finish(self) -> dict[str, Any] | None:
+        return None
+
+
+class _ProcessEmulator:
+    """``rwp-twin emulate --rig FILE`` in a child process on a udp_multicast port of its own."""
+
+    def __init__(self, rig: Rig, priority: int, faults: dict[str, float]) -> None:
+        port = random.randrange(40_000, 60_000)
+        self.rig = dataclasses.replace(
+            rig, bus=dataclasses.replace(rig.bus, options={**rig.bus.options, "port": port})
+        )
+        handle, name = tempfile.mkstemp(prefix="rwp-emulate-", suffix=".json")
+        os.close(handle)
+        self.json = Path(name)
+        options = [f"--{k.replace('_', '-')}={v}" for k, v in faults.items()]
+        command = [
+            sys.executable, "-m", "rwp_twin", "emulate", "--rig", str(rig.path),
+            "--port", str(port), "--seed", "1", "--rt-priority", str(priority),
+            "--json", str(self.json), *options,
+        ]  # fmt: skip
+        self.process = subprocess.Popen(
+            command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
+        self._wait_until_serving()
+
+    def _wait_until_serving(self) -> None:
+        """Its first line on stderr ("emulate: ...") comes once its bus is open."""
+        assert self.process.stderr is not None
+        deadline = time.monotonic() + EMULATOR_START_TIMEOUT
+        said = [f"nothing within {EMULATOR_START_TIMEOUT:g} s"]
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([self.process.stderr], [], [], 0.5)
+            line = self.process.stderr.readline() if ready else ""
+            if line.startswith("emulate:"):
+                return
+            if ready and not line:  # end of file: it exited
+                break
+            if line.strip():
+                said = [line.strip()]
+        if self.process.poll() is None:
+            self.process.kill()
+        _, rest = self.process.communicate(timeout=20)
+        self.json.unlink(missing_ok=True)
+        said = (rest or "").strip().splitlines()[-1:] or said
+        raise UserError(
+            f"rwp-twin emulate did not start serving {self.rig.bus.describe()}: {said[0]}"
+        )
+
+    def kill(self) -> None:
+        os.kill(self.process.pid, signal.SIGKILL)
+
+    def finish(self) -> dict[str, Any] | None:
+        """Stop it; its summary (None if it was killed)."""
         if self.process.poll() is None:
             self.process.send_signal(signal.SIGTERM)
         self.process.communicate(timeout=20)
@@ -100,6 +193,52 @@ class _Emulator:
             return None
         finally:
             self.json.unlink(missing_ok=True)
+
+
+class _ThreadEmulator:
+    """The emulator in a thread of this process, on a virtual channel of its own."""
+
+    _channels = itertools.count()
+
+    def __init__(self, rig: Rig, faults: dict[str, float]) -> None:
+        channel = f"rwp-bench-{os.getpid()}-{next(self._channels)}"
+        self.rig = dataclasses.replace(rig, bus=dataclasses.replace(rig.bus, channel=channel))
+        try:
+            emulator = OdriveEmulator(
+                rig.params, EmulatorConfig.from_rig(rig), FaultPlan(**faults), rng_seed=1
+            )
+        except ValueError as exc:
+            raise UserError(f"emulator: {exc}") from None
+        self._bus = open_bus(self.rig.bus)
+        self._stop = threading.Event()
+        self._summary: dict[str, Any] | None = None
+
+        def serve() -> None:
+            self._summary = run_emulator(emulator, self._bus, stop=self._stop)
+
+        self._thread = threading.Thread(target=serve, name="rwp-bench-emulator", daemon=True)
+        self._thread.start()
+
+    def kill(self) -> None:
+        """Stop serving at once: on the bus, as silent as a killed process."""
+        self._stop.set()
+
+    def finish(self) -> dict[str, Any] | None:
+        self._stop.set()
+        self._thread.join(5.0)
+        close_bus(self._bus)
+        return self._summary
+
+
+def _serve(rig: Rig, args: argparse.Namespace, **faults: float) -> _Serving:
+    if attached(rig, args):
+        return _Attached(rig)
+    if rig.bus.interface == "virtual":
+        return _ThreadEmulator(rig, faults)
+    return _ProcessEmulator(rig, emulator_priority(args.rt_priority), faults)
+
+
+# --- one run ------------------------------------------------------------------------
 
 
 class _FreezeOnce:
@@ -119,160 +258,191 @@ class _FreezeOnce:
         return getattr(self._backend, name)
 
 
-def _engine(rig: Rig, rate: float, duration: float, priority: int) -> tuple[LoopEngine, Any]:
+def _engine(
+    rig: Rig, rate: float, duration: float, priority: int
+) -> tuple[LoopEngine, CanBackend]:
     params = rig.params
-    # Compile the loop's kernels before anything is armed: a first tick that compiles
-    # would otherwise stall the drive's watchdog.
+    # Compile the loop's kernels before the bus is open and anything armed: a first tick
+    # that compiles would stall the drive's watchdog.
     ControlStep(params, "homd-bias", dt=1.0 / rate).tick(0.0, 0.0, 0.0)
     backend = CanBackend(rig, wait=False)
-    backend.wait_for_feedback(30.0)
+    backend.wait_for_feedback(FEEDBACK_TIMEOUT)
     limits = SafetyLimits.for_params(params, **backend.safety_overrides())
     config = LoopConfig(rate=rate, duration=duration, limits=limits, rt_priority=priority)
     prepared = prepare(Tunables.defaults(params), params, 1.0 / rate)
     return LoopEngine(params, backend, prepared, config), backend
 
 
-def _figures(summary: dict[str, Any], emulator: dict[str, Any] | None) -> dict[str, Any]:
-    backend, timing = summary["backend"], summary["timing"]
-    ticks = max(summary["ticks"], 1)
-    events = [e for e in summary["safety_events"] if e["what"] != "zero current on exit"]
-    return {
-        "ticks": summary["ticks"],
-        "stale_ticks": backend["late_polls"],
-        "stale_fraction": backend["late_polls"] / ticks,
-        "feedback_age_us": backend["feedback_age_us"],
-        "round_trip_us": backend["round_trip_us"],
-        "lateness_us": timing["lateness_us"],
-        "late_ticks": timing["late_ticks"],
-        "overruns": timing["overruns"],
-        "events": [f"{e['what']}: {e['reason']}" for e in events],
-        "error": summary["error"],
-        "final_theta": (summary["final"]["measured"] or {}).get("theta"),
-        "frames": backend["frames"],
-        "emulator": None if emulator is None else {
-            k: emulator[k] for k in ("encoder_skipped", "watchdog_trips", "watchdog_overshoot_s",
-                                     "garbage_sent", "axes", "realtime")
-        },
-    }  # fmt: skip
-
-
-def _balance(rig: Rig, rate: float, args: argparse.Namespace, *options: str) -> dict[str, Any]:
-    emulator = _Emulator(rig, *options)
+@contextlib.contextmanager
+def _scheduling_restored() -> Iterator[None]:
+    """The engine asks SCHED_FIFO for this thread; between runs the bench waits for
+    emulators and writes files, which must not happen at real-time priority."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
     try:
-        engine, _ = _engine(emulator.rig, rate, args.duration, args.rt_priority)
-        summary = engine.run_realtime()
+        yield
     finally:
-        served = emulator.finish()
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, policy, param)
+
+
+def _run(engine: LoopEngine) -> dict[str, Any]:
+    with _scheduling_restored():
+        summary = engine.run_realtime()
+    if summary["stop_reason"] in _STOP_SIGNALS:
+        raise KeyboardInterrupt
+    return summary
+
+
+def _figures(summary: dict[str, Any], served: dict[str, Any] | None) -> dict[str, Any]:
+    """One run: numeric ``figures`` (medians are taken over these) and ``details``."""
+    backend = summary["backend"]
+    rtt, age = backend["round_trip_us"], backend["feedback_age_us"]
+    events = [e for e in summary["safety_events"] if e["what"] != "zero current on exit"]
+    figures = {
+        **timing_figures(summary["timing"]),
+        "stale_ticks": backend["late_polls"],
+        "stale_fraction": backend["late_polls"] / max(summary["ticks"], 1),
+        "round_trip_p50_us": rtt["p50"],
+        "round_trip_p99_us": rtt["p99"],
+        "round_trip_samples": rtt["samples"],
+        "feedback_age_p50_us": age["p50"],
+        "feedback_age_p99_us": age["p99"],
+        "feedback_age_max_us": age["max"],
+        "safety_events": len(events),
+    }
+    keep = ("encoder_skipped", "watchdog_trips", "watchdog_overshoot_s", "garbage_sent", "axes",
+            "realtime")  # fmt: skip
+    details = {
+        "stop_reason": summary["stop_reason"],
+        "error": summary["error"],
+        "events": [f"{e['what']}: {e['reason']}" for e in events],
+        "final_theta": (summary["final"]["measured"] or {}).get("theta"),
+        "scheduling": summary["realtime"]["message"],
+        "frames": backend["frames"],
+        "bus": backend["bus"],
+        "emulator": None if served is None else {k: served.get(k) for k in keep},
+    }
+    return {"figures": figures, "details": details}
+
+
+def _balance(rig: Rig, args: argparse.Namespace, **faults: float) -> dict[str, Any]:
+    serving = _serve(rig, args, **faults)
+    try:
+        engine, _ = _engine(serving.rig, args.rate, args.duration, args.rt_priority)
+        summary = _run(engine)
+    finally:
+        served = serving.finish()
     return _figures(summary, served)
 
 
-def _kill(rig: Rig, rate: float, args: argparse.Namespace) -> dict[str, Any]:
-    emulator = _Emulator(rig)
+def _garbage(rig: Rig, args: argparse.Namespace) -> dict[str, Any]:
+    spread = args.garbage / (0.8 * args.duration)
+    result = _balance(rig, args, garbage_rate=spread, garbage_count=args.garbage)
+    sent = (result["details"]["emulator"] or {}).get("garbage_sent") or {}
+    result["figures"]["garbage_sent"] = sum(sent.values())
+    result["figures"]["malformed_counted"] = result["details"]["frames"]["malformed_total"]
+    return result
+
+
+def _kill(rig: Rig, args: argparse.Namespace) -> dict[str, Any]:
+    serving = _serve(rig, args)
     killed: list[float] = []
 
     def kill() -> None:
         killed.append(time.monotonic())
-        os.kill(emulator.process.pid, signal.SIGKILL)
+        serving.kill()
 
     try:
-        engine, backend = _engine(emulator.rig, rate, FAULT_AT + 1.0, args.rt_priority)
+        engine, backend = _engine(serving.rig, args.rate, FAULT_AT + 1.0, args.rt_priority)
         timer = threading.Timer(FAULT_AT, kill)
         timer.start()
-        summary = engine.run_realtime()
+        summary = _run(engine)
         timer.join()
     finally:
-        emulator.finish()
+        serving.finish()
     stale = [e for e in summary["safety_events"] if e["what"] == "stale measurement"]
-    figures = _figures(summary, None)
-    figures["bound_s"] = 3.0 / rate + backend.rig.safety.stale_limit
-    figures["detected_after_kill_s"] = (
-        engine.scheduler.origin + stale[0]["t"] - killed[0] if stale and killed else None
-    )
-    return figures
+    result = _figures(summary, None)
+    after = engine.scheduler.origin + stale[0]["t"] - killed[0] if stale and killed else None
+    result["figures"]["stale_declared_after_kill_ms"] = None if after is None else 1e3 * after
+    result["figures"]["bound_ms"] = 1e3 * (3.0 / args.rate + backend.rig.safety.stale_limit)
+    return result
 
 
-def _freeze(rig: Rig, rate: float, args: argparse.Namespace) -> dict[str, Any]:
-    emulator = _Emulator(rig)
+def _freeze(rig: Rig, args: argparse.Namespace) -> dict[str, Any]:
+    serving = _serve(rig, args)
     try:
-        engine, backend = _engine(emulator.rig, rate, FAULT_AT + 2.0, args.rt_priority)
+        engine, backend = _engine(serving.rig, args.rate, FAULT_AT + 2.0, args.rt_priority)
         frozen = _FreezeOnce(backend, engine.scheduler.clock() + FAULT_AT, args.freeze)
         engine.backend = frozen  # the loop polls through the stalling wrapper
         engine.supervisor.backend = frozen
-        summary = engine.run_realtime()
+        summary = _run(engine)
     finally:
-        served = emulator.finish()
-    figures = _figures(summary, served)
-    figures["watchdog_timeout_s"] = rig.wheel.watchdog_timeout
-    figures["stall_s"] = args.freeze
-    return figures
+        served = serving.finish()
+    result = _figures(summary, served)
+    overshoot = (served or {}).get("watchdog_overshoot_s") or []
+    result["figures"]["watchdog_trips"] = (served or {}).get("watchdog_trips")
+    result["figures"]["watchdog_overshoot_ms"] = 1e3 * overshoot[0] if overshoot else None
+    result["figures"]["watchdog_timeout_ms"] = 1e3 * rig.wheel.watchdog_timeout
+    result["figures"]["stall_ms"] = 1e3 * args.freeze
+    return result
 
 
-def _check(args: argparse.Namespace) -> tuple[list[float], list[str]]:
-    try:
-        rates = [validate_rate(float(r)) for r in args.rates.split(",") if r.strip()]
-    except ValueError as exc:
-        raise UserError(f"--rates: {exc}") from None
-    scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
-    unknown = [s for s in scenarios if s not in SCENARIOS]
-    if unknown or not scenarios or not rates:
-        raise UserError(f"--scenarios: expected some of {', '.join(SCENARIOS)}, got {unknown}")
-    if not args.duration >= 5.0:
-        raise UserError(f"--duration: at least 5 s, got {args.duration!r}")
-    return rates, scenarios
+_CASES = {"alone": _balance, "garbage": _garbage, "kill": _kill, "freeze": _freeze}
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the scenarios, print one line each, optionally write JSON."""
-    rates, scenarios = _check(args)
-    rig = load_rig(args.rig)
-    report: dict[str, Any] = {"rig": str(rig.path), "cpus": os.cpu_count(), "runs": {}}
-    runs = report["runs"]
-    if "balance" in scenarios:
-        for rate in rates:
-            runs[f"balance@{rate:g}"] = figures = _balance(rig, rate, args)
-            print(_line(f"balance {rate:g} Hz", figures), flush=True)
-    last = rates[-1]
-    if "garbage" in scenarios:
-        spread = f"{args.garbage / (0.8 * args.duration):.3f}"
-        figures = _balance(rig, last, args, "--garbage-rate", spread, "--garbage-count",
-                           str(args.garbage))  # fmt: skip
-        figures["malformed_counted"] = figures["frames"]["malformed"]
-        figures["garbage_sent"] = (figures["emulator"] or {}).get("garbage_sent")
-        clean = runs.get(f"balance@{last:g}")
-        if clean:
-            p99, base = figures["lateness_us"]["p99"], clean["lateness_us"]["p99"]
-            figures["lateness_p99_ratio_to_clean"] = p99 / base if base > 0 else None
-        runs[f"garbage@{last:g}"] = figures
-        print(_line(f"garbage {last:g} Hz", figures), flush=True)
-        print(f"  garbage sent {figures['garbage_sent']}  counted {figures['malformed_counted']}")
-    if "kill" in scenarios:
-        runs[f"kill@{last:g}"] = figures = _kill(rig, last, args)
-        after, bound = figures["detected_after_kill_s"], figures["bound_s"]
-        print(f"kill {last:g} Hz: stale declared {_ms(after)} after the kill "
-              f"(bound {_ms(bound)}); {figures['events'][:1]}", flush=True)  # fmt: skip
-    if "freeze" in scenarios:
-        runs[f"freeze@{last:g}"] = figures = _freeze(rig, last, args)
-        served = figures["emulator"] or {}
-        print(f"freeze {last:g} Hz for {args.freeze:g} s: watchdog trips "
-              f"{served.get('watchdog_trips')}, overshoot {served.get('watchdog_overshoot_s')} s; "
-              f"twin: {figures['error']}", flush=True)  # fmt: skip
-    report["load_average"] = os.getloadavg()
-    if args.json:
-        write_json(args.json, report)
-    return 0
+def run_case(rig: Rig, args: argparse.Namespace, case: str) -> dict[str, Any]:
+    """One run of ``case`` (alone, garbage, kill, freeze): ``{"figures", "details"}``."""
+    return _CASES[case](rig, args)
 
 
-def _ms(seconds: float | None) -> str:
-    return "n/a" if seconds is None else f"{1e3 * seconds:.1f} ms"
+# --- printing -------------------------------------------------------------------------
 
 
-def _line(label: str, f: dict[str, Any]) -> str:
-    age, rtt, late = f["feedback_age_us"], f["round_trip_us"], f["lateness_us"]
-    theta = f["final_theta"]
-    return (
-        f"{label}: {f['ticks']} ticks, stale {100 * f['stale_fraction']:.3f} %, "
-        f"feedback age p50/p99 {age['p50']:.0f}/{age['p99']:.0f} µs, "
-        f"round trip p50/p99 {rtt['p50']:.0f}/{rtt['p99']:.0f} µs ({rtt['samples']}), "
-        f"lateness p99 {late['p99']:.0f} µs, overruns {f['overruns']}, "
-        f"final θ {theta if theta is None else f'{theta:+.4f}'}, events {f['events'] or 'none'}"
+def _num(value: float | None, unit: str = "", digits: int = 0) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}{unit}"
+
+
+def line(case: str, m: dict[str, Any], runs: list[dict[str, Any]]) -> str:
+    """The CAN figures of a case's medians ``m``, one line, plus the case's own figures
+    and what the twin said in the first of its ``runs``."""
+    text = (
+        f"{'':<12} stale ticks {_num(m['stale_ticks'])} "
+        f"({_num(_pct(m['stale_fraction']), ' %', 3)})  round trip µs p50 "
+        f"{_num(m['round_trip_p50_us'])} p99 {_num(m['round_trip_p99_us'])} "
+        f"({_num(m['round_trip_samples'])} samples)  feedback age µs p50 "
+        f"{_num(m['feedback_age_p50_us'])} p99 {_num(m['feedback_age_p99_us'])}  "
+        f"safety events {_num(m['safety_events'])}"
     )
+    if case == "garbage":
+        text += (
+            f"\n{'':<12} garbage sent {_num(m['garbage_sent'])}, "
+            f"counted as malformed {_num(m['malformed_counted'])}"
+        )
+    elif case == "kill":
+        text += (
+            f"\n{'':<12} stale declared {_num(m['stale_declared_after_kill_ms'], ' ms', 1)} "
+            f"after the kill (bound {_num(m['bound_ms'], ' ms', 1)})"
+        )
+    elif case == "freeze":
+        text += (
+            f"\n{'':<12} loop stalled {_num(m['stall_ms'], ' ms')}: watchdog trips "
+            f"{_num(m['watchdog_trips'])}, {_num(m['watchdog_overshoot_ms'], ' ms', 2)} after "
+            f"its {_num(m['watchdog_timeout_ms'], ' ms')} timeout"
+        )
+    return text + _what_the_twin_said(case, runs)
+
+
+def _what_the_twin_said(case: str, runs: list[dict[str, Any]]) -> str:
+    """The fault or event a fault case provokes; for the others, runs a fault cut short."""
+    first = runs[0]["details"]
+    if case in ("kill", "freeze"):
+        said = first["error"] or "; ".join(first["events"][:1]) or "nothing"
+        return f"\n{'':<12} twin (first run): {said}"
+    faulted = [r["details"]["error"] for r in runs if r["details"]["error"]]
+    if not faulted:
+        return ""
+    return f"\n{'':<12} {len(faulted)} of {len(runs)} runs stopped by a fault; first: {faulted[0]}"
+
+
+def _pct(fraction: float | None) -> float | None:
+    return None if fraction is None else 100.0 * fraction

@@ -13,7 +13,6 @@ BENCH_MODULES: tuple[str, ...] = (
     "rwp_twin.bench.estimators",
     "rwp_twin.bench.sim",
     "rwp_twin.bench.loop",
-    "rwp_twin.bench.can_loop",
     "rwp_twin.bench.dashboard",
 )
 

@@ -16,10 +16,10 @@ import os
 import sys
 from typing import Any
 
-from rwp_twin.commands.common import add_params_options, params_from_args, write_json
+from rwp_twin.commands.backend_options import LoopPlant, add_backend_options, loop_plant
+from rwp_twin.commands.common import add_params_options, write_json
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES
-from rwp_twin.runtime.backend import BACKENDS
 from rwp_twin.runtime.config import CLIENT_POLICIES, LoopConfig
 from rwp_twin.runtime.faults import FAULTS, parse_injection
 from rwp_twin.runtime.process import LoopSpec, open_loop
@@ -38,14 +38,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="The real-time loop: backend → estimator → LQR → supervisor → backend.",
     )
     add_params_options(parser)
+    add_backend_options(parser)
     add = parser.add_argument
-    add("--backend", choices=sorted(BACKENDS), default="sim", help="plant to run (default sim)")
     add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate, 100–2000 (1000)")
     add("--duration", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     add("--record", metavar="PATH", help="record the run into directory PATH (must not exist)")
     add("--json", metavar="PATH", help="write the end-of-run summary as JSON")
     add("--name", default="default", help="name clients attach by (default 'default')")
-    add("--rig", metavar="FILE", help="rig file of --backend can (e.g. hardware/*.toml)")
     tunables = parser.add_argument_group("tunables (clients may change them while it runs)")
     add = tunables.add_argument
     add("--estimator", choices=list(ESTIMATOR_NAMES), default="homd-bias", help="(homd-bias)")
@@ -60,8 +59,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--bias", type=float, metavar="RAD", help="simulated encoder bias δ (default: params)")
     add("--noise", type=float, metavar="STD", help="simulated encoder noise σ [rad]")
     add("--diameter", type=float, metavar="M", help="flywheel disk diameter (geometry presets)")
-    sim = parser.add_argument_group("simulated plant")
-    sim.add_argument("--theta0", type=float, default=0.0, metavar="RAD", help="initial tilt (0)")
+    sim = parser.add_argument_group("simulated plant (--backend sim only)")
+    sim.add_argument("--theta0", type=float, metavar="RAD", help="initial tilt (0)")
     sim.add_argument("--seed", type=int, help="noise seed (default: random)")
     sim.add_argument("--current-lag", type=float, metavar="S", help="current-loop time constant")
     sim.add_argument("--delay", type=int, metavar="SAMPLES", help="measurement delay")
@@ -139,6 +138,22 @@ def _tunables(args: argparse.Namespace, params: Any) -> Tunables:
     return Tunables.defaults(params, **changes)
 
 
+# Options that act on the simulated plant only (a rig starts where it stands, and its
+# encoders have the bias and noise they have).
+_SIM_ONLY = {
+    "--theta0": "theta0", "--seed": "seed", "--current-lag": "current_lag", "--delay": "delay",
+    "--bias": "bias", "--noise": "noise",
+}  # fmt: skip
+
+
+def _refuse_sim_only(args: argparse.Namespace) -> None:
+    for option, dest in _SIM_ONLY.items():
+        if getattr(args, dest) is not None:
+            raise UserError(
+                f"{option}: acts on the simulated plant only, not on --backend {args.backend}"
+            )
+
+
 def _check(args: argparse.Namespace) -> None:
     try:
         validate_rate(args.rate)
@@ -159,13 +174,16 @@ def _check(args: argparse.Namespace) -> None:
         raise UserError(f"--cpu: CPU {args.cpu} is not available (this process may use {cpus})")
     if not (0 <= args.rt_priority <= 99):
         raise UserError(f"--rt-priority: must be 0–99, got {args.rt_priority!r}")
-    if not (math.isfinite(args.theta0) and abs(args.theta0) < math.pi):
+    if args.theta0 is not None and not (math.isfinite(args.theta0) and abs(args.theta0) < math.pi):
         raise UserError(f"--theta0: must be a finite angle within ±π rad, got {args.theta0!r}")
+    if args.backend != "sim":
+        _refuse_sim_only(args)
 
 
-def _spec(args: argparse.Namespace) -> LoopSpec:
+def _spec(args: argparse.Namespace) -> tuple[LoopSpec, LoopPlant]:
     _check(args)
-    params = params_from_args(args)
+    plant_choice = loop_plant(args)
+    params = plant_choice.params
     try:
         limits = SafetyLimits.for_params(
             params,
@@ -190,11 +208,9 @@ def _spec(args: argparse.Namespace) -> LoopSpec:
              "delay_samples": args.delay}
     if args.backend == "sim":
         options = {k: v for k, v in plant.items() if v is not None}
-    elif args.rig is None:
-        raise UserError(f"--backend {args.backend}: needs --rig FILE")
     else:
         options = {"rig": args.rig}
-    return LoopSpec(
+    spec = LoopSpec(
         params=params,
         tunables=_tunables(args, params),
         config=config,
@@ -204,17 +220,19 @@ def _spec(args: argparse.Namespace) -> LoopSpec:
         record=args.record,
         inject=tuple(parse_injection(text) for text in args.inject),
     )
+    return spec, plant_choice
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the loop; print (and with --json write) the summary. Exit 1 on a fault."""
-    spec = _spec(args)
+    spec, plant_choice = _spec(args)
     status = sys.stderr if sys.stderr.isatty() and not args.no_status else None
     with open_loop(spec, realtime=True, status_stream=status) as engine:
         summary = engine.run_realtime()
     if status is not None:
         status.write("\n")
     summary["recording"] = spec.record
+    summary["parameters"] = plant_choice.source
     print(format_summary(summary))
     if args.json:
         write_json(args.json, summary)
@@ -232,6 +250,7 @@ def format_summary(summary: dict[str, Any]) -> str:
     lines = [
         f"run: {summary['duration']:.2f} s at {summary['rate']:g} Hz on "
         f"{summary['backend']['backend']}; stopped: {summary['stop_reason']}",
+        f"  parameters: {summary.get('parameters', 'as given')}",
         f"  scheduling: {summary['realtime']['message']}",
         f"  ticks {timing['ticks']}, overruns {timing['overruns']}, "
         f"ticks > 1 period late {timing['late_ticks']} ({100 * timing['late_fraction']:.3f} %)",
@@ -241,8 +260,9 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"max {compute['max']:.1f}",
         f"  period   [µs]: mean {period['mean']:.2f}  std {period['std']:.2f}  "
         f"min {period['min']:.1f}  max {period['max']:.1f}",
-        f"  safety events: {len(summary['safety_events'])}",
     ]
+    lines += _bus_lines(summary["backend"], summary["ticks"])
+    lines.append(f"  safety events: {len(summary['safety_events'])}")
     lines += [
         f"    t {e['t']:8.3f} s  {e['what']}: {e['reason']}" for e in summary["safety_events"]
     ]
@@ -261,3 +281,15 @@ def format_summary(summary: dict[str, Any]) -> str:
     if summary.get("recording"):
         lines.append(f"  recording: {summary['recording']}")
     return "\n".join(lines)
+
+
+def _bus_lines(backend: dict[str, Any], ticks: int) -> list[str]:
+    """A CAN rig's feedback figures (nothing for a backend without them)."""
+    if "round_trip_us" not in backend:
+        return []
+    rtt, age, stale = backend["round_trip_us"], backend["feedback_age_us"], backend["late_polls"]
+    return [
+        f"  bus: {backend['bus']}; stale ticks {stale} ({100 * stale / max(ticks, 1):.3f} %)",
+        f"  round trip [µs]: p50 {rtt['p50']:.0f}  p99 {rtt['p99']:.0f}  ({rtt['samples']} "
+        f"commands); feedback age [µs]: p50 {age['p50']:.0f}  p99 {age['p99']:.0f}",
+    ]

@@ -1,0 +1,208 @@
+"""``rwp-twin run --backend can`` and ``rwp-twin bench loop --backend can`` from the CLI.
+
+The bench runs are short (about a second of loop each) and assert what the
+figures are and how they hang together, never how fast anything was: the
+timing itself is the bench's output, not a test's verdict.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+
+from rwp_twin.can.emulator import EmulatorConfig, FaultPlan, OdriveEmulator, run_emulator
+from rwp_twin.can.rig import load_rig
+from rwp_twin.cli import main
+from rwp_twin.commands.backend_options import loop_plant
+from rwp_twin.errors import UserError
+from rwp_twin.params import design_study, rig
+from tests.runtime_helpers import children_of, unique_name
+
+HARDWARE = Path(__file__).resolve().parents[1] / "hardware"
+EMULATED = HARDWARE / "emulated-odrive.toml"
+AUTHORS = HARDWARE / "authors-rig-odrive.toml"
+
+
+def _virtual_rig(tmp_path: Path, channel: str) -> Path:
+    """hardware/emulated-odrive.toml moved onto python-can's in-process virtual bus."""
+    text = EMULATED.read_text(encoding="utf-8")
+    text = text.replace('interface = "udp_multicast"', 'interface = "virtual"')
+    text = text.replace('channel = "239.74.163.2"', f'channel = "{channel}"')
+    text = text.replace("[bus.options]\nport = 43113\n", "")
+    path = tmp_path / "virtual-rig.toml"
+    path.write_text(text, encoding="utf-8")
+    assert load_rig(path).bus.interface == "virtual"
+    return path
+
+
+def _bench(tmp_path: Path, *options: str) -> dict:
+    out = tmp_path / "bench.json"
+    status = main(["bench", "loop", "--backend", "can", "--repeats", "1", "--duration", "1.2",
+                   "--json", str(out), *options])  # fmt: skip
+    assert status == 0
+    return json.loads(out.read_text(encoding="utf-8"))
+
+
+def _check_can_figures(result: dict, rate: float, duration: float) -> None:
+    """The figures of one balancing run, against each other and against the emulator."""
+    figures, details = result["figures"], result["details"]
+    assert details["stop_reason"] == "duration reached" and details["error"] is None
+    ticks = figures["ticks"]
+    # The loop skips deadlines it cannot meet, so it may tick less, never more.
+    assert 0.5 * rate * duration <= ticks <= rate * duration
+    assert isinstance(figures["stale_ticks"], int) and 0 <= figures["stale_ticks"] <= ticks
+    assert figures["stale_fraction"] == pytest.approx(figures["stale_ticks"] / ticks, rel=1e-12)
+    # Every torque command the drive reported back is a round-trip sample: at most one a tick.
+    assert 0 < figures["round_trip_samples"] <= ticks
+    assert 0 < figures["round_trip_p50_us"] <= figures["round_trip_p99_us"]
+    assert figures["feedback_age_p50_us"] <= figures["feedback_age_p99_us"]
+    for key in ("lateness_p50_us", "lateness_p99_us", "lateness_p999_us", "lateness_max_us"):
+        assert figures[key] >= 0
+    # The emulator's own count: one Set_Input_Torque per tick, give or take the start-up's
+    # and each shutdown's zero torque, so what it heard is what this loop sent.
+    served = details["emulator"]
+    assert served is not None
+    torques = served["axes"]["0"]["commands"]["Set_Input_Torque"]
+    assert ticks - 5 <= torques <= ticks + 5
+    assert details["frames"]["malformed_total"] == 0
+
+
+def test_bench_loop_can_starts_an_emulator_process_and_reports_the_round_trip(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    before = set(children_of(os.getpid()))
+    policy = os.sched_getscheduler(0)
+    report = _bench(tmp_path, "--rig", str(EMULATED), "--cases", "alone", "--rate", "500")
+    out = capsys.readouterr().out
+    assert report["backend"] == "can"
+    assert report["parameters"] == "preset rig (the rig file's)"
+    assert "child process" in report["served_by"]
+    run = report["cases"]["alone"]["runs"][0]
+    _check_can_figures(run, 500.0, 1.2)
+    # The emulator served a port of its own, not the rig file's 43113.
+    assert "239.74.163.2" in run["details"]["bus"] and "port=43113" not in run["details"]["bus"]
+    assert report["cases"]["alone"]["median"]["round_trip_p99_us"] == (
+        run["figures"]["round_trip_p99_us"]
+    )
+    assert "round trip µs p50" in out and "stale ticks" in out
+    assert set(children_of(os.getpid())) <= before  # the emulator process is gone
+    assert os.sched_getscheduler(0) == policy  # the bench gave back real-time priority
+
+
+def test_bench_loop_can_on_a_virtual_bus_serves_it_in_process_and_sees_a_kill(
+    tmp_path: Path,
+) -> None:
+    path = _virtual_rig(tmp_path, unique_name("rwp-virtual"))
+    report = _bench(tmp_path, "--rig", str(path), "--cases", "alone,kill", "--rt-priority", "0")
+    assert "thread of this process" in report["served_by"]
+    _check_can_figures(report["cases"]["alone"]["runs"][0], 1000.0, 1.2)
+    kill = report["cases"]["kill"]["runs"][0]
+    # Once the emulator stops, the feedback goes stale and the supervisor says so.
+    assert any(e.startswith("stale measurement") for e in kill["details"]["events"])
+    assert kill["figures"]["stale_declared_after_kill_ms"] > 0
+    assert kill["figures"]["bound_ms"] == pytest.approx(1e3 * (3 / 1000 + 0.02))
+
+
+@pytest.fixture
+def virtual_rig(tmp_path: Path) -> Iterator[Path]:
+    """A virtual-bus rig file and an emulator serving it in a thread of the test process."""
+    path = _virtual_rig(tmp_path, unique_name("rwp-run"))
+    loaded = load_rig(path)
+    bus = can.Bus(interface="virtual", channel=loaded.bus.channel)
+    emulator = OdriveEmulator(
+        loaded.params, EmulatorConfig.from_rig(loaded), FaultPlan(), rng_seed=2
+    )
+    stop = threading.Event()
+    thread = threading.Thread(
+        target=run_emulator, args=(emulator, bus), kwargs={"stop": stop}, daemon=True
+    )
+    thread.start()
+    yield path
+    stop.set()
+    thread.join(2.0)
+    bus.shutdown()
+
+
+def test_run_on_a_rig_takes_the_rig_files_parameters(
+    virtual_rig: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run.json"
+    status = main(["run", "--backend", "can", "--rig", str(virtual_rig), "--duration", "1",
+                   "--rt-priority", "0", "--no-status", "--name", unique_name("rig"),
+                   "--json", str(out)])  # fmt: skip
+    text = capsys.readouterr().out
+    assert status == 0
+    summary = json.loads(out.read_text(encoding="utf-8"))
+    assert summary["parameters"] == "preset rig (the rig file's)"
+    assert summary["backend"]["rig_file"] == str(virtual_rig)
+    assert "parameters: preset rig (the rig file's)" in text
+    assert "round trip [µs]: p50" in text and "stale ticks" in text
+
+
+def _args(**given: object) -> argparse.Namespace:
+    values = {"backend": "can", "rig": str(EMULATED), "preset": None, "params": None}
+    values.update(given)
+    return argparse.Namespace(**values)
+
+
+def test_the_rig_files_parameters_are_the_default_and_may_be_repeated() -> None:
+    assert rig() != design_study()  # else the checks below could not tell them apart
+    default = loop_plant(_args())
+    assert default.params == rig() and default.rig is not None
+    assert default.source == "preset rig (the rig file's)"
+    assert loop_plant(_args(preset="rig")).params == rig()
+    assert loop_plant(_args(params=str(HARDWARE / "params" / "rig.toml"))).params == rig()
+    simulated = loop_plant(_args(backend="sim", rig=None))
+    assert simulated.params == design_study() and simulated.rig is None
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["run", "--backend", "can", "--rig", str(EMULATED), "--preset", "design-study"],
+         "--preset design-study: the rig file "),
+        (["bench", "loop", "--backend", "can", "--rig", str(EMULATED), "--params",
+          str(HARDWARE / "params" / "design-study.toml")], "runs with preset rig"),
+        (["run", "--rig", str(EMULATED)], "--rig: only with --backend can"),
+        (["run", "--backend", "can"], "--backend can: needs --rig FILE"),
+        (["bench", "loop", "--backend", "can"], "--backend can: needs --rig FILE"),
+        (["run", "--backend", "can", "--rig", str(EMULATED), "--theta0", "0.1"],
+         "--theta0: acts on the simulated plant only"),
+        (["bench", "loop", "--attach"], "--attach: only with --backend can"),
+        (["bench", "loop", "--backend", "can", "--rig", str(AUTHORS), "--cases", "alone,kill"],
+         "--cases kill: needs an emulator the bench starts"),
+        (["bench", "loop", "--backend", "can", "--rig", str(EMULATED), "--cases", "with_reader"],
+         "unknown case 'with_reader' for --backend can"),
+        (["bench", "loop", "--backend", "can", "--rig", str(EMULATED), "--garbage", "0"],
+         "--garbage: at least 1 frame"),
+    ],
+)  # fmt: skip
+def test_a_conflicting_or_misplaced_choice_is_a_one_line_error(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err and err.startswith("rwp-twin ")
+
+
+def test_an_emulator_that_cannot_start_is_a_one_line_error_with_its_reason(
+    tmp_path: Path,
+) -> None:
+    from rwp_twin.bench.can_loop import _ProcessEmulator
+
+    path = tmp_path / "vanishing.toml"
+    path.write_text(EMULATED.read_text(encoding="utf-8"), encoding="utf-8")
+    loaded = load_rig(path)
+    path.unlink()  # the emulator reads the rig file again, and finds nothing
+    with pytest.raises(UserError) as caught:
+        _ProcessEmulator(loaded, 0, {})
+    message = str(caught.value)
+    assert "did not start serving udp_multicast" in message
+    assert "no such rig file" in message and "\n" not in message
