@@ -111,8 +111,8 @@ def test_bench_loop_can_on_a_virtual_bus_serves_it_in_process_and_sees_a_kill(
 
 
 @pytest.fixture
-def virtual_rig(tmp_path: Path) -> Iterator[Path]:
-    """A virtual-bus rig file and an emulator serving it in a thread of the test process."""
+def virtual_rig(tmp_path: Path) -> Iterator[tuple[Path, OdriveEmulator]]:
+    """A virtual-bus rig file and the emulator serving it in a thread of the test process."""
     path = _virtual_rig(tmp_path, unique_name("rwp-run"))
     loaded = load_rig(path)
     bus = can.Bus(interface="virtual", channel=loaded.bus.channel)
@@ -124,18 +124,19 @@ def virtual_rig(tmp_path: Path) -> Iterator[Path]:
         target=run_emulator, args=(emulator, bus), kwargs={"stop": stop}, daemon=True
     )
     thread.start()
-    yield path
+    yield path, emulator
     stop.set()
     thread.join(2.0)
     bus.shutdown()
 
 
 def test_run_on_a_rig_takes_the_rig_files_parameters(
-    virtual_rig: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    virtual_rig: tuple[Path, OdriveEmulator], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    virtual_rig, emulator = virtual_rig
     out = tmp_path / "run.json"
     status = main(["run", "--backend", "can", "--rig", str(virtual_rig), "--duration", "1",
-                   "--rt-priority", "0", "--no-status", "--name", unique_name("rig"),
+                   "--arm", "--rt-priority", "0", "--no-status", "--name", unique_name("rig"),
                    "--json", str(out)])  # fmt: skip
     text = capsys.readouterr().out
     assert status == 0
@@ -144,6 +145,19 @@ def test_run_on_a_rig_takes_the_rig_files_parameters(
     assert summary["backend"]["rig_file"] == str(virtual_rig)
     assert "parameters: preset rig (the rig file's)" in text
     assert "round trip [µs]: p50" in text and "stale ticks" in text
+    assert emulator.armed_at is not None  # --arm: the drive was put in closed loop
+
+
+def test_run_on_a_rig_without_arm_never_closes_the_drives_loop(
+    virtual_rig: tuple[Path, OdriveEmulator], capsys: pytest.CaptureFixture[str]
+) -> None:
+    path, emulator = virtual_rig
+    status = main(["run", "--backend", "can", "--rig", str(path), "--duration", "0.5",
+                   "--rt-priority", "0", "--no-status", "--name", unique_name("rig")])  # fmt: skip
+    capsys.readouterr()
+    assert status == 0
+    assert emulator.armed_at is None  # hardware motion needs an explicit arm
+    assert emulator.last_current == 0.0
 
 
 def _args(**given: object) -> argparse.Namespace:
@@ -172,12 +186,14 @@ def test_the_rig_files_parameters_are_the_default_and_may_be_repeated() -> None:
           str(HARDWARE / "params" / "design-study.toml")], "runs with preset rig"),
         (["run", "--rig", str(EMULATED)], "--rig: only with --backend can"),
         (["run", "--backend", "can"], "--backend can: needs --rig FILE"),
+        (["run", "--arm"], "--arm: only with --backend can"),
         (["bench", "loop", "--backend", "can"], "--backend can: needs --rig FILE"),
         (["run", "--backend", "can", "--rig", str(EMULATED), "--theta0", "0.1"],
          "--theta0: acts on the simulated plant only"),
         (["bench", "loop", "--attach"], "--attach: only with --backend can"),
-        (["bench", "loop", "--backend", "can", "--rig", str(AUTHORS), "--cases", "alone,kill"],
-         "--cases kill: needs an emulator the bench starts"),
+        (["bench", "loop", "--backend", "can", "--rig", str(AUTHORS), "--cases", "alone,kill",
+          "--arm"], "--cases kill: needs an emulator the bench starts"),
+        (["bench", "loop", "--backend", "can", "--rig", str(AUTHORS)], "add --arm to let it move"),
         (["bench", "loop", "--backend", "can", "--rig", str(EMULATED), "--cases", "with_reader"],
          "unknown case 'with_reader' for --backend can"),
         (["bench", "loop", "--backend", "can", "--rig", str(EMULATED), "--garbage", "0"],

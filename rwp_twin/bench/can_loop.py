@@ -86,7 +86,13 @@ def attached(rig: Rig, args: argparse.Namespace) -> bool:
 
 
 def check_cases(rig: Rig, args: argparse.Namespace, cases: list[str]) -> None:
-    """Refuse cases that need an emulator when the bench attaches to the bus."""
+    """Refuse cases that need an emulator when the bench attaches to the bus, and real
+    hardware without ``--arm`` (hardware motion needs an explicit choice)."""
+    if attached(rig, args) and not getattr(args, "arm", False):
+        raise UserError(
+            f"--arm: the bench would drive whatever serves {rig.bus.describe()}, real hardware "
+            "on a physical bus; add --arm to let it move"
+        )
     needing = [c for c in cases if c in EMULATOR_CASES]
     if attached(rig, args) and needing:
         why = "--attach" if args.attach else f"the {rig.bus.interface} bus of {rig.path}"

@@ -78,6 +78,8 @@ def register(targets: argparse._SubParsersAction) -> None:
     can = parser.add_argument_group("--backend can")
     can.add_argument("--attach", action="store_true",
                      help="use what already serves the rig's bus instead of starting an emulator")
+    can.add_argument("--arm", action="store_true",
+                     help="let the bench move real hardware (with --attach or a physical bus)")
     can.add_argument("--garbage", type=int, metavar="N",
                      help=f"malformed frames of the garbage case (default {DEFAULT_GARBAGE})")
     can.add_argument("--freeze", type=float, metavar="S",

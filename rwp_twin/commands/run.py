@@ -70,7 +70,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="oldest measurement acted on (default 0.02)")
     add("--wheel-speed-limit", type=float, default=500.0, metavar="RAD/S",
         help="wheel speed that trips the supervisor (default 500)")
-    add("--no-arm", action="store_true", help="start disarmed (a client arms)")
+    arming = safety.add_mutually_exclusive_group()
+    arming.add_argument(
+        "--arm", action="store_true",
+        help="arm at start on a CAN rig: hardware moves only on this explicit choice "
+        "(without it the rig stays disarmed until a client arms it)",
+    )
+    arming.add_argument(
+        "--no-arm", action="store_true", help="start the simulated plant disarmed (a client arms)"
+    )
     add("--rt-priority", type=int, default=50, metavar="N",
         help="SCHED_FIFO priority to ask for, 1–99; 0 = do not ask (default 50)")
     add("--cpu", type=int, metavar="N", help="pin the loop to CPU N")
@@ -199,7 +207,7 @@ def _spec(args: argparse.Namespace) -> tuple[LoopSpec, LoopPlant]:
             limits=limits,
             on_clients_gone=args.on_clients_gone,
             client_timeout=args.client_timeout,
-            arm=not args.no_arm,
+            arm=_arm_at_start(args),
             status_interval=0.25,
         )
     except ValueError as exc:
@@ -221,6 +229,15 @@ def _spec(args: argparse.Namespace) -> tuple[LoopSpec, LoopPlant]:
         inject=tuple(parse_injection(text) for text in args.inject),
     )
     return spec, plant_choice
+
+
+def _arm_at_start(args: argparse.Namespace) -> bool:
+    """The simulated plant arms unless --no-arm; real hardware only with --arm."""
+    if args.backend == "sim":
+        if args.arm:
+            raise UserError("--arm: only with --backend can (the simulated plant arms by default)")
+        return not args.no_arm
+    return args.arm
 
 
 def run(args: argparse.Namespace) -> int:
