@@ -88,8 +88,10 @@ class SimulationControls(Protocol):
     def kick(self, impulse: float) -> None:
         """Angular impulse [N·m·s] on the pendulum."""
 
-    def set_sensors(self, *, bias: float, noise_std: float) -> None:
-        """Encoder bias δ [rad] and noise standard deviation [rad]."""
+    def set_sensors(
+        self, *, bias: float, noise_std: float, pendulum_cpr: int, wheel_cpr: int
+    ) -> None:
+        """Encoder bias δ [rad], noise standard deviation [rad], resolutions [counts/rev]."""
 
     def set_params(self, params: Params) -> None:
         """Replace the rig's parameters (e.g. a new flywheel), keeping the state."""
@@ -189,9 +191,14 @@ class SimBackend:
         """Angular impulse [N·m·s] on the pendulum, applied now."""
         self.plant.kick(impulse)
 
-    def set_sensors(self, *, bias: float, noise_std: float) -> None:
-        """Encoder bias δ [rad] and Gaussian noise σ [rad] from the next reading on."""
-        self.plant.set_sensors(bias=bias, noise_std=noise_std)
+    def set_sensors(
+        self, *, bias: float, noise_std: float, pendulum_cpr: int, wheel_cpr: int
+    ) -> None:
+        """Encoder bias δ [rad], Gaussian noise σ [rad] and resolutions [counts/rev, 0 = ideal]
+        from the next reading on."""
+        self.plant.set_sensors(
+            bias=bias, noise_std=noise_std, pendulum_cpr=pendulum_cpr, wheel_cpr=wheel_cpr
+        )
 
     def set_params(self, params: Params) -> None:
         """New physical parameters, continuing from the current state and sensor settings."""

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 from rwp_twin.runtime.channel import CommandRejectedError
 from rwp_twin.runtime.supervisor import MODE_NAMES
-from rwp_twin.runtime.tunables import SIMULATION_FIELDS, from_wire
+from rwp_twin.runtime.tunables import SIMULATION_FIELDS, beyond_limits, from_wire
 
 if TYPE_CHECKING:
     from rwp_twin.runtime.engine import LoopEngine
@@ -22,6 +22,7 @@ if TYPE_CHECKING:
 MAX_KICK = 0.5
 """Largest kick accepted [N·m·s]: far beyond anything the rig's wheel can catch."""
 _UNRECORDED = ("status", "timing")
+_LIMIT_UNITS = {"max_current": "A", "tilt_limit": "rad"}
 
 
 class CommandHandler:
@@ -36,6 +37,7 @@ class CommandHandler:
             "disarm": lambda args: engine.supervisor.disarm("disarm requested by a client"),
             "estop": lambda args: engine.supervisor.estop("e-stop requested by a client"),
             "reset": self._reset,
+            "reset_estimator": self._reset_estimator,
             "kick": self._kick,
             "set_tunables": self._set_tunables,
             "shutdown": self._shutdown,
@@ -84,6 +86,13 @@ class CommandHandler:
         engine.restart_estimation()
         return {"mode": MODE_NAMES[engine.supervisor.mode]}
 
+    def _reset_estimator(self, args: dict[str, Any]) -> dict[str, Any]:
+        """Restart the estimator from the next reading (plant, mode and tunables untouched)."""
+        engine = self.engine
+        engine.restart_estimation(encoder_moved=False)
+        estimator = engine.prepared.tunables.estimator
+        return {"estimator": estimator, "restarts_at_tick": engine.next_tick}
+
     def _kick(self, args: dict[str, Any]) -> dict[str, Any]:
         sim = self.engine.sim
         if sim is None:
@@ -106,6 +115,15 @@ class CommandHandler:
                     raise CommandRejectedError(
                         f"tunable {name} needs the simulated plant (backend {engine.backend.name})"
                     )
+        limits = engine.supervisor.limits
+        loose = beyond_limits(prepared.tunables, limits.max_current, limits.tilt_limit)
+        if loose:
+            name, (value, bound) = next(iter(loose.items()))
+            unit = _LIMIT_UNITS[name]
+            raise CommandRejectedError(
+                f"tunable {name}: {value:g} {unit} is looser than the supervisor's {bound:g} "
+                f"{unit} (fixed for this loop; the controller may only tighten it)"
+            )
         version = engine.queue_tunables(prepared)
         return {"version": version, "applies_at_tick": engine.next_tick}
 

@@ -50,7 +50,7 @@ from rwp_twin.runtime.telemetry import (
     STATE_STOPPED,
     TelemetryWriter,
 )
-from rwp_twin.runtime.tunables import PreparedTunables
+from rwp_twin.runtime.tunables import PreparedTunables, Tunables, beyond_limits, tightened_to
 
 IDLE_WORK_BUDGET = 300e-6
 """Slack that must remain before the engine does any idle work (a command, gc, status) [s]."""
@@ -93,13 +93,16 @@ class LoopEngine:
         self.backend = backend
         self.config = config
         self.period = config.period
+        limits = _narrowed(config.limits or SafetyLimits.for_params(params), backend)
+        # A controller limit looser than the supervisor's would only mislead clients.
+        loose = beyond_limits(prepared.tunables, limits.max_current, limits.tilt_limit)
+        prepared = tightened_to(prepared, limits.max_current, limits.tilt_limit)
         self.prepared = prepared
         self.version = 1
         """Serial number of the tunables snapshot in force."""
         self.step = ControlStep(
             prepared.params, prepared.estimator, prepared.controller, self.period
         )
-        limits = _narrowed(config.limits or SafetyLimits.for_params(params), backend)
         self.supervisor = Supervisor(backend, limits, self.emit)
         self.telemetry = telemetry or TelemetryWriter.private(
             rate=config.rate, seconds=config.ring_seconds
@@ -128,10 +131,11 @@ class LoopEngine:
         self._next_status = 0.0
         self._collector: IdleCollector | None = None
         if self.sim is not None:
-            tunables = prepared.tunables
-            self.sim.set_sensors(bias=tunables.sensor_bias, noise_std=tunables.noise_std)
+            self.sim.set_sensors(**_sim_sensors(prepared.tunables))
             if prepared.params != params:
                 self.sim.set_params(prepared.params)
+        for name, (value, bound) in loose.items():
+            self.emit("tunables", "narrowed", f"{name} {value:g} → {bound:g}, the supervisor's")
         self.commands = CommandHandler(self)
         self.handle = self.commands.handle
         """``handle(command, args)``: run one client command between ticks."""
@@ -204,9 +208,9 @@ class LoopEngine:
         if prepared.controller != old.controller:
             self.step.configure(controller=prepared.controller)
         if self.sim is not None:
-            new, before = prepared.tunables, old.tunables
-            if (new.sensor_bias, new.noise_std) != (before.sensor_bias, before.noise_std):
-                self.sim.set_sensors(bias=new.sensor_bias, noise_std=new.noise_std)
+            sensors = _sim_sensors(prepared.tunables)
+            if sensors != _sim_sensors(old.tunables):
+                self.sim.set_sensors(**sensors)
             if prepared.params != old.params:
                 self.sim.set_params(prepared.params)
         self.prepared = prepared
@@ -389,10 +393,12 @@ class LoopEngine:
         self._pending = prepared
         return self.version + 1
 
-    def restart_estimation(self) -> None:
-        """Re-initialise the estimator from the next measurement and forget encoder history."""
+    def restart_estimation(self, *, encoder_moved: bool = True) -> None:
+        """Re-initialise the estimator from the next measurement; when the encoder readings
+        jumped (a plant reset: ``encoder_moved``), the supervisor forgets their history too."""
         self._primed = False
-        self.supervisor.restart_speed()
+        if encoder_moved:
+            self.supervisor.restart_speed()
 
     def request_stop(self, reason: str) -> None:
         """Stop after the current tick (the first reason given is kept)."""
@@ -407,7 +413,8 @@ class LoopEngine:
         self.telemetry.event(record)
 
     def status(self) -> dict[str, Any]:
-        """What a client sees: mode, time, estimate, tunables, recent safety events."""
+        """What a client sees: mode, time, estimate, tunables, the supervisor's limits (fixed
+        for the loop's life), recent safety events."""
         m = self._measurement
         return {
             "mode": MODE_NAMES[self.supervisor.mode],
@@ -421,6 +428,7 @@ class LoopEngine:
             "tunables_version": self.version,
             "clients": 0 if self.server is None else self.server.clients,
             "overruns": self.scheduler.overruns,
+            "limits": asdict(self.supervisor.limits),
             "realtime": self.realtime_status.message,
             "stop_reason": self._status.stop_reason,
             "safety_events": self.safety_events()[-20:],
@@ -450,6 +458,7 @@ class LoopEngine:
             "duration": self._t,
             "rate": self.config.rate,
             "backend": self.backend.describe(),
+            "limits": asdict(self.supervisor.limits),
             "realtime": asdict(self.realtime_status),
             "timing": self.scheduler.stats.summary(),
             "safety_events": self.safety_events(),
@@ -471,6 +480,16 @@ class LoopEngine:
                 zip(_STATE_NAMES, truth.tolist(), strict=True)
             ),
         }
+
+
+def _sim_sensors(tunables: Tunables) -> dict[str, Any]:
+    """The simulated-sensor tunables as ``SimulationControls.set_sensors`` takes them."""
+    return {
+        "bias": tunables.sensor_bias,
+        "noise_std": tunables.noise_std,
+        "pendulum_cpr": tunables.pendulum_cpr,
+        "wheel_cpr": tunables.wheel_cpr,
+    }
 
 
 def _narrowed(limits: SafetyLimits, backend: Backend) -> SafetyLimits:

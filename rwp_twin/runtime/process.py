@@ -42,6 +42,7 @@ from rwp_twin.runtime.engine import LoopEngine
 from rwp_twin.runtime.faults import FaultInjector
 from rwp_twin.runtime.recorder import check_new_recording, recording_meta, start_recorder
 from rwp_twin.runtime.shm import check_name
+from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.telemetry import TelemetryReader, TelemetryWriter
 from rwp_twin.runtime.tunables import PreparedTunables, Tunables, prepare
 
@@ -337,6 +338,10 @@ class LoopClient:
         """Disarm, release an e-stop, restart the estimators (and a simulated plant at θ0 [rad])."""
         self.request("reset", theta0=theta0)
 
+    def reset_estimator(self) -> None:
+        """Restart the estimator from the next reading (plant and supervisor untouched)."""
+        self.request("reset_estimator")
+
     def kick(self, impulse: float) -> None:
         """Angular impulse [N·m·s] on a simulated pendulum."""
         self.request("kick", impulse=impulse)
@@ -344,6 +349,10 @@ class LoopClient:
     def shutdown(self) -> None:
         """Ask the loop to stop (zero current, then exit)."""
         self.request("shutdown")
+
+    def limits(self) -> SafetyLimits:
+        """The supervisor's limits, fixed for the loop's life (the rig's may tighten them)."""
+        return SafetyLimits(**self.status()["limits"])
 
     def tunables(self) -> Tunables:
         """The snapshot in force."""

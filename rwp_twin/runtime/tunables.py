@@ -29,8 +29,12 @@ from rwp_twin.estimators import ESTIMATOR_NAMES, PARAM_SIZE, estimator_options, 
 from rwp_twin.params import Flywheel, ParameterError, Params
 
 FLYWHEEL_KEYS = tuple(f.name for f in dataclasses.fields(Flywheel))
-SIMULATION_FIELDS = ("sensor_bias", "noise_std")
+SIMULATION_FIELDS = ("sensor_bias", "noise_std", "pendulum_cpr", "wheel_cpr")
 """Tunables that only a simulated plant can honour."""
+MAX_CPR = 1 << 24
+"""Finest simulated encoder accepted [counts/rev]: 24 bits, a step of 0.37 µrad, about 1700×
+finer than the authors' 10000-count pendulum encoder; anything finer is as well modelled by 0
+(ideal)."""
 MAX_TILT_LIMIT = 1.0
 """Largest controller tilt cut-off accepted [rad]: beyond it the linear design is meaningless."""
 
@@ -56,6 +60,16 @@ def _vector(name: str, value: Any, size: int, **checks: Any) -> tuple[float, ...
     if isinstance(value, str) or not hasattr(value, "__len__") or len(value) != size:
         raise TunablesError(f"tunable {name}: expected {size} numbers, got {value!r}")
     return tuple(_number(f"{name}[{i}]", v, **checks) for i, v in enumerate(value))
+
+
+def _counts(name: str, value: Any) -> int:
+    """An encoder resolution: a whole number of counts per revolution in [0, MAX_CPR]."""
+    number = _number(name, value, low=0.0)
+    if not number.is_integer():
+        raise TunablesError(f"tunable {name}: must be a whole number of counts, got {value!r}")
+    if number > MAX_CPR:
+        raise TunablesError(f"tunable {name}: at most {MAX_CPR} counts/rev, got {value!r}")
+    return int(number)
 
 
 def _option_value(name: str, value: Any) -> Any:
@@ -89,6 +103,10 @@ class Tunables:
     """Simulated pendulum encoder bias δ [rad]."""
     noise_std: float = 0.0
     """Simulated encoder noise σ [rad]."""
+    pendulum_cpr: int = 0
+    """Simulated pendulum encoder resolution [counts/rev]; 0 = ideal (no rounding)."""
+    wheel_cpr: int = 0
+    """Simulated motor encoder resolution [counts/rev]; 0 = ideal."""
     flywheel: tuple[tuple[str, float | None], ...] = ()
     """Overrides of the flywheel's parameters (``[flywheel]`` keys of a parameter file)."""
 
@@ -120,15 +138,20 @@ class Tunables:
         object.__setattr__(self, "tilt_limit", tilt)
         object.__setattr__(self, "sensor_bias", _number("sensor_bias", self.sensor_bias))
         object.__setattr__(self, "noise_std", _number("noise_std", self.noise_std, low=0.0))
+        object.__setattr__(self, "pendulum_cpr", _counts("pendulum_cpr", self.pendulum_cpr))
+        object.__setattr__(self, "wheel_cpr", _counts("wheel_cpr", self.wheel_cpr))
         object.__setattr__(self, "flywheel", _flywheel_overrides(self.flywheel))
 
     @classmethod
     def defaults(cls, params: Params, **changes: Any) -> Tunables:
         """The defaults for ``params`` (its current limit and sensor settings), then ``changes``."""
+        sensors = params.sensors
         base = cls(
             max_current=params.motor.max_current,
-            sensor_bias=params.sensors.pendulum_bias,
-            noise_std=params.sensors.noise_std,
+            sensor_bias=sensors.pendulum_bias,
+            noise_std=sensors.noise_std,
+            pendulum_cpr=sensors.pendulum_cpr,
+            wheel_cpr=sensors.wheel_cpr,
         )
         return base.replace(**changes)
 
@@ -273,3 +296,27 @@ def from_wire(data: Any, base: Params) -> PreparedTunables:
     controller = ControllerConfig(gains, tunables.max_current, tunables.tilt_limit)
     packed = PackedEstimator(tunables.estimator, kind, values)
     return PreparedTunables(tunables, params, packed, controller)
+
+
+def beyond_limits(
+    tunables: Tunables, max_current: float, tilt_limit: float
+) -> dict[str, tuple[float, float]]:
+    """The controller limits of ``tunables`` looser than the supervisor's ``max_current`` [A]
+    and ``tilt_limit`` [rad]: name → (value, bound); empty when both are within."""
+    bounds = {"max_current": max_current, "tilt_limit": tilt_limit}
+    return {k: (getattr(tunables, k), b) for k, b in bounds.items() if getattr(tunables, k) > b}
+
+
+def tightened_to(
+    prepared: PreparedTunables, max_current: float, tilt_limit: float
+) -> PreparedTunables:
+    """``prepared`` with the controller's clamp and cut-off at most ``max_current`` [A] and
+    ``tilt_limit`` [rad]; K stays (the LQR design does not depend on either)."""
+    tunables = prepared.tunables.replace(
+        max_current=min(prepared.tunables.max_current, max_current),
+        tilt_limit=min(prepared.tunables.tilt_limit, tilt_limit),
+    )
+    controller = dataclasses.replace(
+        prepared.controller, max_current=tunables.max_current, tilt_limit=tunables.tilt_limit
+    )
+    return dataclasses.replace(prepared, tunables=tunables, controller=controller)
