@@ -1,18 +1,21 @@
 """End to end in a real browser: Debian's Chromium (Playwright) on a dashboard on a live loop.
 
-The page loads, every folder is there, the bias slider is dragged with the mouse the
-way a user would, and the wheel-speed chart in the page follows the loop to
-−δ·k1/k3 (seed §3.3, with the ideal-velocity estimator so the target is exact).
-A screenshot goes to test-artifacts/dashboard.png (and, with DASHBOARD_SCREENSHOT=PATH,
-to PATH too: that is how docs/dashboard.png is made). The time from the drag to the
-server and on to the first loop tick running with the new δ is printed: a figure,
-not a gate (software WebGL makes the page slow on a machine without a GPU).
+The page loads, every folder is there, and the bias slider is dragged with the mouse the
+way a user would. With the dashboard's own estimator (the HOMD with bias estimation) the
+bias chart in the page shows d̂ converging to δ while the wheel, after spinning up, stops
+again (DESIGN.md §4); a screenshot then goes to test-artifacts/dashboard.png (and, with
+DASHBOARD_SCREENSHOT=PATH, to PATH too: that is how docs/dashboard.png is made). With the
+ideal-velocity estimator the wheel-speed chart follows the loop to −δ·k1/k3 exactly
+(seed §3.3), and the time from the drag to the server and on to the first loop tick running
+with the new δ is printed: a figure, not a gate (software WebGL makes the page slow on a
+machine without a GPU).
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import time
 from pathlib import Path
 
@@ -27,7 +30,10 @@ from rwp_twin.runtime.telemetry import COLUMN_INDEX
 
 FOLDERS = ("Plant", "Flywheel", "Controller", "Sensors (simulated)", "Estimators", "Sizing")
 WHEEL_CHART = "wheel speed θ̇r [rad/s]"
+BIAS_CHART = "bias: d̂ vs δ [rad]"
 BIAS = 0.01
+CONVERGED = 0.05
+"""|d̂ − δ| / δ at which the bias estimate counts as converged (about 5 s, DESIGN.md §4)."""
 
 # The chart's data as the page holds it (viser registers each uPlot instance for tests).
 _CHART_DATA = """title => {
@@ -41,7 +47,6 @@ _CHART_DATA = """title => {
 def dashboard():
     link = start(LoopRequest(name=f"test-browser-{os.getpid()}", params=design_study()), "sim")
     board = Dashboard(link, port=0)
-    board.panels.inputs["estimator"].value = "true"  # as if chosen in the Estimators folder
     yield board
     board.stop()
     stop_owned(link)
@@ -57,16 +62,16 @@ def _wait(page, predicate, timeout: float, what: str):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
-def _first_tick_with_bias(link, bias: float) -> float | None:
-    """Wall-clock time of the first loop tick that ran with encoder bias ``bias`` (or None)."""
+def _first_tick_with_bias(link, bias: float, since: float) -> float | None:
+    """Wall-clock time of the first loop tick after wall time ``since`` [s] that ran with
+    encoder bias ``bias`` (or None)."""
     reader = link.client.telemetry
     rows = reader.latest(reader.capacity - 1)
     t, injected = rows[:, COLUMN_INDEX["t"]], rows[:, COLUMN_INDEX["bias_injected"]]
-    hits = t[injected == bias]
-    if len(hits) == 0:
-        return None
     origin = reader.heartbeat - t[-1]  # loop time 0 on CLOCK_MONOTONIC
-    return origin + hits[0] + (time.time() - time.monotonic())
+    wall = origin + t + (time.time() - time.monotonic())
+    hits = wall[(injected == bias) & (wall > since)]
+    return float(hits[0]) if len(hits) else None
 
 
 # Wall-clock times [ms] of the page's pointer moves, stamped by the page itself.
@@ -93,19 +98,70 @@ def _drag_slider(page, uuid: str, value: float, low: float, high: float) -> floa
     return page.evaluate("() => window.__moves[window.__moves.length - 1]") / 1e3
 
 
-def test_move_the_bias_slider_and_watch_the_wheel(dashboard, browser_page):  # noqa: F811
-    page = browser_page
+def _open(page, dashboard) -> None:
+    """Load the page and wait for every folder and the live charts."""
     page.goto(f"http://127.0.0.1:{dashboard.port}")
     for folder in (*FOLDERS, "Live plots", "Replay"):
         page.get_by_text(folder, exact=True).first.wait_for(timeout=120_000)
-    _wait(page, lambda: page.evaluate(_CHART_DATA, WHEEL_CHART), 60, "the wheel-speed chart")
+    for chart in (WHEEL_CHART, BIAS_CHART):
+        _wait(page, lambda chart=chart: page.evaluate(_CHART_DATA, chart), 60, f"chart {chart}")
+    _close_notifications(page)
 
+
+def _drag_bias(page, dashboard, value: float) -> tuple[float, float]:
+    """Drag the bias slider to ``value``; (δ the loop took, wall time of the last move)."""
     handle = dashboard.panels.inputs["bias"]
-    moved = _drag_slider(page, handle._impl.uuid, BIAS, -MAX_BIAS, MAX_BIAS)
+    moved = _drag_slider(page, handle._impl.uuid, value, -MAX_BIAS, MAX_BIAS)
     bias = _wait(page, lambda: handle.value == dashboard.link.tunables.tunables.sensor_bias
                  and handle.value, 30, "the dragged δ to reach the loop")
-    assert 0.5 * BIAS < bias < 1.5 * BIAS
-    ticked = _wait(page, lambda: _first_tick_with_bias(dashboard.link, bias), 10,
+    assert 0.5 * value < bias < 1.5 * value
+    return bias, moved
+
+
+def test_the_bias_estimate_converges_in_the_page(dashboard, browser_page):  # noqa: F811
+    """The dashboard's estimator: d̂ → δ in the bias chart, the wheel spins up and stops."""
+    page = browser_page
+    dashboard.panels.inputs["estimator"].value = "homd-bias"  # a fresh dashboard's own
+    _open(page, dashboard)
+    bias, _ = _drag_bias(page, dashboard, BIAS)
+    started = time.monotonic()
+
+    def converged():
+        data = page.evaluate(_CHART_DATA, BIAS_CHART)
+        if not data or abs(data[1][-1] - bias) > 1e-12:
+            return None
+        t, estimate = data[0], data[2]
+        recent = [d for t_i, d in zip(t, estimate, strict=True) if t_i > t[-1] - 0.5]
+        return all(abs(d - bias) < CONVERGED * bias for d in recent)
+
+    _wait(page, converged, 60, f"d̂ in the page to converge to δ = {bias:g} rad")
+    print(f"\nbias chart: d̂ within {100 * CONVERGED:g}% of δ = {bias:g} rad "
+          f"{time.monotonic() - started:.1f} s after the drag")
+    # Without bias estimation the wheel would settle at −δ·k1/k3; with it the wheel spins
+    # up while d̂ is small, then stops (the window still shows the spin-up).
+    target = bias * dashboard.session.wheel_speed_per_bias
+    wheel = page.evaluate(_CHART_DATA, WHEEL_CHART)
+    true_speed = wheel[1]
+    assert max(true_speed, key=lambda v: v * target) * target > 0.5 * target**2  # spun up
+    recent = true_speed[-len(true_speed) // 20:]
+    assert abs(sum(recent) / len(recent)) < 0.3 * abs(target)  # and stopped again
+    picture = artifact_path("dashboard.png")
+    _screenshot(page, picture)  # at once, while the window still shows the injection
+    print(f"screenshot {time.monotonic() - started:.1f} s after the drag")
+    if os.environ.get("DASHBOARD_SCREENSHOT"):  # e.g. docs/dashboard.png for the README
+        shutil.copyfile(picture, os.environ["DASHBOARD_SCREENSHOT"])
+    dashboard.panels.inputs["bias"].value = 0.0  # through the folder, so the slider shows it
+
+
+def test_move_the_bias_slider_and_watch_the_wheel(dashboard, browser_page):  # noqa: F811
+    """The ideal-velocity estimator: the wheel settles at −δ·k1/k3 exactly (seed §3.3)."""
+    page = browser_page
+    dashboard.panels.inputs["estimator"].value = "true"  # as if chosen in the Estimators folder
+    dashboard.panels.inputs["bias"].value = 0.0
+    _open(page, dashboard)
+    handle = dashboard.panels.inputs["bias"]
+    bias, moved = _drag_bias(page, dashboard, BIAS)
+    ticked = _wait(page, lambda: _first_tick_with_bias(dashboard.link, bias, moved - 0.1), 10,
                    "the loop to run with the new δ")
     received = handle._impl.update_timestamp  # when viser got the browser's last update
     print(f"\nslider: browser pointer event → server {1e3 * (received - moved):.0f} ms → "
@@ -121,18 +177,21 @@ def test_move_the_bias_slider_and_watch_the_wheel(dashboard, browser_page):  # n
         return abs(predicted - target) < 1e-9 and abs(wheel - target) < 0.05 * abs(target)
 
     _wait(page, wheel_follows, 60, f"the wheel-speed trace to reach −δ·k1/k3 = {target:.2f} rad/s")
-    _screenshot(page, artifact_path("dashboard.png"))
-    if os.environ.get("DASHBOARD_SCREENSHOT"):  # e.g. docs/dashboard.png for the README
-        _screenshot(page, Path(os.environ["DASHBOARD_SCREENSHOT"]))
+    _screenshot(page, artifact_path("dashboard-ideal-velocity.png"))
 
 
-def _screenshot(page, path: Path) -> None:
-    """The page with viser's software-WebGL notice closed and the panels scrolled to the top."""
+def _close_notifications(page) -> None:
+    """Close viser's notices (the software-WebGL one) so that they hide no chart."""
     from playwright.sync_api import Error as PlaywrightError  # present: the fixture checked
 
     for close in page.locator(".mantine-Notification-closeButton").all():
         with contextlib.suppress(PlaywrightError):  # it may have closed itself meanwhile
             close.click(timeout=2000)
+
+
+def _screenshot(page, path: Path) -> None:
+    """The page with viser's notices closed and the panels scrolled to the top."""
+    _close_notifications(page)
     page.evaluate("() => document.querySelectorAll('*').forEach(e => { e.scrollTop = 0; })")
     page.wait_for_timeout(1500)  # a software-rendered frame or two
     page.screenshot(path=str(path))

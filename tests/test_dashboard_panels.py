@@ -14,19 +14,23 @@ from rwp_twin.dashboard.panels import Panels
 from rwp_twin.dashboard.session import Session
 from rwp_twin.errors import UserError
 from rwp_twin.params import design_study
-from rwp_twin.runtime.tunables import Tunables, prepare
+from rwp_twin.runtime.supervisor import SafetyLimits
+from rwp_twin.runtime.tunables import MAX_CPR, Tunables, prepare, tightened_to
 
 
 class FakeLink:
     """A loop that prepares and keeps tunables like the runtime, and logs commands."""
 
-    def __init__(self, params, backend="sim", dt=1e-3):
+    def __init__(self, params, backend="sim", dt=1e-3, **limits):
         self.backend = backend
         self.dt = dt
         self.params = params
-        self.max_current = params.motor.max_current
-        self.tilt_limit = 0.3
-        self.tunables = prepare(Tunables.defaults(params), params, dt)
+        self.limits = SafetyLimits.for_params(params, **limits)
+        self.max_current = self.limits.max_current
+        self.tilt_limit = self.limits.tilt_limit
+        # As the runtime's engine does at start: controller limits within the supervisor's.
+        self.tunables = tightened_to(prepare(Tunables.defaults(params), params, dt),
+                                     self.max_current, self.tilt_limit)
         self.commands: list[tuple[str, float]] = []
         self.refuse: str | None = None
         self.applied = 0
@@ -65,8 +69,8 @@ def server():
     srv.stop()
 
 
-def make_panels(server, backend="sim"):
-    link = FakeLink(design_study(), backend=backend)
+def make_panels(server, backend="sim", **limits):
+    link = FakeLink(design_study(), backend=backend, **limits)
     session = Session(link)
     switched = []
     panels = Panels(server.gui, session, lambda name: switched.append(name) or f"now {name}")
@@ -142,9 +146,30 @@ def test_direct_gains_must_stabilise(server):
 def test_current_limit_cannot_exceed_the_safety_clamp(server):
     link, _session, panels = make_panels(server)
     panels.inputs["current_limit"].value = 9.0
-    assert "outside (0, 5] A" in panels.guards["controller"].status.text
+    assert "9 A is looser than the supervisor's 5 A" in panels.guards["controller"].status.text
     panels.inputs["current_limit"].value = 3.0
     assert link.tunables.controller.max_current == 3.0
+    panels.inputs["current_limit"].value = 0.0
+    assert "outside (0, 5] A" in panels.guards["controller"].status.text
+
+
+def test_the_supervisors_limits_bound_the_controllers(server):
+    """A rig that tightens the supervisor (3 A, 0.2 rad) tightens the dashboard's bounds."""
+    link, session, panels = make_panels(server, max_current=3.0, tilt_limit=0.2)
+    limit, tilt = panels.inputs["current_limit"], panels.inputs["tilt_cutoff"]
+    assert (limit.max, tilt.max) == (3.0, 0.2)
+    assert (limit.value, tilt.value) == (3.0, 0.2)
+    assert "|I| ≤ 3 A, |θ| ≤ 0.2 rad, |θ̇r| ≤ 500 rad/s" in panels.controller_text.content
+    status = panels.guards["controller"].status
+    limit.value = 4.0  # the motor could take it; the supervisor would clamp it anyway
+    assert limit.value == 3.0 and "looser than the supervisor's 3 A" in status.text
+    tilt.value = 0.25
+    assert tilt.value == 0.2 and "looser than the supervisor's 0.2 rad" in status.text
+    limit.value, tilt.value = 2.5, 0.15  # tightening is fine
+    assert (link.tunables.controller.max_current, link.tunables.controller.tilt_limit) == (
+        2.5, 0.15)
+    with pytest.raises(UserError, match=r"reset tilt θ0: 0\.25 rad is outside"):
+        session.command("reset", 0.25)
 
 
 def test_estimator_options_are_checked_by_the_estimator(server):
@@ -175,8 +200,44 @@ def test_simulation_settings_are_refused_on_the_rig(server):
     assert "CAN rig's hardware is real" in panels.guards["sensors"].status.text
 
 
-def test_resolution_is_reported_as_fixed(server):
-    _link, _session, panels = make_panels(server)
-    panels.inputs["pendulum_cpr"].value = 4096
+def test_encoder_resolution_reaches_the_tunables(server):
+    link, _session, panels = make_panels(server)
+    pendulum, wheel = panels.inputs["pendulum_cpr"], panels.inputs["wheel_cpr"]
+    assert (pendulum.value, wheel.value) == (10000, 48)  # design_study's [sensors]
+    status = panels.guards["sensors"].status
+    pendulum.value = 4096
+    assert link.tunables.tunables.pendulum_cpr == 4096
+    step = 2 * math.pi / 4096
+    assert status.text == f"pendulum encoder: 4096 counts/rev, a step of {step:.3g} rad"
+    wheel.value = 0
+    assert link.tunables.tunables.wheel_cpr == 0
+    assert status.text == "wheel encoder: ideal (no rounding)"
+
+
+@pytest.mark.parametrize(
+    ("counts", "reason"),
+    [
+        (10.5, "must be a whole number, got 10.5"),
+        (-1, "-1 is outside [0, 16777216]"),
+        (MAX_CPR + 1, "16777217 is outside [0, 16777216]"),
+        (float("nan"), "must be finite"),
+    ],
+)
+def test_invalid_encoder_resolution_is_rejected_and_reverted(server, counts, reason):
+    link, _session, panels = make_panels(server)
+    panels.inputs["wheel_cpr"].value = counts
+    assert panels.inputs["wheel_cpr"].value == 48
+    assert link.tunables.tunables.wheel_cpr == 48 and link.applied == 0
+    status = panels.guards["sensors"].status
+    assert status.rejected and status.text.startswith("wheel encoder [counts/rev]: ")
+    assert reason in status.text
+
+
+def test_encoder_resolution_is_read_only_on_the_rig(server):
+    link, _session, panels = make_panels(server, backend="can")
+    assert panels.inputs["pendulum_cpr"].disabled and panels.inputs["wheel_cpr"].disabled
+    assert "its real encoders decide bias, noise and resolution" in panels.sensors_text.content
+    panels.inputs["pendulum_cpr"].value = 4096  # a browser could still send it
     assert panels.inputs["pendulum_cpr"].value == 10000
-    assert "fixed when the loop starts" in panels.guards["sensors"].status.text
+    assert link.tunables.tunables.pendulum_cpr == 10000 and link.applied == 0
+    assert "the CAN rig's real encoders decide it" in panels.guards["sensors"].status.text

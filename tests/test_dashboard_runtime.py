@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 import viser
 
@@ -22,6 +23,7 @@ from rwp_twin.errors import UserError
 from rwp_twin.params import design_study
 from rwp_twin.runtime.discovery import read_announcement
 from rwp_twin.runtime.process import LoopClient
+from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.telemetry import COLUMN_INDEX
 
 NAME = f"test-dashboard-{os.getpid()}"
@@ -117,6 +119,71 @@ def test_a_change_by_another_client_shows_in_the_dashboard(link, server):
     assert link.tunables.tunables.sensor_bias == 0.0
 
 
+def test_reset_estimator_restarts_the_bias_estimate_in_the_loop(link):
+    """Estimators folder → loop: acknowledged, d̂ drops back to its initial 0 and the loop
+    stays armed; the command is in the loop's event log."""
+    session = Session(link)
+    session.set_estimator("homd-bias")
+    session.set_bias(0.01)
+    try:
+        wait_for(lambda: link.window(0.05).bias_hat[-1] > 0.004, timeout=30.0,
+                 what="d̂ on its way to δ = 0.01 rad")
+        tick = int(link.window(0.01).tick[-1])
+        assert session.command("reset_estimator") == "estimator reset: acknowledged"
+
+        def restarted():
+            window = link.window(1.0)
+            after = window.bias_hat[window.tick > tick]
+            return len(after) > 0 and abs(after[0]) < 1e-4
+
+        wait_for(restarted, what="d̂ back at 0 at the first tick after the command")
+        assert link.status().mode == "armed"
+        events, _, _ = link.client.telemetry.events_since(0)
+        assert any(e.get("what") == "reset_estimator" and e.get("reason") == "accepted"
+                   for e in events)
+    finally:
+        session.set_bias(0.0)
+
+
+def test_the_supervisors_limits_come_from_the_loop(link, server):
+    reported = link.client.limits()
+    assert link.limits == reported == SafetyLimits.for_params(design_study())
+    panels = Panels(server.gui, Session(link), lambda name: name)
+    assert panels.inputs["current_limit"].max == reported.max_current
+    assert panels.inputs["tilt_cutoff"].max == reported.tilt_limit
+    panels.inputs["current_limit"].value = reported.max_current + 1.0
+    assert "looser than the supervisor's" in panels.guards["controller"].status.text
+    assert link.tunables.tunables.max_current == reported.max_current
+
+
+def test_encoder_resolution_from_the_sensors_folder_reaches_the_plant(link, server):
+    """Ideal encoders (0 counts/rev) with no noise read the true angles exactly; the
+    design study's 10000/48-count encoders do not."""
+    panels = Panels(server.gui, Session(link), lambda name: name)
+    assert link.tunables.tunables.noise_std == 0.0
+    rounded = link.client.snapshot(0.2)
+    assert not np.array_equal(rounded["wheel_angle_measured"], rounded["wheel_angle"])
+    panels.inputs["pendulum_cpr"].value = 0.0
+    panels.inputs["wheel_cpr"].value = 0.0
+    try:
+        assert (link.tunables.tunables.pendulum_cpr, link.tunables.tunables.wheel_cpr) == (0, 0)
+        version = link._version
+
+        def exact():
+            rows = link.client.snapshot(0.2)
+            now = np.flatnonzero(rows["tunables_version"] == version)[1:]  # 1st: old reading
+            bias = rows["bias_injected"][now]
+            return len(now) > 50 and np.array_equal(
+                rows["theta_measured"][now], rows["theta"][now] + bias) and np.array_equal(
+                rows["wheel_angle_measured"][now], rows["wheel_angle"][now])
+
+        wait_for(exact, what="readings equal to the true angles")
+    finally:
+        panels.inputs["pendulum_cpr"].value = 10000.0
+        panels.inputs["wheel_cpr"].value = 48.0
+    assert (link.tunables.tunables.pendulum_cpr, link.tunables.tunables.wheel_cpr) == (10000, 48)
+
+
 def test_attach_refuses_a_different_backend(link):
     with pytest.raises(UserError, match="already runs the sim backend"):
         connect(LoopRequest(name=NAME, backend="can"))
@@ -160,6 +227,8 @@ def test_killing_the_dashboard_leaves_the_loop_running():
             head = client.telemetry.head
             wait_for(lambda: client.telemetry.head > head + 100, what="the loop to keep ticking")
             assert read_announcement(name)["pid"] == loop_pid
+            # `rwp-twin serve` starts the authors' final estimator, so d̂ shows converging.
+            assert client.tunables().estimator == "homd-bias"
             client.shutdown()
     finally:
         if serve.poll() is None:

@@ -32,6 +32,8 @@ def test_whole_number_and_choice():
     assert check.whole_number("cpr", 4096.0, 0, 1 << 24) == 4096
     with pytest.raises(UserError, match="whole number"):
         check.whole_number("cpr", 10.5, 0, 100)
+    with pytest.raises(UserError, match=r"^cpr: 16777217 is outside \[0, 16777216\]$"):
+        check.whole_number("cpr", (1 << 24) + 1, 0, 1 << 24)
     with pytest.raises(UserError, match="'x' is not one of a, b"):
         check.choice("pick", "x", ("a", "b"))
 

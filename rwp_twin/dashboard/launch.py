@@ -23,6 +23,9 @@ from rwp_twin.runtime.process import LoopClient, LoopProcess, LoopSpec, start_lo
 from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.tunables import Tunables
 
+DASHBOARD_ESTIMATOR = "homd-bias"
+"""Estimator of a loop the dashboard starts: the authors' final design (HOMD with bias
+estimation, DESIGN.md §4), so that the bias plot shows d̂ converging to an injected δ."""
 CLIENT_TIMEOUT = 5.0
 """How long a command waits for the loop's reply [s]: the loop answers only in the slack
 between ticks, which a machine under heavy load can leave short for a while."""
@@ -75,7 +78,8 @@ def loop_spec(request: LoopRequest, backend: str) -> LoopSpec:
         arm=simulated,
         on_clients_gone="keep-balancing" if simulated else "disarm",
     )
-    return LoopSpec(params=params, tunables=Tunables.defaults(params), config=config,
+    tunables = Tunables.defaults(params, estimator=DASHBOARD_ESTIMATOR)
+    return LoopSpec(params=params, tunables=tunables, config=config,
                     name=request.name, backend=backend, backend_options=options,
                     record=None if request.record is None else str(request.record))
 

@@ -15,6 +15,7 @@ from typing import Protocol
 
 from rwp_twin.dashboard.telemetry import TelemetryWindow
 from rwp_twin.params import Params
+from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.tunables import PreparedTunables, Tunables
 
 COMMANDS = ("arm", "disarm", "estop", "reset", "kick", "reset_estimator")
@@ -64,12 +65,16 @@ class LoopLink(Protocol):
         """The snapshot in force (as last acknowledged)."""
 
     @property
+    def limits(self) -> SafetyLimits:
+        """The supervisor's limits as the loop reports them, fixed for the loop's life."""
+
+    @property
     def max_current(self) -> float:
-        """The loop's fixed safety clamp on |I| [A]: a controller may ask for less, never more."""
+        """The supervisor's clamp on |I| [A]: the controller's may be tighter, never looser."""
 
     @property
     def tilt_limit(self) -> float:
-        """The loop's fixed safety tilt cut-off [rad]."""
+        """The supervisor's tilt cut-off [rad]: the controller's may be tighter, never looser."""
 
     def apply(self, tunables: Tunables) -> PreparedTunables:
         """Prepare and send a new snapshot; UserError with the reason when it is rejected."""

@@ -22,6 +22,7 @@ from rwp_twin.dashboard.inputs import Guard, StatusLine
 from rwp_twin.dashboard.link import LoopStatus
 from rwp_twin.dashboard.session import GAIN_MODES, MAX_BIAS, MAX_KICK, MAX_NOISE, Session
 from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
+from rwp_twin.runtime.tunables import MAX_CPR
 
 BACKEND_LABELS = {"sim": "simulated plant", "can": "CAN rig"}
 """Backend id → what the Plant panel and the scene call it."""
@@ -157,7 +158,7 @@ class Panels:
     def _build_sensors(self) -> None:
         folder, guard = self._folder("sensors", "Sensors (simulated)")
         s = self.session
-        tun, sensors = s.tunables, s.params.sensors
+        tun = s.tunables
         with folder:
             bias = self.gui.add_slider("bias δ [rad]", min=-MAX_BIAS, max=MAX_BIAS, step=0.0005,
                                        initial_value=float(tun.sensor_bias))
@@ -165,11 +166,13 @@ class Panels:
             noise = self.gui.add_number("noise σ [rad]", float(tun.noise_std), min=0.0,
                                         max=MAX_NOISE, step=1e-4)
             self._bind(guard, "noise", noise, s.set_noise)
-            pcpr = self.gui.add_number("pendulum encoder [counts/rev]", sensors.pendulum_cpr,
-                                       min=0, step=1)
+            # Float inputs: viser casts a browser's value to the input's type, and int() would
+            # silently truncate a typed 10.5 that the session should refuse.
+            pcpr = self.gui.add_number("pendulum encoder [counts/rev]", float(tun.pendulum_cpr),
+                                       min=0, max=MAX_CPR, step=1)
             self._bind(guard, "pendulum_cpr", pcpr, lambda v: s.set_resolution("pendulum", v))
-            wcpr = self.gui.add_number("wheel encoder [counts/rev]", sensors.wheel_cpr,
-                                       min=0, step=1)
+            wcpr = self.gui.add_number("wheel encoder [counts/rev]", float(tun.wheel_cpr),
+                                       min=0, max=MAX_CPR, step=1)
             self._bind(guard, "wheel_cpr", wcpr, lambda v: s.set_resolution("wheel", v))
             self.sensors_text = self.gui.add_markdown("")
 
@@ -232,8 +235,11 @@ class Panels:
             f"m_r = {fw.total_mass:.3f} kg, J_r = {fw.total_inertia:.3e} kg·m²{explicit}  \n"
             f"max recoverable tilt θ0 = {curve.current_nonlinear:.3f} rad (nonlinear), "
             f"{curve.current_linear:.3f} rad (linear)")
+        limits = s.link.limits
         self.controller_text.content = (
-            f"K = {_vector(controller.K)}  \n−k1/k3 = {s.wheel_speed_per_bias:.4g} (rad/s)/rad")
+            f"K = {_vector(controller.K)}  \n−k1/k3 = {s.wheel_speed_per_bias:.4g} (rad/s)/rad  \n"
+            f"supervisor (fixed for this loop): |I| ≤ {limits.max_current:g} A, "
+            f"|θ| ≤ {limits.tilt_limit:g} rad, |θ̇r| ≤ {limits.wheel_speed_limit:g} rad/s")
         self._show_gain_inputs()
         self._show_estimator_inputs()
         self._show_sizing(curve)
@@ -283,6 +289,8 @@ class Panels:
             ("controller", "tilt_cutoff"): controller.tilt_limit,
             ("sensors", "bias"): tun.sensor_bias,
             ("sensors", "noise"): tun.noise_std,
+            ("sensors", "pendulum_cpr"): float(tun.pendulum_cpr),
+            ("sensors", "wheel_cpr"): float(tun.wheel_cpr),
             ("estimators", "estimator"): tun.estimator,
             ("estimators", "alpha"): float(opts.get("alpha", 0.75)),
             ("estimators", "bias_gain"): float(opts.get("bias_gain", -0.033)),
@@ -298,8 +306,11 @@ class Panels:
         for key in ("bias", "noise", "pendulum_cpr", "wheel_cpr", "diameter", "thickness",
                     "material", "kick_impulse", "button_kick"):
             self.inputs[key].disabled = not simulated
-        self.sensors_text.content = "" if simulated else (
-            "The CAN rig's encoders are real: these settings apply to the simulated plant only.")
+        self.sensors_text.content = (
+            "Resolution 0 = an ideal encoder; every change applies from the plant's next reading."
+            if simulated else
+            "Read-only on the CAN rig: its real encoders decide bias, noise and resolution "
+            "(shown: the rig parameters' [sensors] entries, used only to simulate it).")
 
     def show_status(self, status: LoopStatus) -> None:
         """Connection, loop and drive state in the Plant folder."""

@@ -40,13 +40,15 @@ class RuntimeLink:
         self.params = client.params
         self.dt = 1.0 / client.rate
         self._backend = str(client.announcement.get("backend", "sim"))
-        limits = SafetyLimits.for_params(self.params)
-        self.max_current = limits.max_current
-        self.tilt_limit = limits.tilt_limit
         self._lock = threading.Lock()
         self._next_event = 0
         self._fault: str | None = None
-        self._prepared, self._version = self._fetch()
+        status = self._request("status")
+        self.limits = _limits(status)
+        """The supervisor's limits as the loop reports them (a rig's may tighten the defaults)."""
+        self.max_current = self.limits.max_current
+        self.tilt_limit = self.limits.tilt_limit
+        self._prepared, self._version = self._prepared_from(status)
 
     @property
     def backend(self) -> str:
@@ -58,8 +60,7 @@ class RuntimeLink:
         """The snapshot in force as this link knows it."""
         return self._prepared
 
-    def _fetch(self) -> tuple[PreparedTunables, int]:
-        status = self._request("status")
+    def _prepared_from(self, status: dict[str, Any]) -> tuple[PreparedTunables, int]:
         tunables = Tunables.from_dict(status["tunables"])
         return prepare(tunables, self.params, self.dt), int(status["tunables_version"])
 
@@ -107,7 +108,7 @@ class RuntimeLink:
         with self._lock:
             if version <= self._version:
                 return False
-            self._prepared, self._version = self._fetch()
+            self._prepared, self._version = self._prepared_from(self._request("status"))
             return True
 
     def status(self) -> LoopStatus:
@@ -145,3 +146,12 @@ class RuntimeLink:
     def close(self) -> None:
         """Detach; the loop keeps running."""
         self.client.close()
+
+
+def _limits(status: dict[str, Any]) -> SafetyLimits:
+    """The supervisor's limits from a loop's status reply."""
+    reported = status.get("limits")
+    if not isinstance(reported, dict):
+        raise UserError("the loop does not report its safety limits (an older rwp-twin runs it: "
+                        "restart the loop)")
+    return SafetyLimits(**reported)

@@ -29,7 +29,7 @@ from rwp_twin.dashboard.link import LoopLink
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
 from rwp_twin.params import Params
-from rwp_twin.runtime.tunables import PreparedTunables, Tunables, model_params
+from rwp_twin.runtime.tunables import MAX_CPR, PreparedTunables, Tunables, model_params
 
 GAIN_MODES = ("LQR (Q, R)", "direct K")
 """How the controller gains are set."""
@@ -39,10 +39,21 @@ MAX_NOISE = 0.01
 """Largest simulated angle noise σ offered [rad]."""
 MAX_KICK = 0.05
 """Largest kick impulse offered [N·m·s]."""
+ENCODERS = ("pendulum", "wheel")
+"""The simulated encoders whose resolution the Sensors folder sets."""
 
 
 def _fmt_vector(values: Sequence[float]) -> str:
     return "(" + ", ".join(f"{v:.4g}" for v in values) + ")"
+
+
+def _within_supervisor(label: str, value: Any, bound: float, unit: str) -> float:
+    """A controller limit in (0, ``bound``], ``bound`` being the supervisor's."""
+    number = check.finite_number(label, value)
+    if number > bound:
+        raise UserError(f"{label}: {number:g} {unit} is looser than the supervisor's {bound:g} "
+                        f"{unit} (fixed for this loop; the controller may only tighten it)")
+    return check.in_range(label, number, 0.0, bound, unit, low_open=True)
 
 
 class Session:
@@ -184,18 +195,16 @@ class Session:
             return f"K = {_fmt_vector(self.gains)} (direct)"
 
     def set_current_limit(self, limit: Any) -> str:
-        """Controller clamp on |I| [A], up to the loop's fixed safety clamp."""
+        """Controller clamp on |I| [A], up to the supervisor's (fixed for the loop's life)."""
         with self._lock:
-            value = check.in_range("current limit", limit, 0.0, self._link.max_current, "A",
-                                   low_open=True)
+            value = _within_supervisor("current limit", limit, self._link.max_current, "A")
             self._apply(max_current=value)
             return f"current limit {value:g} A"
 
     def set_tilt_cutoff(self, cutoff: Any) -> str:
-        """Controller tilt cut-off [rad], up to the loop's fixed safety limit."""
+        """Controller tilt cut-off [rad], up to the supervisor's (fixed for the loop's life)."""
         with self._lock:
-            value = check.in_range("tilt cut-off", cutoff, 0.0, self._link.tilt_limit, "rad",
-                                   low_open=True)
+            value = _within_supervisor("tilt cut-off", cutoff, self._link.tilt_limit, "rad")
             self._apply(tilt_limit=value)
             return f"tilt cut-off {value:g} rad"
 
@@ -219,11 +228,19 @@ class Session:
             return f"σ = {value:g} rad"
 
     def set_resolution(self, which: str, counts: Any) -> str:
-        """Encoder resolution: fixed for the life of a loop by the runtime (not a tunable)."""
-        check.whole_number(f"{which} encoder", counts, 0, 1 << 24)
-        raise UserError(
-            f"{which} encoder resolution is fixed when the loop starts "
-            f"([sensors] {which}_cpr in the parameter file); the running loop cannot change it")
+        """Simulated resolution of the 'pendulum' or 'wheel' encoder [counts/rev], 0 = ideal;
+        the plant's next reading is rounded to it."""
+        with self._lock:
+            which = check.choice("encoder", which, ENCODERS)
+            label = f"{which} encoder"
+            if self._link.backend != "sim":
+                raise UserError(f"{label} resolution: the CAN rig's real encoders decide it; "
+                                "this setting is for the simulated plant")
+            value = check.whole_number(f"{label} [counts/rev]", counts, 0, MAX_CPR)
+            self._apply(**{f"{which}_cpr": value})
+            if value == 0:
+                return f"{label}: ideal (no rounding)"
+            return f"{label}: {value} counts/rev, a step of {2 * math.pi / value:.3g} rad"
 
     # --- estimator --------------------------------------------------------------------------
 

@@ -62,9 +62,11 @@ def in_range(
 
 def whole_number(label: str, value: Any, low: int, high: int) -> int:
     """An integer in [low, high]; a float with a fractional part is rejected."""
-    number = in_range(label, value, low, high)
+    number = finite_number(label, value)
     if not number.is_integer():
         raise UserError(f"{label}: must be a whole number, got {_fmt(number)}")
+    if not low <= number <= high:  # every digit shown: 16777217 is not 1.67772e+07
+        raise UserError(f"{label}: {int(number)} is outside [{low}, {high}]")
     return int(number)
 
 
