@@ -80,7 +80,8 @@ def test_sigkill_of_run_and_recorder_together_loses_under_a_tenth_of_a_second(tm
         recording = load_recording(record)
         assert not recording.complete
         lost = last_t - recording["t"][-1]
-        assert 0.0 <= lost < 0.1
+        # The CSV keeps 12 significant digits: nothing lost reads as ±1e-12 s, not 0.
+        assert -1e-9 <= lost < 0.1
     finally:
         reader.close()
         clean_up_loop(name, reader)
