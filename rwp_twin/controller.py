@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import ModuleType
 
-import control
 import numpy as np
 from numba import njit
 
@@ -67,6 +67,14 @@ def _input_weight(R: object) -> float:
     return float(r[0])
 
 
+def _python_control() -> ModuleType:
+    # Imported on first design, not with the module: python-control loads
+    # matplotlib (~0.7 s), which every CLI command would otherwise pay.
+    import control
+
+    return control
+
+
 def design_lqr(
     params: Params, Q: object = None, R: object = None, dt: float | None = None
 ) -> np.ndarray:
@@ -85,6 +93,7 @@ def design_lqr(
             raise UserError(f"LQR: sample time dt must be positive and finite, got {dt!r}")
     a, b = linearize_current(params)
     b = b.reshape(3, 1)
+    control = _python_control()
     try:
         if dt is None:
             gains, _, _ = control.lqr(a, b, q, r)
@@ -107,6 +116,7 @@ def _check_stabilising(params: Params, k: np.ndarray, dt: float | None, q: np.nd
         margin = float(np.max(np.linalg.eigvals(closed).real))
         stable = margin < -1e-9
     else:
+        control = _python_control()
         discrete = control.c2d(control.ss(a, b.reshape(3, 1), np.eye(3), 0), dt, "zoh")
         margin = float(np.max(np.abs(np.linalg.eigvals(discrete.A - discrete.B @ k[None, :]))))
         stable = margin < 1.0 - 1e-9
