@@ -5,6 +5,7 @@ dashboard's link, panels and charts on it."""
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import random
 import select
@@ -22,19 +23,14 @@ from rwp_twin.dashboard.panels import Panels
 from rwp_twin.dashboard.plots import LivePlots
 from rwp_twin.dashboard.session import Session
 from rwp_twin.errors import UserError
+from tests.runtime_helpers import wait_for as shared_wait_for
 
 EMULATED = Path(__file__).resolve().parents[1] / "hardware" / "emulated-odrive.toml"
 NAME = f"test-dashboard-can-{os.getpid()}"
 
 
-def wait_for(predicate, timeout=10.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
+# The shared poller, with this module's patience.
+wait_for = functools.partial(shared_wait_for, timeout=10.0, what="condition")
 
 
 @pytest.fixture(scope="module")

@@ -5,6 +5,7 @@ leaves the loop running for the next one to re-attach."""
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import select
 import signal
@@ -25,18 +26,13 @@ from rwp_twin.runtime.discovery import read_announcement
 from rwp_twin.runtime.process import LoopClient
 from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.telemetry import COLUMN_INDEX
+from tests.runtime_helpers import wait_for as shared_wait_for
 
 NAME = f"test-dashboard-{os.getpid()}"
 
 
-def wait_for(predicate, timeout=5.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.01)
-    raise AssertionError(f"timed out waiting for {what}")
+# The shared poller, with this module's patience.
+wait_for = functools.partial(shared_wait_for, timeout=5.0, what="condition")
 
 
 @pytest.fixture(scope="module")
