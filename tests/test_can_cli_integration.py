@@ -55,8 +55,13 @@ def _check_can_figures(result: dict, rate: float, duration: float) -> None:
     figures, details = result["figures"], result["details"]
     assert details["stop_reason"] == "duration reached" and details["error"] is None
     ticks = figures["ticks"]
-    # The loop skips deadlines it cannot meet, so it may tick less, never more.
-    assert 0.5 * rate * duration <= ticks <= rate * duration
+    # The loop skips deadlines it cannot meet and counts them as overruns: on a loaded machine
+    # it may tick far less, but every deadline of the run is either a tick or an overrun.
+    expected = round(rate * duration)
+    assert 0 < ticks <= expected, f"{ticks} ticks in a {duration} s run at {rate} Hz"
+    assert abs(ticks + figures["overruns"] - expected) <= 2, (
+        f"{ticks} ticks + {figures['overruns']} overruns should account for {expected} deadlines"
+    )
     assert isinstance(figures["stale_ticks"], int) and 0 <= figures["stale_ticks"] <= ticks
     assert figures["stale_fraction"] == pytest.approx(figures["stale_ticks"] / ticks, rel=1e-12)
     # Every torque command the drive reported back is a round-trip sample: at most one a tick.

@@ -142,7 +142,10 @@ def test_ten_thousand_malformed_frames_are_each_counted_under_their_reason() -> 
     nodes = (0, 1)
     generator = GarbageGenerator(nodes, seed=5)
     expected: Counter[str] = Counter()
-    pump = ReceivePump(rx, OdriveProtocol(nodes, 0.0369).decode)
+    # Receive-time stamps: the frames wait in the virtual bus's queue until the one drain below,
+    # and on a loaded machine that can be more than the frame-stamp skew allowance; what this
+    # test counts is the codec's reasons, not staleness.
+    pump = ReceivePump(rx, OdriveProtocol(nodes, 0.0369).decode, timestamps="receive")
     good = 0
     for index in range(10_000):
         reason, frame = generator.frame()

@@ -102,24 +102,32 @@ def test_a_segment_left_by_a_dead_process_is_swept():
 
 
 WRITER = """
-import sys, time
+import sys, threading, time
 from rwp_twin.runtime.telemetry import COLUMN_NAMES, TelemetryWriter
 w = TelemetryWriter.create_shared("torn-test", rate=64.0, seconds=1.0)  # 64 slots
 print(w.segment.name, flush=True)
 sys.stdin.readline()  # go
+stop = threading.Event()
+threading.Thread(target=lambda: (sys.stdin.readline(), stop.set()), daemon=True).start()
 n, ncols, end = 0, len(COLUMN_NAMES), time.monotonic() + {seconds}
-while time.monotonic() < end:
+while not stop.is_set() and time.monotonic() < end:
     for _ in range(100):
         w.write([float(n)] * ncols, 0.0)
         n += 1
 w.close()
 """
 
+# What the reader must have seen before the test ends: enough copies while the writer laps the
+# ring, and enough writing, however loaded the machine is (the test waits for them, up to
+# READER_DEADLINE seconds, instead of counting what fits in a fixed time).
+ENOUGH_COPIES, ENOUGH_ROWS, ENOUGH_WRITES = 1000, 10_000, 100_000
+READER_DEADLINE = 120.0
+
 
 def test_reader_in_another_process_never_sees_a_torn_or_overwritten_row():
     """The writer laps a 64-slot ring every ~100 µs; every copy must still be exact."""
     proc = subprocess.Popen(
-        [sys.executable, "-c", WRITER.format(seconds=1.5)],
+        [sys.executable, "-c", WRITER.format(seconds=READER_DEADLINE + 10.0)],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
     )
     try:
@@ -128,7 +136,7 @@ def test_reader_in_another_process_never_sees_a_torn_or_overwritten_row():
         proc.stdin.write("go\n")
         proc.stdin.flush()
         copies, rows_checked, head_at_start = 0, 0, reader.head
-        deadline = time.monotonic() + 1.2
+        deadline = time.monotonic() + READER_DEADLINE
         while time.monotonic() < deadline:
             rows = reader.latest(63)
             if len(rows):
@@ -138,12 +146,20 @@ def test_reader_in_another_process_never_sees_a_torn_or_overwritten_row():
                 assert np.all(np.diff(ticks) == 1.0)
                 rows_checked += len(rows)
             copies += 1
-        advanced = reader.head - head_at_start
+            advanced = reader.head - head_at_start
+            if copies > ENOUGH_COPIES and rows_checked > ENOUGH_ROWS and advanced > ENOUGH_WRITES:
+                break
         reader.close()
+        proc.stdin.write("stop\n")
+        proc.stdin.flush()
     finally:
         proc.wait(10)
-    assert copies > 1000 and rows_checked > 10_000
-    assert advanced > 100_000  # the writer really was writing all along
+    assert copies > ENOUGH_COPIES and rows_checked > ENOUGH_ROWS, (
+        f"in {READER_DEADLINE:g} s the reader made {copies} copies, {rows_checked} rows"
+    )
+    assert advanced > ENOUGH_WRITES, (
+        f"the writer wrote only {advanced} rows in {READER_DEADLINE:g} s while being read"
+    )
 
 
 def test_reader_rejects_a_buffer_that_is_not_a_ring():
