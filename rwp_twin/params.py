@@ -12,10 +12,12 @@ import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 from typing import Any
 
 from rwp_twin.errors import UserError
+from rwp_twin.shipped import preset_file
 
 GRAVITY = 9.81
 """Standard gravity used by the note and both presets [m/s²]."""
@@ -348,11 +350,16 @@ def load_params(path: str | Path) -> Params:
         raise ParameterError(f"{path}: no such parameter file") from None
     except OSError as exc:
         raise ParameterError(f"{path}: cannot read: {exc.strerror}") from None
+    return params_from_toml(text, str(path))
+
+
+def params_from_toml(text: str, where: str = "<parameters>") -> Params:
+    """Parse and validate the text of a parameter file; ``where`` names it in errors."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML: {exc}") from None
-    return params_from_dict(data, str(path))
+        raise ParameterError(f"{where}: not valid TOML: {exc}") from None
+    return params_from_dict(data, where)
 
 
 def params_to_toml(params: Params) -> str:
@@ -377,44 +384,34 @@ ALUMINIUM_DENSITY = 2698.9
 
 def design_study() -> Params:
     """The note's sizing study (seed §2, DESIGN.md §3): a 20 mm aluminium disk of any diameter."""
-    return Params(
-        pendulum=Pendulum(mass=0.350, com_distance=0.35, inertia=0.005),
-        flywheel=Flywheel(
-            distance=0.5,
-            diameter=0.113,
-            thickness=0.020,
-            density=ALUMINIUM_DENSITY,
-            hub_inertia=1.81e-5,
-        ),
-        motor=Motor(torque_constant=0.0369, resistance=0.608, max_voltage=24.0, max_current=5.0),
-        sensors=Sensors(pendulum_cpr=10000, wheel_cpr=48),
-    )
+    return preset("design-study")
 
 
 def rig() -> Params:
     """The authors' identified hardware (DESIGN.md §4): Maxon EC 45 flat class motor."""
-    return Params(
-        pendulum=Pendulum(mass=0.578, com_distance=0.10, inertia=0.0038),
-        flywheel=Flywheel(distance=0.22, mass=0.35, inertia=0.001248),
-        # max_voltage is the supply the authors' driver ran from; the
-        # identification gave no inductance, so the electrical model keeps L = 0.
-        motor=Motor(torque_constant=0.0369, resistance=0.608, max_voltage=24.0, max_current=5.0),
-        sensors=Sensors(pendulum_cpr=10000, wheel_cpr=48),
-    )
+    return preset("rig")
 
 
 PRESETS = {"design-study": design_study, "rig": rig}
-"""Preset name → factory."""
+"""Preset name → factory; each reads the shipped ``params/<name>.toml`` (rwp_twin.shipped)."""
 
 
 def preset(name: str) -> Params:
-    """A preset by name (``design-study`` or ``rig``)."""
-    try:
-        return PRESETS[name]()
-    except KeyError:
+    """A preset by name (``design-study`` or ``rig``), read from the package's data."""
+    if name not in PRESETS:
         raise ParameterError(
             f"unknown preset {name!r} (expected one of {', '.join(PRESETS)})"
-        ) from None
+        )
+    return _shipped_preset(name)
+
+
+@cache
+def _shipped_preset(name: str) -> Params:
+    # Params is frozen, so every caller may share the one parsed copy.
+    resource = preset_file(name)
+    if resource is None:
+        raise ParameterError(f"preset {name!r}: its file params/{name}.toml is not installed")
+    return params_from_toml(resource.read_text(encoding="utf-8"), f"preset {name}")
 
 
 def resolve(preset_name: str | None = None, params_file: str | Path | None = None) -> Params:

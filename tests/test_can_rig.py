@@ -7,12 +7,12 @@ from pathlib import Path
 
 import pytest
 
-from rwp_twin.can.dbc import HARDWARE_DIR
 from rwp_twin.can.emulator import DEFAULT_BUS, EmulatorConfig
 from rwp_twin.can.errors import CanConfigError
 from rwp_twin.can.rig import load_rig
 from rwp_twin.params import load_params, rig
 
+HARDWARE_DIR = Path(__file__).resolve().parents[1] / "hardware"
 EMULATED = HARDWARE_DIR / "emulated-odrive.toml"
 AUTHORS = HARDWARE_DIR / "authors-rig-odrive.toml"
 

@@ -25,6 +25,8 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass, field
+from importlib.resources import as_file
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +35,7 @@ from rwp_twin.can.registry import PROTOCOL_MODULES
 from rwp_twin.can.transport import TIMESTAMP_SOURCES, BusConfig
 from rwp_twin.errors import UserError
 from rwp_twin.params import PRESETS, Params, load_params, preset
+from rwp_twin.shipped import rig_file, rig_names
 
 PROTOCOLS = tuple(PROTOCOL_MODULES)
 """Motor-driver protocols a rig file may name (see :mod:`rwp_twin.can.registry`)."""
@@ -315,12 +318,32 @@ def rig_from_dict(data: dict[str, Any], path: Path) -> Rig:
 
 
 def load_rig(path: str | Path) -> Rig:
-    """Read and validate a rig file; every problem is a one-line :class:`CanConfigError`."""
+    """Read and validate a rig file, or a shipped rig given by its bare name
+    (``emulated-odrive``; a file of that name in the working directory wins); every
+    problem is a one-line :class:`CanConfigError`."""
     path = Path(path)
+    shipped = _shipped_rig(path)
+    if shipped is not None:
+        # A wheel installs its data as plain files, so the path stays valid after the block.
+        with as_file(shipped) as real:
+            return _load_rig_file(Path(real))
+    return _load_rig_file(path)
+
+
+def _shipped_rig(path: Path) -> Traversable | None:
+    """The shipped rig a bare name means; a file of that name in the working directory wins."""
+    if path.name != str(path) or path.exists():
+        return None
+    return rig_file(path.name)
+
+
+def _load_rig_file(path: Path) -> Rig:
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise CanConfigError(f"{path}: no such rig file") from None
+        raise CanConfigError(
+            f"{path}: no such rig file (shipped rigs, usable by name: {', '.join(rig_names())})"
+        ) from None
     except OSError as exc:
         raise CanConfigError(f"{path}: cannot read: {exc.strerror}") from None
     try:

@@ -31,8 +31,9 @@ def add_backend_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--rig",
-        metavar="FILE",
-        help="rig file of --backend can (hardware/*.toml); the loop then runs with the "
+        metavar="FILE|NAME",
+        help="rig file of --backend can (hardware/*.toml), or a shipped rig by name "
+        "(emulated-odrive, authors-rig-odrive); the loop then runs with the "
         "rig file's preset or params, and --preset/--params may only repeat them",
     )
 
@@ -70,7 +71,10 @@ def loop_plant(args: argparse.Namespace) -> LoopPlant:
             raise UserError(f"--rig: only with --backend can (the backend is {args.backend})")
         return LoopPlant(params_from_args(args), _sim_source(args))
     if args.rig is None:
-        raise UserError(f"--backend {args.backend}: needs --rig FILE (e.g. hardware/*.toml)")
+        raise UserError(
+            f"--backend {args.backend}: needs --rig FILE or a shipped rig name "
+            "(e.g. emulated-odrive)"
+        )
     from rwp_twin.can.rig import load_rig
 
     rig = load_rig(args.rig)

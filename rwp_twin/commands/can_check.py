@@ -23,7 +23,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "can-check", help="list the nodes on a rig's CAN bus without moving anything"
     )
-    parser.add_argument("--rig", metavar="FILE", required=True, help="rig file (hardware/*.toml)")
+    parser.add_argument("--rig", metavar="FILE|NAME", required=True,
+                        help="rig file (hardware/*.toml) or a shipped rig's name")
     parser.add_argument(
         "--duration", type=float, default=1.0, metavar="S", help="how long to listen (default 1)"
     )

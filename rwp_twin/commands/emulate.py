@@ -1,7 +1,8 @@
 """``rwp-twin emulate``: serve an emulated ODrive rig on a CAN bus until stopped.
 
-With no options it serves hardware/emulated-odrive.toml on udp_multicast;
-``--rig FILE`` serves another rig file's nodes, signs, offsets and rates, and
+With no options it serves the shipped rig ``emulated-odrive`` (the file
+hardware/emulated-odrive.toml) on udp_multicast; ``--rig FILE`` (or a shipped
+rig's name) serves another rig file's nodes, signs, offsets and rates, and
 the individual options override either.
 """
 
@@ -66,7 +67,8 @@ def _hex_int(text: str) -> int:
 
 def _add_bus_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("bus (default: hardware/emulated-odrive.toml's)")
-    group.add_argument("--rig", metavar="FILE", help="serve this rig file's nodes, signs and rates")
+    group.add_argument("--rig", metavar="FILE|NAME",
+                       help="serve this rig file's (or shipped rig's) nodes, signs and rates")
     group.add_argument(
         "--interface", help=f"python-can interface (default {DEFAULT_BUS.interface})"
     )

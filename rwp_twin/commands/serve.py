@@ -24,8 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add = parser.add_argument
     add("--backend", choices=("sim", "can"),
         help="plant to start: sim (default) or can; with a loop already running, must match it")
-    add("--rig", metavar="FILE", type=Path,
-        help="rig file for the CAN backend (hardware/*.toml); alone it selects --backend can")
+    add("--rig", metavar="FILE|NAME", type=Path,
+        help="rig file for the CAN backend (hardware/*.toml) or a shipped rig's name; "
+        "alone it selects --backend can")
     add_params_options(parser)
     add("--host", default="127.0.0.1",
         help="address to listen on (default 127.0.0.1: this machine only)")

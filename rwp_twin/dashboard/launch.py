@@ -62,7 +62,9 @@ def loop_spec(request: LoopRequest, backend: str) -> LoopSpec:
                         f"{', '.join(sorted(BACKENDS))})")
     if backend == "can":
         if request.rig is None:
-            raise UserError("backend can: needs the rig file (--rig FILE, see hardware/)")
+            raise UserError(
+                "backend can: needs a rig (--rig FILE or a shipped name such as emulated-odrive)"
+            )
         params = _rig_params(request.rig)
         options = {"rig": str(request.rig)}
     else:

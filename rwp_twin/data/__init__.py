@@ -1,0 +1,1 @@
+"""Package data: the files the code reads at run time (see :mod:`rwp_twin.shipped`)."""
