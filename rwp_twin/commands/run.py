@@ -278,8 +278,18 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"  period   [µs]: mean {period['mean']:.2f}  std {period['std']:.2f}  "
         f"min {period['min']:.1f}  max {period['max']:.1f}",
     ]
+    window = summary.get("timing_window")
+    if window is not None:
+        wl = window["lateness_us"]
+        lines.append(
+            f"  (the whole run; a client's timing reset began a window at t "
+            f"{window['since_t']:.2f} s: {window['ticks']} ticks, overruns "
+            f"{window['overruns']}, lateness p99 {wl['p99']:.1f}  max {wl['max']:.1f} µs)"
+        )
     lines += _bus_lines(summary["backend"], summary["ticks"])
-    lines.append(f"  safety events: {len(summary['safety_events'])}")
+    dropped = summary.get("safety_events_dropped", 0)
+    kept = f" ({dropped} in the middle not kept)" if dropped else ""
+    lines.append(f"  safety events: {summary.get('safety_events_total', len(summary['safety_events']))}{kept}")
     lines += [
         f"    t {e['t']:8.3f} s  {e['what']}: {e['reason']}" for e in summary["safety_events"]
     ]

@@ -128,11 +128,12 @@ class CommandHandler:
         return {"version": version, "applies_at_tick": engine.next_tick}
 
     def _timing(self, args: dict[str, Any]) -> dict[str, Any]:
-        """Timing figures of the current window; ``reset: true`` then starts a new window."""
-        scheduler = self.engine.scheduler
-        summary = scheduler.stats.summary()
+        """Timing figures of the current window; ``reset: true`` then starts a new window
+        (the end-of-run summary keeps the whole run's figures beside it)."""
+        engine = self.engine
+        summary = engine.scheduler.stats.summary()
         if args.get("reset"):
-            scheduler.reset_stats()
+            engine.reset_timing()
         return summary
 
     def _shutdown(self, args: dict[str, Any]) -> dict[str, Any]:

@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, TextIO
@@ -34,6 +33,7 @@ from rwp_twin.runtime.backend import Backend, Measurement, SimulationControls
 from rwp_twin.runtime.channel import CommandServer
 from rwp_twin.runtime.commands import CommandHandler
 from rwp_twin.runtime.config import LoopConfig
+from rwp_twin.runtime.events import EventLog
 from rwp_twin.runtime.scheduler import (
     IdleCollector,
     RealtimeStatus,
@@ -43,6 +43,7 @@ from rwp_twin.runtime.scheduler import (
     request_realtime,
 )
 from rwp_twin.runtime.signals import stop_signals
+from rwp_twin.runtime.stats import TimingStats
 from rwp_twin.runtime.supervisor import MODE_ARMED, MODE_NAMES, SafetyLimits, Supervisor
 from rwp_twin.runtime.telemetry import (
     STATE_FAULTED,
@@ -71,7 +72,11 @@ class _Status:
     stop_reason: str | None = None
     faulted: bool = False
     error: str | None = None
-    events: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=1000))
+    events: EventLog = field(default_factory=EventLog)
+    timing_windows: list[TimingStats] = field(default_factory=list)
+    """Timing of the windows a client's ``timing reset`` closed, oldest first."""
+    window_start: dict[str, float] | None = None
+    """Loop time and tick where the current timing window began (None: at the start)."""
 
 
 class LoopEngine:
@@ -409,7 +414,7 @@ class LoopEngine:
     def emit(self, kind: str, what: str, reason: str, **details: Any) -> None:
         record = {"t": self._t, "tick": self._index, "kind": kind, "what": what, "reason": reason}
         record.update(details)
-        self._status.events.append(record)
+        self._status.events.add(record)
         self.telemetry.event(record)
 
     def status(self) -> dict[str, Any]:
@@ -432,11 +437,37 @@ class LoopEngine:
             "realtime": self.realtime_status.message,
             "stop_reason": self._status.stop_reason,
             "safety_events": self.safety_events()[-20:],
+            "safety_events_total": self._status.events.safety_count,
         }
 
     def safety_events(self) -> list[dict[str, Any]]:
-        """Safety and fault events so far (the newest 1000 events are kept)."""
-        return [e for e in self._status.events if e["kind"] in ("safety", "fault")]
+        """Safety and fault events so far, in their own history: no flood of commands can
+        push one out (the first 100 and the newest 900 are kept, see
+        :mod:`rwp_twin.runtime.events`)."""
+        return self._status.events.safety()
+
+    def reset_timing(self) -> None:
+        """Start a new timing window for clients (``timing reset``); the summary keeps the
+        whole run's figures beside the window's."""
+        status = self._status
+        status.timing_windows.append(self.scheduler.stats)
+        status.window_start = {"t": self._t, "tick": self._index + 1}
+        self.scheduler.reset_stats()
+
+    def _timing_summary(self) -> dict[str, Any]:
+        """``timing`` covers the whole run; ``timing_window`` the window since the last
+        ``timing reset`` (None when no client reset it)."""
+        status, current = self._status, self.scheduler.stats
+        if status.window_start is None:
+            return {"timing": current.summary(), "timing_window": None}
+        whole = TimingStats.combined([*status.timing_windows, current])
+        window = {
+            "since_t": status.window_start["t"],
+            "since_tick": status.window_start["tick"],
+            "resets": len(status.timing_windows),
+            **current.summary(),
+        }
+        return {"timing": whole.summary(), "timing_window": window}
 
     @property
     def stop_reason(self) -> str | None:
@@ -460,8 +491,10 @@ class LoopEngine:
             "backend": self.backend.describe(),
             "limits": asdict(self.supervisor.limits),
             "realtime": asdict(self.realtime_status),
-            "timing": self.scheduler.stats.summary(),
+            **self._timing_summary(),
             "safety_events": self.safety_events(),
+            "safety_events_total": self._status.events.safety_count,
+            "safety_events_dropped": self._status.events.safety_dropped,
             "final": self._final_state(),
             "tunables": self.prepared.tunables.to_dict(),
             "tunables_version": self.version,

@@ -49,6 +49,16 @@ class LogHistogram:
         if value < self.minimum:
             self.minimum = value
 
+    def merge(self, other: LogHistogram) -> None:
+        """Add ``other``'s counts to these (both must have the same bins)."""
+        if (other.low, other.rel, other._bins) != (self.low, self.rel, self._bins):
+            raise ValueError("cannot merge histograms with different bins")
+        self._counts = [a + b for a, b in zip(self._counts, other._counts, strict=True)]
+        self.count += other.count
+        self.total += other.total
+        self.maximum = max(self.maximum, other.maximum)
+        self.minimum = min(self.minimum, other.minimum)
+
     def upper_edge(self, index: int) -> float:
         """Largest value that falls into bin ``index``."""
         return self.low * (1.0 + self.rel) ** index
@@ -116,6 +126,25 @@ class TimingStats:
             self._interval_min = min(self._interval_min, interval)
             self._interval_max = max(self._interval_max, interval)
         self._last_wake = wake
+
+    @classmethod
+    def combined(cls, windows: list[TimingStats]) -> TimingStats:
+        """One set of figures over consecutive windows (the whole run across
+        ``timing reset`` commands); the one interval between two windows is not counted."""
+        if not windows:
+            raise ValueError("need at least one window")
+        whole = cls(windows[0].period)
+        for part in windows:
+            whole.lateness.merge(part.lateness)
+            whole.compute.merge(part.compute)
+            whole.overruns += part.overruns
+            whole.late_ticks += part.late_ticks
+            whole._intervals += part._intervals
+            whole._interval_sum += part._interval_sum
+            whole._interval_sq += part._interval_sq
+            whole._interval_min = min(whole._interval_min, part._interval_min)
+            whole._interval_max = max(whole._interval_max, part._interval_max)
+        return whole
 
     def summary(self) -> dict[str, Any]:
         """Plain-data figures: lateness and compute percentiles [µs], period [µs], counts."""
