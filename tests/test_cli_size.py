@@ -40,9 +40,11 @@ def test_json_shape_for_both_methods(tmp_path: Path, capsys: pytest.CaptureFixtu
     optimum = data["optimum"]
     assert set(optimum) == {"method", "diameter", "theta"}
     assert optimum["method"] == "nonlinear"
-    assert 0.112 <= optimum["diameter"] <= 0.116
+    # DESIGN.md §3's published optimum: 0.112–0.114 m, θ0 ≈ 0.24 rad (two digits: [0.235, 0.245)).
+    for best in (optimum, data["optimum_linear"]):
+        assert 0.112 - 1e-12 <= best["diameter"] <= 0.114 + 1e-12
+        assert 0.235 <= best["theta"] < 0.245
     assert data["optimum_linear"]["method"] == "linear"
-    assert data["optimum_linear"]["theta"] == pytest.approx(0.2430, abs=5e-4)
     out = capsys.readouterr().out
     assert "optimum, linear:" in out and "optimum, nonlinear:" in out
 

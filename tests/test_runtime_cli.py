@@ -27,8 +27,11 @@ def test_a_signal_stops_the_run_with_zero_current_and_a_complete_recording(
 ):
     name = unique_name("sig")
     record = tmp_path / "run"
-    proc = start_run(name, "--theta0", "0.05", "--record", str(record), "--json",
-                     str(tmp_path / "summary.json"))
+    # Design-study's 5 A clamp holds only |b1|·5/a1 ≈ 0.048 rad: from 0.05 rad it falls (tilt
+    # cut-off at t ≈ 1.2 s, `rwp-twin simulate --preset design-study --theta0 0.05`); from
+    # 0.02 rad it settles in 0.18 s at 200 Hz, so it is balancing whenever the signal lands.
+    proc = start_run(name, "--preset", "design-study", "--theta0", "0.02", "--record",
+                     str(record), "--json", str(tmp_path / "summary.json"))
     reader = attach_telemetry(name)
     proc.send_signal(signum)
     out, err = proc.communicate(timeout=30)
@@ -39,7 +42,13 @@ def test_a_signal_stops_the_run_with_zero_current_and_a_complete_recording(
     recording = load_recording(record)
     assert recording.complete and recording.truncated_lines == 0
     current, armed = recording["current_command"], recording["armed"]
-    assert np.any(current != 0.0) and armed[0] == 1.0  # it was balancing...
+    assert np.any(current != 0.0) and armed[0] == 1.0
+    # It was balancing up to the signal (armed on the last tick before the stop row, upright,
+    # no safety event before the exit's)...
+    assert armed[-2] == 1.0 and abs(recording["theta"][-2]) < 0.02
+    assert [e["what"] for e in recording.events if e["kind"] == "safety"] == [
+        "zero current on exit"
+    ]
     assert current[-1] == 0.0 and armed[-1] == 0.0  # ...and left the motor at zero
     exit_events = [e for e in recording.events if e["what"] == "zero current on exit"]
     assert exit_events[-1]["reason"] == f"stopped by {signame}"
