@@ -289,7 +289,8 @@ def format_summary(summary: dict[str, Any]) -> str:
     lines += _bus_lines(summary["backend"], summary["ticks"])
     dropped = summary.get("safety_events_dropped", 0)
     kept = f" ({dropped} in the middle not kept)" if dropped else ""
-    lines.append(f"  safety events: {summary.get('safety_events_total', len(summary['safety_events']))}{kept}")
+    total = summary.get("safety_events_total", len(summary["safety_events"]))
+    lines.append(f"  safety events: {total}{kept}")
     lines += [
         f"    t {e['t']:8.3f} s  {e['what']}: {e['reason']}" for e in summary["safety_events"]
     ]
