@@ -119,3 +119,19 @@ def test_combined_histograms_give_the_percentiles_of_all_values() -> None:
         a.merge(LogHistogram(rel=0.02))
     with pytest.raises(ValueError, match="at least one"):
         TimingStats.combined([])
+
+
+def test_the_printed_summary_names_the_window_and_the_dropped_events() -> None:
+    from rwp_twin.commands.run import format_summary
+
+    engine = _falling_engine()
+    _run_until_cut_off(engine)
+    engine.handle("timing", {"reset": True})
+    for _ in range(2 * (SAFETY_FIRST + SAFETY_RECENT)):
+        engine.handle("estop", {})
+    summary = engine.run_headless(5)
+    text = format_summary(summary)
+    dropped = summary["safety_events_dropped"]
+    assert dropped > 0
+    assert f"safety events: {summary['safety_events_total']} ({dropped} in the middle" in text
+    assert "(the whole run; a client's timing reset began a window at t" in text
