@@ -16,6 +16,7 @@ from types import ModuleType
 import numpy as np
 from numba import njit
 
+from rwp_twin import checks
 from rwp_twin.errors import UserError
 from rwp_twin.model import linearize_current
 from rwp_twin.params import Params
@@ -110,17 +111,16 @@ def design_lqr(
 def _check_stabilising(params: Params, k: np.ndarray, dt: float | None, q: np.ndarray) -> None:
     # A weight blind to a marginal mode (e.g. zero weight on the wheel speed,
     # whose open-loop eigenvalue is 0) yields gains that leave it marginal.
-    a, b = linearize_current(params)
-    closed = a - np.outer(b, k)
-    if dt is None:
-        margin = float(np.max(np.linalg.eigvals(closed).real))
+    if not np.all(np.isfinite(k)):
+        margin, stable = math.nan, False
+    elif dt is None:
+        a, b = linearize_current(params)
+        margin = float(np.max(np.linalg.eigvals(a - np.outer(b, k)).real))
         stable = margin < -1e-9
     else:
-        control = _python_control()
-        discrete = control.c2d(control.ss(a, b.reshape(3, 1), np.eye(3), 0), dt, "zoh")
-        margin = float(np.max(np.abs(np.linalg.eigvals(discrete.A - discrete.B @ k[None, :]))))
+        margin = checks.spectral_radius(params.a1, params.b1, params.b2, k, dt)
         stable = margin < 1.0 - 1e-9
-    if not stable or not np.all(np.isfinite(k)):
+    if not stable:
         raise UserError(
             f"LQR: Q={q.tolist()} gives no stabilising gain (closed-loop margin {margin:.3g}); "
             "give every state some weight"

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rwp_twin import checks
 from rwp_twin.errors import UserError
 
 GRAVITY = 9.81
@@ -217,21 +217,52 @@ _SECTIONS: dict[str, type] = {
     "sensors": Sensors,
 }
 _REQUIRED_SECTIONS = ("pendulum", "flywheel", "motor")
-# Quantities that must be > 0 (a zero mass, length, inertia or resistance is
-# not a rig); those that may be 0 but never negative.
-_POSITIVE = {
-    "pendulum": ("mass", "com_distance", "inertia"),
-    "flywheel": ("distance", "thickness", "density", "mass", "inertia"),
-    "motor": ("torque_constant", "resistance", "max_voltage", "max_current"),
+MAX_CPR = 1 << 24
+"""Finest encoder accepted [counts/rev]: 24 bits, a step of 0.37 µrad, about 1700× finer than
+the authors' 10000-count pendulum encoder; anything finer is as well modelled by 0 (ideal)."""
+
+MAX_CURRENT = 1e4
+"""Largest motor current a parameter file may give [A]."""
+
+# Each key's sign rule and largest value. A zero mass, length, inertia or
+# resistance is not a rig; the upper bounds are far beyond any bench-top
+# pendulum but keep the derived constants (J, ml·g, b2) finite in float64.
+_POSITIVE, _NON_NEGATIVE, _WHOLE, _ANY = "positive", "non-negative", "whole", "any"
+_LIMITS: dict[str, dict[str, tuple[str, float, str]]] = {
+    "pendulum": {
+        "mass": (_POSITIVE, 1e3, "kg"),
+        "com_distance": (_POSITIVE, 10.0, "m"),
+        "inertia": (_POSITIVE, 1e3, "kg·m²"),
+        "friction": (_NON_NEGATIVE, 1e3, "N·m·s/rad"),
+    },
+    "flywheel": {
+        "distance": (_POSITIVE, 10.0, "m"),
+        # A zero diameter is the bare hub: the sizing sweep starts there.
+        "diameter": (_NON_NEGATIVE, 10.0, "m"),
+        "thickness": (_POSITIVE, 1.0, "m"),
+        "density": (_POSITIVE, 1e5, "kg/m³"),
+        "hub_inertia": (_NON_NEGATIVE, 1e3, "kg·m²"),
+        "hub_mass": (_NON_NEGATIVE, 1e3, "kg"),
+        "friction": (_NON_NEGATIVE, 1e3, "N·m·s/rad"),
+        "mass": (_POSITIVE, 1e3, "kg"),
+        "inertia": (_POSITIVE, 1e3, "kg·m²"),
+    },
+    "motor": {
+        "torque_constant": (_POSITIVE, 100.0, "N·m/A"),
+        "resistance": (_POSITIVE, 1e4, "Ω"),
+        "max_voltage": (_POSITIVE, 1e4, "V"),
+        "max_current": (_POSITIVE, MAX_CURRENT, "A"),
+        "inductance": (_NON_NEGATIVE, 10.0, "H"),
+    },
+    "sensors": {
+        "pendulum_cpr": (_WHOLE, MAX_CPR, ""),
+        "wheel_cpr": (_WHOLE, MAX_CPR, ""),
+        "pendulum_bias": (_ANY, math.pi, "rad"),
+        "noise_std": (_NON_NEGATIVE, 1.0, "rad"),
+    },
+    "": {"gravity": (_POSITIVE, 100.0, "m/s²")},
 }
-_NON_NEGATIVE = {
-    "pendulum": ("friction",),
-    # A zero diameter is the bare hub: the sizing sweep starts there.
-    "flywheel": ("diameter", "hub_inertia", "hub_mass", "friction"),
-    "motor": ("inductance",),
-    "sensors": ("pendulum_cpr", "wheel_cpr", "noise_std"),
-}
-_INTEGER_KEYS = {("sensors", "pendulum_cpr"), ("sensors", "wheel_cpr")}
+"""section → key → (rule, largest magnitude, unit); ``""`` is the top level."""
 
 
 def _field_names(cls: type) -> list[str]:
@@ -246,22 +277,18 @@ def _required_names(cls: type) -> list[str]:
     ]
 
 
-def _check_number(where: str, section: str, key: str, value: Any) -> float | int:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ParameterError(f"{where}: [{section}] {key}: expected a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ParameterError(f"{where}: [{section}] {key}: must be finite, got {value!r}")
-    if (section, key) in _INTEGER_KEYS:
-        if not float(value).is_integer():
-            raise ParameterError(
-                f"{where}: [{section}] {key}: must be a whole number, got {value!r}"
-            )
-        value = int(value)
-    if key in _POSITIVE.get(section, ()) and value <= 0:
-        raise ParameterError(f"{where}: [{section}] {key}: must be positive, got {value!r}")
-    if key in _NON_NEGATIVE.get(section, ()) and value < 0:
-        raise ParameterError(f"{where}: [{section}] {key}: must not be negative, got {value!r}")
-    return value
+def check_value(where: str, section: str, key: str, value: Any) -> float | int:
+    """One parameter checked by its rule in the limits table; ParameterError names the key."""
+    rule, high, unit = _LIMITS[section][key]
+    label = f"{where}: [{section}] {key}" if section else f"{where}: {key}"
+    with checks.as_error(ParameterError):
+        if rule == _WHOLE:
+            return checks.whole_number(label, value, 0, int(high))
+        if rule == _POSITIVE:
+            return checks.positive(label, value, high, unit)
+        if rule == _NON_NEGATIVE:
+            return checks.non_negative(label, value, high, unit)
+        return checks.in_range(label, value, -high, high, unit)
 
 
 def params_from_dict(data: dict[str, Any], where: str = "<parameters>") -> Params:
@@ -293,11 +320,9 @@ def params_from_dict(data: dict[str, Any], where: str = "<parameters>") -> Param
         for key in _required_names(cls):
             if key not in table:
                 raise ParameterError(f"{where}: [{section}] {key}: missing key")
-        values = {key: _check_number(where, section, key, value) for key, value in table.items()}
+        values = {key: check_value(where, section, key, value) for key, value in table.items()}
         built[section] = cls(**values)
-    gravity = _check_number(where, "", "gravity", data.get("gravity", GRAVITY))
-    if gravity <= 0:
-        raise ParameterError(f"{where}: gravity: must be positive, got {gravity!r}")
+    gravity = check_value(where, "", "gravity", data.get("gravity", GRAVITY))
     params = Params(gravity=float(gravity), **built)
     validate(params, where)
     return params
@@ -319,40 +344,20 @@ def validate(params: Params, where: str = "<parameters>") -> None:
             f"{where}: [flywheel] {missing}: missing key (give diameter, thickness and density, "
             "or mass and inertia)"
         )
-    if params.flywheel.total_inertia <= 0:
+    for section, limits in _LIMITS.items():
+        obj = getattr(params, section) if section else params
+        for key in limits:
+            value = getattr(obj, key)
+            if value is not None:
+                check_value(where, section, key, value)
+    if not params.flywheel.total_inertia > 0:
         raise ParameterError(f"{where}: [flywheel] inertia: the rotor inertia must be positive")
-    for section, keys in _POSITIVE.items():
-        obj = getattr(params, section)
-        for key in keys:
-            value = getattr(obj, key)
-            if value is not None and not (math.isfinite(value) and value > 0):
-                raise ParameterError(f"{where}: [{section}] {key}: must be positive, got {value!r}")
-    for section, keys in _NON_NEGATIVE.items():
-        obj = getattr(params, section)
-        for key in keys:
-            value = getattr(obj, key)
-            if value is not None and not (math.isfinite(value) and value >= 0):
-                raise ParameterError(
-                    f"{where}: [{section}] {key}: must not be negative, got {value!r}"
-                )
-    if not math.isfinite(params.sensors.pendulum_bias):
-        raise ParameterError(f"{where}: [sensors] pendulum_bias: must be finite")
 
 
 def load_params(path: str | Path) -> Params:
     """Read a TOML parameter file (DESIGN.md §6) and validate it."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: no such parameter file") from None
-    except OSError as exc:
-        raise ParameterError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML: {exc}") from None
-    return params_from_dict(data, str(path))
+    return params_from_dict(checks.read_toml(path, ParameterError, "parameter"), str(path))
 
 
 def params_to_toml(params: Params) -> str:

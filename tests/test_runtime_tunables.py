@@ -19,11 +19,11 @@ DT = 1e-3
         ({"estimator": "kalman"}, "unknown 'kalman'"),
         ({"R": 0.0}, "R: must be positive"),
         ({"Q": [1.0, 2.0]}, "Q: expected 3 numbers"),
-        ({"Q": [1.0, -2.0, 1.0]}, r"Q\[1\]: must be at least 0"),
+        ({"Q": [1.0, -2.0, 1.0]}, r"Q\[1\]: must not be negative"),
         ({"K": [1.0, float("nan"), 3.0]}, r"K\[1\]: must be finite"),
-        ({"noise_std": -0.1}, "noise_std: must be at least 0"),
+        ({"noise_std": -0.1}, "noise_std: must not be negative"),
         ({"sensor_bias": "big"}, "sensor_bias: expected a number"),
-        ({"tilt_limit": 2.0}, "tilt_limit: at most 1 rad"),
+        ({"tilt_limit": 2.0}, r"tilt_limit: 2 is outside \(0, 1\]"),
         ({"estimator_options": {"alpha": 0.8, "nope": 1}}, "has no option 'nope'"),
         ({"flywheel": {"colour": 1.0}}, "unknown key 'colour'"),
         ({"speed": 3}, "unknown tunable 'speed'"),
@@ -64,8 +64,8 @@ def test_prepare_builds_what_the_design_functions_build():
 
 
 def test_direct_gains_bypass_the_lqr():
-    prepared = prepare(Tunables.defaults(rig(), K=[-30.0, -4.0, -0.1]), rig(), DT)
-    assert prepared.controller.K == (-30.0, -4.0, -0.1)
+    prepared = prepare(Tunables.defaults(rig(), K=[-300.0, -44.0, -0.76]), rig(), DT)
+    assert prepared.controller.K == (-300.0, -44.0, -0.76)
 
 
 def test_flywheel_override_changes_the_model_parameters():
@@ -79,16 +79,16 @@ def test_wire_round_trip_is_exact_and_cheap_checks_catch_tampering():
     params = rig()
     prepared = prepare(Tunables.defaults(params, estimator="reduced"), params, DT)
     wire = prepared.to_wire()
-    assert from_wire(wire, params) == prepared
+    assert from_wire(wire, params, DT) == prepared
     with pytest.raises(TunablesError, match="is not that of 'reduced'"):
-        from_wire({**wire, "estimator_kind": 1}, params)
+        from_wire({**wire, "estimator_kind": 1}, params, DT)
     with pytest.raises(TunablesError, match="estimator_params: expected 16 numbers"):
-        from_wire({**wire, "estimator_params": [0.0] * 3}, params)
+        from_wire({**wire, "estimator_params": [0.0] * 3}, params, DT)
     with pytest.raises(TunablesError, match="lacks 'K'"):
-        from_wire({k: v for k, v in wire.items() if k != "K"}, params)
-    direct = prepare(Tunables.defaults(params, K=[-30.0, -4.0, -0.1]), params, DT).to_wire()
+        from_wire({k: v for k, v in wire.items() if k != "K"}, params, DT)
+    direct = prepare(Tunables.defaults(params, K=[-300.0, -44.0, -0.76]), params, DT).to_wire()
     with pytest.raises(TunablesError, match="differs from tunable K"):
-        from_wire({**direct, "K": [-31.0, -4.0, -0.1]}, params)
+        from_wire({**direct, "K": [-310.0, -44.0, -0.76]}, params, DT)
 
 
 def test_changing_the_estimator_drops_the_old_ones_options():

@@ -107,7 +107,7 @@ class CommandHandler:
 
     def _set_tunables(self, args: dict[str, Any]) -> dict[str, Any]:
         engine = self.engine
-        prepared = from_wire(args, engine.params)
+        prepared = from_wire(args, engine.params, engine.period)
         if engine.sim is None:
             old = engine.prepared.tunables
             for name in SIMULATION_FIELDS:

@@ -23,62 +23,63 @@ from typing import Any
 
 import numpy as np
 
+from rwp_twin import checks
 from rwp_twin.controller import DEFAULT_Q, DEFAULT_R, ControllerConfig, design_lqr
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, PARAM_SIZE, estimator_options, make_estimator
-from rwp_twin.params import Flywheel, ParameterError, Params
+from rwp_twin.estimators.layout import P_A1, P_B1, P_B2
+from rwp_twin.params import MAX_CPR, MAX_CURRENT, Flywheel, ParameterError, Params
 
 FLYWHEEL_KEYS = tuple(f.name for f in dataclasses.fields(Flywheel))
 SIMULATION_FIELDS = ("sensor_bias", "noise_std", "pendulum_cpr", "wheel_cpr")
 """Tunables that only a simulated plant can honour."""
-MAX_CPR = 1 << 24
-"""Finest simulated encoder accepted [counts/rev]: 24 bits, a step of 0.37 µrad, about 1700×
-finer than the authors' 10000-count pendulum encoder; anything finer is as well modelled by 0
-(ideal)."""
 MAX_TILT_LIMIT = 1.0
 """Largest controller tilt cut-off accepted [rad]: beyond it the linear design is meaningless."""
+MAX_WEIGHT = 1e6
+"""Largest LQR weight accepted (Q entries, R)."""
+MIN_R = 1e-6
+"""Smallest LQR current weight R accepted [1/A²]: below it the design asks for gains beyond
+:data:`~rwp_twin.checks.MAX_GAIN`."""
+MAX_ESTIMATOR_PARAM = 1e9
+"""Largest magnitude of any entry of a prepared estimator's parameter array (gains, model
+constants, sub-steps): the loop refuses a snapshot beyond it whoever prepared it."""
 
 
 class TunablesError(UserError):
     """A tunables snapshot was rejected; the message names the field and the reason."""
 
 
-def _number(name: str, value: Any, *, low: float = -math.inf, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise TunablesError(f"tunable {name}: expected a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise TunablesError(f"tunable {name}: must be finite, got {value!r}")
-    if positive and value <= 0:
-        raise TunablesError(f"tunable {name}: must be positive, got {value!r}")
-    if value < low:
-        raise TunablesError(f"tunable {name}: must be at least {low:g}, got {value!r}")
-    return value
+def _number(name: str, value: Any, *, low: float = -math.inf, positive: bool = False,
+            high: float = math.inf) -> float:
+    with checks.as_error(TunablesError):
+        if positive:
+            return checks.positive(f"tunable {name}", value, high)
+        if low == 0.0:
+            return checks.non_negative(f"tunable {name}", value, high)
+        return checks.in_range(f"tunable {name}", value, low, high)
 
 
-def _vector(name: str, value: Any, size: int, **checks: Any) -> tuple[float, ...]:
-    if isinstance(value, str) or not hasattr(value, "__len__") or len(value) != size:
-        raise TunablesError(f"tunable {name}: expected {size} numbers, got {value!r}")
-    return tuple(_number(f"{name}[{i}]", v, **checks) for i, v in enumerate(value))
+def _vector(name: str, value: Any, size: int, bound: float = math.inf) -> tuple[float, ...]:
+    with checks.as_error(TunablesError):
+        return checks.vector(f"tunable {name}", value, size, bound)
 
 
 def _counts(name: str, value: Any) -> int:
     """An encoder resolution: a whole number of counts per revolution in [0, MAX_CPR]."""
-    number = _number(name, value, low=0.0)
-    if not number.is_integer():
-        raise TunablesError(f"tunable {name}: must be a whole number of counts, got {value!r}")
-    if number > MAX_CPR:
-        raise TunablesError(f"tunable {name}: at most {MAX_CPR} counts/rev, got {value!r}")
-    return int(number)
+    with checks.as_error(TunablesError):
+        return checks.whole_number(f"tunable {name}", value, 0, MAX_CPR)
 
 
 def _option_value(name: str, value: Any) -> Any:
-    """An estimator option as an immutable JSON-able value (numbers, strings, lists of numbers)."""
+    """An estimator option as an immutable JSON-able value (numbers, strings, lists of numbers),
+    each number bounded by MAX_GAIN (an estimator's own checks then apply)."""
     if isinstance(value, str):
         return value
+    bound = checks.MAX_GAIN
     if isinstance(value, list | tuple):
-        return tuple(_number(name, v) for v in value)
-    return _number(name, value)
+        return tuple(_number(f"{name}[{i}]", v, low=-bound, high=bound)
+                     for i, v in enumerate(value))
+    return _number(name, value, low=-bound, high=bound)
 
 
 @dataclass(frozen=True)
@@ -126,18 +127,24 @@ class Tunables:
                 )
         normal = tuple(sorted((k, _option_value(k, v)) for k, v in options.items()))
         object.__setattr__(self, "estimator_options", normal)
-        object.__setattr__(self, "Q", _vector("Q", self.Q, 3, low=0.0))
-        object.__setattr__(self, "R", _number("R", self.R, positive=True))
+        q = _vector("Q", self.Q, 3, MAX_WEIGHT)
+        for i, weight in enumerate(q):
+            _number(f"Q[{i}]", weight, low=0.0)
+        object.__setattr__(self, "Q", q)
+        with checks.as_error(TunablesError):
+            r = checks.in_range("tunable R", checks.positive("tunable R", self.R), MIN_R,
+                                MAX_WEIGHT)
+        object.__setattr__(self, "R", r)
         if self.K is not None:
-            object.__setattr__(self, "K", _vector("K", self.K, 3))
-        current = _number("max_current", self.max_current, positive=True)
+            object.__setattr__(self, "K", _vector("K", self.K, 3, checks.MAX_GAIN))
+        current = _number("max_current", self.max_current, positive=True, high=MAX_CURRENT)
         object.__setattr__(self, "max_current", current)
-        tilt = _number("tilt_limit", self.tilt_limit, positive=True)
-        if tilt > MAX_TILT_LIMIT:
-            raise TunablesError(f"tunable tilt_limit: at most {MAX_TILT_LIMIT:g} rad, got {tilt!r}")
+        tilt = _number("tilt_limit", self.tilt_limit, positive=True, high=MAX_TILT_LIMIT)
         object.__setattr__(self, "tilt_limit", tilt)
-        object.__setattr__(self, "sensor_bias", _number("sensor_bias", self.sensor_bias))
-        object.__setattr__(self, "noise_std", _number("noise_std", self.noise_std, low=0.0))
+        bias = _number("sensor_bias", self.sensor_bias, low=-math.pi, high=math.pi)
+        object.__setattr__(self, "sensor_bias", bias)
+        object.__setattr__(self, "noise_std", _number("noise_std", self.noise_std, low=0.0,
+                                                      high=1.0))
         object.__setattr__(self, "pendulum_cpr", _counts("pendulum_cpr", self.pendulum_cpr))
         object.__setattr__(self, "wheel_cpr", _counts("wheel_cpr", self.wheel_cpr))
         object.__setattr__(self, "flywheel", _flywheel_overrides(self.flywheel))
@@ -194,7 +201,7 @@ def _flywheel_overrides(value: Any) -> tuple[tuple[str, float | None], ...]:
         if key not in FLYWHEEL_KEYS:
             expected = ", ".join(FLYWHEEL_KEYS)
             raise TunablesError(f"tunable flywheel: unknown key {key!r} (expected {expected})")
-        out.append((key, None if v is None else _number(f"flywheel.{key}", v)))
+        out.append((key, None if v is None else _number(f"flywheel.{key}", v)))  # bounds: Params
     return tuple(out)
 
 
@@ -262,19 +269,41 @@ def prepare(tunables: Tunables, base: Params, dt: float) -> PreparedTunables:
         gains = design_lqr(params, tunables.Q, tunables.R, dt) if tunables.K is None else tunables.K
     except (UserError, TypeError, ValueError) as exc:
         raise TunablesError(f"tunables: {exc}") from None
+    gains = stable_gains(params, gains, dt)
     packed = PackedEstimator(
         tunables.estimator, int(estimator.kind), tuple(estimator.params_array().tolist())
     )
     controller = ControllerConfig(
-        K=tuple(np.asarray(gains, dtype=float).tolist()),
+        K=gains,
         max_current=tunables.max_current,
         tilt_limit=tunables.tilt_limit,
     )
     return PreparedTunables(tunables, params, packed, controller)
 
 
-def from_wire(data: Any, base: Params) -> PreparedTunables:
-    """The loop's check of a prepared snapshot (microseconds); TunablesError on anything wrong."""
+def stable_gains(params: Params, gains: Any, dt: float) -> tuple[float, float, float]:
+    """K checked for the loop that runs it: bounded and stable at the sample time ``dt`` [s]."""
+    with checks.as_error(TunablesError):
+        return checks.stable_gains("tunable K", gains, params.a1, params.b1, params.b2, 1.0 / dt)
+
+
+def _estimator_values(data: Any, params: Params) -> tuple[float, ...]:
+    """A client's estimator array: bounded, and built on the loop's own model constants."""
+    values = _vector("estimator_params", data, PARAM_SIZE, MAX_ESTIMATOR_PARAM)
+    for slot, name, expected in ((P_A1, "a1", params.a1), (P_B1, "b1", params.b1),
+                                 (P_B2, "b2", params.b2)):
+        if not math.isclose(values[slot], expected, rel_tol=1e-9, abs_tol=1e-12):
+            raise TunablesError(
+                f"tunable estimator_params[{slot}]: {name} = {values[slot]:.6g} is not the "
+                f"loop's {expected:.6g} (prepare the snapshot for this loop's parameters)"
+            )
+    return values
+
+
+def from_wire(data: Any, base: Params, dt: float) -> PreparedTunables:
+    """The loop's check of a prepared snapshot (well under a millisecond); TunablesError on
+    anything wrong. Nothing the client computed is trusted: arrays are bounded, the estimator
+    must use the loop's model, and K must be stable at the loop's sample time ``dt`` [s]."""
     if not isinstance(data, Mapping):
         raise TunablesError(f"a prepared snapshot must be an object, got {data!r}")
     missing = [k for k in ("tunables", "estimator_kind", "estimator_params", "K") if k not in data]
@@ -289,8 +318,8 @@ def from_wire(data: Any, base: Params) -> PreparedTunables:
         raise TunablesError(
             f"prepared snapshot: estimator kind {kind!r} is not that of {tunables.estimator!r}"
         )
-    values = _vector("estimator_params", data["estimator_params"], PARAM_SIZE)
-    gains = _vector("K", data["K"], 3)
+    values = _estimator_values(data["estimator_params"], params)
+    gains = stable_gains(params, data["K"], dt)
     if tunables.K is not None and gains != tunables.K:
         raise TunablesError(f"prepared snapshot: K {list(gains)} differs from tunable K")
     controller = ControllerConfig(gains, tunables.max_current, tunables.tilt_limit)

@@ -1,0 +1,282 @@
+"""The value checks every input of rwp-twin goes through, with one wording.
+
+Parameter files, rig files, tunables (CLI, dashboard, command channel), the
+dashboard's inputs and the controller all check their numbers here. Each check
+takes ``where`` — what names the value for the user: ``"params.toml: [pendulum]
+mass"``, ``"--gains"``, ``"tunable K[1]"``, ``"current limit"`` — and returns
+the accepted value or raises :class:`InvalidValue` with one line::
+
+    <where>: expected a number, got 'big'
+    <where>: must be finite, got nan
+    <where>: must be positive, got -0.578
+    <where>: must not be negative, got -1.0
+    <where>: 2000 kg is outside (0, 1000] kg
+    <where>: must be a whole number, got 2.5
+    <where>: expected 3 numbers, got [1, 2]
+    <where>: K = (-1.66e+05, …): unstable at 100 Hz under zero-order hold (…)
+
+A module with its own error class (``ParameterError``, ``TunablesError``,
+``CanConfigError``) wraps its checks in ``with as_error(ItsError):`` so its
+callers keep catching what they caught.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import tomllib
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rwp_twin.errors import UserError
+
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+"""Largest finite float32 (≈ 3.4e38): what a value sent in a float32 CAN field can be."""
+MAX_GAIN = 1e6
+"""Largest magnitude of any gain accepted (state feedback K [A/rad, A·s/rad], estimator gains).
+At 1e6 A/rad a one-microradian reading already saturates any driver the twin models; larger
+gains only turn round-off into full-scale current or overflow the estimators to NaN."""
+
+
+class InvalidValue(UserError):  # noqa: N818 - it is the value that is invalid, not the program
+    """A value failed a check; the message is one line naming where and why."""
+
+
+@contextlib.contextmanager
+def as_error(error: type[UserError]) -> Iterator[None]:
+    """Re-raise an :class:`InvalidValue` from the block as ``error`` (same message)."""
+    try:
+        yield
+    except InvalidValue as exc:
+        if isinstance(exc, error):
+            raise
+        raise error(str(exc)) from None
+
+
+def fmt(value: float) -> str:
+    """A number as the messages show it: six significant digits."""
+    return f"{value:.6g}"
+
+
+def _unit(unit: str) -> str:
+    return f" {unit}" if unit else ""
+
+
+def _shown(value: Any) -> str:
+    """``value`` as the user typed it (a numpy scalar shown as a plain number)."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    return repr(value)
+
+
+def number(where: str, value: Any) -> float:
+    """``value`` as a finite float; a bool, a string or None is not a number."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise InvalidValue(f"{where}: expected a number, got {_shown(value)}")
+    try:
+        result = float(value)
+    except OverflowError:  # an int beyond float range
+        raise InvalidValue(f"{where}: must be finite, got {_shown(value)}") from None
+    if not math.isfinite(result):
+        raise InvalidValue(f"{where}: must be finite, got {_shown(value)}")
+    return result
+
+
+def in_range(
+    where: str,
+    value: Any,
+    low: float,
+    high: float,
+    unit: str = "",
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> float:
+    """A finite number in [low, high] [``unit``]; an open end excludes its bound."""
+    result = number(where, value)
+    below = result <= low if low_open else result < low
+    above = result >= high if high_open else result > high
+    if below or above:
+        left, right = "(" if low_open else "[", ")" if high_open else "]"
+        raise InvalidValue(
+            f"{where}: {fmt(result)}{_unit(unit)} is outside "
+            f"{left}{fmt(low)}, {fmt(high)}{right}{_unit(unit)}"
+        )
+    return result
+
+
+def positive(where: str, value: Any, high: float = math.inf, unit: str = "") -> float:
+    """A finite number in (0, ``high``] [``unit``]."""
+    result = number(where, value)
+    if result <= 0:
+        raise InvalidValue(f"{where}: must be positive, got {_shown(value)}")
+    return in_range(where, result, 0.0, high, unit, low_open=True)
+
+
+def non_negative(where: str, value: Any, high: float = math.inf, unit: str = "") -> float:
+    """A finite number in [0, ``high``] [``unit``]."""
+    result = number(where, value)
+    if result < 0:
+        raise InvalidValue(f"{where}: must not be negative, got {_shown(value)}")
+    return in_range(where, result, 0.0, high, unit)
+
+
+def float32(where: str, value: Any, unit: str = "") -> float:
+    """A number that stays finite when sent as a float32 (|value| ≤ 3.4e38)."""
+    return in_range(where, value, -FLOAT32_MAX, FLOAT32_MAX, unit)
+
+
+def whole_number(where: str, value: Any, low: int, high: int) -> int:
+    """An integer in [low, high]; a float with a fractional part is rejected.
+
+    Python ints are compared exactly, so 2**63 is out of an int64 range, not rounded into it.
+    """
+    if isinstance(value, int | np.integer) and not isinstance(value, bool):
+        result = int(value)
+    else:
+        as_float = number(where, value)
+        if not as_float.is_integer():
+            raise InvalidValue(f"{where}: must be a whole number, got {fmt(as_float)}")
+        result = int(as_float)
+    if not low <= result <= high:  # every digit shown: 16777217 is not 1.67772e+07
+        raise InvalidValue(f"{where}: {result} is outside [{low}, {high}]")
+    return result
+
+
+def choice(where: str, value: Any, options: Sequence[str]) -> str:
+    """One of ``options``."""
+    if not isinstance(value, str) or value not in options:
+        raise InvalidValue(f"{where}: {value!r} is not one of {', '.join(options)}")
+    return value
+
+
+def vector(where: str, value: Any, size: int, bound: float = math.inf) -> tuple[float, ...]:
+    """``size`` finite numbers, each of magnitude at most ``bound``."""
+    if isinstance(value, str | bytes | Mapping) or not isinstance(value, Sequence | np.ndarray):
+        raise InvalidValue(f"{where}: expected {size} numbers, got {value!r}")
+    if len(value) != size:
+        raise InvalidValue(f"{where}: expected {size} numbers, got {len(value)}: {value!r}")
+    return tuple(in_range(f"{where}[{i}]", v, -bound, bound) for i, v in enumerate(value))
+
+
+def number_list(where: str, text: str, size: int | None = None, sep: str = ",") -> list[float]:
+    """Numbers typed as ``1,-2,3`` on a command line (``size`` of them, if given)."""
+    count = f"{size} " if size is not None else ""
+    problem = f"{where}: expected {count}{sep!r}-separated numbers, got {text!r}"
+    try:
+        values = [float(v) for v in text.split(sep)]
+    except ValueError:
+        raise InvalidValue(problem) from None
+    if size is not None and len(values) != size:
+        raise InvalidValue(problem)
+    for i, v in enumerate(values):
+        if not math.isfinite(v):
+            raise InvalidValue(f"{where}: value {i + 1} must be finite, got {text!r}")
+    return values
+
+
+# --- stability in discrete time -------------------------------------------------------------
+
+
+def zoh_current_model(
+    a1: float, b1: float, b2: float, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretisation (Φ, Γ) of the current-input linearisation over ``dt`` [s].
+
+    Closed form (microseconds, no matrix exponential): with ω = √a1 the (θ, θ̇) block is
+    the hyperbolic rotation of θ̈ = a1·θ + b1·I, and θ̇_r needs no integral of its own
+    because θ̈_r = −a1·θ + b2·I = −(θ̈ − b1·I) + b2·I, so
+    θ̇_r(dt) = θ̇_r(0) − (θ̇(dt) − θ̇(0)) + (b1 + b2)·I·dt.
+    """
+    if not a1 > 0:
+        raise InvalidValue(f"model: a1 must be positive for the upright linearisation, got {a1!r}")
+    w = math.sqrt(a1)
+    c, s = math.cosh(w * dt), math.sinh(w * dt)
+    phi = np.array([[c, s / w, 0.0], [w * s, c, 0.0], [-w * s, 1.0 - c, 1.0]])
+    gamma_dot = b1 * s / w
+    gamma = np.array([b1 * (c - 1.0) / a1, gamma_dot, -gamma_dot + (b1 + b2) * dt])
+    return phi, gamma
+
+
+def spectral_radius(a1: float, b1: float, b2: float, gains: Sequence[float], dt: float) -> float:
+    """Largest |eigenvalue| of Φ − Γ·K: the loop I = −K·X sampled every ``dt`` [s] under ZOH.
+
+    a1 [1/s²], b1 and b2 [rad/(s²·A)] as in ``Params``; below 1 is stable.
+    """
+    phi, gamma = zoh_current_model(float(a1), float(b1), float(b2), float(dt))
+    closed = phi - np.outer(gamma, np.asarray(gains, dtype=float))
+    return float(np.max(np.abs(np.linalg.eigvals(closed))))
+
+
+def stable_gains(
+    where: str, gains: Any, a1: float, b1: float, b2: float, rate: float
+) -> tuple[float, float, float]:
+    """K = (k1, k2, k3) [A/rad, A·s/rad, A·s/rad], bounded by :data:`MAX_GAIN`, whose loop is
+    stable when sampled at ``rate`` [Hz] under zero-order hold (spectral radius below 1)."""
+    k = vector(where, gains, 3, MAX_GAIN)
+    radius = spectral_radius(a1, b1, b2, k, 1.0 / rate)
+    # A radius a hair below 1 is a loop that never settles; demand a visible margin.
+    if not radius < 1.0 - 1e-9:
+        raise InvalidValue(
+            f"{where}: K = ({', '.join(fmt(g) for g in k)}) is unstable at {fmt(rate)} Hz under "
+            f"zero-order hold (closed-loop spectral radius {fmt(radius)}, must be below 1)"
+        )
+    return k  # type: ignore[return-value]
+
+
+# --- files ----------------------------------------------------------------------------------
+
+
+def output_file(where: str, path: str | os.PathLike[str]) -> Path:
+    """A file the command will write: its folder exists and is writable, it is no folder."""
+    target = Path(path)
+    if target.is_dir():
+        raise InvalidValue(f"{where}: {target} is a directory, expected a file path")
+    _writable_folder(where, target)
+    return target
+
+
+def new_directory(where: str, path: str | os.PathLike[str]) -> Path:
+    """A directory the command will create: it does not exist and its parent is writable."""
+    target = Path(path)
+    if target.exists():
+        raise InvalidValue(f"{where}: {target} already exists")
+    _writable_folder(where, target)
+    return target
+
+
+def _writable_folder(where: str, target: Path) -> None:
+    folder = target.parent if str(target.parent) else Path(".")
+    if not folder.is_dir():
+        raise InvalidValue(f"{where}: {folder} is not an existing directory")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InvalidValue(f"{where}: {folder} is not writable")
+
+
+def read_toml(path: Path, error: type[UserError], kind: str) -> dict[str, Any]:
+    """A TOML file's tables; an unreadable, non-UTF-8 or too deeply nested file is ``error``."""
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise error(f"{path}: no such {kind} file") from None
+    except IsADirectoryError:
+        raise error(f"{path}: is a directory, expected a {kind} file") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(
+            f"{path}: not UTF-8 text (byte {exc.start} is {raw[exc.start]:#04x}); "
+            "TOML files are UTF-8"
+        ) from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise error(f"{path}: not valid TOML: nested too deeply") from None
