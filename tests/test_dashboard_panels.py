@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -137,7 +138,11 @@ def test_direct_gains_must_stabilise(server):
     assert link.tunables.tunables.K == pytest.approx(session.gains)
     panels.inputs["k"].value = (1.0, 1.0, 1.0)  # wrong sign: pushes the pendulum over
     status = panels.guards["controller"].status
-    assert status.rejected and "does not stabilise" in status.text
+    assert status.rejected and "is unstable at 1000 Hz under zero-order hold" in status.text
+    in_force = session.gains
+    panels.inputs["k"].value = (1e308, 1e308, 1e308)  # probe: a traceback, no revert, no toast
+    assert status.rejected and "K direct[0]: 1e+308 is outside" in status.text
+    assert panels.inputs["k"].value == pytest.approx(in_force)
     good = tuple(1.2 * g for g in session.gains)
     panels.inputs["k"].value = good
     assert session.gains == pytest.approx(good)
@@ -150,7 +155,35 @@ def test_current_limit_cannot_exceed_the_safety_clamp(server):
     panels.inputs["current_limit"].value = 3.0
     assert link.tunables.controller.max_current == 3.0
     panels.inputs["current_limit"].value = 0.0
-    assert "outside (0, 5] A" in panels.guards["controller"].status.text
+    assert "outside [0.001, 5] A" in panels.guards["controller"].status.text
+
+
+@pytest.mark.parametrize(
+    ("name", "reason"),
+    [
+        ("current_limit", r"^current limit: \S+e-32\d A is outside \[0\.001, 5\] A$"),
+        ("tilt_cutoff", r"^tilt cut-off: \S+e-32\d rad is outside \[0\.001, 0\.3\] rad$"),
+        ("r", r"^R: \S+e-32\d is outside \[1e-06, 1e\+06\]$"),
+    ],
+)
+def test_denormal_limits_and_weights_are_refused(server, name, reason):
+    """Probe: 1e-320 over the websocket was accepted, after which no dashboard could attach."""
+    link, _session, panels = make_panels(server)
+    before = link.tunables
+    panels.inputs[name].value = 1e-320
+    assert re.match(reason, panels.guards["controller"].status.text)
+    assert link.tunables == before
+
+
+def test_a_loop_with_tiny_limits_still_gets_a_dashboard(server):
+    """Probe: serve attaching to `run --max-current 0.05 --tilt-limit 0.005` died (a GUI
+    number's initial value outside its range)."""
+    _link, _session, panels = make_panels(server, max_current=0.05, tilt_limit=0.005)
+    limit, tilt = panels.inputs["current_limit"], panels.inputs["tilt_cutoff"]
+    assert limit.min <= limit.value == 0.05 <= limit.max
+    assert tilt.min <= tilt.value == 0.005 <= tilt.max
+    reset = panels.inputs["reset_tilt"]
+    assert -0.005 <= reset.value <= 0.005 and reset.max == 0.005
 
 
 def test_the_supervisors_limits_bound_the_controllers(server):

@@ -10,6 +10,7 @@ the folder's status line says why, and the browser that sent it gets a toast.
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -17,6 +18,8 @@ from typing import Any
 import viser
 
 from rwp_twin.errors import UserError
+
+_log = logging.getLogger(__name__)
 
 Accept = Callable[[Any], str]
 """Check and apply one value; return a short report or raise UserError."""
@@ -86,6 +89,11 @@ class Guard:
                     self.status.accepted(action())
                 except UserError as exc:
                     self._tell(event.client, str(exc))
+                except Exception as exc:  # a bug in an action must not kill viser's callback
+                    _log.warning("button %r: %s: %s", getattr(handle, "label", "?"),
+                                 type(exc).__name__, exc)
+                    self._tell(event.client, f"failed (internal error: {type(exc).__name__}: "
+                                             f"{exc})")
 
     def accepted_value(self, handle: Any) -> Any:
         """The value last accepted for ``handle``."""
@@ -107,6 +115,12 @@ class Guard:
             except UserError as exc:
                 handle.value = self._accepted[id(handle)]
                 self._tell(client, str(exc))
+                return
+            except Exception as exc:  # a bug must not leave a browser showing an unapplied value
+                handle.value = self._accepted[id(handle)]
+                _log.warning("input %r: %s: %s", getattr(handle, "label", "?"),
+                             type(exc).__name__, exc)
+                self._tell(client, f"not applied (internal error: {type(exc).__name__}: {exc})")
                 return
             self._accepted[id(handle)] = value
             self.status.accepted(report)

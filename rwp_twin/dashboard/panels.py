@@ -22,7 +22,13 @@ from rwp_twin.dashboard.inputs import Guard, StatusLine
 from rwp_twin.dashboard.link import LoopStatus
 from rwp_twin.dashboard.session import GAIN_MODES, MAX_BIAS, MAX_KICK, MAX_NOISE, Session
 from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
-from rwp_twin.runtime.tunables import MAX_CPR
+from rwp_twin.runtime.tunables import (
+    MAX_CPR,
+    MAX_WEIGHT,
+    MIN_CURRENT_LIMIT,
+    MIN_R,
+    MIN_TILT_LIMIT,
+)
 
 BACKEND_LABELS = {"sim": "simulated plant", "can": "CAN rig"}
 """Backend id → what the Plant panel and the scene call it."""
@@ -37,6 +43,11 @@ def _vector(values: Any) -> str:
 def _rounded(values: Any) -> tuple[float, ...]:
     """Values to 9 significant digits (0.3·3 shows as 0.9, not 0.8999999999999999)."""
     return tuple(float(f"{v:.9g}") for v in values)
+
+
+def _holding(value: float, low: float, high: float) -> tuple[float, float]:
+    """An input's (min, max): [low, high] widened to hold ``value``, the value in force."""
+    return min(low, value), max(high, value)
 
 
 class Panels:
@@ -94,8 +105,9 @@ class Panels:
                 button = self.gui.add_button(label, color=color)
                 self.inputs[f"button_{name}"] = button
                 guard.bind_button(button, self._command(name))
+            tilt = s.link.tilt_limit
             self.inputs["reset_tilt"] = self.gui.add_number(
-                "reset tilt θ0 [rad]", 0.05, min=-0.3, max=0.3, step=0.01)
+                "reset tilt θ0 [rad]", min(0.05, tilt / 2), min=-tilt, max=tilt, step=0.01)
             self.inputs["kick_impulse"] = self.gui.add_number(
                 "kick impulse [N·m·s]", 0.01, min=-MAX_KICK, max=MAX_KICK, step=0.001)
 
@@ -141,15 +153,19 @@ class Panels:
             q = self.gui.add_vector3("Q diag (θ, θ̇, θ̇r)", _rounded(tun.Q),
                                      min=(0.0, 0.0, 0.0), step=0.01)
             self._bind(guard, "q", q, s.set_q)
-            r = self.gui.add_number("R [1/A²]", tun.R, min=1e-6, step=0.01)
+            r = self.gui.add_number("R [1/A²]", tun.R, min=MIN_R, max=MAX_WEIGHT, step=0.01)
             self._bind(guard, "r", r, s.set_r)
             k = self.gui.add_vector3("K direct", c.K, step=0.01)
             self._bind(guard, "k", k, s.set_direct_gains)
-            limit = self.gui.add_number("current limit [A]", c.max_current, min=0.1,
-                                        max=s.link.max_current, step=0.1)
+            # Ranges hold the value in force: viser refuses an initial value outside them,
+            # and a loop may run with a clamp or cut-off below the usual minimum.
+            low, high = _holding(c.max_current, MIN_CURRENT_LIMIT, s.link.max_current)
+            limit = self.gui.add_number("current limit [A]", c.max_current, min=low,
+                                        max=high, step=0.1)
             self._bind(guard, "current_limit", limit, s.set_current_limit)
-            tilt = self.gui.add_number("tilt cut-off [rad]", c.tilt_limit, min=0.01,
-                                       max=s.link.tilt_limit, step=0.01)
+            low, high = _holding(c.tilt_limit, MIN_TILT_LIMIT, s.link.tilt_limit)
+            tilt = self.gui.add_number("tilt cut-off [rad]", c.tilt_limit, min=low,
+                                       max=high, step=0.01)
             self._bind(guard, "tilt_cutoff", tilt, s.set_tilt_cutoff)
             self.controller_text = self.gui.add_markdown("")
 

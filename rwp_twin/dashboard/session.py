@@ -15,7 +15,7 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
-from rwp_twin.dashboard import validation as check
+from rwp_twin import checks as check
 from rwp_twin.dashboard.flywheel import (
     DEFAULT_THICKNESS,
     DIAMETER_RANGE,
@@ -29,7 +29,16 @@ from rwp_twin.dashboard.link import LoopLink
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
 from rwp_twin.params import Params
-from rwp_twin.runtime.tunables import MAX_CPR, PreparedTunables, Tunables, model_params
+from rwp_twin.runtime.tunables import (
+    MAX_CPR,
+    MAX_WEIGHT,
+    MIN_CURRENT_LIMIT,
+    MIN_R,
+    MIN_TILT_LIMIT,
+    PreparedTunables,
+    Tunables,
+    model_params,
+)
 
 GAIN_MODES = ("LQR (Q, R)", "direct K")
 """How the controller gains are set."""
@@ -47,13 +56,13 @@ def _fmt_vector(values: Sequence[float]) -> str:
     return "(" + ", ".join(f"{v:.4g}" for v in values) + ")"
 
 
-def _within_supervisor(label: str, value: Any, bound: float, unit: str) -> float:
-    """A controller limit in (0, ``bound``], ``bound`` being the supervisor's."""
-    number = check.finite_number(label, value)
+def _within_supervisor(label: str, value: Any, low: float, bound: float, unit: str) -> float:
+    """A controller limit in [``low``, ``bound``], ``bound`` being the supervisor's."""
+    number = check.number(label, value)
     if number > bound:
         raise UserError(f"{label}: {number:g} {unit} is looser than the supervisor's {bound:g} "
                         f"{unit} (fixed for this loop; the controller may only tighten it)")
-    return check.in_range(label, number, 0.0, bound, unit, low_open=True)
+    return check.in_range(label, number, low, bound, unit)
 
 
 class Session:
@@ -129,6 +138,11 @@ class Session:
         """Send the tunables in force with ``changes``; the link commits once acknowledged."""
         return self._link.apply(self.tunables.replace(**changes))
 
+    def _stable(self, label: str, params: Params, k: Any) -> tuple[float, float, float]:
+        """``k`` if bounded and stable sampled at the running loop's rate."""
+        rate = 1.0 / self._link.dt
+        return check.stable_gains(label, k, params.a1, params.b1, params.b2, rate)
+
     def _require_sim(self, what: str) -> None:
         if self._link.backend != "sim":
             raise UserError(f"{what}: the CAN rig's hardware is real; this is a simulation "
@@ -153,7 +167,7 @@ class Session:
                     "mass": None, "inertia": None}
             candidate = self.tunables.replace(flywheel=disk)
             if candidate.K is not None:
-                check.stabilising_gains(model_params(self._link.params, candidate), candidate.K)
+                self._stable("K direct", model_params(self._link.params, candidate), candidate.K)
             prepared = self._link.apply(candidate)
             self._thickness, self._material = t, m
             self._curve = None  # the family and/or the current wheel's point moved
@@ -174,7 +188,8 @@ class Session:
     def set_q(self, q: Any) -> str:
         """LQR weights on (θ, θ̇, θ̇_r), each ≥ 0 (the design rejects an unstabilisable Q)."""
         with self._lock:
-            weights = tuple(check.in_range(f"Q[{i + 1}]", v, 0.0, 1e6) for i, v in enumerate(q))
+            weights = tuple(check.in_range(f"Q[{i + 1}]", v, 0.0, MAX_WEIGHT)
+                            for i, v in enumerate(q))
             if len(weights) != 3:
                 raise UserError(f"Q: expected 3 weights, got {len(weights)}")
             self._apply(Q=weights, K=None)
@@ -183,28 +198,30 @@ class Session:
     def set_r(self, r: Any) -> str:
         """LQR weight on the current [1/A²], > 0."""
         with self._lock:
-            weight = check.in_range("R", r, 0.0, 1e6, low_open=True)
+            weight = check.in_range("R", r, MIN_R, MAX_WEIGHT)
             self._apply(R=weight, K=None)
             return f"R = {weight:g}: K = {_fmt_vector(self.gains)}"
 
     def set_direct_gains(self, k: Any) -> str:
-        """K typed directly; must make A − B·K Hurwitz for the model in force."""
+        """K typed directly; the loop it closes must be stable at the loop's rate under ZOH."""
         with self._lock:
-            gains = check.stabilising_gains(self.params, tuple(k))
+            gains = self._stable("K direct", self.params, k)
             self._apply(K=gains)
             return f"K = {_fmt_vector(self.gains)} (direct)"
 
     def set_current_limit(self, limit: Any) -> str:
         """Controller clamp on |I| [A], up to the supervisor's (fixed for the loop's life)."""
         with self._lock:
-            value = _within_supervisor("current limit", limit, self._link.max_current, "A")
+            value = _within_supervisor("current limit", limit, MIN_CURRENT_LIMIT,
+                                       self._link.max_current, "A")
             self._apply(max_current=value)
             return f"current limit {value:g} A"
 
     def set_tilt_cutoff(self, cutoff: Any) -> str:
         """Controller tilt cut-off [rad], up to the supervisor's (fixed for the loop's life)."""
         with self._lock:
-            value = _within_supervisor("tilt cut-off", cutoff, self._link.tilt_limit, "rad")
+            value = _within_supervisor("tilt cut-off", cutoff, MIN_TILT_LIMIT,
+                                       self._link.tilt_limit, "rad")
             self._apply(tilt_limit=value)
             return f"tilt cut-off {value:g} rad"
 

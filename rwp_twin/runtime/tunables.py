@@ -35,6 +35,10 @@ SIMULATION_FIELDS = ("sensor_bias", "noise_std", "pendulum_cpr", "wheel_cpr")
 """Tunables that only a simulated plant can honour."""
 MAX_TILT_LIMIT = 1.0
 """Largest controller tilt cut-off accepted [rad]: beyond it the linear design is meaningless."""
+MIN_TILT_LIMIT = 1e-3
+"""Smallest controller tilt cut-off accepted [rad] (one encoder count of a 6283-count encoder)."""
+MIN_CURRENT_LIMIT = 1e-3
+"""Smallest controller current clamp accepted [A]."""
 MAX_WEIGHT = 1e6
 """Largest LQR weight accepted (Q entries, R)."""
 MIN_R = 1e-6
@@ -138,8 +142,10 @@ class Tunables:
         if self.K is not None:
             object.__setattr__(self, "K", _vector("K", self.K, 3, checks.MAX_GAIN))
         current = _number("max_current", self.max_current, positive=True, high=MAX_CURRENT)
+        current = _number("max_current", current, low=MIN_CURRENT_LIMIT, high=MAX_CURRENT)
         object.__setattr__(self, "max_current", current)
         tilt = _number("tilt_limit", self.tilt_limit, positive=True, high=MAX_TILT_LIMIT)
+        tilt = _number("tilt_limit", tilt, low=MIN_TILT_LIMIT, high=MAX_TILT_LIMIT)
         object.__setattr__(self, "tilt_limit", tilt)
         bias = _number("sensor_bias", self.sensor_bias, low=-math.pi, high=math.pi)
         object.__setattr__(self, "sensor_bias", bias)
