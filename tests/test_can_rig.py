@@ -77,11 +77,31 @@ def test_params_file_is_resolved_next_to_the_rig_file(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (MINIMAL.encode("utf-16"), r"not UTF-8 text \(byte 0 is 0xff\)"),
+        ("# résumé\n".encode("latin-1") + MINIMAL.encode(), r"not UTF-8 text \(byte 3 is 0xe9\)"),
+        (bytes(range(256)), "not UTF-8 text"),
+        (b"x = " + b"[" * 5000 + b"]" * 5000, "not valid TOML: nested too deeply"),
+    ],
+)
+def test_undecodable_or_too_deep_rig_files_give_one_line(
+    tmp_path: Path, content: bytes, message: str
+) -> None:
+    """Probe: UnicodeDecodeError / RecursionError tracebacks, exit 1."""
+    path = tmp_path / "rig.toml"
+    path.write_bytes(content)
+    with pytest.raises(CanConfigError, match=message) as info:
+        load_rig(path)
+    assert str(info.value).startswith(str(path)) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(
     ("edit", "message"),
     [
         (
             ("[wheel]\nnode = 3", "[wheel]\nnode = 64"),
-            r"\[wheel\] node: must be in 0\.\.63, got 64",
+            r"\[wheel\] node: 64 is outside \[0, 63\]",
         ),
         (("node = 4", "node = 3"), r"\[pendulum\] node: 3 is the wheel's node"),
         (("[wheel]\nnode = 3", "[wheel]\nnode = 3\nsign = 2"), r"\[wheel\] sign: must be 1 or -1"),
@@ -94,7 +114,7 @@ def test_params_file_is_resolved_next_to_the_rig_file(tmp_path: Path) -> None:
         (("[wheel]\nnode = 3", "[wheel]\nnode = 3.0"), r"\[wheel\] node: expected a whole number"),
         (
             ("[wheel]\nnode = 3", "[wheel]\nnode = 3\ncurrent_limit = -1"),
-            r"\[wheel\] current_limit: must be greater than 0",
+            r"\[wheel\] current_limit: must be positive",
         ),
         (
             ("[wheel]\nnode = 3", "[wheel]\nnode = 3\nspeed_limit = nan"),
@@ -108,7 +128,27 @@ def test_params_file_is_resolved_next_to_the_rig_file(tmp_path: Path) -> None:
         (('preset = "rig"', 'preset = "rig"\nparams = "x.toml"'), r"\[rig\] params: give preset"),
         (('preset = "rig"', 'protocol = "canopen"'), r"\[rig\] protocol: expected one of odrive"),
         (('channel = "x"', 'channel = "x"\ntimestamps = "adapter"'), r"\[bus\] timestamps"),
-        (('channel = "x"', 'channel = "x"\nbitrate = 5'), r"\[bus\] bitrate: must be in"),
+        (
+            ('channel = "x"', 'channel = "x"\nbitrate = 5'),
+            r"\[bus\] bitrate: 5 is outside \[10000, 1000000\]",
+        ),
+        # Probe: 1e300 limits were accepted and Set_Limits went out as inf.
+        (
+            ("[wheel]\nnode = 3", "[wheel]\nnode = 3\ncurrent_limit = 1e300"),
+            r"\[wheel\] current_limit: 1e\+300 A is outside \(0, 5\] A",
+        ),
+        (
+            ("[wheel]\nnode = 3", "[wheel]\nnode = 3\ncurrent_limit = 5.5"),
+            r"\[wheel\] current_limit: 5\.5 A is outside \(0, 5\] A",
+        ),
+        (
+            ("[wheel]\nnode = 3", "[wheel]\nnode = 3\nspeed_limit = 1e300"),
+            r"\[wheel\] speed_limit: 1e\+300 rad/s is outside \(0, 650\.407\] rad/s",
+        ),
+        (
+            ("[wheel]\nnode = 3", "[wheel]\nnode = 3\noffset = 1e39"),
+            r"\[wheel\] offset: 1e\+39 is outside \[-3\.40282e\+38, 3\.40282e\+38\]",
+        ),
         (('interface = "virtual"', ""), r"\[bus\] interface: missing key"),
         (("[bus]", "[buss]"), r"\[buss\]: unknown section"),
         (
@@ -158,5 +198,5 @@ def test_optional_sections_and_zero_periods(tmp_path: Path) -> None:
     assert loaded.messages.encoder == 0.002 and loaded.messages.torques == 0.0
     assert loaded.safety.shutdown == "estop" and math.isclose(loaded.safety.stale_limit, 0.02)
     assert loaded.bus.options == {"port": 40000}
-    with pytest.raises(CanConfigError, match=r"\[messages\] encoder_period: must be greater"):
+    with pytest.raises(CanConfigError, match=r"\[messages\] encoder_period: must be positive"):
         load_rig(_write(tmp_path, MINIMAL + "[messages]\nencoder_period = 0\n"))

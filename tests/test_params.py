@@ -92,6 +92,15 @@ def _rig_text(**overrides: str) -> str:
         ("wheel_cpr = 48", "wheel_cpr = 48.5", "[sensors] wheel_cpr: must be a whole number"),
         ("[sensors]", "[sensor]", "[sensor]: unknown section"),
         ("mass = 0.35\n", "", "[flywheel] mass: missing key"),
+        # Probe: these overflowed (OverflowError, LinAlgError) or printed a1 = inf.
+        ("com_distance = 0.1", "com_distance = 1e200",
+         "[pendulum] com_distance: 1e+200 m is outside (0, 10] m"),
+        ("distance = 0.22", "distance = 1e300", "[flywheel] distance: 1e+300 m is outside"),
+        ("mass = 0.578", "mass = 1e308", "[pendulum] mass: 1e+308 kg is outside (0, 1000] kg"),
+        ("[pendulum]", "gravity = 1e308\n[pendulum]", "gravity: 1e+308 m/s² is outside"),
+        ("wheel_cpr = 48", "wheel_cpr = 9223372036854775808",
+         "[sensors] wheel_cpr: 9223372036854775808 is outside [0, 16777216]"),
+        ("pendulum_bias = 0.0", "pendulum_bias = 7.0", "[sensors] pendulum_bias: 7 rad is outside"),
     ],
 )
 def test_bad_files_rejected_with_one_line(tmp_path: Path, old: str, new: str, message: str) -> None:
@@ -102,6 +111,26 @@ def test_bad_files_rejected_with_one_line(tmp_path: Path, old: str, new: str, me
     assert "\n" not in text
     assert text.startswith(str(path))
     assert message in text
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (P.params_to_toml(P.rig()).encode("utf-16"), "not UTF-8 text (byte 0 is 0xff)"),
+        ("# é\n".encode("latin-1"), "not UTF-8 text (byte 2 is 0xe9)"),
+        (b"\x00\x01\xfe\xff", "not UTF-8 text (byte 2 is 0xfe)"),
+        (b"a = " + b"[" * 5000 + b"]" * 5000, "not valid TOML: nested too deeply"),
+    ],
+)
+def test_undecodable_or_too_deep_files_rejected_with_one_line(
+    tmp_path: Path, content: bytes, message: str
+) -> None:
+    """Probe: UnicodeDecodeError and RecursionError tracebacks with exit status 1."""
+    path = tmp_path / "bad.toml"
+    path.write_bytes(content)
+    with pytest.raises(P.ParameterError) as info:
+        P.load_params(path)
+    assert str(info.value).startswith(f"{path}: {message}") and "\n" not in str(info.value)
 
 
 def test_missing_section_and_bad_toml(tmp_path: Path) -> None:

@@ -158,7 +158,7 @@ def test_invalid_tunables_are_rejected_with_a_reason_and_change_nothing():
     engine.step_headless()
     wire = engine.prepared.to_wire()
     wire["tunables"] = {**wire["tunables"], "noise_std": -1.0}
-    with pytest.raises(CommandRejectedError, match="noise_std: must be at least 0"):
+    with pytest.raises(CommandRejectedError, match="noise_std: must not be negative"):
         engine.handle("set_tunables", wire)
     engine.step_headless()
     assert engine.version == 1

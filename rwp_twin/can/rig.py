@@ -23,11 +23,11 @@ reason on one line.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rwp_twin import checks
 from rwp_twin.can.errors import CanConfigError
 from rwp_twin.can.registry import PROTOCOL_MODULES
 from rwp_twin.can.transport import TIMESTAMP_SOURCES, BusConfig
@@ -142,25 +142,36 @@ class _Table:
         return self.data[key]
 
     def number(
-        self, key: str, default: Any = None, *, minimum: float = 0.0, strict: bool = True
+        self,
+        key: str,
+        default: Any = None,
+        *,
+        minimum: float = 0.0,
+        strict: bool = True,
+        maximum: float = checks.FLOAT32_MAX,
+        unit: str = "",
     ) -> float:
+        """A number > ``minimum`` (≥ with ``strict=False``) and ≤ ``maximum``; every value
+        of a rig file ends up in a float32 field or beside one, so it must stay finite there."""
         value = self._get(key, default)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.fail(key, f"expected a number, got {value!r}")
-        if not math.isfinite(value):
-            raise self.fail(key, f"must be finite, got {value!r}")
-        if value < minimum or (strict and value == minimum):
-            relation = "greater than" if strict else "at least"
-            raise self.fail(key, f"must be {relation} {minimum:g}, got {value!r}")
-        return float(value)
+        label = f"{self.where}: [{self.section}] {key}"
+        with checks.as_error(CanConfigError):
+            number = checks.number(label, value)
+            if minimum == 0.0:
+                number = (checks.positive if strict else checks.non_negative)(label, number)
+            elif number < minimum or (strict and number == minimum):
+                relation = "greater than" if strict else "at least"
+                raise CanConfigError(f"{label}: must be {relation} {minimum:g}, got {value!r}")
+            high = min(maximum, checks.FLOAT32_MAX)
+            return checks.in_range(label, number, max(minimum, -checks.FLOAT32_MAX), high,
+                                   unit, low_open=strict)
 
     def integer(self, key: str, default: Any = None, *, low: int = 0, high: int = 63) -> int:
         value = self._get(key, default)
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(key, f"expected a whole number, got {value!r}")
-        if not low <= value <= high:
-            raise self.fail(key, f"must be in {low}..{high}, got {value}")
-        return value
+        with checks.as_error(CanConfigError):
+            return checks.whole_number(f"{self.where}: [{self.section}] {key}", value, low, high)
 
     def sign(self, key: str) -> int:
         value = self._get(key, 1)
@@ -240,8 +251,13 @@ def _wheel(table: _Table, params: Params) -> WheelAxis:
         sign=table.sign("sign"),
         offset=table.angle("offset"),
         torque_constant=table.number("torque_constant", motor.torque_constant),
-        current_limit=table.number("current_limit", motor.max_current),
-        speed_limit=table.number("speed_limit", WheelAxis.speed_limit),
+        # The drive must not be told more than the motor takes: its current, and its
+        # no-load speed U_max/k (faster than that it cannot be driven).
+        current_limit=table.number("current_limit", motor.max_current,
+                                   maximum=motor.max_current, unit="A"),
+        speed_limit=table.number("speed_limit", WheelAxis.speed_limit,
+                                 maximum=motor.max_voltage / motor.torque_constant,
+                                 unit="rad/s"),
         watchdog_timeout=table.number("watchdog_timeout", WheelAxis.watchdog_timeout),
     )
     return wheel
@@ -317,16 +333,7 @@ def rig_from_dict(data: dict[str, Any], path: Path) -> Rig:
 def load_rig(path: str | Path) -> Rig:
     """Read and validate a rig file; every problem is a one-line :class:`CanConfigError`."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise CanConfigError(f"{path}: no such rig file") from None
-    except OSError as exc:
-        raise CanConfigError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise CanConfigError(f"{path}: not valid TOML: {exc}") from None
+    data = checks.read_toml(path, CanConfigError, "rig")
     try:
         return rig_from_dict(data, path)
     except CanConfigError:
