@@ -20,6 +20,8 @@ from rwp_twin.runtime.channel import (
 def handler(command: str, args: dict) -> object:
     if command == "echo":
         return args
+    if command == "boom":
+        raise RuntimeError("a bug in a handler")
     raise CommandRejectedError(f"no such thing as {command!r}")
 
 
@@ -63,6 +65,47 @@ def test_malformed_requests_are_answered_not_fatal(server):
     assert reply["id"] == 7 and not reply["ok"] and "string 'command'" in reply["error"]
     raw.close()
     client = CommandClient(server.path)  # the server still answers
+    assert client.request("echo") == {}
+    client.close()
+
+
+def _raw_reply(server, data: bytes) -> dict:
+    raw = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    raw.connect(str(server.path))
+    try:
+        raw.send(data)
+        raw.settimeout(5.0)
+        return json.loads(raw.recv(1 << 17))
+    finally:
+        raw.close()
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        # Probe: a 60 KB deeply nested command raised RecursionError and faulted the loop.
+        (b"[" * 30000 + b"]" * 30000, "not a JSON request: nested too deeply"),
+        (b'{"id": 1, "command": "echo", "args": {"x": ' + b"[" * 30000 + b"]" * 30000 + b"}}",
+         "not a JSON request: nested too deeply"),
+        # Probe: over 64 KiB said "Unterminated string".
+        (b'{"id": 1, "command": "echo", "args": {"x": "' + b"a" * 70000 + b'"}}',
+         "request too long (over 65536 bytes)"),
+        (b'{"id": 3, "command": "boom"}', "failed while handling 'boom': RuntimeError: a bug"),
+        (b'{"id": [[[1]]], "command": 5}', "a request is an object with a string 'command'"),
+    ],
+)
+def test_hostile_requests_get_a_reason_and_the_server_lives(server, data, reason):
+    reply = _raw_reply(server, data)
+    assert not reply["ok"] and reason in reply["error"]
+    client = CommandClient(server.path)
+    assert client.request("echo", y=2) == {"y": 2}
+    client.close()
+
+
+def test_the_client_refuses_a_request_over_the_limit(server):
+    client = CommandClient(server.path)
+    with pytest.raises(CommandRejectedError, match=r"echo: request too long \(\d+ bytes"):
+        client.request("echo", x="a" * 70000)
     assert client.request("echo") == {}
     client.close()
 

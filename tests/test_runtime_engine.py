@@ -137,7 +137,7 @@ def test_a_tunables_change_is_in_force_at_the_next_tick():
     engine, _ = make_engine(params)
     for _ in range(1000):
         engine.step_headless()
-    gains = (-25.0, -3.5, -0.08)
+    gains = (-250.0, -38.0, -0.6)
     new = prepare(engine.prepared.tunables.replace(K=gains), params, PERIOD)
     reply = engine.handle("set_tunables", new.to_wire())
     assert reply == {"version": 2, "applies_at_tick": 1000}
@@ -199,12 +199,78 @@ def test_estop_reset_arm_and_kick_commands():
     engine.step_headless()
     kicked = engine.summary()["final"]["true_state"]["theta_dot"]
     assert kicked - theta_dot == pytest.approx(0.01 / rig().J, rel=0.05)
-    with pytest.raises(CommandRejectedError, match=r"within ±0\.5"):
+    with pytest.raises(CommandRejectedError, match=r"impulse: 3 N·m·s is outside \[-0\.5, 0\.5\]"):
         engine.handle("kick", {"impulse": 3.0})
     with pytest.raises(CommandRejectedError, match="unknown command 'dance'"):
         engine.handle("dance", {})
     engine.handle("shutdown", {})
     assert engine.stop_reason == "shutdown requested by a client"
+
+
+@pytest.mark.parametrize(
+    ("command", "args", "reason"),
+    [
+        # Probe: the wire accepted "impulse": "0.4" as a string.
+        ("kick", {"impulse": "0.4"}, "impulse: expected a number, got '0.4'"),
+        ("kick", {"impulse": math.nan}, "impulse: must be finite"),
+        ("reset", {"theta0": "0.1"}, "theta0: expected a number, got '0.1'"),
+        ("reset", {"theta0": 4.0}, r"theta0: 4 rad is outside \(-3\.14159, 3\.14159\)"),
+    ],
+)
+def test_command_arguments_must_be_numbers_in_range(command, args, reason):
+    engine, _ = make_engine()
+    engine.step_headless()
+    with pytest.raises(CommandRejectedError, match=reason):
+        engine.handle(command, args)
+    assert engine.stop_reason is None
+
+
+def _tampered(engine, **changes):
+    wire = engine.prepared.to_wire()
+    for key, value in changes.items():
+        if value == "b1=0":  # the loop's own array with one model constant changed
+            wire[key] = [v if i != 1 else 0.0 for i, v in enumerate(wire[key])]
+        elif key in wire:
+            wire[key] = value
+        else:
+            wire["tunables"] = {**wire["tunables"], key: value}
+    return wire
+
+
+@pytest.mark.parametrize(
+    ("changes", "reason"),
+    [
+        # Probe: any finite K was accepted from a raw client.
+        ({"K": [1000.0, 0.0, 0.0]}, r"is unstable at 1000 Hz under zero-order hold"),
+        ({"K": [1e6, 1e6, 1e6]}, r"is unstable at 1000 Hz"),
+        ({"K": [1e300, 0.0, 0.0]}, r"tunable K\[0\]: 1e\+300 is outside"),
+        ({"estimator_params": [1e300] * 16}, r"estimator_params\[0\]: 1e\+300 is outside"),
+        ({"estimator_params": "b1=0"}, r"b1 = 0 is not the loop's"),
+        ({"estimator_options": {"bias_gain": -1e308}}, r"bias_gain: -1e\+308 is outside"),
+        ({"estimator_options": {"gains": [1e308, 1e308]}},
+         r"gains\[0\]: 1e\+308 is outside"),
+    ],
+)
+def test_the_loop_rechecks_what_a_client_prepared(changes, reason):
+    engine, _ = make_engine()
+    engine.step_headless()
+    wire = _tampered(engine, **changes)
+    with pytest.raises(CommandRejectedError, match=reason):
+        engine.handle("set_tunables", wire)
+    engine.step_headless()
+    assert engine.version == 1
+
+
+def test_a_diverged_estimate_trips_the_supervisor_with_a_reason():
+    engine, _ = make_engine(theta0=0.0)
+    for _ in range(50):
+        engine.step_headless()
+    assert engine.status()["mode"] == "armed"
+    engine.step.est_state[:] = math.nan  # what an overflowing differentiator leaves behind
+    engine.step_headless()
+    assert engine.status()["mode"] == "disarmed"
+    trips = [e for e in engine._status.events if e["what"] == "estimator diverged"]
+    assert trips and "not finite" in trips[0]["reason"]
 
 
 def test_stop_leaves_zero_current_and_a_final_row():

@@ -107,6 +107,22 @@ def test_non_finite_request_trips_instead_of_reaching_the_clamp():
     assert log.of("safety")[0]["what"] == "bad controller output"
 
 
+@pytest.mark.parametrize("bad", [0, 1, 2])
+def test_a_non_finite_estimate_trips_with_its_reason(bad):
+    """Probe: HOMD k = 1e308 made θ̂ NaN, the controller gave 0 A, and the supervisor stayed
+    "armed" with no event while the pendulum fell."""
+    supervisor, backend, log = armed_supervisor()
+    good = [0.01, -0.2, 3.0, math.nan]  # an undefined bias estimate is normal
+    assert supervisor.command(0.0, backend.latest(), 0.5, good) == 0.5
+    assert supervisor.armed and not log.of("safety")
+    estimate = list(good)
+    estimate[bad] = math.nan
+    assert supervisor.command(0.0, backend.latest(), 0.0, estimate) == 0.0
+    assert supervisor.mode == MODE_DISARMED
+    (trip,) = log.of("safety")
+    assert trip["what"] == "estimator diverged" and "nan" in trip["reason"]
+
+
 def test_estop_latches_until_released():
     supervisor, backend, _ = armed_supervisor()
     supervisor.estop("test")

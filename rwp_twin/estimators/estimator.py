@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from rwp_twin.checks import MAX_GAIN
 from rwp_twin.errors import UserError
 from rwp_twin.estimators.bias_observer import error_matrix, max_substep_for
 from rwp_twin.estimators.dispatch import estimator_reset, estimator_step
@@ -159,10 +160,10 @@ class HomdBiasObserver(HomdEstimator):
     ) -> None:
         super().__init__(params, dt, alpha, gains, wheel_alpha, wheel_gains, discretization)
         bias_gain = as_number(bias_gain, f"{self.name}: bias_gain")
-        if not (math.isfinite(bias_gain) and bias_gain < 0):
+        if not (math.isfinite(bias_gain) and -MAX_GAIN <= bias_gain < 0):
             raise UserError(
                 f"{self.name}: bias_gain L must be negative (the error polynomial's constant "
-                f"term is -a1*L*k2), got {bias_gain!r}"
+                f"term is -a1*L*k2) and at least -{MAX_GAIN:g}, got {bias_gain!r}"
             )
         self._params[P_GAIN_0] = bias_gain
 
@@ -186,9 +187,10 @@ class ReducedOrderBiasObserver(HomdEstimator):
     ) -> None:
         super().__init__(params, dt, alpha, gains, wheel_alpha, wheel_gains, discretization)
         bias_gain = as_number(bias_gain, f"{self.name}: bias_gain")
-        if not (math.isfinite(bias_gain) and bias_gain > 0):
+        if not (math.isfinite(bias_gain) and 0 < bias_gain <= MAX_GAIN):
             raise UserError(
-                f"{self.name}: bias_gain L0 must be positive (L = -L0*sign(cos q)), "
+                f"{self.name}: bias_gain L0 must be positive and at most {MAX_GAIN:g} "
+                "(L = -L0*sign(cos q)), "
                 f"got {bias_gain!r}"
             )
         self._params[P_GAIN_0] = bias_gain
@@ -295,6 +297,8 @@ def _finite_vector(values: Sequence[float], size: int, where: str) -> np.ndarray
         raise UserError(f"{where}: expected {size} finite numbers, got {values!r}") from None
     if array.shape[0] != size or not np.all(np.isfinite(array)):
         raise UserError(f"{where}: expected {size} finite numbers, got {values!r}")
+    if np.any(np.abs(array) > MAX_GAIN):
+        raise UserError(f"{where}: each must be at most {MAX_GAIN:g} in magnitude, got {values!r}")
     return array
 
 

@@ -11,6 +11,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from rwp_twin.checks import MAX_GAIN
 from rwp_twin.errors import UserError
 from rwp_twin.estimators.homd_kernels import homd_step
 from rwp_twin.estimators.layout import SCHEMES
@@ -55,6 +56,11 @@ def check_hurwitz_gains(gains: Sequence[float], order: int, where: str = "HOMD")
         raise UserError(f"{where}: expected {order} gains for order {order}, got {k.shape[0]}")
     if not np.all(np.isfinite(k)):
         raise UserError(f"{where}: gains must be finite, got {tuple(k.tolist())}")
+    if np.any(np.abs(k) > MAX_GAIN):
+        raise UserError(
+            f"{where}: gains {tuple(k.tolist())} exceed {MAX_GAIN:g} (they overflow the "
+            "differentiator's state to NaN)"
+        )
     roots = np.roots(np.concatenate(([1.0], k)))
     # Positive coefficients are necessary for Hurwitz; checking them first also
     # keeps a root at exactly 0 (k_n = 0) from hiding behind round-off.

@@ -101,7 +101,9 @@ class CommandServer:
 
     def _answer(self, sock: socket.socket, handler: Handler) -> int:
         try:
-            data = sock.recv(MAX_MESSAGE)
+            # One byte more than allowed: a longer message arrives cut there (the rest of a
+            # SOCK_SEQPACKET record is discarded), so it can be refused as too long.
+            data = sock.recv(MAX_MESSAGE + 1)
         except (BlockingIOError, InterruptedError):
             return 0
         except OSError:
@@ -111,7 +113,12 @@ class CommandServer:
             return 0
         reply = _handle(data, handler)
         try:
-            sock.send(json.dumps(reply, default=_plain).encode())
+            encoded = json.dumps(reply, default=_plain).encode()
+        except (TypeError, ValueError, RecursionError) as exc:
+            error = f"the reply could not be encoded: {type(exc).__name__}: {exc}"
+            encoded = json.dumps({"id": reply.get("id"), "ok": False, "error": error}).encode()
+        try:
+            sock.send(encoded)
         except OSError:  # full buffer or gone: a client that does not read is dropped
             self._drop(sock)
         return 1
@@ -122,21 +129,43 @@ class CommandServer:
 
 
 def _handle(data: bytes, handler: Handler) -> dict[str, Any]:
-    """Decode one request, run it, and build the reply."""
+    """Decode one request, run it, and build the reply; nothing a client sends escapes."""
+    if len(data) > MAX_MESSAGE:
+        return {"id": None, "ok": False, "error": f"request too long (over {MAX_MESSAGE} bytes)"}
     try:
         request = json.loads(data)
     except ValueError as exc:
         return {"id": None, "ok": False, "error": f"not a JSON request: {exc}"}
+    except RecursionError:
+        return {"id": None, "ok": False, "error": "not a JSON request: nested too deeply"}
     ident = request.get("id") if isinstance(request, dict) else None
+    if not _plain_id(ident):
+        ident = None
+    command = request.get("command") if isinstance(request, dict) else None
     try:
-        if not isinstance(request, dict) or not isinstance(request.get("command"), str):
+        if not isinstance(command, str):
             raise CommandRejectedError("a request is an object with a string 'command'")
         args = request.get("args") or {}
         if not isinstance(args, dict):
             raise CommandRejectedError("'args' must be an object")
-        return {"id": ident, "ok": True, "result": handler(request["command"], args)}
+        return {"id": ident, "ok": True, "result": handler(command, args)}
     except CommandRejectedError as exc:
         return {"id": ident, "ok": False, "error": str(exc)}
+    except Exception as exc:  # a failure handling one command must not reach the tick
+        return {
+            "id": ident,
+            "ok": False,
+            "error": f"failed while handling {command!r}: {type(exc).__name__}: {exc}",
+        }
+
+
+def _plain_id(ident: Any) -> bool:
+    """Whether a request id can be echoed as it came (a number or a short string)."""
+    if isinstance(ident, bool):
+        return False
+    return ident is None or isinstance(ident, int | float) or (
+        isinstance(ident, str) and len(ident) <= 64
+    )
 
 
 def _plain(value: Any) -> Any:
@@ -182,8 +211,13 @@ class CommandClient:
         with self._lock:
             ident = next(self._ids)
             message = {"id": ident, "command": command, "args": args}
+            encoded = json.dumps(message, default=_plain).encode()
+            if len(encoded) > MAX_MESSAGE:
+                raise CommandRejectedError(
+                    f"{command}: request too long ({len(encoded)} bytes, at most {MAX_MESSAGE})"
+                )
             try:
-                self._sock.send(json.dumps(message, default=_plain).encode())
+                self._sock.send(encoded)
                 reply = self._receive(ident)
             except OSError as exc:
                 raise LoopUnavailableError(f"{self.path}: connection lost ({exc})") from None

@@ -12,6 +12,7 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+from rwp_twin import checks
 from rwp_twin.runtime.channel import CommandRejectedError
 from rwp_twin.runtime.supervisor import MODE_NAMES
 from rwp_twin.runtime.tunables import SIMULATION_FIELDS, beyond_limits, from_wire
@@ -74,9 +75,7 @@ class CommandHandler:
 
     def _reset(self, args: dict[str, Any]) -> dict[str, Any]:
         engine = self.engine
-        theta0 = float(args.get("theta0", 0.0))
-        if not (math.isfinite(theta0) and abs(theta0) < math.pi):
-            raise CommandRejectedError(f"theta0 must be a finite angle within ±π, got {theta0!r}")
+        theta0 = _argument("theta0", args, -math.pi, math.pi, "rad", open_ends=True)
         if engine.sim is None and theta0 != 0.0:
             raise CommandRejectedError("theta0 needs the simulated plant: a rig cannot be moved")
         engine.supervisor.disarm("reset")
@@ -97,11 +96,7 @@ class CommandHandler:
         sim = self.engine.sim
         if sim is None:
             raise CommandRejectedError("kick needs the simulated plant")
-        impulse = float(args.get("impulse", 0.0))
-        if not (math.isfinite(impulse) and abs(impulse) <= MAX_KICK):
-            raise CommandRejectedError(
-                f"impulse must be finite and within ±{MAX_KICK:g} N·m·s, got {impulse!r}"
-            )
+        impulse = _argument("impulse", args, -MAX_KICK, MAX_KICK, "N·m·s")
         sim.kick(impulse)
         return {"impulse": impulse}
 
@@ -138,6 +133,15 @@ class CommandHandler:
     def _shutdown(self, args: dict[str, Any]) -> dict[str, Any]:
         self.engine.request_stop("shutdown requested by a client")
         return {"stopping": True}
+
+
+def _argument(
+    name: str, args: dict[str, Any], low: float, high: float, unit: str, open_ends: bool = False
+) -> float:
+    """A numeric argument (default 0) in [low, high]; a string such as "0.4" is not a number."""
+    with checks.as_error(CommandRejectedError):
+        return checks.in_range(name, args.get(name, 0.0), low, high, unit,
+                               low_open=open_ends, high_open=open_ends)
 
 
 def _brief(args: dict[str, Any]) -> dict[str, Any]:

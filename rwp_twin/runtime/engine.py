@@ -167,7 +167,7 @@ class LoopEngine:
             # A backend that cannot report the current: what the supervisor last sent.
             applied = self.supervisor.current if math.isnan(m.current) else m.current
             request = step.tick(m.theta, m.wheel_angle, applied, m.true_state)
-        current = self.supervisor.command(now, m, request)
+        current = self.supervisor.command(now, m, request, self.step.estimate)
         self._write_row(m, request, current, lateness, self._row_clock() - started)
 
     def _write_row(

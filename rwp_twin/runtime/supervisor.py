@@ -8,6 +8,8 @@ which sends the backend zero unless the loop is armed and every check holds:
 - the wheel speed is within ``wheel_speed_limit`` (the driver's reading when it
   has one, else a difference of encoder angles over ``speed_window``, wide
   enough to average a coarse encoder's counts);
+- the estimate the controller acted on (θ̂, θ̇̂, θ̇_r̂) is finite: a diverged estimator
+  makes the controller command 0 A, which would otherwise look like a quiet, armed loop;
 - the request is a finite number; it is then clamped to ``max_current``.
 
 A failed check disarms (a trip) and records a safety event with its reason.
@@ -20,7 +22,7 @@ from __future__ import annotations
 
 import math
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 
 from rwp_twin.params import Params
@@ -121,12 +123,22 @@ class Supervisor:
 
     # --- every tick ---------------------------------------------------------------
 
-    def command(self, now: float, measurement: Measurement | None, request: float) -> float:
-        """Check, clamp and send the controller's ``request`` [A]; returns what was sent."""
+    def command(
+        self,
+        now: float,
+        measurement: Measurement | None,
+        request: float,
+        estimate: Sequence[float] | None = None,
+    ) -> float:
+        """Check, clamp and send the controller's ``request`` [A]; returns what was sent.
+
+        ``estimate``: the (θ̂ [rad], θ̇̂ [rad/s], θ̇_r̂ [rad/s], …) the request was computed
+        from; only its first three entries are checked (the bias may be undefined).
+        """
         self._track_speed(measurement)
         current = 0.0
         if self.mode == MODE_ARMED:
-            unsafe = self._unsafe(now, measurement, request)
+            unsafe = self._unsafe(now, measurement, request, estimate)
             if unsafe is None:
                 limit = self.limits.max_current
                 current = max(-limit, min(limit, request))
@@ -174,7 +186,11 @@ class Supervisor:
     # --- internals --------------------------------------------------------------
 
     def _unsafe(
-        self, now: float, m: Measurement | None, request: float
+        self,
+        now: float,
+        m: Measurement | None,
+        request: float,
+        estimate: Sequence[float] | None = None,
     ) -> tuple[str, str] | None:
         """None when safe, else (which check failed, why)."""
         limits = self.limits
@@ -194,6 +210,12 @@ class Supervisor:
             return "wheel-speed limit", (
                 f"wheel speed {self.wheel_speed:+.1f} rad/s beyond "
                 f"±{limits.wheel_speed_limit:g} rad/s"
+            )
+        if estimate is not None and not all(math.isfinite(v) for v in estimate[:3]):
+            theta, theta_dot, wheel_speed = (float(v) for v in estimate[:3])
+            return "estimator diverged", (
+                f"the estimate is not finite (θ̂ {theta!r} rad, θ̇̂ {theta_dot!r} rad/s, "
+                f"θ̇r̂ {wheel_speed!r} rad/s), so the controller cannot act"
             )
         if not math.isfinite(request):
             return "bad controller output", f"the requested current is {request!r}"
