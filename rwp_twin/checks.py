@@ -166,7 +166,8 @@ def vector(where: str, value: Any, size: int, bound: float = math.inf) -> tuple[
 def number_list(where: str, text: str, size: int | None = None, sep: str = ",") -> list[float]:
     """Numbers typed as ``1,-2,3`` on a command line (``size`` of them, if given)."""
     count = f"{size} " if size is not None else ""
-    problem = f"{where}: expected {count}{sep!r}-separated numbers, got {text!r}"
+    spelled = {",": "comma", ":": "colon"}.get(sep, repr(sep))
+    problem = f"{where}: expected {count}{spelled}-separated numbers, got {text!r}"
     try:
         values = [float(v) for v in text.split(sep)]
     except ValueError:

@@ -221,6 +221,8 @@ MAX_CPR = 1 << 24
 """Finest encoder accepted [counts/rev]: 24 bits, a step of 0.37 µrad, about 1700× finer than
 the authors' 10000-count pendulum encoder; anything finer is as well modelled by 0 (ideal)."""
 
+MAX_LENGTH = 10.0
+"""Largest length a parameter file may give (distances, diameter) [m]."""
 MAX_CURRENT = 1e4
 """Largest motor current a parameter file may give [A]."""
 
@@ -231,14 +233,14 @@ _POSITIVE, _NON_NEGATIVE, _WHOLE, _ANY = "positive", "non-negative", "whole", "a
 _LIMITS: dict[str, dict[str, tuple[str, float, str]]] = {
     "pendulum": {
         "mass": (_POSITIVE, 1e3, "kg"),
-        "com_distance": (_POSITIVE, 10.0, "m"),
+        "com_distance": (_POSITIVE, MAX_LENGTH, "m"),
         "inertia": (_POSITIVE, 1e3, "kg·m²"),
         "friction": (_NON_NEGATIVE, 1e3, "N·m·s/rad"),
     },
     "flywheel": {
-        "distance": (_POSITIVE, 10.0, "m"),
+        "distance": (_POSITIVE, MAX_LENGTH, "m"),
         # A zero diameter is the bare hub: the sizing sweep starts there.
-        "diameter": (_NON_NEGATIVE, 10.0, "m"),
+        "diameter": (_NON_NEGATIVE, MAX_LENGTH, "m"),
         "thickness": (_POSITIVE, 1.0, "m"),
         "density": (_POSITIVE, 1e5, "kg/m³"),
         "hub_inertia": (_NON_NEGATIVE, 1e3, "kg·m²"),

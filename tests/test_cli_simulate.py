@@ -116,6 +116,18 @@ def test_parameter_file_and_direct_gains(tmp_path, capsys):
         (["--kick", "20:0.01"], "--kick"),
         (["--gains", "1,2"], "--gains"),
         (["--params", "/nonexistent.toml"], "no such parameter file"),
+        # The probe's findings: MemoryError, int64 overflow, blame on the wrong field.
+        (["--rate", "1e9"], "--rate: 1e+09 Hz is outside (0, 100000] Hz"),
+        (["--duration", "1e7"], "more than the 2000000 one run may hold"),
+        (["--delay", "1000000000"], "--delay: 1000000000 is outside [0, 1000] samples"),
+        (["--wheel-cpr", str(2**63)], f"--wheel-cpr: {2**63} is outside [0, 16777216]"),
+        (["--kick", "0.1:nan"], "--kick 0.1:nan: impulse: must be finite"),
+        (["--kick", "-1:0.1"], "--kick -1:0.1: time: -1 s is outside [0, 10) s"),
+        (["--kick", "1:9"], "--kick 1:9: impulse: 9 N·m·s is outside [-0.5, 0.5]"),
+        (["--preset", "design-study", "--rate", "100", "--gains", "-16570,-3620,-7.586"],
+         "--gains: K = (-16570, -3620, -7.586) is unstable at 100 Hz"),
+        (["--json", "/nonexistent/x.json"], "--json: /nonexistent is not an existing directory"),
+        (["--theta-dot0", "1e300"], "--theta-dot0: 1e+300 rad/s is outside"),
     ],
 )
 def test_bad_options_give_one_line_errors(capsys, options, message):

@@ -135,9 +135,38 @@ def test_a_fault_in_the_tick_is_reported_once_and_exits_1(tmp_path):
         (["--inject", "melt@1"], "--inject: expected FAULT@SECONDS"),
         (["--gains", "1,2"], "--gains: expected 3 comma-separated numbers"),
         (["--estimator-option", "bias_gain"], "--estimator-option: expected KEY=VALUE"),
+        # Probe: unstable under ZOH at 100 Hz (radius 3.19) yet run exited 0.
+        (["--preset", "design-study", "--rate", "100", "--gains", "-16570,-3620,-7.586"],
+         "--gains: K = (-16570, -3620, -7.586) is unstable at 100 Hz under zero-order hold "
+         "(closed-loop spectral radius 3.18948, must be below 1)"),
+        (["--gains", "1e300,0,0"], "--gains[0]: 1e+300 is outside [-1e+06, 1e+06]"),
+        (["--gains", "nan,0,0"], "--gains: value 1 must be finite"),
+        (["--q", "-1,0,0"], "--q: tunable Q[0]: must not be negative, got -1.0"),
+        (["--r", "1e-7"], "--r: tunable R: 1e-07 is outside [1e-06, 1e+06]"),
+        (["--estimator-option", "gains=1e308,12"], "--estimator-option: tunable gains[0]"),
+        (["--delay", "1000000000"], "--delay: 1000000000 is outside [0, 1000] samples"),
+        (["--diameter", "1e200"], "--diameter: 1e+200 m is outside [0, 10] m"),
+        (["--name", "bad/name"], "--name: loop name 'bad/name' must be 1–64"),
+        (["--name", ""], "--name: loop name '' must be"),
+        (["--name", "x\n"], "--name: loop name 'x\\n' must be"),
+        (["--name", "a" * 65], "must be 1–64 letters"),
+        (["--json", "/nonexistent/x.json"], "--json: /nonexistent is not an existing directory"),
+        (["--record", "/nonexistent/run"], "--record: /nonexistent is not an existing directory"),
     ],
 )
 def test_bad_options_are_one_line_errors(args, message, capsys):
     assert main(["run", *args]) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_socket_path_too_long_for_af_unix_is_one_line(tmp_path, monkeypatch, capsys):
+    """Probe: a long TMPDIR gave "OSError: AF_UNIX path too long" from deep in the loop."""
+    deep = tmp_path / ("d" * 100)
+    deep.mkdir()
+    monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+    monkeypatch.setenv("TMPDIR", str(deep))
+    monkeypatch.setattr("tempfile.tempdir", None)  # gettempdir() caches its first answer
+    assert main(["run", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "over the 107 a Unix socket may have" in err and len(err.strip().splitlines()) == 1

@@ -8,8 +8,37 @@ import math
 from pathlib import Path
 from typing import Any
 
+from rwp_twin import checks
 from rwp_twin.errors import UserError
 from rwp_twin.params import PRESETS, Params, resolve
+
+MAX_DELAY = 1.0
+"""Longest simulated measurement delay accepted [s] (--delay counts samples of it)."""
+MAX_SPEED = 1e4
+"""Largest initial angular speed accepted [rad/s] (about 95 000 rpm)."""
+
+
+def check_delay(option: str, samples: int | None, rate: float) -> int:
+    """A measurement delay of whole ``samples`` at ``rate`` [Hz], at most :data:`MAX_DELAY`
+    (a delay line of 10⁹ samples asked for gigabytes)."""
+    if samples is None:
+        return 0
+    most = int(MAX_DELAY * rate)
+    try:
+        return checks.whole_number(option, samples, 0, most)
+    except checks.InvalidValue as exc:
+        raise UserError(f"{exc} samples (at most {MAX_DELAY:g} s at {rate:g} Hz)") from None
+
+
+def check_loop_name(option: str, name: str) -> str:
+    """A loop name that makes valid file and socket names here, else a UserError."""
+    from rwp_twin.runtime.discovery import socket_path  # the runtime only when a loop is used
+
+    try:
+        socket_path(name)
+    except ValueError as exc:
+        raise UserError(f"{option}: {exc}") from None
+    return name
 
 
 def add_params_options(parser: argparse.ArgumentParser) -> None:

@@ -16,16 +16,23 @@ import os
 import sys
 from typing import Any
 
+from rwp_twin import checks
 from rwp_twin.commands.backend_options import LoopPlant, add_backend_options, loop_plant
-from rwp_twin.commands.common import add_params_options, write_json
+from rwp_twin.commands.common import (
+    add_params_options,
+    check_delay,
+    check_loop_name,
+    write_json,
+)
 from rwp_twin.errors import UserError
-from rwp_twin.estimators import ESTIMATOR_NAMES
+from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
+from rwp_twin.params import MAX_LENGTH
 from rwp_twin.runtime.config import CLIENT_POLICIES, LoopConfig
 from rwp_twin.runtime.faults import FAULTS, parse_injection
 from rwp_twin.runtime.process import LoopSpec, open_loop
 from rwp_twin.runtime.scheduler import validate_rate
 from rwp_twin.runtime.supervisor import SafetyLimits
-from rwp_twin.runtime.tunables import Tunables
+from rwp_twin.runtime.tunables import Tunables, TunablesError
 
 _EXIT_BY_SIGNAL = {"stopped by SIGINT": 130, "interrupted (SIGINT)": 130, "stopped by SIGTERM": 143}
 
@@ -94,14 +101,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _floats(option: str, text: str | None, size: int) -> tuple[float, ...] | None:
     if text is None:
         return None
-    problem = f"{option}: expected {size} comma-separated numbers, got {text!r}"
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise UserError(problem) from None
-    if len(values) != size:
-        raise UserError(problem)
-    return values
+    with checks.as_error(UserError):
+        return tuple(checks.number_list(option, text, size))
 
 
 def _option_value(text: str) -> Any:
@@ -143,7 +144,26 @@ def _tunables(args: argparse.Namespace, params: Any) -> Tunables:
     changes.update({k: v for k, v in optional.items() if v is not None})
     if args.diameter is not None:
         changes["flywheel"] = {"diameter": args.diameter, "mass": None, "inertia": None}
-    return Tunables.defaults(params, **changes)
+    elif changes.get("K") is not None:
+        with checks.as_error(UserError):
+            checks.stable_gains("--gains", changes["K"], params.a1, params.b1, params.b2,
+                                args.rate)
+    try:
+        return Tunables.defaults(params, **changes)
+    except TunablesError as exc:
+        name = str(exc).removeprefix("tunable ").split(":")[0].split("[")[0].split(".")[0]
+        option = _TUNABLE_OPTIONS.get(name)
+        if option is None and name in estimator_options(args.estimator):
+            option = "--estimator-option"
+        raise UserError(f"{option}: {exc}" if option else str(exc)) from None
+
+
+# Which option sets each tunable, to name it in a rejection.
+_TUNABLE_OPTIONS = {
+    "Q": "--q", "R": "--r", "K": "--gains", "max_current": "--max-current",
+    "tilt_limit": "--tilt-limit", "sensor_bias": "--bias", "noise_std": "--noise",
+    "flywheel": "--diameter", "estimator_options": "--estimator-option",
+}  # fmt: skip
 
 
 # Options that act on the simulated plant only (a rig starts where it stands, and its
@@ -167,6 +187,16 @@ def _check(args: argparse.Namespace) -> None:
         validate_rate(args.rate)
     except ValueError as exc:
         raise UserError(f"--rate: {exc}") from None
+    check_loop_name("--name", args.name)
+    with checks.as_error(UserError):
+        if args.json:
+            checks.output_file("--json", args.json)
+        if args.record:
+            checks.new_directory("--record", args.record)
+    check_delay("--delay", args.delay, args.rate)
+    if args.diameter is not None:
+        with checks.as_error(UserError):
+            checks.non_negative("--diameter", args.diameter, MAX_LENGTH, "m")
     positive = {
         "--duration": args.duration,
         "--tilt-limit": args.tilt_limit,

@@ -9,13 +9,21 @@ from typing import Any
 
 import numpy as np
 
-from rwp_twin.commands.common import add_params_options, params_from_args, write_json
+from rwp_twin import checks
+from rwp_twin.commands.common import (
+    MAX_SPEED,
+    add_params_options,
+    check_delay,
+    params_from_args,
+    write_json,
+)
 from rwp_twin.controller import ControllerConfig
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
 from rwp_twin.metrics import LoopMetrics, Tolerances, estimation_errors, loop_metrics
-from rwp_twin.params import Params
+from rwp_twin.params import MAX_CPR, Params
 from rwp_twin.runner import Trajectory, simulate
+from rwp_twin.runtime.commands import MAX_KICK
 
 _ESTIMATE_SERIES = ("theta_hat", "theta_dot_hat", "wheel_speed_hat", "bias_hat")
 
@@ -72,48 +80,57 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+MAX_RATE = 100_000.0
+"""Fastest headless rate accepted [Hz]: 10 µs samples, far finer than any rig's loop."""
+MAX_SAMPLES = 2_000_000
+"""Most samples one run may ask for: its time series then take about 0.5 GB."""
+
+
 def _check(args: argparse.Namespace) -> None:
-    positive = {"--rate": args.rate, "--duration": args.duration}
-    for option, value in positive.items():
-        if not (math.isfinite(value) and value > 0):
-            raise UserError(f"{option}: must be a positive number, got {value!r}")
-    if args.duration * args.rate < 2:
-        raise UserError(f"--duration: {args.duration} s at {args.rate} Hz is under 2 samples")
-    finite = {
-        "--theta0": args.theta0,
-        "--theta-dot0": args.theta_dot0,
-        "--wheel-speed0": args.wheel_speed0,
-        "--bias": args.bias,
-    }
-    for option, value in finite.items():
-        if value is not None and not math.isfinite(value):
-            raise UserError(f"{option}: must be a finite number, got {value!r}")
-    if abs(args.theta0) >= math.pi:
-        raise UserError(f"--theta0: must be within (-pi, pi) rad, got {args.theta0!r}")
-    non_negative = {
-        "--noise": args.noise,
-        "--pendulum-cpr": args.pendulum_cpr,
-        "--wheel-cpr": args.wheel_cpr,
-        "--current-lag": args.current_lag,
-        "--delay": args.delay,
-        "--coulomb-pendulum": args.coulomb_pendulum,
-        "--coulomb-wheel": args.coulomb_wheel,
-    }
-    for option, value in non_negative.items():
-        if value is not None and not (math.isfinite(value) and value >= 0):
-            raise UserError(f"{option}: must be a number >= 0, got {value!r}")
+    with checks.as_error(UserError):
+        checks.positive("--rate", args.rate, MAX_RATE, "Hz")
+        checks.positive("--duration", args.duration)
+        samples = args.duration * args.rate
+        if samples < 2:
+            raise UserError(f"--duration: {args.duration} s at {args.rate} Hz is under 2 samples")
+        if samples > MAX_SAMPLES:
+            raise UserError(
+                f"--duration: {args.duration:g} s at {args.rate:g} Hz is {samples:.3g} samples, "
+                f"more than the {MAX_SAMPLES} one run may hold"
+            )
+        checks.in_range("--theta0", args.theta0, -math.pi, math.pi, "rad",
+                        low_open=True, high_open=True)
+        checks.in_range("--theta-dot0", args.theta_dot0, -MAX_SPEED, MAX_SPEED, "rad/s")
+        checks.in_range("--wheel-speed0", args.wheel_speed0, -MAX_SPEED, MAX_SPEED, "rad/s")
+        if args.bias is not None:
+            checks.in_range("--bias", args.bias, -math.pi, math.pi, "rad")
+        if args.noise is not None:
+            checks.non_negative("--noise", args.noise, 1.0, "rad")
+        for option, value in (("--pendulum-cpr", args.pendulum_cpr),
+                              ("--wheel-cpr", args.wheel_cpr)):
+            if value is not None:
+                checks.whole_number(option, value, 0, MAX_CPR)
+        checks.non_negative("--current-lag", args.current_lag, 1.0, "s")
+        check_delay("--delay", args.delay, args.rate)
+        checks.non_negative("--coulomb-pendulum", args.coulomb_pendulum, 100.0, "N·m")
+        checks.non_negative("--coulomb-wheel", args.coulomb_wheel, 100.0, "N·m")
+        if args.json:
+            checks.output_file("--json", args.json)
 
 
 def _kicks(texts: list[str], duration: float) -> list[tuple[float, float]]:
     kicks = []
     for text in texts:
+        time_text, sep, impulse_text = text.partition(":")
         try:
-            time_text, impulse_text = text.split(":")
+            if not sep:
+                raise ValueError
             time, impulse = float(time_text), float(impulse_text)
         except ValueError:
             raise UserError(f"--kick: expected T:IMPULSE such as 2.0:0.01, got {text!r}") from None
-        if not (math.isfinite(time) and math.isfinite(impulse) and 0 <= time < duration):
-            raise UserError(f"--kick: time must be in [0, {duration}) s, got {text!r}")
+        with checks.as_error(UserError):
+            checks.in_range(f"--kick {text}: time", time, 0.0, duration, "s", high_open=True)
+            checks.in_range(f"--kick {text}: impulse", impulse, -MAX_KICK, MAX_KICK, "N·m·s")
         kicks.append((time, impulse))
     return kicks
 
@@ -121,13 +138,10 @@ def _kicks(texts: list[str], duration: float) -> list[tuple[float, float]]:
 def _controller(args: argparse.Namespace, params: Params, dt: float) -> ControllerConfig:
     if args.gains is None:
         return ControllerConfig.from_params(params, dt=dt)
-    try:
-        gains = np.array([float(v) for v in args.gains.split(",")])
-    except ValueError:
-        raise UserError(f"--gains: expected three numbers K1,K2,K3, got {args.gains!r}") from None
-    if gains.shape != (3,) or not np.isfinite(gains).all():
-        raise UserError(f"--gains: expected three finite numbers K1,K2,K3, got {args.gains!r}")
-    return ControllerConfig.from_params(params, K=gains)
+    with checks.as_error(UserError):
+        gains = checks.number_list("--gains", args.gains, 3)
+        stable = checks.stable_gains("--gains", gains, params.a1, params.b1, params.b2, 1 / dt)
+    return ControllerConfig.from_params(params, K=np.array(stable))
 
 
 def _with_sensors(args: argparse.Namespace, params: Params) -> Params:

@@ -22,9 +22,21 @@ def announcement_path(name: str) -> Path:
     return runtime_directory() / f"{check_name(name)}.json"
 
 
+MAX_SOCKET_PATH = 107
+"""Longest ``AF_UNIX`` socket path Linux binds [bytes] (sun_path holds 108 with the NUL)."""
+
+
 def socket_path(name: str) -> Path:
-    """The command socket of the loop called ``name``."""
-    return runtime_directory() / f"{check_name(name)}.sock"
+    """The command socket of the loop called ``name``; ValueError if the path is too long to
+    bind (a long ``TMPDIR``)."""
+    path = runtime_directory() / f"{check_name(name)}.sock"
+    size = len(str(path).encode())
+    if size > MAX_SOCKET_PATH:
+        raise ValueError(
+            f"socket path {str(path)!r} is {size} bytes, over the {MAX_SOCKET_PATH} a Unix "
+            "socket may have: use a shorter TMPDIR or XDG_RUNTIME_DIR, or a shorter --name"
+        )
+    return path
 
 
 def read_announcement(name: str) -> dict[str, Any]:

@@ -42,7 +42,7 @@ def runtime_directory() -> Path:
 
 def check_name(name: str) -> str:
     """``name`` if usable in file names (letters, digits, ``_.-``, ≤ 64), else ValueError."""
-    if not _NAME.match(name):
+    if not isinstance(name, str) or not _NAME.fullmatch(name):  # match() lets "x\n" through
         raise ValueError(
             f"loop name {name!r} must be 1–64 letters, digits, '_', '.' or '-'"
         )

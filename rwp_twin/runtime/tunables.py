@@ -226,7 +226,8 @@ def model_params(base: Params, tunables: Tunables) -> Params:
     try:
         return base.with_flywheel(**dict(tunables.flywheel))
     except ParameterError as exc:
-        raise TunablesError(f"tunable flywheel: {exc}") from None
+        reason = str(exc).removeprefix("<parameters>: ")
+        raise TunablesError(f"tunable flywheel: {reason}") from None
 
 
 @dataclass(frozen=True)
