@@ -109,6 +109,17 @@ def test_can_check_reports_drive_errors(
         (["emulate", "--drop", "1.5", "--duration", "0.1"], "drop must be in 0..1"),
         (["emulate", "--node", "3", "--pendulum-node", "3"], "different node ids"),
         (["emulate", "--rig", "/nonexistent.toml"], "no such rig file"),
+        # Probe: nan sent 16 000 heartbeats/s; negatives and --duration -1 passed silently.
+        (["emulate", "--heartbeat-period", "nan"], "--heartbeat-period: must be finite"),
+        (["emulate", "--heartbeat-period", "-0.1"], "--heartbeat-period: must not be negative"),
+        (["emulate", "--encoder-period", "1e-9"], "--encoder-period: 1e-09 s is outside"),
+        (["emulate", "--duration", "-1"], "--duration: must be positive, got -1.0"),
+        (["emulate", "--watchdog", "inf"], "--watchdog: must be finite"),
+        (["emulate", "--json", "/nonexistent/x.json"], "--json: /nonexistent is not an"),
+        (["serve", "--rate", "0"], "--rate: loop rate 0.0 Hz is outside 100–2000 Hz"),
+        (["serve", "--name", "bad/name"], "--name: loop name 'bad/name' must be"),
+        (["serve", "--name", "a" * 65], "must be 1–64 letters"),
+        (["serve", "--record", "/nonexistent/run"], "--record: /nonexistent is not an"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(

@@ -132,6 +132,12 @@ def test_undecodable_or_too_deep_rig_files_give_one_line(
             ('channel = "x"', 'channel = "x"\nbitrate = 5'),
             r"\[bus\] bitrate: 5 is outside \[10000, 1000000\]",
         ),
+        # Probe: unknown bus options passed silently (python-can drops unknown keywords).
+        (
+            ('channel = "x"', 'channel = "x"\n[bus.options]\nrecieve_own_messages = true'),
+            r"\[bus\] options\.recieve_own_messages: not an option of the 'virtual' interface "
+            r"\(expected one of .*receive_own_messages",
+        ),
         # Probe: 1e300 limits were accepted and Set_Limits went out as inf.
         (
             ("[wheel]\nnode = 3", "[wheel]\nnode = 3\ncurrent_limit = 1e300"),
@@ -189,7 +195,7 @@ def test_a_bad_parameter_file_named_by_the_rig_is_reported_through_the_rig(
 
 
 def test_optional_sections_and_zero_periods(tmp_path: Path) -> None:
-    text = MINIMAL + (
+    text = MINIMAL.replace('interface = "virtual"', 'interface = "udp_multicast"') + (
         "[messages]\nencoder_period = 0.002\ntorques_period = 0\n"
         "[safety]\nshutdown = 'estop'\nstale_limit = 0.02\n"
         "[bus.options]\nport = 40000\n"

@@ -80,6 +80,22 @@ def test_parameter_file_with_explicit_rotor_and_geometry_sweeps_the_disk(tmp_pat
     assert from_file["rows"] == preset["rows"]
 
 
+def test_a_negative_start_can_be_written_without_the_equals_sign(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Probe: `--diameters -1:1:3` was "expected one argument"."""
+    err = _one_line_error(capsys, ["size", "--diameters", "-1:1:3"])
+    assert "--diameters '-1:1:3': START must not be negative" in err
+
+
+@pytest.mark.parametrize("option", ["--json", "--csv", "--plot"])
+def test_output_paths_are_checked_before_the_study(
+    capsys: pytest.CaptureFixture[str], option: str
+) -> None:
+    err = _one_line_error(capsys, ["size", option, "/nonexistent/out.png"])
+    assert f"{option}: /nonexistent is not an existing directory" in err
+
+
 @pytest.mark.parametrize(
     ("spec", "message"),
     [
@@ -91,6 +107,9 @@ def test_parameter_file_with_explicit_rotor_and_geometry_sweeps_the_disk(tmp_pat
         ("0.4:0.1:10", "STOP must not be less than START"),
         ("0:inf:10", "must be finite"),
         ("0.1:0.2:1", "one diameter needs START = STOP"),
+        # Probe: LinAlgError / OverflowError, or hours of work.
+        ("0:1e200:3", "STOP 1e+200 m is beyond the largest diameter, 10 m"),
+        ("0:0.2:1000000000", "COUNT 1000000000 is more than the 10000 one study takes"),
     ],
 )
 def test_bad_diameters_exit_2(capsys: pytest.CaptureFixture[str], spec: str, message: str) -> None:
@@ -126,7 +145,7 @@ def test_bad_output_paths_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert "the plot is a PNG" in err
     missing = tmp_path / "no-such-dir" / "out.csv"
     err = _one_line_error(capsys, [*spec, "--csv", str(missing)])
-    assert f"{missing}: cannot write" in err
+    assert f"--csv: {missing.parent} is not an existing directory" in err
 
 
 def test_bench_size_prints_figures_and_json(

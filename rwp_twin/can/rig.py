@@ -241,7 +241,40 @@ def _bus(table: _Table) -> BusConfig:
     options = table.data.get("options", {})
     if not isinstance(options, dict):
         raise table.fail("options", f"expected a table, got {options!r}")
+    known = _bus_keywords(interface)
+    unknown = sorted(set(options) - known) if known is not None else []
+    if unknown:
+        raise table.fail(
+            f"options.{unknown[0]}",
+            f"not an option of the {interface!r} interface (expected one of "
+            f"{', '.join(sorted(known or ()))})",
+        )
     return BusConfig(interface, channel, bitrate, timestamps, dict(options))
+
+
+def _bus_keywords(interface: str) -> set[str] | None:
+    """The keyword options python-can's ``interface`` takes, or None if it cannot tell.
+
+    python-can hands unknown keywords to ``**kwargs`` and drops them, so a misspelt option
+    would pass silently; each bus class names its own options in its signature.
+    """
+    import importlib
+    import inspect
+
+    from can.interfaces import BACKENDS
+
+    if interface not in BACKENDS:
+        return None
+    module, name = BACKENDS[interface]
+    try:
+        cls = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError):  # an optional driver not installed: open_bus says so
+        return None
+    # channel and bitrate have keys of their own in [bus]
+    given_elsewhere = {"self", "channel", "bitrate"}
+    parameters = inspect.signature(cls.__init__).parameters.values()
+    named = {p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+    return named - given_elsewhere
 
 
 def _wheel(table: _Table, params: Params) -> WheelAxis:

@@ -10,11 +10,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import signal
 import sys
 import threading
 from typing import Any
 
+from rwp_twin import checks
 from rwp_twin.can.emulator import (
     DEFAULT_BUS,
     EmulatorConfig,
@@ -152,7 +154,31 @@ def _bus(args: argparse.Namespace, base: BusConfig) -> BusConfig:
     )
 
 
+MIN_PERIOD, MAX_PERIOD = 1e-4, 10.0
+"""Cyclic message periods accepted [s] besides 0 (off): up to 10 kHz, down to one in 10 s."""
+
+
+def _check(args: argparse.Namespace) -> None:
+    """Option values the emulator's dataclasses would take as given (NaN, negative, …)."""
+    with checks.as_error(UserError):
+        for name in ("encoder", "heartbeat", "torques", "errors"):
+            value = getattr(args, f"{name}_period")
+            if value is not None and checks.non_negative(f"--{name}-period", value) != 0.0:
+                checks.in_range(f"--{name}-period", value, MIN_PERIOD, MAX_PERIOD, "s")
+        if args.watchdog is not None:
+            checks.non_negative("--watchdog", args.watchdog, MAX_PERIOD, "s")
+        if args.duration is not None:
+            checks.positive("--duration", args.duration)
+        if args.theta0 is not None:
+            checks.in_range("--theta0", args.theta0, -math.pi, math.pi, "rad")
+        if args.port is not None:
+            checks.whole_number("--port", args.port, 1, 65535)
+        if args.json:
+            checks.output_file("--json", args.json)
+
+
 def _setup(args: argparse.Namespace) -> tuple[Params, EmulatorConfig, FaultPlan, BusConfig]:
+    _check(args)
     overrides: dict[str, Any] = {
         field: getattr(args, dest)
         for dest, field in _CONFIG_OPTIONS.items()

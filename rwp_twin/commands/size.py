@@ -16,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from rwp_twin import checks
 from rwp_twin.commands.common import add_params_options, params_from_args, write_json
 from rwp_twin.errors import UserError
-from rwp_twin.params import Params
+from rwp_twin.params import MAX_LENGTH, Params
 from rwp_twin.sizing import METHODS, SizingStudy, size_flywheel
 
 DEFAULT_DIAMETERS = "0:0.4:201"
@@ -54,6 +55,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+MAX_COUNT = 10_000
+"""Most diameters one study takes (each costs a bisection of nonlinear simulations)."""
+
+
 def parse_diameters(spec: str) -> np.ndarray:
     """``START:STOP:COUNT`` → COUNT evenly spaced diameters [m] from START to STOP inclusive."""
     parts = spec.split(":")
@@ -74,8 +79,13 @@ def parse_diameters(spec: str) -> np.ndarray:
         raise UserError(f"{where}: START must not be negative")
     if stop < start:
         raise UserError(f"{where}: STOP must not be less than START")
+    if stop > MAX_LENGTH:
+        raise UserError(f"{where}: STOP {stop:g} m is beyond the largest diameter, "
+                        f"{MAX_LENGTH:g} m")
     if count < 1:
         raise UserError(f"{where}: COUNT must be at least 1")
+    if count > MAX_COUNT:
+        raise UserError(f"{where}: COUNT {count} is more than the {MAX_COUNT} one study takes")
     if count == 1 and stop != start:
         raise UserError(f"{where}: one diameter needs START = STOP")
     return np.linspace(start, stop, count)
@@ -89,6 +99,10 @@ def run(args: argparse.Namespace) -> int:
     methods = METHODS if args.method == "both" else (args.method,)
     if args.plot is not None and Path(args.plot).suffix.lower() != ".png":
         raise UserError(f"--plot {args.plot}: the plot is a PNG; name the file *.png")
+    with checks.as_error(UserError):  # before the study, which can take minutes
+        for option, path in (("--json", args.json), ("--csv", args.csv), ("--plot", args.plot)):
+            if path is not None:
+                checks.output_file(option, path)
     study = _run_with_progress(params, diameters, methods, source)
     print_summary(study, source, params.motor.max_voltage)
     if args.json is not None:
