@@ -225,6 +225,21 @@ def test_command_arguments_must_be_numbers_in_range(command, args, reason):
     assert engine.stop_reason is None
 
 
+def test_an_arm_pipelined_behind_a_reset_is_judged_on_the_new_state():
+    """Probe: `reset theta0=1.0` then `arm` in one burst answered "armed" (14 of 20) and
+    tripped on the next tick."""
+    engine, _ = make_engine(theta0=0.0)
+    engine.step_headless()
+    engine.handle("disarm", {})
+    engine.handle("reset", {"theta0": 1.0})
+    with pytest.raises(CommandRejectedError, match="no measurement yet"):
+        engine.handle("arm", {})
+    engine.step_headless()
+    with pytest.raises(CommandRejectedError, match=r"measured tilt \+1\.0\d\d rad beyond"):
+        engine.handle("arm", {})
+    assert engine.status()["mode"] == "disarmed"
+
+
 def _tampered(engine, **changes):
     wire = engine.prepared.to_wire()
     for key, value in changes.items():

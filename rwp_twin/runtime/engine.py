@@ -399,6 +399,9 @@ class LoopEngine:
         self._primed = False
         if encoder_moved:
             self.supervisor.restart_speed()
+            # The last reading is of the plant before the jump: an arm pipelined right
+            # behind a reset must wait for a reading of the new state, not pass on the old.
+            self._measurement = None
 
     def request_stop(self, reason: str) -> None:
         """Stop after the current tick (the first reason given is kept)."""
