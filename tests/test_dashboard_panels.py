@@ -274,3 +274,21 @@ def test_encoder_resolution_is_read_only_on_the_rig(server):
     assert panels.inputs["pendulum_cpr"].value == 10000
     assert link.tunables.tunables.pendulum_cpr == 10000 and link.applied == 0
     assert "the CAN rig's real encoders decide it" in panels.guards["sensors"].status.text
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "reason"),
+    [
+        ("homd_gains", (1e308, 1e308), r"gains\[0\]: 1e\+308 is outside \[-1e\+06, 1e\+06\]"),
+        ("bias_gain", -1e308, r"bias_gain: -1e\+308 is outside \[-1e\+06, 1e\+06\]"),
+    ],
+)
+def test_estimator_gains_are_bounded(server, name, value, reason):
+    """Probe: HOMD k = 1e308 or L = −1e308 was accepted; θ̂ became NaN while "armed"."""
+    link, _session, panels = make_panels(server)
+    before = link.tunables
+    shown = panels.inputs[name].value
+    panels.inputs[name].value = value
+    status = panels.guards["estimators"].status
+    assert status.rejected and re.search(reason, status.text)
+    assert link.tunables == before and panels.inputs[name].value == shown
