@@ -97,7 +97,13 @@ def in_range(
     high_open: bool = False,
 ) -> float:
     """A finite number in [low, high] [``unit``]; an open end excludes its bound."""
-    result = number(where, value)
+    return _within(where, number(where, value), low, high, unit, low_open, high_open)
+
+
+def _within(
+    where: str, result: float, low: float, high: float, unit: str,
+    low_open: bool = False, high_open: bool = False,
+) -> float:
     below = result <= low if low_open else result < low
     above = result >= high if high_open else result > high
     if below or above:
@@ -114,7 +120,7 @@ def positive(where: str, value: Any, high: float = math.inf, unit: str = "") -> 
     result = number(where, value)
     if result <= 0:
         raise InvalidValue(f"{where}: must be positive, got {_shown(value)}")
-    return in_range(where, result, 0.0, high, unit, low_open=True)
+    return _within(where, result, 0.0, high, unit, low_open=True)
 
 
 def non_negative(where: str, value: Any, high: float = math.inf, unit: str = "") -> float:
@@ -122,7 +128,7 @@ def non_negative(where: str, value: Any, high: float = math.inf, unit: str = "")
     result = number(where, value)
     if result < 0:
         raise InvalidValue(f"{where}: must not be negative, got {_shown(value)}")
-    return in_range(where, result, 0.0, high, unit)
+    return _within(where, result, 0.0, high, unit)
 
 
 def float32(where: str, value: Any, unit: str = "") -> float:
@@ -160,6 +166,12 @@ def vector(where: str, value: Any, size: int, bound: float = math.inf) -> tuple[
         raise InvalidValue(f"{where}: expected {size} numbers, got {value!r}")
     if len(value) != size:
         raise InvalidValue(f"{where}: expected {size} numbers, got {len(value)}: {value!r}")
+    # The loop checks every snapshot's arrays between ticks: the well-formed case is one
+    # pass (NaN fails both comparisons); anything else takes the path that words the reason.
+    if all(type(v) is float or type(v) is int for v in value):
+        floats = tuple(float(v) for v in value)
+        if all(-bound <= v <= bound for v in floats):
+            return floats
     return tuple(in_range(f"{where}[{i}]", v, -bound, bound) for i, v in enumerate(value))
 
 
@@ -213,15 +225,29 @@ def spectral_radius(a1: float, b1: float, b2: float, gains: Sequence[float], dt:
     return float(np.max(np.abs(np.linalg.eigvals(closed))))
 
 
+def _schur_stable(m: np.ndarray, radius: float) -> bool:
+    """Whether every eigenvalue of the 3×3 ``m`` lies inside |z| < ``radius`` (Jury's test on
+    its characteristic polynomial; pure arithmetic, no eigen-solver in the loop)."""
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    trace = a + e + i
+    minors = (a * e - b * d) + (a * i - c * g) + (e * i - f * h)
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    # p(z) = z³ + c2 z² + c1 z + c0 of m/radius
+    c2, c1, c0 = -trace / radius, minors / radius**2, -det / radius**3
+    p_plus, p_minus = 1 + c2 + c1 + c0, -1 + c2 - c1 + c0
+    return abs(c0) < 1 and p_plus > 0 and p_minus < 0 and abs(c0 * c0 - 1) > abs(c0 * c2 - c1)
+
+
 def stable_gains(
     where: str, gains: Any, a1: float, b1: float, b2: float, rate: float
 ) -> tuple[float, float, float]:
     """K = (k1, k2, k3) [A/rad, A·s/rad, A·s/rad], bounded by :data:`MAX_GAIN`, whose loop is
     stable when sampled at ``rate`` [Hz] under zero-order hold (spectral radius below 1)."""
     k = vector(where, gains, 3, MAX_GAIN)
-    radius = spectral_radius(a1, b1, b2, k, 1.0 / rate)
+    phi, gamma = zoh_current_model(float(a1), float(b1), float(b2), 1.0 / float(rate))
     # A radius a hair below 1 is a loop that never settles; demand a visible margin.
-    if not radius < 1.0 - 1e-9:
+    if not _schur_stable(phi - np.outer(gamma, k), 1.0 - 1e-9):
+        radius = spectral_radius(a1, b1, b2, k, 1.0 / rate)
         raise InvalidValue(
             f"{where}: K = ({', '.join(fmt(g) for g in k)}) is unstable at {fmt(rate)} Hz under "
             f"zero-order hold (closed-loop spectral radius {fmt(radius)}, must be below 1)"

@@ -23,7 +23,7 @@ DT = 1e-3
         ({"K": [1.0, float("nan"), 3.0]}, r"K\[1\]: must be finite"),
         ({"noise_std": -0.1}, "noise_std: must not be negative"),
         ({"sensor_bias": "big"}, "sensor_bias: expected a number"),
-        ({"tilt_limit": 2.0}, r"tilt_limit: 2 is outside \(0, 1\]"),
+        ({"tilt_limit": 2.0}, r"tilt_limit: 2 is outside \[0\.001, 1\]"),
         ({"estimator_options": {"alpha": 0.8, "nope": 1}}, "has no option 'nope'"),
         ({"flywheel": {"colour": 1.0}}, "unknown key 'colour'"),
         ({"speed": 3}, "unknown tunable 'speed'"),

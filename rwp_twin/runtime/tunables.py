@@ -55,12 +55,15 @@ class TunablesError(UserError):
 
 def _number(name: str, value: Any, *, low: float = -math.inf, positive: bool = False,
             high: float = math.inf) -> float:
-    with checks.as_error(TunablesError):
+    where = f"tunable {name}"
+    try:
         if positive:
-            return checks.positive(f"tunable {name}", value, high)
+            return checks.positive(where, value, high)
         if low == 0.0:
-            return checks.non_negative(f"tunable {name}", value, high)
-        return checks.in_range(f"tunable {name}", value, low, high)
+            return checks.non_negative(where, value, high)
+        return checks.in_range(where, value, low, high)
+    except checks.InvalidValue as exc:
+        raise TunablesError(str(exc)) from None
 
 
 def _vector(name: str, value: Any, size: int, bound: float = math.inf) -> tuple[float, ...]:
@@ -141,11 +144,10 @@ class Tunables:
         object.__setattr__(self, "R", r)
         if self.K is not None:
             object.__setattr__(self, "K", _vector("K", self.K, 3, checks.MAX_GAIN))
-        current = _number("max_current", self.max_current, positive=True, high=MAX_CURRENT)
-        current = _number("max_current", current, low=MIN_CURRENT_LIMIT, high=MAX_CURRENT)
+        current = _number("max_current", self.max_current, low=MIN_CURRENT_LIMIT,
+                          high=MAX_CURRENT)
         object.__setattr__(self, "max_current", current)
-        tilt = _number("tilt_limit", self.tilt_limit, positive=True, high=MAX_TILT_LIMIT)
-        tilt = _number("tilt_limit", tilt, low=MIN_TILT_LIMIT, high=MAX_TILT_LIMIT)
+        tilt = _number("tilt_limit", self.tilt_limit, low=MIN_TILT_LIMIT, high=MAX_TILT_LIMIT)
         object.__setattr__(self, "tilt_limit", tilt)
         bias = _number("sensor_bias", self.sensor_bias, low=-math.pi, high=math.pi)
         object.__setattr__(self, "sensor_bias", bias)
