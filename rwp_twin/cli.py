@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import re
 import sys
 from collections.abc import Sequence
 
-from rwp_twin import __version__
+from rwp_twin import __version__, checks
 from rwp_twin.errors import UserError
 
 # Each module has register(subparsers) that adds its parser and sets
@@ -81,12 +82,26 @@ def glue_negative_values(parser: argparse.ArgumentParser, argv: Sequence[str]) -
     return out
 
 
+def check_output_paths(args: argparse.Namespace) -> None:
+    """Every sub-command's output paths, before it runs (a long run must not end in "cannot
+    write"): ``--json``/``--csv``/``--plot`` files go into an existing, writable folder, a
+    ``--record`` directory does not exist yet."""
+    for dest in ("json", "csv", "plot"):
+        value = getattr(args, dest, None)
+        if isinstance(value, str | os.PathLike):
+            checks.output_file(f"--{dest}", value)
+    record = getattr(args, "record", None)
+    if isinstance(record, str | os.PathLike):
+        checks.new_directory("--record", record)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the process exit status."""
     parser = build_parser()
     raw = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(glue_negative_values(parser, raw))
     try:
+        check_output_paths(args)
         return int(args.func(args) or 0)
     except UserError as exc:
         print(f"rwp-twin {args.command}: error: {exc}", file=sys.stderr)

@@ -104,7 +104,11 @@ def test_can_check_reports_drive_errors(
     ("argv", "message"),
     [
         (["can-check", "--rig", "/nonexistent/rig.toml"], "no such rig file"),
-        (["can-check", "--rig", "{rig}", "--duration", "0"], "--duration must be positive"),
+        (["can-check", "--rig", "{rig}", "--duration", "0"], "--duration: must be positive"),
+        (["can-check", "--rig", "{rig}", "--duration", "inf"], "--duration: must be finite"),
+        (["can-check", "--rig", "{rig}", "--json", "/nonexistent/x.json"],
+         "--json: /nonexistent is not an existing directory"),
+        (["bench", "size", "--json", "/nonexistent/x.json"], "--json: /nonexistent is not an"),
         (["emulate", "--interface", "sockcan", "--duration", "0.1"], "unknown CAN interface"),
         (["emulate", "--drop", "1.5", "--duration", "0.1"], "drop must be in 0..1"),
         (["emulate", "--node", "3", "--pendulum-node", "3"], "different node ids"),

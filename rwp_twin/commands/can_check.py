@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 
+from rwp_twin import checks
 from rwp_twin.can.inventory import Inventory, check_rig
 from rwp_twin.can.registry import protocol_for
 from rwp_twin.can.rig import Rig, load_rig
@@ -77,10 +78,14 @@ def _print(rig: Rig, inventory: Inventory) -> None:
         print("ok: every node of the rig file is there, error-free, at its configured rates")
 
 
+MAX_LISTEN = 3600.0
+"""Longest --duration a check listens for [s]."""
+
+
 def run(args: argparse.Namespace) -> int:
     """Listen, print, and return 0 if the rig looks ready, 1 otherwise."""
-    if not args.duration > 0:
-        raise UserError(f"--duration must be positive, got {args.duration!r}")
+    with checks.as_error(UserError):
+        checks.positive("--duration", args.duration, MAX_LISTEN, "s")
     rig = load_rig(args.rig)
     bus = open_bus(rig.bus)
     try:

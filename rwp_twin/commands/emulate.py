@@ -173,8 +173,6 @@ def _check(args: argparse.Namespace) -> None:
             checks.in_range("--theta0", args.theta0, -math.pi, math.pi, "rad")
         if args.port is not None:
             checks.whole_number("--port", args.port, 1, 65535)
-        if args.json:
-            checks.output_file("--json", args.json)
 
 
 def _setup(args: argparse.Namespace) -> tuple[Params, EmulatorConfig, FaultPlan, BusConfig]:

@@ -188,11 +188,6 @@ def _check(args: argparse.Namespace) -> None:
     except ValueError as exc:
         raise UserError(f"--rate: {exc}") from None
     check_loop_name("--name", args.name)
-    with checks.as_error(UserError):
-        if args.json:
-            checks.output_file("--json", args.json)
-        if args.record:
-            checks.new_directory("--record", args.record)
     check_delay("--delay", args.delay, args.rate)
     if args.diameter is not None:
         with checks.as_error(UserError):

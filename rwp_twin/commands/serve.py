@@ -7,7 +7,6 @@ import signal
 import threading
 from pathlib import Path
 
-from rwp_twin import checks
 from rwp_twin.commands.common import add_params_options, check_loop_name, params_from_args
 from rwp_twin.errors import UserError
 from rwp_twin.runtime.scheduler import validate_rate
@@ -53,9 +52,6 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(f"--rate: {exc}") from None
     check_loop_name("--name", args.name)
-    if args.record is not None:
-        with checks.as_error(UserError):
-            checks.new_directory("--record", args.record)
     # A rig file alone means the rig; with --backend sim it is what the Plant folder's
     # backend switch will drive.
     backend = "can" if args.rig is not None and args.backend is None else args.backend

@@ -114,8 +114,6 @@ def _check(args: argparse.Namespace) -> None:
         check_delay("--delay", args.delay, args.rate)
         checks.non_negative("--coulomb-pendulum", args.coulomb_pendulum, 100.0, "N·m")
         checks.non_negative("--coulomb-wheel", args.coulomb_wheel, 100.0, "N·m")
-        if args.json:
-            checks.output_file("--json", args.json)
 
 
 def _kicks(texts: list[str], duration: float) -> list[tuple[float, float]]:

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from rwp_twin import checks
 from rwp_twin.commands.common import add_params_options, params_from_args, write_json
 from rwp_twin.errors import UserError
 from rwp_twin.params import MAX_LENGTH, Params
@@ -99,10 +98,6 @@ def run(args: argparse.Namespace) -> int:
     methods = METHODS if args.method == "both" else (args.method,)
     if args.plot is not None and Path(args.plot).suffix.lower() != ".png":
         raise UserError(f"--plot {args.plot}: the plot is a PNG; name the file *.png")
-    with checks.as_error(UserError):  # before the study, which can take minutes
-        for option, path in (("--json", args.json), ("--csv", args.csv), ("--plot", args.plot)):
-            if path is not None:
-                checks.output_file(option, path)
     study = _run_with_progress(params, diameters, methods, source)
     print_summary(study, source, params.motor.max_voltage)
     if args.json is not None:
