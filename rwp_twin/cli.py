@@ -11,12 +11,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import select
 import signal
 import sys
 from collections.abc import Sequence
 
-from rwp_twin import __version__
+from rwp_twin import __version__, checks
 from rwp_twin.errors import UserError
 
 # Each module has register(subparsers) that adds its parser and sets
@@ -46,11 +47,65 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# A value that starts with a minus and a digit or a point: "-1", "-16570,-3620,-7.586",
+# "-1:1:3". argparse takes only plain negative numbers for values and reads the rest as
+# unknown options ("expected one argument").
+_NEGATIVE_VALUE = re.compile(r"^-\.?\d")
+
+
+def _value_options(parser: argparse.ArgumentParser) -> set[str]:
+    """Option strings (of ``parser`` and its sub-commands) that take exactly one value."""
+    found: set[str] = set()
+    for action in parser._actions:  # argparse has no public way to list them
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                found |= _value_options(sub)
+        elif action.option_strings and action.nargs is None:
+            found.update(action.option_strings)
+    return found
+
+
+def glue_negative_values(parser: argparse.ArgumentParser, argv: Sequence[str]) -> list[str]:
+    """``--gains -1,2,3`` as ``--gains=-1,2,3`` for every option taking one value, so that
+    negative lists can be written as they are spoken."""
+    options = _value_options(parser)
+    out: list[str] = []
+    args = list(argv)
+    i = 0
+    while i < len(args):
+        arg = args[i]
+        if arg == "--":
+            out += args[i:]
+            break
+        if arg in options and i + 1 < len(args) and _NEGATIVE_VALUE.match(args[i + 1]):
+            out.append(f"{arg}={args[i + 1]}")
+            i += 2
+            continue
+        out.append(arg)
+        i += 1
+    return out
+
+
+def check_output_paths(args: argparse.Namespace) -> None:
+    """Every sub-command's output paths, before it runs (a long run must not end in "cannot
+    write"): ``--json``/``--csv``/``--plot`` files go into an existing, writable folder, a
+    ``--record`` directory does not exist yet."""
+    for dest in ("json", "csv", "plot"):
+        value = getattr(args, dest, None)
+        if isinstance(value, str | os.PathLike):
+            checks.output_file(f"--{dest}", value)
+    record = getattr(args, "record", None)
+    if isinstance(record, str | os.PathLike):
+        checks.new_directory("--record", record)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the process exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    raw = sys.argv[1:] if argv is None else argv
+    args = parser.parse_args(glue_negative_values(parser, raw))
     try:
+        check_output_paths(args)
         status = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe must show up here, not in the interpreter's exit
         return status

@@ -23,13 +23,13 @@ reason on one line.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from importlib.resources import as_file
 from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
+from rwp_twin import checks
 from rwp_twin.can.errors import CanConfigError
 from rwp_twin.can.registry import PROTOCOL_MODULES
 from rwp_twin.can.transport import TIMESTAMP_SOURCES, BusConfig
@@ -145,25 +145,36 @@ class _Table:
         return self.data[key]
 
     def number(
-        self, key: str, default: Any = None, *, minimum: float = 0.0, strict: bool = True
+        self,
+        key: str,
+        default: Any = None,
+        *,
+        minimum: float = 0.0,
+        strict: bool = True,
+        maximum: float = checks.FLOAT32_MAX,
+        unit: str = "",
     ) -> float:
+        """A number > ``minimum`` (≥ with ``strict=False``) and ≤ ``maximum``; every value
+        of a rig file ends up in a float32 field or beside one, so it must stay finite there."""
         value = self._get(key, default)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.fail(key, f"expected a number, got {value!r}")
-        if not math.isfinite(value):
-            raise self.fail(key, f"must be finite, got {value!r}")
-        if value < minimum or (strict and value == minimum):
-            relation = "greater than" if strict else "at least"
-            raise self.fail(key, f"must be {relation} {minimum:g}, got {value!r}")
-        return float(value)
+        label = f"{self.where}: [{self.section}] {key}"
+        with checks.as_error(CanConfigError):
+            number = checks.number(label, value)
+            if minimum == 0.0:
+                number = (checks.positive if strict else checks.non_negative)(label, number)
+            elif number < minimum or (strict and number == minimum):
+                relation = "greater than" if strict else "at least"
+                raise CanConfigError(f"{label}: must be {relation} {minimum:g}, got {value!r}")
+            high = min(maximum, checks.FLOAT32_MAX)
+            return checks.in_range(label, number, max(minimum, -checks.FLOAT32_MAX), high,
+                                   unit, low_open=strict)
 
     def integer(self, key: str, default: Any = None, *, low: int = 0, high: int = 63) -> int:
         value = self._get(key, default)
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(key, f"expected a whole number, got {value!r}")
-        if not low <= value <= high:
-            raise self.fail(key, f"must be in {low}..{high}, got {value}")
-        return value
+        with checks.as_error(CanConfigError):
+            return checks.whole_number(f"{self.where}: [{self.section}] {key}", value, low, high)
 
     def sign(self, key: str) -> int:
         value = self._get(key, 1)
@@ -233,7 +244,40 @@ def _bus(table: _Table) -> BusConfig:
     options = table.data.get("options", {})
     if not isinstance(options, dict):
         raise table.fail("options", f"expected a table, got {options!r}")
+    known = _bus_keywords(interface)
+    unknown = sorted(set(options) - known) if known is not None else []
+    if unknown:
+        raise table.fail(
+            f"options.{unknown[0]}",
+            f"not an option of the {interface!r} interface (expected one of "
+            f"{', '.join(sorted(known or ()))})",
+        )
     return BusConfig(interface, channel, bitrate, timestamps, dict(options))
+
+
+def _bus_keywords(interface: str) -> set[str] | None:
+    """The keyword options python-can's ``interface`` takes, or None if it cannot tell.
+
+    python-can hands unknown keywords to ``**kwargs`` and drops them, so a misspelt option
+    would pass silently; each bus class names its own options in its signature.
+    """
+    import importlib
+    import inspect
+
+    from can.interfaces import BACKENDS
+
+    if interface not in BACKENDS:
+        return None
+    module, name = BACKENDS[interface]
+    try:
+        cls = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError):  # an optional driver not installed: open_bus says so
+        return None
+    # channel and bitrate have keys of their own in [bus]
+    given_elsewhere = {"self", "channel", "bitrate"}
+    parameters = inspect.signature(cls.__init__).parameters.values()
+    named = {p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+    return named - given_elsewhere
 
 
 def _wheel(table: _Table, params: Params) -> WheelAxis:
@@ -243,8 +287,13 @@ def _wheel(table: _Table, params: Params) -> WheelAxis:
         sign=table.sign("sign"),
         offset=table.angle("offset"),
         torque_constant=table.number("torque_constant", motor.torque_constant),
-        current_limit=table.number("current_limit", motor.max_current),
-        speed_limit=table.number("speed_limit", WheelAxis.speed_limit),
+        # The drive must not be told more than the motor takes: its current, and its
+        # no-load speed U_max/k (faster than that it cannot be driven).
+        current_limit=table.number("current_limit", motor.max_current,
+                                   maximum=motor.max_current, unit="A"),
+        speed_limit=table.number("speed_limit", WheelAxis.speed_limit,
+                                 maximum=motor.max_voltage / motor.torque_constant,
+                                 unit="rad/s"),
         watchdog_timeout=table.number("watchdog_timeout", WheelAxis.watchdog_timeout),
     )
     return wheel
@@ -338,18 +387,11 @@ def _shipped_rig(path: Path) -> Traversable | None:
 
 
 def _load_rig_file(path: Path) -> Rig:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
+    if not path.exists():
         raise CanConfigError(
             f"{path}: no such rig file (shipped rigs, usable by name: {', '.join(rig_names())})"
-        ) from None
-    except OSError as exc:
-        raise CanConfigError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise CanConfigError(f"{path}: not valid TOML: {exc}") from None
+        )
+    data = checks.read_toml(path, CanConfigError, "rig")
     try:
         return rig_from_dict(data, path)
     except CanConfigError:

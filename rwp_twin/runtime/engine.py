@@ -172,7 +172,7 @@ class LoopEngine:
             # A backend that cannot report the current: what the supervisor last sent.
             applied = self.supervisor.current if math.isnan(m.current) else m.current
             request = step.tick(m.theta, m.wheel_angle, applied, m.true_state)
-        current = self.supervisor.command(now, m, request)
+        current = self.supervisor.command(now, m, request, self.step.estimate)
         self._write_row(m, request, current, lateness, self._row_clock() - started)
 
     def _write_row(
@@ -404,6 +404,9 @@ class LoopEngine:
         self._primed = False
         if encoder_moved:
             self.supervisor.restart_speed()
+            # The last reading is of the plant before the jump: an arm pipelined right
+            # behind a reset must wait for a reading of the new state, not pass on the old.
+            self._measurement = None
 
     def request_stop(self, reason: str) -> None:
         """Stop after the current tick (the first reason given is kept)."""
