@@ -100,7 +100,7 @@ def _drag_slider(page, uuid: str, value: float, low: float, high: float) -> floa
 
 def _open(page, dashboard) -> None:
     """Load the page and wait for every folder and the live charts."""
-    page.goto(f"http://127.0.0.1:{dashboard.port}")
+    page.goto(dashboard.url)
     for folder in (*FOLDERS, "Live plots", "Replay"):
         page.get_by_text(folder, exact=True).first.wait_for(timeout=120_000)
     for chart in (WHEEL_CHART, BIAS_CHART):

@@ -34,7 +34,7 @@ def dashboard():
 
 
 def test_every_frame_reaches_the_client(dashboard):
-    with Probe(f"ws://127.0.0.1:{dashboard.port}") as probe:
+    with Probe(dashboard.websocket_url) as probe:
         time.sleep(1.0)  # the backlog (scene, GUI) arrives first
         frames_before = dashboard.publisher.stats.frames
         rates = probe.rates(SECONDS)
@@ -60,7 +60,7 @@ def _wait_until(predicate, timeout=5.0):
 
 def test_two_clients_see_one_shared_state(dashboard):
     """A change from one browser shows in all: viser keeps inputs in sync for every client."""
-    url = f"ws://127.0.0.1:{dashboard.port}"
+    url = dashboard.websocket_url
     label = "noise σ [rad]"
     with Probe(url) as first, Probe(url) as second:
         time.sleep(1.0)

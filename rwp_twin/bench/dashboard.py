@@ -135,8 +135,8 @@ def _phases(args: argparse.Namespace, link: RuntimeLink) -> dict[str, dict[str, 
     phases = {"loop alone": _measure(link, None, None, seconds, [])}
     board = Dashboard(link, port=0)
     try:
-        url = f"http://127.0.0.1:{board.port}"
-        with Probe(url.replace("http", "ws")) as probe:
+        url = board.url
+        with Probe(board.websocket_url) as probe:
             time.sleep(1.0)  # backlog first
             phases["dashboard + ws client"] = _measure(link, board, probe, seconds, [])
             if args.browser:

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import viser
 
+from rwp_twin.dashboard.access import DashboardAccess, guard, new_token
 from rwp_twin.dashboard.launch import LoopRequest, connect, loop_spec, start, stop_owned
 from rwp_twin.dashboard.link import LoopLink, LoopStatus
 from rwp_twin.dashboard.panels import BACKEND_LABELS, BackendSwitch, Panels
@@ -50,10 +51,13 @@ class Dashboard:
         switch_backend: BackendSwitch | None = None,
         recordings: Callable[[], list[str]] | None = None,
         load_recording: Loader | None = None,
+        token: str | None = None,
     ) -> None:
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner regardless
             self.server = viser.ViserServer(host=host, port=port, label="rwp-twin",
                                             verbose=False)
+        self.access: DashboardAccess = guard(self.server, token or new_token(), host)
+        """The secret every browser and websocket client must present (see access.py)."""
         self.server.gui.configure_theme(control_width="large", show_share_button=False,
                                         brand_color=(40, 110, 200))
         self._switch = switch_backend or _no_switch
@@ -112,6 +116,16 @@ class Dashboard:
     def port(self) -> int:
         """The port actually bound (viser moves to the next free one if asked for a busy one)."""
         return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        """The address a browser opens, token included."""
+        return self.access.url
+
+    @property
+    def websocket_url(self) -> str:
+        """The address a scripted websocket client connects to, token included."""
+        return self.access.websocket_url
 
     def stop(self) -> None:
         """Stop publishing and serving; the loop is left running and untouched."""
@@ -207,15 +221,15 @@ def serve(request: LoopRequest, *, host: str = "127.0.0.1", port: int = 8080,
 def announce(dashboard: Dashboard, host: str, port: int) -> None:
     """Print the address, and the warnings a user must see."""
     bound = dashboard.port
-    shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
-    print(f"rwp-twin dashboard: http://{shown}:{bound}  "
+    print(f"rwp-twin dashboard: {dashboard.url}  "
           f"({BACKEND_LABELS[dashboard.link.backend]}; Ctrl-C to stop)", flush=True)
     if bound != port and port != 0:
         print(f"rwp-twin serve: warning: port {port} is busy, using {bound}", file=sys.stderr)
     if not is_loopback(host):
         rig = dashboard.link.backend == "can"
-        what = "a CAN rig is attached: anyone who can reach this address can drive it" if rig \
-            else "anyone who can reach this address can change the loop"
+        what = ("a CAN rig is attached: anyone who can reach this address and learns the "
+                "token can drive it (the token travels unencrypted)") if rig \
+            else "the token travels unencrypted over the network"
         print(f"rwp-twin serve: warning: listening on {host} (not loopback); {what}",
               file=sys.stderr, flush=True)
 
