@@ -16,8 +16,11 @@ import contextlib
 import mmap
 import os
 import re
+import stat
 import tempfile
 from pathlib import Path
+
+from rwp_twin.errors import UserError
 
 PREFIX = "rwp-twin-"
 _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -29,15 +32,42 @@ def shm_directory() -> Path:
     return shm if shm.is_dir() else Path(tempfile.gettempdir())
 
 
+class UnsafeRuntimeDirectoryError(UserError):
+    """The runtime directory could be written by someone else; the message says how."""
+
+
 def runtime_directory() -> Path:
-    """Private directory (mode 0700) for loop sockets and announcements."""
+    """Private directory (mode 0700) for loop sockets and announcements.
+
+    Raises UnsafeRuntimeDirectoryError when the directory is not one this user
+    alone can write: whoever can write it can replace a loop's socket or
+    announcement and so stand between a client and the loop.
+    """
     base = os.environ.get("XDG_RUNTIME_DIR")
     if base:
         root = Path(base) / "rwp-twin"
     else:
         root = Path(tempfile.gettempdir()) / f"rwp-twin-{os.getuid()}"
     root.mkdir(mode=0o700, parents=True, exist_ok=True)
+    check_private_directory(root)
     return root
+
+
+def check_private_directory(path: Path) -> None:
+    """UnsafeRuntimeDirectoryError unless ``path`` is a real directory (not a symlink) owned
+    by this user with no group or other write permission."""
+    info = os.lstat(path)
+    if not stat.S_ISDIR(info.st_mode):
+        raise UnsafeRuntimeDirectoryError(
+            f"runtime directory {path}: not a directory (a symlink or file); remove it")
+    if info.st_uid != os.getuid():
+        raise UnsafeRuntimeDirectoryError(
+            f"runtime directory {path}: owned by uid {info.st_uid}, not by you "
+            f"(uid {os.getuid()}); someone else made it, so it is refused")
+    if info.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise UnsafeRuntimeDirectoryError(
+            f"runtime directory {path}: writable by group or others "
+            f"(mode {stat.S_IMODE(info.st_mode):04o}); refused: run `chmod 700 {path}`")
 
 
 def check_name(name: str) -> str:
