@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import socket
 import threading
 import time
@@ -106,3 +107,64 @@ def test_a_silent_server_times_out(tmp_path):
         client.request("echo")
     client.close()
     server.close()
+
+
+def test_clients_beyond_the_cap_are_refused_with_the_reason(server):
+    from rwp_twin.runtime.channel import MAX_CLIENTS
+
+    clients = [CommandClient(server.path, timeout=5.0) for _ in range(MAX_CLIENTS)]
+    try:
+        for client in clients:
+            assert client.request("echo", n=1) == {"n": 1}
+        extra = CommandClient(server.path, timeout=5.0)
+        with pytest.raises(LoopUnavailableError, match="too many clients"):
+            extra.request("echo")
+        extra.close()
+        assert server.refused == 1 and server.clients == MAX_CLIENTS
+        clients.pop().close()
+        deadline = time.monotonic() + 10.0
+        while server.clients >= MAX_CLIENTS:  # the loop notices the hang-up on its next poll
+            assert time.monotonic() < deadline, "a closed client was never dropped"
+            time.sleep(0.01)
+        with CommandClientContext(server.path) as again:
+            assert again.request("echo", n=2) == {"n": 2}
+    finally:
+        for client in clients:
+            client.close()
+
+
+class CommandClientContext(CommandClient):
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def test_file_descriptors_above_1024_do_not_fault_either_end(tmp_path):
+    """select() cannot take an fd ≥ 1024 (probe: 1 034 connections faulted the loop)."""
+    import resource
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard != resource.RLIM_INFINITY and hard < 1200:
+        pytest.skip(f"the hard limit on open files ({hard}) is below 1 200")
+    resource.setrlimit(resource.RLIMIT_NOFILE, (max(soft, 1200), hard))
+    filler = [os.open(os.devnull, os.O_RDONLY) for _ in range(1100)]
+    try:
+        server = CommandServer(tmp_path / "high.sock")
+        client = CommandClient(server.path, timeout=5.0)
+        assert server._listener.fileno() > 1024 and client._sock.fileno() > 1024
+        result = {}
+        thread = threading.Thread(target=lambda: result.update(r=client.request("echo", x=3)))
+        thread.start()
+        deadline = time.monotonic() + 10.0
+        while thread.is_alive() and time.monotonic() < deadline:
+            server.serve(handler, 0.01)
+        thread.join(1.0)
+        assert result.get("r") == {"x": 3}, "no reply over descriptors above 1024 within 10 s"
+        client.close()
+        server.close()
+    finally:
+        for fd in filler:
+            os.close(fd)
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))

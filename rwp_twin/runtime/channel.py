@@ -4,7 +4,10 @@ The loop listens on an ``AF_UNIX`` ``SOCK_SEQPACKET`` socket: connection
 oriented (the loop sees a client vanish, even after ``kill -9``) and message
 oriented (one ``send`` is one command, no framing needed). The socket file is
 created with mode 0600 inside a 0700 directory, so only the same user can
-connect; that is the authentication.
+connect; that is the authentication. At most :data:`MAX_CLIENTS` clients are
+connected at once; one more is sent a refusal with the reason and closed. The
+loop waits with ``selectors`` (epoll/poll), not ``select()``, so a process with
+more than 1 024 open files cannot make it fault.
 
 A request is ``{"id": n, "command": name, "args": {...}}``; every request gets
 exactly one reply, ``{"id": n, "ok": true, "result": ...}`` or
@@ -19,7 +22,7 @@ import contextlib
 import itertools
 import json
 import os
-import select
+import selectors
 import socket
 import threading
 import time
@@ -31,6 +34,8 @@ from rwp_twin.errors import UserError
 
 MAX_MESSAGE = 1 << 16
 """Largest message either side sends or accepts [bytes]."""
+MAX_CLIENTS = 64
+"""Clients connected at once; more are refused (each costs the loop a socket and a wake-up)."""
 
 Handler = Callable[[str, dict[str, Any]], Any]
 """``handler(command, args) -> result``; raises :class:`CommandRejectedError` to refuse."""
@@ -61,9 +66,13 @@ class CommandServer:
             os.umask(old_umask)
         self._listener.listen(16)
         self._listener.setblocking(False)
+        self._selector = selectors.DefaultSelector()
+        self._selector.register(self._listener, selectors.EVENT_READ)
         self._clients: list[socket.socket] = []
         self.connections = 0
         """Clients that have connected since the start."""
+        self.refused = 0
+        """Connections refused because :data:`MAX_CLIENTS` were connected."""
 
     @property
     def clients(self) -> int:
@@ -75,17 +84,19 @@ class CommandServer:
 
         Returns the number of commands handled (0 on a plain timeout).
         """
-        ready, _, _ = select.select([self._listener, *self._clients], [], [], max(timeout, 0.0))
         handled = 0
-        for sock in ready:
+        for key, _ in self._selector.select(max(timeout, 0.0)):
+            sock = key.fileobj
+            assert isinstance(sock, socket.socket)
             if sock is self._listener:
                 self._accept()
-            else:
+            elif sock.fileno() >= 0:  # not dropped earlier in this round
                 handled += self._answer(sock, handler)
         return handled
 
     def close(self) -> None:
         """Disconnect every client and remove the socket file."""
+        self._selector.close()
         for sock in [*self._clients, self._listener]:
             sock.close()
         self._clients.clear()
@@ -96,8 +107,21 @@ class CommandServer:
         with contextlib.suppress(BlockingIOError, InterruptedError):
             sock, _ = self._listener.accept()
             sock.setblocking(False)
+            if len(self._clients) >= MAX_CLIENTS:
+                self._refuse(sock)
+                return
+            self._selector.register(sock, selectors.EVENT_READ)
             self._clients.append(sock)
             self.connections += 1
+
+    def _refuse(self, sock: socket.socket) -> None:
+        self.refused += 1
+        reply = {"id": None, "ok": False, "refused": True,
+                 "error": f"too many clients: {MAX_CLIENTS} are connected, the most a loop "
+                          "serves; close one and retry"}
+        with contextlib.suppress(OSError):
+            sock.send(json.dumps(reply).encode())
+        sock.close()
 
     def _answer(self, sock: socket.socket, handler: Handler) -> int:
         try:
@@ -117,6 +141,7 @@ class CommandServer:
         return 1
 
     def _drop(self, sock: socket.socket) -> None:
+        self._selector.unregister(sock)
         self._clients.remove(sock)
         sock.close()
 
@@ -186,7 +211,8 @@ class CommandClient:
                 self._sock.send(json.dumps(message, default=_plain).encode())
                 reply = self._receive(ident)
             except OSError as exc:
-                raise LoopUnavailableError(f"{self.path}: connection lost ({exc})") from None
+                why = self._refusal() or f"connection lost ({exc})"
+                raise LoopUnavailableError(f"{self.path}: {why}") from None
         if not reply.get("ok"):
             raise CommandRejectedError(f"{command}: {reply.get('error')}")
         return reply.get("result")
@@ -195,15 +221,30 @@ class CommandClient:
         deadline = time.monotonic() + self.timeout
         while True:
             remaining = deadline - time.monotonic()
-            ready, _, _ = select.select([self._sock], [], [], max(remaining, 0.0))
-            if not ready:
-                raise LoopUnavailableError(f"{self.path}: no reply within {self.timeout:g} s")
-            data = self._sock.recv(MAX_MESSAGE)
+            # A socket timeout (poll underneath), not select(): the client's process may
+            # have more than 1 024 files open.
+            self._sock.settimeout(max(remaining, 1e-6))
+            try:
+                data = self._sock.recv(MAX_MESSAGE)
+            except TimeoutError:
+                raise LoopUnavailableError(
+                    f"{self.path}: no reply within {self.timeout:g} s") from None
             if not data:
                 raise LoopUnavailableError(f"{self.path}: the loop closed the connection")
             reply = json.loads(data)
+            if reply.get("refused"):
+                raise LoopUnavailableError(f"{self.path}: {reply.get('error')}")
             if reply.get("id") == ident:
                 return reply
+
+    def _refusal(self) -> str | None:
+        """The loop's reason, if it refused this connection (its one message before closing)."""
+        with contextlib.suppress(OSError, ValueError):
+            self._sock.setblocking(False)
+            reply = json.loads(self._sock.recv(MAX_MESSAGE))
+            if isinstance(reply, dict) and reply.get("refused"):
+                return str(reply.get("error"))
+        return None
 
     def close(self) -> None:
         """Disconnect."""
