@@ -38,6 +38,7 @@ from rwp_twin.commands.common import add_params_options, write_json
 from rwp_twin.errors import UserError
 from rwp_twin.params import Params
 from rwp_twin.runtime.config import LoopConfig
+from rwp_twin.runtime.lifetime import child_environment
 from rwp_twin.runtime.process import LoopSpec, start_loop_process
 from rwp_twin.runtime.scheduler import validate_rate
 from rwp_twin.runtime.tunables import Tunables
@@ -134,7 +135,7 @@ def _worker(*argv: str) -> dict[str, Any]:
     """Run a worker of :mod:`rwp_twin.bench.loop_workers`; its JSON result."""
     out = subprocess.run(
         [sys.executable, "-m", "rwp_twin.bench.loop_workers", *argv],
-        capture_output=True, text=True, check=False,
+        capture_output=True, text=True, check=False, env=child_environment(),
     )
     if out.returncode != 0:
         raise UserError(f"bench worker {argv[0]} failed: {out.stderr.strip()[-400:]}")
@@ -170,6 +171,7 @@ def _pipeline_run(params: Params, args: argparse.Namespace, reader: bool, tag: s
                 [sys.executable, "-m", "rwp_twin.bench.loop_workers", "reader", spec.name,
                  str(2 * args.duration + 60)],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                env=child_environment(),
             )
             assert reading.stdout is not None and reading.stdin is not None
             if reading.stdout.readline().strip() != "ready":

@@ -5,6 +5,7 @@ scheduler with no work and prints its timing as JSON;
 ``python -m rwp_twin.bench.loop_workers reader NAME SECONDS`` attaches to a
 loop as a client, prints ``ready``, copies the last 5 s of telemetry 30 times a
 second until SECONDS have passed (or stdin closes), then prints its figures.
+Both end with the bench that started them (:func:`rwp_twin.runtime.lifetime.bind_to_parent`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any
 
 from rwp_twin.runtime.channel import CommandClient
 from rwp_twin.runtime.discovery import read_announcement
+from rwp_twin.runtime.lifetime import bind_to_parent
 from rwp_twin.runtime.scheduler import Scheduler, request_realtime
 from rwp_twin.runtime.telemetry import TelemetryReader
 
@@ -64,6 +66,8 @@ def reader(name: str, duration: float) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
+    if not bind_to_parent():
+        sys.exit("bench worker: the bench that started it has exited")
     kind, *rest = sys.argv[1:]
     if kind == "bare":
         result = bare(float(rest[0]), float(rest[1]), int(rest[2]))

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from rwp_twin.commands.common import add_params_options, params_from_args
 from rwp_twin.errors import UserError
+from rwp_twin.runtime.lifetime import PARENT_GRACE
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -17,9 +18,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "serve",
         help="open the dashboard (3D twin, live tuning and plots) on a loop",
         description="Start the viser dashboard. It attaches to the loop running under --name, "
-        "or starts one (simulated plant unless --backend can). Killing the dashboard leaves "
-        "the loop running under its supervisor; Ctrl-C stops a loop it started "
-        "(unless --keep-loop).",
+        "or starts one (simulated plant unless --backend can). Ctrl-C stops a loop it "
+        "started (unless --keep-loop). If the dashboard is killed, a loop it started carries "
+        "on under its supervisor so that a restarted dashboard re-attaches, and ends (a rig "
+        "disarmed first) once no client has attached for --loop-grace seconds.",
     )
     add = parser.add_argument
     add("--backend", choices=("sim", "can"),
@@ -35,7 +37,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--record", metavar="PATH", type=Path, help="record a loop it starts into PATH")
     add("--recordings", metavar="DIR", type=Path, default=Path("recordings"),
         help="folder whose recordings the Replay tab lists (default ./recordings)")
-    add("--keep-loop", action="store_true", help="leave a loop it started running on exit")
+    add("--keep-loop", action="store_true",
+        help="leave a loop it started running on exit, and after the dashboard dies")
+    add("--loop-grace", type=float, default=PARENT_GRACE, metavar="SECONDS",
+        help="how long a loop it started outlives a killed dashboard with no client attached "
+             f"(default {PARENT_GRACE:g})")
     parser.set_defaults(func=run)
 
 
@@ -46,11 +52,14 @@ def run(args: argparse.Namespace) -> int:
 
     if not 0 <= args.port <= 65535:
         raise UserError(f"--port: must be 0–65535, got {args.port}")
+    if not 0.0 <= args.loop_grace <= 86400.0:
+        raise UserError(f"--loop-grace: must be 0–86400 s, got {args.loop_grace!r}")
     # A rig file alone means the rig; with --backend sim it is what the Plant folder's
     # backend switch will drive.
     backend = "can" if args.rig is not None and args.backend is None else args.backend
     request = LoopRequest(name=args.name, backend=backend, params=params_from_args(args),
-                          rig=args.rig, record=args.record, rate=args.rate)
+                          rig=args.rig, record=args.record, rate=args.rate,
+                          keep_loop=args.keep_loop, loop_grace=args.loop_grace)
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())

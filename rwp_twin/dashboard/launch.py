@@ -6,6 +6,9 @@ process of its own. That process is in its own session, so killing the
 dashboard (even with SIGKILL) leaves it running under its supervisor; the loop
 then applies its ``on_clients_gone`` policy: the simulated plant keeps
 balancing, a CAN rig is disarmed (zero current) until a dashboard re-attaches.
+Once its dashboard is gone and no client has attached for ``loop_grace``
+seconds, the loop ends (a rig is disarmed first), unless the dashboard was
+started with ``--keep-loop`` (:mod:`rwp_twin.runtime.lifetime`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from rwp_twin.params import Params
 from rwp_twin.runtime.backend import BACKENDS
 from rwp_twin.runtime.channel import LoopUnavailableError
 from rwp_twin.runtime.config import LoopConfig
+from rwp_twin.runtime.lifetime import PARENT_GRACE
 from rwp_twin.runtime.process import LoopClient, LoopProcess, LoopSpec, start_loop_process
 from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.tunables import Tunables
@@ -47,6 +51,10 @@ class LoopRequest:
     """Record a loop the dashboard starts into this directory."""
     rate: float = 1000.0
     """Loop rate of a loop the dashboard starts [Hz]."""
+    keep_loop: bool = False
+    """A loop the dashboard starts outlives the dashboard (even its SIGKILL) for good."""
+    loop_grace: float = PARENT_GRACE
+    """Otherwise: how long it outlives a dead dashboard with no client attached [s]."""
 
 
 def _rig_params(rig: Path) -> Params:
@@ -81,7 +89,9 @@ def loop_spec(request: LoopRequest, backend: str) -> LoopSpec:
     tunables = Tunables.defaults(params, estimator=DASHBOARD_ESTIMATOR)
     return LoopSpec(params=params, tunables=tunables, config=config,
                     name=request.name, backend=backend, backend_options=options,
-                    record=None if request.record is None else str(request.record))
+                    record=None if request.record is None else str(request.record),
+                    on_parent_exit="keep" if request.keep_loop else "grace",
+                    parent_grace=request.loop_grace)
 
 
 def connect(request: LoopRequest) -> RuntimeLink:

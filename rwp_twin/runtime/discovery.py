@@ -2,19 +2,26 @@
 
 A loop called ``name`` writes ``<runtime dir>/<name>.json`` (its pid, socket,
 telemetry segment, rate and base parameters) once it listens, and removes it
-when it stops. An announcement whose pid is dead is stale and ignored. This
-module imports nothing heavy, so a light client (a recorder, a plotter) starts
-quickly.
+when it stops. An announcement whose pid is dead is stale and ignored, and
+:func:`sweep_stale_files` (run by every loop that starts) removes it with its
+socket, so a loop killed by SIGKILL leaves nothing behind past the next start.
+This module imports nothing heavy, so a light client (a recorder, a plotter)
+starts quickly.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import time
 from pathlib import Path
 from typing import Any
 
 from rwp_twin.runtime.channel import LoopUnavailableError
 from rwp_twin.runtime.shm import check_name, pid_alive, runtime_directory
+
+PARTIAL_FILE_AGE = 60.0
+"""A half-written announcement (``.tmp``) older than this is a leftover [s]."""
 
 
 def announcement_path(name: str) -> Path:
@@ -60,3 +67,34 @@ def write_announcement(name: str, data: dict[str, Any]) -> Path:
     temporary.write_text(json.dumps(data), encoding="utf-8")
     temporary.replace(path)
     return path
+
+
+def sweep_stale_files() -> list[Path]:
+    """Remove announcements of dead loops with their sockets, and sockets or half-written
+    announcements that no announcement claims and that are older than
+    :data:`PARTIAL_FILE_AGE` (a starting loop binds its socket just before it announces);
+    the paths removed. Nothing is probed: a connection would count as a client."""
+    root = runtime_directory()
+    removed: list[Path] = []
+    claimed: set[Path] = set()
+    for path in root.glob("*.json"):
+        claimed.add(root / f"{path.stem}.sock")
+        try:
+            pid = int(json.loads(path.read_text(encoding="utf-8")).get("pid", 0))
+        except (OSError, ValueError, TypeError, AttributeError):
+            pid = 0
+        if not (pid > 0 and pid_alive(pid)):
+            removed += [path, root / f"{path.stem}.sock"]
+    now = time.time()
+    for path in [*root.glob("*.sock"), *root.glob("*.tmp")]:
+        if path in claimed:
+            continue
+        with contextlib.suppress(OSError):
+            if now - path.lstat().st_mtime > PARTIAL_FILE_AGE:
+                removed.append(path)
+    gone = []
+    for path in removed:
+        with contextlib.suppress(OSError):
+            path.unlink()
+            gone.append(path)
+    return gone

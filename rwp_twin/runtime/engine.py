@@ -34,6 +34,7 @@ from rwp_twin.runtime.backend import Backend, Measurement, SimulationControls
 from rwp_twin.runtime.channel import CommandServer
 from rwp_twin.runtime.commands import CommandHandler
 from rwp_twin.runtime.config import LoopConfig
+from rwp_twin.runtime.lifetime import ParentWatch
 from rwp_twin.runtime.scheduler import (
     IdleCollector,
     RealtimeStatus,
@@ -130,6 +131,8 @@ class LoopEngine:
         self._status_stream = status_stream
         self._next_status = 0.0
         self._collector: IdleCollector | None = None
+        self.parent_watch: ParentWatch | None = None
+        """What to do when the process that started the loop dies (set by the launcher)."""
         if self.sim is not None:
             self.sim.set_sensors(**_sim_sensors(prepared.tunables))
             if prepared.params != params:
@@ -332,6 +335,8 @@ class LoopEngine:
                 self._next_status = now + (self.config.status_interval or 1.0)
                 return
             self._check_clients(now)
+            if self.parent_watch is not None:
+                self.parent_watch.check(now, self)
             if self.server is not None:
                 self.server.serve(self.handle, budget - IDLE_WORK_BUDGET)
                 return

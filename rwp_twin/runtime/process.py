@@ -15,7 +15,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import select
+import selectors
 import signal
 import subprocess
 import sys
@@ -36,10 +36,18 @@ from rwp_twin.runtime.discovery import (
     ensure_name_free,
     read_announcement,
     socket_path,
+    sweep_stale_files,
     write_announcement,
 )
 from rwp_twin.runtime.engine import LoopEngine
 from rwp_twin.runtime.faults import FaultInjector
+from rwp_twin.runtime.lifetime import (
+    PARENT_GRACE,
+    ParentWatch,
+    bind_to_parent,
+    child_environment,
+    expected_parent,
+)
 from rwp_twin.runtime.recorder import check_new_recording, recording_meta, start_recorder
 from rwp_twin.runtime.shm import check_name
 from rwp_twin.runtime.supervisor import SafetyLimits
@@ -75,9 +83,15 @@ class LoopSpec:
     """Directory to record the run into; None: no recording."""
     inject: tuple[tuple[str, float], ...] = ()
     """Faults to inject, (fault, loop time [s]); see :mod:`rwp_twin.runtime.faults`."""
+    on_parent_exit: str = "stop"
+    """When the process that started the loop dies: stop, grace or keep
+    (:mod:`rwp_twin.runtime.lifetime`)."""
+    parent_grace: float = PARENT_GRACE
+    """``grace``: time with no client attached, once the parent is gone, before the end [s]."""
 
     def __post_init__(self) -> None:
         check_name(self.name)
+        ParentWatch(0, self.on_parent_exit, self.parent_grace)  # validates both
 
     def to_json(self) -> str:
         """The spec as JSON text."""
@@ -91,6 +105,8 @@ class LoopSpec:
                 "backend_options": self.backend_options,
                 "record": self.record,
                 "inject": [list(item) for item in self.inject],
+                "on_parent_exit": self.on_parent_exit,
+                "parent_grace": self.parent_grace,
             }
         )
 
@@ -107,6 +123,8 @@ class LoopSpec:
             backend_options=data["backend_options"],
             record=data["record"],
             inject=tuple((str(f), float(t)) for f, t in data.get("inject", [])),
+            on_parent_exit=data.get("on_parent_exit", "stop"),
+            parent_grace=float(data.get("parent_grace", PARENT_GRACE)),
         )
 
 
@@ -140,6 +158,7 @@ def open_loop(
     """
     config = spec.config
     if realtime:
+        sweep_stale_files()  # what loops killed by SIGKILL left (segments: at create)
         ensure_name_free(spec.name)
     prepared = prepare(spec.tunables, spec.params, config.period)
     if spec.record is not None:
@@ -206,7 +225,8 @@ def _finish_recording(recorder: subprocess.Popen) -> None:
 
 class LoopProcess:
     """A loop running in a child process of its own (own session: a terminal's Ctrl-C
-    does not reach it). Stop it with :meth:`stop`, or use it as a context manager."""
+    does not reach it). Stop it with :meth:`stop`, or use it as a context manager; if
+    this process dies first, the spec's ``on_parent_exit`` says what the loop does."""
 
     def __init__(self, popen: subprocess.Popen, announcement: dict[str, Any]) -> None:
         self.popen = popen
@@ -255,11 +275,15 @@ def start_loop_process(spec: LoopSpec, timeout: float = 60.0) -> LoopProcess:
         stdout=subprocess.PIPE,
         text=True,
         start_new_session=True,
+        # The kernel's death signal only for "stop": the other policies outlive us.
+        env=child_environment(use_death_signal=spec.on_parent_exit == "stop"),
     )
     assert popen.stdin is not None and popen.stdout is not None
     popen.stdin.write(spec.to_json())
     popen.stdin.close()
-    ready, _, _ = select.select([popen.stdout], [], [], timeout)
+    with selectors.DefaultSelector() as selector:  # not select(): fds may be above 1 024
+        selector.register(popen.stdout, selectors.EVENT_READ)
+        ready = selector.select(timeout)
     line = popen.stdout.readline() if ready else ""
     popen.stdout.close()
     reply = json.loads(line) if line else {"error": "the loop process exited before it was ready"}
@@ -272,14 +296,33 @@ def start_loop_process(spec: LoopSpec, timeout: float = 60.0) -> LoopProcess:
 
 def _child_main() -> int:
     """Entry of the loop process: spec on stdin, one ready line on stdout, then run."""
+    if not bind_to_parent():
+        print(json.dumps({"error": "the process that started the loop has exited"}), flush=True)
+        return 2
+    unwind = True
+
+    def on_terminate(signum: int, frame: Any) -> None:
+        # Outside the run's own handler (which stops at the next tick): unwind open_loop so
+        # that zero current is sent and the announcement, socket and segment go. Once the
+        # run is over, the loop is closing anyway: do not interrupt that.
+        if unwind:
+            raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, on_terminate)
     spec = LoopSpec.from_json(sys.stdin.read())
     try:
         with open_loop(spec, realtime=True) as engine:
+            parent = expected_parent()
+            if parent is not None:
+                engine.parent_watch = ParentWatch(parent, spec.on_parent_exit, spec.parent_grace)
             announcement = read_announcement(spec.name)
             print(json.dumps(announcement), flush=True)
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, sys.stdout.fileno())  # nobody reads our stdout any more
-            summary = engine.run_realtime()
+            try:
+                summary = engine.run_realtime()
+            finally:
+                unwind = False
     except (UserError, ValueError, OSError) as exc:
         with contextlib.suppress(OSError, ValueError):
             print(json.dumps({"error": str(exc)}), flush=True)
