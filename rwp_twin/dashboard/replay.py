@@ -6,6 +6,13 @@ replay is active, the publisher takes its frames from :class:`ReplayPanel`
 instead of the live loop; the live loop keeps running untouched and "Back to
 live" returns to it. The replay clock is the recording's loop time ``t``:
 playing advances it by wall time × speed; the slider seeks.
+
+*Load* reads the files on a thread of its own, never on viser's shared pool of
+GUI callback threads: a path that blocks (a FIFO, a hung network share) would
+otherwise hold those threads, and with them every input in every browser,
+E-STOP included. A load that has not finished after :data:`LOAD_TIMEOUT` is
+reported as given up; at most :data:`MAX_LOADS_IN_FLIGHT` may be reading at
+once, so hung loads cannot pile up threads either.
 """
 
 from __future__ import annotations
@@ -33,6 +40,10 @@ MODE_NAMES = ("disarmed", "armed", "e-stop", "faulted")
 """Supervisor modes by the telemetry column ``mode`` (as the runtime numbers them)."""
 SLIDER_UPDATES_PER_SECOND = 5.0
 """How often the time slider follows playback (each move is a message to every browser)."""
+LOAD_TIMEOUT = 10.0
+"""A load still reading after this long is given up on and said so [s]."""
+MAX_LOADS_IN_FLIGHT = 2
+"""Loads that may be reading at once (hung ones included); more are refused at once."""
 
 
 Loader = Callable[[str], Recording]
@@ -137,6 +148,15 @@ class Replay:
                           fault=fault, detail=f"replay of {self.name} at t = {now:.2f} s")
 
 
+class _Attempt:
+    """One background load: its path, its give-up timer, whether it was given up on."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.timer: threading.Timer | None = None
+        self.given_up = False
+
+
 class ReplayPanel:
     """The Replay tab: choose a recording, play, pause, seek, change speed, back to live."""
 
@@ -148,6 +168,8 @@ class ReplayPanel:
         self.replay: Replay | None = None
         self._live_label = ""
         self._last_slider = 0.0
+        self._loads_lock = threading.Lock()
+        self._loads: dict[_Attempt, str] = {}
         self._build()
 
     @property
@@ -182,14 +204,79 @@ class ReplayPanel:
         path = self.path.value.strip() or self.file.value
         if not path or path == "(none found)":
             raise UserError("replay: choose a recording or type the path of one")
-        return self.load(path)
+        return self.start_load(path)
 
     def load(self, path: str) -> str:
-        """Load the recording at ``path`` and show its start (paused)."""
+        """Load the recording at ``path`` here and now, and show its start (paused)."""
+        return self._show(path, self._read(path))
+
+    def start_load(self, path: str) -> str:
+        """Load ``path`` on a thread of its own; the outcome appears in the status line."""
         if self._loader is None:
             raise UserError("replay: no recording loader is available")
+        with self._loads_lock:
+            if len(self._loads) >= MAX_LOADS_IN_FLIGHT:
+                waiting = ", ".join(Path(p).name or p for p in self._loads.values())
+                raise UserError(f"replay: {len(self._loads)} loads are still reading ({waiting}): "
+                                "a FIFO or a hung network path? Try again when they end")
+            attempt = _Attempt(path)
+            self._loads[attempt] = path
+        threading.Thread(target=self._load_in_background, args=(attempt,), daemon=True,
+                         name="replay-load").start()
+        timer = threading.Timer(LOAD_TIMEOUT, self._give_up, args=(attempt,))
+        timer.daemon = True
+        timer.start()
+        attempt.timer = timer
+        return f"loading {Path(path).name or path}…"
+
+    @property
+    def loads_in_flight(self) -> int:
+        """Loads still reading (hung ones included)."""
+        with self._loads_lock:
+            return len(self._loads)
+
+    def _load_in_background(self, attempt: _Attempt) -> None:
+        try:
+            outcome: Recording | UserError = self._read(attempt.path)
+        except UserError as exc:
+            outcome = exc
+        except Exception as exc:  # a loader bug must not vanish with its thread
+            outcome = UserError(f"replay: {attempt.path}: {type(exc).__name__}: {exc}")
+        with self._loads_lock:
+            self._loads.pop(attempt, None)
+            abandoned = attempt.given_up
+        if attempt.timer is not None:
+            attempt.timer.cancel()
+        if abandoned:
+            return
+        try:
+            if isinstance(outcome, UserError):
+                raise outcome
+            with self._lock:
+                self.guard.status.accepted(self._show(attempt.path, outcome))
+        except UserError as exc:
+            self.guard.status.reject(str(exc))
+        except Exception as exc:  # a recording whose columns the replay cannot use
+            self.guard.status.reject(f"replay: {attempt.path}: cannot be shown "
+                                     f"({type(exc).__name__}: {exc})")
+
+    def _give_up(self, attempt: _Attempt) -> None:
+        with self._loads_lock:
+            if attempt not in self._loads:
+                return
+            attempt.given_up = True
+        self.guard.status.reject(
+            f"replay: {attempt.path} still unreadable after {LOAD_TIMEOUT:g} s "
+            "(a FIFO or a hung network path?); gave up")
+
+    def _read(self, path: str) -> Recording:
+        if self._loader is None:
+            raise UserError("replay: no recording loader is available")
+        return self._loader(path)
+
+    def _show(self, path: str, recording: Recording) -> str:
         with self._lock:
-            replay = Replay(self._loader(path))
+            replay = Replay(recording)
             clock = replay.clock
             if not self.active:
                 self._live_label = self._scene.backend_label
@@ -201,9 +288,13 @@ class ReplayPanel:
                 handle.disabled = False
             name = replay.name
             self._scene.set_backend_label(f"REPLAY: {name}")
+            problems = recording.problems()
+            note = f"\n\n⚠ {problems}." if problems else ""
             self.info.content = (f"**Replaying** {name} ({replay.backend}), "
-                                 f"{clock.end - clock.start:.1f} s. The live loop keeps running.")
-            return f"loaded {Path(path).name}: {clock.end - clock.start:.1f} s"
+                                 f"{clock.end - clock.start:.1f} s. The live loop keeps "
+                                 f"running.{note}")
+            report = f"loaded {Path(path).name}: {clock.end - clock.start:.1f} s"
+            return f"{report} ({problems})" if problems else report
 
     def toggle(self) -> str:
         """Play if paused, pause if playing."""

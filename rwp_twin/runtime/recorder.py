@@ -13,7 +13,8 @@ loop's shared-memory ring every 50 ms and flushes both files each time, so a
 killed recorder loses at most the last 50 ms. When the *loop* dies (even by
 SIGKILL), the ring stays readable and the recorder drains it completely before
 writing a final ``{"kind": "recording", "what": "end"}`` event. The loader
-tolerates a truncated last line in either file.
+loads what is readable (a truncated last line, a bad row, a non-UTF-8 tail are
+skipped and listed) and refuses, with the reason, what it cannot serve.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import json
 import platform
 import select
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -222,7 +224,11 @@ class Recording:
     complete: bool
     """Whether the recorder wrote its end event (False after it was killed)."""
     truncated_lines: int
-    """Partial last lines dropped (0, 1 or 2)."""
+    """Lines dropped: partial last lines, and unreadable rows and events."""
+    bad_rows: tuple[int, ...] = ()
+    """Line numbers in telemetry.csv (header = 1) of rows that could not be read."""
+    bad_events: tuple[int, ...] = ()
+    """Line numbers in events.jsonl of lines that are not JSON objects."""
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.telemetry[name]
@@ -230,49 +236,118 @@ class Recording:
     @property
     def units(self) -> dict[str, str]:
         """Column name → unit."""
-        return {c["name"]: c["unit"] for c in self.meta["columns"]}
+        return {c["name"]: c.get("unit", "") for c in self.meta["columns"]}
+
+    def problems(self) -> str | None:
+        """One line on what could not be read (None when everything could)."""
+        parts = []
+        if self.bad_rows:
+            parts.append(f"telemetry.csv rows skipped at {_line_list(self.bad_rows)}")
+        if self.bad_events:
+            parts.append(f"events.jsonl lines skipped at {_line_list(self.bad_events)}")
+        return "; ".join(parts) if parts else None
 
 
-def _complete_lines(text: str) -> tuple[list[str], int]:
-    """Lines of ``text`` without a partial (unterminated) last line; (lines, dropped)."""
+def _line_list(lines: tuple[int, ...], shown: int = 5) -> str:
+    text = ", ".join(f"line {n}" for n in lines[:shown])
+    return text + (f" and {len(lines) - shown} more" if len(lines) > shown else "")
+
+
+def _complete_lines(text: str) -> tuple[list[tuple[int, str]], int]:
+    """Numbered non-empty lines of ``text`` (first = 1) without a partial (unterminated) last
+    line; (lines, dropped)."""
     lines = text.split("\n")
     tail = lines.pop()  # "" when the text ends with a newline
-    return [line for line in lines if line], int(bool(tail))
+    return [(n, line) for n, line in enumerate(lines, 1) if line], int(bool(tail))
+
+
+def _read_text(path: Path) -> str:
+    """A recording file as text; bytes that are not UTF-8 become U+FFFD (their rows are
+    then skipped as unreadable). Refuses what is not a regular file: opening a FIFO would
+    block until someone writes to it."""
+    info = path.stat()
+    if not stat.S_ISREG(info.st_mode):
+        raise RecordingError(f"{path}: not a regular file (a FIFO, device or directory)")
+    return path.read_bytes().decode("utf-8", errors="replace")
+
+
+def _column_names(path: Path, meta: Any) -> list[str]:
+    """The telemetry column names from meta.json, or a RecordingError saying what is wrong."""
+    if not isinstance(meta, dict):
+        raise RecordingError(
+            f"{path}: meta.json is not a JSON object (found {type(meta).__name__})")
+    if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
+        raise RecordingError(f"{path}: meta.json is not an {FORMAT} of version {FORMAT_VERSION}")
+    columns = meta.get("columns")
+    if not isinstance(columns, list) or not columns:
+        raise RecordingError(
+            f"{path}: meta.json has no 'columns' list, so the telemetry cannot be read")
+    names = [c.get("name") if isinstance(c, dict) else None for c in columns]
+    if not all(isinstance(n, str) and n for n in names):
+        raise RecordingError(f"{path}: meta.json: every entry of 'columns' needs a 'name'")
+    return names
+
+
+def _parse_rows(lines: list[tuple[int, str]], width: int) -> tuple[np.ndarray, list[int]]:
+    """Rows of ``width`` numbers; (array, line numbers of rows that are not)."""
+    shaped = [(n, line) for n, line in lines if line.count(",") == width - 1]
+    bad = [n for n, line in lines if line.count(",") != width - 1]
+    if not shaped:
+        return np.zeros((0, width)), bad
+    try:  # the common case, fast: every row parses
+        return np.loadtxt(io.StringIO("\n".join(line for _, line in shaped)), delimiter=",",
+                          ndmin=2), bad
+    except ValueError:
+        pass
+    good = []
+    for n, line in shaped:
+        try:
+            good.append([float(cell) for cell in line.split(",")])
+        except ValueError:
+            bad.append(n)
+    data = np.array(good, dtype=float).reshape(-1, width)
+    return data, sorted(bad)
 
 
 def load_recording(path: str | Path) -> Recording:
-    """Read a recording directory; RecordingError naming the file and the reason."""
+    """Read a recording directory; RecordingError naming the file and the reason.
+
+    What is readable is loaded: a row that is not ``len(columns)`` numbers, an
+    events line that is not a JSON object, bytes that are not UTF-8 are
+    skipped and listed in ``bad_rows``/``bad_events`` (:meth:`Recording.problems`).
+    """
     path = Path(path)
     try:
-        meta = json.loads((path / "meta.json").read_text(encoding="utf-8"))
-        csv_text = (path / "telemetry.csv").read_text(encoding="utf-8")
-        events_text = (path / "events.jsonl").read_text(encoding="utf-8")
+        meta = json.loads(_read_text(path / "meta.json"))
+        csv_text = _read_text(path / "telemetry.csv")
+        events_text = _read_text(path / "events.jsonl")
     except FileNotFoundError as exc:
         missing = Path(exc.filename).name
         raise RecordingError(f"{path}: not a recording ({missing} missing)") from None
-    except (OSError, ValueError) as exc:
+    except RecordingError:
+        raise
+    except (OSError, ValueError, RecursionError) as exc:
         raise RecordingError(f"{path}: cannot read: {exc}") from None
-    if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
-        raise RecordingError(f"{path}: meta.json is not an {FORMAT} of version {FORMAT_VERSION}")
+    names = _column_names(path, meta)
     lines, dropped = _complete_lines(csv_text)
-    names = [c["name"] for c in meta["columns"]]
-    rows = [line for line in lines[1:] if line.count(",") == len(names) - 1]
-    dropped += len(lines) - 1 - len(rows)
-    data = np.loadtxt(io.StringIO("\n".join(rows)), delimiter=",", ndmin=2) if rows else None
-    telemetry = {
-        name: data[:, i].copy() if data is not None else np.zeros(0)
-        for i, name in enumerate(names)
-    }
+    data, bad_rows = _parse_rows(lines[1:], len(names))
+    telemetry = {name: data[:, i].copy() for i, name in enumerate(names)}
     event_lines, events_dropped = _complete_lines(events_text)
-    events = []
-    for line in event_lines:
+    events, bad_events = [], []
+    for n, line in event_lines:
         try:
-            events.append(json.loads(line))
-        except ValueError:
-            events_dropped += 1
+            event = json.loads(line)
+        except (ValueError, RecursionError):
+            event = None
+        if isinstance(event, dict):
+            events.append(event)
+        else:
+            bad_events.append(n)
     last = events[-1] if events else {}
     complete = last.get("kind") == "recording" and last.get("what") == "end"
-    return Recording(path, meta, telemetry, events, complete, dropped + events_dropped)
+    return Recording(path, meta, telemetry, events, complete,
+                     dropped + events_dropped + len(bad_rows) + len(bad_events),
+                     tuple(bad_rows), tuple(bad_events))
 
 
 if __name__ == "__main__":
