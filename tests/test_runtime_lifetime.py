@@ -276,3 +276,30 @@ def test_sweep_removes_dead_announcements_and_unclaimed_old_sockets():
     assert not _leftovers(name) and not _leftovers(lone)
     assert socket_path(young).exists(), "a fresh socket without announcement was removed"
     socket_path(young).unlink()
+
+
+@pytest.mark.parametrize("host", ["bogus.invalid", "999.1.1.1", "8.8.8.8"])
+def test_serve_on_a_bad_host_says_so_in_one_line_before_starting_a_loop(host):
+    name = unique_name("life-host")
+    result = subprocess.run(
+        [sys.executable, "-m", "rwp_twin", "serve", "--host", host, "--port", "0",
+         "--name", name], capture_output=True, text=True, timeout=STARTUP)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"--host {host}" in lines[0], result.stderr
+    assert announced(name) is None and not _leftovers(name), "a loop was started for nothing"
+
+
+def test_sigterm_while_serve_starts_ends_it_and_its_loop():
+    name = unique_name("life-term")
+    serve = _serve(name, "--loop-grace", "1")
+    loop_pid = _loop_pid(name)  # the loop is up; the dashboard may still be starting
+    try:
+        os.kill(serve.pid, signal.SIGTERM)
+        serve.wait(ENDING)
+        wait_for(lambda: process_gone(loop_pid), ENDING,
+                 f"loop {loop_pid} to end after SIGTERM of the serve that started it")
+        wait_for(lambda: not _leftovers(name), ENDING, f"files to go: {_leftovers(name)}")
+    finally:
+        _kill_quietly(serve.pid)
+        _kill_quietly(loop_pid)

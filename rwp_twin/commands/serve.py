@@ -47,6 +47,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Serve until Ctrl-C or SIGTERM."""
+    from rwp_twin.dashboard.address import check_listen_host
+
+    check_listen_host(args.host)  # first: quickly, and before a loop is started for nothing
     from rwp_twin.dashboard.app import serve  # viser loads only for this command
     from rwp_twin.dashboard.launch import LoopRequest
 
@@ -61,7 +64,16 @@ def run(args: argparse.Namespace) -> int:
                           rig=args.rig, record=args.record, rate=args.rate,
                           keep_loop=args.keep_loop, loop_grace=args.loop_grace)
     stop = threading.Event()
+    serving = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        # Until the dashboard serves, nothing waits on `stop`: unwind instead (serve()
+        # stops a loop it already started on the way out).
+        if not serving.is_set():
+            raise SystemExit(128 + signum)
+        stop.set()
+
     for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+        signal.signal(signum, on_signal)
     return serve(request, host=args.host, port=args.port, keep_loop=args.keep_loop,
-                 recordings=args.recordings, stop=stop)
+                 recordings=args.recordings, stop=stop, ready=lambda _: serving.set())
