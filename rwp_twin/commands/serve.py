@@ -9,6 +9,7 @@ from pathlib import Path
 
 from rwp_twin.commands.common import add_params_options, check_loop_name, params_from_args
 from rwp_twin.errors import UserError
+from rwp_twin.runtime.lifetime import PARENT_GRACE
 from rwp_twin.runtime.scheduler import validate_rate
 
 
@@ -18,9 +19,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "serve",
         help="open the dashboard (3D twin, live tuning and plots) on a loop",
         description="Start the viser dashboard. It attaches to the loop running under --name, "
-        "or starts one (simulated plant unless --backend can). Killing the dashboard leaves "
-        "the loop running under its supervisor; Ctrl-C stops a loop it started "
-        "(unless --keep-loop).",
+        "or starts one (simulated plant unless --backend can). Ctrl-C stops a loop it "
+        "started (unless --keep-loop). If the dashboard is killed, a loop it started carries "
+        "on under its supervisor so that a restarted dashboard re-attaches, and ends (a rig "
+        "disarmed first) once no client has attached for --loop-grace seconds.",
     )
     add = parser.add_argument
     add("--backend", choices=("sim", "can"),
@@ -37,12 +39,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--record", metavar="PATH", type=Path, help="record a loop it starts into PATH")
     add("--recordings", metavar="DIR", type=Path, default=Path("recordings"),
         help="folder whose recordings the Replay tab lists (default ./recordings)")
-    add("--keep-loop", action="store_true", help="leave a loop it started running on exit")
+    add("--keep-loop", action="store_true",
+        help="leave a loop it started running on exit, and after the dashboard dies")
+    add("--loop-grace", type=float, default=PARENT_GRACE, metavar="SECONDS",
+        help="how long a loop it started outlives a killed dashboard with no client attached "
+             f"(default {PARENT_GRACE:g})")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Serve until Ctrl-C or SIGTERM."""
+    from rwp_twin.dashboard.address import check_listen_host
+
+    check_listen_host(args.host)  # first: quickly, and before a loop is started for nothing
     from rwp_twin.dashboard.app import serve  # viser loads only for this command
     from rwp_twin.dashboard.launch import LoopRequest
 
@@ -53,13 +62,25 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(f"--rate: {exc}") from None
     check_loop_name("--name", args.name)
+    if not 0.0 <= args.loop_grace <= 86400.0:
+        raise UserError(f"--loop-grace: must be 0–86400 s, got {args.loop_grace!r}")
     # A rig file alone means the rig; with --backend sim it is what the Plant folder's
     # backend switch will drive.
     backend = "can" if args.rig is not None and args.backend is None else args.backend
     request = LoopRequest(name=args.name, backend=backend, params=params_from_args(args),
-                          rig=args.rig, record=args.record, rate=args.rate)
+                          rig=args.rig, record=args.record, rate=args.rate,
+                          keep_loop=args.keep_loop, loop_grace=args.loop_grace)
     stop = threading.Event()
+    serving = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        # Until the dashboard serves, nothing waits on `stop`: unwind instead (serve()
+        # stops a loop it already started on the way out).
+        if not serving.is_set():
+            raise SystemExit(128 + signum)
+        stop.set()
+
     for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+        signal.signal(signum, on_signal)
     return serve(request, host=args.host, port=args.port, keep_loop=args.keep_loop,
-                 recordings=args.recordings, stop=stop)
+                 recordings=args.recordings, stop=stop, ready=lambda _: serving.set())
