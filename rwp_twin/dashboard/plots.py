@@ -8,6 +8,8 @@ finite difference of the encoder angles (:func:`centred_difference`).
 
 Each update sends whole arrays (uPlot has no append), decimated to
 :data:`MAX_POINTS` per series: more points than a panel has pixels buy nothing.
+The axes (range, ticks, labels, width) come from :mod:`rwp_twin.dashboard.axes`,
+resent only when the data leaves its range.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
+from rwp_twin.dashboard.axes import PADDING_PX, AxisLayout, updated_layout, x_axis
 from rwp_twin.dashboard.telemetry import (
     TelemetryWindow,
     bucket_max,
@@ -60,8 +63,10 @@ class Chart:
     key: str
     title: str
     curves: tuple[Curve, ...]
+    min_span: float
+    """Smallest y range shown [chart unit]: a flat series is drawn centred in it."""
     right_axis: str | None = None
-    """Label of a second y axis (scale 'right') if any curve uses it."""
+    """Label of a second y axis (scale 'right') if any curve uses it; it counts (whole steps)."""
 
 
 def _channel(name: str, factor: float = 1.0) -> Callable[..., np.ndarray]:
@@ -121,28 +126,28 @@ def charts(optional: frozenset[str]) -> tuple[Chart, ...]:
             *theta_curves,
             Curve("y measured", _ORANGE, _channel("theta_measured")),
             Curve("θ̂", _BLUE, _channel("theta_hat")),
-        )),
+        ), min_span=0.002),
         Chart("velocity_error", f"velocity-estimation error vs {ref} [rad/s]", (
             Curve("θ̇̂ − θ̇", _BLUE, _theta_dot_error),
             Curve("θ̇̂r − θ̇r", _GREEN, _wheel_speed_error),
-        )),
+        ), min_span=0.02),
         Chart("bias", "bias: d̂ vs δ [rad]", (
             *bias_curves,
             Curve("d̂", _PURPLE, _channel("bias_hat")),
-        )),
+        ), min_span=0.002),
         Chart("wheel_speed", "wheel speed θ̇r [rad/s]", (
             Curve(f"θ̇r {ref}", _GREY, _wheel_speed_reference),
             Curve("θ̇̂r", _GREEN, _channel("wheel_speed_hat")),
             Curve("−δ·k1/k3" if bias_curves else "−d̂·k1/k3", _RED, _bias_speed, dash=True),
-        )),
+        ), min_span=1.0),
         Chart("current", "current [A]", (
             Curve("I command", _BLUE, _channel("current_command")),
             *current_curves,
-        )),
+        ), min_span=0.1),
         Chart("timing", "loop lateness [ms] and overruns", (
             Curve("lateness (max)", _BLUE, _lateness_ms),
             Curve("overruns", _RED, _channel("overruns"), scale="right"),
-        ), right_axis="overruns"),
+        ), min_span=0.1, right_axis="overruns"),
     )
 
 
@@ -157,11 +162,49 @@ def _series(chart: Chart) -> tuple[dict, ...]:
     return tuple(out)
 
 
-def _axes(chart: Chart) -> tuple[dict, ...] | None:
-    if chart.right_axis is None:
-        return None
-    return ({}, {"scale": "y"}, {"scale": "right", "side": 1, "label": chart.right_axis,
-                                 "grid": {"show": False}})
+RIGHT_MIN_SPAN = 1.0
+"""Smallest range of a right-hand (count) axis."""
+
+
+@dataclass(frozen=True)
+class ChartLayout:
+    """The y axes of one chart as last sent: left, and right if the chart has one."""
+
+    left: AxisLayout
+    right: AxisLayout | None = None
+
+
+def chart_layout(chart: Chart, ys: tuple[np.ndarray, ...],
+                 previous: ChartLayout | None = None) -> ChartLayout:
+    """Axes that hold the ``ys`` of ``chart``'s curves, kept from ``previous`` where they do."""
+    def gathered(scale: str) -> np.ndarray:
+        chosen = [y for c, y in zip(chart.curves, ys, strict=True) if c.scale == scale]
+        return np.concatenate(chosen) if chosen else np.zeros(0)
+
+    left = updated_layout(previous.left if previous else None, gathered("y"), chart.min_span)
+    right = None
+    if chart.right_axis is not None:
+        right = updated_layout(previous.right if previous else None, gathered("right"),
+                               RIGHT_MIN_SPAN, integer=True)
+    return ChartLayout(left, right)
+
+
+def uplot_axes(chart: Chart, layout: ChartLayout) -> tuple[dict, ...]:
+    """uPlot ``axes``: the labelled time axis, then the y axes sized to their labels."""
+    axes: list[dict] = [x_axis(WINDOW_SECONDS), layout.left.axis(scale="y")]
+    if layout.right is not None:
+        axes.append(layout.right.axis(scale="right", side=1, label=chart.right_axis,
+                                      labelSize=18, grid={"show": False}))
+    return tuple(axes)
+
+
+def uplot_scales(layout: ChartLayout) -> dict:
+    """uPlot ``scales``: the fixed window, and each y scale locked to its layout's range."""
+    scales: dict = {"x": {"time": False, "range": (-WINDOW_SECONDS, 0.0)},
+                    "y": {"auto": False, "range": (layout.left.low, layout.left.high)}}
+    if layout.right is not None:
+        scales["right"] = {"auto": False, "range": (layout.right.low, layout.right.high)}
+    return scales
 
 
 class LivePlots:
@@ -172,6 +215,7 @@ class LivePlots:
         self._order = order
         self._handles: dict[str, viser.GuiUplotHandle] = {}
         self._charts: tuple[Chart, ...] = ()
+        self._layouts: dict[str, ChartLayout] = {}
         # The charts go into the container current at construction (a tab, a folder).
         self._container = gui.add_folder(None, order=order)
         self.configure(frozenset(SIMULATED_CHANNELS))
@@ -186,26 +230,34 @@ class LivePlots:
         """Chart key → uPlot handle (for tests and the browser test)."""
         return dict(self._handles)
 
+    @property
+    def layouts(self) -> dict[str, ChartLayout]:
+        """Chart key → the axes last sent."""
+        return dict(self._layouts)
+
     def configure(self, optional: frozenset[str]) -> None:
         """(Re)build the charts for windows with the ``optional`` channels present."""
         for handle in self._handles.values():
             handle.remove()
         self._handles.clear()
+        self._layouts.clear()
         self._optional = optional
         self._charts = charts(optional)
         empty = np.zeros(2)
         with self._container:
             for k, chart in enumerate(self._charts):
+                layout = chart_layout(chart, (empty,) * len(chart.curves))
+                self._layouts[chart.key] = layout
                 self._handles[chart.key] = self._gui.add_uplot(
                     data=(np.array([-WINDOW_SECONDS, 0.0]),) + (empty,) * len(chart.curves),
                     series=_series(chart),
                     title=chart.title,
-                    scales={"x": {"time": False, "range": (-WINDOW_SECONDS, 0.0)},
-                            "y": {"auto": True}, "right": {"auto": True}},
-                    axes=_axes(chart),
+                    scales=uplot_scales(layout),
+                    axes=uplot_axes(chart, layout),
                     # Live legend values would change on hover only; labels are what matter.
                     legend={"live": False},
                     aspect=2.8,
+                    padding=PADDING_PX,
                     order=self._order + k,
                 )
 
@@ -225,7 +277,13 @@ class LivePlots:
             ys = tuple(
                 _drawable(c.values(recent, indices, wheel_speed_per_bias)) for c in chart.curves
             )
-            self._handles[chart.key].data = (x, *ys)
+            handle = self._handles[chart.key]
+            layout = chart_layout(chart, ys, self._layouts[chart.key])
+            if layout != self._layouts[chart.key]:
+                self._layouts[chart.key] = layout
+                handle.scales = uplot_scales(layout)
+                handle.axes = uplot_axes(chart, layout)
+            handle.data = (x, *ys)
 
 
 def _drawable(values: np.ndarray) -> np.ndarray:

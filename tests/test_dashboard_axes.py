@@ -1,0 +1,94 @@
+"""Axis layouts of the live charts: nice ranges, signed labels, widths that hold them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rwp_twin.dashboard.axes import (
+    GAP_PX,
+    KEEP_FILL,
+    MINUS,
+    TICK_PX,
+    format_tick,
+    label_width,
+    layout_for,
+    nice_step,
+    step_decimals,
+    updated_layout,
+    x_axis,
+)
+from rwp_twin.dashboard.plots import chart_layout, charts, uplot_axes, uplot_scales
+
+# Advance widths Chromium measured for uPlot's 12 px system-ui axis font here (DejaVu Sans):
+# digits 7.63 px, '.' 3.81 px, '−' 10.06 px. The estimate must never be below them.
+MEASURED_PX = {"0": 7.63, ".": 3.81, MINUS: 10.06}
+
+
+def test_labels_keep_a_true_minus_sign_and_no_negative_zero():
+    assert format_tick(-0.005, 3) == f"{MINUS}0.005"
+    assert format_tick(-0.0000001, 3) == "0.000"
+    assert format_tick(2.5, 1) == "2.5"
+
+
+@pytest.mark.parametrize(("span", "step"), [(0.004, 0.001), (0.01, 0.0025), (7.0, 2.0),
+                                            (1.0, 0.25), (3.9, 1.0), (40.0, 10.0)])
+def test_nice_steps_cover_the_span_in_five_ticks(span, step):
+    assert nice_step(span) == pytest.approx(step)
+    assert 4 * nice_step(span) >= span
+
+
+def test_decimals_show_every_multiple_of_the_step():
+    assert [step_decimals(s) for s in (1.0, 0.5, 0.25, 0.001, 0.0025, 20.0)] == [0, 1, 2, 3, 4, 0]
+
+
+def test_label_width_is_not_below_what_the_browser_draws():
+    for text in (f"{MINUS}0.005", "0.000", f"{MINUS}10"):
+        measured = sum(MEASURED_PX.get(ch, MEASURED_PX["0"]) for ch in text)
+        assert label_width(text) >= measured
+
+
+def test_a_layout_holds_the_data_and_every_label_fits_its_axis():
+    layout = layout_for(-0.0051, 0.0012, min_span=0.002)
+    assert layout.low <= -0.0051 and layout.high >= 0.0012
+    assert layout.labels[0] == f"{MINUS}0.006"
+    assert len(layout.splits) == len(layout.labels) <= 6
+    assert all(label_width(t) + TICK_PX + GAP_PX <= layout.size for t in layout.labels)
+    np.testing.assert_allclose(np.diff(layout.splits), layout.splits[1] - layout.splits[0])
+
+
+def test_a_flat_series_gets_its_charts_span_not_0_to_100():
+    flat = layout_for(0.3, 0.3, min_span=0.1)
+    assert flat.low < 0.3 < flat.high and flat.high - flat.low <= 0.2
+    zero = layout_for(0.0, 0.0, min_span=0.002)
+    assert zero.low == pytest.approx(-0.001) and zero.high == pytest.approx(0.001)
+
+
+def test_non_negative_data_keeps_a_non_negative_axis_and_counts_step_by_whole_numbers():
+    counts = layout_for(0.0, 3.0, min_span=1.0, integer=True)
+    assert counts.low == 0.0 and counts.labels == ("0", "1", "2", "3")
+
+
+def test_a_range_is_kept_while_the_data_fills_it_and_rebuilt_when_it_leaves_or_shrinks():
+    first = updated_layout(None, np.array([-0.004, 0.004]), 0.002)
+    assert updated_layout(first, np.array([-0.003, 0.003]), 0.002) is first
+    assert updated_layout(first, np.array([-0.009, 0.003]), 0.002).low <= -0.009
+    small = 0.5 * KEEP_FILL * (first.high - first.low)
+    shrunk = updated_layout(first, np.array([0.0, small]), 0.0001)
+    assert shrunk.high - shrunk.low < first.high - first.low
+
+
+def test_the_time_axis_is_labelled_with_signed_whole_seconds():
+    axis = x_axis(10.0)
+    assert axis["values"][0] == f"{MINUS}10" and axis["values"][-1] == "0"
+    assert "[s]" in axis["label"]
+
+
+def test_every_chart_sends_sized_axes_and_a_locked_y_range():
+    for chart in charts(frozenset({"theta", "theta_dot", "wheel_speed", "bias_injected"})):
+        ys = tuple(np.linspace(-0.05, 0.01, 50) for _ in chart.curves)
+        layout = chart_layout(chart, ys)
+        axes, scales = uplot_axes(chart, layout), uplot_scales(layout)
+        assert axes[0]["label"] and axes[1]["size"] == layout.left.size
+        assert scales["y"]["range"] == (layout.left.low, layout.left.high)
+        assert (len(axes) == 3) == (chart.right_axis is not None)
