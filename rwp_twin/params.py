@@ -391,11 +391,33 @@ def design_study() -> Params:
     )
 
 
+RIG_ROTOR_MASS = 0.35
+"""m_r identified on the authors' rig [kg] (DESIGN.md §4)."""
+RIG_ROTOR_INERTIA = 0.001248
+"""J_r identified on the authors' rig [kg·m²] (DESIGN.md §4)."""
+
+
+def equivalent_disk(mass: float, inertia: float, density: float) -> tuple[float, float]:
+    """(diameter, thickness) [m] of the solid disk of ``density`` [kg/m³] whose mass and
+    inertia are ``mass`` [kg] and ``inertia`` [kg·m²]: J = m·r²/2 fixes r, m = ρ·t·π·r² t."""
+    radius_squared = 2.0 * inertia / mass
+    return 2.0 * math.sqrt(radius_squared), mass / (density * math.pi * radius_squared)
+
+
 def rig() -> Params:
-    """The authors' identified hardware (DESIGN.md §4): Maxon EC 45 flat class motor."""
+    """The authors' identified hardware (DESIGN.md §4): Maxon EC 45 flat class motor.
+
+    The identified m_r and J_r drive the dynamics; the wheel is also described as the
+    aluminium disk with that mass and inertia (D ≈ 0.169 m, t ≈ 5.8 mm, no hub), so that
+    a flywheel edit starting from it (the dashboard's diameter slider) changes the wheel
+    continuously instead of jumping to an unrelated disk.
+    """
+    diameter, thickness = equivalent_disk(RIG_ROTOR_MASS, RIG_ROTOR_INERTIA, ALUMINIUM_DENSITY)
     return Params(
         pendulum=Pendulum(mass=0.578, com_distance=0.10, inertia=0.0038),
-        flywheel=Flywheel(distance=0.22, mass=0.35, inertia=0.001248),
+        flywheel=Flywheel(distance=0.22, diameter=diameter, thickness=thickness,
+                          density=ALUMINIUM_DENSITY, mass=RIG_ROTOR_MASS,
+                          inertia=RIG_ROTOR_INERTIA),
         # max_voltage is the supply the authors' driver ran from; the
         # identification gave no inductance, so the electrical model keeps L = 0.
         motor=Motor(torque_constant=0.0369, resistance=0.608, max_voltage=24.0, max_current=5.0),

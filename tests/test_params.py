@@ -39,6 +39,20 @@ def test_rig_preset_uses_explicit_rotor() -> None:
     assert 0.5 * 0.35 * r**2 == pytest.approx(0.001248, rel=1e-12)
 
 
+def test_rig_wheel_geometry_is_the_equivalent_disk_of_its_identified_rotor() -> None:
+    """The disk alone (explicit mass and inertia dropped) gives the same model to 1e-9."""
+    p = P.rig()
+    disk = p.with_flywheel(mass=None, inertia=None)
+    assert disk.flywheel.total_mass == pytest.approx(0.35, rel=1e-12)
+    assert disk.rotor_inertia == pytest.approx(0.001248, rel=1e-12)
+    assert p.flywheel.diameter == pytest.approx(0.169, abs=5e-4)
+    for name in ("a1", "b1", "b2"):
+        assert getattr(disk, name) == pytest.approx(getattr(p, name), rel=1e-9), name
+    # The shipped file carries the same disk to full precision (J_r grows as D⁴).
+    shipped = P.load_params(HARDWARE / "rig.toml").with_flywheel(mass=None, inertia=None)
+    assert shipped.b2 == pytest.approx(p.b2, rel=1e-9)
+
+
 def test_hub_mass_adds_to_rotor_mass_and_diameter_zero_is_bare_hub() -> None:
     p = P.design_study().with_flywheel(hub_mass=0.1)
     assert p.flywheel.total_mass == pytest.approx(p.flywheel.disk_mass + 0.1)
