@@ -1,5 +1,6 @@
-# The two user commands: `make serve` (the dashboard on the simulated plant at
-# http://127.0.0.1:8080) and `make test` (the whole suite).
+# The two user commands: `make serve` (the dashboard on the simulated plant of the `rig`
+# preset at http://127.0.0.1:8080; the design study is `rwp-twin serve --preset design-study`
+# or one click in the Plant folder) and `make test` (the whole suite).
 # Both build .venv from nothing when it is missing or older than pyproject.toml.
 PYTHON ?= python3
 VENV := .venv
@@ -14,7 +15,7 @@ $(BIN)/rwp-twin: pyproject.toml
 	touch $@
 
 serve: $(BIN)/rwp-twin
-	$(BIN)/rwp-twin serve --host 127.0.0.1 --port 8080
+	$(BIN)/rwp-twin serve --preset rig --host 127.0.0.1 --port 8080
 
 test: $(BIN)/rwp-twin
 	$(BIN)/ruff check rwp_twin tests

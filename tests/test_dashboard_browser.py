@@ -8,7 +8,9 @@ DASHBOARD_SCREENSHOT=PATH, to PATH too: that is how docs/dashboard.png is made).
 ideal-velocity estimator the wheel-speed chart follows the loop to −δ·k1/k3 exactly
 (seed §3.3), and the time from the drag to the server and on to the first loop tick running
 with the new δ is printed: a figure, not a gate (software WebGL makes the page slow on a
-machine without a GPU).
+machine without a GPU). After a kick, the tick labels of every chart are read from uPlot
+(it draws them on its canvas; the ``.u-axis`` elements it creates hold no text): negative
+values keep their sign and every label fits the width of its axis in the page's own font.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from browser import artifact_path, browser_page, chromium_browser  # noqa: F401 
 
 from rwp_twin.dashboard.app import Dashboard
 from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
+from rwp_twin.dashboard.plots import charts
 from rwp_twin.dashboard.session import MAX_BIAS
 from rwp_twin.params import design_study
 from rwp_twin.runtime.telemetry import COLUMN_INDEX
@@ -50,6 +53,22 @@ def dashboard():
     yield board
     board.stop()
     stop_owned(link)
+
+
+# Every chart's axes as drawn: side, allotted size, tick and gap, the split values and the
+# labels with their widths measured in the axis font on the chart's own canvas.
+_AXES = """() => Object.values(window.__viserTestpoints?.uplots ?? {}).map(({chart}) => ({
+  title: chart.root.querySelector('.u-title')?.textContent ?? '',
+  axisText: Array.from(chart.root.querySelectorAll('.u-axis')).map(e => e.textContent).join(''),
+  axes: chart.axes.map(a => {
+    chart.ctx.save();
+    chart.ctx.font = a.font[0];
+    const widths = (a._values ?? []).map(v => chart.ctx.measureText(String(v)).width);
+    chart.ctx.restore();
+    return {side: a.side, size: a._size, tick: a.ticks.show ? a.ticks.size : 0, gap: a.gap,
+            splits: a._splits ?? [], values: (a._values ?? []).map(String), widths};
+  }),
+}))"""
 
 
 def _wait(page, predicate, timeout: float, what: str):
@@ -178,6 +197,39 @@ def test_move_the_bias_slider_and_watch_the_wheel(dashboard, browser_page):  # n
 
     _wait(page, wheel_follows, 60, f"the wheel-speed trace to reach −δ·k1/k3 = {target:.2f} rad/s")
     _screenshot(page, artifact_path("dashboard-ideal-velocity.png"))
+
+
+
+
+def test_tick_labels_keep_their_sign_and_fit_their_axes_after_a_kick(dashboard,
+                                                                     browser_page):  # noqa: F811
+    """The probe's finding: −0.005 read as 0.005 because uPlot's 50 px axis cut the minus."""
+    page = browser_page
+    _open(page, dashboard)
+    dashboard.session.command("kick", 0.01)
+
+    live = {chart.title for chart in charts(dashboard.plots.optional_channels)}
+
+    def kicked_charts():
+        drawn = page.evaluate(_AXES)  # the live charts, and the sizing chart once expanded
+        negative = [c for c in drawn if any(v < 0 for a in c["axes"][1:] for v in a["splits"])]
+        return drawn if live <= {c["title"] for c in drawn} and len(negative) >= 3 else None
+
+    drawn = _wait(page, kicked_charts, 30, "the kick to show negative values on three charts")
+    _screenshot(page, artifact_path("dashboard-kick.png"))
+    for chart in drawn:
+        assert chart["axisText"] == "", "uPlot now puts axis text in the DOM: read it there"
+        for axis in chart["axes"]:
+            where = f"{chart['title']!r} axis on side {axis['side']}"
+            assert len(axis["values"]) >= 2, f"{where}: fewer than two tick labels"
+            for split, label, width in zip(axis["splits"], axis["values"], axis["widths"],
+                                           strict=True):
+                if split < 0:
+                    assert label[0] in "−-", f"{where}: {split} drawn as {label!r}"
+                if axis["side"] in (1, 3):  # y axes: the label must fit beside the ticks
+                    room = axis["size"] - axis["tick"] - axis["gap"]
+                    assert width <= room, (f"{where}: label {label!r} is {width:.1f} px wide, "
+                                           f"the axis leaves {room:.1f} px: it is clipped")
 
 
 def _close_notifications(page) -> None:

@@ -79,8 +79,8 @@ def make_panels(server, backend="sim", **limits):
 
 def test_bias_slider_reaches_the_tunables(server):
     link, _, panels = make_panels(server)
-    panels.inputs["bias"].value = 0.02
-    assert link.tunables.tunables.sensor_bias == 0.02
+    panels.inputs["bias"].value = 0.01
+    assert link.tunables.tunables.sensor_bias == 0.01
     assert not panels.guards["sensors"].status.rejected
     assert "−δ·k1/k3" in panels.guards["sensors"].status.text
 
@@ -241,3 +241,63 @@ def test_encoder_resolution_is_read_only_on_the_rig(server):
     assert panels.inputs["pendulum_cpr"].value == 10000
     assert link.tunables.tunables.pendulum_cpr == 10000 and link.applied == 0
     assert "the CAN rig's real encoders decide it" in panels.guards["sensors"].status.text
+
+
+def test_disturbance_inputs_are_bounded_by_what_the_configuration_survives(server):
+    """The design study's 5 A clamp holds 0.048 rad: δ = 0.02 rad (the probe's topple) is
+    refused with the reason, and the slider and numbers offer only the survivable range."""
+    link, session, panels = make_panels(server)
+    env = session.envelope()
+    slider = panels.inputs["bias"]
+    assert 0 < slider.max <= env.bias < 0.02 and slider.min == -slider.max
+    assert 0 < panels.inputs["reset_tilt"].max <= env.tilt
+    assert abs(panels.inputs["reset_tilt"].value) <= env.tilt
+    assert 0 < panels.inputs["kick_impulse"].max <= env.kick
+    assert f"{env.holdable_tilt:.3g} rad of tilt" in panels.envelope_text.content
+    slider.value = 0.02
+    status = panels.guards["sensors"].status
+    assert status.rejected and "would topple the pendulum" in status.text
+    assert link.tunables.tunables.sensor_bias == 0.0 and slider.value == 0.0
+    with pytest.raises(UserError, match=r"reset tilt θ0: 0\.04 rad would topple"):
+        session.command("reset", 0.04)
+    with pytest.raises(UserError, match=r"kick impulse: 0\.045 N·m·s would topple"):
+        session.command("kick", 0.045)
+    session.command("reset", 0.5 * env.tilt)
+    assert link.commands[-1] == ("reset", 0.5 * env.tilt)
+
+
+def test_lowering_the_current_limit_narrows_the_bounds(server):
+    _link, session, panels = make_panels(server)
+    before = session.envelope()
+    panels.inputs["current_limit"].value = 2.5
+    after = session.envelope()
+    assert after.holdable_tilt < before.holdable_tilt and after.tilt < before.tilt
+    assert panels.inputs["reset_tilt"].max <= after.tilt
+
+
+def test_the_parameters_dropdown_switches_preset_through_the_dashboard(server):
+    link = FakeLink(design_study())
+    asked = []
+    panels = Panels(server.gui, Session(link), lambda name: f"now {name}",
+                    lambda name: asked.append(name) or f"restarting on {name}")
+    params = panels.inputs["parameters"]
+    assert params.value == "design-study" and "rig" in params.options
+    params.value = "rig"
+    assert asked == ["rig"] and "restarting on rig" in panels.guards["plant"].status.text
+    params.value = "nonsense"
+    assert panels.guards["plant"].status.rejected and params.value == "rig"
+
+
+def test_the_first_browser_sees_the_pendulum_caught_from_the_opening_tilt():
+    from rwp_twin.dashboard.app import OPENING_TILT, Dashboard
+    from rwp_twin.params import rig
+
+    link = FakeLink(rig())
+    board = Dashboard(link, port=0, opening_tilt=OPENING_TILT)
+    try:
+        assert OPENING_TILT <= board.session.envelope().tilt  # the rig rides it out
+        board._open_with_a_catch()
+        board._open_with_a_catch()  # a second browser changes nothing
+        assert link.commands == [("reset", OPENING_TILT), ("arm", 0.0)]
+    finally:
+        board.stop()

@@ -12,13 +12,14 @@ from rwp_twin.errors import UserError
 from rwp_twin.params import PRESETS, Params, resolve
 
 
-def add_params_options(parser: argparse.ArgumentParser) -> None:
-    """``--preset NAME | --params FILE`` (mutually exclusive; default preset design-study)."""
+def add_params_options(parser: argparse.ArgumentParser, default: str = "design-study") -> None:
+    """``--preset NAME | --params FILE`` (mutually exclusive; a file wins over ``default``)."""
     group = parser.add_mutually_exclusive_group()
     group.add_argument(
         "--preset",
         choices=sorted(PRESETS),
-        help="built-in parameter set (default: design-study)",
+        default=None if default == "design-study" else default,
+        help=f"built-in parameter set (default: {default})",
     )
     group.add_argument(
         "--params", metavar="FILE", help="parameter file in TOML (DESIGN.md §6 format)"

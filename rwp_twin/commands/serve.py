@@ -10,6 +10,9 @@ from pathlib import Path
 from rwp_twin.commands.common import add_params_options, params_from_args
 from rwp_twin.errors import UserError
 
+DEFAULT_PRESET = "rig"
+"""Parameter set of a simulated loop the dashboard starts when none is named."""
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``serve`` sub-command."""
@@ -26,7 +29,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="plant to start: sim (default) or can; with a loop already running, must match it")
     add("--rig", metavar="FILE", type=Path,
         help="rig file for the CAN backend (hardware/*.toml); alone it selects --backend can")
-    add_params_options(parser)
+    # The rig that exists: its 5 A clamp holds about 0.14 rad of tilt, the design study's
+    # only 0.048 rad (a bias of a fifth of the slider's range topples that one).
+    add_params_options(parser, default=DEFAULT_PRESET)
     add("--host", default="127.0.0.1",
         help="address to listen on (default 127.0.0.1: this machine only)")
     add("--port", type=int, default=8080, help="port (default 8080; the next free one if busy)")

@@ -10,6 +10,7 @@ a loop: stopping it leaves the loop (and the rig) as they were.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import sys
 import threading
@@ -27,10 +28,14 @@ from rwp_twin.dashboard.replay import Loader, ReplayPanel
 from rwp_twin.dashboard.scene import TwinGeometry, TwinScene, place_camera
 from rwp_twin.dashboard.session import Session
 from rwp_twin.errors import UserError
+from rwp_twin.params import preset
 from rwp_twin.runtime.recorder import load_recording
 
 PLOTS_WIDTH = 460
 """Width of the docked plots panel [px]."""
+OPENING_TILT = 0.05
+"""Tilt [rad] a simulated loop this dashboard started is reset to, and armed from, when the
+first browser connects, so that the page opens on the controller catching the pendulum."""
 
 
 def _no_switch(name: str) -> str:
@@ -50,6 +55,8 @@ class Dashboard:
         switch_backend: BackendSwitch | None = None,
         recordings: Callable[[], list[str]] | None = None,
         load_recording: Loader | None = None,
+        switch_preset: BackendSwitch | None = None,
+        opening_tilt: float | None = None,
     ) -> None:
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner regardless
             self.server = viser.ViserServer(host=host, port=port, label="rwp-twin",
@@ -57,6 +64,9 @@ class Dashboard:
         self.server.gui.configure_theme(control_width="large", show_share_button=False,
                                         brand_color=(40, 110, 200))
         self._switch = switch_backend or _no_switch
+        self._switch_preset = switch_preset
+        self._opening_tilt = opening_tilt
+        self.server.on_client_connect(lambda _client: self._open_with_a_catch())
         self._recordings = recordings
         self._load_recording = load_recording
         self._lock = threading.RLock()
@@ -73,7 +83,7 @@ class Dashboard:
         place_camera(self.server, geometry)
         gui = self.server.gui
         gui.main_panel.dock_right()
-        self.panels = Panels(gui, self.session, self._switch)
+        self.panels = Panels(gui, self.session, self._switch, self._switch_preset)
         plots_panel = gui.add_panel()
         with plots_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
             self.plots = LivePlots(gui)
@@ -89,6 +99,18 @@ class Dashboard:
             on_resync=self.panels.sync,
         )
         self.publisher.start()
+
+    def _open_with_a_catch(self) -> None:
+        """Once, for the first browser: reset to the opening tilt and arm (simulation only)."""
+        with self._lock:
+            tilt, self._opening_tilt = self._opening_tilt, None
+        if tilt is None or self.link.backend != "sim":
+            return
+        try:
+            self.session.command("reset", tilt)
+            self.session.command("arm")
+        except UserError as exc:  # e.g. the tilt is beyond a tightened cut-off: say so, go on
+            self.panels.guards["plant"].status.reject(f"opening catch from {tilt:g} rad: {exc}")
 
     def _feed(self) -> Feed:
         return self.replay if self.replay.active else self.link
@@ -148,6 +170,20 @@ class BackendSwitcher:
         threading.Thread(target=self._switch, args=(dashboard, backend), daemon=True).start()
         return f"switching to the {BACKEND_LABELS[backend]}…"
 
+    def switch_preset(self, name: str) -> str:
+        """Restart the simulated loop this dashboard started on the preset ``name``."""
+        dashboard = self.dashboard
+        assert dashboard is not None
+        old = dashboard.link
+        if old.backend != "sim":
+            raise UserError("parameters: the CAN rig's come from its rig file")
+        if getattr(old, "process", None) is None:
+            raise UserError(f"parameters {name}: this dashboard attached to a running loop; "
+                            f"start `rwp-twin serve --preset {name}` to use them")
+        self.request = dataclasses.replace(self.request, params=preset(name))
+        threading.Thread(target=self._switch, args=(dashboard, "sim"), daemon=True).start()
+        return f"restarting the simulated plant on the {name} preset…"
+
     def _switch(self, dashboard: Dashboard, backend: str) -> None:
         """Stop the old loop (zero current), start the new one; fall back if it fails."""
         previous = dashboard.link.backend
@@ -179,9 +215,12 @@ def serve(request: LoopRequest, *, host: str = "127.0.0.1", port: int = 8080,
     link = connect(request)
     switcher = BackendSwitcher(request)
     try:
+        owned_sim = link.backend == "sim" and getattr(link, "process", None) is not None
         dashboard = Dashboard(link, host=host, port=port, switch_backend=switcher,
                               recordings=lambda: list_recordings(recordings),
-                              load_recording=load_recording)
+                              load_recording=load_recording,
+                              switch_preset=switcher.switch_preset,
+                              opening_tilt=OPENING_TILT if owned_sim else None)
     except BaseException:
         if keep_loop:
             link.close()

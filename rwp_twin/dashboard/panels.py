@@ -10,6 +10,7 @@ every input in sync across browsers, and the read-only text (K, m_r, J_r,
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -21,17 +22,41 @@ from rwp_twin.dashboard.flywheel import DIAMETER_RANGE, MATERIALS, THICKNESS_RAN
 from rwp_twin.dashboard.inputs import Guard, StatusLine
 from rwp_twin.dashboard.link import LoopStatus
 from rwp_twin.dashboard.session import GAIN_MODES, MAX_BIAS, MAX_KICK, MAX_NOISE, Session
+from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
+from rwp_twin.params import PRESETS, Params
 from rwp_twin.runtime.tunables import MAX_CPR
 
 BACKEND_LABELS = {"sim": "simulated plant", "can": "CAN rig"}
 """Backend id → what the Plant panel and the scene call it."""
 BackendSwitch = Callable[[str], str]
-"""Switch the dashboard to backend 'sim' or 'can'; returns a report or raises UserError."""
+"""Switch the dashboard to backend 'sim' or 'can' (or, for the parameters dropdown, to a
+preset by name); returns a report or raises UserError."""
+CUSTOM_PARAMS = "(from a parameter file)"
+"""The parameters dropdown's entry for parameters that are no preset."""
+
+
+def preset_name(params: Params) -> str:
+    """The preset whose parameters are ``params``, else :data:`CUSTOM_PARAMS`."""
+    return next((name for name, make in PRESETS.items() if make() == params), CUSTOM_PARAMS)
+
+
+def _no_preset_switch(name: str) -> str:
+    raise UserError(f"parameters {name}: this dashboard cannot restart the loop; start "
+                    f"`rwp-twin serve --preset {name}`")
 
 
 def _vector(values: Any) -> str:
     return "(" + ", ".join(f"{v:.4g}" for v in values) + ")"
+
+
+BIAS_STEP = 0.0005
+"""Step of the bias slider [rad]."""
+
+
+def _floor_to(value: float, step: float) -> float:
+    """``value`` rounded down to a multiple of ``step`` (a bound must not grow by rounding)."""
+    return round(math.floor(value / step + 1e-9) * step, 10)
 
 
 def _rounded(values: Any) -> tuple[float, ...]:
@@ -42,10 +67,12 @@ def _rounded(values: Any) -> tuple[float, ...]:
 class Panels:
     """All folders; :meth:`show_status` is the only call made after construction."""
 
-    def __init__(self, gui: viser.GuiApi, session: Session, switch_backend: BackendSwitch) -> None:
+    def __init__(self, gui: viser.GuiApi, session: Session, switch_backend: BackendSwitch,
+                 switch_preset: BackendSwitch | None = None) -> None:
         self.gui = gui
         self.session = session
         self._switch_backend = switch_backend
+        self._switch_preset = switch_preset or _no_preset_switch
         self.guards: dict[str, Guard] = {}
         self._lock = threading.RLock()
         self.inputs: dict[str, Any] = {}
@@ -86,6 +113,10 @@ class Panels:
                                             initial_value=BACKEND_LABELS[s.link.backend])
             self._bind(guard, "backend", backend, lambda v: self._switch_backend(
                 {label: key for key, label in BACKEND_LABELS.items()}.get(v, v)))
+            current = preset_name(s.link.params)
+            names = tuple(PRESETS) + ((CUSTOM_PARAMS,) if current == CUSTOM_PARAMS else ())
+            params = self.gui.add_dropdown("parameters", names, initial_value=current)
+            self._bind(guard, "parameters", params, self._choose_preset)
             self.connection = self.gui.add_markdown("")
             buttons = (("arm", "Arm", "green"), ("disarm", "Disarm", "gray"),
                        ("estop", "E-STOP", "red"), ("reset", "Reset", None),
@@ -98,6 +129,12 @@ class Panels:
                 "reset tilt θ0 [rad]", 0.05, min=-0.3, max=0.3, step=0.01)
             self.inputs["kick_impulse"] = self.gui.add_number(
                 "kick impulse [N·m·s]", 0.01, min=-MAX_KICK, max=MAX_KICK, step=0.001)
+            self.envelope_text = self.gui.add_markdown("")
+
+    def _choose_preset(self, name: Any) -> str:
+        if name not in PRESETS:
+            raise UserError(f"parameters: {name!r} is not one of {', '.join(PRESETS)}")
+        return self._switch_preset(name)
 
     def _command(self, name: str) -> Callable[[], str]:
         def run() -> str:
@@ -160,7 +197,7 @@ class Panels:
         s = self.session
         tun = s.tunables
         with folder:
-            bias = self.gui.add_slider("bias δ [rad]", min=-MAX_BIAS, max=MAX_BIAS, step=0.0005,
+            bias = self.gui.add_slider("bias δ [rad]", min=-MAX_BIAS, max=MAX_BIAS, step=BIAS_STEP,
                                        initial_value=float(tun.sensor_bias))
             self._bind(guard, "bias", bias, s.set_bias)
             noise = self.gui.add_number("noise σ [rad]", float(tun.noise_std), min=0.0,
@@ -243,6 +280,27 @@ class Panels:
         self._show_gain_inputs()
         self._show_estimator_inputs()
         self._show_sizing(curve)
+        self._show_envelope()
+
+    def _show_envelope(self) -> None:
+        """Bound the disturbance inputs by what the configuration in force survives."""
+        env = self.session.envelope()
+        bias = _floor_to(env.bias, BIAS_STEP)
+        slider = self.inputs["bias"]
+        slider.min, slider.max = -bias, bias
+        tilt, kick = self.inputs["reset_tilt"], self.inputs["kick_impulse"]
+        tilt.min, tilt.max = -_floor_to(env.tilt, 0.001), _floor_to(env.tilt, 0.001)
+        kick.min, kick.max = -_floor_to(env.kick, 0.001), _floor_to(env.kick, 0.001)
+        for handle, bound in ((tilt, env.tilt), (kick, env.kick)):
+            if abs(handle.value) > bound:  # a default beyond the new bound: offer the bound
+                handle.value = math.copysign(_floor_to(bound, 0.001), handle.value)
+        limit = self.session.prepared.controller.max_current
+        self.envelope_text.content = (
+            f"This configuration rides out |δ| ≤ {env.bias:.3g} rad, a reset tilt |θ0| ≤ "
+            f"{env.tilt:.3g} rad and a kick ≤ {env.kick:.3g} N·m·s; larger ones are refused "
+            f"(they would topple it). {limit:g} A holds at most {env.holdable_tilt:.3g} rad of "
+            f"tilt; −δ·k1/k3 reaches the wheel-speed limit at |δ| = "
+            f"{env.bias_at_wheel_limit:.3g} rad.")
 
     def _show_gain_inputs(self) -> None:
         s = self.session
@@ -304,7 +362,7 @@ class Panels:
     def _show_backend(self, backend: str) -> None:
         simulated = backend == "sim"
         for key in ("bias", "noise", "pendulum_cpr", "wheel_cpr", "diameter", "thickness",
-                    "material", "kick_impulse", "button_kick"):
+                    "material", "kick_impulse", "button_kick", "parameters"):
             self.inputs[key].disabled = not simulated
         self.sensors_text.content = (
             "Resolution 0 = an ideal encoder; every change applies from the plant's next reading."

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from rwp_twin.dashboard import validation as check
+from rwp_twin.dashboard.envelope import Envelope, envelope
 from rwp_twin.dashboard.flywheel import (
     DEFAULT_THICKNESS,
     DIAMETER_RANGE,
@@ -66,6 +67,7 @@ class Session:
         self._thickness = fly.thickness or DEFAULT_THICKNESS
         self._material = material_of(fly.density)
         self._curve: SizingCurve | None = None
+        self._envelope: tuple[tuple[Any, ...], Envelope] | None = None
 
     # --- what is in force -----------------------------------------------------------------
 
@@ -122,6 +124,28 @@ class Session:
                 density = MATERIALS[self._material]
                 self._curve = sizing_curve(self.params, self._thickness, density)
             return self._curve
+
+    def envelope(self) -> Envelope:
+        """The disturbances the configuration in force survives (recomputed when it changes)."""
+        with self._lock:
+            controller, limits = self.prepared.controller, self._link.limits
+            key = (self.params, self.gains, controller.max_current, controller.tilt_limit,
+                   limits.wheel_speed_limit)
+            if self._envelope is None or self._envelope[0] != key:
+                self._envelope = key, envelope(
+                    self.params, self.gains, controller.max_current, controller.tilt_limit,
+                    limits.wheel_speed_limit, max_bias=MAX_BIAS, max_kick=MAX_KICK)
+            return self._envelope[1]
+
+    def _within_envelope(self, label: str, value: float, bound: float, unit: str) -> None:
+        """Refuse a disturbance the configuration in force would not survive, saying why."""
+        if abs(value) <= bound:
+            return
+        env, limit = self.envelope(), self.prepared.controller.max_current
+        raise UserError(
+            f"{label}: {value:g} {unit} would topple the pendulum; this configuration rides "
+            f"out |{label.split()[-1]}| ≤ {bound:.3g} {unit} ({limit:g} A holds at most "
+            f"{env.holdable_tilt:.3g} rad of tilt)")
 
     # --- applying a change ------------------------------------------------------------------
 
@@ -215,6 +239,7 @@ class Session:
         with self._lock:
             self._require_sim("bias δ")
             value = check.in_range("bias δ", bias, -MAX_BIAS, MAX_BIAS, "rad")
+            self._within_envelope("bias δ", value, self.envelope().bias, "rad")
             self._apply(sensor_bias=value)
             return (f"δ = {value:g} rad: expect θ̇r → −δ·k1/k3 = "
                     f"{value * self.wheel_speed_per_bias:.3g} rad/s without bias estimation")
@@ -269,7 +294,10 @@ class Session:
             if name == "kick":
                 self._require_sim("kick")
                 value = check.in_range("kick impulse", value, -MAX_KICK, MAX_KICK, "N·m·s")
+                self._within_envelope("kick impulse", value, self.envelope().kick, "N·m·s")
             if name == "reset":
                 value = check.in_range("reset tilt θ0", value, -self._link.tilt_limit,
                                        self._link.tilt_limit, "rad")
+                if self._link.backend == "sim":  # a rig's reset does not move the pendulum
+                    self._within_envelope("reset tilt θ0", value, self.envelope().tilt, "rad")
             return self._link.command(name, value)
