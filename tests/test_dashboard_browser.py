@@ -28,7 +28,7 @@ from rwp_twin.dashboard.app import Dashboard
 from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
 from rwp_twin.dashboard.plots import charts
 from rwp_twin.dashboard.session import MAX_BIAS
-from rwp_twin.params import design_study
+from rwp_twin.params import rig
 from rwp_twin.runtime.telemetry import COLUMN_INDEX
 
 FOLDERS = ("Plant", "Flywheel", "Controller", "Sensors (simulated)", "Estimators", "Sizing")
@@ -48,7 +48,8 @@ _CHART_DATA = """title => {
 
 @pytest.fixture(scope="module")
 def dashboard():
-    link = start(LoopRequest(name=f"test-browser-{os.getpid()}", params=design_study()), "sim")
+    # The preset `make serve` opens on.
+    link = start(LoopRequest(name=f"test-browser-{os.getpid()}", params=rig()), "sim")
     board = Dashboard(link, port=0)
     yield board
     board.stop()
@@ -130,7 +131,8 @@ def _open(page, dashboard) -> None:
 def _drag_bias(page, dashboard, value: float) -> tuple[float, float]:
     """Drag the bias slider to ``value``; (δ the loop took, wall time of the last move)."""
     handle = dashboard.panels.inputs["bias"]
-    moved = _drag_slider(page, handle._impl.uuid, value, -MAX_BIAS, MAX_BIAS)
+    assert -MAX_BIAS <= handle.min < value < handle.max <= MAX_BIAS
+    moved = _drag_slider(page, handle._impl.uuid, value, handle.min, handle.max)
     bias = _wait(page, lambda: handle.value == dashboard.link.tunables.tunables.sensor_bias
                  and handle.value, 30, "the dragged δ to reach the loop")
     assert 0.5 * value < bias < 1.5 * value

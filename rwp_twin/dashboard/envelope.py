@@ -119,7 +119,7 @@ def envelope(params: Params, gains: tuple[float, float, float], max_current: flo
     ok = survives(params, gains, max_current, tilt_limit, wheel_speed_limit, theta0=theta0,
                   theta_dot0=theta_dot0, wheel_speed0=wheel_speed0, bias=bias)
     both = ok.reshape(6, CANDIDATES)
-    ratio = abs(gains[0] / gains[2]) if gains[2] != 0 else math.inf
+    ratio = float(abs(gains[0] / gains[2])) if gains[2] != 0 else math.inf
     wheel_limit_bias = wheel_speed_limit / ratio if ratio > 0 else math.inf
     return Envelope(
         holdable_tilt=holdable_tilt(params, max_current),
