@@ -147,15 +147,22 @@ def test_the_bias_estimate_converges_in_the_page(dashboard, browser_page):  # no
     bias, _ = _drag_bias(page, dashboard, BIAS)
     started = time.monotonic()
 
+    seen: list[float] = []
+
     def converged():
         data = page.evaluate(_CHART_DATA, BIAS_CHART)
         if not data or abs(data[1][-1] - bias) > 1e-12:
             return None
         t, estimate = data[0], data[2]
         recent = [d for t_i, d in zip(t, estimate, strict=True) if t_i > t[-1] - 0.5]
+        seen[:] = [min(recent), max(recent)] if recent else []
         return all(abs(d - bias) < CONVERGED * bias for d in recent)
 
-    _wait(page, converged, 60, f"d̂ in the page to converge to δ = {bias:g} rad")
+    try:
+        _wait(page, converged, 60, f"d̂ in the page to converge to δ = {bias:g} rad")
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; d̂ over the last 0.5 s in the page: {seen} "
+                             f"(loop: {dashboard.link.status().detail})") from None
     print(f"\nbias chart: d̂ within {100 * CONVERGED:g}% of δ = {bias:g} rad "
           f"{time.monotonic() - started:.1f} s after the drag")
     # Without bias estimation the wheel would settle at −δ·k1/k3; with it the wheel spins
