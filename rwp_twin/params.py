@@ -394,8 +394,27 @@ def design_study() -> Params:
     return preset("design-study")
 
 
+RIG_ROTOR_MASS = 0.35
+"""m_r identified on the authors' rig [kg] (DESIGN.md §4)."""
+RIG_ROTOR_INERTIA = 0.001248
+"""J_r identified on the authors' rig [kg·m²] (DESIGN.md §4)."""
+
+
+def equivalent_disk(mass: float, inertia: float, density: float) -> tuple[float, float]:
+    """(diameter, thickness) [m] of the solid disk of ``density`` [kg/m³] whose mass and
+    inertia are ``mass`` [kg] and ``inertia`` [kg·m²]: J = m·r²/2 fixes r, m = ρ·t·π·r² t."""
+    radius_squared = 2.0 * inertia / mass
+    return 2.0 * math.sqrt(radius_squared), mass / (density * math.pi * radius_squared)
+
+
 def rig() -> Params:
-    """The authors' identified hardware (DESIGN.md §4): Maxon EC 45 flat class motor."""
+    """The authors' identified hardware (DESIGN.md §4): Maxon EC 45 flat class motor.
+
+    The identified m_r and J_r drive the dynamics; the shipped file also describes the wheel
+    as the aluminium disk with that mass and inertia (:func:`equivalent_disk`: D ≈ 0.169 m,
+    t ≈ 5.8 mm, no hub), so that a flywheel edit starting from it (the dashboard's diameter
+    slider) changes the wheel continuously instead of jumping to an unrelated disk.
+    """
     return preset("rig")
 
 

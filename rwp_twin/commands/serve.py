@@ -12,6 +12,9 @@ from rwp_twin.errors import UserError
 from rwp_twin.runtime.lifetime import PARENT_GRACE
 from rwp_twin.runtime.scheduler import validate_rate
 
+DEFAULT_PRESET = "rig"
+"""Parameter set of a simulated loop the dashboard starts when none is named."""
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``serve`` sub-command."""
@@ -30,7 +33,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--rig", metavar="FILE|NAME", type=Path,
         help="rig file for the CAN backend (hardware/*.toml) or a shipped rig's name; "
         "alone it selects --backend can")
-    add_params_options(parser)
+    # The rig that exists: its 5 A clamp holds about 0.14 rad of tilt, the design study's
+    # only 0.048 rad (a bias of a fifth of the slider's range topples that one).
+    add_params_options(parser, default=DEFAULT_PRESET)
     add("--host", default="127.0.0.1",
         help="address to listen on (default 127.0.0.1: this machine only)")
     add("--port", type=int, default=8080, help="port (default 8080; the next free one if busy)")
