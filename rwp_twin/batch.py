@@ -19,108 +19,139 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
-from rwp_twin.controller import ControllerConfig
-from rwp_twin.estimators import ESTIMATE_SIZE, STATE_SIZE
-from rwp_twin.loop import control_reset, control_tick, resolve_estimator
+from rwp_twin.controller import CONTROLLER_STATE_SIZE, ControllerBlock, ControllerConfig
+from rwp_twin.estimators import ESTIMATE_SIZE, STATE_SIZE, EstimatorBlock
+from rwp_twin.loop import EstimatorLike, Sample, control_reset, control_tick, resolve_estimator
 from rwp_twin.metrics import Tolerances
+from rwp_twin.noise import uniform_open
 from rwp_twin.params import Params
-from rwp_twin.plant import advance_and_sense, plant_params
+from rwp_twin.plant import (
+    PlantBlock,
+    advance_and_sense,
+    plant_params,
+    read_sensors,
+    restart_sensors,
+)
 from rwp_twin.plant_kernels import PLANT_STATE_SIZE
-from rwp_twin.sensors import ring_fill, ring_oldest, sense, sensor_params
+from rwp_twin.sensors import new_delay_ring, sensor_params
+
+F_MAX_THETA, F_SETTLED_AT, F_WHEEL_MEAN, F_RMS_CURRENT, F_LAST_OUTSIDE = range(5)
+"""Columns of the per-scenario figures: max |θ| [rad], time after the last sample with
+|θ| above the band [s] (0: never above), mean θ̇_r over the final window [rad/s], RMS
+current [A], index of that last sample (−1: none)."""
+FIGURE_SIZE = 5
+
+
+class Scenarios(NamedTuple):
+    """Every array of N scenarios, one row (leading axis) per scenario."""
+
+    plant: PlantBlock
+    """The plants' arrays, each with a leading scenario axis."""
+    est_state: np.ndarray
+    """Estimator states, (N, STATE_SIZE)."""
+    est_params: np.ndarray
+    """Estimator parameters, (N, PARAM_SIZE)."""
+    ctrl_params: np.ndarray
+    """Controller parameters, (N, CONTROLLER_SIZE)."""
+    ctrl_state: np.ndarray
+    """Controller states, (N, CONTROLLER_STATE_SIZE)."""
+    estimate: np.ndarray
+    """Last estimates, (N, ESTIMATE_SIZE)."""
+    timing_rng: np.ndarray
+    """Generator state of each scenario's sample-time jitter, (N, 1) uint64."""
+
+
+class Schedule(NamedTuple):
+    """What every scenario of a batch shares: its sampling and its figures' windows."""
+
+    kind: int
+    """Estimator kind (KIND_*)."""
+    dt: float
+    """Nominal sample period [s]."""
+    jitter: float
+    """Sample spacing dt·(1 + jitter·u), u uniform in [−1, 1]; 0: even."""
+    steps: int
+    """Samples per scenario."""
+    settle_band: float
+    """|θ| band of settling [rad]."""
+    window_steps: int
+    """Samples of the final window."""
 
 
 @njit(cache=True)
 def run_scenario(
-    p: np.ndarray,
-    s: np.ndarray,
-    x: np.ndarray,
-    rng: np.ndarray,
-    ring: np.ndarray,
-    head: np.ndarray,
-    kind: int,
-    est_state: np.ndarray,
-    est_params: np.ndarray,
-    ctrl: np.ndarray,
+    plant: PlantBlock,
+    est: EstimatorBlock,
+    ctrl: ControllerBlock,
     estimate: np.ndarray,
-    dt: float,
-    steps: int,
-    settle_band: float,
-    window_steps: int,
-) -> tuple[float, int, float, float]:
-    """Reset and run one scenario in place.
-
-    Returns (max |θ| [rad], index of the last sample with |θ| > band or −1,
-    mean θ̇_r over the last ``window_steps`` samples [rad/s], RMS current [A]).
-    """
-    y_theta, y_wheel = sense(s, x, rng)
-    ring_fill(ring, head, y_theta, y_wheel)
-    control_reset(kind, est_state, est_params, y_theta, y_wheel, estimate)
+    timing_rng: np.ndarray,
+    schedule: Schedule,
+    figures: np.ndarray,
+) -> None:
+    """Reset and run one scenario in place; its figures (F_* columns) into ``figures``."""
+    restart_sensors(plant)
+    y_theta, y_wheel, last_time = read_sensors(plant)
+    control_reset(est, ctrl, y_theta, y_wheel, estimate)
+    x = plant.state
     applied = x[4]
-    max_theta, last_outside, wheel_sum, square_sum = 0.0, -1, 0.0, 0.0
+    steps, window = schedule.steps, schedule.window_steps
+    max_theta, last_outside, settled_at, wheel_sum, square_sum = 0.0, -1, 0.0, 0.0, 0.0
     for k in range(steps):
         magnitude = abs(x[1])
-        if not magnitude <= settle_band:
+        if not magnitude <= schedule.settle_band:
             last_outside = k
+            settled_at = math.nan
+        elif math.isnan(settled_at):
+            settled_at = plant.clock[0]
         if magnitude > max_theta or math.isnan(magnitude):
             max_theta = magnitude
-        if k >= steps - window_steps:
+        if k >= steps - window:
             wheel_sum += x[2]
-        y_theta, y_wheel = ring_oldest(ring, head)
-        command = control_tick(
-            kind, est_state, est_params, ctrl, y_theta, y_wheel, applied, dt, x, estimate
-        )
-        applied = advance_and_sense(p, s, x, rng, ring, head, command, dt)
+        y_theta, y_wheel, taken = read_sensors(plant)
+        since = taken - last_time
+        if since > 0.0:
+            last_time = taken
+        sample = Sample(y_theta, y_wheel, applied, since)
+        command = control_tick(est, ctrl, sample, x, estimate)
+        interval = schedule.dt
+        if schedule.jitter > 0.0:
+            interval *= 1.0 + schedule.jitter * (2.0 * uniform_open(timing_rng) - 1.0)
+        applied = advance_and_sense(plant, command, interval)
         square_sum += applied * applied
-    return max_theta, last_outside, wheel_sum / window_steps, math.sqrt(square_sum / steps)
+    figures[F_MAX_THETA] = max_theta
+    figures[F_SETTLED_AT] = settled_at
+    figures[F_WHEEL_MEAN] = wheel_sum / window
+    figures[F_RMS_CURRENT] = math.sqrt(square_sum / steps)
+    figures[F_LAST_OUTSIDE] = last_outside
 
 
 @njit(cache=True, parallel=True)
-def run_scenarios(
-    p: np.ndarray,
-    s: np.ndarray,
-    x: np.ndarray,
-    rng: np.ndarray,
-    ring: np.ndarray,
-    head: np.ndarray,
-    kind: int,
-    est_state: np.ndarray,
-    est_params: np.ndarray,
-    ctrl: np.ndarray,
-    estimate: np.ndarray,
-    dt: float,
-    steps: int,
-    settle_band: float,
-    window_steps: int,
-    figures: np.ndarray,
-) -> None:
-    """:func:`run_scenario` for every row i of the (N, ...) arrays; figures[i] = its result."""
+def run_scenarios(batch: Scenarios, schedule: Schedule, figures: np.ndarray) -> None:
+    """:func:`run_scenario` for every row i of ``batch``; figures[i] = its result."""
+    # numba's parallel loop takes arrays and scalars, not tuples of them: unpack
+    # here and build each scenario's bundles inside the loop.
+    p, s, x, rng, ring, head, clock = batch.plant
+    est_state, est_params, ctrl_params, ctrl_state = (
+        batch.est_state, batch.est_params, batch.ctrl_params, batch.ctrl_state
+    )
+    estimate, timing_rng = batch.estimate, batch.timing_rng
+    kind, dt, jitter = schedule.kind, schedule.dt, schedule.jitter
+    steps, band, window = schedule.steps, schedule.settle_band, schedule.window_steps
     for i in prange(x.shape[0]):
-        max_theta, last_outside, wheel_mean, rms = run_scenario(
-            p[i],
-            s[i],
-            x[i],
-            rng[i],
-            ring[i],
-            head[i],
-            kind,
-            est_state[i],
-            est_params[i],
-            ctrl[i],
+        run_scenario(
+            PlantBlock(p[i], s[i], x[i], rng[i], ring[i], head[i], clock[i]),
+            EstimatorBlock(kind, est_state[i], est_params[i]),
+            ControllerBlock(ctrl_params[i], ctrl_state[i]),
             estimate[i],
-            dt,
-            steps,
-            settle_band,
-            window_steps,
+            timing_rng[i],
+            Schedule(kind, dt, jitter, steps, band, window),
+            figures[i],
         )
-        figures[i, 0] = max_theta
-        figures[i, 1] = last_outside
-        figures[i, 2] = wheel_mean
-        figures[i, 3] = rms
 
 
 @dataclass(frozen=True)
@@ -172,13 +203,14 @@ def run_batch(
     theta0: Any = 0.0,
     theta_dot0: Any = 0.0,
     wheel_speed0: Any = 0.0,
-    estimator: Any = "homd-bias",
+    estimator: str | EstimatorLike = "homd-bias",
     controller: ControllerConfig | None = None,
     rate: float = 1000.0,
     duration: float = 5.0,
     seed: int = 0,
     tolerances: Tolerances | None = None,
     delay_samples: int = 0,
+    jitter: float = 0.0,
     **plant_options: Any,
 ) -> BatchResult:
     """Run N closed loops; N is the common length of the per-scenario arguments.
@@ -187,13 +219,17 @@ def run_batch(
     ``theta0`` [rad], ``theta_dot0``, ``wheel_speed0`` [rad/s] are scalars or
     length-N arrays. ``estimator`` is a name or an estimator object (then used
     for every scenario); ``controller`` defaults to each parameter set's LQR.
-    Scenario i draws its noise from seed stream i of ``seed``.
-    ``plant_options`` go to :func:`rwp_twin.plant.plant_params`.
+    Scenario i draws its noise from seed stream i of ``seed``. ``jitter``
+    spaces each scenario's samples unevenly, dt·(1 + jitter·u) with u uniform
+    in [−1, 1] from a timing stream of its own; the estimators integrate the
+    actual spacing. ``plant_options`` go to :func:`rwp_twin.plant.plant_params`.
     """
     if not (math.isfinite(rate) and rate > 0):
         raise ValueError(f"rate must be finite and > 0, got {rate!r}")
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration must be finite and > 0, got {duration!r}")
+    if not (math.isfinite(jitter) and 0.0 <= jitter < 1.0):
+        raise ValueError(f"jitter must be a fraction in [0, 1), got {jitter!r}")
     n = _scenario_count(params, theta0, theta_dot0, wheel_speed0)
     sets = [params] * n if isinstance(params, Params) else list(params)
     dt, steps = 1.0 / rate, max(1, round(duration * rate))
@@ -206,37 +242,32 @@ def run_batch(
     x[:, 3] = _broadcast("theta_dot0", theta_dot0, n)
     x[:, 2] = _broadcast("wheel_speed0", wheel_speed0, n)
     rng = np.random.SeedSequence(seed).generate_state(n, np.uint64).reshape(n, 1)
-    ring = np.zeros((n, delay_samples + 1, 2))
+    # A stream of its own, so that jitter does not change the noise a seed gives.
+    timing = np.random.SeedSequence([seed, 1]).generate_state(n, np.uint64).reshape(n, 1)
+    ring_one, _ = new_delay_ring(delay_samples)
+    ring = np.zeros((n, *ring_one.shape))
     head = np.zeros((n, 1), dtype=np.int64)
-    est_state, estimate = np.zeros((n, STATE_SIZE)), np.zeros((n, ESTIMATE_SIZE))
-    figures = np.zeros((n, 4))
-    run_scenarios(
-        p,
-        s,
-        x,
-        rng,
-        ring,
-        head,
-        kind,
-        est_state,
+    clock = np.zeros((n, 1))
+    estimate = np.zeros((n, ESTIMATE_SIZE))
+    batch = Scenarios(
+        PlantBlock(p, s, x, rng, ring, head, clock),
+        np.zeros((n, STATE_SIZE)),
         est_params,
         ctrl,
+        np.zeros((n, CONTROLLER_STATE_SIZE)),
         estimate,
-        dt,
-        steps,
-        tol.settle_theta,
-        window,
-        figures,
+        timing,
     )
-    last_outside = figures[:, 1].astype(np.int64)
-    settling = np.where(last_outside < 0, 0.0, (last_outside + 1) * dt)
-    settling[last_outside == steps - 1] = math.nan
+    figures = np.zeros((n, FIGURE_SIZE))
+    schedule = Schedule(kind, dt, float(jitter), steps, tol.settle_theta, window)
+    run_scenarios(batch, schedule, figures)
+    last_outside = figures[:, F_LAST_OUTSIDE].astype(np.int64)
     return BatchResult(
         success=(last_outside < steps - window) & np.isfinite(x).all(axis=1),
-        settling_time=settling,
-        max_abs_theta=figures[:, 0],
-        steady_wheel_speed=figures[:, 2],
-        rms_current=figures[:, 3],
+        settling_time=figures[:, F_SETTLED_AT].copy(),
+        max_abs_theta=figures[:, F_MAX_THETA].copy(),
+        steady_wheel_speed=figures[:, F_WHEEL_MEAN].copy(),
+        rms_current=figures[:, F_RMS_CURRENT].copy(),
         final_state=x,
         final_estimate=estimate,
         steps=steps,
@@ -245,7 +276,7 @@ def run_batch(
 
 def _scenario_arrays(
     sets: list[Params],
-    estimator: Any,
+    estimator: str | EstimatorLike,
     controller: ControllerConfig | None,
     dt: float,
     delay_samples: int,

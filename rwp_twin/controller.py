@@ -5,6 +5,14 @@ X = (θ, θ̇, θ̇_r) with python-control, continuous or, for a sample time, on
 zero-order-hold discretisation. ``ControllerConfig`` holds K with the current
 clamp and the tilt cut-off, and packs them for the compiled
 ``control_current`` that the closed loop calls every tick.
+
+The closed loop sees the controller as a block (:class:`ControllerBlock`):
+a parameter vector and a state vector, stepped by :func:`controller_step` with
+the estimate and the *measured* time since the previous sample. The LQR law
+is static, so its state is only the last command (what a repeated sample
+holds, see :mod:`rwp_twin.loop`); a controller with modes keeps them in the
+state vector and its timers advance by that measured time, so adding one
+changes no kernel signature.
 """
 
 from __future__ import annotations
@@ -12,6 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from types import ModuleType
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -26,6 +35,10 @@ DEFAULT_R = 1.0
 """The authors' weight on the current [1/A²]."""
 CONTROLLER_SIZE = 5
 """Length of ``ControllerConfig.as_array()``: k1, k2, k3, max_current, tilt_limit."""
+CONTROLLER_STATE_SIZE = 1
+"""Length of a :class:`ControllerBlock`'s state vector."""
+CS_COMMAND = 0
+"""state[CS_COMMAND]: the command of the last sample the controller stepped on [A]."""
 
 
 def _as_array(value: object, where: str) -> np.ndarray:
@@ -72,7 +85,8 @@ def _python_control() -> ModuleType:
     # matplotlib (~0.7 s), which every CLI command would otherwise pay.
     import control
 
-    return control
+    module: ModuleType = control
+    return module
 
 
 def design_lqr(
@@ -185,10 +199,52 @@ def control_current(
         return 0.0
     if abs(theta) > ctrl[4]:
         return 0.0
-    current = -(ctrl[0] * theta + ctrl[1] * theta_dot + ctrl[2] * wheel_speed)
-    limit = ctrl[3]
+    current: float = -(ctrl[0] * theta + ctrl[1] * theta_dot + ctrl[2] * wheel_speed)
+    limit: float = ctrl[3]
     if current > limit:
         return limit
     if current < -limit:
         return -limit
     return current
+
+
+class ControllerBlock(NamedTuple):
+    """The controller as the compiled loop sees it: parameters and state, both float64."""
+
+    params: np.ndarray
+    """``ControllerConfig.as_array()`` (length :data:`CONTROLLER_SIZE`)."""
+    state: np.ndarray
+    """Length :data:`CONTROLLER_STATE_SIZE`; indices CS_*."""
+
+
+def controller_block(config: ControllerConfig) -> ControllerBlock:
+    """A fresh block (state reset) for ``config``."""
+    return ControllerBlock(
+        np.ascontiguousarray(config.as_array(), dtype=np.float64),
+        np.zeros(CONTROLLER_STATE_SIZE),
+    )
+
+
+@njit(cache=True)
+def controller_reset(ctrl: ControllerBlock) -> None:
+    """Forget the past: no command yet (0 A)."""
+    ctrl.state[:] = 0.0
+
+
+@njit(cache=True)
+def controller_step(ctrl: ControllerBlock, estimate: np.ndarray, dt: float) -> float:
+    """The command [A] for ``estimate`` = (θ̂, θ̇̂, θ̇_r̂, …), ``dt`` [s] after the last sample.
+
+    The LQR law is static and its gains are designed for the nominal period,
+    so it does not read ``dt``; the command is kept in the state for holding.
+    """
+    command = control_current(ctrl.params, estimate[0], estimate[1], estimate[2])
+    ctrl.state[CS_COMMAND] = command
+    return command
+
+
+@njit(cache=True)
+def controller_hold(ctrl: ControllerBlock) -> float:
+    """The last command again [A]: for a sample the controller has already acted on."""
+    command: float = ctrl.state[CS_COMMAND]
+    return command

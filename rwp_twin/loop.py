@@ -6,6 +6,14 @@ is a single call into :func:`control_tick`, which the fused runner
 (:mod:`rwp_twin.runner`) and the batch (:mod:`rwp_twin.batch`) call too, so
 there is one copy of the loop logic.
 
+Time is what was measured: every sample carries the time since the previous
+sample (:attr:`Sample.dt`, from the measurement's own timestamps), and the
+estimator integrates exactly that. A sample with ``dt`` ≤ 0 is one the step
+has already acted on (a repeated or out-of-order measurement, or the reading
+the estimator was just reset from): the estimate and the command are held,
+nothing is integrated twice. What happens after long gaps (a stalled loop)
+is the runtime's rule (docs/runtime.md, "Time as measured").
+
 The ``true`` estimator (kind ``KIND_TRUE``) is the ideal-velocity reference of
 the note's §3.3: the angle is the encoder reading (with its bias, quantisation
 and noise), the velocities θ̇ and θ̇_r are the plant's exact ones. With a bias δ
@@ -15,22 +23,54 @@ it therefore feeds I = −K·(X + (δ, 0, 0)) and the wheel settles at −δ·k1
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 from numba import njit
 
-from rwp_twin.controller import ControllerConfig, control_current
+from rwp_twin.controller import (
+    ControllerBlock,
+    ControllerConfig,
+    controller_block,
+    controller_hold,
+    controller_reset,
+    controller_step,
+)
 from rwp_twin.estimators import (
     ESTIMATE_SIZE,
     KIND_TRUE,
     STATE_SIZE,
+    EstimatorBlock,
     estimator_reset,
     estimator_step,
     make_estimator,
 )
 from rwp_twin.params import Params
 from rwp_twin.plant_kernels import PLANT_STATE_SIZE
+
+
+class Sample(NamedTuple):
+    """One measurement as the step consumes it (SI units)."""
+
+    y_theta: float
+    """Pendulum encoder angle [rad]."""
+    y_wheel: float
+    """Motor encoder angle, relative to the pendulum [rad]."""
+    applied_current: float
+    """Current that flowed since the previous sample [A]."""
+    dt: float
+    """Measured time since the previous sample [s]; ≤ 0: already acted on (hold)."""
+
+
+@runtime_checkable
+class EstimatorLike(Protocol):
+    """An estimator as the loop takes it: a kind and its packed parameters."""
+
+    kind: int
+
+    def params_array(self) -> np.ndarray:
+        """The flat parameter vector of the kernels (``rwp_twin.estimators.layout``)."""
+        ...
 
 
 @njit(cache=True)
@@ -44,67 +84,73 @@ def true_estimate(y_theta: float, true_state: np.ndarray, out: np.ndarray) -> No
 
 @njit(cache=True)
 def control_reset(
-    kind: int,
-    est_state: np.ndarray,
-    est_params: np.ndarray,
-    y_theta: float,
-    y_wheel: float,
-    out: np.ndarray,
+    est: EstimatorBlock, ctrl: ControllerBlock, y_theta: float, y_wheel: float, out: np.ndarray
 ) -> None:
-    """Initialise the estimator from a first reading; the estimate becomes undefined (NaN)."""
-    if kind != KIND_TRUE:
-        estimator_reset(kind, est_state, est_params, y_theta, y_wheel)
+    """Initialise estimator and controller from a first reading; the estimate becomes NaN."""
+    if est.kind != KIND_TRUE:
+        estimator_reset(est.kind, est.state, est.params, y_theta, y_wheel)
+    controller_reset(ctrl)
     out[:] = math.nan
 
 
 @njit(cache=True)
 def control_tick(
-    kind: int,
-    est_state: np.ndarray,
-    est_params: np.ndarray,
-    ctrl: np.ndarray,
-    y_theta: float,
-    y_wheel: float,
-    applied_current: float,
-    dt: float,
+    est: EstimatorBlock,
+    ctrl: ControllerBlock,
+    sample: Sample,
     true_state: np.ndarray,
     out: np.ndarray,
 ) -> float:
     """One sample: update the estimate ``out`` and return the current command [A].
 
-    ``applied_current`` [A] is what flowed over the last sample; ``true_state``
-    (plant layout θ_r, θ, θ̇_r, θ̇, I) is read only by the ``true`` kind.
+    ``true_state`` (plant layout θ_r, θ, θ̇_r, θ̇, I) is read only by the
+    ``true`` kind. A sample with ``dt`` ≤ 0 holds estimate and command; a
+    non-finite ``dt`` is a dropped sample (NaN estimate, zero current).
     """
-    if kind == KIND_TRUE:
-        true_estimate(y_theta, true_state, out)
+    dt = sample.dt
+    if dt <= 0.0:
+        return controller_hold(ctrl)
+    if est.kind == KIND_TRUE:
+        true_estimate(sample.y_theta, true_state, out)
     else:
-        estimator_step(kind, est_state, est_params, y_theta, y_wheel, applied_current, dt, out)
-    return control_current(ctrl, out[0], out[1], out[2])
+        estimator_step(
+            est.kind,
+            est.state,
+            est.params,
+            sample.y_theta,
+            sample.y_wheel,
+            sample.applied_current,
+            dt,
+            out,
+        )
+    return controller_step(ctrl, out, dt)
 
 
-def resolve_estimator(estimator: Any, params: Params, dt: float) -> Any:
+def resolve_estimator(estimator: str | EstimatorLike, params: Params, dt: float) -> EstimatorLike:
     """An estimator object from a name (``make_estimator`` with defaults) or an object as is."""
     if isinstance(estimator, str):
         return make_estimator(estimator, params, dt)
-    if not hasattr(estimator, "kind") or not hasattr(estimator, "params_array"):
+    if not isinstance(estimator, EstimatorLike):
         raise TypeError(f"expected an estimator name or object, got {estimator!r}")
     return estimator
 
 
 class ControlStep:
-    """Estimator plus LQR controller, stepped once per sample of ``dt`` seconds.
+    """Estimator plus LQR controller, stepped once per sample.
 
     ``estimator`` is a name of :data:`rwp_twin.estimators.ESTIMATOR_NAMES` or an
     object from :func:`rwp_twin.estimators.make_estimator`; ``controller`` a
     :class:`~rwp_twin.controller.ControllerConfig` (default: the LQR of
-    ``params`` for this ``dt``). All arrays are preallocated; :meth:`tick` does
-    not allocate.
+    ``params`` for the nominal period ``dt`` [s]). Each :meth:`tick` integrates
+    the time since the previous sample, from the timestamps it is given (or
+    ``dt`` for callers that sample evenly and give none). All arrays are
+    preallocated; :meth:`tick` does not allocate.
     """
 
     def __init__(
         self,
         params: Params,
-        estimator: Any = "homd-bias",
+        estimator: str | EstimatorLike = "homd-bias",
         controller: ControllerConfig | None = None,
         dt: float = 1e-3,
     ) -> None:
@@ -112,46 +158,69 @@ class ControlStep:
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
         self.params = params
         self.dt = float(dt)
+        """Nominal sample period [s]: the LQR design's, and the step of untimed ticks."""
         self.est_state = np.zeros(STATE_SIZE)
         self.estimate = np.full(ESTIMATE_SIZE, math.nan)
         """[θ̂, θ̇̂, θ̇_r̂, d̂] after the last tick [rad, rad/s, rad/s, rad]; d̂ NaN if not made."""
+        self.last_time: float | None = None
+        """Timestamp [s] of the last sample integrated (or reset from); None: untimed so far."""
         self._no_truth = np.zeros(PLANT_STATE_SIZE)
         self._last_reading = (0.0, 0.0)
-        self.estimator: Any = None
+        self.estimator: EstimatorLike = resolve_estimator(estimator, params, self.dt)
         self.kind = KIND_TRUE
         self.est_params = np.zeros(0)
-        self.ctrl = np.zeros(0)
-        self.controller: ControllerConfig | None = None
-        self.configure(estimator=estimator, controller=controller, reset=False)
-        if controller is None:
-            self.configure(controller=ControllerConfig.from_params(params, dt=self.dt))
+        self.block = EstimatorBlock(KIND_TRUE, self.est_state, self.est_params)
+        """The estimator as :func:`control_tick` takes it."""
+        self.controller = controller or ControllerConfig.from_params(params, dt=self.dt)
+        self.control = controller_block(self.controller)
+        """The controller as :func:`control_tick` takes it."""
+        self.configure(estimator=self.estimator, reset=False)
+
+    @property
+    def ctrl(self) -> np.ndarray:
+        """The controller's parameter vector (``ControllerConfig.as_array()``)."""
+        return self.control.params
 
     def configure(
         self,
         *,
-        estimator: Any = None,
+        estimator: str | EstimatorLike | None = None,
         controller: ControllerConfig | None = None,
         reset: bool = True,
     ) -> None:
         """Swap the estimator and/or the controller between ticks.
 
         A new estimator starts from the last reading this step saw (``reset``);
-        pass ``reset=False`` to keep the shared state vector as it is.
+        pass ``reset=False`` to keep the shared state vector as it is. A new
+        controller keeps the controller state (the command held).
         """
         if estimator is not None:
             self.estimator = resolve_estimator(estimator, self.params, self.dt)
             self.kind = int(self.estimator.kind)
             self.est_params = np.ascontiguousarray(self.estimator.params_array(), dtype=np.float64)
+            self.block = EstimatorBlock(self.kind, self.est_state, self.est_params)
             if reset:
-                self.reset(*self._last_reading)
+                self.reset(*self._last_reading, timestamp=self.last_time)
         if controller is not None:
             self.controller = controller
-            self.ctrl = np.ascontiguousarray(controller.as_array(), dtype=np.float64)
+            self.control = ControllerBlock(
+                np.ascontiguousarray(controller.as_array(), dtype=np.float64), self.control.state
+            )
 
-    def reset(self, y_theta: float, y_wheel: float) -> None:
-        """Initialise the estimator from a reading (y_θ, y_θr) [rad]."""
+    def reset(self, y_theta: float, y_wheel: float, timestamp: float | None = None) -> None:
+        """Initialise the estimator from a reading (y_θ, y_θr) [rad] taken at ``timestamp`` [s].
+
+        A later tick with the same timestamp is this very reading: it is held.
+        """
         self._last_reading = (float(y_theta), float(y_wheel))
-        control_reset(self.kind, self.est_state, self.est_params, y_theta, y_wheel, self.estimate)
+        self.last_time = None if timestamp is None else float(timestamp)
+        control_reset(self.block, self.control, y_theta, y_wheel, self.estimate)
+
+    def interval(self, timestamp: float | None) -> float:
+        """The time [s] a tick at ``timestamp`` would integrate (≤ 0: it would hold)."""
+        if timestamp is None or self.last_time is None:
+            return self.dt
+        return timestamp - self.last_time
 
     def tick(
         self,
@@ -159,26 +228,26 @@ class ControlStep:
         y_wheel: float,
         applied_current: float,
         true_state: np.ndarray | None = None,
+        *,
+        timestamp: float | None = None,
     ) -> float:
-        """One sample: readings [rad], the current applied over the last sample [A] → command [A].
+        """One sample: readings [rad], the current applied since the last sample [A] → command [A].
 
-        The command is before any supervisor. ``true_state`` (plant layout) is
-        required by the ``true`` estimator and ignored by the others.
+        ``timestamp`` [s] is when the readings were taken (the measurement's
+        own stamp): the estimator integrates the time since the last sample,
+        and a reading not newer than that one is held. Without it, one
+        nominal period ``dt``. The command is before any supervisor.
+        ``true_state`` (plant layout) is required by the ``true`` estimator
+        and ignored by the others.
         """
         if true_state is None:
             if self.kind == KIND_TRUE:
                 raise ValueError("the 'true' estimator needs true_state")
             true_state = self._no_truth
-        self._last_reading = (y_theta, y_wheel)
-        return control_tick(
-            self.kind,
-            self.est_state,
-            self.est_params,
-            self.ctrl,
-            y_theta,
-            y_wheel,
-            applied_current,
-            self.dt,
-            true_state,
-            self.estimate,
-        )
+        dt = self.interval(timestamp)
+        if dt > 0.0:
+            self._last_reading = (y_theta, y_wheel)
+            if timestamp is not None:
+                self.last_time = float(timestamp)
+        sample = Sample(float(y_theta), float(y_wheel), float(applied_current), float(dt))
+        return control_tick(self.block, self.control, sample, true_state, self.estimate)

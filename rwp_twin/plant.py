@@ -11,6 +11,7 @@ arrays. The physics and the sensor model are documented in
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -93,22 +94,47 @@ def plant_params(
     return p
 
 
+class PlantBlock(NamedTuple):
+    """The simulated plant as compiled kernels take it: every array it owns, by role."""
+
+    params: np.ndarray
+    """Physics, float64 of PLANT_PARAM_SIZE (:mod:`rwp_twin.plant_kernels` P_*)."""
+    sensors: np.ndarray
+    """Encoder model, float64 of SENSOR_PARAM_SIZE (:mod:`rwp_twin.sensors` S_*)."""
+    state: np.ndarray
+    """x = (θ_r, θ, θ̇_r, θ̇, I), float64 of PLANT_STATE_SIZE."""
+    rng: np.ndarray
+    """Noise generator state, one uint64 (:mod:`rwp_twin.noise`)."""
+    ring: np.ndarray
+    """Delay line of readings, shape (delay + 1, 2)."""
+    head: np.ndarray
+    """Newest slot of ``ring``, one int64."""
+    clock: np.ndarray
+    """Simulated time since the last reset [s], one float64: the time of every reading."""
+
+
 @njit(cache=True)
-def advance_and_sense(
-    p: np.ndarray,
-    s: np.ndarray,
-    x: np.ndarray,
-    rng: np.ndarray,
-    ring: np.ndarray,
-    head: np.ndarray,
-    command: float,
-    dt: float,
-) -> float:
-    """Integrate one sample, then take the sensor reading at its end; returns the mean current."""
-    applied = plant_advance(p, x, command, dt)
-    y_theta, y_wheel = sense(s, x, rng)
-    ring_push(ring, head, y_theta, y_wheel)
+def advance_and_sense(plant: PlantBlock, command: float, dt: float) -> float:
+    """Integrate one sample of ``dt`` [s], then take the reading at its end; the mean current."""
+    applied = plant_advance(plant.params, plant.state, command, dt)
+    plant.clock[0] += dt
+    y_theta, y_wheel = sense(plant.sensors, plant.state, plant.rng)
+    ring_push(plant.ring, plant.head, y_theta, y_wheel, plant.clock[0])
     return applied
+
+
+@njit(cache=True)
+def restart_sensors(plant: PlantBlock) -> None:
+    """At a reset: the clock at 0 and the delay line full of the reading of the state now."""
+    plant.clock[0] = 0.0
+    y_theta, y_wheel = sense(plant.sensors, plant.state, plant.rng)
+    ring_fill(plant.ring, plant.head, y_theta, y_wheel, 0.0)
+
+
+@njit(cache=True)
+def read_sensors(plant: PlantBlock) -> tuple[float, float, float]:
+    """What the loop gets now, the oldest reading in the delay line: (y_θ, y_θr [rad], t [s])."""
+    return ring_oldest(plant.ring, plant.head)
 
 
 class SimulatedPlant:
@@ -136,7 +162,7 @@ class SimulatedPlant:
         max_substep: float = DEFAULT_MAX_SUBSTEP,
     ) -> None:
         self.params = params
-        self._physics_options = {
+        self._physics_options: dict[str, Any] = {
             "current_lag": current_lag,
             "coulomb_pendulum": coulomb_pendulum,
             "coulomb_wheel": coulomb_wheel,
@@ -151,9 +177,10 @@ class SimulatedPlant:
         )
         self.rng_state = new_rng_state(rng_seed)
         self.ring, self.ring_head = new_delay_ring(delay_samples)
+        self._block: PlantBlock | None = None
         self.state = np.zeros(PLANT_STATE_SIZE)
-        self.time = 0.0
-        """Simulated time since the last reset [s]."""
+        self.clock = np.zeros(1)
+        """Simulated time since the last reset [s], in an array the kernels advance."""
         self.applied_current = 0.0
         """Mean current over the last sample [A] (what the estimators' model parts need)."""
         start = self.rng_state.copy()
@@ -171,10 +198,36 @@ class SimulatedPlant:
         self.plant_params = plant_params(params, **self._physics_options)
         self.params = params
 
+    def block(self) -> PlantBlock:
+        """This plant's arrays as the compiled kernels take them (shared, not copied)."""
+        block = self._block
+        # Rebuilt when an array was replaced (set_params does), not only mutated.
+        if (
+            block is None
+            or block.params is not self.plant_params
+            or block.sensors is not self.sensor_params
+            or block.state is not self.state
+        ):
+            block = self._block = PlantBlock(
+                self.plant_params,
+                self.sensor_params,
+                self.state,
+                self.rng_state,
+                self.ring,
+                self.ring_head,
+                self.clock,
+            )
+        return block
+
+    @property
+    def time(self) -> float:
+        """Simulated time since the last reset [s]."""
+        return float(self.clock[0])
+
     @property
     def delay_samples(self) -> int:
         """Measurement delay in samples."""
-        return self.ring.shape[0] - 1
+        return int(self.ring.shape[0]) - 1
 
     def reset(
         self,
@@ -191,10 +244,8 @@ class SimulatedPlant:
             if not math.isfinite(value):
                 raise ValueError(f"{name} must be finite, got {value!r}")
         self.state[:] = values
-        self.time = 0.0
         self.applied_current = float(current0)
-        y_theta, y_wheel = sense(self.sensor_params, self.state, self.rng_state)
-        ring_fill(self.ring, self.ring_head, y_theta, y_wheel)
+        restart_sensors(self.block())
 
     def advance(self, current_command: float, dt: float) -> None:
         """Hold ``current_command`` [A] for ``dt`` [s] (clamped, through the current lag)."""
@@ -203,21 +254,16 @@ class SimulatedPlant:
                 f"advance needs dt > 0 and a finite command, got dt={dt!r}, "
                 f"current_command={current_command!r}"
             )
-        self.applied_current = advance_and_sense(
-            self.plant_params,
-            self.sensor_params,
-            self.state,
-            self.rng_state,
-            self.ring,
-            self.ring_head,
-            current_command,
-            dt,
-        )
-        self.time += dt
+        self.applied_current = advance_and_sense(self.block(), current_command, dt)
 
     def measure(self) -> tuple[float, float]:
         """(y_θ, y_θr) [rad]: the encoder readings, ``delay_samples`` samples old."""
-        return ring_oldest(self.ring, self.ring_head)
+        y_theta, y_wheel, _ = read_sensors(self.block())
+        return y_theta, y_wheel
+
+    def reading(self) -> tuple[float, float, float]:
+        """(y_θ, y_θr) [rad] as :meth:`measure`, and the simulated time they were taken [s]."""
+        return read_sensors(self.block())
 
     def kick(self, impulse: float) -> None:
         """An angular impulse [N·m·s] on the pendulum (a tap), applied now."""

@@ -18,62 +18,105 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
 
-from rwp_twin.loop import ControlStep, control_tick
-from rwp_twin.plant import SimulatedPlant, advance_and_sense
+from rwp_twin.controller import ControllerBlock, ControllerConfig
+from rwp_twin.estimators import EstimatorBlock
+from rwp_twin.loop import ControlStep, EstimatorLike, Sample, control_tick
+from rwp_twin.params import Params
+from rwp_twin.plant import PlantBlock, SimulatedPlant, advance_and_sense, read_sensors
 from rwp_twin.plant_kernels import plant_kick
-from rwp_twin.sensors import S_BIAS, ring_oldest
+from rwp_twin.sensors import S_BIAS
+
+
+class Kicks(NamedTuple):
+    """Kicks scheduled at the start of samples."""
+
+    steps: np.ndarray
+    """Sample indices, sorted (int64)."""
+    impulses: np.ndarray
+    """Angular impulse of each [N·m·s]."""
+
+
+class Records(NamedTuple):
+    """Preallocated per-sample records of :func:`run_steps`, one row per sample."""
+
+    time: np.ndarray
+    """Sample instant t_k [s]."""
+    state: np.ndarray
+    """Plant state at t_k, shape (n, 5)."""
+    measurement: np.ndarray
+    """Readings the loop used, shape (n, 2)."""
+    estimate: np.ndarray
+    """Estimate after the sample, shape (n, 4)."""
+    command: np.ndarray
+    """Current command [A]."""
+    current: np.ndarray
+    """Mean current over the sample [A]."""
 
 
 @njit(cache=True)
 def run_steps(
-    p: np.ndarray,
-    s: np.ndarray,
-    x: np.ndarray,
-    rng: np.ndarray,
-    ring: np.ndarray,
-    head: np.ndarray,
-    kind: int,
-    est_state: np.ndarray,
-    est_params: np.ndarray,
-    ctrl: np.ndarray,
+    plant: PlantBlock,
+    est: EstimatorBlock,
+    ctrl: ControllerBlock,
     estimate: np.ndarray,
-    dt: float,
+    last_reading_time: float,
+    intervals: np.ndarray,
     applied: float,
-    kick_steps: np.ndarray,
-    kick_impulses: np.ndarray,
-    rec_state: np.ndarray,
-    rec_measurement: np.ndarray,
-    rec_estimate: np.ndarray,
-    rec_command: np.ndarray,
-    rec_current: np.ndarray,
-) -> float:
-    """Run ``len(rec_command)`` samples in place; returns the last sample's mean current [A].
+    kicks: Kicks,
+    rec: Records,
+) -> tuple[float, float]:
+    """Run ``len(intervals)`` samples in place.
 
-    ``kick_steps`` (sorted int64) and ``kick_impulses`` [N·m·s] schedule kicks
-    at the start of those samples. Every ``rec_*`` array has one row per sample.
+    Returns the last sample's mean current [A] and the time of the last
+    reading the estimator integrated [s].
+
+    Sample k is held for ``intervals[k]`` [s] (the sample spacing, even or
+    not). Each reading carries the simulated time it was taken, and the
+    estimator integrates the time since the reading it last used
+    (``last_reading_time`` [s] at the start; a reading not newer is held).
     """
     next_kick = 0
-    for k in range(rec_command.shape[0]):
-        while next_kick < kick_steps.shape[0] and kick_steps[next_kick] == k:
-            plant_kick(p, x, kick_impulses[next_kick])
+    last_time = last_reading_time
+    for k in range(intervals.shape[0]):
+        while next_kick < kicks.steps.shape[0] and kicks.steps[next_kick] == k:
+            plant_kick(plant.params, plant.state, kicks.impulses[next_kick])
             next_kick += 1
-        rec_state[k, :] = x
-        y_theta, y_wheel = ring_oldest(ring, head)
-        rec_measurement[k, 0] = y_theta
-        rec_measurement[k, 1] = y_wheel
-        command = control_tick(
-            kind, est_state, est_params, ctrl, y_theta, y_wheel, applied, dt, x, estimate
-        )
-        rec_estimate[k, :] = estimate
-        rec_command[k] = command
-        applied = advance_and_sense(p, s, x, rng, ring, head, command, dt)
-        rec_current[k] = applied
-    return applied
+        rec.time[k] = plant.clock[0]
+        rec.state[k, :] = plant.state
+        y_theta, y_wheel, taken = read_sensors(plant)
+        rec.measurement[k, 0] = y_theta
+        rec.measurement[k, 1] = y_wheel
+        since = taken - last_time
+        if since > 0.0:
+            last_time = taken
+        sample = Sample(y_theta, y_wheel, applied, since)
+        command = control_tick(est, ctrl, sample, plant.state, estimate)
+        rec.estimate[k, :] = estimate
+        rec.command[k] = command
+        applied = advance_and_sense(plant, command, intervals[k])
+        rec.current[k] = applied
+    return applied, last_time
+
+
+def sample_intervals(
+    steps: int, dt: float, jitter: float = 0.0, seed: int | None = 0
+) -> np.ndarray:
+    """``steps`` sample spacings [s] around ``dt``: each dt·(1 + jitter·u), u uniform in [−1, 1].
+
+    ``jitter`` is a fraction in [0, 1); 0 gives even sampling. The authors'
+    rig logs show spacings from 0.28 to 0.76 ms at a nominal 0.5 ms (jitter ≈ 0.5).
+    """
+    if not (math.isfinite(jitter) and 0.0 <= jitter < 1.0):
+        raise ValueError(f"jitter must be a fraction in [0, 1), got {jitter!r}")
+    if jitter == 0.0:
+        return np.full(steps, dt)
+    u = np.random.default_rng(seed).uniform(-1.0, 1.0, steps)
+    return dt * (1.0 + jitter * u)
 
 
 @dataclass(frozen=True)
@@ -114,8 +157,8 @@ class Trajectory:
 
     @property
     def dt(self) -> float:
-        """Sample time [s]."""
-        return float(self.t[1] - self.t[0]) if len(self.t) > 1 else math.nan
+        """Nominal sample time [s]: the mean spacing of the samples."""
+        return float((self.t[-1] - self.t[0]) / (len(self.t) - 1)) if len(self.t) > 1 else math.nan
 
 
 class ClosedLoop:
@@ -128,60 +171,81 @@ class ClosedLoop:
     def reset(self, **initial: float) -> None:
         """Reset the plant (keywords of :meth:`SimulatedPlant.reset`), then the estimator."""
         self.plant.reset(**initial)
-        self.step.reset(*self.plant.measure())
+        y_theta, y_wheel, taken = self.plant.reading()
+        self.step.reset(y_theta, y_wheel, timestamp=taken)
 
-    def tick(self) -> float:
-        """One sample through the Python-level API (what a real-time loop does); the command."""
-        y_theta, y_wheel = self.plant.measure()
-        command = self.step.tick(y_theta, y_wheel, self.plant.applied_current, self.plant.state)
-        self.plant.advance(command, self.step.dt)
+    def tick(self, dt: float | None = None) -> float:
+        """One sample through the Python-level API (what a real-time loop does); the command.
+
+        The plant then holds it for ``dt`` [s] (default: the step's nominal period).
+        """
+        y_theta, y_wheel, taken = self.plant.reading()
+        plant, step = self.plant, self.step
+        command = step.tick(y_theta, y_wheel, plant.applied_current, plant.state, timestamp=taken)
+        plant.advance(command, step.dt if dt is None else dt)
         return command
 
-    def run(self, steps: int, kicks: Sequence[tuple[float, float]] = ()) -> Trajectory:
+    def run(
+        self,
+        steps: int,
+        kicks: Sequence[tuple[float, float]] = (),
+        intervals: Sequence[float] | np.ndarray | None = None,
+    ) -> Trajectory:
         """Run ``steps`` samples in one compiled call; ``kicks`` are (time [s], impulse [N·m·s]).
 
-        A kick's time is rounded to the nearest sample after the current time.
+        ``intervals`` [s], one per sample, space the samples unevenly (a stall
+        is one long interval; :func:`sample_intervals` makes jitter); default:
+        every sample one nominal period. A kick's time is rounded to the
+        nearest sample at or after the current time.
         """
         if isinstance(steps, bool) or int(steps) != steps or steps < 1:
             raise ValueError(f"steps must be a whole number >= 1, got {steps!r}")
-        steps, dt, plant, step = int(steps), self.step.dt, self.plant, self.step
-        kick_steps, kick_impulses = _kick_schedule(kicks, plant.time, dt, steps)
-        rec = _records(steps)
+        steps, plant, step = int(steps), self.plant, self.step
+        spacing = _intervals(intervals, steps, step.dt)
         start = plant.time
-        plant.applied_current = run_steps(
-            plant.plant_params,
-            plant.sensor_params,
-            plant.state,
-            plant.rng_state,
-            plant.ring,
-            plant.ring_head,
-            step.kind,
-            step.est_state,
-            step.est_params,
-            step.ctrl,
+        times = start + np.concatenate(([0.0], np.cumsum(spacing[:-1])))
+        rec = _records(steps)
+        # Untimed so far (no reset with a timestamp): the first reading counts one period.
+        last = plant.reading()[2] - step.dt if step.last_time is None else step.last_time
+        plant.applied_current, last_time = run_steps(
+            plant.block(),
+            step.block,
+            step.control,
             step.estimate,
-            dt,
+            last,
+            spacing,
             plant.applied_current,
-            kick_steps,
-            kick_impulses,
-            *rec,
+            _kick_schedule(kicks, times, spacing),
+            rec,
         )
-        plant.time = start + steps * dt
-        step._last_reading = tuple(plant.measure())
+        step.last_time = last_time
+        step._last_reading = (float(rec.measurement[-1, 0]), float(rec.measurement[-1, 1]))
         return Trajectory(
-            t=start + dt * np.arange(steps),
-            state=rec[0],
-            measurement=rec[1],
-            estimate=rec[2],
-            command=rec[3],
-            current=rec[4],
+            t=rec.time,
+            state=rec.state,
+            measurement=rec.measurement,
+            estimate=rec.estimate,
+            command=rec.command,
+            current=rec.current,
             bias=float(plant.sensor_params[S_BIAS]),
             estimator_kind=step.kind,
         )
 
 
-def _records(steps: int) -> tuple[np.ndarray, ...]:
-    return (
+def _intervals(intervals: Sequence[float] | np.ndarray | None, steps: int, dt: float) -> np.ndarray:
+    if intervals is None:
+        return np.full(steps, dt)
+    spacing = np.ascontiguousarray(intervals, dtype=np.float64).reshape(-1)
+    if spacing.shape[0] != steps:
+        raise ValueError(f"intervals: expected {steps} sample spacings, got {spacing.shape[0]}")
+    if not (np.all(np.isfinite(spacing)) and np.all(spacing > 0)):
+        raise ValueError("intervals: every sample spacing must be finite and > 0 [s]")
+    return spacing
+
+
+def _records(steps: int) -> Records:
+    return Records(
+        np.empty(steps),
         np.empty((steps, 5)),
         np.empty((steps, 2)),
         np.empty((steps, 4)),
@@ -191,43 +255,47 @@ def _records(steps: int) -> tuple[np.ndarray, ...]:
 
 
 def _kick_schedule(
-    kicks: Sequence[tuple[float, float]], start: float, dt: float, steps: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted (sample index, impulse) arrays; a kick outside the run is an error."""
+    kicks: Sequence[tuple[float, float]], times: np.ndarray, spacing: np.ndarray
+) -> Kicks:
+    """Sorted (sample index, impulse) arrays, each kick at its nearest sample; outside: error."""
     rows = []
     for time, impulse in kicks:
         if not (math.isfinite(time) and math.isfinite(impulse)):
             raise ValueError(f"kick ({time!r}, {impulse!r}) must be finite")
-        index = round((time - start) / dt)
-        if not 0 <= index < steps:
-            end = start + steps * dt
-            raise ValueError(f"kick at t = {time!r} s is outside the run [{start}, {end})")
+        index = int(np.argmin(np.abs(times - time)))
+        end = times[-1] + spacing[-1]
+        if not times[0] - 0.5 * spacing[0] <= time < end - 0.5 * spacing[-1]:
+            raise ValueError(f"kick at t = {time!r} s is outside the run [{times[0]}, {end})")
         rows.append((index, impulse))
     rows.sort()
-    return (
+    return Kicks(
         np.array([r[0] for r in rows], dtype=np.int64),
         np.array([r[1] for r in rows], dtype=np.float64),
     )
 
 
 def simulate(
-    params: Any,
+    params: Params,
     *,
-    estimator: Any = "homd-bias",
-    controller: Any = None,
+    estimator: str | EstimatorLike = "homd-bias",
+    controller: ControllerConfig | None = None,
     rate: float = 1000.0,
     duration: float = 10.0,
     theta0: float = 0.0,
     theta_dot0: float = 0.0,
     wheel_speed0: float = 0.0,
     kicks: Sequence[tuple[float, float]] = (),
+    jitter: float = 0.0,
+    jitter_seed: int | None = 0,
     **plant_options: Any,
 ) -> Trajectory:
     """One closed-loop run of ``duration`` seconds at ``rate`` Hz from the given initial state.
 
     ``params`` supplies the plant, the sensors (bias, noise, counts) and the
     default LQR; ``plant_options`` go to :class:`SimulatedPlant` (``rng_seed``,
-    ``current_lag``, ``coulomb_pendulum``, ``delay_samples``, ...).
+    ``current_lag``, ``coulomb_pendulum``, ``delay_samples``, ...). ``jitter``
+    spaces the samples unevenly (:func:`sample_intervals`, seeded by
+    ``jitter_seed``); the estimator integrates the actual spacing.
     """
     if not (math.isfinite(rate) and rate > 0):
         raise ValueError(f"rate must be finite and > 0, got {rate!r}")
@@ -237,4 +305,5 @@ def simulate(
     plant = SimulatedPlant(params, **plant_options)
     loop = ClosedLoop(plant, ControlStep(params, estimator, controller, dt))
     loop.reset(theta0=theta0, theta_dot0=theta_dot0, wheel_speed0=wheel_speed0)
-    return loop.run(max(1, round(duration * rate)), kicks)
+    steps = max(1, round(duration * rate))
+    return loop.run(steps, kicks, sample_intervals(steps, dt, jitter, jitter_seed))

@@ -12,8 +12,9 @@ shaft against the code wheel), so with noise a reading dithers between
 neighbouring counts. Rounding to the nearest count assumes the encoder zero
 sits mid-count; any other offset is part of δ.
 
-Delay: readings go into a ring of ``delay + 1`` slots; the loop reads the
-oldest slot, i.e. the reading taken ``delay`` samples ago.
+Delay: readings go into a ring of ``delay + 1`` slots, each with the time it
+was taken; the loop reads the oldest slot, i.e. the reading taken ``delay``
+samples ago, and its time stamps the measurement.
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ from rwp_twin.noise import standard_normal_pair
 S_BIAS, S_NOISE_STD, S_PENDULUM_CPR, S_WHEEL_CPR = range(4)
 """Indices of the sensor parameter vector: δ [rad], σ [rad], counts per revolution."""
 SENSOR_PARAM_SIZE = 4
+R_THETA, R_WHEEL, R_TIME = range(3)
+"""Columns of a delay-ring slot: y_θ [rad], y_θr [rad], when the reading was taken [s]."""
+READING_SIZE = 3
 
 
 def sensor_params(bias: float, noise_std: float, pendulum_cpr: int, wheel_cpr: int) -> np.ndarray:
@@ -43,10 +47,13 @@ def sensor_params(bias: float, noise_std: float, pendulum_cpr: int, wheel_cpr: i
 
 
 def new_delay_ring(delay_samples: int) -> tuple[np.ndarray, np.ndarray]:
-    """(ring of shape (delay + 1, 2), head index array of one int64) for a measurement delay."""
+    """(ring of shape (delay + 1, 3), head index array of one int64) for a measurement delay.
+
+    Each slot is one reading (y_θ [rad], y_θr [rad], the time it was taken [s]).
+    """
     if isinstance(delay_samples, bool) or int(delay_samples) != delay_samples or delay_samples < 0:
         raise ValueError(f"delay_samples must be a whole number >= 0, got {delay_samples!r}")
-    return np.zeros((int(delay_samples) + 1, 2)), np.zeros(1, dtype=np.int64)
+    return np.zeros((int(delay_samples) + 1, READING_SIZE)), np.zeros(1, dtype=np.int64)
 
 
 @njit(cache=True)
@@ -72,23 +79,33 @@ def sense(s: np.ndarray, x: np.ndarray, rng: np.ndarray) -> tuple[float, float]:
 
 
 @njit(cache=True)
-def ring_push(ring: np.ndarray, head: np.ndarray, y_theta: float, y_wheel: float) -> None:
-    """Store the newest reading in the delay ring."""
+def ring_push(
+    ring: np.ndarray, head: np.ndarray, y_theta: float, y_wheel: float, taken: float
+) -> None:
+    """Store the newest reading, taken at time ``taken`` [s], in the delay ring."""
     head[0] = (head[0] + 1) % ring.shape[0]
-    ring[head[0], 0] = y_theta
-    ring[head[0], 1] = y_wheel
+    ring[head[0], R_THETA] = y_theta
+    ring[head[0], R_WHEEL] = y_wheel
+    ring[head[0], R_TIME] = taken
 
 
 @njit(cache=True)
-def ring_fill(ring: np.ndarray, head: np.ndarray, y_theta: float, y_wheel: float) -> None:
-    """Fill every slot with one reading (at reset: the sensor has seen nothing else)."""
+def ring_fill(
+    ring: np.ndarray, head: np.ndarray, y_theta: float, y_wheel: float, taken: float
+) -> None:
+    """Fill every slot with one reading (at reset: the sensor has seen nothing else).
+
+    Every slot gets the same time, so the loop knows them for one reading and
+    holds (integrates nothing) until a new one comes out of the delay line.
+    """
     head[0] = 0
-    ring[:, 0] = y_theta
-    ring[:, 1] = y_wheel
+    ring[:, R_THETA] = y_theta
+    ring[:, R_WHEEL] = y_wheel
+    ring[:, R_TIME] = taken
 
 
 @njit(cache=True)
-def ring_oldest(ring: np.ndarray, head: np.ndarray) -> tuple[float, float]:
-    """The reading taken ``len(ring) − 1`` samples ago."""
+def ring_oldest(ring: np.ndarray, head: np.ndarray) -> tuple[float, float, float]:
+    """The reading taken ``len(ring) − 1`` samples ago: (y_θ [rad], y_θr [rad], time [s])."""
     i = (head[0] + 1) % ring.shape[0]
-    return ring[i, 0], ring[i, 1]
+    return ring[i, R_THETA], ring[i, R_WHEEL], ring[i, R_TIME]

@@ -23,8 +23,9 @@ def test_scipy_baseline_is_the_same_closed_loop():
     estimator = make_estimator("homd-bias", params, 1e-3, discretization="euler")
     fused = simulate(params, estimator=estimator, theta0=0.05, duration=1.0)
     assert np.max(np.abs(baseline[:, 0] - fused.theta)) < 1e-9
-    assert np.max(np.abs(baseline[:, 2] - fused.estimate[:, 3])) < 1e-9
-    assert np.max(np.abs(fused.estimate[:, 3])) > 0.01  # the bias estimate really moved
+    # Both hold at the first sample (no estimate yet: NaN, compared equal).
+    np.testing.assert_allclose(baseline[:, 2], fused.estimate[:, 3], rtol=0, atol=1e-9)
+    assert np.nanmax(np.abs(fused.estimate[:, 3])) > 0.01  # the bias estimate really moved
 
 
 def test_bench_sim_prints_its_figures(capsys):

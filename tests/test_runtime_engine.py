@@ -94,11 +94,11 @@ class ExplodingStep:
     def __init__(self, step, calls):
         self.inner, self.calls = step, calls
 
-    def tick(self, *args):
+    def tick(self, *args, **kwargs):
         self.calls -= 1
         if self.calls < 0:
             raise FloatingPointError("injected estimator failure")
-        return self.inner.tick(*args)
+        return self.inner.tick(*args, **kwargs)
 
     def __getattr__(self, name):
         return getattr(self.inner, name)

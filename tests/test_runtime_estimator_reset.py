@@ -56,16 +56,24 @@ def test_reset_estimator_restarts_the_bias_estimate_and_nothing_else():
     before, after = table[SETTLE_TICKS - 1], table[SETTLE_TICKS]
     assert after[COLUMN_INDEX["tick"]] == SETTLE_TICKS
 
-    # Exactly a fresh estimator started from this tick's reading and stepped once.
+    # Exactly a fresh estimator started from this tick's reading: this tick holds (the
+    # reading it was reset from is not integrated again), the next one steps it once.
     fresh = ControlStep(engine.prepared.params, engine.prepared.estimator,
                         engine.prepared.controller, PERIOD)
     y_theta, y_wheel = after[COLUMN_INDEX["theta_measured"]], after[
         COLUMN_INDEX["wheel_angle_measured"]]
-    fresh.reset(y_theta, y_wheel)
-    fresh.tick(y_theta, y_wheel, after[COLUMN_INDEX["current_measured"]])
-    restarted = after[[COLUMN_INDEX[n] for n in ESTIMATE]]
+    fresh.reset(y_theta, y_wheel, timestamp=0.0)
+    assert fresh.tick(y_theta, y_wheel, 0.0, timestamp=0.0) == 0.0
+    assert np.all(np.isnan(after[[COLUMN_INDEX[n] for n in ESTIMATE]]))
+    assert after[COLUMN_INDEX["current_command"]] == 0.0
+    engine.step_headless()
+    following = _rows(engine)[SETTLE_TICKS + 1]
+    fresh.tick(following[COLUMN_INDEX["theta_measured"]],
+               following[COLUMN_INDEX["wheel_angle_measured"]],
+               following[COLUMN_INDEX["current_measured"]], timestamp=PERIOD)
+    restarted = following[[COLUMN_INDEX[n] for n in ESTIMATE]]
     np.testing.assert_allclose(restarted, fresh.estimate, rtol=0, atol=1e-12)
-    assert abs(after[COLUMN_INDEX["bias_hat"]]) < 1e-3 * BIAS  # back at its initial value, 0
+    assert abs(following[COLUMN_INDEX["bias_hat"]]) < 1e-3 * BIAS  # back near its initial 0
 
     # The plant, the drive and the tunables are untouched by it.
     assert after[COLUMN_INDEX["armed"]] == 1.0 and engine.supervisor.armed

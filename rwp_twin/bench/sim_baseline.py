@@ -64,6 +64,12 @@ def scipy_closed_loop(
     for i in range(steps):
         y = _quantize(x[1] + sensors.pendulum_bias, sensors.pendulum_cpr)
         yw = _quantize(x[0], sensors.wheel_cpr)
+        if i == 0:
+            # The estimator starts from this very reading: nothing to integrate, no
+            # estimate yet, hold 0 A.
+            out[i] = (x[1], x[2], np.nan)
+            x = solve_ivp(rhs, (0.0, dt), x, args=(current,)).y[:, -1]
+            continue
         theta = y - d
         e = p1 - theta
         p1, p2 = (

@@ -32,6 +32,7 @@ from rwp_twin.estimators.layout import (
     KIND_TRUE,
     PARAM_SIZE,
     STATE_SIZE,
+    EstimatorBlock,
 )
 
 __all__ = [
@@ -51,6 +52,7 @@ __all__ = [
     "CanonicalBiasObserver",
     "ConstantGainBiasObserver",
     "Estimator",
+    "EstimatorBlock",
     "FiniteDifferenceEstimator",
     "HomdBiasObserver",
     "HomdEstimator",

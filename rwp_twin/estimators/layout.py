@@ -8,6 +8,8 @@ integers that numba freezes into the compiled kernels.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
@@ -43,6 +45,19 @@ ESTIMATOR_NAMES = {
 
 BIAS_KINDS = (KIND_HOMD_BIAS, KIND_CONSTANT_GAIN, KIND_CANONICAL, KIND_REDUCED)
 """Kinds whose out[3] carries a bias estimate."""
+
+
+
+class EstimatorBlock(NamedTuple):
+    """An estimator as the compiled loop sees it: its kind, state and parameters."""
+
+    kind: int
+    """KIND_*."""
+    state: np.ndarray
+    """float64, length :data:`STATE_SIZE`; indices S_*."""
+    params: np.ndarray
+    """float64, length :data:`PARAM_SIZE`; indices P_*."""
+
 
 # --- state vector -------------------------------------------------------------
 STATE_SIZE = 8

@@ -35,7 +35,8 @@ class Measurement(NamedTuple):
     """One reading of the rig, stamped with when it was taken."""
 
     timestamp: float
-    """When the reading was taken, on the loop clock [s]."""
+    """When the reading was taken, on the loop clock [s]. The estimators integrate the time
+    between consecutive timestamps; an equal one is the same reading again (held)."""
     theta: float
     """Pendulum encoder angle y_θ [rad] (bias, noise and quantisation included)."""
     wheel_angle: float
@@ -138,9 +139,15 @@ class SimBackend:
             if step > 0.0:
                 plant.advance(self._command, step)
         self._time = now
-        y_theta, y_wheel = plant.measure()
+        y_theta, y_wheel, taken = plant.reading()
+        # A delayed reading is stamped with when it was taken, not when it was read.
         self._latest = Measurement(
-            now, y_theta, y_wheel, plant.applied_current, math.nan, plant.state.copy()
+            now - (plant.time - taken),
+            y_theta,
+            y_wheel,
+            plant.applied_current,
+            math.nan,
+            plant.state.copy(),
         )
 
     def latest(self) -> Measurement | None:

@@ -38,6 +38,9 @@ class LoopConfig:
     """Grace time before ``on_clients_gone`` acts [s]."""
     arm: bool = True
     """Arm at the first tick (refused, and recorded, if unsafe)."""
+    max_missed_periods: int = 20
+    """A sample arriving this many periods or more after the previous one disarms the loop
+    (a stall: at 1 kHz a 20 ms gap is about what topples the design-study pendulum)."""
     status_interval: float | None = None
     """Print a one-line status this often [s] (a TTY's carriage-return line); None: never."""
 
@@ -55,6 +58,9 @@ class LoopConfig:
                 f"on_clients_gone must be one of {', '.join(CLIENT_POLICIES)}, "
                 f"got {self.on_clients_gone!r}"
             )
+        missed = self.max_missed_periods
+        if isinstance(missed, bool) or not isinstance(missed, int) or missed < 1:
+            raise ValueError(f"max_missed_periods must be a whole number >= 1, got {missed!r}")
         for name in ("spin", "ring_seconds", "client_timeout"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):

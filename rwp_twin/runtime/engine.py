@@ -161,14 +161,35 @@ class LoopEngine:
         step = self.step
         request = 0.0
         if m is not None:
+            if self._primed:
+                self._check_gap(step.interval(m.timestamp))
             if not self._primed:
-                step.reset(m.theta, m.wheel_angle)
+                step.reset(m.theta, m.wheel_angle, timestamp=m.timestamp)
                 self._primed = True
             # A backend that cannot report the current: what the supervisor last sent.
             applied = self.supervisor.current if math.isnan(m.current) else m.current
-            request = step.tick(m.theta, m.wheel_angle, applied, m.true_state)
+            request = step.tick(
+                m.theta, m.wheel_angle, applied, m.true_state, timestamp=m.timestamp
+            )
         current = self.supervisor.command(now, m, request)
         self._write_row(m, request, current, lateness, self._row_clock() - started)
+
+    def _check_gap(self, interval: float) -> None:
+        """Trip after ``max_missed_periods`` periods without a sample, and start the estimator
+        afresh from this one: integrating its model over so long a gap would be guesswork."""
+        missed = round(interval / self.period) - 1
+        limit = self.config.max_missed_periods
+        if not missed >= limit:
+            return
+        reason = (
+            f"{1e3 * interval:.1f} ms since the last sample: {missed} periods of "
+            f"{1e3 * self.period:g} ms missed (limit {limit})"
+        )
+        if self.supervisor.armed:
+            self.supervisor.trip("missed ticks", reason)
+        else:
+            self.emit("timing", "missed ticks", reason)
+        self._primed = False
 
     def _write_row(
         self, m: Measurement | None, request: float, current: float, lateness: float, compute: float
@@ -223,11 +244,14 @@ class LoopEngine:
     # --- runs -----------------------------------------------------------------------
 
     def step_headless(self) -> None:
-        """One headless tick on the virtual clock (tick k at k·period); faults stop the loop."""
+        """One headless tick on the virtual clock (one period after the last); faults stop
+        the loop."""
         if self._status.stop_reason is not None:
             raise RuntimeError(f"the loop has stopped: {self._status.stop_reason}")
         index = self._index + 1
-        now = index * self.period
+        # Summed period by period, as the simulated plant sums its clock: the sample
+        # intervals the estimator sees are then the runner's to the last bit.
+        now = 0.0 if index == 0 else self._now + self.period
         if index == 0:
             self._start()
         self._guarded(self.tick, index, now, now, 0.0)

@@ -199,6 +199,11 @@ class Supervisor:
             return "bad controller output", f"the requested current is {request!r}"
         return None
 
+    def trip(self, what: str, reason: str) -> None:
+        """A check made outside the supervisor failed (the engine's timing): zero current,
+        disarm, record a safety event ``what`` with its ``reason``."""
+        self._trip(what, reason)
+
     def _trip(self, what: str, reason: str) -> None:
         self._zero()
         self.mode = MODE_DISARMED
