@@ -18,10 +18,12 @@ serve: $(BIN)/rwp-twin
 
 test: $(BIN)/rwp-twin
 	$(BIN)/ruff check rwp_twin tests
+	$(BIN)/mypy
 	$(BIN)/python -m pytest
 
 lint: $(BIN)/rwp-twin
 	$(BIN)/ruff check rwp_twin tests
+	$(BIN)/mypy
 
 bench: $(BIN)/rwp-twin
 	$(BIN)/rwp-twin bench size

@@ -290,7 +290,7 @@ def _scenario_arrays(
         if id(params) in designed:
             continue
         est = resolve_estimator(estimator, params, dt)
-        ctrl = controller or ControllerConfig.from_params(params, dt=dt)
+        config = controller or ControllerConfig.from_params(params, dt=dt)
         sensors = params.sensors
         designed[id(params)] = (
             plant_params(params, **plant_options),
@@ -298,7 +298,7 @@ def _scenario_arrays(
                 sensors.pendulum_bias, sensors.noise_std, sensors.pendulum_cpr, sensors.wheel_cpr
             ),
             np.asarray(est.params_array(), dtype=np.float64),
-            np.asarray(ctrl.as_array(), dtype=np.float64),
+            np.asarray(config.as_array(), dtype=np.float64),
             int(est.kind),
         )
     kinds = {row[4] for row in designed.values()}

@@ -66,7 +66,10 @@ class Sample(NamedTuple):
 class EstimatorLike(Protocol):
     """An estimator as the loop takes it: a kind and its packed parameters."""
 
-    kind: int
+    @property
+    def kind(self) -> int:
+        """KIND_* of :mod:`rwp_twin.estimators.layout`."""
+        ...
 
     def params_array(self) -> np.ndarray:
         """The flat parameter vector of the kernels (``rwp_twin.estimators.layout``)."""

@@ -134,7 +134,7 @@ def energy(params: Params, x: np.ndarray) -> float:
     """Total mechanical energy [J] of x = (θ_r, θ, θ̇_r, θ̇, ...); potential zero at the pivot."""
     jr, j = params.rotor_inertia, params.J
     kinetic = 0.5 * j * x[3] ** 2 + 0.5 * jr * (x[2] + x[3]) ** 2
-    return kinetic + params.ml * params.gravity * math.cos(x[1])
+    return float(kinetic + params.ml * params.gravity * math.cos(x[1]))
 
 
 def linearize_current(params: Params) -> tuple[np.ndarray, np.ndarray]:

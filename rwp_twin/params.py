@@ -261,7 +261,8 @@ def _check_number(where: str, section: str, key: str, value: Any) -> float | int
         raise ParameterError(f"{where}: [{section}] {key}: must be positive, got {value!r}")
     if key in _NON_NEGATIVE.get(section, ()) and value < 0:
         raise ParameterError(f"{where}: [{section}] {key}: must not be negative, got {value!r}")
-    return value
+    number: float | int = value
+    return number
 
 
 def params_from_dict(data: dict[str, Any], where: str = "<parameters>") -> Params:

@@ -119,7 +119,7 @@ def current_at(p: np.ndarray, start: float, target: float, elapsed: float) -> fl
 @njit(cache=True)
 def mean_current(p: np.ndarray, start: float, target: float, dt: float) -> float:
     """Mean current [A] over a sample of ``dt`` seconds (the integral of :func:`current_at`)."""
-    lag = p[P_CURRENT_LAG]
+    lag: float = p[P_CURRENT_LAG]
     if lag <= 0.0:
         return target
     return target + (start - target) * lag / dt * -math.expm1(-dt / lag)
@@ -160,7 +160,7 @@ def _rk4_substep(
 @njit(cache=True)
 def clamp_command(p: np.ndarray, command: float) -> float:
     """The current command [A] limited to ±max_current."""
-    limit = p[P_MAX_CURRENT]
+    limit: float = p[P_MAX_CURRENT]
     return min(max(command, -limit), limit)
 
 

@@ -124,7 +124,8 @@ def _power(u: float, p: float) -> float:
         return u * u
     if p == 1.5:
         return u * math.sqrt(u)
-    return u**p
+    power: float = u**p
+    return power
 
 
 @njit(cache=True)

@@ -23,7 +23,7 @@ def as_number(value: object, where: str) -> float:
     if isinstance(value, bool):
         raise UserError(f"{where}: expected a number, got {value!r}")
     try:
-        return float(value)
+        return float(value)  # type: ignore[arg-type]  # anything float() refuses is reported
     except (TypeError, ValueError):
         raise UserError(f"{where}: expected a number, got {value!r}") from None
 
@@ -154,6 +154,7 @@ class HomogeneousDifferentiator:
         return self.estimate.copy()
 
     def _evaluate(self, y: float, u: float) -> np.ndarray:
+        assert self.model is not None  # called only with a model part
         values = np.asarray(self.model(y, u), dtype=float)
         if values.shape != (self.order,):
             raise UserError(

@@ -336,7 +336,7 @@ class LoopEngine:
             return
         self._stopped = True
         self.request_stop(reason)
-        self.supervisor.shutdown(self._status.stop_reason)
+        self.supervisor.shutdown(self._status.stop_reason or reason)
         self._index += 1
         if not self._realtime:
             self._t = self._index * self.period

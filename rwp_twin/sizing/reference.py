@@ -39,11 +39,11 @@ def _voltage_mode_rhs(params: Params) -> Callable[[float, np.ndarray], np.ndarra
 
 
 def _theta_reaches_zero(_t: float, x: np.ndarray) -> float:
-    return x[1]
+    return float(x[1])
 
 
 def _theta_dot_reaches_zero(_t: float, x: np.ndarray) -> float:
-    return x[3]
+    return float(x[3])
 
 
 _theta_reaches_zero.terminal = True  # type: ignore[attr-defined]
@@ -72,7 +72,7 @@ def reference_recovers(
         atol=atol,
         events=(_theta_reaches_zero, _theta_dot_reaches_zero),
     )
-    return solution.t_events[0].size > 0
+    return bool(solution.t_events[0].size > 0)
 
 
 def reference_max_tilt(

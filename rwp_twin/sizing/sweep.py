@@ -91,6 +91,7 @@ def flywheel_sweep(
             f"{source}: [flywheel] hub_inertia: is 0, so diameter 0 has no rotor inertia; "
             "start the sweep above 0 or give the hub's inertia"
         )
+    assert fly.density is not None and fly.thickness is not None  # checked just above
     radius = d / 2.0
     disk_mass = fly.density * fly.thickness * np.pi * radius**2
     rotor_mass = disk_mass + fly.hub_mass
