@@ -37,7 +37,7 @@ from rwp_twin.plant import (
     read_sensors,
     restart_sensors,
 )
-from rwp_twin.plant_kernels import PLANT_STATE_SIZE
+from rwp_twin.plant_kernels import PLANT_STATE_SIZE, X_CURRENT, X_THETA, X_WHEEL_SPEED
 from rwp_twin.sensors import new_delay_ring, sensor_params
 
 F_MAX_THETA, F_SETTLED_AT, F_WHEEL_MEAN, F_RMS_CURRENT, F_LAST_OUTSIDE = range(5)
@@ -98,11 +98,11 @@ def run_scenario(
     y_theta, y_wheel, last_time = read_sensors(plant)
     control_reset(est, ctrl, y_theta, y_wheel, estimate)
     x = plant.state
-    applied = x[4]
+    applied = x[X_CURRENT]
     steps, window = schedule.steps, schedule.window_steps
     max_theta, last_outside, settled_at, wheel_sum, square_sum = 0.0, -1, 0.0, 0.0, 0.0
     for k in range(steps):
-        magnitude = abs(x[1])
+        magnitude = abs(x[X_THETA])
         if not magnitude <= schedule.settle_band:
             last_outside = k
             settled_at = math.nan
@@ -111,7 +111,7 @@ def run_scenario(
         if magnitude > max_theta or math.isnan(magnitude):
             max_theta = magnitude
         if k >= steps - window:
-            wheel_sum += x[2]
+            wheel_sum += x[X_WHEEL_SPEED]
         y_theta, y_wheel, taken = read_sensors(plant)
         since = taken - last_time
         if since > 0.0:

@@ -35,6 +35,12 @@ DEFAULT_R = 1.0
 """The authors' weight on the current [1/A²]."""
 CONTROLLER_SIZE = 5
 """Length of ``ControllerConfig.as_array()``: k1, k2, k3, max_current, tilt_limit."""
+CP_K1, CP_K2, CP_K3 = 0, 1, 2
+"""Indices of the gains on θ, θ̇, θ̇_r in ``ControllerConfig.as_array()``."""
+CP_MAX_CURRENT = 3
+"""Index of the current clamp [A]."""
+CP_TILT_LIMIT = 4
+"""Index of the tilt cut-off [rad]."""
 CONTROLLER_STATE_SIZE = 1
 """Length of a :class:`ControllerBlock`'s state vector."""
 CS_COMMAND = 0
@@ -197,10 +203,12 @@ def control_current(
     """
     if not (math.isfinite(theta) and math.isfinite(theta_dot) and math.isfinite(wheel_speed)):
         return 0.0
-    if abs(theta) > ctrl[4]:
+    if abs(theta) > ctrl[CP_TILT_LIMIT]:
         return 0.0
-    current: float = -(ctrl[0] * theta + ctrl[1] * theta_dot + ctrl[2] * wheel_speed)
-    limit: float = ctrl[3]
+    current: float = -(
+        ctrl[CP_K1] * theta + ctrl[CP_K2] * theta_dot + ctrl[CP_K3] * wheel_speed
+    )
+    limit: float = ctrl[CP_MAX_CURRENT]
     if current > limit:
         return limit
     if current < -limit:

@@ -45,8 +45,9 @@ from rwp_twin.estimators import (
     estimator_step,
     make_estimator,
 )
+from rwp_twin.estimators.layout import OUT_BIAS, OUT_THETA, OUT_THETA_DOT, OUT_WHEEL_SPEED
 from rwp_twin.params import Params
-from rwp_twin.plant_kernels import PLANT_STATE_SIZE
+from rwp_twin.plant_kernels import PLANT_STATE_SIZE, X_THETA_DOT, X_WHEEL_SPEED
 
 
 class Sample(NamedTuple):
@@ -79,10 +80,10 @@ class EstimatorLike(Protocol):
 @njit(cache=True)
 def true_estimate(y_theta: float, true_state: np.ndarray, out: np.ndarray) -> None:
     """The ``true`` kind: measured angle, exact velocities from the plant state, no bias."""
-    out[0] = y_theta
-    out[1] = true_state[3]
-    out[2] = true_state[2]
-    out[3] = math.nan
+    out[OUT_THETA] = y_theta
+    out[OUT_THETA_DOT] = true_state[X_THETA_DOT]
+    out[OUT_WHEEL_SPEED] = true_state[X_WHEEL_SPEED]
+    out[OUT_BIAS] = math.nan
 
 
 @njit(cache=True)
@@ -127,6 +128,56 @@ def control_tick(
             out,
         )
     return controller_step(ctrl, out, dt)
+
+
+# Python callers enter through these flat signatures: numba's dispatcher types a
+# tuple argument in Python on every call (a NamedTuple of arrays costs several
+# µs, more than the tick itself), arrays and scalars it types in C.
+
+
+@njit(cache=True)
+def tick_from_python(
+    kind: int,
+    est_state: np.ndarray,
+    est_params: np.ndarray,
+    ctrl_params: np.ndarray,
+    ctrl_state: np.ndarray,
+    y_theta: float,
+    y_wheel: float,
+    applied_current: float,
+    dt: float,
+    true_state: np.ndarray,
+    out: np.ndarray,
+) -> float:
+    """:func:`control_tick` with the bundles built inside compiled code."""
+    return control_tick(
+        EstimatorBlock(kind, est_state, est_params),
+        ControllerBlock(ctrl_params, ctrl_state),
+        Sample(y_theta, y_wheel, applied_current, dt),
+        true_state,
+        out,
+    )
+
+
+@njit(cache=True)
+def reset_from_python(
+    kind: int,
+    est_state: np.ndarray,
+    est_params: np.ndarray,
+    ctrl_params: np.ndarray,
+    ctrl_state: np.ndarray,
+    y_theta: float,
+    y_wheel: float,
+    out: np.ndarray,
+) -> None:
+    """:func:`control_reset` with the bundles built inside compiled code."""
+    control_reset(
+        EstimatorBlock(kind, est_state, est_params),
+        ControllerBlock(ctrl_params, ctrl_state),
+        y_theta,
+        y_wheel,
+        out,
+    )
 
 
 def resolve_estimator(estimator: str | EstimatorLike, params: Params, dt: float) -> EstimatorLike:
@@ -217,7 +268,17 @@ class ControlStep:
         """
         self._last_reading = (float(y_theta), float(y_wheel))
         self.last_time = None if timestamp is None else float(timestamp)
-        control_reset(self.block, self.control, y_theta, y_wheel, self.estimate)
+        est, ctrl = self.block, self.control
+        reset_from_python(
+            est.kind,
+            est.state,
+            est.params,
+            ctrl.params,
+            ctrl.state,
+            float(y_theta),
+            float(y_wheel),
+            self.estimate,
+        )
 
     def interval(self, timestamp: float | None) -> float:
         """The time [s] a tick at ``timestamp`` would integrate (≤ 0: it would hold)."""
@@ -252,5 +313,18 @@ class ControlStep:
             self._last_reading = (y_theta, y_wheel)
             if timestamp is not None:
                 self.last_time = float(timestamp)
-        sample = Sample(float(y_theta), float(y_wheel), float(applied_current), float(dt))
-        return control_tick(self.block, self.control, sample, true_state, self.estimate)
+        est, ctrl = self.block, self.control
+        command: float = tick_from_python(
+            est.kind,
+            est.state,
+            est.params,
+            ctrl.params,
+            ctrl.state,
+            float(y_theta),
+            float(y_wheel),
+            float(applied_current),
+            float(dt),
+            true_state,
+            self.estimate,
+        )
+        return command

@@ -33,10 +33,10 @@ from rwp_twin.plant_kernels import (
     substep_limit,
 )
 from rwp_twin.sensors import (
-    S_BIAS,
-    S_NOISE_STD,
-    S_PENDULUM_CPR,
-    S_WHEEL_CPR,
+    SP_BIAS,
+    SP_NOISE_STD,
+    SP_PENDULUM_CPR,
+    SP_WHEEL_CPR,
     new_delay_ring,
     ring_fill,
     ring_oldest,
@@ -135,6 +135,37 @@ def restart_sensors(plant: PlantBlock) -> None:
 def read_sensors(plant: PlantBlock) -> tuple[float, float, float]:
     """What the loop gets now, the oldest reading in the delay line: (y_θ, y_θr [rad], t [s])."""
     return ring_oldest(plant.ring, plant.head)
+
+
+# Python callers enter through flat signatures (see rwp_twin.loop.tick_from_python).
+
+
+@njit(cache=True)
+def _advance_from_python(
+    p: np.ndarray,
+    s: np.ndarray,
+    x: np.ndarray,
+    rng: np.ndarray,
+    ring: np.ndarray,
+    head: np.ndarray,
+    clock: np.ndarray,
+    command: float,
+    dt: float,
+) -> float:
+    return advance_and_sense(PlantBlock(p, s, x, rng, ring, head, clock), command, dt)
+
+
+@njit(cache=True)
+def _restart_from_python(
+    p: np.ndarray,
+    s: np.ndarray,
+    x: np.ndarray,
+    rng: np.ndarray,
+    ring: np.ndarray,
+    head: np.ndarray,
+    clock: np.ndarray,
+) -> None:
+    restart_sensors(PlantBlock(p, s, x, rng, ring, head, clock))
 
 
 class SimulatedPlant:
@@ -245,7 +276,7 @@ class SimulatedPlant:
                 raise ValueError(f"{name} must be finite, got {value!r}")
         self.state[:] = values
         self.applied_current = float(current0)
-        restart_sensors(self.block())
+        _restart_from_python(*self.block())
 
     def advance(self, current_command: float, dt: float) -> None:
         """Hold ``current_command`` [A] for ``dt`` [s] (clamped, through the current lag)."""
@@ -254,16 +285,18 @@ class SimulatedPlant:
                 f"advance needs dt > 0 and a finite command, got dt={dt!r}, "
                 f"current_command={current_command!r}"
             )
-        self.applied_current = advance_and_sense(self.block(), current_command, dt)
+        self.applied_current = float(
+            _advance_from_python(*self.block(), float(current_command), float(dt))
+        )
 
     def measure(self) -> tuple[float, float]:
         """(y_θ, y_θr) [rad]: the encoder readings, ``delay_samples`` samples old."""
-        y_theta, y_wheel, _ = read_sensors(self.block())
+        y_theta, y_wheel, _ = ring_oldest(self.ring, self.ring_head)
         return y_theta, y_wheel
 
     def reading(self) -> tuple[float, float, float]:
         """(y_θ, y_θr) [rad] as :meth:`measure`, and the simulated time they were taken [s]."""
-        return read_sensors(self.block())
+        return ring_oldest(self.ring, self.ring_head)
 
     def kick(self, impulse: float) -> None:
         """An angular impulse [N·m·s] on the pendulum (a tap), applied now."""
@@ -282,10 +315,10 @@ class SimulatedPlant:
         """Change some sensor settings (δ [rad], σ [rad], counts per revolution); None keeps."""
         old = self.sensor_params
         self.sensor_params[:] = sensor_params(
-            old[S_BIAS] if bias is None else bias,
-            old[S_NOISE_STD] if noise_std is None else noise_std,
-            int(old[S_PENDULUM_CPR]) if pendulum_cpr is None else pendulum_cpr,
-            int(old[S_WHEEL_CPR]) if wheel_cpr is None else wheel_cpr,
+            old[SP_BIAS] if bias is None else bias,
+            old[SP_NOISE_STD] if noise_std is None else noise_std,
+            int(old[SP_PENDULUM_CPR]) if pendulum_cpr is None else pendulum_cpr,
+            int(old[SP_WHEEL_CPR]) if wheel_cpr is None else wheel_cpr,
         )
 
     def energy(self) -> float:

@@ -34,6 +34,8 @@ from rwp_twin.model import PlantConstants, accelerations
 
 PLANT_STATE_SIZE = 5
 """Length of the plant state x = (θ_r, θ, θ̇_r, θ̇, I)."""
+X_WHEEL_ANGLE, X_THETA, X_WHEEL_SPEED, X_THETA_DOT, X_CURRENT = range(5)
+"""Indices of the plant state: θ_r [rad], θ [rad], θ̇_r [rad/s], θ̇ [rad/s], I [A]."""
 
 P_J, P_JR, P_MLG, P_CP, P_CR, P_K, P_R, P_L = range(8)
 """Indices of the :class:`~rwp_twin.model.PlantConstants` fields, in their order."""

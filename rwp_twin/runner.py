@@ -29,7 +29,7 @@ from rwp_twin.loop import ControlStep, EstimatorLike, Sample, control_tick
 from rwp_twin.params import Params
 from rwp_twin.plant import PlantBlock, SimulatedPlant, advance_and_sense, read_sensors
 from rwp_twin.plant_kernels import plant_kick
-from rwp_twin.sensors import S_BIAS
+from rwp_twin.sensors import SP_BIAS
 
 
 class Kicks(NamedTuple):
@@ -227,7 +227,7 @@ class ClosedLoop:
             estimate=rec.estimate,
             command=rec.command,
             current=rec.current,
-            bias=float(plant.sensor_params[S_BIAS]),
+            bias=float(plant.sensor_params[SP_BIAS]),
             estimator_kind=step.kind,
         )
 

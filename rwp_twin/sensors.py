@@ -26,7 +26,7 @@ from numba import njit
 
 from rwp_twin.noise import standard_normal_pair
 
-S_BIAS, S_NOISE_STD, S_PENDULUM_CPR, S_WHEEL_CPR = range(4)
+SP_BIAS, SP_NOISE_STD, SP_PENDULUM_CPR, SP_WHEEL_CPR = range(4)
 """Indices of the sensor parameter vector: δ [rad], σ [rad], counts per revolution."""
 SENSOR_PARAM_SIZE = 4
 R_THETA, R_WHEEL, R_TIME = range(3)
@@ -68,14 +68,14 @@ def quantize(angle: float, cpr: float) -> float:
 @njit(cache=True)
 def sense(s: np.ndarray, x: np.ndarray, rng: np.ndarray) -> tuple[float, float]:
     """One reading (y_θ, y_θr) [rad] of the plant state ``x``; draws noise only if σ > 0."""
-    theta = x[1] + s[S_BIAS]
+    theta = x[1] + s[SP_BIAS]
     wheel = x[0]
-    sigma = s[S_NOISE_STD]
+    sigma = s[SP_NOISE_STD]
     if sigma > 0.0:
         n1, n2 = standard_normal_pair(rng)
         theta += sigma * n1
         wheel += sigma * n2
-    return quantize(theta, s[S_PENDULUM_CPR]), quantize(wheel, s[S_WHEEL_CPR])
+    return quantize(theta, s[SP_PENDULUM_CPR]), quantize(wheel, s[SP_WHEEL_CPR])
 
 
 @njit(cache=True)

@@ -27,7 +27,7 @@ from rwp_twin.estimators import (
     make_estimator,
 )
 from rwp_twin.estimators.bias_observer import canonical_gains, error_matrix
-from rwp_twin.estimators.layout import P_GAIN_0
+from rwp_twin.estimators.layout import P_CANONICAL_C0, P_REDUCED_L0
 from rwp_twin.params import rig
 
 DELTA = 0.02
@@ -182,7 +182,7 @@ def test_without_the_sign_switch_the_bias_runs_away_hanging():
     motion = simulate(params, HANGING, 6.0, DT)
     wrong = ReducedOrderBiasObserver(params, DT)
     # L = +L0·sign(cos q): the kernel accepts what the class forbids.
-    wrong._params[P_GAIN_0] = -wrong._params[P_GAIN_0]
+    wrong._params[P_REDUCED_L0] = -wrong._params[P_REDUCED_L0]
     assert np.nanmax(np.abs(_bias_error(wrong, motion))) > 10 * DELTA
     # Estimators whose gain has one sign only fail here too (seed §5.0.1).
     for estimator in (HomdBiasObserver(params, DT), ConstantGainBiasObserver(params, DT)):
@@ -239,7 +239,7 @@ def test_bad_observer_options_are_user_errors(name, options, message):
 
 def test_complex_conjugate_poles_are_accepted():
     observer = CanonicalBiasObserver(rig(), DT, poles=(-10.0, -12.0 + 3j, -12.0 - 3j))
-    c0, c1, c2 = observer.params_array()[P_GAIN_0 : P_GAIN_0 + 3]
+    c0, c1, c2 = observer.params_array()[P_CANONICAL_C0 : P_CANONICAL_C0 + 3]
     np.testing.assert_allclose(
         np.sort_complex(np.roots([1.0, c2, c1, c0])), [-12 - 3j, -12 + 3j, -10], atol=1e-9
     )

@@ -14,7 +14,7 @@ from rwp_twin.model import energy, linearize_current
 from rwp_twin.params import Params, rig
 from rwp_twin.plant import SimulatedPlant, plant_params
 from rwp_twin.plant_kernels import FRICTION_STEP_FACTOR, P_SUBSTEP, mean_current
-from rwp_twin.sensors import S_BIAS
+from rwp_twin.sensors import SP_BIAS
 
 
 def ideal_sensors(params: Params, **changes: float) -> Params:
@@ -223,7 +223,7 @@ def test_set_params_swaps_physics_and_keeps_state_and_sensors():
     heavier = design_study().with_diameter(0.2)
     plant.set_params(heavier)
     np.testing.assert_array_equal(plant.state, before)
-    assert plant.sensor_params[S_BIAS] == 0.02
+    assert plant.sensor_params[SP_BIAS] == 0.02
     twin = SimulatedPlant(heavier, rng_seed=3)
     twin.state[:] = before
     plant.advance(0.5, 1e-3)

@@ -18,7 +18,7 @@ from rwp_twin.runtime.engine import LoopEngine
 from rwp_twin.runtime.faults import FaultInjector
 from rwp_twin.runtime.telemetry import COLUMN_INDEX, TelemetryReader
 from rwp_twin.runtime.tunables import Tunables, prepare
-from rwp_twin.sensors import S_NOISE_STD
+from rwp_twin.sensors import SP_NOISE_STD
 from tests.runtime_fakes import ScriptedBackend
 
 RATE = 1000.0
@@ -219,7 +219,7 @@ def test_stop_leaves_zero_current_and_a_final_row():
 def test_sensor_settings_of_the_tunables_reach_the_plant_at_start():
     _, backend = make_engine(rig(), sensor_bias=0.02, noise_std=1e-4)
     assert backend.sensor_bias() == 0.02
-    assert backend.plant.sensor_params[S_NOISE_STD] == 1e-4
+    assert backend.plant.sensor_params[SP_NOISE_STD] == 1e-4
 
 
 def test_shutdown_policy_stops_the_loop_once_its_clients_are_gone(tmp_path):

@@ -20,7 +20,7 @@ from rwp_twin.runtime.config import LoopConfig
 from rwp_twin.runtime.engine import LoopEngine
 from rwp_twin.runtime.telemetry import COLUMN_INDEX, TelemetryReader
 from rwp_twin.runtime.tunables import MAX_CPR, Tunables, TunablesError, prepare
-from rwp_twin.sensors import S_PENDULUM_CPR, S_WHEEL_CPR
+from rwp_twin.sensors import SP_PENDULUM_CPR, SP_WHEEL_CPR
 from tests.runtime_fakes import ScriptedBackend
 
 PERIOD = 1e-3
@@ -88,7 +88,7 @@ def test_a_new_resolution_applies_from_the_plants_next_reading():
     np.testing.assert_array_equal(wheel[new], true_wheel[new])  # ideal: no rounding at all
     assert not on_grid(wheel[new], 48).all()
     params = backend.plant.sensor_params
-    assert (params[S_PENDULUM_CPR], params[S_WHEEL_CPR]) == (4096, 0)
+    assert (params[SP_PENDULUM_CPR], params[SP_WHEEL_CPR]) == (4096, 0)
     (applied,) = [e for e in engine._status.events if e["kind"] == "tunables"]
     assert applied["changes"] == {"pendulum_cpr": [10000, 4096], "wheel_cpr": [48, 0]}
 
@@ -98,8 +98,8 @@ def test_the_tunables_resolution_reaches_the_plant_at_start():
     backend = SimBackend(params, fixed_step=PERIOD)
     prepared = prepare(Tunables.defaults(params, pendulum_cpr=2000, wheel_cpr=0), params, PERIOD)
     LoopEngine(params, backend, prepared, LoopConfig(rate=1000.0))
-    assert (backend.plant.sensor_params[S_PENDULUM_CPR], backend.plant.sensor_params[
-        S_WHEEL_CPR]) == (2000, 0)
+    assert (backend.plant.sensor_params[SP_PENDULUM_CPR], backend.plant.sensor_params[
+        SP_WHEEL_CPR]) == (2000, 0)
 
 
 def test_a_rig_refuses_a_resolution_change():

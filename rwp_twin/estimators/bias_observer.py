@@ -21,7 +21,7 @@ along accelerating motion (0.025 rad/s at 1 kHz and 50 rad/s²).
 
 No constant L is stable for both cos q = +1 and −1 (the constant term of the
 error polynomial, −a1·cos q·l3, changes sign); for the upper half-plane the
-note's LMI design gives L = (546, 1100, −508). L at P_GAIN_0..2.
+note's LMI design gives L = (546, 1100, −508). L at P_OBSERVER_L1..L3.
 
 **Kind ``canonical``**: bias observer through the observable canonical form (seed §5.0.2).
 
@@ -41,7 +41,7 @@ unbounded): cos q is replaced by cₛ = sign(cos q)·max(|cos q|, ε). For
 s³ + c2·s² + c1·s + c0·|cos q|/ε: the velocity modes keep their design, the
 bias mode slows down towards 0 as the information vanishes, the polynomial
 stays Hurwitz (c2·c1 > c0 ≥ c0·|cos q|/ε), and |l1|, |l3| stay below
-c0/(a1·ε) + c2. c0, c1, c2 at P_GAIN_0..2, ε at P_GAIN_3; the gains are
+c0/(a1·ε) + c2. c0, c1, c2 at P_CANONICAL_C0..C2, ε at P_CANONICAL_COS_GUARD; the gains are
 recomputed from q = y − d̂ at every stage of the integration
 (``canonical_gains`` below).
 """
@@ -57,11 +57,14 @@ from rwp_twin.estimators.homd_pair import wheel_homd_step
 from rwp_twin.estimators.layout import (
     P_A1,
     P_B1,
-    P_GAIN_0,
-    P_GAIN_1,
-    P_GAIN_2,
-    P_GAIN_3,
+    P_CANONICAL_C0,
+    P_CANONICAL_C1,
+    P_CANONICAL_C2,
+    P_CANONICAL_COS_GUARD,
     P_MAX_SUBSTEP,
+    P_OBSERVER_L1,
+    P_OBSERVER_L2,
+    P_OBSERVER_L3,
     S_BIAS,
     S_PENDULUM_1,
     S_PENDULUM_2,
@@ -106,10 +109,15 @@ def _derivative(
     q = y - bias
     if canonical:
         l1, l2, l3 = canonical_gains(
-            a1, math.cos(q), p[P_GAIN_0], p[P_GAIN_1], p[P_GAIN_2], p[P_GAIN_3]
+            a1,
+            math.cos(q),
+            p[P_CANONICAL_C0],
+            p[P_CANONICAL_C1],
+            p[P_CANONICAL_C2],
+            p[P_CANONICAL_COS_GUARD],
         )
     else:
-        l1, l2, l3 = p[P_GAIN_0], p[P_GAIN_1], p[P_GAIN_2]
+        l1, l2, l3 = p[P_OBSERVER_L1], p[P_OBSERVER_L2], p[P_OBSERVER_L3]
     residual = theta + bias - y
     return (
         rate - l1 * residual,
@@ -130,8 +138,8 @@ def integrate_observer(
 ) -> None:
     """Advance (θ̂, θ̂', d̂) over a sample of ``h`` [s] from measurement y_start to y_end [rad].
 
-    ``canonical`` selects the gains −T⁻¹(q)·L0 (P_GAIN_0..3 = c0, c1, c2, ε)
-    instead of the constant L (P_GAIN_0..2 = l1, l2, l3).
+    ``canonical`` selects the gains −T⁻¹(q)·L0 (P_CANONICAL_*: c0, c1, c2, ε)
+    instead of the constant L (P_OBSERVER_L1..L3).
     """
     n = substep_count(h, p[P_MAX_SUBSTEP])
     hs = h / n

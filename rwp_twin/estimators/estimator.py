@@ -35,16 +35,23 @@ from rwp_twin.estimators.layout import (
     P_A1,
     P_B1,
     P_B2,
-    P_GAIN_0,
-    P_GAIN_1,
-    P_GAIN_2,
-    P_GAIN_3,
+    P_CANONICAL_C0,
+    P_CANONICAL_C1,
+    P_CANONICAL_C2,
+    P_CANONICAL_COS_GUARD,
+    P_HOMD_BIAS_L,
     P_MAX_SUBSTEP,
+    P_OBSERVER_L1,
+    P_OBSERVER_L2,
+    P_OBSERVER_L3,
     P_PENDULUM_ALPHA,
+    P_PENDULUM_CUTOFF,
     P_PENDULUM_K1,
     P_PENDULUM_K2,
+    P_REDUCED_L0,
     P_SCHEME,
     P_WHEEL_ALPHA,
+    P_WHEEL_CUTOFF,
     P_WHEEL_K1,
     P_WHEEL_K2,
     PARAM_SIZE,
@@ -164,7 +171,7 @@ class HomdBiasObserver(HomdEstimator):
                 f"{self.name}: bias_gain L must be negative (the error polynomial's constant "
                 f"term is -a1*L*k2), got {bias_gain!r}"
             )
-        self._params[P_GAIN_0] = bias_gain
+        self._params[P_HOMD_BIAS_L] = bias_gain
 
 
 class ReducedOrderBiasObserver(HomdEstimator):
@@ -191,7 +198,7 @@ class ReducedOrderBiasObserver(HomdEstimator):
                 f"{self.name}: bias_gain L0 must be positive (L = -L0*sign(cos q)), "
                 f"got {bias_gain!r}"
             )
-        self._params[P_GAIN_0] = bias_gain
+        self._params[P_REDUCED_L0] = bias_gain
 
 
 class ConstantGainBiasObserver(Estimator):
@@ -218,7 +225,7 @@ class ConstantGainBiasObserver(Estimator):
                 f"{self.name}: observer_gains {tuple(gains.tolist())} are unstable at upright "
                 f"(error eigenvalue with real part {worst:.4g} >= 0)"
             )
-        self._params[P_GAIN_0 : P_GAIN_2 + 1] = gains
+        self._params[[P_OBSERVER_L1, P_OBSERVER_L2, P_OBSERVER_L3]] = gains
         # Only the upper half-plane matters for the sub-step: the observer is
         # unstable below the horizontal whatever the discretisation.
         cosines = np.linspace(0.0, 1.0, 21)
@@ -250,7 +257,8 @@ class CanonicalBiasObserver(Estimator):
         cos_guard = as_number(cos_guard, f"{self.name}: cos_guard")
         if not (math.isfinite(cos_guard) and 0 < cos_guard <= 1):
             raise UserError(f"{self.name}: cos_guard must lie in (0, 1], got {cos_guard!r}")
-        self._params[P_GAIN_0 : P_GAIN_3 + 1] = (c0, c1, c2, cos_guard)
+        slots = [P_CANONICAL_C0, P_CANONICAL_C1, P_CANONICAL_C2, P_CANONICAL_COS_GUARD]
+        self._params[slots] = (c0, c1, c2, cos_guard)
         a1 = params.a1
         matrices = []
         for c in np.linspace(-1.0, 1.0, 41):
@@ -277,8 +285,8 @@ class FiniteDifferenceEstimator(Estimator):
     ) -> None:
         super().__init__(params, dt)
         for slot, label, value in (
-            (P_GAIN_0, "pendulum", pendulum_cutoff_hz),
-            (P_GAIN_1, "wheel", wheel_cutoff_hz),
+            (P_PENDULUM_CUTOFF, "pendulum", pendulum_cutoff_hz),
+            (P_WHEEL_CUTOFF, "wheel", wheel_cutoff_hz),
         ):
             hz = as_number(value, f"{self.name}: {label}_cutoff_hz")
             if not (math.isfinite(hz) and hz > 0):

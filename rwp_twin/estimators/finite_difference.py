@@ -3,7 +3,7 @@
 Each velocity is the backward difference of the measured angle, (y_k − y_{k−1})/h,
 through a first-order low-pass v' = ω_c·(raw − v). The low-pass is discretised
 exactly for an input held over the sample: v += (1 − exp(−ω_c·h))·(raw − v).
-Cut-offs ω_c [rad/s]: pendulum at P_GAIN_0, wheel at P_GAIN_1 (defaults and
+Cut-offs ω_c [rad/s]: P_PENDULUM_CUTOFF and P_WHEEL_CUTOFF (defaults and
 why in docs/estimators.md).
 """
 
@@ -15,8 +15,8 @@ import numpy as np
 from numba import njit
 
 from rwp_twin.estimators.layout import (
-    P_GAIN_0,
-    P_GAIN_1,
+    P_PENDULUM_CUTOFF,
+    P_WHEEL_CUTOFF,
     S_PENDULUM_2,
     S_PREVIOUS_THETA,
     S_PREVIOUS_WHEEL,
@@ -46,10 +46,10 @@ def finite_difference_step(
 ) -> None:
     """One sample of kind ``finite-difference``; ``current`` is not used."""
     state[S_PENDULUM_2] = filtered_difference(
-        state[S_PENDULUM_2], y_theta, state[S_PREVIOUS_THETA], p[P_GAIN_0], h
+        state[S_PENDULUM_2], y_theta, state[S_PREVIOUS_THETA], p[P_PENDULUM_CUTOFF], h
     )
     state[S_WHEEL_2] = filtered_difference(
-        state[S_WHEEL_2], y_wheel, state[S_PREVIOUS_WHEEL], p[P_GAIN_1], h
+        state[S_WHEEL_2], y_wheel, state[S_PREVIOUS_WHEEL], p[P_WHEEL_CUTOFF], h
     )
     state[S_PREVIOUS_THETA] = y_theta
     state[S_PREVIOUS_WHEEL] = y_wheel

@@ -7,7 +7,7 @@
 
 Linearised about upright the error polynomial is
 s³ + (k1 + L·k2)·s² + k2·s − a1·L·k2, so L must be negative (the authors ran
-L = −0.033 with α = 0.75, k = (7, 12)). L is stored at P_GAIN_0.
+L = −0.033 with α = 0.75, k = (7, 12)). L is stored at P_HOMD_BIAS_L.
 
 Discretisation: within a sample d̂ is held, so the pendulum HOMD runs on the
 bias-corrected measurement y − d̂ (its x̂1 then estimates the true angle), and
@@ -28,7 +28,7 @@ from rwp_twin.estimators.homd_pair import pendulum_homd_step, wheel_homd_step
 from rwp_twin.estimators.layout import (
     P_A1,
     P_B1,
-    P_GAIN_0,
+    P_HOMD_BIAS_L,
     P_PENDULUM_ALPHA,
     P_PENDULUM_K2,
     S_BIAS,
@@ -60,7 +60,7 @@ def homd_bias_step(
         state, p, theta_end, drive + a1 * math.sin(theta_start), drive + a1 * math.sin(theta_end), h
     )
     beta = 2.0 * p[P_PENDULUM_ALPHA] - 1.0
-    state[S_BIAS] = bias - h * p[P_GAIN_0] * p[P_PENDULUM_K2] * signed_power(e, beta)
+    state[S_BIAS] = bias - h * p[P_HOMD_BIAS_L] * p[P_PENDULUM_K2] * signed_power(e, beta)
     wheel_homd_step(state, p, y_wheel, theta_start, theta_end, current, h)
     state[S_PREVIOUS_THETA] = y_theta
     write_estimate(out, state[S_PENDULUM_1], state[S_PENDULUM_2], state[S_WHEEL_2], state[S_BIAS])

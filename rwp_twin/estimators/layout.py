@@ -94,11 +94,20 @@ P_PENDULUM_K2 = 7
 P_WHEEL_ALPHA = 8
 P_WHEEL_K1 = 9
 P_WHEEL_K2 = 10
-P_GAIN_0 = 11
-"""First kind-specific gain (see each kind's module)."""
-P_GAIN_1 = 12
-P_GAIN_2 = 13
-P_GAIN_3 = 14
+# Slots 11-14 hold each kind's own gains. One name per meaning: a kind reads
+# only its own names, so the slots may be shared between kinds.
+P_HOMD_BIAS_L = 11
+"""``homd-bias``: bias injection gain L (< 0), d̂' = −L·k2·⌈e_p⌋^(2α−1)."""
+P_REDUCED_L0 = 11
+"""``reduced``: L0 > 0 of the switching gain L(q) = −L0·sign(cos q)."""
+P_OBSERVER_L1, P_OBSERVER_L2, P_OBSERVER_L3 = 11, 12, 13
+"""``constant-gain``: the injection L = (l1, l2, l3)."""
+P_CANONICAL_C0, P_CANONICAL_C1, P_CANONICAL_C2 = 11, 12, 13
+"""``canonical``: the error polynomial s³ + c2·s² + c1·s + c0."""
+P_CANONICAL_COS_GUARD = 14
+"""``canonical``: ε, the smallest |cos q| the gains are computed with."""
+P_PENDULUM_CUTOFF, P_WHEEL_CUTOFF = 11, 12
+"""``finite-difference``: low-pass cut-offs ω_c [rad/s]."""
 
 SCHEME_EULER = 0.0
 """Explicit Euler: the correction uses the error before the step."""

@@ -8,7 +8,7 @@ Sign convention, worked out: along the plant, ẋ_2 = b1·I + a1·sin(y − d), 
 d̂' = L·(ẋ_2 + ż) = L·a1·(sin(y − d) − sin q) ≈ L·a1·cos q·(d̂ − d). The bias
 error therefore decays when L·a1·cos q < 0, and L(q) = −L0·sign(cos q) with
 L0 > 0 makes the rate L0·a1·|cos q| on every trajectory (it vanishes only
-where cos q = 0, where the bias is unobservable). L0 is stored at P_GAIN_0.
+where cos q = 0, where the bias is unobservable). L0 is stored at P_REDUCED_L0.
 
 Because L switches, d̂ is propagated in increments, d̂ += L·(Δx̂_2 + Δz), which
 is d̂ = L·(x_2 + z) wherever L is constant and stays continuous where it
@@ -29,7 +29,7 @@ from rwp_twin.estimators.homd_pair import pendulum_homd_step, wheel_homd_step
 from rwp_twin.estimators.layout import (
     P_A1,
     P_B1,
-    P_GAIN_0,
+    P_REDUCED_L0,
     P_SCHEME,
     S_BIAS,
     S_PENDULUM_1,
@@ -55,7 +55,7 @@ def reduced_order_step(
     bias = state[S_BIAS]
     q_start = state[S_PREVIOUS_THETA] - bias
     q_end = y_theta - bias
-    gain = -p[P_GAIN_0] if math.cos(q_end) >= 0.0 else p[P_GAIN_0]
+    gain = -p[P_REDUCED_L0] if math.cos(q_end) >= 0.0 else p[P_REDUCED_L0]
     accel_start = b1 * current + a1 * math.sin(q_start)
     accel_end = b1 * current + a1 * math.sin(q_end)
     velocity_before = state[S_PENDULUM_2]

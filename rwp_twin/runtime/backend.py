@@ -28,7 +28,7 @@ import numpy as np
 from rwp_twin.errors import UserError
 from rwp_twin.params import Params
 from rwp_twin.plant import SimulatedPlant
-from rwp_twin.sensors import S_BIAS
+from rwp_twin.sensors import SP_BIAS
 
 
 class Measurement(NamedTuple):
@@ -213,7 +213,7 @@ class SimBackend:
 
     def sensor_bias(self) -> float:
         """Encoder bias δ in force [rad]."""
-        return float(self.plant.sensor_params[S_BIAS])
+        return float(self.plant.sensor_params[SP_BIAS])
 
 
 BACKENDS: dict[str, str] = {
