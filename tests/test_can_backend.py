@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 
 from rwp_twin.can.backend import ARMING, DISARMED, ENABLED, CanBackend, DriveFaultError
@@ -383,3 +384,30 @@ def test_every_frame_on_the_bus_decodes_with_odrives_own_dbc() -> None:
     # Twin +0.75 A on a rig with wheel sign −1: −0.75·k N·m, exactly as float32.
     assert torques.count(pytest.approx(-0.75 * 0.0369, rel=1e-7)) == 20
     assert torques[-1] == 0.0  # the exit frame
+
+
+def test_the_estimator_integrates_the_encoder_frames_times_not_the_tick_period() -> None:
+    """Ticks at 400 Hz (2.5 ms), encoder frames every 1 ms stamped by the drive: each tick
+    integrates the time between the frames it used; a tick with no new frame holds."""
+    from rwp_twin.runtime.engine import LoopConfig, LoopEngine
+    from rwp_twin.runtime.tunables import Tunables, prepare
+
+    rate = 400.0
+    rig = _rig()
+    stepped = SteppedRig(rig, EmulatorConfig.from_rig(rig, theta0=0.02))
+    backend = stepped.backend
+    prepared = prepare(Tunables.defaults(rig.params), rig.params, 1 / rate)
+    engine = LoopEngine(rig.params, backend, prepared, LoopConfig(rate=rate, arm=False))
+    stamps, used = [], []
+    for k in range(40):
+        stepped.step(0.0 if k == 0 else 1 / rate)
+        engine.step_headless()
+        stamps.append(backend.latest().timestamp)
+        used.append(engine.step.last_time)
+    engine.stop("test done")
+    stepped.close()
+    # What the estimator last integrated is always the newest frame time, never a tick time.
+    assert used == stamps
+    intervals = np.diff(stamps)
+    assert set(np.round(intervals, 9)) <= {0.002, 0.003}  # whole encoder periods, not 2.5 ms
+    assert intervals.sum() == pytest.approx(stamps[-1] - stamps[0])

@@ -130,10 +130,13 @@ def test_reset_estimator_restarts_the_bias_estimate_in_the_loop(link):
         def restarted():
             window = link.window(1.0)
             after = window.bias_hat[window.tick > tick]
+            after = after[np.isfinite(after)]
             return len(after) > 0 and abs(after[0]) < 1e-4
 
-        wait_for(restarted, what="d̂ back at 0 at the first tick after the command")
-        assert link.status().mode == "armed"
+        # The tick after the reset holds (no estimate yet, NaN); the next starts at d̂ = 0.
+        wait_for(restarted, what="d̂ back at 0 at the first ticks after the command")
+        status = link.status()
+        assert status.mode == "armed", link.client.status()["safety_events"]
         events, _, _ = link.client.telemetry.events_since(0)
         assert any(e.get("what") == "reset_estimator" and e.get("reason") == "accepted"
                    for e in events)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -84,9 +83,10 @@ def test_kill_9_of_a_client_leaves_the_loop_running_and_armed(loop):
         doomed.send_signal(signal.SIGKILL)
         doomed.wait(10)
         status = wait_for(lambda: (s := client.status())["clients"] == 1 and s)
-        time.sleep(0.3)
-        later = client.status()
-        assert later["mode"] == "armed" and later["tick"] > tick
+        # Polled on the loop's own tick count, not a sleep: 60 more ticks at 200 Hz.
+        later = wait_for(lambda: (s := client.status())["tick"] > status["tick"] + 60 and s,
+                         what="the loop to tick on")
+        assert later["mode"] == "armed" and later["tick"] > tick, later["safety_events"]
         assert later["safety_events"] == status["safety_events"]
     with loop.client() as again:  # and anyone can attach afresh
         assert again.status()["mode"] == "armed"
