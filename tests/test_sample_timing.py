@@ -87,3 +87,23 @@ def test_bad_jitter_is_refused_with_its_range():
             simulate(rig(), duration=0.01, jitter=bad)
         with pytest.raises(ValueError, match=r"jitter must be a fraction in \[0, 1\)"):
             run_batch(rig(), duration=0.01, jitter=bad)
+
+
+def test_estimator_objects_step_with_a_given_interval():
+    """The validated classes take the measured interval too: one 3 ms step is the kernel's
+    3 ms step, not the nominal 1 ms one."""
+    from rwp_twin.estimators import HomogeneousDifferentiator, make_estimator
+
+    estimator, nominal = make_estimator("homd", rig(), DT), make_estimator("homd", rig(), DT)
+    for e in (estimator, nominal):
+        e.reset(0.0, 0.0)
+    stepped = estimator.step(0.003, 0.0, 0.0, dt=3e-3)
+    assert not np.array_equal(stepped, nominal.step(0.003, 0.0, 0.0))
+    differentiator = HomogeneousDifferentiator(DT)
+    differentiator.reset(0.0)
+    # Exact on a ramp of slope 1 once converged, whatever the spacing of the samples.
+    t = 0.0
+    for h in sample_intervals(3000, DT, jitter=0.5, seed=1):
+        t += h
+        x = differentiator.step(t, dt=h)
+    assert x[1] == pytest.approx(1.0, abs=1e-6)

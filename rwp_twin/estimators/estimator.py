@@ -90,8 +90,14 @@ class Estimator:
         self.out[:] = math.nan
         estimator_reset(self.kind, self.state, self._params, float(y_theta), float(y_wheel))
 
-    def step(self, y_theta: float, y_wheel: float, current: float) -> np.ndarray:
-        """One sample: measured angles [rad], current applied over it [A] → a copy of ``out``."""
+    def step(
+        self, y_theta: float, y_wheel: float, current: float, dt: float | None = None
+    ) -> np.ndarray:
+        """One sample: measured angles [rad], current applied over it [A] → a copy of ``out``.
+
+        ``dt`` [s] is the measured time since the previous sample (default: the nominal
+        ``self.dt``); every kernel integrates whatever it is given (docs/simulation.md).
+        """
         estimator_step(
             self.kind,
             self.state,
@@ -99,7 +105,7 @@ class Estimator:
             float(y_theta),
             float(y_wheel),
             float(current),
-            self.dt,
+            self.dt if dt is None else float(dt),
             self.out,
         )
         return self.out.copy()

@@ -135,8 +135,11 @@ class HomogeneousDifferentiator:
             self.estimate[1:] = np.asarray(derivatives, dtype=float)
         self._previous_y = float(y)
 
-    def step(self, y: float, u: float = 0.0) -> np.ndarray:
-        """One sample ending with measurement ``y``, input ``u`` held over it; a copy of x̂."""
+    def step(self, y: float, u: float = 0.0, dt: float | None = None) -> np.ndarray:
+        """One sample ending with measurement ``y``, input ``u`` held over it; a copy of x̂.
+
+        ``dt`` [s]: the measured length of the sample (default: the nominal ``self.dt``).
+        """
         if self.model is not None:
             self._model_start[:] = self._evaluate(self._previous_y, u)
             self._model_end[:] = self._evaluate(y, u)
@@ -147,7 +150,7 @@ class HomogeneousDifferentiator:
             self._model_start,
             self._model_end,
             y,
-            self.dt,
+            self.dt if dt is None else float(dt),
             self.scheme,
         )
         self._previous_y = float(y)
