@@ -34,6 +34,8 @@ from rwp_twin.model import PlantConstants, accelerations
 
 PLANT_STATE_SIZE = 5
 """Length of the plant state x = (θ_r, θ, θ̇_r, θ̇, I)."""
+X_WHEEL_ANGLE, X_THETA, X_WHEEL_SPEED, X_THETA_DOT, X_CURRENT = range(5)
+"""Indices of the plant state: θ_r [rad], θ [rad], θ̇_r [rad/s], θ̇ [rad/s], I [A]."""
 
 P_J, P_JR, P_MLG, P_CP, P_CR, P_K, P_R, P_L = range(8)
 """Indices of the :class:`~rwp_twin.model.PlantConstants` fields, in their order."""
@@ -119,7 +121,7 @@ def current_at(p: np.ndarray, start: float, target: float, elapsed: float) -> fl
 @njit(cache=True)
 def mean_current(p: np.ndarray, start: float, target: float, dt: float) -> float:
     """Mean current [A] over a sample of ``dt`` seconds (the integral of :func:`current_at`)."""
-    lag = p[P_CURRENT_LAG]
+    lag: float = p[P_CURRENT_LAG]
     if lag <= 0.0:
         return target
     return target + (start - target) * lag / dt * -math.expm1(-dt / lag)
@@ -160,7 +162,7 @@ def _rk4_substep(
 @njit(cache=True)
 def clamp_command(p: np.ndarray, command: float) -> float:
     """The current command [A] limited to ±max_current."""
-    limit = p[P_MAX_CURRENT]
+    limit: float = p[P_MAX_CURRENT]
     return min(max(command, -limit), limit)
 
 

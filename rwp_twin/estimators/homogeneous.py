@@ -24,7 +24,7 @@ def as_number(value: object, where: str) -> float:
     if isinstance(value, bool):
         raise UserError(f"{where}: expected a number, got {value!r}")
     try:
-        return float(value)
+        return float(value)  # type: ignore[arg-type]  # anything float() refuses is reported
     except (TypeError, ValueError):
         raise UserError(f"{where}: expected a number, got {value!r}") from None
 
@@ -141,8 +141,11 @@ class HomogeneousDifferentiator:
             self.estimate[1:] = np.asarray(derivatives, dtype=float)
         self._previous_y = float(y)
 
-    def step(self, y: float, u: float = 0.0) -> np.ndarray:
-        """One sample ending with measurement ``y``, input ``u`` held over it; a copy of x̂."""
+    def step(self, y: float, u: float = 0.0, dt: float | None = None) -> np.ndarray:
+        """One sample ending with measurement ``y``, input ``u`` held over it; a copy of x̂.
+
+        ``dt`` [s]: the measured length of the sample (default: the nominal ``self.dt``).
+        """
         if self.model is not None:
             self._model_start[:] = self._evaluate(self._previous_y, u)
             self._model_end[:] = self._evaluate(y, u)
@@ -153,13 +156,14 @@ class HomogeneousDifferentiator:
             self._model_start,
             self._model_end,
             y,
-            self.dt,
+            self.dt if dt is None else float(dt),
             self.scheme,
         )
         self._previous_y = float(y)
         return self.estimate.copy()
 
     def _evaluate(self, y: float, u: float) -> np.ndarray:
+        assert self.model is not None  # called only with a model part
         values = np.asarray(self.model(y, u), dtype=float)
         if values.shape != (self.order,):
             raise UserError(
