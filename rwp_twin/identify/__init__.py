@@ -1,0 +1,12 @@
+"""System identification: measured logs → the lumped current-input model → a parameter file.
+
+- :mod:`~rwp_twin.identify.logs`: readers (recordings, the authors' CSV, mapped CSV);
+- :mod:`~rwp_twin.identify.model`: the lumped model and its compiled open-loop simulator;
+- :mod:`~rwp_twin.identify.derivatives`: smoothed derivatives on uneven time stamps;
+- :mod:`~rwp_twin.identify.fit`: equation-error start, output-error fit, standard errors;
+- :mod:`~rwp_twin.identify.physical`: lumped constants ↔ a DESIGN.md §6 parameter set;
+- :mod:`~rwp_twin.identify.validate`: open-loop prediction of held-out logs;
+- :mod:`~rwp_twin.identify.plot`: measured against predicted traces.
+
+User documentation: docs/identification.md.
+"""

@@ -1,0 +1,41 @@
+"""Smoothed derivatives of quantised angles on uneven time stamps.
+
+The angles are resampled linearly onto a uniform grid at the log's median
+step (the logs' steps vary, the derivative filter needs a fixed one), then
+differentiated by a Savitzky–Golay filter (a local cubic fitted by least
+squares over ``window`` seconds), and the result is interpolated back onto the
+log's own times. The window trades the encoders' quantisation (2π/48 rad on
+the wheel) against the bandwidth of the motion; 60 ms passes the chirps'
+swing (below 5 Hz) with a lag-free (centred) filter.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+DEFAULT_WINDOW = 0.06
+"""Savitzky–Golay window [s]."""
+POLY_ORDER = 3
+"""Order of the local polynomial: exact for cubics, so θ̈ of a smooth swing is unbiased."""
+
+
+def smoothed_derivatives(
+    t: np.ndarray, y: np.ndarray, window: float = DEFAULT_WINDOW
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(y, ẏ, ÿ) smoothed, on the times ``t`` [s]; ``window`` [s] of the local fit."""
+    step = float(np.median(np.diff(t)))
+    grid = np.arange(t[0], t[-1] + 0.5 * step, step)
+    resampled = np.interp(grid, t, y)
+    longest = len(grid) if len(grid) % 2 else len(grid) - 1
+    length = min(max(int(round(window / step)) | 1, POLY_ORDER + 2), longest)
+    if length <= POLY_ORDER:
+        # Too few samples for a local cubic: plain differences are all there is.
+        slope = np.gradient(y, t)
+        return y.copy(), slope, np.gradient(slope, t)
+    out = []
+    for order in range(3):
+        smooth = savgol_filter(resampled, length, POLY_ORDER, deriv=order, delta=step,
+                               mode="interp")
+        out.append(np.interp(t, grid, smooth))
+    return out[0], out[1], out[2]

@@ -1,0 +1,277 @@
+"""Fitting the lumped model to measured logs: equation error, then output error.
+
+1. **Equation error** (linear least squares) on smoothed derivatives
+   (:mod:`rwp_twin.identify.derivatives`) gives a start cheaply: the pendulum's
+   equation yields a1, b1 and the pivot friction, the wheel's equation b2
+   (free swing), the clamped runs k/J_r = b1 + b2 and the bearing's friction.
+2. **Output error**: every log is simulated open loop from its first sample
+   with its measured current (:func:`rwp_twin.identify.model.simulate`,
+   compiled) and scipy's trust-region least squares moves the constants to
+   minimise the misfit of θ (free-swing logs) and of the wheel angle (all
+   logs), each log weighted equally whatever its sample count.
+
+Standard errors come from the Jacobian at the optimum, σ²·(JᵀJ)⁻¹ with σ² the
+residual variance; the residuals of a simulation are correlated in time, so
+they are a lower bound on the real uncertainty (docs/identification.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares, minimize_scalar
+
+from rwp_twin.errors import UserError
+from rwp_twin.identify import model
+from rwp_twin.identify.derivatives import smoothed_derivatives
+from rwp_twin.identify.logs import Log
+from rwp_twin.identify.model import LUMPED_NAMES, Lumped
+
+THETA_SCALE = 0.01
+"""Residual scale of θ [rad]: the misfit weighs θ errors 100× more than wheel errors of
+the same size, since the wheel angle is 0.13-rad quantised and integrates every small
+speed error, while θ is what the controller and the estimators live on."""
+WHEEL_SCALE = 1.0
+"""Residual scale of the wheel angle [rad]."""
+DIVERGED = 1e3
+"""Residual that stands for a simulation that left the finite numbers."""
+NOT_IDENTIFIABLE = 1e-7
+"""A direction of the scaled Jacobian whose singular value is below this fraction of the
+largest does not change the misfit: the files do not determine it."""
+LOWER = {"a1": 0.0, "b1": -math.inf, "b2": 1e-6, "pendulum_viscous": 0.0,
+         "pendulum_coulomb": 0.0, "wheel_viscous": 0.0, "wheel_coulomb": 0.0}
+UPPER = {"a1": math.inf, "b1": -1e-6, "b2": math.inf, "pendulum_viscous": math.inf,
+         "pendulum_coulomb": math.inf, "wheel_viscous": math.inf, "wheel_coulomb": math.inf}
+
+
+@dataclass
+class Prepared:
+    """A log with what every simulation of it needs, computed once."""
+
+    log: Log
+    kind: int
+    x0: np.ndarray
+    """Initial state (θ, θ̇, θ_r, θ̇_r): the first samples and smoothed velocities."""
+    max_step: float
+
+    @classmethod
+    def of(cls, log: Log) -> Prepared:
+        """Prepare ``log``."""
+        _, theta_dot, _ = smoothed_derivatives(log.t, log.theta)
+        _, wheel_speed, _ = smoothed_derivatives(log.t, log.wheel)
+        kind = model.CLAMPED if log.kind == "clamped" else model.FREE
+        if kind == model.CLAMPED:
+            theta_dot[:] = 0.0
+        x0 = np.array([log.theta[0], theta_dot[0], log.wheel[0], wheel_speed[0]])
+        return cls(log, kind, x0, float(np.max(np.diff(log.t))))
+
+    def simulate(self, p: np.ndarray) -> np.ndarray:
+        """Rows (θ, θ̇, θ_r, θ̇_r) of the open-loop response with constants ``p``."""
+        return model.simulate(p, self.kind, self.log.t, self.log.current, self.x0,
+                              model.substeps_for(p, self.max_step))
+
+
+@dataclass
+class FitResult:
+    """What a fit found (SI units)."""
+
+    lumped: Lumped
+    stderr: dict[str, float | None]
+    """Standard error per constant; None when fixed or not identifiable."""
+    fixed: dict[str, float]
+    """Constants held fixed (by the user or because the files do not determine them)."""
+    not_identifiable: list[str]
+    at_bound: list[str]
+    current_lag: float | None
+    """First-order lag reference → measured current [s], when the logs have a reference."""
+    current_lag_stderr: float | None
+    prepared: list[Prepared] = field(repr=False)
+    evaluations: int = 0
+
+    def rms(self) -> list[dict[str, float | str]]:
+        """Per log: kind, θ RMS and wheel-angle RMS of the open-loop fit [rad]."""
+        return [misfit(p, self.lumped.vector()) for p in self.prepared]
+
+
+def misfit(prepared: Prepared, p: np.ndarray) -> dict[str, float | str]:
+    """θ and wheel-angle RMS [rad] of the simulated ``prepared`` log with constants ``p``."""
+    x = prepared.simulate(p)
+    log = prepared.log
+    theta = float(np.sqrt(np.mean((x[:, 0] - log.theta) ** 2)))
+    wheel = float(np.sqrt(np.mean((x[:, 2] - log.wheel) ** 2)))
+    return {"file": log.file, "kind": log.kind, "theta_rms": theta, "wheel_rms": wheel}
+
+
+def residuals(p: np.ndarray, prepared: list[Prepared]) -> np.ndarray:
+    """Scaled output-error residuals of every log, each log weighted equally."""
+    parts = []
+    for item in prepared:
+        x = item.simulate(p)
+        weight = 1.0 / math.sqrt(len(item.log.t))
+        if item.kind == model.FREE:
+            parts.append((x[:, 0] - item.log.theta) * (weight / THETA_SCALE))
+        parts.append((x[:, 2] - item.log.wheel) * (weight / WHEEL_SCALE))
+    r = np.concatenate(parts)
+    return np.where(np.isfinite(r), r, DIVERGED)
+
+
+def _lstsq(columns: list[np.ndarray], target: np.ndarray) -> np.ndarray:
+    solution, *_ = np.linalg.lstsq(np.column_stack(columns), target, rcond=None)
+    return solution
+
+
+def equation_error_start(logs: list[Log], prior: Lumped) -> Lumped:
+    """Linear least-squares estimates on smoothed derivatives (the output-error start)."""
+    vp, vw = model.PENDULUM_COULOMB_SPEED, model.WHEEL_COULOMB_SPEED
+    start = prior.as_dict()
+    free = [log for log in logs if log.kind == "free-swing"]
+    clamped = [log for log in logs if log.kind == "clamped"]
+    if free:
+        rows_t, target_t, rows_w, data = [], [], [], []
+        for log in free:
+            th, thd, thdd = smoothed_derivatives(log.t, log.theta)
+            _, wd, wdd = smoothed_derivatives(log.t, log.wheel)
+            # The bearing's coupling into θ̈ enters as two free regressors here.
+            rows_t.append(np.column_stack([np.sin(th), log.current, -thd, -np.tanh(thd / vp),
+                                           wd, np.tanh(wd / vw)]))
+            target_t.append(thdd)
+            data.append((th, thd, wd, wdd, log.current))
+        a1, b1, pv, pc = _lstsq([np.vstack(rows_t)[:, i] for i in range(6)],
+                                np.concatenate(target_t))[:4]
+        start.update(a1=a1, b1=b1, pendulum_viscous=max(pv, 0.0), pendulum_coulomb=max(pc, 0.0))
+        for th, thd, wd, wdd, current in data:
+            rows_w.append((np.column_stack([current, -wd, -np.tanh(wd / vw)]),
+                           wdd + a1 * np.sin(th) - pv * thd - pc * np.tanh(thd / vp)))
+        b2, wv, wc = _lstsq([np.vstack([r[0] for r in rows_w])[:, i] for i in range(3)],
+                            np.concatenate([r[1] for r in rows_w]))
+        start.update(b2=b2, wheel_viscous=max(wv, 0.0), wheel_coulomb=max(wc, 0.0))
+    if clamped:
+        columns, target = [], []
+        for log in clamped:
+            _, wd, wdd = smoothed_derivatives(log.t, log.wheel)
+            columns.append(np.column_stack([log.current, -wd, -np.tanh(wd / vw)]))
+            target.append(wdd)
+        ratio, gv, gc = _lstsq([np.vstack(columns)[:, i] for i in range(3)],
+                               np.concatenate(target))
+        b2 = start["b2"] if free else ratio - start["b1"]
+        if b2 > 0 and ratio > 0:
+            start.update(b2=b2, wheel_viscous=max(gv * b2 / ratio, 0.0),
+                         wheel_coulomb=max(gc * b2 / ratio, 0.0))
+    return Lumped(**start)
+
+
+def fit_current_lag(logs: list[Log]) -> tuple[float | None, float | None]:
+    """First-order time constant [s] of the current loop and its standard error.
+
+    I_meas follows I_ref through τ·İ = I_ref − I, integrated exactly on the
+    log's own steps with the reference held between samples. None without a
+    log whose reference current moves.
+    """
+    usable = [log for log in logs if log.reference is not None
+              and float(np.max(np.abs(log.reference - log.current))) > 1e-3]
+    if not usable:
+        return None, None
+
+    def response(tau: float, log: Log) -> np.ndarray:
+        decay = np.exp(-np.diff(log.t) / tau)
+        out = np.empty_like(log.current)
+        out[0] = log.current[0]
+        for i, d in enumerate(decay):
+            out[i + 1] = log.reference[i] + (out[i] - log.reference[i]) * d
+        return out
+
+    def cost(log_tau: float) -> float:
+        tau = math.exp(log_tau)
+        return sum(float(np.sum((response(tau, log) - log.current) ** 2)) for log in usable)
+
+    best = minimize_scalar(cost, bounds=(math.log(1e-5), math.log(1.0)), method="bounded",
+                           options={"xatol": 1e-4})
+    tau = math.exp(best.x)
+    n = sum(len(log.t) for log in usable)
+    h = 1e-3 * tau
+    jac = np.concatenate([(response(tau + h, log) - response(tau - h, log)) / (2 * h)
+                          for log in usable])
+    sigma2 = best.fun / max(n - 1, 1)
+    stderr = math.sqrt(sigma2 / float(jac @ jac)) if float(jac @ jac) > 0 else None
+    return tau, stderr
+
+
+def _stderr(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(standard errors, singular values relative to the largest) of the scaled Jacobian."""
+    dof = max(len(r) - jac.shape[1], 1)
+    sigma2 = float(r @ r) / dof
+    _, s, vt = np.linalg.svd(jac, full_matrices=False)
+    keep = s > NOT_IDENTIFIABLE * s[0]
+    inverse = (vt[keep].T / s[keep] ** 2) @ vt[keep]
+    return np.sqrt(np.maximum(np.diag(inverse) * sigma2, 0.0)), s / s[0]
+
+
+def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None) -> FitResult:
+    """Fit the lumped constants to ``logs`` jointly; ``fixed`` holds named constants.
+
+    ``prior`` supplies the constants no log determines (reported as not
+    identifiable) and the fixed ones not in ``fixed``.
+    """
+    if not logs:
+        raise UserError("no logs to fit")
+    fixed = dict(fixed or {})
+    unknown = sorted(set(fixed) - set(LUMPED_NAMES))
+    if unknown:
+        raise UserError(f"--fix {unknown[0]}: not a lumped constant "
+                        f"(one of {', '.join(LUMPED_NAMES)})")
+    not_identifiable: list[str] = []
+    if not any(log.kind == "free-swing" for log in logs):
+        # Clamped runs only: the pendulum never moves, so gravity and the pivot are invisible,
+        # and the wheel sees only b1 + b2: b1 stays at the prior (the datasheet k and J).
+        for name in ("a1", "b1", "pendulum_viscous", "pendulum_coulomb"):
+            if name not in fixed:
+                fixed[name] = getattr(prior, name)
+                not_identifiable.append(name)
+    start = equation_error_start(logs, prior).as_dict()
+    start.update(fixed)
+    prepared = [Prepared.of(log) for log in logs]
+    free_names = [n for n in LUMPED_NAMES if n not in fixed]
+    base = Lumped(**start).vector()
+    index = [LUMPED_NAMES.index(n) for n in free_names]
+    lower = np.array([LOWER[n] for n in free_names])
+    upper = np.array([UPPER[n] for n in free_names])
+
+    def full(q: np.ndarray) -> np.ndarray:
+        p = base.copy()
+        p[index] = q
+        return p
+
+    q0 = np.clip(base[index], lower, upper)
+    evaluations = 0
+    if free_names:
+        solution = least_squares(lambda q: residuals(full(q), prepared), q0,
+                                 bounds=(lower, upper), x_scale="jac", method="trf")
+        q, jac, r = solution.x, solution.jac, solution.fun
+        evaluations = int(solution.nfev + (solution.njev or 0) * len(q))
+        errors, singular = _stderr(jac, r)
+        at_bound = [n for n, active in zip(free_names, solution.active_mask, strict=True)
+                    if active != 0]
+        # The direction of the smallest singular value names the constants it mixes.
+        if singular[-1] < NOT_IDENTIFIABLE:
+            _, _, vt = np.linalg.svd(jac, full_matrices=False)
+            weak = np.abs(vt[-1]) > 0.3
+            not_identifiable += [n for n, w in zip(free_names, weak, strict=True) if w]
+    else:
+        q, errors, at_bound = q0, np.zeros(0), []
+    stderr: dict[str, float | None] = {n: None for n in LUMPED_NAMES}
+    for n, e in zip(free_names, errors, strict=True):
+        stderr[n] = None if n in not_identifiable else float(e)
+    tau, tau_err = fit_current_lag(logs)
+    return FitResult(
+        lumped=Lumped.from_vector(full(q)),
+        stderr=stderr,
+        fixed={n: start[n] for n in fixed},
+        not_identifiable=not_identifiable,
+        at_bound=at_bound,
+        current_lag=tau,
+        current_lag_stderr=tau_err,
+        prepared=prepared,
+        evaluations=evaluations,
+    )

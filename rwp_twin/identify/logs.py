@@ -1,0 +1,267 @@
+"""Readers for measured logs: the project's recordings, the authors' CSV, any mapped CSV.
+
+Every reader returns a :class:`Log` in SI units with the project's signs
+(DESIGN.md §1): θ from upright, the wheel angle relative to the pendulum, the
+measured current as the model's input. A file that cannot serve raises
+:class:`LogError`, one line naming the file and the problem.
+
+Column mapping for foreign CSV files (``--columns``)::
+
+    time=NAME[:UNIT],current=NAME[:UNIT],wheel=NAME[:UNIT],pendulum=NAME[:UNIT][,reference=NAME[:UNIT]]
+
+NAME is the header text of the column (or its 0-based index); UNIT one of
+:data:`UNITS` (default: SI). Pendulum angles are taken as θ from upright.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rwp_twin.errors import UserError
+
+AUTHORS_HEADER = (
+    "time(s)",
+    "reference current(A)",
+    "current(A)",
+    "rw angle(rad)",
+    "pendulum angle(rad)",
+)
+"""The header of the seed authors' five-column logs (data/rig-2018/README.md)."""
+
+UNITS: dict[str, float] = {
+    "s": 1.0,
+    "ms": 1e-3,
+    "us": 1e-6,
+    "A": 1.0,
+    "mA": 1e-3,
+    "rad": 1.0,
+    "deg": math.pi / 180.0,
+    "rev": 2.0 * math.pi,
+}
+"""Unit name → factor to SI."""
+
+ROLES = ("time", "current", "wheel", "pendulum", "reference")
+REQUIRED_ROLES = ("time", "current", "wheel", "pendulum")
+_ROLE_KIND = {"time": "s", "current": "A", "reference": "A", "wheel": "rad", "pendulum": "rad"}
+_UNIT_KIND = {"s": "s", "ms": "s", "us": "s", "A": "A", "mA": "A", "rad": "rad", "deg": "rad",
+              "rev": "rad"}
+
+CLAMPED_SPAN = 2e-3
+"""A pendulum whose angle spans less than this [rad] over the whole log is clamped
+(three counts of the authors' 10 000-count encoder: quantisation, not motion)."""
+
+
+class LogError(UserError):
+    """A log cannot serve for identification; the message names the file and the problem."""
+
+
+@dataclass(frozen=True)
+class Log:
+    """One measured run, SI units, on its own (possibly uneven) time stamps."""
+
+    file: str
+    """The path as the user gave it."""
+    t: np.ndarray
+    """Sample times [s], strictly increasing, starting where the file starts."""
+    current: np.ndarray
+    """Measured motor current [A]: the model's input."""
+    wheel: np.ndarray
+    """Rotor angle relative to the pendulum θ_r [rad]."""
+    theta: np.ndarray
+    """Pendulum angle from upright θ [rad]."""
+    reference: np.ndarray | None = None
+    """The current the host asked for [A], when the log has it."""
+
+    @property
+    def kind(self) -> str:
+        """``"clamped"`` when the pendulum did not move (θ constant), else ``"free-swing"``."""
+        return "clamped" if float(np.ptp(self.theta)) < CLAMPED_SPAN else "free-swing"
+
+    @property
+    def duration(self) -> float:
+        """Time from the first to the last sample [s]."""
+        return float(self.t[-1] - self.t[0])
+
+
+def parse_columns(spec: str) -> dict[str, tuple[str, float]]:
+    """Parse a ``--columns`` mapping into role → (column, factor to SI); UserError if bad."""
+    mapping: dict[str, tuple[str, float]] = {}
+    for item in spec.split(","):
+        role, sep, rest = item.partition("=")
+        role = role.strip()
+        if not sep or not rest.strip():
+            raise UserError(f"--columns: {item!r}: expected ROLE=COLUMN[:UNIT]")
+        if role not in ROLES:
+            raise UserError(f"--columns: {role!r}: unknown role (expected one of {', '.join(ROLES)})")
+        if role in mapping:
+            raise UserError(f"--columns: {role!r} given twice")
+        name, _, unit = rest.rpartition(":") if ":" in rest else (rest, "", "")
+        unit = unit.strip() or {"s": "s", "A": "A", "rad": "rad"}[_ROLE_KIND[role]]
+        if unit not in UNITS:
+            raise UserError(f"--columns: {role}: unknown unit {unit!r} (expected one of "
+                            f"{', '.join(UNITS)})")
+        if _UNIT_KIND[unit] != _ROLE_KIND[role]:
+            raise UserError(f"--columns: {role}: unit {unit!r} is not a {_ROLE_KIND[role]} unit")
+        mapping[role] = (name.strip(), UNITS[unit])
+    missing = [r for r in REQUIRED_ROLES if r not in mapping]
+    if missing:
+        raise UserError(f"--columns: missing {', '.join(missing)} (needs "
+                        f"{', '.join(REQUIRED_ROLES)})")
+    return mapping
+
+
+def _check(file: str, t: np.ndarray, arrays: dict[str, np.ndarray]) -> None:
+    if len(t) < 2:
+        raise LogError(f"{file}: {len(t)} sample(s): a log needs at least two")
+    for name, values in {"time": t, **arrays}.items():
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            raise LogError(f"{file}: {name}: not a finite number at sample {bad[0]} "
+                           f"(of {len(values)})")
+    steps = np.diff(t)
+    bad = np.flatnonzero(steps <= 0)
+    if bad.size:
+        i = bad[0]
+        raise LogError(f"{file}: time is not increasing at sample {i + 1} "
+                       f"({t[i]:.6g} s then {t[i + 1]:.6g} s)")
+
+
+def _build(file: str, columns: dict[str, np.ndarray]) -> Log:
+    t = columns["time"]
+    signals = {k: columns[k] for k in ("current", "wheel", "pendulum", "reference") if k in columns}
+    _check(file, t, signals)
+    return Log(
+        file=file,
+        t=t.copy(),
+        current=columns["current"].copy(),
+        wheel=columns["wheel"].copy(),
+        theta=columns["pendulum"].copy(),
+        reference=columns["reference"].copy() if "reference" in columns else None,
+    )
+
+
+def _read_table(file: str, text: str) -> tuple[list[str], np.ndarray]:
+    """Header names and a float table from CSV text; LogError for anything not numeric."""
+    reader = csv.reader(io.StringIO(text))
+    try:
+        header = next(reader)
+    except StopIteration:
+        raise LogError(f"{file}: empty file") from None
+    header = [h.strip() for h in header]
+    rows: list[list[float]] = []
+    for line_no, row in enumerate(reader, start=2):
+        if not row or all(not cell.strip() for cell in row):
+            continue
+        if len(row) != len(header):
+            raise LogError(f"{file}: line {line_no}: {len(row)} fields, the header has "
+                           f"{len(header)}")
+        try:
+            rows.append([float(cell) for cell in row])
+        except ValueError:
+            raise LogError(f"{file}: line {line_no}: not a number in {row!r}") from None
+    table = np.array(rows, dtype=float).reshape(len(rows), len(header))
+    return header, table
+
+
+def _column_index(file: str, header: list[str], name: str, role: str) -> int:
+    if name in header:
+        return header.index(name)
+    if name.isdigit() and int(name) < len(header):
+        return int(name)
+    raise LogError(f"{file}: no column {name!r} for {role} (columns: {', '.join(header)})")
+
+
+def read_csv(path: str | Path, columns: dict[str, tuple[str, float]] | None = None) -> Log:
+    """A CSV log: the authors' five columns (recognised by the header) or a ``columns`` mapping."""
+    file = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise LogError(f"{file}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LogError(f"{file}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
+    header, table = _read_table(file, text)
+    if columns is None:
+        if tuple(h.lower() for h in header) != tuple(h.lower() for h in AUTHORS_HEADER):
+            raise LogError(f"{file}: unknown CSV layout (header {','.join(header)!r}); "
+                           "give --columns time=...,current=...,wheel=...,pendulum=...")
+        columns = {role: (str(i), 1.0)
+                   for i, role in enumerate(("time", "reference", "current", "wheel", "pendulum"))}
+    data = {role: table[:, _column_index(file, header, name, role)] * factor
+            for role, (name, factor) in columns.items()}
+    return _build(file, data)
+
+
+def read_recording(path: str | Path) -> Log:
+    """A recording directory of ``rwp-twin run --record`` (docs/runtime.md)."""
+    from rwp_twin.runtime.recorder import load_recording
+
+    file = str(path)
+    try:
+        rec = load_recording(path)
+    except UserError as exc:
+        raise LogError(str(exc)) from None
+    missing = [c for c in ("t", "theta_measured", "wheel_angle_measured", "current_command")
+               if c not in rec.telemetry]
+    if missing:
+        raise LogError(f"{file}: recording has no column {missing[0]}")
+    measured = rec["current_measured"] if "current_measured" in rec.telemetry else None
+    command = rec["current_command"]
+    # A backend that cannot report its current (NaN) leaves the command as the best input.
+    current = command if measured is None or np.isnan(measured).all() else measured
+    return _build(file, {
+        "time": rec["t"],
+        "current": current,
+        "wheel": rec["wheel_angle_measured"],
+        "pendulum": rec["theta_measured"],
+        "reference": command,
+    })
+
+
+def read_log(path: str | Path, columns: dict[str, tuple[str, float]] | None = None) -> Log:
+    """One log from a file or recording directory (a directory with ``meta.json``)."""
+    p = Path(path)
+    if p.is_dir():
+        if not (p / "meta.json").exists():
+            raise LogError(f"{path}: a directory but not a recording (no meta.json)")
+        return read_recording(path)
+    if p.name == "meta.json" or p.name == "telemetry.csv":
+        # A file inside a recording: read the recording it belongs to.
+        return read_recording(p.parent)
+    return read_csv(path, columns)
+
+
+def expand_paths(paths: Iterable[str]) -> list[str]:
+    """Files and recordings named by ``paths``: a plain directory stands for its logs.
+
+    A directory that is a recording stays one entry; any other directory gives
+    its ``*.csv`` files and recording subdirectories, sorted by name.
+    """
+    out: list[str] = []
+    for given in paths:
+        p = Path(given)
+        if p.is_dir() and not (p / "meta.json").exists():
+            entries = sorted(
+                str(child) for child in p.iterdir()
+                if (child.is_file() and child.suffix == ".csv")
+                or (child.is_dir() and (child / "meta.json").exists())
+            )
+            if not entries:
+                raise LogError(f"{given}: directory holds no logs (*.csv or recordings)")
+            out.extend(entries)
+        else:
+            out.append(given)
+    return out
+
+
+def read_logs(paths: Iterable[str], columns: dict[str, tuple[str, float]] | None = None,
+              ) -> list[Log]:
+    """Every log named by ``paths`` (see :func:`expand_paths`)."""
+    return [read_log(p, columns) for p in expand_paths(paths)]

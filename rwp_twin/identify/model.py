@@ -1,0 +1,151 @@
+"""The lumped current-input model that identification fits, and its compiled simulator.
+
+Lumped constants (SI): a1 [1/s²], b1 and b2 [rad/(s²·A)], friction per unit
+of the joint's mobility, viscous [1/s] and Coulomb [rad/s²]. With the bearing's
+friction expressed as an equivalent current f_r = (c_w·θ̇_r + F_w·σ(θ̇_r/v_w))/b2
+(the torque it takes away from the motor, divided by k), the seed's eq. (1)
+with viscous and Coulomb friction at both joints reads, free to swing,
+
+    θ̈   =  a1·sin θ + b1·(I − f_r) − c_p·θ̇ − F_p·σ(θ̇/v_p)
+    θ̈_r = −a1·sin θ + b2·(I − f_r) + c_p·θ̇ + F_p·σ(θ̇/v_p)
+
+and, the pendulum clamped (θ̇ = 0), θ̈_r = (b1 + b2)·(I − f_r), since
+b1 + b2 = k/J_r. σ = tanh smooths the sign. This is exactly the simulated
+plant's physics (rwp_twin.plant_kernels) rewritten in lumped constants:
+c_p = C_p/J, F_p = τ_p/J, c_w = C_r·b2/k, F_w = τ_r·b2/k.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+LUMPED_NAMES = (
+    "a1",
+    "b1",
+    "b2",
+    "pendulum_viscous",
+    "pendulum_coulomb",
+    "wheel_viscous",
+    "wheel_coulomb",
+)
+"""The fitted constants, in the order of the parameter vector."""
+LUMPED_UNITS = {
+    "a1": "1/s^2",
+    "b1": "rad/(s^2*A)",
+    "b2": "rad/(s^2*A)",
+    "pendulum_viscous": "1/s",
+    "pendulum_coulomb": "rad/s^2",
+    "wheel_viscous": "1/s",
+    "wheel_coulomb": "rad/s^2",
+}
+
+PENDULUM_COULOMB_SPEED = 0.01
+"""v_p: velocity scale of the pivot's tanh friction law [rad/s]; the pendulum encoder
+resolves 6.3e-4 rad, so below 0.01 rad/s the sign of θ̇ is not measurable anyway."""
+WHEEL_COULOMB_SPEED = 0.1
+"""v_w: velocity scale of the bearing's tanh law [rad/s]; the 48-count wheel encoder
+cannot tell speeds this small from rest over a 10 s log."""
+STIFFNESS_STEP_FACTOR = 0.5
+"""h·(largest friction slope) is kept below this, well inside RK4's stability (≈ 2.8)."""
+
+FREE, CLAMPED = 0, 1
+"""Log kinds as the compiled simulator knows them."""
+
+
+@dataclass(frozen=True)
+class Lumped:
+    """The lumped constants of the current-input model (SI units, see the module docstring)."""
+
+    a1: float
+    b1: float
+    b2: float
+    pendulum_viscous: float = 0.0
+    pendulum_coulomb: float = 0.0
+    wheel_viscous: float = 0.0
+    wheel_coulomb: float = 0.0
+
+    def vector(self) -> np.ndarray:
+        """The constants in :data:`LUMPED_NAMES` order."""
+        return np.array([getattr(self, n) for n in LUMPED_NAMES], dtype=float)
+
+    @classmethod
+    def from_vector(cls, v: np.ndarray) -> Lumped:
+        """Inverse of :meth:`vector`."""
+        return cls(*(float(x) for x in v))
+
+    def as_dict(self) -> dict[str, float]:
+        """Name → value."""
+        return {n: getattr(self, n) for n in LUMPED_NAMES}
+
+
+def substeps_for(p: np.ndarray, dt_max: float) -> int:
+    """RK4 sub-steps per sample interval of at most ``dt_max`` [s] for the friction slopes."""
+    slope_p = abs(p[4]) / PENDULUM_COULOMB_SPEED + abs(p[3])
+    # The bearing's friction reaches the wheel through (b1 + b2)/b2 ≤ 1 when clamped, 1 free.
+    slope_w = abs(p[6]) / WHEEL_COULOMB_SPEED + abs(p[5])
+    slope = max(slope_p, slope_w, 1e-12)
+    return max(1, math.ceil(dt_max * slope / STIFFNESS_STEP_FACTOR))
+
+
+@njit(cache=True)
+def _accel(p: np.ndarray, kind: int, theta: float, theta_dot: float, wheel_speed: float,
+           current: float) -> tuple[float, float]:
+    """(θ̈, θ̈_r) [rad/s²] of the lumped model at current ``current`` [A]."""
+    a1, b1, b2 = p[0], p[1], p[2]
+    bearing = (p[5] * wheel_speed + p[6] * math.tanh(wheel_speed / WHEEL_COULOMB_SPEED)) / b2
+    effective = current - bearing
+    if kind == CLAMPED:
+        return 0.0, (b1 + b2) * effective
+    pivot = p[3] * theta_dot + p[4] * math.tanh(theta_dot / PENDULUM_COULOMB_SPEED)
+    gravity = a1 * math.sin(theta)
+    return gravity + b1 * effective - pivot, -gravity + b2 * effective + pivot
+
+
+@njit(cache=True)
+def simulate(p: np.ndarray, kind: int, t: np.ndarray, current: np.ndarray, x0: np.ndarray,
+             substeps: int) -> np.ndarray:
+    """Open-loop response on the log's own time stamps; rows (θ, θ̇, θ_r, θ̇_r).
+
+    The current is linear between its samples (the drive reports it at the
+    sample times); each interval takes ``substeps`` RK4 steps. A state that
+    leaves the finite numbers stays NaN (the optimiser reads that as a miss).
+    """
+    n = t.shape[0]
+    out = np.empty((n, 4))
+    th, thd, wh, whd = x0[0], x0[1], x0[2], x0[3]
+    out[0, 0], out[0, 1], out[0, 2], out[0, 3] = th, thd, wh, whd
+    for i in range(n - 1):
+        h = (t[i + 1] - t[i]) / substeps
+        i0, i1 = current[i], current[i + 1]
+        for s in range(substeps):
+            f0 = s / substeps
+            fm = (s + 0.5) / substeps
+            f1 = (s + 1.0) / substeps
+            c0 = i0 + (i1 - i0) * f0
+            cm = i0 + (i1 - i0) * fm
+            c1 = i0 + (i1 - i0) * f1
+            k1t, k1w = _accel(p, kind, th, thd, whd, c0)
+            k2t, k2w = _accel(p, kind, th + 0.5 * h * thd, thd + 0.5 * h * k1t,
+                              whd + 0.5 * h * k1w, cm)
+            v2t, v2w = thd + 0.5 * h * k1t, whd + 0.5 * h * k1w
+            k3t, k3w = _accel(p, kind, th + 0.5 * h * v2t, thd + 0.5 * h * k2t,
+                              whd + 0.5 * h * k2w, cm)
+            v3t, v3w = thd + 0.5 * h * k2t, whd + 0.5 * h * k2w
+            k4t, k4w = _accel(p, kind, th + h * v3t, thd + h * k3t, whd + h * k3w, c1)
+            v4t, v4w = thd + h * k3t, whd + h * k3w
+            th += h / 6.0 * (thd + 2.0 * v2t + 2.0 * v3t + v4t)
+            wh += h / 6.0 * (whd + 2.0 * v2w + 2.0 * v3w + v4w)
+            thd += h / 6.0 * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
+            whd += h / 6.0 * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
+        out[i + 1, 0], out[i + 1, 1], out[i + 1, 2], out[i + 1, 3] = th, thd, wh, whd
+    return out
+
+
+def derivative(p: np.ndarray, kind: int, x: np.ndarray, current: float) -> np.ndarray:
+    """ẋ of x = (θ, θ̇, θ_r, θ̇_r) at ``current`` [A] (for scipy's integrators and tests)."""
+    theta_ddot, wheel_ddot = _accel(p, kind, x[0], x[1], x[3], current)
+    return np.array([x[1], theta_ddot, x[3], wheel_ddot])
