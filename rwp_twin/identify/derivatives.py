@@ -28,7 +28,7 @@ def smoothed_derivatives(
     grid = np.arange(t[0], t[-1] + 0.5 * step, step)
     resampled = np.interp(grid, t, y)
     longest = len(grid) if len(grid) % 2 else len(grid) - 1
-    length = min(max(int(round(window / step)) | 1, POLY_ORDER + 2), longest)
+    length = min(max(round(window / step) | 1, POLY_ORDER + 2), longest)
     if length <= POLY_ORDER:
         # Too few samples for a local cubic: plain differences are all there is.
         slope = np.gradient(y, t)

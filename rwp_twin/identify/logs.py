@@ -99,7 +99,9 @@ def parse_columns(spec: str) -> dict[str, tuple[str, float]]:
         if not sep or not rest.strip():
             raise UserError(f"--columns: {item!r}: expected ROLE=COLUMN[:UNIT]")
         if role not in ROLES:
-            raise UserError(f"--columns: {role!r}: unknown role (expected one of {', '.join(ROLES)})")
+            raise UserError(
+                f"--columns: {role!r}: unknown role (expected one of {', '.join(ROLES)})"
+            )
         if role in mapping:
             raise UserError(f"--columns: {role!r} given twice")
         name, _, unit = rest.rpartition(":") if ":" in rest else (rest, "", "")

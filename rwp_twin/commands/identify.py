@@ -1,0 +1,164 @@
+"""``rwp-twin identify``: fit the lumped current-input model to logs (docs/identification.md)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+from rwp_twin.commands.common import add_params_options, write_json
+from rwp_twin.errors import UserError
+from rwp_twin.identify.logs import parse_columns, read_logs
+from rwp_twin.identify.model import LUMPED_NAMES, LUMPED_UNITS
+from rwp_twin.params import Params, params_to_toml, resolve
+
+TORQUE_CONSTANT_NAMES = ("k", "torque_constant")
+"""``--fix`` names of the motor's torque constant [N·m/A]."""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``identify`` sub-command."""
+    parser = subparsers.add_parser(
+        "identify", help="fit the model to measured logs and write a parameter file"
+    )
+    parser.add_argument("logs", nargs="+", metavar="FILE|DIR",
+                        help="logs to fit jointly: CSV files, recordings, directories of them")
+    add_params_options(parser)
+    parser.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
+                        help="hold a constant (a1, b1, b2, pendulum_viscous, pendulum_coulomb, "
+                             "wheel_viscous, wheel_coulomb; k = the torque constant, N·m/A)")
+    parser.add_argument("--columns", metavar="MAP",
+                        help="column mapping for foreign CSV files: time=NAME[:UNIT],"
+                             "current=...,wheel=...,pendulum=...[,reference=...]")
+    parser.add_argument("--out", metavar="PARAMS.toml", help="write the identified parameter file")
+    parser.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    parser.add_argument("--plot", metavar="PATH.png", help="measured against predicted traces")
+    parser.add_argument("--validate", nargs="+", default=[], metavar="FILE|DIR",
+                        help="held-out logs to predict open loop with the fitted model")
+    parser.set_defaults(func=run)
+
+
+def parse_fix(items: list[str]) -> tuple[dict[str, float], float | None]:
+    """``--fix`` items → (lumped constants, torque constant or None); UserError if bad."""
+    fixed: dict[str, float] = {}
+    torque_constant = None
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not sep or not math.isfinite(value):
+            raise UserError(f"--fix {item!r}: expected NAME=NUMBER")
+        if name in TORQUE_CONSTANT_NAMES:
+            if value <= 0:
+                raise UserError(f"--fix {item!r}: the torque constant must be positive")
+            torque_constant = value
+        elif name in LUMPED_NAMES:
+            fixed[name] = value
+        else:
+            raise UserError(f"--fix {name!r}: unknown constant (expected k or one of "
+                            f"{', '.join(LUMPED_NAMES)})")
+    return fixed, torque_constant
+
+
+def _base_params(args: argparse.Namespace, torque_constant: float | None) -> Params:
+    # The authors' rig is the natural base for measured logs: its weighed masses are kept.
+    base = resolve(args.preset or ("rig" if args.params is None else None), args.params)
+    if torque_constant is not None:
+        from dataclasses import replace
+
+        base = replace(base, motor=replace(base.motor, torque_constant=torque_constant))
+    return base
+
+
+def _format_value(value: float, error: float | None) -> str:
+    return f"{value:12.6g}" + (f" ± {error:.2g}" if error is not None else "")
+
+
+def parameter_file_text(params: Params, result: Any, coulomb: tuple[float, float],
+                        sources: list[str]) -> str:
+    """The ``--out`` file: §6 sections plus comments with what the format cannot hold."""
+    lines = [
+        "# Identified by rwp-twin identify from: " + ", ".join(sources),
+        "# Lumped constants: " + ", ".join(f"{n} = {v:.6g}"
+                                           for n, v in result.lumped.as_dict().items()),
+        f"# Coulomb friction torques (not in the file format): pivot {coulomb[0]:.6g} N·m, "
+        f"bearing {coulomb[1]:.6g} N·m",
+        f"#   simulate with: --coulomb-pendulum {coulomb[0]:.6g} --coulomb-wheel {coulomb[1]:.6g}"
+        + (f" --current-lag {result.current_lag:.6g}" if result.current_lag else ""),
+        "",
+    ]
+    return "\n".join(lines) + params_to_toml(params)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Read, fit, report; returns the exit status."""
+    from rwp_twin.identify.fit import fit
+    from rwp_twin.identify.physical import coulomb_torques, lumped_of, params_of
+    from rwp_twin.identify.validate import predict
+
+    fixed, torque_constant = parse_fix(args.fix)
+    base = _base_params(args, torque_constant)
+    columns = parse_columns(args.columns) if args.columns else None
+    logs = read_logs(args.logs, columns)
+    held_out = read_logs(args.validate, columns) if args.validate else []
+    result = fit(logs, lumped_of(base), fixed)
+    params = params_of(result.lumped, base)
+    coulomb = coulomb_torques(result.lumped, params.motor.torque_constant)
+    fit_rows = result.rms()
+    validation = [predict(log, result.lumped) for log in held_out]
+
+    lumped: dict[str, float | None] = dict(result.lumped.as_dict())
+    lumped["current_lag"] = result.current_lag
+    stderr: dict[str, float | None] = dict(result.stderr)
+    stderr["current_lag"] = result.current_lag_stderr
+    print(f"rwp-twin identify: {len(logs)} log(s), "
+          + ", ".join(f"{Path(log.file).name} ({log.kind})" for log in logs))
+    for name in LUMPED_NAMES:
+        note = ("fixed" if name in result.fixed and name not in result.not_identifiable
+                else "not identifiable from these logs (kept from the parameters)"
+                if name in result.not_identifiable else "at its bound" if name in result.at_bound
+                else "")
+        print(f"  {name:<17} {_format_value(lumped[name], stderr[name])} "
+              f"{LUMPED_UNITS[name]:<12} {note}")
+    if result.current_lag is not None:
+        print(f"  {'current_lag':<17} {_format_value(result.current_lag, stderr['current_lag'])}"
+              " s            (reference → measured current)")
+    print(f"  torque constant k = {params.motor.torque_constant:.6g} N·m/A (from the parameters"
+          f"{', fixed' if torque_constant is not None else ''}); J = {params.J:.6g} kg·m², "
+          f"J_r = {params.rotor_inertia:.6g} kg·m², ml = {params.ml:.6g} kg·m")
+    for row in fit_rows:
+        print(f"  fit        {row['file']}: θ RMS {row['theta_rms']:.4f} rad, "
+              f"wheel RMS {row['wheel_rms']:.3f} rad")
+    for row in validation:
+        print(f"  validation {row['file']}: θ RMS {row['theta_rms']:.4f} rad, "
+              f"wheel RMS {row['wheel_rms']:.3f} rad")
+    if args.out:
+        text = parameter_file_text(params, result, coulomb, [log.file for log in logs])
+        try:
+            Path(args.out).write_text(text, encoding="utf-8")
+        except OSError as exc:
+            raise UserError(f"{args.out}: cannot write: {exc.strerror}") from None
+        print(f"  parameters written to {args.out}")
+    if args.json:
+        write_json(args.json, {
+            "lumped": lumped,
+            "units": {**LUMPED_UNITS, "current_lag": "s"},
+            "stderr": stderr,
+            "fixed": result.fixed,
+            "not_identifiable": result.not_identifiable,
+            "at_bound": result.at_bound,
+            "coulomb_torques": {"pendulum": coulomb[0], "wheel": coulomb[1]},
+            "params": params.to_dict(),
+            "fit": fit_rows,
+            "validation": validation,
+        })
+    if args.plot:
+        from rwp_twin.identify.plot import plot_fit
+
+        plot_fit(args.plot, [(log, "fit") for log in logs]
+                 + [(log, "validation") for log in held_out], result.lumped)
+    return 0

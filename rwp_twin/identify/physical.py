@@ -1,0 +1,78 @@
+"""From lumped constants to a parameter set of DESIGN.md §6 and back.
+
+With the torque constant k known (the datasheet's, or ``--fix k=...``), the
+lumped constants give the three quantities the dynamics depend on:
+
+    J = −k/b1,   J_r = k/(b1 + b2),   ml = a1·J/g.
+
+Many physical sets share them. The one written keeps the base parameters'
+rotor mass m_r, rotor distance l_r and pendulum mass m_p (weighed, not
+fitted), sets the rotor inertia to J_r, and solves the pendulum's centre of
+mass and inertia from ml and J:
+
+    l_p = (ml − m_r·l_r)/m_p,   J_p = J − m_p·l_p² − m_r·l_r².
+
+Viscous friction becomes the file's torques per speed, C_p = c_p·J and
+C_r = c_w·k/b2; the Coulomb torques τ_p = F_p·J and τ_r = F_w·k/b2 [N·m] have
+no key in the §6 format and go to the plant's options (``simulate
+--coulomb-pendulum/--coulomb-wheel``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from rwp_twin.errors import UserError
+from rwp_twin.identify.model import Lumped
+from rwp_twin.params import Params, params_from_dict
+
+
+def lumped_of(params: Params) -> Lumped:
+    """The lumped constants of a parameter set (viscous friction only; no Coulomb)."""
+    k, j = params.motor.torque_constant, params.J
+    return Lumped(
+        a1=params.a1,
+        b1=params.b1,
+        b2=params.b2,
+        pendulum_viscous=params.pendulum.friction / j,
+        wheel_viscous=params.flywheel.friction * params.b2 / k,
+    )
+
+
+def coulomb_torques(lumped: Lumped, torque_constant: float) -> tuple[float, float]:
+    """(pivot, bearing) Coulomb friction torques [N·m] for the simulated plant."""
+    j = -torque_constant / lumped.b1
+    return lumped.pendulum_coulomb * j, lumped.wheel_coulomb * torque_constant / lumped.b2
+
+
+def params_of(lumped: Lumped, base: Params, torque_constant: float | None = None) -> Params:
+    """The parameter set written for ``lumped`` (see the module docstring); UserError if none.
+
+    ``torque_constant`` [N·m/A] defaults to the base's motor.
+    """
+    k = base.motor.torque_constant if torque_constant is None else torque_constant
+    if not (lumped.b1 < 0 and lumped.b1 + lumped.b2 > 0):
+        raise UserError(f"the fitted b1 = {lumped.b1:.6g}, b2 = {lumped.b2:.6g} describe no "
+                        "rig (need b1 < 0 < b1 + b2)")
+    j = -k / lumped.b1
+    jr = k / (lumped.b1 + lumped.b2)
+    ml = lumped.a1 * j / base.gravity
+    fly = base.flywheel
+    mr, lr = fly.total_mass, fly.distance
+    mp = base.pendulum.mass
+    lp = (ml - mr * lr) / mp
+    jp = j - mp * lp**2 - mr * lr**2
+    if lp <= 0 or jp <= 0:
+        raise UserError(
+            f"the fitted constants (J = {j:.6g} kg·m², ml = {ml:.6g} kg·m) do not fit the base "
+            f"rotor (m_r = {mr:.6g} kg at l_r = {lr:.6g} m) and pendulum mass {mp:.6g} kg; "
+            "give a --params file with the rig's masses"
+        )
+    data = base.to_dict()
+    data["pendulum"].update(com_distance=lp, inertia=jp, friction=lumped.pendulum_viscous * j)
+    # Explicit mass and inertia override the disk for the dynamics; the geometry still draws it.
+    data["flywheel"].update(mass=mr, inertia=jr, friction=lumped.wheel_viscous * k / lumped.b2)
+    data["motor"] = dict(dataclasses.asdict(base.motor), torque_constant=k)
+    data = {s: {key: v for key, v in table.items() if v is not None}
+            if isinstance(table, dict) else table for s, table in data.items()}
+    return params_from_dict(data, "<identified parameters>")
