@@ -121,7 +121,8 @@ def parse_columns(spec: str) -> dict[str, tuple[str, float]]:
 
 def _check(file: str, t: np.ndarray, arrays: dict[str, np.ndarray]) -> None:
     if len(t) < 2:
-        raise LogError(f"{file}: {len(t)} sample(s): a log needs at least two")
+        what = "no data rows" if len(t) == 0 else "only one data row"
+        raise LogError(f"{file}: {what} (a log needs at least two samples)")
     for name, values in {"time": t, **arrays}.items():
         bad = np.flatnonzero(~np.isfinite(values))
         if bad.size:
