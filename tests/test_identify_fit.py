@@ -98,6 +98,14 @@ def test_the_written_parameters_give_back_the_lumped_constants():
     for name in ("a1", "b1", "b2", "pendulum_viscous", "wheel_viscous"):
         assert getattr(back, name) == pytest.approx(getattr(TRUE, name), rel=1e-12)
     assert params.flywheel.total_mass == rig().flywheel.total_mass  # weighed, kept
+    assert params.pendulum.mass == rig().pendulum.mass
+    # Twice the torque constant doubles J: the weighed pendulum mass cannot carry it, the
+    # base's centre-of-mass distance is kept instead, and the constants still come back.
+    heavy = params_of(TRUE, rig(), torque_constant=2 * rig().motor.torque_constant)
+    assert heavy.pendulum.com_distance == rig().pendulum.com_distance
+    back = lumped_of(heavy)
+    for name in ("a1", "b1", "b2", "pendulum_viscous", "wheel_viscous"):
+        assert getattr(back, name) == pytest.approx(getattr(TRUE, name), rel=1e-12)
 
 
 @pytest.fixture(scope="module")

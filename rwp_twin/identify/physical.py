@@ -59,17 +59,26 @@ def params_of(lumped: Lumped, base: Params, torque_constant: float | None = None
     ml = lumped.a1 * j / base.gravity
     fly = base.flywheel
     mr, lr = fly.total_mass, fly.distance
-    mp = base.pendulum.mass
-    lp = (ml - mr * lr) / mp
-    jp = j - mp * lp**2 - mr * lr**2
-    if lp <= 0 or jp <= 0:
+    pendulum_moment = ml - mr * lr  # m_p·l_p
+    pendulum_inertia = j - mr * lr**2  # J_p + m_p·l_p²
+    if pendulum_moment <= 0 or pendulum_inertia <= 0:
         raise UserError(
-            f"the fitted constants (J = {j:.6g} kg·m², ml = {ml:.6g} kg·m) do not fit the base "
-            f"rotor (m_r = {mr:.6g} kg at l_r = {lr:.6g} m) and pendulum mass {mp:.6g} kg; "
-            "give a --params file with the rig's masses"
+            f"the fitted constants (J = {j:.6g} kg·m², ml = {ml:.6g} kg·m) leave nothing for "
+            f"the pendulum besides the base rotor (m_r = {mr:.6g} kg at l_r = {lr:.6g} m); "
+            "give a --params file with the rig's rotor mass and distance"
         )
+    mp, lp = base.pendulum.mass, pendulum_moment / base.pendulum.mass
+    if pendulum_inertia - pendulum_moment * lp <= 0:
+        # The weighed mass cannot carry that moment with a positive own inertia: keep
+        # the base's centre-of-mass distance instead, else put it where J_p = half.
+        lp = base.pendulum.com_distance
+        if pendulum_inertia - pendulum_moment * lp <= 0:
+            lp = 0.5 * pendulum_inertia / pendulum_moment
+        mp = pendulum_moment / lp
+    jp = pendulum_inertia - mp * lp**2
     data = base.to_dict()
-    data["pendulum"].update(com_distance=lp, inertia=jp, friction=lumped.pendulum_viscous * j)
+    data["pendulum"].update(mass=mp, com_distance=lp, inertia=jp,
+                            friction=lumped.pendulum_viscous * j)
     # Explicit mass and inertia override the disk for the dynamics; the geometry still draws it.
     data["flywheel"].update(mass=mr, inertia=jr, friction=lumped.wheel_viscous * k / lumped.b2)
     data["motor"] = dict(dataclasses.asdict(base.motor), torque_constant=k)
