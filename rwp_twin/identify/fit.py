@@ -18,9 +18,11 @@ they are a lower bound on the real uncertainty (docs/identification.md).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from scipy.optimize import least_squares, minimize_scalar
 
 from rwp_twin.errors import UserError
@@ -104,11 +106,21 @@ def misfit(prepared: Prepared, p: np.ndarray) -> dict[str, float | str]:
     return {"file": log.file, "kind": log.kind, "theta_rms": theta, "wheel_rms": wheel}
 
 
-def residuals(p: np.ndarray, prepared: list[Prepared]) -> np.ndarray:
+Simulator = Callable[[Prepared, np.ndarray], np.ndarray]
+"""(prepared log, constants) → rows (θ, θ̇, θ_r, θ̇_r) on the log's time stamps."""
+
+
+def compiled_simulator(prepared: Prepared, p: np.ndarray) -> np.ndarray:
+    """The compiled RK4 simulator (:meth:`Prepared.simulate`)."""
+    return prepared.simulate(p)
+
+
+def residuals(p: np.ndarray, prepared: list[Prepared],
+              simulator: Simulator = compiled_simulator) -> np.ndarray:
     """Scaled output-error residuals of every log, each log weighted equally."""
     parts = []
     for item in prepared:
-        x = item.simulate(p)
+        x = simulator(item, p)
         weight = 1.0 / math.sqrt(len(item.log.t))
         if item.kind == model.FREE:
             parts.append((x[:, 0] - item.log.theta) * (weight / THETA_SCALE))
@@ -162,6 +174,20 @@ def equation_error_start(logs: list[Log], prior: Lumped) -> Lumped:
     return Lumped(**start)
 
 
+@njit(cache=True)
+def lag_response(t: np.ndarray, reference: np.ndarray, start: float, tau: float) -> np.ndarray:
+    """Current [A] of a first-order loop of time constant ``tau`` [s] following ``reference``.
+
+    The reference is held between samples; the solution is exact on uneven steps.
+    """
+    out = np.empty_like(reference)
+    out[0] = start
+    for i in range(len(t) - 1):
+        decay = math.exp(-(t[i + 1] - t[i]) / tau)
+        out[i + 1] = reference[i] + (out[i] - reference[i]) * decay
+    return out
+
+
 def fit_current_lag(logs: list[Log]) -> tuple[float | None, float | None]:
     """First-order time constant [s] of the current loop and its standard error.
 
@@ -175,12 +201,7 @@ def fit_current_lag(logs: list[Log]) -> tuple[float | None, float | None]:
         return None, None
 
     def response(tau: float, log: Log) -> np.ndarray:
-        decay = np.exp(-np.diff(log.t) / tau)
-        out = np.empty_like(log.current)
-        out[0] = log.current[0]
-        for i, d in enumerate(decay):
-            out[i + 1] = log.reference[i] + (out[i] - log.reference[i]) * d
-        return out
+        return lag_response(log.t, log.reference, log.current[0], tau)
 
     def cost(log_tau: float) -> float:
         tau = math.exp(log_tau)
@@ -208,11 +229,13 @@ def _stderr(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.sqrt(np.maximum(np.diag(inverse) * sigma2, 0.0)), s / s[0]
 
 
-def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None) -> FitResult:
+def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
+        simulator: Simulator = compiled_simulator) -> FitResult:
     """Fit the lumped constants to ``logs`` jointly; ``fixed`` holds named constants.
 
     ``prior`` supplies the constants no log determines (reported as not
-    identifiable) and the fixed ones not in ``fixed``.
+    identifiable) and the fixed ones not in ``fixed``. ``simulator`` is
+    replaceable so that the benchmark can run the same fit on scipy's solve_ivp.
     """
     if not logs:
         raise UserError("no logs to fit")
@@ -246,7 +269,7 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None) -
     q0 = np.clip(base[index], lower, upper)
     evaluations = 0
     if free_names:
-        solution = least_squares(lambda q: residuals(full(q), prepared), q0,
+        solution = least_squares(lambda q: residuals(full(q), prepared, simulator), q0,
                                  bounds=(lower, upper), x_scale="jac", method="trf")
         q, jac, r = solution.x, solution.jac, solution.fun
         evaluations = int(solution.nfev + (solution.njev or 0) * len(q))
