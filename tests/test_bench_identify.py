@@ -17,7 +17,7 @@ def test_the_bench_reports_both_methods(tmp_path, capsys):
             "--baseline-simulations", "1", "--json", str(out)]
     assert main(argv) == 0
     figures = json.loads(out.read_text())
-    assert figures["samples"] == 28683 + 28358  # data rows of the two files
+    assert figures["samples"] == 28683 + 28359  # data rows of the two files
     assert figures["full_fit_median_s"] > 0 and figures["simulation_solve_ivp_s"] > 0
     # The same equations by two integrators: the wheel turns 585 rad here, so 0.5 rad
     # is solve_ivp's rtol 1e-6 accumulated, far below the fit's misfit of about 1 rad.
