@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "rwp_twin.commands.can_check",
     "rwp_twin.commands.serve",
     "rwp_twin.commands.identify",
+    "rwp_twin.commands.estimate",
 )
 
 

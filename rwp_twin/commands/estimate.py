@@ -1,0 +1,104 @@
+"""``rwp-twin estimate``: run an estimator offline over measured logs (docs/identification.md)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from rwp_twin.commands.common import add_params_options, write_json
+from rwp_twin.commands.run import _estimator_options
+from rwp_twin.errors import UserError
+from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
+from rwp_twin.identify.logs import parse_columns, read_logs
+from rwp_twin.identify.offline import DEFAULT_SETTLE, compare, run_estimator
+from rwp_twin.params import resolve
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``estimate`` sub-command."""
+    parser = subparsers.add_parser(
+        "estimate", help="run an estimator over measured logs against smoothed references"
+    )
+    parser.add_argument("logs", nargs="+", metavar="FILE|DIR", help="logs (CSV or recordings)")
+    parser.add_argument("--estimator", required=True, choices=list(ESTIMATOR_NAMES))
+    parser.add_argument("--estimator-option", action="append", default=[], metavar="KEY=VALUE",
+                        help="an estimator constructor option, e.g. gains=7,12 or bias_gain=-0.03")
+    add_params_options(parser)
+    parser.add_argument("--columns", metavar="MAP", help="column mapping for foreign CSV files")
+    parser.add_argument("--settle", type=float, default=DEFAULT_SETTLE, metavar="S",
+                        help=f"seconds left out of the RMS at the start ({DEFAULT_SETTLE:g})")
+    parser.add_argument("--json", metavar="PATH", help="write estimates and references as JSON")
+    parser.add_argument("--plot", metavar="PATH.png", help="estimates against the references")
+    parser.set_defaults(func=run)
+
+
+def _fmt(value: float | None, digits: str) -> str:
+    return "n/a" if value is None else format(value, digits)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the estimator over each log and report; returns the exit status."""
+    if not (args.settle >= 0):
+        raise UserError(f"--settle: must be >= 0, got {args.settle!r}")
+    # The model parts of the estimators need a1, b1, b2: the rig's, unless a file is given.
+    params = resolve(args.preset or ("rig" if args.params is None else None), args.params)
+    options = _estimator_options(args.estimator_option)
+    columns = parse_columns(args.columns) if args.columns else None
+    logs = read_logs(args.logs, columns)
+    results = []
+    print(f"rwp-twin estimate: {args.estimator} on {len(logs)} log(s), RMS after "
+          f"{args.settle:g} s against smoothed finite differences")
+    for log in logs:
+        # The nominal step only sets the estimator's checks and sub-steps; each call
+        # gets the measured step.
+        estimator = make_estimator(args.estimator, params, float(np.median(np.diff(log.t))),
+                                   **options)
+        row = compare(log, run_estimator(log, estimator), args.settle)
+        results.append(row)
+        print(f"  {log.file} ({log.kind}): θ̇ RMS {_fmt(row['theta_dot_rms'], '.4f')} rad/s, "
+              f"θ̇_r RMS {_fmt(row['wheel_speed_rms'], '.3f')} rad/s, θ RMS "
+              f"{_fmt(row['theta_rms'], '.2e')} rad, final bias "
+              f"{_fmt(row['bias_final'], '.2e')} rad")
+    if args.json:
+        write_json(args.json, {"estimator": args.estimator, "options": options,
+                               "settle": args.settle, "params": params.to_dict(),
+                               "logs": results})
+    if args.plot:
+        _plot(args.plot, results, args.estimator)
+    return 0
+
+
+def _plot(path: str, results: list[dict], name: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(results), 3, figsize=(15, 3.0 * len(results)), squeeze=False)
+    for row, result in zip(axes, results, strict=True):
+        t = result["t"] - result["t"][0]
+        label = Path(result["file"]).name
+        for ax, est, ref, title, unit in (
+            (row[0], "theta_dot_hat", "theta_dot_reference", "θ̇", "rad/s"),
+            (row[1], "wheel_speed_hat", "wheel_speed_reference", "θ̇_r", "rad/s"),
+        ):
+            ax.plot(t, result[ref], label="smoothed finite difference", lw=1.2)
+            ax.plot(t, result[est], "--", label=name, lw=1.0)
+            ax.set_title(f"{label}: {title}", fontsize=9)
+            ax.set_ylabel(f"{title} [{unit}]")
+            ax.legend(fontsize=8)
+        row[2].plot(t, result["bias_hat"], lw=1.0)
+        row[2].set_title(f"{label}: bias estimate", fontsize=9)
+        row[2].set_ylabel("d̂ [rad]")
+        for ax in row:
+            ax.set_xlabel("t [s]")
+            ax.grid(alpha=0.3)
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=80)
+    except OSError as exc:
+        raise UserError(f"{path}: cannot write: {exc.strerror}") from None
+    finally:
+        plt.close(fig)
