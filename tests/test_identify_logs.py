@@ -3,7 +3,6 @@ rejections of files that cannot serve (exit status 2 on the CLI)."""
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -13,8 +12,7 @@ import pytest
 from rwp_twin.cli import main
 from rwp_twin.errors import UserError
 from rwp_twin.identify.logs import LogError, expand_paths, parse_columns, read_log, read_logs
-from rwp_twin.runtime.recorder import recording_meta
-from rwp_twin.runtime.telemetry import COLUMN_NAMES, TELEMETRY_COLUMNS
+from tests.identify_helpers import write_recording
 
 DATA = Path(__file__).parent / "data" / "rig-2018"
 HEADER = "time(s),reference current(A),current(A),rw angle(rad),pendulum angle(rad)\n"
@@ -110,28 +108,6 @@ def test_the_cli_gives_one_line_and_exit_2_for_a_bad_log(tmp_path, capsys):
     assert err.count("\n") == 1 and str(path) in err and "Traceback" not in err
     assert main(["identify", str(tmp_path / "absent.csv")]) == 2
     assert "no such file" in capsys.readouterr().err
-
-
-def write_recording(path: Path, t: np.ndarray, current: np.ndarray, wheel: np.ndarray,
-                    theta: np.ndarray, measured: bool = True) -> Path:
-    """A recording directory as `rwp-twin run --record` writes it, from given signals."""
-    path.mkdir()
-    (path / "meta.json").write_text(json.dumps(recording_meta(test=True)))
-    rows = np.full((len(t), len(TELEMETRY_COLUMNS)), np.nan)
-    index = {name: i for i, name in enumerate(COLUMN_NAMES)}
-    rows[:, index["tick"]] = np.arange(len(t))
-    rows[:, index["t"]] = t
-    rows[:, index["current_command"]] = current
-    if measured:
-        rows[:, index["current_measured"]] = current
-    rows[:, index["wheel_angle_measured"]] = wheel
-    rows[:, index["theta_measured"]] = theta
-    header = ",".join(c.name if c.unit in ("", "1") else f"{c.name} [{c.unit}]"
-                      for c in TELEMETRY_COLUMNS)
-    np.savetxt(path / "telemetry.csv", rows, fmt="%.12g", delimiter=",", header=header,
-               comments="")
-    (path / "events.jsonl").write_text('{"kind": "recording", "what": "end"}\n')
-    return path
 
 
 def test_a_recording_is_read_with_the_command_when_the_current_is_unknown(tmp_path):
