@@ -3,7 +3,8 @@
 In one run: the full identification (reading excluded; derivatives, equation
 error, output error, standard errors, current lag) of every log in ``--data``
 (median of repeats, after one warm-up that loads the compiled simulator);
-then the cost of one simulation of the whole set, compiled (median of many)
+then the cost of one simulation of the whole set as the fit simulates it
+(thinned to 1 kHz), compiled (median of many)
 and with scipy ``solve_ivp`` (RK45, rtol 1e-6, atol 1e-8 (what a user would
 write), the current interpolated linearly; median of
 ``--baseline-simulations``). The baseline fit would need the same number of
@@ -25,7 +26,14 @@ from rwp_twin.bench.timing import median, time_repeats
 from rwp_twin.commands.common import write_json
 from rwp_twin.errors import UserError
 from rwp_twin.identify import model
-from rwp_twin.identify.fit import FitResult, Prepared, Simulator, compiled_simulator, fit
+from rwp_twin.identify.fit import (
+    FIT_STEP,
+    FitResult,
+    Prepared,
+    Simulator,
+    compiled_simulator,
+    fit,
+)
 from rwp_twin.identify.logs import read_logs
 from rwp_twin.identify.physical import lumped_of
 from rwp_twin.params import rig
@@ -80,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     result = fit(logs, prior)
     warm_up = time.perf_counter() - start
     full = time_repeats(lambda: fit(logs, prior), args.repeats)
-    prepared = [Prepared.of(log) for log in logs]
+    prepared = [Prepared.of(log, FIT_STEP) for log in logs]  # what the fit simulates
     p = result.lumped.vector()
 
     def simulate_set(simulator: Simulator) -> list[np.ndarray]:

@@ -48,6 +48,32 @@ UPPER = {"a1": math.inf, "b1": -1e-6, "b2": math.inf, "pendulum_viscous": math.i
          "pendulum_coulomb": math.inf, "wheel_viscous": math.inf, "wheel_coulomb": math.inf}
 
 
+FIT_STEP = 1e-3
+"""Samples closer than this [s] are thinned for the fit: the vise runs' 3 kHz would
+triple the cost for motion (a wheel spinning up over seconds) that 1 kHz resolves."""
+
+
+def thinned(log: Log, min_step: float) -> Log:
+    """``log`` at samples at least ``min_step`` [s] apart, the current averaged between them.
+
+    The current kept at each sample is the mean of the measured current over the
+    interval from the previous kept sample to the next (a trapezoid integral of
+    every raw sample), so the impulse the wheel receives is unchanged.
+    """
+    t = log.t
+    if float(np.min(np.diff(t))) >= min_step:
+        return log
+    targets = np.arange(t[0], t[-1], min_step)
+    keep = np.unique(np.concatenate([np.searchsorted(t, targets), [len(t) - 1]]))
+    charge = np.concatenate([[0.0], np.cumsum(0.5 * (log.current[1:] + log.current[:-1])
+                                              * np.diff(t))])
+    lo = keep[np.maximum(np.arange(len(keep)) - 1, 0)]
+    hi = keep[np.minimum(np.arange(len(keep)) + 1, len(keep) - 1)]
+    current = (charge[hi] - charge[lo]) / (t[hi] - t[lo])
+    reference = None if log.reference is None else log.reference[keep]
+    return Log(log.file, t[keep], current, log.wheel[keep], log.theta[keep], reference)
+
+
 @dataclass
 class Prepared:
     """A log with what every simulation of it needs, computed once."""
@@ -59,14 +85,17 @@ class Prepared:
     max_step: float
 
     @classmethod
-    def of(cls, log: Log) -> Prepared:
-        """Prepare ``log``."""
+    def of(cls, log: Log, min_step: float = 0.0) -> Prepared:
+        """Prepare ``log``, thinned to samples at least ``min_step`` [s] apart (see
+        :func:`thinned`; 0 keeps every sample)."""
         _, theta_dot, _ = smoothed_derivatives(log.t, log.theta)
         _, wheel_speed, _ = smoothed_derivatives(log.t, log.wheel)
         kind = model.CLAMPED if log.kind == "clamped" else model.FREE
         if kind == model.CLAMPED:
             theta_dot[:] = 0.0
         x0 = np.array([log.theta[0], theta_dot[0], log.wheel[0], wheel_speed[0]])
+        if min_step > 0.0:
+            log = thinned(log, min_step)
         return cls(log, kind, x0, float(np.max(np.diff(log.t))))
 
     def simulate(self, p: np.ndarray) -> np.ndarray:
@@ -89,12 +118,12 @@ class FitResult:
     current_lag: float | None
     """First-order lag reference → measured current [s], when the logs have a reference."""
     current_lag_stderr: float | None
-    prepared: list[Prepared] = field(repr=False)
+    logs: list[Log] = field(repr=False)
     evaluations: int = 0
 
     def rms(self) -> list[dict[str, float | str]]:
-        """Per log: kind, θ RMS and wheel-angle RMS of the open-loop fit [rad]."""
-        return [misfit(p, self.lumped.vector()) for p in self.prepared]
+        """Per log: kind, θ RMS and wheel-angle RMS of the open-loop fit [rad], every sample."""
+        return [misfit(Prepared.of(log), self.lumped.vector()) for log in self.logs]
 
 
 def misfit(prepared: Prepared, p: np.ndarray) -> dict[str, float | str]:
@@ -254,7 +283,7 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
                 not_identifiable.append(name)
     start = equation_error_start(logs, prior).as_dict()
     start.update(fixed)
-    prepared = [Prepared.of(log) for log in logs]
+    prepared = [Prepared.of(log, FIT_STEP) for log in logs]
     free_names = [n for n in LUMPED_NAMES if n not in fixed]
     base = Lumped(**start).vector()
     index = [LUMPED_NAMES.index(n) for n in free_names]
@@ -295,6 +324,6 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
         at_bound=at_bound,
         current_lag=tau,
         current_lag_stderr=tau_err,
-        prepared=prepared,
+        logs=logs,
         evaluations=evaluations,
     )
