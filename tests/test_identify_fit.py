@@ -11,7 +11,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from rwp_twin.identify import model
-from rwp_twin.identify.fit import Prepared, fit, fit_current_lag, misfit
+from rwp_twin.identify.fit import FIT_STEP, Prepared, fit, fit_current_lag, misfit, thinned
 from rwp_twin.identify.logs import Log, read_log
 from rwp_twin.identify.model import Lumped
 from rwp_twin.identify.physical import coulomb_torques, lumped_of, params_of
@@ -199,3 +199,17 @@ def test_the_vise_runs_wheel_angle_is_predicted(real_fit):
     for row in real_fit.rms()[1:]:
         # The wheel turns 235–755 rad in these runs; a few radians is a fraction of a percent.
         assert row["kind"] == "clamped" and row["wheel_rms"] < 3.0
+
+
+def test_thinning_keeps_the_impulse_and_the_spacing():
+    log = read_log(DATA / "vise-constant-0.5a.csv")
+    thin = thinned(log, FIT_STEP)
+    # The first raw sample at or after each millisecond: gaps within one raw step of it.
+    gaps = np.diff(thin.t)
+    raw = float(np.max(np.diff(log.t)))
+    assert FIT_STEP - raw <= gaps.min() and gaps.max() <= FIT_STEP + raw
+    assert thin.t[0] == log.t[0] and thin.t[-1] == log.t[-1]
+    # The charge ∫I dt is what spins the wheel up: trapezoids on both grids agree to
+    # 1e-4 relative (the current's 3 kHz ripple is what thinning averages away).
+    charge = np.trapezoid(log.current, log.t)
+    assert np.trapezoid(thin.current, thin.t) == pytest.approx(charge, rel=1e-4)

@@ -29,6 +29,12 @@ def test_the_authors_csv_is_recognised_by_its_header():
     assert steps.min() < 3e-4 < 7e-4 < steps.max()  # uneven sampling is read as it is
 
 
+def test_a_byte_order_mark_does_not_hide_the_header(tmp_path):
+    path = tmp_path / "bom.csv"
+    path.write_bytes("\ufeff".encode() + (DATA / "chirp-a.csv").read_bytes())
+    assert len(read_log(path).t) == 5001
+
+
 def test_a_directory_stands_for_its_logs_sorted():
     files = expand_paths([str(DATA)])
     assert [Path(f).name for f in files] == [

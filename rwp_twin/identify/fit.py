@@ -49,12 +49,14 @@ UPPER = {"a1": math.inf, "b1": -1e-6, "b2": math.inf, "pendulum_viscous": math.i
 
 
 FIT_STEP = 1e-3
-"""Samples closer than this [s] are thinned for the fit: the vise runs' 3 kHz would
-triple the cost for motion (a wheel spinning up over seconds) that 1 kHz resolves."""
+"""Samples closer than this [s] are thinned to about one per FIT_STEP for the fit: the
+vise runs' 3 kHz would triple the cost for motion (a wheel spinning up over seconds)
+that 1 kHz resolves."""
 
 
 def thinned(log: Log, min_step: float) -> Log:
-    """``log`` at samples at least ``min_step`` [s] apart, the current averaged between them.
+    """``log`` at the first sample at or after each multiple of ``min_step`` [s] (so one
+    sample about every ``min_step``), the current averaged between them.
 
     The current kept at each sample is the mean of the measured current over the
     interval from the previous kept sample to the next (a trapezoid integral of
@@ -86,7 +88,7 @@ class Prepared:
 
     @classmethod
     def of(cls, log: Log, min_step: float = 0.0) -> Prepared:
-        """Prepare ``log``, thinned to samples at least ``min_step`` [s] apart (see
+        """Prepare ``log``, thinned to about one sample per ``min_step`` [s] (see
         :func:`thinned`; 0 keeps every sample)."""
         _, theta_dot, _ = smoothed_derivatives(log.t, log.theta)
         _, wheel_speed, _ = smoothed_derivatives(log.t, log.wheel)

@@ -185,7 +185,7 @@ def read_csv(path: str | Path, columns: dict[str, tuple[str, float]] | None = No
     """A CSV log: the authors' five columns (recognised by the header) or a ``columns`` mapping."""
     file = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = Path(path).read_text(encoding="utf-8-sig")  # a spreadsheet's BOM is no header
     except FileNotFoundError:
         raise LogError(f"{file}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
