@@ -118,10 +118,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"rwp-twin identify: {len(logs)} log(s), "
           + ", ".join(f"{Path(log.file).name} ({log.kind})" for log in logs))
     for name in LUMPED_NAMES:
-        note = ("fixed" if name in result.fixed and name not in result.not_identifiable
-                else "not identifiable from these logs (kept from the parameters)"
-                if name in result.not_identifiable else "at its bound" if name in result.at_bound
-                else "")
+        if name in result.not_identifiable:
+            note = "not identifiable from these logs" + (
+                " (kept from the parameters)" if name in result.fixed else "")
+        elif name in result.fixed:
+            note = "fixed"
+        else:
+            note = "at its bound" if name in result.at_bound else ""
         print(f"  {name:<17} {_format_value(lumped[name], stderr[name])} "
               f"{LUMPED_UNITS[name]:<12} {note}")
     if result.current_lag is not None:
