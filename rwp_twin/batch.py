@@ -6,7 +6,7 @@ scenarios runs each one with the very kernels of the single-run loop
 (:func:`rwp_twin.loop.control_tick`, :func:`rwp_twin.plant.advance_and_sense`)
 and keeps running figures instead of time series, so memory stays O(N):
 largest |θ|, the last sample with |θ| above the settling band, the mean wheel
-speed over the final window and the RMS current. The scenarios are spread over
+speed over the final window, the RMS current and the largest |θ̇_r|. The scenarios are spread over
 the CPU cores (numba ``prange``); each scenario is sequential and its result
 does not depend on the number of threads.
 
@@ -51,23 +51,28 @@ def run_scenario(
     steps: int,
     settle_band: float,
     window_steps: int,
-) -> tuple[float, int, float, float]:
+) -> tuple[float, int, float, float, float]:
     """Reset and run one scenario in place.
 
     Returns (max |θ| [rad], index of the last sample with |θ| > band or −1,
-    mean θ̇_r over the last ``window_steps`` samples [rad/s], RMS current [A]).
+    mean θ̇_r over the last ``window_steps`` samples [rad/s], RMS current [A],
+    max |θ̇_r| [rad/s]).
     """
     y_theta, y_wheel = sense(s, x, rng)
     ring_fill(ring, head, y_theta, y_wheel)
     control_reset(kind, est_state, est_params, y_theta, y_wheel, estimate)
     applied = x[4]
     max_theta, last_outside, wheel_sum, square_sum = 0.0, -1, 0.0, 0.0
+    max_wheel = 0.0
     for k in range(steps):
         magnitude = abs(x[1])
         if not magnitude <= settle_band:
             last_outside = k
         if magnitude > max_theta or math.isnan(magnitude):
             max_theta = magnitude
+        wheel = abs(x[2])
+        if wheel > max_wheel or math.isnan(wheel):
+            max_wheel = wheel
         if k >= steps - window_steps:
             wheel_sum += x[2]
         y_theta, y_wheel = ring_oldest(ring, head)
@@ -76,7 +81,11 @@ def run_scenario(
         )
         applied = advance_and_sense(p, s, x, rng, ring, head, command, dt)
         square_sum += applied * applied
-    return max_theta, last_outside, wheel_sum / window_steps, math.sqrt(square_sum / steps)
+    wheel = abs(x[2])
+    if wheel > max_wheel or math.isnan(wheel):
+        max_wheel = wheel
+    wheel_mean = wheel_sum / window_steps
+    return max_theta, last_outside, wheel_mean, math.sqrt(square_sum / steps), max_wheel
 
 
 @njit(cache=True, parallel=True)
@@ -100,7 +109,7 @@ def run_scenarios(
 ) -> None:
     """:func:`run_scenario` for every row i of the (N, ...) arrays; figures[i] = its result."""
     for i in prange(x.shape[0]):
-        max_theta, last_outside, wheel_mean, rms = run_scenario(
+        max_theta, last_outside, wheel_mean, rms, max_wheel = run_scenario(
             p[i],
             s[i],
             x[i],
@@ -121,6 +130,7 @@ def run_scenarios(
         figures[i, 1] = last_outside
         figures[i, 2] = wheel_mean
         figures[i, 3] = rms
+        figures[i, 4] = max_wheel
 
 
 @dataclass(frozen=True)
@@ -137,6 +147,8 @@ class BatchResult:
     """Mean θ̇_r over the final window [rad/s]."""
     rms_current: np.ndarray
     """[A]."""
+    max_wheel_speed: np.ndarray
+    """Largest |θ̇_r| over the run, final state included [rad/s]."""
     final_state: np.ndarray
     """Plant state (θ_r, θ, θ̇_r, θ̇, I) at the end, shape (N, 5)."""
     final_estimate: np.ndarray
@@ -157,8 +169,10 @@ def _broadcast(name: str, value: Any, n: int) -> np.ndarray:
     return array
 
 
-def _scenario_count(params: Params | Sequence[Params], *arrays: Any) -> int:
-    sizes = {np.size(a) for a in arrays if np.ndim(a) > 0}
+def _scenario_count(
+    params: Params | Sequence[Params], *arrays: Any, list_sizes: Sequence[int] = ()
+) -> int:
+    sizes = {np.size(a) for a in arrays if np.ndim(a) > 0} | set(list_sizes)
     if not isinstance(params, Params):
         sizes.add(len(params))
     if len(sizes) > 1:
@@ -173,12 +187,13 @@ def run_batch(
     theta_dot0: Any = 0.0,
     wheel_speed0: Any = 0.0,
     estimator: Any = "homd-bias",
-    controller: ControllerConfig | None = None,
+    controller: ControllerConfig | Sequence[ControllerConfig] | None = None,
     rate: float = 1000.0,
     duration: float = 5.0,
     seed: int = 0,
     tolerances: Tolerances | None = None,
     delay_samples: int = 0,
+    noise_seeds: Any = None,
     **plant_options: Any,
 ) -> BatchResult:
     """Run N closed loops; N is the common length of the per-scenario arguments.
@@ -186,30 +201,41 @@ def run_batch(
     ``params`` is one parameter set or one per scenario (sensors included);
     ``theta0`` [rad], ``theta_dot0``, ``wheel_speed0`` [rad/s] are scalars or
     length-N arrays. ``estimator`` is a name or an estimator object (then used
-    for every scenario); ``controller`` defaults to each parameter set's LQR.
-    Scenario i draws its noise from seed stream i of ``seed``.
-    ``plant_options`` go to :func:`rwp_twin.plant.plant_params`.
+    for every scenario), or a length-N list of estimator objects, all of one
+    kind; ``controller`` defaults to each parameter set's LQR, or is one
+    config or a length-N list. Per-scenario estimators and controllers may be
+    designed on other parameters than the plant's (model error).
+    Scenario i draws its noise from seed stream i of ``seed``, or, with
+    ``noise_seeds`` (N unsigned 64-bit generator states), from state
+    ``noise_seeds[i]``: a scenario's result then does not depend on which
+    batch it runs in. ``plant_options`` go to :func:`rwp_twin.plant.plant_params`.
     """
     if not (math.isfinite(rate) and rate > 0):
         raise ValueError(f"rate must be finite and > 0, got {rate!r}")
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration must be finite and > 0, got {duration!r}")
-    n = _scenario_count(params, theta0, theta_dot0, wheel_speed0)
+    lists = [len(v) for v in (estimator, controller) if isinstance(v, list | tuple)]
+    n = _scenario_count(params, theta0, theta_dot0, wheel_speed0, list_sizes=lists)
     sets = [params] * n if isinstance(params, Params) else list(params)
+    estimators = _per_scenario("estimator", estimator, n)
+    controllers = _per_scenario("controller", controller, n)
     dt, steps = 1.0 / rate, max(1, round(duration * rate))
     tol = tolerances or Tolerances()
     window = min(steps, max(1, round(tol.steady_window * rate)))
-    arrays = _scenario_arrays(sets, estimator, controller, dt, delay_samples, plant_options)
+    arrays = _scenario_arrays(sets, estimators, controllers, dt, delay_samples, plant_options)
     p, s, est_params, ctrl, kind = arrays
     x = np.zeros((n, PLANT_STATE_SIZE))
     x[:, 1] = _broadcast("theta0", theta0, n)
     x[:, 3] = _broadcast("theta_dot0", theta_dot0, n)
     x[:, 2] = _broadcast("wheel_speed0", wheel_speed0, n)
-    rng = np.random.SeedSequence(seed).generate_state(n, np.uint64).reshape(n, 1)
+    if noise_seeds is None:
+        rng = np.random.SeedSequence(seed).generate_state(n, np.uint64).reshape(n, 1)
+    else:
+        rng = _noise_states(noise_seeds, n)
     ring = np.zeros((n, delay_samples + 1, 2))
     head = np.zeros((n, 1), dtype=np.int64)
     est_state, estimate = np.zeros((n, STATE_SIZE)), np.zeros((n, ESTIMATE_SIZE))
-    figures = np.zeros((n, 4))
+    figures = np.zeros((n, 5))
     run_scenarios(
         p,
         s,
@@ -237,31 +263,53 @@ def run_batch(
         max_abs_theta=figures[:, 0],
         steady_wheel_speed=figures[:, 2],
         rms_current=figures[:, 3],
+        max_wheel_speed=figures[:, 4],
         final_state=x,
         final_estimate=estimate,
         steps=steps,
     )
 
 
+def _per_scenario(name: str, value: Any, n: int) -> list[Any]:
+    """``value`` repeated n times, or the length-n list it already is."""
+    if isinstance(value, list | tuple):
+        if len(value) != n:
+            raise ValueError(f"{name}: {len(value)} given for {n} scenarios")
+        return list(value)
+    return [value] * n
+
+
+def _noise_states(noise_seeds: Any, n: int) -> np.ndarray:
+    states = np.asarray(noise_seeds)
+    if states.shape != (n,) or not np.issubdtype(states.dtype, np.integer):
+        raise ValueError(f"noise_seeds must be {n} integers, got shape {states.shape}")
+    if states.dtype != np.uint64 and (states < 0).any():
+        raise ValueError("noise_seeds must not be negative")
+    return states.astype(np.uint64).reshape(n, 1)
+
+
 def _scenario_arrays(
     sets: list[Params],
-    estimator: Any,
-    controller: ControllerConfig | None,
+    estimators: list[Any],
+    controllers: list[ControllerConfig | None],
     dt: float,
     delay_samples: int,
     plant_options: dict[str, Any],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-    """Per-scenario parameter rows; each distinct parameter set is designed once."""
+    """Per-scenario parameter rows; each distinct (parameters, estimator, controller) once."""
     if isinstance(delay_samples, bool) or int(delay_samples) != delay_samples or delay_samples < 0:
         raise ValueError(f"delay_samples must be a whole number >= 0, got {delay_samples!r}")
-    designed: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]] = {}
-    for params in sets:
-        if id(params) in designed:
+    designed: dict[tuple[int, int, int], tuple[np.ndarray, ...]] = {}
+    keys = []
+    for params, estimator, controller in zip(sets, estimators, controllers, strict=True):
+        key = (id(params), id(estimator), id(controller))
+        keys.append(key)
+        if key in designed:
             continue
         est = resolve_estimator(estimator, params, dt)
         ctrl = controller or ControllerConfig.from_params(params, dt=dt)
         sensors = params.sensors
-        designed[id(params)] = (
+        designed[key] = (
             plant_params(params, **plant_options),
             sensor_params(
                 sensors.pendulum_bias, sensors.noise_std, sensors.pendulum_cpr, sensors.wheel_cpr
@@ -273,7 +321,7 @@ def _scenario_arrays(
     kinds = {row[4] for row in designed.values()}
     if len(kinds) > 1:
         raise ValueError("every scenario of a batch must use the same estimator kind")
-    rows = [designed[id(params)] for params in sets]
+    rows = [designed[key] for key in keys]
     p, s, est_params, ctrl = (np.stack([row[i] for row in rows]) for i in range(4))
     return p, s, est_params, ctrl, kinds.pop()
 

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from rwp_twin.batch import catching_region, run_batch
+from rwp_twin.controller import ControllerConfig
+from rwp_twin.estimators import make_estimator
 from rwp_twin.loop import ControlStep
 from rwp_twin.metrics import loop_metrics
 from rwp_twin.params import Params, rig
@@ -42,6 +44,8 @@ def test_each_scenario_is_the_single_run_with_its_seed_stream():
         assert result.settling_time[i] == pytest.approx(metrics.settling_time)
         assert result.steady_wheel_speed[i] == pytest.approx(metrics.steady_wheel_speed, 1e-12)
         assert result.rms_current[i] == pytest.approx(metrics.rms_current, 1e-12)
+        wheel = np.abs(np.append(run.state[:, 2], loop.plant.state[2]))
+        assert result.max_wheel_speed[i] == wheel.max()
     assert result.scenario_steps == 6000
 
 
@@ -95,3 +99,37 @@ def test_bad_batch_arguments():
         run_batch(rig(), theta0=[0.0, np.nan])
     with pytest.raises(ValueError, match="duration"):
         run_batch(rig(), duration=0.0)
+
+
+def test_noise_seeds_make_a_scenario_independent_of_its_batch():
+    params, theta0 = noisy_rig(), np.array([0.05, -0.02, 0.08, 0.01])
+    seeds = np.array([11, 2**63 + 5, 7, 123456789], dtype=np.uint64)
+    whole = run_batch(params, theta0=theta0, duration=0.5, noise_seeds=seeds)
+    for i in (3, 1):
+        alone = run_batch(params, theta0=theta0[i], duration=0.5, noise_seeds=seeds[i : i + 1])
+        assert np.array_equal(alone.final_state[0], whole.final_state[i])
+    loop, _ = single_run(params, int(seeds[1]), theta0[1], 500)
+    assert np.array_equal(whole.final_state[1], loop.plant.state)
+    with pytest.raises(ValueError, match="noise_seeds must be 4 integers"):
+        run_batch(params, theta0=theta0, duration=0.5, noise_seeds=[1, 2])
+
+
+def test_per_scenario_estimators_and_controllers_are_used_as_given():
+    # The controller designed on a model 20 % heavier than the plant: model error.
+    plant = rig()
+    model = dataclasses.replace(plant, pendulum=dataclasses.replace(plant.pendulum, mass=0.7))
+    ctrl = [ControllerConfig.from_params(p, dt=1e-3) for p in (plant, model)]
+    est = [make_estimator("homd-bias", p, 1e-3) for p in (plant, model)]
+    mixed = run_batch(plant, theta0=0.05, estimator=est, controller=ctrl, duration=1.0)
+    seeds = np.random.SeedSequence(0).generate_state(2, np.uint64)
+    for i, design in enumerate((plant, model)):
+        loop = ClosedLoop(
+            SimulatedPlant(plant, rng_seed=int(seeds[i])),
+            ControlStep(design, "homd-bias", controller=ctrl[i]),
+        )
+        loop.reset(theta0=0.05)
+        loop.run(1000)
+        assert np.array_equal(mixed.final_state[i], loop.plant.state)
+    assert not np.array_equal(mixed.final_state[0], mixed.final_state[1])
+    with pytest.raises(ValueError, match=r"different lengths: \[2, 3\]"):
+        run_batch(plant, theta0=[0.0, 0.1, 0.2], controller=ctrl, duration=0.1)
