@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "rwp_twin.commands.emulate",
     "rwp_twin.commands.can_check",
     "rwp_twin.commands.serve",
+    "rwp_twin.commands.sweep",
 )
 
 

@@ -1,0 +1,530 @@
+"""Study specs: a TOML file naming the factors of a design or robustness study.
+
+A spec has three tables (docs/sweeps.md has the full reference):
+
+- ``[study]``: the base parameters (``preset`` or ``params``), ``seed``,
+  ``draws`` (Monte Carlo draws per grid point), ``duration`` [s] (the horizon),
+  optional ``chunk_size`` (scenarios per Dask task);
+- ``[success]``: the success criterion;
+- ``[factors]``: every factor, either a constant (a plain value) or a sweep (a
+  table with exactly one of ``grid``, ``linspace``, ``uniform``, ``normal``,
+  ``loguniform``).
+
+:func:`load_spec` checks every entry and raises one :class:`SpecError` whose
+message has one line per mistake, each naming the file, the table, the key and
+the reason.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rwp_twin.errors import UserError
+from rwp_twin.estimators import ESTIMATOR_NAMES
+from rwp_twin.estimators.factory import estimator_options
+from rwp_twin.params import ALUMINIUM_DENSITY, PRESETS, Params, load_params, preset
+
+MATERIALS: dict[str, float] = {
+    "aluminium": ALUMINIUM_DENSITY,
+    "steel": 7850.0,
+    "stainless-steel": 8000.0,
+    "brass": 8500.0,
+    "copper": 8960.0,
+    "titanium": 4506.0,
+    "pla": 1240.0,
+}
+"""Flywheel materials for the ``flywheel.material`` factor → density [kg/m³]."""
+
+# Parameter-file keys a factor may set (DESIGN.md §6): section → positive keys,
+# non-negative keys. Errors ("error.<section>.<key>") apply to the first three.
+_POSITIVE = {
+    "pendulum": ("mass", "com_distance", "inertia"),
+    "flywheel": ("distance", "thickness", "density", "mass", "inertia"),
+    "motor": ("torque_constant", "resistance", "max_voltage", "max_current"),
+    "sensors": (),
+}
+_NON_NEGATIVE = {
+    "pendulum": ("friction",),
+    "flywheel": ("diameter", "hub_inertia", "hub_mass", "friction"),
+    "motor": ("inductance",),
+    "sensors": ("pendulum_cpr", "wheel_cpr", "noise_std"),
+}
+_ANY_SIGN = {"sensors": ("pendulum_bias",)}
+_WHOLE = {"sensors.pendulum_cpr", "sensors.wheel_cpr", "delay_samples"}
+
+LOOP_FACTORS: dict[str, str] = {
+    "rate": "positive",
+    "delay_samples": "non-negative",
+    "delay": "non-negative",
+    "current_lag": "non-negative",
+    "coulomb_pendulum": "non-negative",
+    "coulomb_wheel": "non-negative",
+}
+"""Factors that are one value per compiled batch (scenarios are grouped by them) → rule."""
+STATE_FACTORS = ("theta0", "theta_dot0", "wheel_speed0")
+"""Initial state [rad, rad/s, rad/s]."""
+CONTROLLER_FACTORS: dict[str, str] = {
+    "lqr.q_theta": "non-negative",
+    "lqr.q_theta_dot": "non-negative",
+    "lqr.q_wheel_speed": "non-negative",
+    "lqr.r": "positive",
+    "controller.tilt_limit": "positive",
+}
+"""LQR weights (diagonal Q on (θ, θ̇, θ̇_r), R) and the tilt cut-off [rad]."""
+DEFAULT_LQR = {"lqr.q_theta": 0.9, "lqr.q_theta_dot": 0.6, "lqr.q_wheel_speed": 0.6, "lqr.r": 1.0}
+"""The authors' weights Q = 0.3·diag(3, 2, 2), R = 1 (DESIGN.md §4)."""
+
+SWEEP_KINDS = ("grid", "linspace", "uniform", "normal", "loguniform")
+"""How a factor varies: grid points (the Cartesian product) or per-scenario draws."""
+_STUDY_KEYS = ("name", "preset", "params", "seed", "draws", "duration", "chunk_size")
+_SUCCESS_KEYS = (
+    "settle_band",
+    "steady_window",
+    "max_settling_time",
+    "max_wheel_speed",
+    "max_abs_theta",
+)
+
+
+class SpecError(UserError):
+    """A study spec is invalid; the message has one line per mistake."""
+
+
+@dataclass(frozen=True)
+class Factor:
+    """One factor of the study: a constant or a sweep."""
+
+    name: str
+    """Dotted name, e.g. ``flywheel.diameter`` or ``error.motor.torque_constant``."""
+    kind: str
+    """``constant`` or one of :data:`SWEEP_KINDS`."""
+    values: tuple[Any, ...]
+    """The constant (one value), the grid points, or the distribution's two arguments."""
+
+    @property
+    def is_grid(self) -> bool:
+        """Points of the Cartesian product (constant: one point)."""
+        return self.kind in ("constant", "grid", "linspace")
+
+    @property
+    def varies(self) -> bool:
+        """More than one value over the study (shown in results and plots)."""
+        return not self.is_grid or len(self.values) > 1
+
+
+@dataclass(frozen=True)
+class Success:
+    """The success criterion; all of these must hold."""
+
+    settle_band: float = 0.01
+    """|θ| ≤ this [rad] over the whole final window, and the state finite."""
+    steady_window: float = 1.0
+    """Final window [s]; also the averaging window of the steady wheel speed."""
+    max_settling_time: float | None = None
+    """Settled (|θ| in the band for good) no later than this [s]."""
+    max_wheel_speed: float | None = None
+    """|θ̇_r| never above this [rad/s] (the motor's speed limit)."""
+    max_abs_theta: float | None = None
+    """|θ| never above this [rad]."""
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """A validated study spec."""
+
+    path: str
+    """Where it came from (for messages)."""
+    name: str
+    base: Params
+    """The parameters before any factor is applied."""
+    seed: int
+    draws: int
+    """Monte Carlo draws per grid point."""
+    duration: float
+    """Horizon of every scenario [s]."""
+    chunk_size: int | None
+    """Scenarios per Dask task; None = about 10⁶ scenario-steps per task."""
+    success: Success
+    factors: tuple[Factor, ...]
+    estimator_options: dict[str, Any] = field(default_factory=dict)
+    """Constant estimator options that are not swept (e.g. a gain vector)."""
+    source: str = ""
+    """Canonical JSON of the spec and base parameters (the digest's input)."""
+
+    @property
+    def digest(self) -> str:
+        """Identifies the study: a different spec never resumes another's chunks."""
+        return hashlib.sha256(self.source.encode()).hexdigest()[:16]
+
+    def factor(self, name: str) -> Factor | None:
+        """The factor called ``name``, or None."""
+        return next((f for f in self.factors if f.name == name), None)
+
+
+def known_factor(name: str) -> str | None:
+    """None if ``name`` is a factor; else the reason it is not."""
+    if name in LOOP_FACTORS or name in STATE_FACTORS or name in CONTROLLER_FACTORS:
+        return None
+    if name in ("estimator", "flywheel.material", "gravity"):
+        return None
+    parts = name.split(".")
+    if parts[0] == "estimator" and len(parts) == 2:
+        return None  # checked against the estimator's own options later
+    if parts[0] == "error" and len(parts) == 3:
+        section, key = parts[1], parts[2]
+        if key in _POSITIVE.get(section, ()) or (section, key) == ("flywheel", "diameter"):
+            return None
+        return "model error applies to positive quantities of [pendulum], [flywheel], [motor]"
+    if len(parts) == 2 and parts[0] in _POSITIVE:
+        section, key = parts
+        if key in (*_POSITIVE[section], *_NON_NEGATIVE[section], *_ANY_SIGN.get(section, ())):
+            return None
+    return "unknown factor (see docs/sweeps.md for the list)"
+
+
+def _rule(name: str) -> str:
+    """How a numeric value of ``name`` is checked: positive, non-negative or any."""
+    parts = name.split(".")
+    if name in LOOP_FACTORS:
+        return LOOP_FACTORS[name]
+    if name in CONTROLLER_FACTORS:
+        return CONTROLLER_FACTORS[name]
+    if name == "gravity":
+        return "positive"
+    if len(parts) == 2 and parts[0] in _POSITIVE:
+        if parts[1] in _POSITIVE[parts[0]]:
+            return "positive"
+        if parts[1] in _NON_NEGATIVE[parts[0]]:
+            return "non-negative"
+    if parts[0] == "error":
+        return "error"
+    return "any"
+
+
+def _check_value(name: str, value: Any) -> str | None:
+    """None if ``value`` suits factor ``name``; else the reason."""
+    if name == "estimator":
+        if value not in ESTIMATOR_NAMES:
+            return f"unknown estimator {value!r} (expected one of {', '.join(ESTIMATOR_NAMES)})"
+        return None
+    if name == "flywheel.material":
+        if value not in MATERIALS:
+            return f"unknown material {value!r} (expected one of {', '.join(MATERIALS)})"
+        return None
+    if isinstance(value, list) and name.startswith("estimator."):
+        bad = [v for v in value if isinstance(v, bool) or not isinstance(v, int | float)]
+        return f"expected numbers, got {value!r}" if bad else None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return f"expected a number, got {value!r}"
+    if not math.isfinite(value):
+        return f"must be finite, got {value!r}"
+    if name in _WHOLE and not float(value).is_integer():
+        return f"must be a whole number, got {value!r}"
+    rule = _rule(name)
+    if rule == "positive" and value <= 0:
+        return f"must be positive, got {value!r}"
+    if rule == "non-negative" and value < 0:
+        return f"must not be negative, got {value!r}"
+    if rule == "error" and value <= -1:
+        return (
+            f"a relative error must be > -1 (the plant value is model·(1 + error)), got {value!r}"
+        )
+    return None
+
+
+def _parse_factor(name: str, entry: Any, errors: list[str], where: str) -> Factor | None:
+    at = f'{where}: [factors] "{name}"'
+    reason = known_factor(name)
+    if reason:
+        errors.append(f"{at}: {reason}")
+        return None
+    if not isinstance(entry, dict):
+        problem = _check_value(name, entry)
+        if problem:
+            errors.append(f"{at}: {problem}")
+            return None
+        return Factor(name, "constant", (entry,))
+    kinds = [k for k in entry if k in SWEEP_KINDS]
+    unknown = [k for k in entry if k not in SWEEP_KINDS]
+    if unknown:
+        errors.append(
+            f"{at}: unknown key {unknown[0]!r} (expected one of {', '.join(SWEEP_KINDS)})"
+        )
+        return None
+    if len(kinds) != 1:
+        errors.append(f"{at}: give exactly one of {', '.join(SWEEP_KINDS)}")
+        return None
+    kind, raw = kinds[0], entry[kinds[0]]
+    if kind == "grid":
+        if not isinstance(raw, list) or not raw:
+            errors.append(f"{at}: grid must be a non-empty list of values")
+            return None
+        problems = [p for p in (_check_value(name, v) for v in raw) if p]
+        if problems:
+            errors.append(f"{at}: grid value {problems[0]}")
+            return None
+        if len(set(map(repr, raw))) != len(raw):
+            errors.append(f"{at}: grid has repeated values")
+            return None
+        return Factor(name, "grid", tuple(raw))
+    if name in ("estimator", "flywheel.material"):
+        errors.append(f"{at}: a named choice takes a grid, not {kind}")
+        return None
+    numbers = raw if isinstance(raw, list) else None
+    wanted = 3 if kind == "linspace" else 2
+    if (
+        numbers is None
+        or len(numbers) != wanted
+        or any(isinstance(v, bool) or not isinstance(v, int | float) for v in numbers)
+        or not all(math.isfinite(v) for v in numbers)
+    ):
+        shape = {"linspace": "[start, stop, count]", "normal": "[mean, std]"}.get(
+            kind, "[low, high]"
+        )
+        errors.append(f"{at}: {kind} must be {shape} (finite numbers), got {raw!r}")
+        return None
+    return _parse_numeric_sweep(name, kind, numbers, at, errors)
+
+
+def _parse_numeric_sweep(
+    name: str, kind: str, numbers: list[float], at: str, errors: list[str]
+) -> Factor | None:
+    if kind == "linspace":
+        start, stop, count = numbers
+        if not float(count).is_integer() or count < 2:
+            errors.append(f"{at}: linspace count must be a whole number >= 2, got {count!r}")
+            return None
+        count = int(count)
+        values = [start + (stop - start) * i / (count - 1) for i in range(count)]
+        if name in _WHOLE:
+            values = [round(v) for v in values]
+            if len(set(values)) != count:
+                errors.append(f"{at}: linspace gives repeated whole numbers; use a grid")
+                return None
+        problems = [p for p in (_check_value(name, v) for v in values) if p]
+        if problems:
+            errors.append(f"{at}: linspace value {problems[0]}")
+            return None
+        return Factor(name, "grid", tuple(values))
+    if name in _WHOLE or name in LOOP_FACTORS:
+        errors.append(
+            f"{at}: a whole-number factor or one that is one value per compiled batch takes a "
+            f"grid or linspace, not {kind}"
+        )
+        return None
+    a, b = numbers
+    if kind == "normal":
+        if b < 0:
+            errors.append(f"{at}: normal std must not be negative, got {b!r}")
+            return None
+        problem = _check_value(name, a)
+    else:
+        if not a < b:
+            errors.append(f"{at}: {kind} needs low < high, got {numbers!r}")
+            return None
+        if kind == "loguniform" and a <= 0:
+            errors.append(f"{at}: loguniform needs low > 0, got {a!r}")
+            return None
+        problem = _check_value(name, a) or _check_value(name, b)
+    if problem:
+        errors.append(f"{at}: {kind} bound {problem}")
+        return None
+    return Factor(name, kind, (float(a), float(b)))
+
+
+def _number(
+    table: dict[str, Any],
+    key: str,
+    at: str,
+    errors: list[str],
+    *,
+    whole: bool = False,
+    positive: bool = True,
+    default: Any = None,
+) -> Any:
+    if key not in table:
+        return default
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        errors.append(f"{at} {key}: expected a finite number, got {value!r}")
+        return default
+    if whole and not float(value).is_integer():
+        errors.append(f"{at} {key}: must be a whole number, got {value!r}")
+        return default
+    if positive and value <= 0:
+        errors.append(f"{at} {key}: must be positive, got {value!r}")
+        return default
+    if not positive and value < 0:
+        errors.append(f"{at} {key}: must not be negative, got {value!r}")
+        return default
+    return int(value) if whole else float(value)
+
+
+def _base_params(study: dict[str, Any], folder: Path, where: str, errors: list[str]) -> Params:
+    if "preset" in study and "params" in study:
+        errors.append(f"{where}: [study]: give preset or params, not both")
+    if "params" in study:
+        try:
+            return load_params(folder / str(study["params"]))
+        except UserError as exc:
+            errors.append(f"{where}: [study] params: {exc}")
+            return preset("rig")
+    name = study.get("preset", "rig")
+    if name not in PRESETS:
+        errors.append(
+            f"{where}: [study] preset: unknown preset {name!r} (expected one of "
+            f"{', '.join(PRESETS)})"
+        )
+        return preset("rig")
+    return preset(name)
+
+
+def _check_estimator_options(factors: list[Factor], where: str, errors: list[str]) -> None:
+    estimator = next((f for f in factors if f.name == "estimator"), None)
+    names = estimator.values if estimator else ("homd-bias",)
+    for factor in factors:
+        if not factor.name.startswith("estimator."):
+            continue
+        option = factor.name.split(".", 1)[1]
+        for name in names:
+            if option not in estimator_options(name):
+                allowed = ", ".join(estimator_options(name)) or "none"
+                errors.append(
+                    f'{where}: [factors] "{factor.name}": estimator {name!r} has no option '
+                    f"{option!r} (expected one of {allowed})"
+                )
+                break
+
+
+def parse_spec(data: dict[str, Any], where: str, folder: Path) -> StudySpec:
+    """Validate parsed TOML ``data``; ``folder`` resolves a relative ``params`` path."""
+    errors: list[str] = []
+    for table in sorted(set(data) - {"study", "success", "factors"}):
+        errors.append(f"{where}: [{table}]: unknown table (expected study, success, factors)")
+    tables = {}
+    for table in ("study", "success", "factors"):
+        value = data.get(table, {})
+        if not isinstance(value, dict):
+            errors.append(f"{where}: [{table}]: expected a table")
+            value = {}
+        tables[table] = value
+    study, success_table, factor_table = tables["study"], tables["success"], tables["factors"]
+    for key in study:
+        if key not in _STUDY_KEYS:
+            errors.append(
+                f"{where}: [study] {key}: unknown key (expected one of {', '.join(_STUDY_KEYS)})"
+            )
+    for key in success_table:
+        if key not in _SUCCESS_KEYS:
+            errors.append(
+                f"{where}: [success] {key}: unknown key (expected one of "
+                f"{', '.join(_SUCCESS_KEYS)})"
+            )
+    base = _base_params(study, folder, where, errors)
+    at = f"{where}: [study]"
+    seed = _number(study, "seed", at, errors, whole=True, positive=False, default=0)
+    draws = _number(study, "draws", at, errors, whole=True, default=1)
+    duration = _number(study, "duration", at, errors, default=None)
+    if "duration" not in study:
+        errors.append(f"{at} duration: missing key (the horizon of every scenario, in s)")
+    chunk_size = _number(study, "chunk_size", at, errors, whole=True, default=None)
+    at = f"{where}: [success]"
+    success = Success(
+        settle_band=_number(success_table, "settle_band", at, errors, default=0.01),
+        steady_window=_number(success_table, "steady_window", at, errors, default=1.0),
+        max_settling_time=_number(success_table, "max_settling_time", at, errors, positive=False),
+        max_wheel_speed=_number(success_table, "max_wheel_speed", at, errors),
+        max_abs_theta=_number(success_table, "max_abs_theta", at, errors),
+    )
+    if duration is not None and success.steady_window > duration:
+        errors.append(
+            f"{at} steady_window: {success.steady_window} s is longer than the "
+            f"duration {duration} s"
+        )
+    factors: list[Factor] = []
+    for name, entry in factor_table.items():
+        factor = _parse_factor(name, entry, errors, where)
+        if factor is not None:
+            factors.append(factor)
+    _check_cross_rules(factors, base, where, errors)
+    _check_estimator_options(factors, where, errors)
+    if errors:
+        raise SpecError("\n".join(errors))
+    source = json.dumps({"spec": data, "base": base.to_dict()}, sort_keys=True, default=str)
+    options = {
+        f.name.split(".", 1)[1]: f.values[0]
+        for f in factors
+        if f.name.startswith("estimator.") and f.kind == "constant"
+    }
+    return StudySpec(
+        path=where,
+        name=str(study.get("name", Path(where).stem)),
+        base=base,
+        seed=int(seed),
+        draws=int(draws),
+        duration=float(duration),
+        chunk_size=chunk_size,
+        success=success,
+        factors=tuple(factors),
+        estimator_options=options,
+        source=source,
+    )
+
+
+def _check_cross_rules(factors: list[Factor], base: Params, where: str, errors: list[str]) -> None:
+    names = {f.name for f in factors}
+    if "delay" in names and "delay_samples" in names:
+        errors.append(f"{where}: [factors]: give delay [s] or delay_samples, not both")
+    if "flywheel.material" in names and "flywheel.density" in names:
+        errors.append(f"{where}: [factors]: give flywheel.material or flywheel.density, not both")
+    disk = {"flywheel.diameter", "flywheel.thickness", "flywheel.density", "flywheel.material"}
+    explicit = {"flywheel.mass", "flywheel.inertia"}
+    if names & disk and names & explicit:
+        errors.append(
+            f"{where}: [factors]: flywheel disk geometry and explicit mass/inertia "
+            "cannot both be factors"
+        )
+    fly = base.flywheel
+    if (
+        names & disk
+        and fly.mass is not None
+        and (fly.diameter is None or fly.thickness is None or fly.density is None)
+    ):
+        missing = [
+            k
+            for k in ("diameter", "thickness", "density")
+            if getattr(fly, k) is None and f"flywheel.{k}" not in names
+        ]
+        if "flywheel.material" in names and "density" in missing:
+            missing.remove("density")
+        if missing:
+            errors.append(
+                f"{where}: [factors]: the base flywheel has explicit mass and inertia; a disk "
+                f"factor needs flywheel.{missing[0]} too (or use the design-study preset)"
+            )
+    if "error.flywheel.diameter" in names and fly.diameter is None and not names & disk:
+        errors.append(
+            f'{where}: [factors] "error.flywheel.diameter": the base flywheel has no disk geometry'
+        )
+
+
+def load_spec(path: str | Path) -> StudySpec:
+    """Read and validate a study spec; a bad file raises :class:`SpecError`."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SpecError(f"{path}: no such study spec") from None
+    except OSError as exc:
+        raise SpecError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"{path}: not valid TOML: {exc}") from None
+    return parse_spec(data, str(path), path.parent)
