@@ -14,6 +14,7 @@ BENCH_MODULES: tuple[str, ...] = (
     "rwp_twin.bench.sim",
     "rwp_twin.bench.loop",
     "rwp_twin.bench.dashboard",
+    "rwp_twin.bench.sweep",
 )
 
 

@@ -141,11 +141,10 @@ def _delay_samples(core: StudyCore, task: ChunkInput, rate: float) -> int:
     return int(_get(core, task, "delay_samples", 0, default=0))
 
 
-def run_chunk(core: StudyCore, task: ChunkInput, threads: int | None = 1) -> dict[str, np.ndarray]:
-    """Run every scenario of ``task``; the figures by :data:`RESULT_COLUMNS` plus ``scenario``.
+def batch_arguments(core: StudyCore, task: ChunkInput) -> dict[str, Any]:
+    """The keyword arguments of the one :func:`~rwp_twin.batch.run_batch` call of ``task``.
 
-    ``threads``: numba threads for the batch (1 under Dask, whose workers are
-    the parallelism; None leaves numba's setting). A parameter combination
+    ``params`` is the list of plant parameter sets. A parameter combination
     that is not a rig, or a weight without a stabilising LQR, is a UserError
     naming the scenario.
     """
@@ -210,23 +209,33 @@ def run_chunk(core: StudyCore, task: ChunkInput, threads: int | None = 1) -> dic
     tolerances = Tolerances(
         settle_theta=core.success.settle_band, steady_window=core.success.steady_window
     )
+    return {
+        "params": plant_list,
+        **state,
+        "estimator": estimator_list,
+        "controller": controller_list,
+        "rate": rate,
+        "duration": core.duration,
+        "tolerances": tolerances,
+        "delay_samples": _delay_samples(core, task, rate),
+        "noise_seeds": task.noise_seed,
+        **options,
+    }
+
+
+def run_chunk(core: StudyCore, task: ChunkInput, threads: int | None = 1) -> dict[str, np.ndarray]:
+    """Run every scenario of ``task``; the figures by :data:`RESULT_COLUMNS` plus ``scenario``.
+
+    ``threads``: numba threads for the batch (1 under Dask, whose workers are
+    the parallelism; None leaves numba's setting).
+    """
+    arguments = batch_arguments(core, task)
     with _KERNEL_LOCK:
         previous = numba.get_num_threads()
         if threads is not None:
             numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
         try:
-            result = run_batch(
-                plant_list,
-                **state,
-                estimator=estimator_list,
-                controller=controller_list,
-                rate=rate,
-                duration=core.duration,
-                tolerances=tolerances,
-                delay_samples=_delay_samples(core, task, rate),
-                noise_seeds=task.noise_seed,
-                **options,
-            )
+            result = run_batch(arguments.pop("params"), **arguments)
         finally:
             numba.set_num_threads(previous)
     return {"scenario": task.scenario, **judge(result, core.success)}

@@ -116,6 +116,13 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
         yield client
 
 
+def load_kernels(client: Any, spec: StudySpec, scenarios: Scenarios) -> None:
+    """Run the study's first scenario on every worker: each loads the compiled kernels
+    (seconds per process) before the chunks start, e.g. to time the chunks alone."""
+    first = Chunk(index=-1, rows=scenarios.scenario[:1])
+    client.run(run_chunk, core_of(spec, scenarios), chunk_input(scenarios, first))
+
+
 def dashboard_link(client: Any) -> str | None:
     """The Dask dashboard's address, when the scheduler serves one."""
     try:

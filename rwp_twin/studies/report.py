@@ -96,9 +96,7 @@ def plot_success_by_factor(
     fig = Figure(figsize=(4.6 * cols, 3.4 * rows), dpi=110)
     for k, factor in enumerate(factors):
         ax = fig.add_subplot(rows, cols, k + 1)
-        rate, _, low, high = success_by_level(
-            columns["success"], factor.level, len(factor.labels)
-        )
+        rate, _, low, high = success_by_level(columns["success"], factor.level, len(factor.labels))
         x = factor.centres if factor.centres is not None else np.arange(len(factor.labels))
         ax.fill_between(x, 100 * low, 100 * high, alpha=0.25, color="C0", step=None)
         ax.plot(x, 100 * rate, "o-", color="C0")
