@@ -142,7 +142,8 @@ def run_study(
     resume: bool = False,
     progress: bool = True,
 ) -> StudyRun:
-    """Expand, chunk, run every chunk not yet written, merge; see the module docstring."""
+    """Expand, chunk, run every chunk not yet written, merge into ``results.parquet`` and
+    ``summary.csv`` (the plots: :func:`rwp_twin.studies.report.draw_report`)."""
     scenarios = expand(spec)
     plan = chunks(spec, scenarios)
     store.prepare(out, spec, spec_text, store.manifest(spec, scenarios, len(plan)), resume)
@@ -160,6 +161,8 @@ def run_study(
             run_chunks(client, spec, scenarios, todo, out, progress)
     seconds = time.perf_counter() - start
     store.merge(out, len(plan))
+    columns, info = store.read_results(out)
+    store.write_summary(out, store.summarise(columns, info))
     return StudyRun(
         out=out,
         scenarios=len(scenarios),
