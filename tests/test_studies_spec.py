@@ -178,3 +178,18 @@ def test_a_good_spec_parses_from_data_with_defaults():
     assert spec.draws == 1 and spec.seed == 0 and spec.success.settle_band == 0.01
     assert spec.base == rig()
     assert len(expand(spec)) == 1
+
+
+def test_a_bad_estimator_option_value_is_caught_before_the_run(tmp_path):
+    path = write(
+        tmp_path,
+        """
+        [study]
+        duration = 1
+        [factors]
+        estimator = "homd"
+        "estimator.discretization" = "trapezoid"
+        """,
+    )
+    with pytest.raises(SpecError, match=r"\[factors\] estimator options: .*trapezoid"):
+        load_spec(path)

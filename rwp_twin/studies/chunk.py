@@ -135,9 +135,13 @@ def plant_params(model: Params, factors: dict[str, Any]) -> Params:
 
 
 def _delay_samples(core: StudyCore, task: ChunkInput, rate: float) -> int:
-    """The sensor delay in whole samples: ``delay`` [s] rounded at the loop rate, or as given."""
+    """The sensor delay in whole samples: ``delay_samples``, or ``delay`` [s] rounded up.
+
+    The encoders are read at the sample instants, so a reading that arrives d
+    seconds late is first used ⌈d·rate⌉ samples later (2 ms at 200 Hz: 1).
+    """
     if "delay" in task.values or "delay" in core.constants:
-        return round(float(_get(core, task, "delay", 0)) * rate)
+        return math.ceil(float(_get(core, task, "delay", 0)) * rate - 1e-9)
     return int(_get(core, task, "delay_samples", 0, default=0))
 
 

@@ -93,7 +93,7 @@ def plot_success_by_factor(
 
     cols = min(3, len(factors))
     rows = math.ceil(len(factors) / cols)
-    fig = Figure(figsize=(4.6 * cols, 3.4 * rows), dpi=110)
+    fig = Figure(figsize=(4.6 * cols, 3.4 * rows), dpi=110, layout="constrained")
     for k, factor in enumerate(factors):
         ax = fig.add_subplot(rows, cols, k + 1)
         rate, _, low, high = success_by_level(columns["success"], factor.level, len(factor.labels))
@@ -107,7 +107,6 @@ def plot_success_by_factor(
         ax.set_ylabel("success [%]")
         ax.grid(True, alpha=0.3)
     fig.suptitle(f"{title}: success rate against each factor (band: 95 % interval)")
-    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -122,7 +121,7 @@ def plot_heatmaps(
         return None
     cols = min(3, len(pairs))
     rows = math.ceil(len(pairs) / cols)
-    fig = Figure(figsize=(5.0 * cols, 4.0 * rows), dpi=110)
+    fig = Figure(figsize=(5.0 * cols, 4.0 * rows), dpi=110, layout="constrained")
     image = None
     for k, (a, b) in enumerate(pairs):
         ax = fig.add_subplot(rows, cols, k + 1)
@@ -151,7 +150,6 @@ def plot_heatmaps(
                         color="white" if value < 0.6 else "black",
                     )
     fig.suptitle(f"{title}: success rate [%] over pairs of factors")
-    fig.tight_layout()
     if image is not None:
         fig.colorbar(image, ax=fig.axes, shrink=0.8, label="success [%]")
     return _save(fig, path)

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from rwp_twin.errors import UserError
-from rwp_twin.estimators import ESTIMATOR_NAMES
+from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
 from rwp_twin.estimators.factory import estimator_options
 from rwp_twin.params import ALUMINIUM_DENSITY, PRESETS, Params, load_params, preset
 
@@ -217,6 +217,8 @@ def _check_value(name: str, value: Any) -> str | None:
         if value not in MATERIALS:
             return f"unknown material {value!r} (expected one of {', '.join(MATERIALS)})"
         return None
+    if name.startswith("estimator.") and isinstance(value, str):
+        return None  # e.g. discretization = "euler"; the estimator checks it
     if isinstance(value, list) and name.startswith("estimator."):
         bad = [v for v in value if isinstance(v, bool) or not isinstance(v, int | float)]
         return f"expected numbers, got {value!r}" if bad else None
@@ -385,12 +387,13 @@ def _base_params(study: dict[str, Any], folder: Path, where: str, errors: list[s
     return preset(name)
 
 
-def _check_estimator_options(factors: list[Factor], where: str, errors: list[str]) -> None:
+def _check_estimator_options(
+    factors: list[Factor], base: Params, where: str, errors: list[str]
+) -> None:
     estimator = next((f for f in factors if f.name == "estimator"), None)
     names = estimator.values if estimator else ("homd-bias",)
-    for factor in factors:
-        if not factor.name.startswith("estimator."):
-            continue
+    options = [f for f in factors if f.name.startswith("estimator.")]
+    for factor in options:
         option = factor.name.split(".", 1)[1]
         for name in names:
             if option not in estimator_options(name):
@@ -399,7 +402,16 @@ def _check_estimator_options(factors: list[Factor], where: str, errors: list[str
                     f'{where}: [factors] "{factor.name}": estimator {name!r} has no option '
                     f"{option!r} (expected one of {allowed})"
                 )
-                break
+                return
+    # Build each estimator once with every option's first value: a bad gain or
+    # scheme shows here, not in a worker half-way through the study.
+    first = {f.name.split(".", 1)[1]: f.values[0] for f in options if f.is_grid}
+    for name in names:
+        try:
+            make_estimator(name, base, 1e-3, **first)
+        except (UserError, ValueError) as exc:
+            errors.append(f"{where}: [factors] estimator options: {exc}")
+            return
 
 
 def parse_spec(data: dict[str, Any], where: str, folder: Path) -> StudySpec:
@@ -453,7 +465,8 @@ def parse_spec(data: dict[str, Any], where: str, folder: Path) -> StudySpec:
         if factor is not None:
             factors.append(factor)
     _check_cross_rules(factors, base, where, errors)
-    _check_estimator_options(factors, where, errors)
+    if not errors:
+        _check_estimator_options(factors, base, where, errors)
     if errors:
         raise SpecError("\n".join(errors))
     source = json.dumps({"spec": data, "base": base.to_dict()}, sort_keys=True, default=str)
