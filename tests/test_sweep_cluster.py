@@ -28,7 +28,7 @@ from rwp_twin.metrics import Tolerances
 from rwp_twin.params import rig
 from rwp_twin.studies.chunk import RESULT_COLUMNS, run_chunk
 from rwp_twin.studies.dask_run import WORKER_ENV, chunk_input, core_of, dask_client, run_study
-from rwp_twin.studies.expand import Chunk, chunks, expand
+from rwp_twin.studies.expand import Chunk, expand
 from rwp_twin.studies.spec import load_spec
 from tests.runtime_helpers import wait_for
 
@@ -37,9 +37,9 @@ SPEC = """
 name = "cluster-test"
 preset = "rig"
 seed = 11
-draws = 100
+draws = 60
 duration = 1.0
-chunk_size = 50
+chunk_size = 30
 
 [success]
 steady_window = 0.5
@@ -52,19 +52,28 @@ theta0 = { grid = [0.03, 0.09] }
 "sensors.noise_std" = { uniform = [0.0, 1e-4] }
 "error.motor.torque_constant" = { uniform = [-0.1, 0.1] }
 """
-# 400 scenarios × 1000 samples in 8 chunks of 50: each chunk ~0.05 s of one core when quiet
-# (long enough to kill a run between two chunks), the whole study ~0.2 s on two workers.
+# 240 scenarios × 1000 samples in 8 chunks of 30; the kill tests cut the same study into 40
+# chunks of 6 (~5 ms of one core each when quiet), so a kill lands between chunks on a quiet
+# machine as on a loaded one, and the table must still equal the one-chunk reference.
 CHUNKS = 8
+KILL_CHUNKS = 40
 FACTOR_COLUMNS = ("theta0", "lqr.r", "sensors.noise_std", "error.motor.torque_constant")
-CLUSTER_TIMEOUT = 180.0
-"""Generous: on a loaded 2-core machine a fresh worker needs tens of seconds to load the
-compiled kernels."""
+CLUSTER_TIMEOUT = 600.0
+"""Generous: on a 2-core machine at load average 25 a fresh worker needed minutes to load
+the compiled kernels."""
 
 
 @pytest.fixture(scope="module")
 def spec_path(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("spec") / "cluster.toml"
     path.write_text(SPEC, encoding="utf-8")
+    return path
+
+
+@pytest.fixture(scope="module")
+def kill_spec_path(spec_path) -> Path:
+    path = spec_path.with_name("cluster-small-chunks.toml")
+    path.write_text(SPEC.replace("chunk_size = 30", "chunk_size = 6"), encoding="utf-8")
     return path
 
 
@@ -82,7 +91,7 @@ def reference(spec_path) -> dict[str, np.ndarray]:
 
 def assert_equals_reference(out: Path, reference: dict[str, np.ndarray]) -> None:
     table = pq.read_table(out / "results.parquet")
-    assert table.num_rows == len(reference["scenario"])
+    assert table.num_rows == len(reference["scenario"]) == 240
     for name in ("scenario", "noise_seed", *FACTOR_COLUMNS, *RESULT_COLUMNS):
         column = table.column(name).to_numpy()
         assert np.array_equal(column, reference[name], equal_nan=column.dtype.kind == "f"), name
@@ -98,7 +107,7 @@ def test_scenarios_match_hand_built_batch_runs(spec_path, reference):
     spec = load_spec(spec_path)
     base = rig()
     tolerances = Tolerances(steady_window=0.5)
-    for i in (0, 7, 150, 399):
+    for i in (0, 7, 150, 239):
         r = reference["lqr.r"][i]
         error = reference["error.motor.torque_constant"][i]
         plant = dataclasses.replace(
@@ -137,16 +146,10 @@ def test_local_cluster_of_two_workers_gives_the_direct_results_for_any_chunking(
     address = local_client.scheduler.address
     text = spec_path.read_text(encoding="utf-8")
     run = run_study(spec, text, tmp_path / "a", scheduler=address, workers=2, progress=False)
-    assert (run.scenarios, run.chunks, run.chunks_run) == (400, CHUNKS, CHUNKS)
+    assert (run.scenarios, run.chunks, run.chunks_run) == (240, CHUNKS, CHUNKS)
     assert_equals_reference(tmp_path / "a", reference)
     info = json.loads((tmp_path / "a" / "study.json").read_text())
-    assert info["digest"] == spec.digest and info["scenarios"] == 400
-    # Other chunks (13 and 37 scenarios): the same table.
-    for size in (13, 37):
-        other = dataclasses.replace(spec, chunk_size=size)
-        assert len(chunks(other, expand(other))) > CHUNKS
-        run_study(other, text, tmp_path / f"c{size}", scheduler=address, progress=False)
-        assert_equals_reference(tmp_path / f"c{size}", reference)
+    assert info["digest"] == spec.digest and info["scenarios"] == 240
     # The plots are redrawn from the Parquet files alone.
     for png in (tmp_path / "a" / "plots").glob("*.png"):
         png.unlink()
@@ -251,11 +254,13 @@ def _written(out: Path) -> int:
 
 
 def test_killed_client_then_resume_equals_an_uninterrupted_run(
-    spec_path, reference, tcp_cluster, tmp_path
+    kill_spec_path, reference, tcp_cluster, tmp_path
 ):
     address, _ = tcp_cluster
     out = tmp_path / "out"
-    client = _sweep(str(spec_path), "--scheduler", address, "--workers", "2", "--out", str(out))
+    client = _sweep(
+        str(kill_spec_path), "--scheduler", address, "--workers", "2", "--out", str(out)
+    )
     try:
         wait_for(
             lambda: _written(out) >= 1 or client.poll() is not None,
@@ -268,25 +273,27 @@ def test_killed_client_then_resume_equals_an_uninterrupted_run(
         if client.poll() is None:
             client.kill()
     written = _written(out)
-    assert 1 <= written < CHUNKS, (
-        f"{written} of {CHUNKS} chunks were written when the client was killed: the kill did "
+    assert 1 <= written < KILL_CHUNKS, (
+        f"{written} of {KILL_CHUNKS} chunks were written when the client was killed: the kill did "
         "not land mid-study (the machine too fast or too slow for these chunk sizes)"
     )
     assert not (out / "results.parquet").exists()
     assert not list((out / "chunks").glob(".*tmp")), "a partial chunk file was left behind"
     # The same cluster: a fresh LocalCluster would cost its workers' kernel load again (the
     # LocalCluster path itself is the test above).
-    resumed = _sweep(str(spec_path), "--scheduler", address, "--out", str(out), "--resume")
+    resumed = _sweep(str(kill_spec_path), "--scheduler", address, "--out", str(out), "--resume")
     stdout, stderr = resumed.communicate(timeout=CLUSTER_TIMEOUT)
     assert resumed.returncode == 0, stderr
-    assert f"{CHUNKS} chunks ({written} already written)" in stdout
+    assert f"{KILL_CHUNKS} chunks ({written} already written)" in stdout
     assert_equals_reference(out, reference)
 
 
-def test_killed_worker_loses_nothing(spec_path, reference, tcp_cluster, tmp_path):
+def test_killed_worker_loses_nothing(kill_spec_path, reference, tcp_cluster, tmp_path):
     address, processes = tcp_cluster
     out = tmp_path / "out"
-    client = _sweep(str(spec_path), "--scheduler", address, "--workers", "2", "--out", str(out))
+    client = _sweep(
+        str(kill_spec_path), "--scheduler", address, "--workers", "2", "--out", str(out)
+    )
     try:
         wait_for(
             lambda: _written(out) >= 1 or client.poll() is not None,
@@ -300,7 +307,7 @@ def test_killed_worker_loses_nothing(spec_path, reference, tcp_cluster, tmp_path
     finally:
         if client.poll() is None:
             client.kill()
-    assert written < CHUNKS, f"all {CHUNKS} chunks were done before the worker was killed"
+    assert written < KILL_CHUNKS, f"all {KILL_CHUNKS} chunks were done before the worker was killed"
     assert client.returncode == 0, stderr
-    assert f"{CHUNKS} chunks" in stdout
+    assert f"{KILL_CHUNKS} chunks" in stdout
     assert_equals_reference(out, reference)

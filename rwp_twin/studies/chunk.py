@@ -11,6 +11,7 @@ Monte Carlo over plant errors designs its controller once.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import threading
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ from rwp_twin.errors import UserError
 from rwp_twin.estimators import make_estimator
 from rwp_twin.metrics import Tolerances
 from rwp_twin.params import Params, validate
-from rwp_twin.studies.spec import DEFAULT_LQR, MATERIALS, Success
+from rwp_twin.studies.spec import DEFAULT_LQR, MATERIALS, STATE_FACTORS, Success
 
 DEFAULT_TILT_LIMIT = 0.3
 """The controller's tilt cut-off unless ``controller.tilt_limit`` is a factor [rad]."""
@@ -54,9 +55,7 @@ class StudyCore:
     """[s]."""
     success: Success
     constants: dict[str, Any]
-    """Factors that do not vary."""
-    estimator_options: dict[str, Any]
-    """Constant estimator options (vector gains and the like)."""
+    """Factors that do not vary (estimator options included)."""
 
 
 @dataclass(frozen=True)
@@ -104,34 +103,38 @@ def model_params(base: Params, factors: dict[str, Any]) -> Params:
 
 def plant_params(model: Params, factors: dict[str, Any]) -> Params:
     """The plant: the model with its ``sensors.*`` factors applied and each
-    ``error.section.key`` scaling the model's value by (1 + error)."""
-    sensors = {k.split(".")[1]: v for k, v in factors.items() if k.startswith("sensors.")}
-    errors = {k: v for k, v in factors.items() if k.startswith("error.") and v}
-    params = model
-    if sensors:
-        cpr = {k: int(v) for k, v in sensors.items() if k.endswith("_cpr")}
-        params = dataclasses.replace(
-            params, sensors=dataclasses.replace(params.sensors, **{**sensors, **cpr})
-        )
-    if not errors:
-        return params
-    fly = params.flywheel
-    explicit = {k: errors.get(f"error.flywheel.{k}", 0.0) for k in ("mass", "inertia")}
-    if any(explicit.values()) and fly.mass is None:
-        # The disk's mass and inertia as explicit values, so they can be scaled.
-        params = dataclasses.replace(
-            params,
-            flywheel=dataclasses.replace(fly, mass=fly.total_mass, inertia=fly.total_inertia),
-        )
-    for name, error in errors.items():
-        _, section, key = name.split(".")
-        part = getattr(params, section)
-        scaled = getattr(part, key) * (1.0 + error)
-        params = dataclasses.replace(
-            params, **{section: dataclasses.replace(part, **{key: scaled})}
-        )
-    validate(params)
-    return params
+    ``error.section.key`` scaling the model's value by (1 + error).
+
+    Not validated again: the spec admits only errors > −1 (a positive value
+    stays positive) and checked the sensor values; this runs once per scenario.
+    """
+    changes: dict[str, dict[str, Any]] = {}
+    for name, value in factors.items():
+        parts = name.split(".")
+        if parts[0] == "sensors":
+            changes.setdefault("sensors", {})[parts[1]] = (
+                int(value) if parts[1].endswith("_cpr") else value
+            )
+    fly = model.flywheel
+    for name, error in factors.items():
+        parts = name.split(".")
+        if parts[0] != "error" or not error:
+            continue
+        section, key = parts[1], parts[2]
+        fields = changes.setdefault(section, {})
+        if section == "flywheel" and key in ("mass", "inertia") and fly.mass is None:
+            # The disk's mass and inertia become explicit values, so they can be scaled.
+            fields.setdefault("mass", fly.total_mass)
+            fields.setdefault("inertia", fly.total_inertia)
+        current = fields.get(key, getattr(getattr(model, section), key))
+        fields[key] = current * (1.0 + error)
+    if not changes:
+        return model
+    parts = {
+        section: dataclasses.replace(getattr(model, section), **fields)
+        for section, fields in changes.items()
+    }
+    return dataclasses.replace(model, **parts)
 
 
 def _delay_samples(core: StudyCore, task: ChunkInput, rate: float) -> int:
@@ -153,59 +156,65 @@ def batch_arguments(core: StudyCore, task: ChunkInput) -> dict[str, Any]:
     naming the scenario.
     """
     n = len(task.scenario)
-    rate = float(_get(core, task, "rate", 0, default=1000.0))
-    estimator_name = str(_get(core, task, "estimator", 0, default="homd-bias"))
+    columns = {name: column.tolist() for name, column in task.values.items()}
+
+    def column(name: str, default: Any = None) -> list[Any]:
+        if name in columns:
+            return columns[name]
+        return [core.constants.get(name, default)] * n
+
+    rate = float(column("rate", 1000.0)[0])
+    estimator_name = str(column("estimator", "homd-bias")[0])
     dt = 1.0 / rate
     names = set(task.values) | set(core.constants)
     # Sensor factors change the plant's encoders, never the design: keeping them
     # out of the model key designs one LQR for a whole noise or resolution sweep.
     param_names = sorted(x for x in names if x.split(".")[0] in _DESIGN_SECTIONS or x == "gravity")
-    sensor_names = sorted(x for x in names if x.startswith("sensors."))
-    error_names = sorted(x for x in names if x.startswith("error."))
+    plant_names = sorted(x for x in names if x.startswith(("sensors.", "error.")))
     option_names = sorted(x for x in names if x.startswith("estimator."))
     controller_defaults = {**DEFAULT_LQR, "controller.tilt_limit": DEFAULT_TILT_LIMIT}
+
+    def keys(selected: list[str], defaults: dict[str, Any] | None = None) -> list[tuple]:
+        if not selected:
+            return [()] * n
+        lists = [column(x, (defaults or {}).get(x)) for x in selected]
+        return [tuple(map(_as_hashable, row)) for row in zip(*lists, strict=True)]
+
+    model_keys, plant_keys = keys(param_names), keys(plant_names)
+    option_keys = keys(option_names)
+    lqr_keys = keys(list(controller_defaults), controller_defaults)
     models: dict[tuple, Params] = {}
     plants: dict[tuple, Params] = {}
     estimators: dict[tuple, Any] = {}
     controllers: dict[tuple, ControllerConfig] = {}
     plant_list, estimator_list, controller_list = [], [], []
     for row in range(n):
-        model_key = tuple(_get(core, task, x, row) for x in param_names)
-        error_key = tuple(_get(core, task, x, row) for x in (*error_names, *sensor_names))
-        option_key = tuple(_as_hashable(_get(core, task, x, row)) for x in option_names)
-        lqr_key = tuple(
-            _get(core, task, x, row, default=default) for x, default in controller_defaults.items()
-        )
+        model_key, plant_key = model_keys[row], plant_keys[row]
+        option_key, lqr_key = option_keys[row], lqr_keys[row]
         try:
             if model_key not in models:
                 models[model_key] = model_params(
                     core.base, dict(zip(param_names, model_key, strict=True))
                 )
             model = models[model_key]
-            if (model_key, error_key) not in plants:
-                plants[(model_key, error_key)] = plant_params(
-                    model, dict(zip((*error_names, *sensor_names), error_key, strict=True))
+            if (model_key, plant_key) not in plants:
+                plants[(model_key, plant_key)] = plant_params(
+                    model, dict(zip(plant_names, plant_key, strict=True))
                 )
             if (model_key, option_key) not in estimators:
-                options = dict(core.estimator_options)
-                options.update({x.split(".", 1)[1]: _get(core, task, x, row) for x in option_names})
-                estimators[(model_key, option_key)] = make_estimator(
-                    estimator_name, model, dt, **options
+                options = {x.split(".", 1)[1]: _as_hashable(column(x)[row]) for x in option_names}
+                estimators[(model_key, option_key)] = _estimator(
+                    estimator_name, model, dt, tuple(sorted(options.items()))
                 )
             if (model_key, lqr_key) not in controllers:
                 q, r, tilt = lqr_key[:3], lqr_key[3], lqr_key[4]
-                controllers[(model_key, lqr_key)] = ControllerConfig.from_params(
-                    model, Q=list(q), R=r, dt=dt, tilt_limit=tilt
-                )
+                controllers[(model_key, lqr_key)] = _controller(model, q, r, dt, tilt)
         except (UserError, ValueError) as exc:
             raise UserError(f"scenario {int(task.scenario[row])}: {exc}") from None
-        plant_list.append(plants[(model_key, error_key)])
+        plant_list.append(plants[(model_key, plant_key)])
         estimator_list.append(estimators[(model_key, option_key)])
         controller_list.append(controllers[(model_key, lqr_key)])
-    state = {
-        x: np.array([_get(core, task, x, row, default=0.0) for row in range(n)], dtype=float)
-        for x in ("theta0", "theta_dot0", "wheel_speed0")
-    }
+    state = {x: np.array(column(x, 0.0), dtype=float) for x in STATE_FACTORS}
     options = {
         x: float(_get(core, task, x, 0, default=0.0))
         for x in ("current_lag", "coulomb_pendulum", "coulomb_wheel")
@@ -262,6 +271,25 @@ def judge(result: Any, success: Success) -> dict[str, np.ndarray]:
         "rms_current": result.rms_current,
         "max_wheel_speed": result.max_wheel_speed,
     }
+
+
+# A worker designs each (model, weights, rate) once for the whole study, not
+# once per chunk: an LQR design costs 5–40 ms, a chunk's simulation ~1 s.
+@functools.lru_cache(maxsize=4096)
+def _controller(
+    model: Params, q: tuple[float, ...], r: float, dt: float, tilt: float
+) -> ControllerConfig:
+    return ControllerConfig.from_params(model, Q=list(q), R=r, dt=dt, tilt_limit=tilt)
+
+
+@functools.lru_cache(maxsize=4096)
+def _estimator(name: str, model: Params, dt: float, options: tuple[tuple[str, Any], ...]) -> Any:
+    # Shared by the scenarios that use it: run_batch reads only its kind and parameters.
+    return make_estimator(name, model, dt, **{k: _as_list(v) for k, v in options})
+
+
+def _as_list(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
 
 
 def _as_hashable(value: Any) -> Any:

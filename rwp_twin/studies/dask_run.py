@@ -61,7 +61,6 @@ def core_of(spec: StudySpec, scenarios: Scenarios) -> StudyCore:
         duration=spec.duration,
         success=spec.success,
         constants=scenarios.constants,
-        estimator_options=spec.estimator_options,
     )
 
 

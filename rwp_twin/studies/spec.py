@@ -21,7 +21,7 @@ import hashlib
 import json
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -152,8 +152,6 @@ class StudySpec:
     """Scenarios per Dask task; None = about 10⁶ scenario-steps per task."""
     success: Success
     factors: tuple[Factor, ...]
-    estimator_options: dict[str, Any] = field(default_factory=dict)
-    """Constant estimator options that are not swept (e.g. a gain vector)."""
     source: str = ""
     """Canonical JSON of the spec and base parameters (the digest's input)."""
 
@@ -470,11 +468,6 @@ def parse_spec(data: dict[str, Any], where: str, folder: Path) -> StudySpec:
     if errors:
         raise SpecError("\n".join(errors))
     source = json.dumps({"spec": data, "base": base.to_dict()}, sort_keys=True, default=str)
-    options = {
-        f.name.split(".", 1)[1]: f.values[0]
-        for f in factors
-        if f.name.startswith("estimator.") and f.kind == "constant"
-    }
     return StudySpec(
         path=where,
         name=str(study.get("name", Path(where).stem)),
@@ -485,7 +478,6 @@ def parse_spec(data: dict[str, Any], where: str, folder: Path) -> StudySpec:
         chunk_size=chunk_size,
         success=success,
         factors=tuple(factors),
-        estimator_options=options,
         source=source,
     )
 
