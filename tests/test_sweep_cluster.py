@@ -193,6 +193,14 @@ def _stop(process: subprocess.Popen) -> None:
             process.wait(timeout=15)
 
 
+def _scheduler_address(path: Path) -> str | None:
+    # The scheduler writes the file in place: it can exist and still be empty or partial.
+    try:
+        return json.loads(path.read_text())["address"]
+    except (FileNotFoundError, ValueError, KeyError):
+        return None
+
+
 @pytest.fixture(scope="module")
 def tcp_cluster(tmp_path_factory) -> Iterator[tuple[str, list[subprocess.Popen]]]:
     """``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1, as on a cluster."""
@@ -216,8 +224,11 @@ def tcp_cluster(tmp_path_factory) -> Iterator[tuple[str, list[subprocess.Popen]]
         )
     ]
     try:
-        wait_for(scheduler_file.exists, CLUSTER_TIMEOUT, "the dask scheduler's address file")
-        address = json.loads(scheduler_file.read_text())["address"]
+        address = wait_for(
+            lambda: _scheduler_address(scheduler_file),
+            CLUSTER_TIMEOUT,
+            "the dask scheduler's address file",
+        )
         for k in range(2):
             processes.append(
                 _start(

@@ -108,7 +108,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
         threads_per_worker=1,
         processes=True,
         env=WORKER_ENV,
-        dashboard_address=":0" if _has_bokeh() else None,
+        dashboard_address="127.0.0.1:0" if _has_bokeh() else None,
         silence_logs=logging.CRITICAL,
     )
     with cluster, Client(cluster) as client:
