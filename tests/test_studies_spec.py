@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import textwrap
 from pathlib import Path
 
@@ -193,3 +194,24 @@ def test_a_bad_estimator_option_value_is_caught_before_the_run(tmp_path):
     )
     with pytest.raises(SpecError, match=r"\[factors\] estimator options: .*trapezoid"):
         load_spec(path)
+
+
+def test_an_output_folder_is_reused_only_by_resume_of_the_same_study(tmp_path):
+    from rwp_twin.errors import UserError
+    from rwp_twin.studies import store
+
+    spec = load_spec(write(tmp_path, GOOD))
+    scenarios = expand(spec)
+    info = store.manifest(spec, scenarios, len(chunks(spec, scenarios)))
+    out = tmp_path / "out"
+    store.prepare(out, spec, GOOD, info, resume=False)
+    assert json.loads((out / "study.json").read_text())["digest"] == spec.digest
+    with pytest.raises(UserError, match="already holds a study; pass --resume"):
+        store.prepare(out, spec, GOOD, info, resume=False)
+    store.prepare(out, spec, GOOD, info, resume=True)  # the same study: accepted
+    other = load_spec(write(tmp_path, GOOD.replace("seed = 4", "seed = 5"), "other.toml"))
+    assert other.digest != spec.digest
+    with pytest.raises(UserError, match="holds another study"):
+        store.prepare(out, other, GOOD, info, resume=True)
+    # Comments and layout are not part of the study.
+    assert load_spec(write(tmp_path, "# note\n" + GOOD, "commented.toml")).digest == spec.digest

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rwp_twin._numba_cache import source_digest
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
 from rwp_twin.estimators.factory import estimator_options
@@ -153,7 +154,7 @@ class StudySpec:
     success: Success
     factors: tuple[Factor, ...]
     source: str = ""
-    """Canonical JSON of the spec and base parameters (the digest's input)."""
+    """Canonical JSON of the spec, the base parameters and the package sources' digest."""
 
     @property
     def digest(self) -> str:
@@ -467,7 +468,11 @@ def parse_spec(data: dict[str, Any], where: str, folder: Path) -> StudySpec:
         _check_estimator_options(factors, base, where, errors)
     if errors:
         raise SpecError("\n".join(errors))
-    source = json.dumps({"spec": data, "base": base.to_dict()}, sort_keys=True, default=str)
+    # The package's sources are part of the study's identity: --resume must not
+    # mix chunks computed by two versions of the kernels.
+    source = json.dumps(
+        {"spec": data, "base": base.to_dict(), "code": source_digest()}, sort_keys=True, default=str
+    )
     return StudySpec(
         path=where,
         name=str(study.get("name", Path(where).stem)),

@@ -75,7 +75,7 @@ def prepare(out: Path, spec: StudySpec, spec_text: str, info: dict[str, Any], re
         if old.get("digest") != spec.digest:
             raise UserError(
                 f"{out}: holds another study (digest {old.get('digest')}, this spec is "
-                f"{spec.digest}); --resume needs the same spec and parameters"
+                f"{spec.digest}); --resume needs the same spec, parameters and rwp-twin sources"
             )
         return
     try:
