@@ -6,7 +6,8 @@ scenarios runs each one with the very kernels of the single-run loop
 (:func:`rwp_twin.loop.control_tick`, :func:`rwp_twin.plant.advance_and_sense`)
 and keeps running figures instead of time series, so memory stays O(N):
 largest |θ|, the last sample with |θ| above the settling band, the mean wheel
-speed over the final window and the RMS current. The scenarios are spread over
+speed over the final window, the RMS current and the largest |θ̇_r|. The
+scenarios are spread over
 the CPU cores (numba ``prange``); each scenario is sequential and its result
 does not depend on the number of threads.
 
@@ -40,11 +41,12 @@ from rwp_twin.plant import (
 from rwp_twin.plant_kernels import PLANT_STATE_SIZE, X_CURRENT, X_THETA, X_WHEEL_SPEED
 from rwp_twin.sensors import new_delay_ring, sensor_params
 
-F_MAX_THETA, F_SETTLED_AT, F_WHEEL_MEAN, F_RMS_CURRENT, F_LAST_OUTSIDE = range(5)
+F_MAX_THETA, F_SETTLED_AT, F_WHEEL_MEAN, F_RMS_CURRENT, F_LAST_OUTSIDE, F_MAX_WHEEL = range(6)
 """Columns of the per-scenario figures: max |θ| [rad], time after the last sample with
 |θ| above the band [s] (0: never above), mean θ̇_r over the final window [rad/s], RMS
-current [A], index of that last sample (−1: none)."""
-FIGURE_SIZE = 5
+current [A], index of that last sample (−1: none), max |θ̇_r| over the run, final state
+included [rad/s]."""
+FIGURE_SIZE = 6
 
 
 class Scenarios(NamedTuple):
@@ -101,6 +103,7 @@ def run_scenario(
     applied = x[X_CURRENT]
     steps, window = schedule.steps, schedule.window_steps
     max_theta, last_outside, settled_at, wheel_sum, square_sum = 0.0, -1, 0.0, 0.0, 0.0
+    max_wheel = 0.0
     for k in range(steps):
         magnitude = abs(x[X_THETA])
         if not magnitude <= schedule.settle_band:
@@ -110,6 +113,9 @@ def run_scenario(
             settled_at = plant.clock[0]
         if magnitude > max_theta or math.isnan(magnitude):
             max_theta = magnitude
+        wheel = abs(x[X_WHEEL_SPEED])
+        if wheel > max_wheel or math.isnan(wheel):
+            max_wheel = wheel
         if k >= steps - window:
             wheel_sum += x[X_WHEEL_SPEED]
         y_theta, y_wheel, taken = read_sensors(plant)
@@ -128,6 +134,8 @@ def run_scenario(
     figures[F_WHEEL_MEAN] = wheel_sum / window
     figures[F_RMS_CURRENT] = math.sqrt(square_sum / steps)
     figures[F_LAST_OUTSIDE] = last_outside
+    wheel = abs(x[X_WHEEL_SPEED])
+    figures[F_MAX_WHEEL] = wheel if wheel > max_wheel or math.isnan(wheel) else max_wheel
 
 
 @njit(cache=True, parallel=True)
@@ -168,6 +176,8 @@ class BatchResult:
     """Mean θ̇_r over the final window [rad/s]."""
     rms_current: np.ndarray
     """[A]."""
+    max_wheel_speed: np.ndarray
+    """Largest |θ̇_r| over the run, final state included [rad/s]."""
     final_state: np.ndarray
     """Plant state (θ_r, θ, θ̇_r, θ̇, I) at the end, shape (N, 5)."""
     final_estimate: np.ndarray
@@ -188,8 +198,10 @@ def _broadcast(name: str, value: Any, n: int) -> np.ndarray:
     return array
 
 
-def _scenario_count(params: Params | Sequence[Params], *arrays: Any) -> int:
-    sizes = {np.size(a) for a in arrays if np.ndim(a) > 0}
+def _scenario_count(
+    params: Params | Sequence[Params], *arrays: Any, list_sizes: Sequence[int] = ()
+) -> int:
+    sizes = {np.size(a) for a in arrays if np.ndim(a) > 0} | set(list_sizes)
     if not isinstance(params, Params):
         sizes.add(len(params))
     if len(sizes) > 1:
@@ -203,14 +215,15 @@ def run_batch(
     theta0: Any = 0.0,
     theta_dot0: Any = 0.0,
     wheel_speed0: Any = 0.0,
-    estimator: str | EstimatorLike = "homd-bias",
-    controller: ControllerConfig | None = None,
+    estimator: str | EstimatorLike | Sequence[EstimatorLike] = "homd-bias",
+    controller: ControllerConfig | Sequence[ControllerConfig] | None = None,
     rate: float = 1000.0,
     duration: float = 5.0,
     seed: int = 0,
     tolerances: Tolerances | None = None,
     delay_samples: int = 0,
     jitter: float = 0.0,
+    noise_seeds: Any = None,
     **plant_options: Any,
 ) -> BatchResult:
     """Run N closed loops; N is the common length of the per-scenario arguments.
@@ -218,8 +231,14 @@ def run_batch(
     ``params`` is one parameter set or one per scenario (sensors included);
     ``theta0`` [rad], ``theta_dot0``, ``wheel_speed0`` [rad/s] are scalars or
     length-N arrays. ``estimator`` is a name or an estimator object (then used
-    for every scenario); ``controller`` defaults to each parameter set's LQR.
-    Scenario i draws its noise from seed stream i of ``seed``. ``jitter``
+    for every scenario), or a length-N list of estimator objects, all of one
+    kind; ``controller`` defaults to each parameter set's LQR, or is one
+    config or a length-N list. Per-scenario estimators and controllers may be
+    designed on other parameters than the plant's (model error).
+    Scenario i draws its noise from seed stream i of ``seed``, or, with
+    ``noise_seeds`` (N unsigned 64-bit generator states), from state
+    ``noise_seeds[i]``: a scenario's result then does not depend on which
+    batch it runs in (its timing stream, for ``jitter``, likewise). ``jitter``
     spaces each scenario's samples unevenly, dt·(1 + jitter·u) with u uniform
     in [−1, 1] from a timing stream of its own; the estimators integrate the
     actual spacing. ``plant_options`` go to :func:`rwp_twin.plant.plant_params`.
@@ -230,20 +249,30 @@ def run_batch(
         raise ValueError(f"duration must be finite and > 0, got {duration!r}")
     if not (math.isfinite(jitter) and 0.0 <= jitter < 1.0):
         raise ValueError(f"jitter must be a fraction in [0, 1), got {jitter!r}")
-    n = _scenario_count(params, theta0, theta_dot0, wheel_speed0)
+    lists = [len(v) for v in (estimator, controller) if isinstance(v, list | tuple)]
+    n = _scenario_count(params, theta0, theta_dot0, wheel_speed0, list_sizes=lists)
     sets = [params] * n if isinstance(params, Params) else list(params)
+    estimators = _per_scenario("estimator", estimator, n)
+    controllers = _per_scenario("controller", controller, n)
     dt, steps = 1.0 / rate, max(1, round(duration * rate))
     tol = tolerances or Tolerances()
     window = min(steps, max(1, round(tol.steady_window * rate)))
-    arrays = _scenario_arrays(sets, estimator, controller, dt, delay_samples, plant_options)
+    arrays = _scenario_arrays(sets, estimators, controllers, dt, delay_samples, plant_options)
     p, s, est_params, ctrl, kind = arrays
     x = np.zeros((n, PLANT_STATE_SIZE))
     x[:, 1] = _broadcast("theta0", theta0, n)
     x[:, 3] = _broadcast("theta_dot0", theta_dot0, n)
     x[:, 2] = _broadcast("wheel_speed0", wheel_speed0, n)
-    rng = np.random.SeedSequence(seed).generate_state(n, np.uint64).reshape(n, 1)
-    # A stream of its own, so that jitter does not change the noise a seed gives.
-    timing = np.random.SeedSequence([seed, 1]).generate_state(n, np.uint64).reshape(n, 1)
+    if noise_seeds is None:
+        rng = np.random.SeedSequence(seed).generate_state(n, np.uint64).reshape(n, 1)
+        # A stream of its own, so that jitter does not change the noise a seed gives.
+        timing = np.random.SeedSequence([seed, 1]).generate_state(n, np.uint64).reshape(n, 1)
+    else:
+        rng = _noise_states(noise_seeds, n)
+        # The timing stream from the scenario's own state alone (an odd-multiplier bijection
+        # of the 64-bit state), so that it too does not depend on the batch.
+        with np.errstate(over="ignore"):
+            timing = rng * np.uint64(0x9E3779B97F4A7C15) + np.uint64(1)
     ring_one, _ = new_delay_ring(delay_samples)
     ring = np.zeros((n, *ring_one.shape))
     head = np.zeros((n, 1), dtype=np.int64)
@@ -268,31 +297,54 @@ def run_batch(
         max_abs_theta=figures[:, F_MAX_THETA].copy(),
         steady_wheel_speed=figures[:, F_WHEEL_MEAN].copy(),
         rms_current=figures[:, F_RMS_CURRENT].copy(),
+        max_wheel_speed=figures[:, F_MAX_WHEEL].copy(),
         final_state=x,
         final_estimate=estimate,
         steps=steps,
     )
 
 
+def _per_scenario(name: str, value: Any, n: int) -> list[Any]:
+    """``value`` repeated n times, or the length-n list it already is."""
+    if isinstance(value, list | tuple):
+        if len(value) != n:
+            raise ValueError(f"{name}: {len(value)} given for {n} scenarios")
+        return list(value)
+    return [value] * n
+
+
+def _noise_states(noise_seeds: Any, n: int) -> np.ndarray:
+    states = np.asarray(noise_seeds)
+    if states.shape != (n,) or not np.issubdtype(states.dtype, np.integer):
+        raise ValueError(f"noise_seeds must be {n} integers, got shape {states.shape}")
+    if states.dtype != np.uint64 and (states < 0).any():
+        raise ValueError("noise_seeds must not be negative")
+    return states.astype(np.uint64).reshape(n, 1)
+
+
 def _scenario_arrays(
     sets: list[Params],
-    estimator: str | EstimatorLike,
-    controller: ControllerConfig | None,
+    estimators: list[Any],
+    controllers: list[ControllerConfig | None],
     dt: float,
     delay_samples: int,
     plant_options: dict[str, Any],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-    """Per-scenario parameter rows; each distinct parameter set is designed once."""
+    """Per-scenario parameter rows; each distinct (parameters, estimator, controller) once."""
     if isinstance(delay_samples, bool) or int(delay_samples) != delay_samples or delay_samples < 0:
         raise ValueError(f"delay_samples must be a whole number >= 0, got {delay_samples!r}")
-    designed: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]] = {}
-    for params in sets:
-        if id(params) in designed:
+    designed: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]]
+    designed = {}
+    keys = []
+    for params, estimator, controller in zip(sets, estimators, controllers, strict=True):
+        key = (id(params), id(estimator), id(controller))
+        keys.append(key)
+        if key in designed:
             continue
         est = resolve_estimator(estimator, params, dt)
         config = controller or ControllerConfig.from_params(params, dt=dt)
         sensors = params.sensors
-        designed[id(params)] = (
+        designed[key] = (
             plant_params(params, **plant_options),
             sensor_params(
                 sensors.pendulum_bias, sensors.noise_std, sensors.pendulum_cpr, sensors.wheel_cpr
@@ -304,7 +356,7 @@ def _scenario_arrays(
     kinds = {row[4] for row in designed.values()}
     if len(kinds) > 1:
         raise ValueError("every scenario of a batch must use the same estimator kind")
-    rows = [designed[id(params)] for params in sets]
+    rows = [designed[key] for key in keys]
     p, s, est_params, ctrl = (np.stack([row[i] for row in rows]) for i in range(4))
     return p, s, est_params, ctrl, kinds.pop()
 

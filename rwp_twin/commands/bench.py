@@ -15,6 +15,7 @@ BENCH_MODULES: tuple[str, ...] = (
     "rwp_twin.bench.loop",
     "rwp_twin.bench.dashboard",
     "rwp_twin.bench.identify",
+    "rwp_twin.bench.sweep",
 )
 
 
