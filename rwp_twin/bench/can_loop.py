@@ -55,7 +55,8 @@ from typing import Any, Protocol
 
 from rwp_twin.bench.loop import timing_figures
 from rwp_twin.can.backend import CanBackend
-from rwp_twin.can.emulator import EmulatorConfig, FaultPlan, OdriveEmulator, run_emulator
+from rwp_twin.can.emulator import FaultPlan, run_emulator
+from rwp_twin.can.registry import emulator_for
 from rwp_twin.can.rig import Rig
 from rwp_twin.can.transport import SIMULATED_INTERFACES, close_bus, open_bus
 from rwp_twin.errors import UserError
@@ -210,9 +211,7 @@ class _ThreadEmulator:
         channel = f"rwp-bench-{os.getpid()}-{next(self._channels)}"
         self.rig = dataclasses.replace(rig, bus=dataclasses.replace(rig.bus, channel=channel))
         try:
-            emulator = OdriveEmulator(
-                rig.params, EmulatorConfig.from_rig(rig), FaultPlan(**faults), rng_seed=1
-            )
+            emulator = emulator_for(rig, FaultPlan(**faults), 1)
         except ValueError as exc:
             raise UserError(f"emulator: {exc}") from None
         self._bus = open_bus(self.rig.bus)
@@ -264,10 +263,13 @@ class _FreezeOnce:
         return getattr(self._backend, name)
 
 
-def _engine(
-    rig: Rig, rate: float, duration: float, priority: int
-) -> tuple[LoopEngine, CanBackend]:
+def _engine(rig: Rig, rate: float, duration: float, priority: int) -> tuple[LoopEngine, CanBackend]:
     params = rig.params
+    if rig.protocol == "cia402":
+        # The twin's SYNC is the drive's cycle: one per tick, and the rig's period is the loop's.
+        rig = dataclasses.replace(
+            rig, messages=dataclasses.replace(rig.messages, encoder=1.0 / rate)
+        )
     # Compile the loop's kernels before the bus is open and anything armed: a first tick
     # that compiles would stall the drive's watchdog.
     ControlStep(params, "homd-bias", dt=1.0 / rate).tick(0.0, 0.0, 0.0)

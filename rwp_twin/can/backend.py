@@ -6,13 +6,18 @@ supervisor, :meth:`CanBackend.apply_current` (one torque frame). The drive
 protocol is pluggable (:class:`~rwp_twin.can.protocol.DriveProtocol`); signs
 and offsets of both encoders come from the rig file.
 
-Arming is not blocking: after :meth:`arm` the next :meth:`apply_current`
-sends the start-up frames, and every tick after it a zero-torque frame
-(feeding the drive's watchdog) until a heartbeat received after the request
-reports closed loop; only then does the commanded current flow. A drive that
-does not get there within ``startup_timeout``, that leaves closed loop or
-reports an error while armed, a node whose heartbeat stops, or a failing bus
-is a fault: the backend sends zero torque and IDLE (or Estop) at once,
+Before any feedback can flow, the protocol's connect steps run (CANopen:
+PDO mapping and NMT start; ODrive: none) from :meth:`poll`. Arming is not
+blocking: after :meth:`arm` the next :meth:`apply_current` begins the
+protocol's start-up steps (:mod:`rwp_twin.can.startup`), each sent once its
+predecessor is answered, and every tick a zero-torque frame (feeding the
+drive's watchdog) until the drive reports it is enabled; only then does the
+commanded current flow. After the command, every tick, go the protocol's
+cycle frames (CANopen: SYNC and the host's heartbeat). A start-up step
+refused or unanswered within ``startup_timeout``, a drive that leaves its
+enabled state or reports an error or an emergency while armed, a node whose
+heartbeat stops, or a failing bus is a fault: the backend sends zero torque
+and its controlled disable (IDLE or Estop; shutdown or quick stop) at once,
 latches the reason in :attr:`CanBackend.fault` and raises
 :class:`DriveFaultError` (a one-line :class:`~rwp_twin.can.errors.CanBusError`)
 from that one call; the loop records it and stops. Staleness of the encoder
@@ -34,14 +39,17 @@ import can
 from rwp_twin.can.errors import CanBusError
 from rwp_twin.can.protocol import (
     CurrentEstimate,
+    DriveEmergency,
     DriveErrors,
     DriveProtocol,
     DriveStatus,
     EncoderEstimate,
     FeedbackEvent,
+    NodeHeartbeat,
 )
 from rwp_twin.can.registry import protocol_for
 from rwp_twin.can.rig import Rig, load_rig
+from rwp_twin.can.startup import StartupFailure, StartupSequence
 from rwp_twin.can.transport import ReceivePump, close_bus, open_bus, send_frame
 from rwp_twin.params import Params
 from rwp_twin.runtime.backend import Measurement
@@ -92,6 +100,12 @@ class CanBackend:
         """(time [s], what happened) for arming, enabling, faults and exits."""
         self._roles = {rig.wheel.node: "wheel", rig.pendulum.node: "pendulum"}
         self._status: dict[int, DriveStatus] = {}
+        self._heard: dict[int, float] = {}
+        self._nmt: dict[int, str] = {}
+        self.emergencies: list[DriveEmergency] = []
+        """Every EMCY heard, oldest first."""
+        self._connect = StartupSequence(self.protocol.connect_steps(), rig.safety.startup_timeout)
+        self._sequence: StartupSequence | None = None
         self._drive_errors: dict[int, DriveErrors] = {}
         self._wheel: EncoderEstimate | None = None
         self._pendulum: EncoderEstimate | None = None
@@ -124,6 +138,8 @@ class CanBackend:
                 self.poll(self.clock())
                 if self._latest is not None:
                     return self._latest
+                if self._connect.done:
+                    self._send_cycle()
                 time.sleep(0.002)
         except CanBusError:
             if self._owns_bus:
@@ -159,6 +175,7 @@ class CanBackend:
         if self.pump.bus_error and not self._bus_failed:
             self._bus_failed = True
             self._fail(self.pump.bus_error)
+        self._step_connect(now)
         wheel, pendulum = self._wheel, self._pendulum
         if events and wheel is not None and pendulum is not None:
             self._latest = self._measurement(wheel, pendulum)
@@ -174,13 +191,21 @@ class CanBackend:
 
     def apply_current(self, current: float) -> None:
         """Send one torque frame: ``current`` [A] once enabled, zero while arming, none idle."""
-        if self.state == DISARMED or self._bus_failed:
+        if self._bus_failed:
             self._applied = 0.0
+            return
+        if self.state == DISARMED:
+            self._applied = 0.0
+            self._send_cycle()
             return
         if self.state == ARMING:
             if self._startup_pending:
                 self._send_startup()
+                self._send_cycle()
                 return
+            assert self._sequence is not None
+            for frame in self._sequence.frames(self.clock()):
+                self._send(frame)
             current = 0.0
         limit = self.rig.wheel.current_limit
         current = max(-limit, min(limit, current))
@@ -189,6 +214,7 @@ class CanBackend:
         self._applied = current
         if current != 0.0:
             self._sent.append((self.clock(), current))
+        self._send_cycle()
 
     def arm(self) -> None:
         """Start arming: the start-up frames go out with the next :meth:`apply_current`.
@@ -199,6 +225,11 @@ class CanBackend:
         """
         if self._bus_failed:
             raise CanBusError(f"cannot arm: {self.fault}")
+        if not self._connect.done:
+            raise CanBusError(
+                f"cannot arm: the drives are still being set up "
+                f"({self._connect.current.name if self._connect.current else 'connecting'})"
+            )
         self.state = ARMING
         self.fault = None
         self._startup_pending = True
@@ -209,9 +240,11 @@ class CanBackend:
         wheel = self.rig.wheel
         self._startup_pending = False
         self._arm_time = self.clock()
-        for frame in self.protocol.startup_frames(
-            wheel.node, wheel.current_limit, wheel.speed_limit
-        ):
+        self._sequence = StartupSequence(
+            self.protocol.startup_steps(wheel.node, wheel.current_limit, wheel.speed_limit),
+            self.rig.safety.startup_timeout,
+        )
+        for frame in self._sequence.frames(self._arm_time):
             self._send(frame)
         self._applied = 0.0
         self._log("arming: start-up frames sent")
@@ -250,6 +283,10 @@ class CanBackend:
             "feedback_age_us": {"polls": self.feedback_age.count, **self.feedback_age.summary_us()},
             "late_polls": self.late_polls,
             "drives": {str(n): self._drive_dict(n) for n in self._roles},
+            "emergencies": [
+                {"node": e.node, "time": e.timestamp, "code": e.code, "name": e.name}
+                for e in self.emergencies
+            ],
             "events": [{"time": t, "what": what} for t, what in self.events],
         }
 
@@ -257,6 +294,17 @@ class CanBackend:
 
     def _take(self, event: FeedbackEvent) -> None:
         node = event.node
+        if not self._connect.done:
+            self._connect.take(event)
+        elif self._sequence is not None and self.state == ARMING:
+            self._sequence.take(event)
+        if isinstance(event, DriveStatus | NodeHeartbeat):
+            self._heard[node] = max(self._heard.get(node, -math.inf), event.timestamp)
+        if isinstance(event, NodeHeartbeat):
+            self._nmt[node] = event.state
+        elif isinstance(event, DriveEmergency):
+            self.emergencies.append(event)
+            self._log(f"EMCY from node {node}: {event.name}")
         if isinstance(event, EncoderEstimate):
             if node == self.rig.wheel.node:
                 self._wheel = event
@@ -301,35 +349,69 @@ class CanBackend:
         status = self._status.get(node)
         return status if status is not None and status.timestamp >= self._arm_time else None
 
+    def _step_connect(self, now: float) -> None:
+        if self._connect.done:
+            return
+        if self._bus_failed:
+            return
+        for frame in self._connect.frames(now):
+            self._send(frame)
+        failure = self._connect.expire(now)
+        if failure is not None:
+            self._fail(self._failure_text("setting up", failure))
+        elif self._connect.done:
+            self._log(f"connected: {', '.join(self._connect.completed) or 'nothing to set up'}")
+
+    def _failure_text(self, phase: str, failure: StartupFailure) -> str:
+        node = self.rig.wheel.node
+        if failure.timed_out:
+            return (
+                f"wheel drive (node {node}) did not {failure.step.waiting_for} within "
+                f"{self.rig.safety.startup_timeout:g} s ({self._status_text(node)})"
+            )
+        step = failure.step.name
+        return f"{phase} the wheel drive (node {node}): step '{step}': {failure.answer}"
+
     def _watch_arming(self, now: float) -> None:
         node = self.rig.wheel.node
+        sequence = self._sequence
+        if self._startup_pending or sequence is None:
+            return
+        self._fail_on_emergency(self._arm_time)
         status = self._heard_since_arming(node)
-        # Errors in a heartbeat sent before Clear_Errors took effect are old news: wait on.
-        if status is not None and status.enabled and not status.errors:
+        # Errors in a heartbeat sent before the start-up cleared them are old news: wait on.
+        if sequence.done and status is not None and status.enabled and not status.errors:
             self.state = ENABLED
             self._log(f"enabled: node {node} reports {status.state_name}")
             return
-        if self._startup_pending:
-            return
-        if now - self._arm_time > self.rig.safety.startup_timeout:
-            seen = self._status_text(node)
-            self._fail(
-                f"wheel drive (node {node}) did not reach closed loop within "
-                f"{self.rig.safety.startup_timeout:g} s ({seen})",
-            )
+        failure = sequence.expire(now)
+        if failure is not None:
+            self._fail(self._failure_text("arming", failure))
+
+    def _fail_on_emergency(self, since: float) -> None:
+        for emcy in reversed(self.emergencies):
+            if emcy.timestamp < since:
+                break
+            if emcy.code != 0 and emcy.node in self._roles:
+                role = self._roles[emcy.node]
+                self._fail(f"{role} node {emcy.node} sent an emergency: {emcy.name}")
 
     def _watch_enabled(self, now: float) -> None:
+        self._fail_on_emergency(self._arm_time)
         for node, role in self._roles.items():
+            heard = self._heard.get(node)
             status = self._status.get(node)
-            if status is None:
+            if self.rig.messages.heartbeat <= 0:
+                pass  # a rig without heartbeats: the supervisor's stale check watches it
+            elif heard is None:
                 self._fail(f"no heartbeat from the {role} node {node} at all")
-            elif now - status.timestamp > self.rig.safety.heartbeat_timeout:
-                age = 1e3 * (now - status.timestamp)
+            elif now - heard > self.rig.safety.heartbeat_timeout:
+                age = 1e3 * (now - heard)
                 self._fail(f"no heartbeat from the {role} node {node} for {age:.0f} ms")
-            elif status.errors:
+            if status is not None and status.errors:
                 self._fail(f"{role} node {node} reports {self._status_text(node)}")
-        wheel = self._status[self.rig.wheel.node]
-        if not wheel.enabled:
+        wheel = self._status.get(self.rig.wheel.node)
+        if wheel is not None and not wheel.enabled:
             self._fail(f"wheel drive (node {wheel.node}) left closed loop: now {wheel.state_name}")
 
     def _status_text(self, node: int) -> str:
@@ -347,8 +429,14 @@ class CanBackend:
         self._shutdown_frames()
         raise DriveFaultError(reason)
 
+    def _send_cycle(self) -> None:
+        if self._bus_failed or not self._connect.done:
+            return
+        for frame in self.protocol.cycle_frames(self.clock()):
+            self._send(frame)
+
     def _shutdown_frames(self) -> None:
-        estop = self.rig.safety.shutdown == "estop"
+        estop = self.rig.safety.shutdown in ("estop", "quick_stop")
         for frame in self.protocol.shutdown_frames(self.rig.wheel.node, estop=estop):
             try:
                 send_frame(self.bus, frame)
@@ -373,6 +461,7 @@ class CanBackend:
         status = self._status.get(node)
         errors = self._drive_errors.get(node)
         return {
+            "nmt": self._nmt.get(node),
             "state": status.state_name if status else None,
             "errors": self.protocol.describe_errors(status.errors) if status else None,
             "active_errors": errors.active_errors if errors else None,

@@ -474,3 +474,12 @@ def run_emulator(
             except CanBusError as exc:
                 emulator.stats.send_errors[str(exc).split(": ", 1)[-1]] += 1
     return emulator.summary()
+
+
+def emulator_for_rig(
+    rig: Rig, faults: FaultPlan | None = None, rng_seed: int | None = None, **overrides: Any
+) -> OdriveEmulator:
+    """The emulated ODrive axes that serve ``rig`` (the registry's entry for ``odrive``)."""
+    return OdriveEmulator(
+        rig.params, EmulatorConfig.from_rig(rig, **overrides), faults, rng_seed=rng_seed
+    )

@@ -14,16 +14,18 @@ from typing import Any
 
 import can
 
-from rwp_twin.can.odrive import MAX_NODE
 from rwp_twin.can.protocol import (
     CurrentEstimate,
+    DriveEmergency,
     DriveErrors,
     DriveProtocol,
     DriveStatus,
     EncoderEstimate,
     FeedbackEvent,
+    NodeHeartbeat,
+    SdoAnswer,
 )
-from rwp_twin.can.registry import protocol_for
+from rwp_twin.can.registry import NODE_IDS, protocol_for
 from rwp_twin.can.rig import Rig
 from rwp_twin.can.transport import ReceivePump
 
@@ -32,6 +34,9 @@ _KINDS: dict[type, str] = {
     EncoderEstimate: "encoder",
     DriveErrors: "errors",
     CurrentEstimate: "torques",
+    NodeHeartbeat: "heartbeat",
+    DriveEmergency: "emcy",
+    SdoAnswer: "sdo",
 }
 
 RATE_TOLERANCE = 0.9
@@ -49,6 +54,12 @@ class NodeReport:
     status: DriveStatus | None = None
     encoder: EncoderEstimate | None = None
     errors: DriveErrors | None = None
+    nmt: str | None = None
+    """The node's last NMT state (CANopen heartbeat)."""
+    emergencies: list[DriveEmergency] = field(default_factory=list)
+    """Every EMCY heard from the node, oldest first."""
+    identity: dict[str, int] | None = None
+    """Identity object 0x1018 (vendor_id, product_code, revision, serial), if read."""
 
     def add(self, event: FeedbackEvent) -> None:
         kind = _KINDS[type(event)]
@@ -61,6 +72,10 @@ class NodeReport:
             self.encoder = event
         elif isinstance(event, DriveErrors):
             self.errors = event
+        elif isinstance(event, NodeHeartbeat):
+            self.nmt = event.state
+        elif isinstance(event, DriveEmergency):
+            self.emergencies.append(event)
 
     def rate(self, kind: str, duration: float) -> float:
         """Messages per second [Hz]: from first to last arrival, or count/duration for one."""
@@ -99,6 +114,9 @@ def _node_dict(report: NodeReport, duration: float, protocol: DriveProtocol) -> 
     status, encoder = report.status, report.encoder
     return {
         "rates_hz": {k: report.rate(k, duration) for k in report.counts},
+        "nmt": report.nmt,
+        "emergencies": [{"code": e.code, "name": e.name} for e in report.emergencies],
+        "identity": report.identity,
         "state": status.state_name if status else None,
         "errors": protocol.describe_errors(status.errors) if status else None,
         "position_rad": encoder.position if encoder else None,
@@ -127,7 +145,7 @@ def listen(
 
 def check_rig(rig: Rig, duration: float, bus: can.BusABC) -> Inventory:
     """Listen on ``bus`` as ``rig`` describes it and list what does not match the rig file."""
-    protocol = protocol_for(rig, nodes=range(MAX_NODE + 1))
+    protocol = protocol_for(rig, nodes=NODE_IDS[rig.protocol])
     nodes, pump = listen(bus, protocol, duration, timestamps=rig.bus.timestamps)
     problems = _problems(rig, nodes, duration, protocol)
     if pump.counters.ignored.get("host_command"):

@@ -29,6 +29,7 @@ from rwp_twin.can.protocol import (
     FeedbackEvent,
     Ignored,
 )
+from rwp_twin.can.startup import StartupStep
 
 if TYPE_CHECKING:
     from rwp_twin.can.rig import Rig
@@ -299,6 +300,30 @@ class OdriveProtocol:
                 node, "Set_Axis_State", {"requested_state": AxisState.CLOSED_LOOP_CONTROL}
             ),
         ]
+
+    def connect_steps(self) -> list[StartupStep]:
+        """None: an ODrive sends its cyclic messages without being asked."""
+        return []
+
+    def startup_steps(
+        self, node: int, current_limit: float, speed_limit: float
+    ) -> list[StartupStep]:
+        """One step: the start-up frames, answered by a heartbeat in closed loop, error-free.
+
+        A heartbeat with errors is not a refusal: it may predate Clear_Errors.
+        """
+
+        def closed_loop(event: FeedbackEvent) -> bool | None:
+            if isinstance(event, DriveStatus) and event.node == node:
+                return (event.enabled and not event.errors) or None
+            return None
+
+        frames = tuple(self.startup_frames(node, current_limit, speed_limit))
+        return [StartupStep("closed-loop request", frames, closed_loop, "reach closed loop")]
+
+    def cycle_frames(self, now: float) -> list[can.Message]:
+        """None: the torque frame itself feeds the drive's watchdog."""
+        return []
 
     def current_frame(self, node: int, current: float) -> can.Message:
         """Set_Input_Torque with k·``current`` [A → N·m]."""

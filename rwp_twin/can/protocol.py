@@ -1,9 +1,12 @@
 """What a motor-driver protocol provides to the CAN backend, in SI units.
 
-A protocol module (ODrive CAN Simple first; CANopen CiA 402, T-motor MIT mode
-or moteus later) implements :class:`DriveProtocol`: it turns a current command
-into frames, knows the frames that enable and disable a drive, and decodes
-received frames into the typed feedback events below. Everything it returns
+A protocol module (ODrive CAN Simple, CANopen CiA 402 and the EPOS2's
+vendor Current Mode; T-motor MIT mode or moteus later) implements
+:class:`DriveProtocol`: it turns a current command into frames, describes
+bringing a drive up as start-up steps (:mod:`rwp_twin.can.startup`), knows
+the frames that disable a drive and the frames the host sends every tick
+(SYNC, its own heartbeat), and decodes received frames into the typed
+feedback events below. Everything it returns
 is in SI units (rad, rad/s, A); the backend never sees revolutions, counts or
 N·m-per-A conversions. Timestamps are the frames' own receive times
 (``can.Message.timestamp``, seconds of the wall clock).
@@ -13,9 +16,12 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import can
+
+if TYPE_CHECKING:
+    from rwp_twin.can.startup import StartupStep
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,8 +92,68 @@ class Ignored:
     """The counter it is filed under, e.g. ``host_command`` or ``remote_frame``."""
 
 
-FeedbackEvent = DriveStatus | EncoderEstimate | DriveErrors | CurrentEstimate
+@dataclass(frozen=True, slots=True)
+class NodeHeartbeat:
+    """A node's liveness message (CANopen: the NMT heartbeat, 0x700 + node)."""
+
+    node: int
+    """Node id."""
+    timestamp: float
+    """Receive time of the frame [s, wall clock]."""
+    state: str
+    """The node's network state, e.g. ``OPERATIONAL`` or ``PRE-OPERATIONAL``."""
+
+
+@dataclass(frozen=True, slots=True)
+class DriveEmergency:
+    """An emergency (CANopen EMCY) a node sent: an error it has just detected or cleared."""
+
+    node: int
+    """Node id."""
+    timestamp: float
+    """Receive time of the frame [s, wall clock]."""
+    code: int
+    """Error code (CiA 301/402; 0 = error reset)."""
+    register: int
+    """Error register 0x1001 at the time."""
+    name: str
+    """Readable name of the code, e.g. ``0x8130 heartbeat consumer timeout (Monitoring)``."""
+
+
+@dataclass(frozen=True, slots=True)
+class SdoAnswer:
+    """A node's answer to an SDO request: acknowledged (with data) or aborted (with a code)."""
+
+    node: int
+    """Node id."""
+    timestamp: float
+    """Receive time of the frame [s, wall clock]."""
+    index: int
+    """Object index."""
+    subindex: int
+    """Object sub-index."""
+    abort_code: int
+    """0 when acknowledged, else the SDO abort code."""
+    data: bytes = b""
+    """Uploaded bytes (expedited upload), empty for a download acknowledgement."""
+    upload: bool = False
+    """True for the answer to an upload (read), False for a download (write)."""
+
+
+FeedbackEvent = (
+    DriveStatus
+    | EncoderEstimate
+    | DriveErrors
+    | CurrentEstimate
+    | NodeHeartbeat
+    | DriveEmergency
+    | SdoAnswer
+)
 """Any decoded drive-to-host frame."""
+
+Decoded = FeedbackEvent | tuple[FeedbackEvent, ...] | Ignored
+"""What a decoder returns: one event, several (one PDO can carry status and feedback), or why
+none."""
 
 
 @dataclass
@@ -126,19 +192,33 @@ class DriveProtocol(Protocol):
     """
 
     name: str
-    """Short protocol name as written in rig files (``odrive``)."""
+    """Short protocol name as written in rig files (``odrive``, ``cia402``)."""
 
-    def decode(self, message: can.Message) -> FeedbackEvent | Ignored:
-        """The feedback event a received frame carries, or why it carries none."""
+    def decode(self, message: can.Message) -> Decoded:
+        """The feedback event(s) a received frame carries, or why it carries none."""
         ...
 
-    def startup_frames(
+    def connect_steps(self) -> list[StartupStep]:
+        """Steps before any feedback can flow (CANopen: PDO mapping, NMT start); may be empty.
+
+        Nothing in them may move the motor.
+        """
+        ...
+
+    def startup_steps(
         self, node: int, current_limit: float, speed_limit: float
-    ) -> list[can.Message]:
-        """Frames that put the drive in current (torque) mode with these limits and enable it.
+    ) -> list[StartupStep]:
+        """Steps that put the drive in current (torque) mode with these limits and enable it.
 
         ``current_limit`` [A], ``speed_limit`` [rad/s]. The backend then waits for a
         :class:`DriveStatus` with ``enabled`` before it commands anything but zero.
+        """
+        ...
+
+    def cycle_frames(self, now: float) -> list[can.Message]:
+        """Frames the host sends every tick after the command (SYNC, its heartbeat when due).
+
+        ``now`` [s] on the backend's clock.
         """
         ...
 

@@ -1,14 +1,16 @@
 """Protocol name (as in a rig file's ``[rig] protocol``) → the module that implements it.
 
-A protocol module provides ``protocol_for_rig(rig, nodes=None) -> DriveProtocol``;
-adding a protocol is adding that module and one line here.
+A protocol module provides ``protocol_for_rig(rig, nodes=None) -> DriveProtocol``
+and ``emulator_for_rig(rig, faults=None, rng_seed=None, **overrides)``, the
+emulated drives that serve such a rig; adding a protocol is adding that module
+and one line in each table here.
 """
 
 from __future__ import annotations
 
 import importlib
 from collections.abc import Iterable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from rwp_twin.can.protocol import DriveProtocol
 
@@ -18,9 +20,27 @@ if TYPE_CHECKING:
 PROTOCOL_MODULES = {
     "odrive": "rwp_twin.can.odrive",
 }
+EMULATOR_MODULES = {
+    "odrive": "rwp_twin.can.emulator",
+}
+NODE_IDS = {
+    "odrive": range(0, 64),
+    "cia402": range(1, 128),
+    "epos2-current": range(1, 128),
+}
+"""Node ids each protocol can address (CAN Simple: 6 bits; CANopen: 1..127)."""
 
 
 def protocol_for(rig: Rig, nodes: Iterable[int] | None = None) -> DriveProtocol:
     """The host-side protocol of ``rig``, decoding ``nodes`` (default: wheel and pendulum)."""
     module = importlib.import_module(PROTOCOL_MODULES[rig.protocol])
     return module.protocol_for_rig(rig, nodes)
+
+
+def emulator_for(
+    rig: Rig, faults: Any = None, rng_seed: int | None = None, **overrides: Any
+) -> Any:
+    """The emulated drives of ``rig`` (an object :func:`~rwp_twin.can.emulator.run_emulator`
+    serves), with fault plan ``faults`` and the emulator's configuration ``overrides``."""
+    module = importlib.import_module(EMULATOR_MODULES[rig.protocol])
+    return module.emulator_for_rig(rig, faults, rng_seed, **overrides)

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from rwp_twin.can.errors import CanConfigError
-from rwp_twin.can.registry import PROTOCOL_MODULES
+from rwp_twin.can.registry import NODE_IDS, PROTOCOL_MODULES
 from rwp_twin.can.transport import TIMESTAMP_SOURCES, BusConfig
 from rwp_twin.errors import UserError
 from rwp_twin.params import PRESETS, Params, load_params, preset
@@ -233,10 +233,15 @@ def _bus(table: _Table) -> BusConfig:
     return BusConfig(interface, channel, bitrate, timestamps, dict(options))
 
 
-def _wheel(table: _Table, params: Params) -> WheelAxis:
+def _node(table: _Table, protocol: str) -> int:
+    ids = NODE_IDS[protocol]
+    return table.integer("node", _REQUIRED, low=ids.start, high=ids.stop - 1)
+
+
+def _wheel(table: _Table, params: Params, protocol: str) -> WheelAxis:
     motor = params.motor
     wheel = WheelAxis(
-        node=table.integer("node", _REQUIRED),
+        node=_node(table, protocol),
         sign=table.sign("sign"),
         offset=table.angle("offset"),
         torque_constant=table.number("torque_constant", motor.torque_constant),
@@ -247,9 +252,9 @@ def _wheel(table: _Table, params: Params) -> WheelAxis:
     return wheel
 
 
-def _pendulum(table: _Table) -> PendulumEncoder:
+def _pendulum(table: _Table, protocol: str) -> PendulumEncoder:
     pendulum = PendulumEncoder(
-        node=table.integer("node", _REQUIRED),
+        node=_node(table, protocol),
         source=table.choice("source", "odrive", PENDULUM_SOURCES),
         sign=table.sign("sign"),
         offset=table.angle("offset"),
@@ -290,8 +295,8 @@ def rig_from_dict(data: dict[str, Any], path: Path) -> Rig:
     protocol = head.choice("protocol", "odrive", PROTOCOLS)
     params, preset_name, params_file = _params(head, path.parent)
     bus = _bus(_section(where, data, "bus", True))
-    wheel = _wheel(_section(where, data, "wheel", True), params)
-    pendulum = _pendulum(_section(where, data, "pendulum", True))
+    wheel = _wheel(_section(where, data, "wheel", True), params, protocol)
+    pendulum = _pendulum(_section(where, data, "pendulum", True), protocol)
     if pendulum.node == wheel.node:
         raise CanConfigError(
             f"{where}: [pendulum] node: {pendulum.node} is the wheel's node; "

@@ -16,7 +16,7 @@ from typing import Any
 import can
 
 from rwp_twin.can.errors import CanBusError, MalformedFrame
-from rwp_twin.can.protocol import FeedbackEvent, FrameCounters, Ignored
+from rwp_twin.can.protocol import Decoded, FeedbackEvent, FrameCounters, Ignored
 
 TESTED_INTERFACES = ("socketcan", "slcan", "pcan", "gs_usb", "virtual", "udp_multicast")
 """Interfaces the rig files and docs describe; any other python-can interface also opens."""
@@ -114,7 +114,7 @@ def close_bus(bus: can.BusABC) -> None:
         pass
 
 
-Decoder = Callable[[can.Message], FeedbackEvent | Ignored]
+Decoder = Callable[[can.Message], Decoded]
 
 
 class ReceivePump:
@@ -166,29 +166,29 @@ class ReceivePump:
                 break
             if message is None:
                 break
-            event = self._classify(message, wall, offset)
-            if event is not None:
-                events.append(event)
+            events.extend(self._classify(message, wall, offset))
         return events
 
-    def _classify(self, message: can.Message, wall: float, offset: float) -> FeedbackEvent | None:
+    def _classify(
+        self, message: can.Message, wall: float, offset: float
+    ) -> tuple[FeedbackEvent, ...]:
         if self.use_receive_time:
             message.timestamp = wall
         elif abs(wall - message.timestamp) > MAX_TIMESTAMP_SKEW:
             self.counters.malformed["bad_timestamp"] += 1
-            return None
+            return ()
         # The frame is ours alone once received: restamp it on the loop's clock.
         message.timestamp += offset
         try:
             event = self.decode(message)
         except MalformedFrame as exc:
             self.counters.malformed[exc.reason] += 1
-            return None
+            return ()
         except Exception:  # a decoder bug must not reach the loop either
             self.counters.malformed["decode_error"] += 1
-            return None
+            return ()
         if isinstance(event, Ignored):
             self.counters.ignored[event.reason] += 1
-            return None
+            return ()
         self.counters.decoded += 1
-        return event
+        return event if isinstance(event, tuple) else (event,)

@@ -22,7 +22,8 @@ from rwp_twin.can.emulator import (
     OdriveEmulator,
     run_emulator,
 )
-from rwp_twin.can.rig import load_rig
+from rwp_twin.can.registry import emulator_for
+from rwp_twin.can.rig import Rig, load_rig
 from rwp_twin.can.transport import BusConfig, close_bus, open_bus
 from rwp_twin.commands.common import write_json
 from rwp_twin.errors import UserError
@@ -152,7 +153,9 @@ def _bus(args: argparse.Namespace, base: BusConfig) -> BusConfig:
     )
 
 
-def _setup(args: argparse.Namespace) -> tuple[Params, EmulatorConfig, FaultPlan, BusConfig]:
+def _setup(
+    args: argparse.Namespace,
+) -> tuple[Params, EmulatorConfig, FaultPlan, BusConfig, Rig | None, dict[str, Any]]:
     overrides: dict[str, Any] = {
         field: getattr(args, dest)
         for dest, field in _CONFIG_OPTIONS.items()
@@ -160,6 +163,7 @@ def _setup(args: argparse.Namespace) -> tuple[Params, EmulatorConfig, FaultPlan,
     }
     if args.let_fall:
         overrides["hold_when_idle"] = False
+    rig = None
     if args.rig:
         rig = load_rig(args.rig)
         config = EmulatorConfig.from_rig(rig, **overrides)
@@ -173,25 +177,35 @@ def _setup(args: argparse.Namespace) -> tuple[Params, EmulatorConfig, FaultPlan,
         name: getattr(args, name) for name in _FAULT_OPTIONS if getattr(args, name) is not None
     }
     try:
-        return params, config, FaultPlan(**faults), bus
+        return params, config, FaultPlan(**faults), bus, rig, overrides
     except ValueError as exc:
         raise UserError(str(exc)) from None
 
 
 def run(args: argparse.Namespace) -> int:
     """Serve until ``--duration``, Ctrl-C or SIGTERM; print the summary."""
-    params, config, faults, bus_config = _setup(args)
+    params, config, faults, bus_config, rig, overrides = _setup(args)
     try:
-        emulator = OdriveEmulator(params, config, faults, rng_seed=args.seed)
+        if rig is not None and rig.protocol != "odrive":
+            emulator: Any = emulator_for(
+                dataclasses.replace(rig, params=params), faults, args.seed, **overrides
+            )
+        else:
+            emulator = OdriveEmulator(params, config, faults, rng_seed=args.seed)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     bus = open_bus(bus_config)
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     realtime = request_realtime(args.rt_priority)
+    what = (
+        emulator.describe()
+        if hasattr(emulator, "describe")
+        else f"ODrive node {config.wheel_node} (wheel) and node {config.pendulum_node} "
+        f"(pendulum encoder)"
+    )
     print(
-        f"emulate: ODrive node {config.wheel_node} (wheel) and node {config.pendulum_node} "
-        f"(pendulum encoder) on {bus_config.describe()}; watchdog {config.watchdog_timeout:g} s; "
+        f"emulate: {what} on {bus_config.describe()}; watchdog {config.watchdog_timeout:g} s; "
         f"{realtime.message}",
         file=sys.stderr,
         flush=True,

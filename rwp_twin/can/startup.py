@@ -1,0 +1,114 @@
+"""Start-up sequencing shared by every drive protocol: send a step's frames, wait for its answer.
+
+A protocol describes bringing a drive up as a list of :class:`StartupStep`:
+the frames of one step (an SDO write, an NMT command, a controlword, the
+ODrive's closed-loop request) and a check that recognises the drive's answer
+among the decoded feedback events. :class:`StartupSequence` walks the list
+without blocking: the backend asks it for frames once per tick and hands it
+every event it decodes, so the control loop keeps its schedule while a drive
+comes up. Only answers received after a step's frames went out count (an old
+heartbeat says nothing about the new request). A check returning a string
+fails the sequence with that string as the drive's answer; a step that hears
+no answer within ``timeout`` fails as "did not <waiting_for>".
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import can
+
+from rwp_twin.can.protocol import FeedbackEvent
+
+StepCheck = Callable[[FeedbackEvent], bool | str | None]
+"""True: the step is done; a string: the drive refused (its answer, in words); None: not yet."""
+
+
+@dataclass(frozen=True)
+class StartupStep:
+    """One request to a drive and how to recognise its answer."""
+
+    name: str
+    """What the step does, for messages (``enable operation``)."""
+    frames: tuple[can.Message, ...]
+    """Frames sent, in order, when the step begins."""
+    check: StepCheck | None = None
+    """Recognises the answer; None: nothing to wait for, done once sent."""
+    waiting_for: str = "answer"
+    """What a timeout failed to see, as in "did not <waiting_for>" (``reach closed loop``)."""
+
+
+@dataclass(frozen=True)
+class StartupFailure:
+    """Why a sequence stopped: the step and the drive's answer (or the silence)."""
+
+    step: StartupStep
+    answer: str
+    """The drive's answer in words, or ``no answer within 1 s``."""
+    timed_out: bool = False
+
+
+class StartupSequence:
+    """Walks :class:`StartupStep` s one at a time on the caller's clock [s]."""
+
+    def __init__(self, steps: Sequence[StartupStep], timeout: float) -> None:
+        if not (math.isfinite(timeout) and timeout > 0):
+            raise ValueError(f"step timeout must be positive, got {timeout!r}")
+        self.steps = tuple(steps)
+        self.timeout = timeout
+        self.index = 0
+        self.failure: StartupFailure | None = None
+        self._sent_at: float | None = None
+        self.completed: list[str] = []
+        """Names of the steps done, in order (for the backend's event log)."""
+
+    @property
+    def done(self) -> bool:
+        """Every step answered."""
+        return self.failure is None and self.index >= len(self.steps)
+
+    @property
+    def current(self) -> StartupStep | None:
+        """The step being waited on (None when done)."""
+        return self.steps[self.index] if self.index < len(self.steps) else None
+
+    def frames(self, now: float) -> list[can.Message]:
+        """Frames to send now: those of the next steps not yet sent, up to one that waits."""
+        out: list[can.Message] = []
+        while self.failure is None and self._sent_at is None and self.current is not None:
+            step = self.current
+            out.extend(step.frames)
+            self._sent_at = now
+            if step.check is None:
+                self._advance()
+        return out
+
+    def take(self, event: FeedbackEvent) -> None:
+        """Offer a decoded event to the step being waited on."""
+        step = self.current
+        if step is None or step.check is None or self.failure is not None:
+            return
+        if self._sent_at is None or event.timestamp < self._sent_at:
+            return
+        verdict = step.check(event)
+        if verdict is True:
+            self._advance()
+        elif isinstance(verdict, str):
+            self.failure = StartupFailure(step, verdict)
+
+    def expire(self, now: float) -> StartupFailure | None:
+        """Fail the waiting step if its answer is overdue; the failure, if any."""
+        if self.failure is None and self._sent_at is not None and self.current is not None:
+            if now - self._sent_at > self.timeout:
+                self.failure = StartupFailure(
+                    self.current, f"no answer within {self.timeout:g} s", timed_out=True
+                )
+        return self.failure
+
+    def _advance(self) -> None:
+        step = self.steps[self.index]
+        self.completed.append(step.name)
+        self.index += 1
+        self._sent_at = None
