@@ -62,6 +62,12 @@ ROUND_TRIP_MATCH = 1e-5
 """Relative tolerance matching a reported torque target to a command sent (float32 rounding)."""
 
 
+RESYNC_AFTER = 0.01
+"""A SYNC-driven drive not sent its cycle frames for this long [s] is re-synchronised."""
+RESYNC_WAIT = 0.003
+"""Longest wait for the reading a re-synchronisation brings [s]."""
+
+
 class DriveFaultError(CanBusError):
     """The rig is unsafe to drive: the drive was already told zero torque and IDLE."""
 
@@ -98,7 +104,9 @@ class CanBackend:
         """The reason of the last fault, one line; None if none happened."""
         self.events: list[tuple[float, str]] = []
         """(time [s], what happened) for arming, enabling, faults and exits."""
-        self._roles = {rig.wheel.node: "wheel", rig.pendulum.node: "pendulum"}
+        # The wheel's role wins where the pendulum is on the drive's auxiliary input.
+        self._roles = {rig.wheel.node: "wheel"}
+        self._roles.setdefault(rig.pendulum.node, "pendulum")
         self._status: dict[int, DriveStatus] = {}
         self._heard: dict[int, float] = {}
         self._nmt: dict[int, str] = {}
@@ -106,6 +114,7 @@ class CanBackend:
         """Every EMCY heard, oldest first."""
         self._connect = StartupSequence(self.protocol.connect_steps(), rig.safety.startup_timeout)
         self._sequence: StartupSequence | None = None
+        self._last_cycle = math.inf
         self._drive_errors: dict[int, DriveErrors] = {}
         self._wheel: EncoderEstimate | None = None
         self._pendulum: EncoderEstimate | None = None
@@ -157,6 +166,28 @@ class CanBackend:
             f"on {self.rig.bus.describe()} (is the drive, or `rwp-twin emulate`, running?)"
         )
 
+    def warm_up(self, dt: float) -> None:
+        """Just before the loop's first tick: bring the reading up to date (see _resync)."""
+        self._resync(10 * dt)
+
+    def _resync(self, wait: float) -> None:
+        """Send the cycle frames and wait at most ``wait`` [s] for the reading they bring.
+
+        A SYNC-driven drive sends no feedback while the loop does not tick (between
+        :meth:`wait_for_feedback` and the first tick, or after a stall): the tick after
+        such a pause would act on (and refuse to arm with) a reading as old as the pause.
+        """
+        start = self.clock()
+        self._send_cycle()
+        while self.clock() - start < wait:
+            time.sleep(wait / 20)
+            for event in self.pump.drain():
+                self._take(event)
+            if self._wheel is not None and self._pendulum is not None:
+                self._latest = self._measurement(self._wheel, self._pendulum)
+                if self._latest.timestamp >= start:
+                    return
+
     def safety_overrides(self) -> dict[str, float]:
         """Supervisor limits this rig implies: stale limit, current clamp, wheel speed."""
         return {
@@ -169,6 +200,8 @@ class CanBackend:
 
     def poll(self, now: float) -> None:
         """Drain the bus, update the reading, watch the drives; may raise DriveFaultError once."""
+        if self.protocol.synchronous and now - self._last_cycle > RESYNC_AFTER:
+            self._resync(RESYNC_WAIT)
         events = self.pump.drain()
         for event in events:
             self._take(event)
@@ -213,7 +246,8 @@ class CanBackend:
         self._send(frame)
         self._applied = current
         if current != 0.0:
-            self._sent.append((self.clock(), current))
+            sent = self.rig.wheel.sign * self.protocol.as_sent(self.rig.wheel.sign * current)
+            self._sent.append((self.clock(), sent))
         self._send_cycle()
 
     def arm(self) -> None:
@@ -306,10 +340,12 @@ class CanBackend:
             self.emergencies.append(event)
             self._log(f"EMCY from node {node}: {event.name}")
         if isinstance(event, EncoderEstimate):
-            if node == self.rig.wheel.node:
-                self._wheel = event
-            elif node == self.rig.pendulum.node:
+            pendulum = self.rig.pendulum
+            on_auxiliary = pendulum.source == "auxiliary"
+            if node == pendulum.node and event.auxiliary == on_auxiliary:
                 self._pendulum = event
+            elif node == self.rig.wheel.node and not event.auxiliary:
+                self._wheel = event
         elif isinstance(event, DriveStatus):
             self._status[node] = event
         elif isinstance(event, DriveErrors):
@@ -360,7 +396,8 @@ class CanBackend:
         if failure is not None:
             self._fail(self._failure_text("setting up", failure))
         elif self._connect.done:
-            self._log(f"connected: {', '.join(self._connect.completed) or 'nothing to set up'}")
+            steps = self._connect.completed
+            self._log(f"connected: {len(steps)} set-up steps answered" if steps else "connected")
 
     def _failure_text(self, phase: str, failure: StartupFailure) -> str:
         node = self.rig.wheel.node
@@ -432,6 +469,7 @@ class CanBackend:
     def _send_cycle(self) -> None:
         if self._bus_failed or not self._connect.done:
             return
+        self._last_cycle = self.clock()
         for frame in self.protocol.cycle_frames(self.clock()):
             self._send(frame)
 

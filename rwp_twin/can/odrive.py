@@ -236,6 +236,7 @@ class OdriveProtocol:
     """
 
     name = "odrive"
+    synchronous = False
 
     def __init__(
         self, nodes: Iterable[int], torque_constant: float, codec: OdriveCodec | None = None
@@ -330,6 +331,10 @@ class OdriveProtocol:
         return self.codec.encode(
             node, "Set_Input_Torque", {"input_torque": self.torque_constant * current}
         )
+
+    def as_sent(self, current: float) -> float:
+        """``current`` [A]: the float32 torque's rounding is within the round-trip match."""
+        return current
 
     def shutdown_frames(self, node: int, estop: bool = False) -> list[can.Message]:
         """Zero torque, then IDLE (or Estop, which also latches ESTOP_REQUESTED)."""

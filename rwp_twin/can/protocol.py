@@ -54,6 +54,9 @@ class EncoderEstimate:
     """Angle [rad], unwrapped, in the drive's own direction and zero."""
     velocity: float
     """Angular speed [rad/s], in the drive's own direction."""
+    auxiliary: bool = False
+    """True when it comes from the drive's auxiliary encoder input (the pendulum on the
+    wheel drive's node), False for the node's own (motor) encoder."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -193,6 +196,9 @@ class DriveProtocol(Protocol):
 
     name: str
     """Short protocol name as written in rig files (``odrive``, ``cia402``)."""
+    synchronous: bool
+    """True when the drive's feedback comes only in answer to the host's cycle frames
+    (SYNC); False when the drive sends it on its own timers."""
 
     def decode(self, message: can.Message) -> Decoded:
         """The feedback event(s) a received frame carries, or why it carries none."""
@@ -224,6 +230,10 @@ class DriveProtocol(Protocol):
 
     def current_frame(self, node: int, current: float) -> can.Message:
         """The frame that commands motor current ``current`` [A] (drive direction)."""
+        ...
+
+    def as_sent(self, current: float) -> float:
+        """``current`` [A] as the drive receives it (the set-point's own resolution)."""
         ...
 
     def shutdown_frames(self, node: int, estop: bool = False) -> list[can.Message]:

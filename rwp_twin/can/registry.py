@@ -19,9 +19,13 @@ if TYPE_CHECKING:
 
 PROTOCOL_MODULES = {
     "odrive": "rwp_twin.can.odrive",
+    "cia402": "rwp_twin.can.canopen.protocol",
+    "epos2-current": "rwp_twin.can.canopen.protocol",
 }
 EMULATOR_MODULES = {
     "odrive": "rwp_twin.can.emulator",
+    "cia402": "rwp_twin.can.canopen.emulator",
+    "epos2-current": "rwp_twin.can.canopen.emulator",
 }
 NODE_IDS = {
     "odrive": range(0, 64),

@@ -2,17 +2,23 @@
 
 Sections (SI units; docs/can.md has the full reference)::
 
-    [rig]       name, protocol ("odrive"), preset | params (parameter file,
-                relative to the rig file)
+    [rig]       name, protocol ("odrive" | "cia402" | "epos2-current"),
+                preset | params (parameter file, relative to the rig file)
     [bus]       interface, channel, bitrate, timestamps ("frame" | "receive"),
                 [bus.options] further python-can keyword arguments
     [wheel]     node, sign, offset [rad], torque_constant [N·m/A],
-                current_limit [A], speed_limit [rad/s], watchdog_timeout [s]
-    [pendulum]  source ("odrive"), node, sign, offset [rad]
+                current_limit [A], speed_limit [rad/s], watchdog_timeout [s],
+                counts_per_rev (CANopen position unit)
+    [pendulum]  source ("odrive" | "cia406" | "auxiliary"), node, sign,
+                offset [rad], counts_per_rev, object (auxiliary input's index)
     [messages]  encoder_period, heartbeat_period, torques_period,
                 errors_period [s] (0 = not sent)
     [safety]    startup_timeout, heartbeat_timeout, stale_limit [s],
-                shutdown ("idle" | "estop")
+                shutdown ("idle" | "estop" for ODrive, "shutdown" | "quick_stop"
+                for CANopen)
+    [canopen]   eds, encoder_eds (the drives' own EDS files, relative to the rig
+                file; default the project's), host_node, host_heartbeat_period [s],
+                configure_pdos (CANopen protocols only)
 
 Encoder conventions: the twin's angle is ``sign · (raw − offset)``, where raw
 is the drive's reading in radians; the wheel's sign also turns the twin's
@@ -36,10 +42,20 @@ from rwp_twin.params import PRESETS, Params, load_params, preset
 
 PROTOCOLS = tuple(PROTOCOL_MODULES)
 """Motor-driver protocols a rig file may name (see :mod:`rwp_twin.can.registry`)."""
-PENDULUM_SOURCES = ("odrive",)
-"""Where the pendulum angle comes from: ``odrive`` = a node sending encoder estimates."""
-SHUTDOWN_MODES = ("idle", "estop")
+CANOPEN_PROTOCOLS = ("cia402", "epos2-current")
+"""Protocols of the CANopen family (they take a ``[canopen]`` section)."""
+PENDULUM_SOURCES = ("odrive", "cia406", "auxiliary")
+"""Where the pendulum angle comes from: ``odrive`` = a node sending encoder estimates;
+``cia406`` = a CiA 406 encoder node; ``auxiliary`` = the wheel drive's auxiliary input."""
+SHUTDOWN_MODES = ("idle", "estop", "shutdown", "quick_stop")
 """What the backend sends after zero torque on a fault or exit."""
+_SOURCES_BY_FAMILY = {"odrive": ("odrive",), "canopen": ("cia406", "auxiliary")}
+_SHUTDOWN_BY_FAMILY = {"odrive": ("idle", "estop"), "canopen": ("shutdown", "quick_stop")}
+
+
+def family(protocol: str) -> str:
+    """``canopen`` for the CANopen protocols, else the protocol's own name."""
+    return "canopen" if protocol in CANOPEN_PROTOCOLS else protocol
 
 
 @dataclass(frozen=True)
@@ -59,7 +75,10 @@ class WheelAxis:
     speed_limit: float = 300.0
     """Velocity limit sent to the drive [rad/s] (the drive limits torque above it)."""
     watchdog_timeout: float = 0.05
-    """Drive watchdog [s]: with no frame for this long it disarms (the emulator serves it)."""
+    """Drive watchdog [s]: with no frame for this long it disarms (the emulator serves it).
+    CANopen: the drive's consumer heartbeat time for the host's heartbeat (0x1016)."""
+    counts_per_rev: int = 4096
+    """CANopen: position actual value (0x6064) counts per motor revolution."""
 
 
 @dataclass(frozen=True)
@@ -74,6 +93,26 @@ class PendulumEncoder:
     """+1 if the encoder's positive direction is the twin's positive θ, else −1."""
     offset: float = 0.0
     """Raw encoder angle [rad] when the pendulum is upright."""
+    counts_per_rev: int = 10000
+    """CANopen: encoder counts per revolution of the pendulum."""
+    object: int = 0x2500
+    """``auxiliary``: the drive's object holding the auxiliary encoder position (int32)."""
+
+
+@dataclass(frozen=True)
+class CanopenSettings:
+    """How the twin is a CANopen master on this bus."""
+
+    eds: Path | None = None
+    """The wheel drive's EDS (None: the project's for the protocol)."""
+    encoder_eds: Path | None = None
+    """The CiA 406 encoder's EDS (None: the project's)."""
+    host_node: int = 127
+    """Node id of the twin's own heartbeat (0x700 + id), what the drive's consumer watches."""
+    host_heartbeat_period: float = 0.01
+    """Period of the twin's heartbeat [s]; 0 = none (the drive's consumer is then off)."""
+    configure_pdos: bool = True
+    """Write the PDO mapping into the drives at start-up (else they must already have it)."""
 
 
 @dataclass(frozen=True)
@@ -114,6 +153,7 @@ class Rig:
     pendulum: PendulumEncoder
     messages: MessagePeriods = field(default_factory=MessagePeriods)
     safety: SafetySettings = field(default_factory=SafetySettings)
+    canopen: CanopenSettings = field(default_factory=CanopenSettings)
     preset: str | None = None
     """Parameter preset name, if the rig names one."""
     params_file: Path | None = None
@@ -190,11 +230,12 @@ _KEYS = {
     "bus": ("interface", "channel", "bitrate", "timestamps", "options"),
     "wheel": (
         "node", "sign", "offset", "torque_constant", "current_limit", "speed_limit",
-        "watchdog_timeout",
+        "watchdog_timeout", "counts_per_rev",
     ),
-    "pendulum": ("node", "source", "sign", "offset"),
+    "pendulum": ("node", "source", "sign", "offset", "counts_per_rev", "object"),
     "messages": ("encoder_period", "heartbeat_period", "torques_period", "errors_period"),
     "safety": ("startup_timeout", "heartbeat_timeout", "stale_limit", "shutdown"),
+    "canopen": ("eds", "encoder_eds", "host_node", "host_heartbeat_period", "configure_pdos"),
 }  # fmt: skip
 _SECTIONS = tuple(_KEYS)
 
@@ -248,36 +289,69 @@ def _wheel(table: _Table, params: Params, protocol: str) -> WheelAxis:
         current_limit=table.number("current_limit", motor.max_current),
         speed_limit=table.number("speed_limit", WheelAxis.speed_limit),
         watchdog_timeout=table.number("watchdog_timeout", WheelAxis.watchdog_timeout),
+        counts_per_rev=table.integer(
+            "counts_per_rev", WheelAxis.counts_per_rev, low=1, high=2**31 - 1
+        ),
     )
     return wheel
 
 
 def _pendulum(table: _Table, protocol: str) -> PendulumEncoder:
+    sources = _SOURCES_BY_FAMILY[family(protocol)]
     pendulum = PendulumEncoder(
         node=_node(table, protocol),
-        source=table.choice("source", "odrive", PENDULUM_SOURCES),
+        source=table.choice("source", sources[0], sources),
         sign=table.sign("sign"),
         offset=table.angle("offset"),
+        counts_per_rev=table.integer(
+            "counts_per_rev", PendulumEncoder.counts_per_rev, low=1, high=2**31 - 1
+        ),
+        object=table.integer("object", PendulumEncoder.object, low=0x2000, high=0x6FFF),
     )
     return pendulum
 
 
-def _messages(table: _Table) -> MessagePeriods:
+def _canopen(table: _Table, folder: Path, nodes: tuple[int, int]) -> CanopenSettings:
+    def path(key: str) -> Path | None:
+        name = table.string(key)
+        return None if name is None else (folder / name).resolve()
+
+    configure = table.data.get("configure_pdos", True)
+    if not isinstance(configure, bool):
+        raise table.fail("configure_pdos", f"expected true or false, got {configure!r}")
+    settings = CanopenSettings(
+        eds=path("eds"),
+        encoder_eds=path("encoder_eds"),
+        host_node=table.integer("host_node", CanopenSettings.host_node, low=1, high=127),
+        host_heartbeat_period=table.number(
+            "host_heartbeat_period", CanopenSettings.host_heartbeat_period, strict=False
+        ),
+        configure_pdos=configure,
+    )
+    if settings.host_node in nodes:
+        raise table.fail("host_node", f"{settings.host_node} is a drive's node id")
+    return settings
+
+
+def _messages(table: _Table, protocol: str) -> MessagePeriods:
+    # A CANopen drive may have no heartbeat at all (the authors' EPOS2 set-up).
+    canopen = family(protocol) == "canopen"
     periods = MessagePeriods(
         encoder=table.number("encoder_period", MessagePeriods.encoder),
-        heartbeat=table.number("heartbeat_period", MessagePeriods.heartbeat),
+        heartbeat=table.number("heartbeat_period", MessagePeriods.heartbeat, strict=not canopen),
         torques=table.number("torques_period", MessagePeriods.torques, strict=False),
         errors=table.number("errors_period", MessagePeriods.errors, strict=False),
     )
     return periods
 
 
-def _safety(table: _Table) -> SafetySettings:
+def _safety(table: _Table, protocol: str) -> SafetySettings:
+    modes = _SHUTDOWN_BY_FAMILY[family(protocol)]
     safety = SafetySettings(
         startup_timeout=table.number("startup_timeout", SafetySettings.startup_timeout),
         heartbeat_timeout=table.number("heartbeat_timeout", SafetySettings.heartbeat_timeout),
         stale_limit=table.number("stale_limit", SafetySettings.stale_limit),
-        shutdown=table.choice("shutdown", SafetySettings.shutdown, SHUTDOWN_MODES),
+        shutdown=table.choice("shutdown", modes[0], modes),
     )
     return safety
 
@@ -297,13 +371,26 @@ def rig_from_dict(data: dict[str, Any], path: Path) -> Rig:
     bus = _bus(_section(where, data, "bus", True))
     wheel = _wheel(_section(where, data, "wheel", True), params, protocol)
     pendulum = _pendulum(_section(where, data, "pendulum", True), protocol)
-    if pendulum.node == wheel.node:
+    auxiliary = pendulum.source == "auxiliary"
+    if auxiliary and pendulum.node != wheel.node:
+        raise CanConfigError(
+            f"{where}: [pendulum] node: {pendulum.node} is not the wheel's node "
+            f"{wheel.node}; an auxiliary input is the wheel drive's own"
+        )
+    if not auxiliary and pendulum.node == wheel.node:
         raise CanConfigError(
             f"{where}: [pendulum] node: {pendulum.node} is the wheel's node; "
             "the pendulum encoder reports as its own node"
         )
-    messages = _messages(_section(where, data, "messages", False))
-    safety = _safety(_section(where, data, "safety", False))
+    messages = _messages(_section(where, data, "messages", False), protocol)
+    safety = _safety(_section(where, data, "safety", False), protocol)
+    if "canopen" in data and family(protocol) != "canopen":
+        raise CanConfigError(
+            f"{where}: [canopen]: only for the CANopen protocols ({', '.join(CANOPEN_PROTOCOLS)})"
+        )
+    canopen = _canopen(
+        _section(where, data, "canopen", False), path.parent, (wheel.node, pendulum.node)
+    )
     return Rig(
         path,
         name,
@@ -314,6 +401,7 @@ def rig_from_dict(data: dict[str, Any], path: Path) -> Rig:
         pendulum,
         messages,
         safety,
+        canopen,
         preset_name,
         params_file,
     )

@@ -1,0 +1,750 @@
+"""Emulated CANopen nodes with the simulated plant behind them, on the canopen package's LocalNode.
+
+Node ``wheel_node`` is the drive: a ``canopen.LocalNode`` on the project's
+EDS (its SDO server, NMT slave and EMCY producer are the package's), plus
+what the package does not have: the CiA 402 state machine on controlword
+writes (:mod:`~rwp_twin.can.canopen.drive402`), SYNC-triggered and
+event-timer TPDOs built from the mapping the host wrote, RPDOs applied to
+the object dictionary (at the next SYNC for cyclic synchronous torque), the
+producer heartbeat, and the consumer heartbeat on the twin (0x1016:01):
+when the twin's heartbeat stops for longer than that time, the drive
+faults (zero torque) and sends EMCY 0x8130. Set-points are limited by the
+drive's own limits (0x6072/0x6073 for CST; 0x6410:01 for Current Mode).
+Node ``pendulum_node`` is a CiA 406 encoder (its own LocalNode), unless the
+rig puts the pendulum on the drive's auxiliary input.
+
+Like the ODrive emulator this is pure logic on explicit times: frames in
+through :meth:`handle`, time through :meth:`update`, frames out through
+:meth:`pop_due`; :func:`rwp_twin.can.emulator.run_emulator` serves it on a
+bus. The package's network object is given an outbox instead of a bus, so
+every frame the LocalNodes send passes the fault injection (drop, latency,
+silence) like the emulator's own.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import random
+from dataclasses import dataclass, fields
+from typing import Any
+
+import can
+import canopen
+from canopen.nmt import NMT_STATES
+from canopen.objectdictionary import ObjectDictionary
+from canopen.sdo.exceptions import SdoAbortedError
+
+from rwp_twin.can.canopen.dictionary import (
+    HEARTBEAT_BASE,
+    MODE_CYCLIC_SYNCHRONOUS_TORQUE,
+    MODE_EPOS2_CURRENT,
+    MODE_PROFILE_TORQUE,
+    NMT_ID,
+    SDO_RX_BASE,
+    SYNC_ID,
+    emcy_name,
+    object_dictionary,
+)
+from rwp_twin.can.canopen.drive402 import Cia402Drive
+from rwp_twin.can.canopen.garbage import CanopenGarbage
+from rwp_twin.can.canopen.layout import DUMMY_UNSIGNED16, EVENT_DRIVEN, Entry, variable
+from rwp_twin.can.emulator import EmulatorStats, FaultPlan, _Cyclic
+from rwp_twin.can.rig import Rig
+from rwp_twin.params import Params
+from rwp_twin.plant import SimulatedPlant
+
+TAU = 2.0 * math.pi
+RPM = TAU / 60.0
+HEARTBEAT_TIMEOUT_EMCY = 0x8130
+INJECTED_FAULT_EMCY = 0xFF01
+"""EMCY code of ``--error-after`` on a CANopen drive (device specific)."""
+_OPERATIONAL = 5
+
+
+@dataclass(frozen=True)
+class CanopenEmulatorConfig:
+    """How the emulated nodes are set up; :meth:`from_rig` fills it from a rig file."""
+
+    protocol: str = "cia402"
+    wheel_node: int = 1
+    pendulum_node: int = 2
+    pendulum_source: str = "cia406"
+    auxiliary_object: int = 0x2500
+    wheel_sign: int = -1
+    wheel_offset: float = 0.0
+    wheel_counts: int = 4096
+    pendulum_sign: int = -1
+    pendulum_offset: float = 0.5
+    pendulum_counts: int = 10000
+    torque_constant: float = 0.0369
+    """The drive's motor constant [N·m/A]: its torque set-point becomes current with it."""
+    rated_current: float = 5.0
+    """0x6075 [A]."""
+    host_node: int = 127
+    watchdog_timeout: float = 0.05
+    """Consumer heartbeat time on the host [s] the drive starts with (0 = off); the host may
+    rewrite 0x1016:01."""
+    encoder_period: float = 0.001
+    """Event timer of event-driven TPDOs [s]."""
+    heartbeat_period: float = 0.1
+    """Producer heartbeat 0x1017 the nodes start with [s] (0 = none)."""
+    theta0: float = 0.02
+    hold_when_idle: bool = True
+
+    @classmethod
+    def from_rig(cls, rig: Rig, **overrides: Any) -> CanopenEmulatorConfig:
+        """The configuration that serves ``rig`` as its file describes it."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(overrides) - known)
+        if unknown:
+            raise ValueError(f"{unknown[0]}: not an option of the CANopen emulator")
+        w, p = rig.wheel, rig.pendulum
+        values: dict[str, Any] = {
+            "protocol": rig.protocol,
+            "wheel_node": w.node,
+            "pendulum_node": p.node,
+            "pendulum_source": p.source,
+            "auxiliary_object": p.object,
+            "wheel_sign": w.sign,
+            "wheel_offset": w.offset,
+            "wheel_counts": w.counts_per_rev,
+            "pendulum_sign": p.sign,
+            "pendulum_offset": p.offset,
+            "pendulum_counts": p.counts_per_rev,
+            "torque_constant": w.torque_constant,
+            "rated_current": w.current_limit,
+            "host_node": rig.canopen.host_node,
+            "watchdog_timeout": w.watchdog_timeout if rig.canopen.host_heartbeat_period else 0,
+            "encoder_period": rig.messages.encoder,
+            "heartbeat_period": rig.messages.heartbeat,
+        }
+        values.update(overrides)
+        return cls(**values)
+
+
+class _NoTask:
+    """What the package's periodic sends get: the emulator makes its heartbeats itself."""
+
+    def stop(self) -> None:
+        pass
+
+    def update(self, data: bytes) -> None:
+        pass
+
+
+class _OutboxNetwork(canopen.Network):
+    """A canopen Network whose frames go to the emulator's outbox instead of a bus."""
+
+    def __init__(self, emulator: CanopenEmulator) -> None:
+        super().__init__(None)
+        self._emulator = emulator
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        message = can.Message(
+            arbitration_id=can_id, data=bytes(data), is_extended_id=False, is_remote_frame=remote
+        )
+        self._emulator.emit(message)
+
+    def send_periodic(self, *args: Any, **kwargs: Any) -> _NoTask:  # type: ignore[override]
+        return _NoTask()
+
+
+class _Node:
+    """One LocalNode and the emulator's bookkeeping around it."""
+
+    def __init__(self, network: _OutboxNetwork, node_id: int, od: ObjectDictionary) -> None:
+        self.local = canopen.LocalNode(node_id, od)
+        network.add_node(self.local)
+        self.id = node_id
+        self.od = od
+        self.local.nmt._state = 127  # PRE-OPERATIONAL after the boot-up the emulator sends
+        self.heartbeat = _Cyclic(0.0)
+        self.event_timers: dict[int, _Cyclic] = {}
+        self.emergencies: list[str] = []
+        # Decoding through the object dictionary costs microseconds per object: values and
+        # the TPDO mapping are cached, and a write through the SDO server or an RPDO drops
+        # what it changes (the callback runs before the package stores the new bytes).
+        self._values: dict[tuple[int, int], int] = {}
+        self._tpdos: list[tuple[int, int, list[Entry], int]] | None = None
+        self.local.add_write_callback(self._forget)
+
+    def _forget(self, index: int, subindex: int, od: Any, data: bytes) -> None:
+        self._values.pop((index, subindex), None)
+        if 0x1400 <= index <= 0x1BFF:
+            self._values.clear()
+            self._tpdos = None
+
+    @property
+    def operational(self) -> bool:
+        return self.local.nmt._state == _OPERATIONAL
+
+    def get(self, index: int, subindex: int = 0) -> int:
+        key = (index, subindex)
+        value = self._values.get(key)
+        if value is None:
+            var = variable(self.od, Entry(index, subindex, 0))
+            value = self._values[key] = int(var.decode_raw(self.local.get_data(index, subindex)))
+        return value
+
+    def store(self, index: int, subindex: int, value: int) -> None:
+        """Set an object the node itself produces (no write callbacks, no access check)."""
+        var = variable(self.od, Entry(index, subindex, 0))
+        self.local.data_store.setdefault(index, {})[subindex] = var.encode_raw(int(value))
+        self._values[(index, subindex)] = int(value)
+
+    def tpdos(self) -> list[tuple[int, int, list[Entry], int]]:
+        """(number, cob_id, entries, transmission) of the enabled TPDOs, as mapped now."""
+        if self._tpdos is None:
+            self._tpdos = self._read_tpdos()
+        return self._tpdos
+
+    def _read_tpdos(self) -> list[tuple[int, int, list[Entry], int]]:
+        out = []
+        for number in range(1, 5):
+            comm, mapping = 0x1800 + number - 1, 0x1A00 + number - 1
+            if comm not in self.od or mapping not in self.od:
+                continue
+            cob = self.get(comm, 1)
+            if cob & 0x8000_0000:
+                continue
+            count = self.get(mapping, 0)
+            entries = [Entry.from_mapping(self.get(mapping, i + 1)) for i in range(count)]
+            out.append((number, cob & 0x7FF, entries, self.get(comm, 2)))
+        return out
+
+    def payload(self, entries: list[Entry]) -> bytes:
+        data = bytearray()
+        store = self.local.data_store
+        for entry in entries:
+            if entry.index == DUMMY_UNSIGNED16:
+                data += bytes(entry.bits // 8)
+                continue
+            raw = store.get(entry.index, {}).get(entry.subindex)
+            data += raw if raw is not None else self.local.get_data(entry.index, entry.subindex)
+        return bytes(data)
+
+
+class CanopenEmulator:
+    """An emulated CANopen drive (and encoder) and the plant they sit on, on explicit times."""
+
+    def __init__(
+        self,
+        params: Params,
+        config: CanopenEmulatorConfig | None = None,
+        faults: FaultPlan | None = None,
+        *,
+        rng_seed: int | None = None,
+        plant_options: dict[str, Any] | None = None,
+    ) -> None:
+        self.params = params
+        self.config = cfg = config or CanopenEmulatorConfig()
+        self.faults = faults or FaultPlan()
+        self.csp = cfg.protocol == "cia402"
+        auxiliary = cfg.pendulum_source == "auxiliary"
+        if auxiliary == (cfg.wheel_node != cfg.pendulum_node):
+            raise ValueError(
+                "the pendulum encoder needs a node of its own, or the wheel's with source "
+                "'auxiliary'"
+            )
+        self.stats = EmulatorStats()
+        self._outbox: list[tuple[float, int, can.Message]] = []
+        self._sequence = itertools.count()
+        self._rng = random.Random(rng_seed)
+        self._now = 0.0
+        self.network = _OutboxNetwork(self)
+        self.drive_node = _Node(
+            self.network, cfg.wheel_node, object_dictionary(cfg.protocol, None, cfg.wheel_node)
+        )
+        self.encoder_node = None
+        if not auxiliary:
+            self.encoder_node = _Node(
+                self.network,
+                cfg.pendulum_node,
+                object_dictionary("cia406", None, cfg.pendulum_node),
+            )
+        modes = (
+            {MODE_PROFILE_TORQUE, MODE_CYCLIC_SYNCHRONOUS_TORQUE}
+            if self.csp
+            else {MODE_EPOS2_CURRENT}
+        )
+        self.drive = Cia402Drive(frozenset(modes))
+        self._configure()
+        self.plant = SimulatedPlant(params, rng_seed=rng_seed, **(plant_options or {}))
+        # Compile the plant's kernels now, not at the pendulum's release.
+        self.plant.advance(0.0, 1e-4)
+        self.plant.measure()
+        self.plant.reset(theta0=cfg.theta0)
+        self._garbage = CanopenGarbage(cfg, seed=rng_seed)
+        self._garbage_due = math.inf
+        self._plant_time: float | None = None
+        self._released = False
+        self.armed_at: float | None = None
+        """When the drive first reached OPERATION_ENABLED [s]."""
+        self._frozen: dict[str, int] | None = None
+        self._reading: tuple[float, dict[str, int]] | None = None
+        self._error_raised = False
+        self._latched_setpoint = 0
+        self._host_heard: float | None = None
+        self._consumer_tripped = False
+        self.last_current = 0.0
+        """Current flowing in the motor [A], twin direction, as of the last plant step."""
+
+    # --- set-up ---------------------------------------------------------------------
+
+    def _configure(self) -> None:
+        cfg, node = self.config, self.drive_node
+        period_ms = round(cfg.heartbeat_period * 1e3)
+        for each in self._nodes():
+            each.store(0x1017, 0, period_ms)
+            each.heartbeat.period = cfg.heartbeat_period
+        consumer = 0
+        if cfg.watchdog_timeout > 0:
+            consumer = cfg.host_node << 16 | max(round(cfg.watchdog_timeout * 1e3), 1)
+        node.store(0x1016, 1, consumer)
+        node.store(0x6075, 0, round(cfg.rated_current * 1e3))
+        node.store(0x6076, 0, round(cfg.torque_constant * cfg.rated_current * 1e3))
+        node.store(0x6041, 0, self.drive.statusword)
+        event_ms = max(round(cfg.encoder_period * 1e3), 1)
+        for each in self._nodes():
+            for number, _, _, transmission in each.tpdos():
+                if transmission == EVENT_DRIVEN:
+                    each.store(0x1800 + number - 1, 5, event_ms)
+        node.local.add_write_callback(self._on_drive_write)
+        for each in self._nodes():
+            each.local.add_write_callback(self._on_heartbeat_write(each))
+
+    def _nodes(self) -> list[_Node]:
+        return [self.drive_node] + ([self.encoder_node] if self.encoder_node else [])
+
+    def describe(self) -> str:
+        """One line for ``rwp-twin emulate``'s start message."""
+        cfg = self.config
+        kind = "CiA 402 drive (CST)" if self.csp else "EPOS2-style drive (Current Mode)"
+        pendulum = (
+            f"CiA 406 encoder node {cfg.pendulum_node}"
+            if self.encoder_node
+            else f"pendulum on the drive's auxiliary input 0x{cfg.auxiliary_object:04X}"
+        )
+        return f"CANopen {kind} node {cfg.wheel_node} and {pendulum}"
+
+    def _on_heartbeat_write(self, node: _Node) -> Any:
+        def on_write(index: int, subindex: int, od: Any, data: bytes) -> None:
+            if index == 0x1017:
+                node.heartbeat.period = int.from_bytes(data[:2], "little") / 1e3
+                node.heartbeat.due = self._now
+
+        return on_write
+
+    def _on_drive_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
+        value = int(od.decode_raw(data))
+        if index == 0x6060:
+            if not self.drive.accepts_mode(value):
+                raise SdoAbortedError(0x06090030)  # value range of parameter exceeded
+            self.drive.mode = value
+            self.drive_node.store(0x6061, 0, value)
+        elif index == 0x6040:
+            was_on = self.drive.torque_on
+            self.drive.control(value)
+            self.drive_node.store(0x6041, 0, self.drive.statusword)
+            if self.drive.torque_on and not was_on:
+                self._enabled(self._now)
+        elif index == 0x1016 and subindex == 1:
+            self._host_heard = None
+            self._consumer_tripped = False
+
+    def _enabled(self, now: float) -> None:
+        self._released = True
+        self._latched_setpoint = 0
+        if self.armed_at is None:
+            self.armed_at = now
+            if self.faults.garbage_rate > 0:
+                self._garbage_due = now
+
+    # --- time -----------------------------------------------------------------------
+
+    def start(self, now: float) -> None:
+        """Begin at ``now`` [s]: boot-up messages, then heartbeats on their periods."""
+        self._now = now
+        self._plant_time = now
+        for node in self._nodes():
+            self.emit(
+                can.Message(
+                    arbitration_id=HEARTBEAT_BASE + node.id, data=b"\0", is_extended_id=False
+                )
+            )
+            node.heartbeat.due = now
+            for number, _, _, _ in node.tpdos():
+                node.event_timers[number] = _Cyclic(0.0, due=now)
+
+    def next_wakeup(self) -> float:
+        """The earliest time anything is due [s]."""
+        times = [self._garbage_due]
+        for node in self._nodes():
+            if node.heartbeat.period > 0:
+                times.append(node.heartbeat.due)
+            times += [t.due for t in node.event_timers.values() if t.period > 0]
+        if self._outbox:
+            times.append(self._outbox[0][0])
+        deadline = self._consumer_deadline()
+        if deadline is not None:
+            times.append(deadline)
+        return min(times)
+
+    def _consumer_deadline(self) -> float | None:
+        setting = self.drive_node.get(0x1016, 1)
+        if not setting & 0xFFFF or self._host_heard is None or self._consumer_tripped:
+            return None
+        return self._host_heard + (setting & 0xFFFF) / 1e3
+
+    # --- physics --------------------------------------------------------------------
+
+    def _advance_plant(self, now: float) -> None:
+        if self._plant_time is None:
+            self.start(now)
+        assert self._plant_time is not None
+        dt = now - self._plant_time
+        if dt <= 0:
+            return
+        self._plant_time = now
+        cfg = self.config
+        current = cfg.wheel_sign * self._drive_current()
+        if not self.drive.torque_on and (cfg.hold_when_idle or not self._released):
+            self._coast_held(dt)
+            self.last_current = 0.0
+        else:
+            self.plant.advance(current, dt)
+            self.last_current = float(self.plant.applied_current)
+
+    def _coast_held(self, dt: float) -> None:
+        x = self.plant.state
+        decay = math.exp(-self.params.flywheel.friction / self.params.rotor_inertia * dt)
+        speed = x[2] * decay
+        self.plant.reset(
+            theta0=self.config.theta0, wheel_speed0=speed, wheel_angle0=x[0] + speed * dt
+        )
+
+    def _drive_current(self) -> float:
+        """The current the drive makes now [A], drive direction, within its limits."""
+        node, drive = self.drive_node, self.drive
+        if not drive.torque_on or not node.operational:
+            return 0.0
+        if self.csp:
+            if drive.mode != MODE_CYCLIC_SYNCHRONOUS_TORQUE:
+                return 0.0
+            per_mille = self._torque_demand()
+            torque = per_mille * node.get(0x6076) / 1e6
+            return torque / self.config.torque_constant
+        if drive.mode != MODE_EPOS2_CURRENT:
+            return 0.0
+        limit = node.get(0x6410, 1)
+        return max(-limit, min(limit, node.get(0x2030))) / 1e3
+
+    def _torque_demand(self) -> int:
+        """The latched target torque [‰ of rated], limited by 0x6072 and by 0x6073's current."""
+        node = self.drive_node
+        limit = node.get(0x6072)
+        rated_torque, rated_current = node.get(0x6076), node.get(0x6075)
+        if rated_torque > 0:
+            current_limit = node.get(0x6073) * rated_current / 1000.0  # mA
+            torque_limit = current_limit * self.config.torque_constant / rated_torque * 1000.0
+            limit = min(limit, int(torque_limit))
+        return max(-limit, min(limit, self._latched_setpoint))
+
+    # --- frames in ------------------------------------------------------------------
+
+    def handle(self, message: can.Message, now: float) -> None:
+        """A frame seen on the bus at ``now`` [s]."""
+        self._now = now
+        self._advance_plant(now)
+        counters = self.stats.received
+        if message.is_error_frame or message.is_extended_id or message.is_fd:
+            counters.malformed["not_classic"] += 1
+            return
+        if message.is_remote_frame:
+            counters.ignored["remote_frame"] += 1
+            return
+        cob, data = message.arbitration_id, bytes(message.data)
+        drive = self.drive_node
+        if cob == SYNC_ID:
+            counters.decoded += 1
+            self._on_sync(now)
+        elif cob == NMT_ID:
+            counters.decoded += 1
+            self._on_nmt(data, now)
+        elif cob == HEARTBEAT_BASE + self.config.host_node:
+            counters.decoded += 1
+            if len(data) == 1:
+                self._host_heard = now
+                self._consumer_tripped = False
+        elif cob - SDO_RX_BASE in {n.id for n in self._nodes()} and cob >= SDO_RX_BASE:
+            if len(data) != 8:
+                counters.malformed["wrong_dlc"] += 1
+                return
+            counters.decoded += 1
+            self.network.notify(cob, bytearray(data), now)
+        elif cob == drive.get(0x1400, 1) & 0x7FF and not drive.get(0x1400, 1) & 0x8000_0000:
+            self._on_rpdo(data, counters)
+        else:
+            counters.ignored["not_for_us"] += 1
+
+    def _on_nmt(self, data: bytes, now: float) -> None:
+        if len(data) != 2:
+            self.stats.received.malformed["wrong_dlc"] += 1
+            return
+        command, target = data
+        for node in self._nodes():
+            if target not in (0, node.id):
+                continue
+            if command in (0x81, 0x82):  # reset node / communication: boot up again
+                node.local.nmt._state = 0
+                self.emit(
+                    can.Message(
+                        arbitration_id=HEARTBEAT_BASE + node.id, data=b"\0", is_extended_id=False
+                    )
+                )
+                node.local.nmt._state = 127
+                if command == 0x81 and node is self.drive_node:
+                    self.drive.reset()
+                    node.store(0x6041, 0, self.drive.statusword)
+            else:
+                node.local.nmt.on_command(NMT_ID, data, now)
+        if not self.drive_node.operational and self.drive.torque_on:
+            # NMT left OPERATIONAL under torque: a communication fault.
+            self._fault(0x8100, now)
+
+    def _on_rpdo(self, data: bytes, counters: Any) -> None:
+        node = self.drive_node
+        count = node.get(0x1600, 0)
+        entries = [Entry.from_mapping(node.get(0x1600, i + 1)) for i in range(count)]
+        if len(data) != sum(e.bits for e in entries) // 8:
+            counters.malformed["wrong_dlc"] += 1
+            return
+        counters.decoded += 1
+        if not node.operational:
+            return
+        offset = 0
+        for entry in entries:
+            width = entry.bits // 8
+            if entry.index != DUMMY_UNSIGNED16:
+                node.local.set_data(entry.index, entry.subindex, data[offset : offset + width])
+            offset += width
+        if not self.csp:
+            self._advance_plant(self._now)
+
+    def _on_sync(self, now: float) -> None:
+        node = self.drive_node
+        if self.csp:
+            self._latched_setpoint = node.get(0x6071) if self.drive.torque_on else 0
+        for each in self._nodes():
+            if not each.operational:
+                continue
+            synchronous = [(cob, e) for _, cob, e, t in each.tpdos() if 1 <= t <= 240]
+            if synchronous:
+                self._refresh(each)
+            for cob, entries in synchronous:
+                self._emit_pdo(each, cob, entries)
+
+    # --- frames out -----------------------------------------------------------------
+
+    def update(self, now: float) -> None:
+        """Advance to ``now`` [s]: physics, consumer heartbeat, faults, cyclic frames."""
+        self._now = now
+        self._advance_plant(now)
+        self._check_consumer(now)
+        self._apply_faults(now)
+        for node in self._nodes():
+            if node.heartbeat.period > 0 and node.heartbeat.fire(now):
+                state = node.local.nmt._state
+                self.emit(
+                    can.Message(
+                        arbitration_id=HEARTBEAT_BASE + node.id,
+                        data=bytes([state]),
+                        is_extended_id=False,
+                    )
+                )
+            if not node.operational:
+                continue
+            refreshed = False
+            for number, cob, entries, transmission in node.tpdos():
+                if transmission < 254:
+                    continue
+                timer = node.event_timers.setdefault(number, _Cyclic(0.0, due=now))
+                timer.period = node.get(0x1800 + number - 1, 5) / 1e3
+                if timer.fire(now):
+                    if not refreshed:
+                        self._refresh(node)
+                        refreshed = True
+                    self._emit_pdo(node, cob, entries)
+        self._send_garbage(now)
+
+    def _check_consumer(self, now: float) -> None:
+        deadline = self._consumer_deadline()
+        if deadline is None or now <= deadline:
+            return
+        self._consumer_tripped = True
+        self.stats.watchdog_trips += 1
+        self.stats.watchdog_overshoot.append(now - deadline)
+        self._fault(HEARTBEAT_TIMEOUT_EMCY, now)
+
+    def _fault(self, code: int, now: float) -> None:
+        if self.drive.fault(code):
+            node = self.drive_node
+            node.store(0x603F, 0, code)
+            node.store(0x1001, 0, 0x01 | (0x10 if code & 0xFF00 == 0x8100 else 0))
+            node.store(0x6041, 0, self.drive.statusword)
+            node.emergencies.append(emcy_name(code))
+            node.local.emcy.send(code, node.get(0x1001))
+
+    def _apply_faults(self, now: float) -> None:
+        if self.armed_at is None:
+            return
+        elapsed, plan = now - self.armed_at, self.faults
+        if plan.error_after is not None and elapsed >= plan.error_after and not self._error_raised:
+            self._error_raised = True
+            self._fault(INJECTED_FAULT_EMCY, now)
+        if plan.freeze_after is not None and elapsed >= plan.freeze_after and self._frozen is None:
+            self._frozen = self._encoder_values()
+
+    def _silent(self, now: float) -> bool:
+        after = self.faults.silent_after
+        return after is not None and self.armed_at is not None and now - self.armed_at >= after
+
+    def _encoder_values(self) -> dict[str, int]:
+        cfg, x = self.config, self.plant.state
+        y_theta, y_wheel = self.plant.measure()
+        wheel = (cfg.wheel_sign * y_wheel + cfg.wheel_offset) / TAU * cfg.wheel_counts
+        pendulum = (cfg.pendulum_sign * y_theta + cfg.pendulum_offset) / TAU * cfg.pendulum_counts
+        return {
+            "wheel": _int32(round(wheel)),
+            "velocity": round(cfg.wheel_sign * x[2] / RPM),
+            "pendulum": _int32(round(pendulum)),
+        }
+
+    def _refresh(self, node: _Node) -> None:
+        """Write the plant's present readings into the objects the TPDOs carry."""
+        if self._reading is None or self._reading[0] != self._now:
+            self._reading = (self._now, self._encoder_values())
+        values = self._frozen or self._reading[1]
+        if node is self.encoder_node:
+            node.store(0x6004, 0, values["pendulum"] & 0xFFFF_FFFF)
+            return
+        cfg = self.config
+        node.store(0x6064, 0, values["wheel"])
+        node.store(0x606C, 0, values["velocity"])
+        node.store(0x6041, 0, self.drive.statusword)
+        if self.encoder_node is None:
+            node.store(cfg.auxiliary_object, 0, values["pendulum"])
+        flowing = cfg.wheel_sign * self.last_current  # drive direction
+        if self.csp:
+            rated_torque = node.get(0x6076)
+            demand = self._torque_demand() if self.drive.torque_on else 0
+            node.store(0x6074, 0, demand)
+            actual = flowing * cfg.torque_constant * 1e6 / rated_torque if rated_torque else 0
+            node.store(0x6077, 0, _int16(round(actual)))
+            rated_current = node.get(0x6075)
+            node.store(0x6078, 0, _int16(round(flowing * 1e6 / rated_current)))
+        else:
+            node.store(0x6078, 0, _int16(round(flowing * 1e3)))
+
+    def _emit_pdo(self, node: _Node, cob: int, entries: list[Entry]) -> None:
+        self.emit(can.Message(arbitration_id=cob, data=node.payload(entries), is_extended_id=False))
+
+    def emit(self, message: can.Message) -> None:
+        """Queue a frame through the fault injection (the LocalNodes' frames come here too)."""
+        now = self._now
+        if self._silent(now):
+            return
+        if self.faults.drop > 0 and self._rng.random() < self.faults.drop:
+            self.stats.dropped += 1
+            return
+        self.stats.sent[_kind(message.arbitration_id)] += 1
+        heapq.heappush(self._outbox, (now + self.faults.latency, next(self._sequence), message))
+
+    def pop_due(self, now: float) -> list[can.Message]:
+        """Frames whose (possibly delayed) send time has come, oldest first."""
+        due = []
+        while self._outbox and self._outbox[0][0] <= now:
+            due.append(heapq.heappop(self._outbox)[2])
+        return due
+
+    def _send_garbage(self, now: float) -> None:
+        plan = self.faults
+        while self._garbage_due <= now:
+            total = sum(self.stats.garbage.values())
+            if plan.garbage_count and total >= plan.garbage_count:
+                self._garbage_due = math.inf
+                return
+            if self._silent(now):
+                return
+            reason, message = self._garbage.frame()
+            self.stats.garbage[reason] += 1
+            heapq.heappush(self._outbox, (now, next(self._sequence), message))
+            self._garbage_due += 1.0 / plan.garbage_rate
+
+    # --- summary --------------------------------------------------------------------
+
+    def summary(self) -> dict[str, Any]:
+        """Plain data: frames, faults, the nodes' NMT and CiA 402 states, the plant."""
+        x = self.plant.state
+        nodes = {}
+        for node in self._nodes():
+            entry: dict[str, Any] = {
+                "nmt": NMT_STATES.get(node.local.nmt._state, str(node.local.nmt._state)),
+                "emergencies": list(node.emergencies),
+            }
+            if node is self.drive_node:
+                entry.update(
+                    state=self.drive.state.name,
+                    statusword=self.drive.statusword,
+                    mode=self.drive.mode,
+                    error_code=self.drive.error_code,
+                    transitions=list(self.drive.transitions),
+                )
+            nodes[str(node.id)] = entry
+        return {
+            "protocol": self.config.protocol,
+            "sent": dict(self.stats.sent),
+            "dropped": self.stats.dropped,
+            "send_errors": dict(self.stats.send_errors),
+            "received": self.stats.received.as_dict(),
+            "garbage_sent": dict(self.stats.garbage),
+            "watchdog_trips": self.stats.watchdog_trips,
+            "watchdog_overshoot_s": list(self.stats.watchdog_overshoot),
+            "encoder_skipped": sum(
+                t.skipped for n in self._nodes() for t in n.event_timers.values()
+            ),
+            "axes": nodes,
+            "plant": {
+                "wheel_angle": float(x[0]),
+                "theta": float(x[1]),
+                "wheel_speed": float(x[2]),
+                "theta_dot": float(x[3]),
+                "current": float(x[4]),
+            },
+        }
+
+
+def _int32(value: int) -> int:
+    return (value + (1 << 31)) % (1 << 32) - (1 << 31)
+
+
+def _int16(value: int) -> int:
+    return max(-32768, min(32767, value))
+
+
+def _kind(cob: int) -> str:
+    function = cob & 0x780
+    names = {0x080: "EMCY", 0x180: "TPDO1", 0x280: "TPDO2", 0x380: "TPDO3", 0x480: "TPDO4",
+             0x580: "SDO", 0x700: "heartbeat"}  # fmt: skip
+    return names.get(function, f"0x{cob:03x}")
+
+
+def emulator_for_rig(
+    rig: Rig, faults: FaultPlan | None = None, rng_seed: int | None = None, **overrides: Any
+) -> CanopenEmulator:
+    """The emulated CANopen nodes that serve ``rig`` (the registry's entry)."""
+    hold = overrides.pop("hold_when_idle", True)
+    config = CanopenEmulatorConfig.from_rig(rig, hold_when_idle=hold, **overrides)
+    return CanopenEmulator(rig.params, config, faults, rng_seed=rng_seed)
