@@ -179,7 +179,7 @@ class CanBackend:
         """
         start = self.clock()
         self._send_cycle()
-        while self.clock() - start < wait:
+        for _ in range(20):  # counted, not timed: a test's clock may stand still
             time.sleep(wait / 20)
             for event in self.pump.drain():
                 self._take(event)
