@@ -329,3 +329,32 @@ def _rig_with(**changes: dict[str, object]) -> Rig:
     for section, values in changes.items():
         data.setdefault(section, {}).update(values)
     return rig_from_dict(data, EPOS4)
+
+
+EPOS2 = HARDWARE / "emulated-epos2.toml"
+
+
+def test_epos2_current_mode_sets_milliamps_and_reads_the_auxiliary_encoder() -> None:
+    stepped = Stepped(_rig(EPOS2))
+    stepped.run(100)
+    m = stepped.backend.latest()
+    assert m is not None and m.theta == pytest.approx(0.02, abs=2 * math.pi / 10000)
+    stepped.enable()
+    assert stepped.emulator.drive.mode == -3
+    stepped.run(30, current=0.25)
+    rpdo = [m for m in stepped.to_drive if m.arbitration_id == 0x201][-1]
+    # Twin +0.25 A is drive −250 mA; the RPDO is 4 bytes: set-point, then padding.
+    assert bytes(rpdo.data) == (-250).to_bytes(2, "little", signed=True) + b"\0\0"
+    assert stepped.emulator._drive_current() == pytest.approx(-0.25)
+    assert not any(m.arbitration_id == 0x080 for m in stepped.to_drive), "no SYNC in this mode"
+    assert stepped.backend.round_trip.count > 0
+    stepped.close()
+
+
+def test_the_authors_rig_file_describes_their_set_up() -> None:
+    rig = load_rig(HARDWARE / "authors-rig-epos2.toml")
+    assert (rig.protocol, rig.wheel.node, rig.wheel.counts_per_rev) == ("epos2-current", 1, 48)
+    protocol = CanopenProtocol(rig)
+    assert [p.cob_id(1) for p in protocol.drive_pdos[:2]] == [0x201, 0x181]
+    assert protocol.drive_pdos[0].size == 4 and protocol.drive_pdos[1].size == 6
+    assert protocol.cycle_frames(0.0) == [], "no SYNC, no heartbeat"

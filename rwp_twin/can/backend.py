@@ -454,7 +454,8 @@ class CanBackend:
     def _status_text(self, node: int) -> str:
         status = self._status.get(node)
         if status is None:
-            return "no heartbeat heard"
+            nmt = self._nmt.get(node)
+            return f"NMT {nmt}, no status heard" if nmt else "no heartbeat heard"
         errors = self.protocol.describe_errors(status.errors) or "no errors"
         return f"state {status.state_name}, {errors}"
 

@@ -288,7 +288,10 @@ def _wheel(table: _Table, params: Params, protocol: str) -> WheelAxis:
         torque_constant=table.number("torque_constant", motor.torque_constant),
         current_limit=table.number("current_limit", motor.max_current),
         speed_limit=table.number("speed_limit", WheelAxis.speed_limit),
-        watchdog_timeout=table.number("watchdog_timeout", WheelAxis.watchdog_timeout),
+        # 0 = no consumer heartbeat, possible on CANopen only (an ODrive always has one).
+        watchdog_timeout=table.number(
+            "watchdog_timeout", WheelAxis.watchdog_timeout, strict=family(protocol) != "canopen"
+        ),
         counts_per_rev=table.integer(
             "counts_per_rev", WheelAxis.counts_per_rev, low=1, high=2**31 - 1
         ),

@@ -303,8 +303,11 @@ class CanopenEmulator:
         if cfg.watchdog_timeout > 0:
             consumer = cfg.host_node << 16 | max(round(cfg.watchdog_timeout * 1e3), 1)
         node.store(0x1016, 1, consumer)
-        node.store(0x6075, 0, round(cfg.rated_current * 1e3))
-        node.store(0x6076, 0, round(cfg.torque_constant * cfg.rated_current * 1e3))
+        if self.csp:
+            node.store(0x6075, 0, round(cfg.rated_current * 1e3))
+            node.store(0x6076, 0, round(cfg.torque_constant * cfg.rated_current * 1e3))
+        else:
+            node.store(0x6410, 1, round(cfg.rated_current * 1e3))
         node.store(0x6041, 0, self.drive.statusword)
         event_ms = max(round(cfg.encoder_period * 1e3), 1)
         for each in self._nodes():
