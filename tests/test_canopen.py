@@ -358,3 +358,41 @@ def test_the_authors_rig_file_describes_their_set_up() -> None:
     assert [p.cob_id(1) for p in protocol.drive_pdos[:2]] == [0x201, 0x181]
     assert protocol.drive_pdos[0].size == 4 and protocol.drive_pdos[1].size == 6
     assert protocol.cycle_frames(0.0) == [], "no SYNC, no heartbeat"
+
+
+def test_can_check_lists_nmt_state_statusword_identity_and_emergencies() -> None:
+    import threading
+
+    from rwp_twin.can.emulator import run_emulator
+    from rwp_twin.can.inventory import check_rig
+
+    rig = _rig()
+    emulator = emulator_for_rig(rig, None, 1)
+    emulator._fault(0x2310, 0.0)  # an over-current latched before anyone listens
+    drive_bus = can.Bus(interface="virtual", channel=rig.bus.channel)
+    host_bus = can.Bus(interface="virtual", channel=rig.bus.channel)
+    stop = threading.Event()
+    thread = threading.Thread(
+        target=run_emulator, args=(emulator, drive_bus), kwargs={"stop": stop}
+    )
+    try:
+        thread.start()
+        # Two heartbeat periods: the EMCY goes out at the emulator's start, before the
+        # listener may have drained it; the statusword read says FAULT either way.
+        inventory = check_rig(rig, 0.25, host_bus)
+    finally:
+        stop.set()
+        thread.join(5)
+        drive_bus.shutdown()
+        host_bus.shutdown()
+    wheel, encoder = inventory.nodes[1], inventory.nodes[2]
+    assert wheel.nmt == encoder.nmt == "PRE-OPERATIONAL"
+    assert wheel.identity == {
+        "vendor_id": 0, "product_code": 0x402, "revision": 0x10000, "serial": 1,
+    }  # fmt: skip
+    assert encoder.identity is not None and encoder.identity["product_code"] == 0x406
+    assert drive_state(wheel.answers["statusword"]) == DriveState.FAULT
+    assert "statusword" not in encoder.answers, "an encoder has no statusword"
+    assert not any("host commands" in p for p in inventory.problems), (
+        "our own identity requests are not another controller"
+    )

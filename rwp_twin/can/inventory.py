@@ -1,7 +1,10 @@
-"""Listen to a bus without sending anything and list what is on it.
+"""Listen to a bus and list what is on it, without moving anything.
 
 Used by ``rwp-twin can-check``: which nodes talk, in which state, with which
-errors, at which message rates, and whether that matches the rig file.
+errors, at which message rates, and whether that matches the rig file. The
+listening sends nothing; afterwards a protocol may ask each node heard who it
+is (CANopen: SDO reads of the identity object 0x1018 and the statusword
+0x6041, which change nothing in the drive).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from typing import Any
 
 import can
 
+from rwp_twin.can.errors import CanBusError
 from rwp_twin.can.protocol import (
     CurrentEstimate,
     DriveEmergency,
@@ -26,8 +30,8 @@ from rwp_twin.can.protocol import (
     SdoAnswer,
 )
 from rwp_twin.can.registry import NODE_IDS, protocol_for
-from rwp_twin.can.rig import Rig
-from rwp_twin.can.transport import ReceivePump
+from rwp_twin.can.rig import Rig, family
+from rwp_twin.can.transport import ReceivePump, send_frame
 
 _KINDS: dict[type, str] = {
     DriveStatus: "heartbeat",
@@ -60,6 +64,8 @@ class NodeReport:
     """Every EMCY heard from the node, oldest first."""
     identity: dict[str, int] | None = None
     """Identity object 0x1018 (vendor_id, product_code, revision, serial), if read."""
+    answers: dict[str, int] = field(default_factory=dict)
+    """Objects read after listening, by name (e.g. ``statusword``), as the node answered."""
 
     def add(self, event: FeedbackEvent) -> None:
         kind = _KINDS[type(event)]
@@ -117,6 +123,7 @@ def _node_dict(report: NodeReport, duration: float, protocol: DriveProtocol) -> 
         "nmt": report.nmt,
         "emergencies": [{"code": e.code, "name": e.name} for e in report.emergencies],
         "identity": report.identity,
+        "answers": dict(report.answers),
         "state": status.state_name if status else None,
         "errors": protocol.describe_errors(status.errors) if status else None,
         "position_rad": encoder.position if encoder else None,
@@ -147,15 +154,45 @@ def check_rig(rig: Rig, duration: float, bus: can.BusABC) -> Inventory:
     """Listen on ``bus`` as ``rig`` describes it and list what does not match the rig file."""
     protocol = protocol_for(rig, nodes=NODE_IDS[rig.protocol])
     nodes, pump = listen(bus, protocol, duration, timestamps=rig.bus.timestamps)
+    foreign = pump.counters.ignored.get("host_command", 0)
+    if pump.bus_error is None:
+        _ask(bus, protocol, pump, nodes)
     problems = _problems(rig, nodes, duration, protocol)
-    if pump.counters.ignored.get("host_command"):
-        problems.append(
-            f"{pump.counters.ignored['host_command']} host commands seen: "
-            "another controller is talking on this bus"
-        )
+    if foreign:
+        problems.append(f"{foreign} host commands seen: another controller is talking on this bus")
     if pump.bus_error:
         problems.append(pump.bus_error)
     return Inventory(duration, nodes, pump.counters.as_dict(), pump.bus_error, problems)
+
+
+ANSWER_TIMEOUT = 0.2
+"""Longest wait for a node's answer to one identity request [s]."""
+
+
+def _ask(bus: can.BusABC, protocol: DriveProtocol, pump: ReceivePump, nodes: dict) -> None:
+    """Send each node heard the protocol's identity requests, one at a time; file the answers."""
+    for node, report in sorted(nodes.items()):
+        for name, frame, index, subindex in protocol.identity_requests(node):
+            try:
+                send_frame(bus, frame)
+            except CanBusError as exc:
+                pump.bus_error = str(exc)
+                return
+            end = time.monotonic() + ANSWER_TIMEOUT
+            answered = False
+            while not answered and time.monotonic() < end:
+                for event in pump.drain():
+                    if not isinstance(event, SdoAnswer):
+                        nodes.setdefault(event.node, NodeReport(event.node)).add(event)
+                    elif (event.node, event.index, event.subindex) == (node, index, subindex):
+                        answered = True
+                        if not event.abort_code:
+                            value = int.from_bytes(event.data, "little")
+                            if index == 0x1018:
+                                report.identity = {**(report.identity or {}), name: value}
+                            else:
+                                report.answers[name] = value
+                time.sleep(0.001)
 
 
 def _problems(
@@ -163,7 +200,10 @@ def _problems(
 ) -> list[str]:
     problems = []
     expected = {"heartbeat": rig.messages.heartbeat, "encoder": rig.messages.encoder}
-    for role, node in (("wheel", rig.wheel.node), ("pendulum", rig.pendulum.node)):
+    if family(rig.protocol) == "canopen":
+        # A CANopen node sends PDOs only in OPERATIONAL (and on SYNC): none without a master.
+        expected.pop("encoder")
+    for role, node in dict.fromkeys((("wheel", rig.wheel.node), ("pendulum", rig.pendulum.node))):
         report = nodes.get(node)
         if report is None:
             problems.append(f"{role} node {node}: nothing heard")
@@ -171,6 +211,9 @@ def _problems(
         if report.status and report.status.errors:
             names = protocol.describe_errors(report.status.errors)
             problems.append(f"{role} node {node}: reports errors {names}")
+        active = [e for e in report.emergencies if e.code != 0]
+        if report.emergencies and report.emergencies[-1].code != 0:
+            problems.append(f"{role} node {node}: emergency {active[-1].name}")
         for kind, period in expected.items():
             # Too short a listen cannot judge a slow message.
             if period <= 0 or duration < 3 * period:

@@ -345,6 +345,10 @@ class OdriveProtocol:
         )
         return [self.current_frame(node, 0.0), last]
 
+    def identity_requests(self, node: int) -> list[tuple[str, can.Message, int, int]]:
+        """None: can-check only listens to an ODrive."""
+        return []
+
     def describe_errors(self, errors: int) -> str:
         """Names of the ODrive 0.6 error bits set in ``errors``."""
         return describe_odrive_errors(errors)

@@ -240,6 +240,11 @@ class DriveProtocol(Protocol):
         """Frames that command zero current and disable the drive (or e-stop it)."""
         ...
 
+    def identity_requests(self, node: int) -> list[tuple[str, can.Message, int, int]]:
+        """Read-only requests ``can-check`` may send a node after listening:
+        (name, frame, object index, sub-index) each; empty when the protocol has none."""
+        ...
+
     def describe_errors(self, errors: int) -> str:
         """A readable name for an error bitmask (``WATCHDOG_TIMER_EXPIRED``), '' for 0."""
         ...

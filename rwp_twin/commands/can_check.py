@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 
+from rwp_twin.can.canopen.dictionary import state_name
 from rwp_twin.can.inventory import Inventory, check_rig
 from rwp_twin.can.registry import protocol_for
 from rwp_twin.can.rig import Rig, load_rig
@@ -39,6 +40,11 @@ def _role(rig: Rig, node: int) -> str:
     return " (not in the rig file)"
 
 
+def _statusword(answers: dict[str, int]) -> str:
+    word = answers.get("statusword")
+    return "" if word is None else f", {state_name(word)} (0x{word:04X})"
+
+
 def _print(rig: Rig, inventory: Inventory) -> None:
     frames = inventory.counters
     print(
@@ -57,6 +63,10 @@ def _print(rig: Rig, inventory: Inventory) -> None:
             if status
             else "no heartbeat"
         )
+        if report.nmt is not None:
+            state = f"NMT {report.nmt}" + (
+                f", {status.state_name}" if status else _statusword(report.answers)
+            )
         line = f"  node {node}{_role(rig, node)}: {state}; {rates}"
         if report.encoder:
             # + 0.0 turns the −0.0 of a sign-flipped zero into 0.0 for printing.
@@ -65,6 +75,13 @@ def _print(rig: Rig, inventory: Inventory) -> None:
                 f"velocity {report.encoder.velocity + 0.0:+.3f} rad/s"
             )
         print(line)
+        if report.identity:
+            print(
+                "    identity 0x1018: "
+                + ", ".join(f"{k} 0x{v:08X}" for k, v in report.identity.items())
+            )
+        for emcy in report.emergencies:
+            print(f"    EMCY {emcy.name} (error register 0x{emcy.register:02X})")
     for kind in ("ignored", "malformed"):
         if frames[kind]:
             detail = ", ".join(f"{k} {v}" for k, v in sorted(frames[kind].items()))

@@ -255,6 +255,16 @@ class CanopenProtocol:
         emcy = self._feedback[self.wheel_node].last_emcy
         return f"FAULT ({emcy})" if emcy else "FAULT"
 
+    def identity_requests(self, node: int) -> list[tuple[str, can.Message, int, int]]:
+        """SDO reads of the identity object 0x1018 and, for the drive, the statusword."""
+        names = ("vendor_id", "product_code", "revision", "serial")
+        requests = [
+            (n, sdo.upload(node, 0x1018, i + 1), 0x1018, i + 1) for i, n in enumerate(names)
+        ]
+        if node == self.wheel_node:
+            requests.append(("statusword", sdo.upload(node, 0x6041, 0), 0x6041, 0))
+        return requests
+
     # --- set-points -----------------------------------------------------------------
 
     def _per_mille_torque(self, current: float) -> int:
