@@ -1,8 +1,9 @@
-"""``rwp-twin emulate``: serve an emulated ODrive rig on a CAN bus until stopped.
+"""``rwp-twin emulate``: serve an emulated rig on a CAN bus until stopped.
 
 With no options it serves hardware/emulated-odrive.toml on udp_multicast;
-``--rig FILE`` serves another rig file's nodes, signs, offsets and rates, and
-the individual options override either.
+``--rig FILE`` serves another rig file's nodes, signs, offsets and rates (a
+CANopen rig file: emulated CANopen nodes, see :mod:`rwp_twin.can.canopen.emulator`),
+and the individual options override either.
 """
 
 from __future__ import annotations
@@ -118,7 +119,8 @@ def _add_fault_options(parser: argparse.ArgumentParser) -> None:
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``emulate`` sub-command."""
     parser = subparsers.add_parser(
-        "emulate", help="serve an emulated ODrive rig (simulated plant) on a CAN bus"
+        "emulate",
+        help="serve an emulated ODrive or CANopen rig (simulated plant) on a CAN bus",
     )
     plant = parser.add_mutually_exclusive_group()
     plant.add_argument(
