@@ -115,6 +115,7 @@ class CanBackend:
         self._connect = StartupSequence(self.protocol.connect_steps(), rig.safety.startup_timeout)
         self._sequence: StartupSequence | None = None
         self._last_cycle = math.inf
+        self._heard_any: set[int] = set()
         self._drive_errors: dict[int, DriveErrors] = {}
         self._wheel: EncoderEstimate | None = None
         self._pendulum: EncoderEstimate | None = None
@@ -328,6 +329,7 @@ class CanBackend:
 
     def _take(self, event: FeedbackEvent) -> None:
         node = event.node
+        self._heard_any.add(node)
         if not self._connect.done:
             self._connect.take(event)
         elif self._sequence is not None and self.state == ARMING:
@@ -393,11 +395,23 @@ class CanBackend:
         for frame in self._connect.frames(now):
             self._send(frame)
         failure = self._connect.expire(now)
-        if failure is not None:
+        if failure is not None and failure.timed_out and self._connect_may_retry():
+            self._connect.retry(counted=self.rig.wheel.node in self._heard_any)
+            for frame in self._connect.frames(now):
+                self._send(frame)
+        elif failure is not None:
             self._fail(self._failure_text("setting up", failure))
         elif self._connect.done:
             steps = self._connect.completed
             self._log(f"connected: {len(steps)} set-up steps answered" if steps else "connected")
+
+    def _connect_may_retry(self) -> bool:
+        """Before a drive has said anything it may still be booting (or ``rwp-twin emulate``
+        starting): the set-up waits for it, bounded by :meth:`wait_for_feedback`'s timeout.
+        After that, one lost answer per step is tolerated (SDO writes repeat harmlessly)."""
+        if self.rig.wheel.node not in self._heard_any:
+            return True
+        return self._connect.retries < len(self._connect.completed) + 1
 
     def _failure_text(self, phase: str, failure: StartupFailure) -> str:
         node = self.rig.wheel.node

@@ -63,6 +63,8 @@ class StartupSequence:
         self._sent_at: float | None = None
         self.completed: list[str] = []
         """Names of the steps done, in order (for the backend's event log)."""
+        self.retries = 0
+        """Timed-out steps sent again (see :meth:`retry`)."""
 
     @property
     def done(self) -> bool:
@@ -106,6 +108,16 @@ class StartupSequence:
                     self.current, f"no answer within {self.timeout:g} s", timed_out=True
                 )
         return self.failure
+
+    def retry(self, counted: bool = True) -> None:
+        """Forget a timeout of the waiting step: its frames go out again with the next call.
+
+        ``counted``: add it to :attr:`retries` (a retry while the node has not booted is not).
+        """
+        if self.failure is not None and self.failure.timed_out:
+            self.failure = None
+            self._sent_at = None
+            self.retries += counted
 
     def _advance(self) -> None:
         step = self.steps[self.index]
