@@ -29,6 +29,7 @@ from rwp_twin.can.protocol import (
     FeedbackEvent,
     Ignored,
 )
+from rwp_twin.can.startup import StartupStep
 
 if TYPE_CHECKING:
     from rwp_twin.can.rig import Rig
@@ -235,6 +236,7 @@ class OdriveProtocol:
     """
 
     name = "odrive"
+    synchronous = False
 
     def __init__(
         self, nodes: Iterable[int], torque_constant: float, codec: OdriveCodec | None = None
@@ -300,11 +302,39 @@ class OdriveProtocol:
             ),
         ]
 
+    def connect_steps(self) -> list[StartupStep]:
+        """None: an ODrive sends its cyclic messages without being asked."""
+        return []
+
+    def startup_steps(
+        self, node: int, current_limit: float, speed_limit: float
+    ) -> list[StartupStep]:
+        """One step: the start-up frames, answered by a heartbeat in closed loop, error-free.
+
+        A heartbeat with errors is not a refusal: it may predate Clear_Errors.
+        """
+
+        def closed_loop(event: FeedbackEvent) -> bool | None:
+            if isinstance(event, DriveStatus) and event.node == node:
+                return (event.enabled and not event.errors) or None
+            return None
+
+        frames = tuple(self.startup_frames(node, current_limit, speed_limit))
+        return [StartupStep("closed-loop request", frames, closed_loop, "reach closed loop")]
+
+    def cycle_frames(self, now: float) -> list[can.Message]:
+        """None: the torque frame itself feeds the drive's watchdog."""
+        return []
+
     def current_frame(self, node: int, current: float) -> can.Message:
         """Set_Input_Torque with k·``current`` [A → N·m]."""
         return self.codec.encode(
             node, "Set_Input_Torque", {"input_torque": self.torque_constant * current}
         )
+
+    def as_sent(self, current: float) -> float:
+        """``current`` [A]: the float32 torque's rounding is within the round-trip match."""
+        return current
 
     def shutdown_frames(self, node: int, estop: bool = False) -> list[can.Message]:
         """Zero torque, then IDLE (or Estop, which also latches ESTOP_REQUESTED)."""
@@ -314,6 +344,10 @@ class OdriveProtocol:
             else self.codec.encode(node, "Set_Axis_State", {"requested_state": AxisState.IDLE})
         )
         return [self.current_frame(node, 0.0), last]
+
+    def identity_requests(self, node: int) -> list[tuple[str, can.Message, int, int]]:
+        """None: can-check only listens to an ODrive."""
+        return []
 
     def describe_errors(self, errors: int) -> str:
         """Names of the ODrive 0.6 error bits set in ``errors``."""

@@ -1,9 +1,10 @@
-"""``rwp-twin emulate``: serve an emulated ODrive rig on a CAN bus until stopped.
+"""``rwp-twin emulate``: serve an emulated rig on a CAN bus until stopped.
 
 With no options it serves the shipped rig ``emulated-odrive`` (the file
 hardware/emulated-odrive.toml) on udp_multicast; ``--rig FILE`` (or a shipped
-rig's name) serves another rig file's nodes, signs, offsets and rates, and
-the individual options override either.
+rig's name) serves another rig file's nodes, signs, offsets and rates (a
+CANopen rig file: emulated CANopen nodes, see :mod:`rwp_twin.can.canopen.emulator`),
+and the individual options override either.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ from rwp_twin.can.emulator import (
     OdriveEmulator,
     run_emulator,
 )
-from rwp_twin.can.rig import load_rig
+from rwp_twin.can.registry import emulator_for
+from rwp_twin.can.rig import Rig, load_rig
 from rwp_twin.can.transport import BusConfig, close_bus, open_bus
 from rwp_twin.commands.common import write_json
 from rwp_twin.errors import UserError
@@ -121,7 +123,8 @@ def _add_fault_options(parser: argparse.ArgumentParser) -> None:
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``emulate`` sub-command."""
     parser = subparsers.add_parser(
-        "emulate", help="serve an emulated ODrive rig (simulated plant) on a CAN bus"
+        "emulate",
+        help="serve an emulated ODrive or CANopen rig (simulated plant) on a CAN bus",
     )
     plant = parser.add_mutually_exclusive_group()
     plant.add_argument(
@@ -177,7 +180,9 @@ def _check(args: argparse.Namespace) -> None:
             checks.whole_number("--port", args.port, 1, 65535)
 
 
-def _setup(args: argparse.Namespace) -> tuple[Params, EmulatorConfig, FaultPlan, BusConfig]:
+def _setup(
+    args: argparse.Namespace,
+) -> tuple[Params, EmulatorConfig, FaultPlan, BusConfig, Rig | None, dict[str, Any]]:
     _check(args)
     overrides: dict[str, Any] = {
         field: getattr(args, dest)
@@ -186,6 +191,7 @@ def _setup(args: argparse.Namespace) -> tuple[Params, EmulatorConfig, FaultPlan,
     }
     if args.let_fall:
         overrides["hold_when_idle"] = False
+    rig = None
     if args.rig:
         rig = load_rig(args.rig)
         config = EmulatorConfig.from_rig(rig, **overrides)
@@ -199,25 +205,35 @@ def _setup(args: argparse.Namespace) -> tuple[Params, EmulatorConfig, FaultPlan,
         name: getattr(args, name) for name in _FAULT_OPTIONS if getattr(args, name) is not None
     }
     try:
-        return params, config, FaultPlan(**faults), bus
+        return params, config, FaultPlan(**faults), bus, rig, overrides
     except ValueError as exc:
         raise UserError(str(exc)) from None
 
 
 def run(args: argparse.Namespace) -> int:
     """Serve until ``--duration``, Ctrl-C or SIGTERM; print the summary."""
-    params, config, faults, bus_config = _setup(args)
+    params, config, faults, bus_config, rig, overrides = _setup(args)
     try:
-        emulator = OdriveEmulator(params, config, faults, rng_seed=args.seed)
+        if rig is not None and rig.protocol != "odrive":
+            emulator: Any = emulator_for(
+                dataclasses.replace(rig, params=params), faults, args.seed, **overrides
+            )
+        else:
+            emulator = OdriveEmulator(params, config, faults, rng_seed=args.seed)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     bus = open_bus(bus_config)
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     realtime = request_realtime(args.rt_priority)
+    what = (
+        emulator.describe()
+        if hasattr(emulator, "describe")
+        else f"ODrive node {config.wheel_node} (wheel) and node {config.pendulum_node} "
+        f"(pendulum encoder)"
+    )
     print(
-        f"emulate: ODrive node {config.wheel_node} (wheel) and node {config.pendulum_node} "
-        f"(pendulum encoder) on {bus_config.describe()}; watchdog {config.watchdog_timeout:g} s; "
+        f"emulate: {what} on {bus_config.describe()}; watchdog {config.watchdog_timeout:g} s; "
         f"{realtime.message}",
         file=sys.stderr,
         flush=True,
