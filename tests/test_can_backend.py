@@ -321,7 +321,7 @@ def test_registry_factory_refuses_headless_and_foreign_parameters(tmp_path: Path
     path = tmp_path / "virtual.toml"
     text = EMULATED.read_text(encoding="utf-8").replace(
         'interface = "udp_multicast"', 'interface = "virtual"'
-    )
+    ).replace("[bus.options]\nport = 43113\n", "")  # a virtual bus has no port
     path.write_text(text, encoding="utf-8")
     params = load_rig(path).params
     with pytest.raises(ValueError, match="real time only"):
