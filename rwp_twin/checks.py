@@ -215,7 +215,9 @@ def zoh_current_model(
     return phi, gamma
 
 
-def spectral_radius(a1: float, b1: float, b2: float, gains: Sequence[float], dt: float) -> float:
+def spectral_radius(
+    a1: float, b1: float, b2: float, gains: Sequence[float] | np.ndarray, dt: float
+) -> float:
     """Largest |eigenvalue| of Φ − Γ·K: the loop I = −K·X sampled every ``dt`` [s] under ZOH.
 
     a1 [1/s²], b1 and b2 [rad/(s²·A)] as in ``Params``; below 1 is stable.

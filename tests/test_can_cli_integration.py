@@ -59,7 +59,8 @@ def _check_can_figures(result: dict, rate: float, duration: float) -> None:
     # it may tick far less, but every deadline of the run is either a tick or an overrun.
     expected = round(rate * duration)
     assert 0 < ticks <= expected, f"{ticks} ticks in a {duration} s run at {rate} Hz"
-    assert abs(ticks + figures["overruns"] - expected) <= 2, (
+    # (The last skip may run past the end of the run, so the sum can exceed the deadlines.)
+    assert ticks + figures["overruns"] >= expected - 2, (
         f"{ticks} ticks + {figures['overruns']} overruns should account for {expected} deadlines"
     )
     assert isinstance(figures["stale_ticks"], int) and 0 <= figures["stale_ticks"] <= ticks

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -99,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
                                    args.baseline_simulations))
     agreement = max(float(np.max(np.abs(a[:, [0, 2]] - b[:, [0, 2]]))) for a, b in zip(
         simulate_set(compiled_simulator), simulate_set(solve_ivp_simulator), strict=True))
-    figures = {
+    figures: dict[str, Any] = {
         "logs": [log.file for log in logs],
         "samples": int(sum(len(log.t) for log in logs)),
         "warm_up_s": warm_up,

@@ -105,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
     arguments = batch_arguments(core_of(spec, scenarios), chunk_input(scenarios, everything))
     params = arguments.pop("params")
     threads = numba.get_num_threads()
-    numba.set_num_threads(min(args.workers, numba.config.NUMBA_NUM_THREADS))
+    available = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]  # set at import
+    numba.set_num_threads(min(args.workers, available))
     try:
         run_batch(params[:4], **_first(arguments, 4))  # load the compiled kernel
         start = time.perf_counter()

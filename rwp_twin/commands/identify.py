@@ -74,7 +74,9 @@ def _base_params(args: argparse.Namespace, torque_constant: float | None) -> Par
     return base
 
 
-def _format_value(value: float, error: float | None) -> str:
+def _format_value(value: float | None, error: float | None) -> str:
+    if value is None:
+        return f"{'—':>12}"
     return f"{value:12.6g}" + (f" ± {error:.2g}" if error is not None else "")
 
 

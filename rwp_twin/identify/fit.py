@@ -232,6 +232,7 @@ def fit_current_lag(logs: list[Log]) -> tuple[float | None, float | None]:
         return None, None
 
     def response(tau: float, log: Log) -> np.ndarray:
+        assert log.reference is not None  # only usable logs get here
         return lag_response(log.t, log.reference, log.current[0], tau)
 
     def cost(log_tau: float) -> float:

@@ -138,7 +138,9 @@ def _check(file: str, t: np.ndarray, arrays: dict[str, np.ndarray]) -> None:
 
 def _build(file: str, columns: dict[str, np.ndarray]) -> Log:
     t = columns["time"]
-    signals = {k: columns[k] for k in ("current", "wheel", "pendulum", "reference") if k in columns}
+    signals: dict[str, np.ndarray] = {
+        k: columns[k] for k in ("current", "wheel", "pendulum", "reference") if k in columns
+    }
     _check(file, t, signals)
     return Log(
         file=file,

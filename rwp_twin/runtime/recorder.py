@@ -285,7 +285,7 @@ def _column_names(path: Path, meta: Any) -> list[str]:
     names = [c.get("name") if isinstance(c, dict) else None for c in columns]
     if not all(isinstance(n, str) and n for n in names):
         raise RecordingError(f"{path}: meta.json: every entry of 'columns' needs a 'name'")
-    return names
+    return [str(n) for n in names]
 
 
 def _parse_rows(lines: list[tuple[int, str]], width: int) -> tuple[np.ndarray, list[int]]:

@@ -25,6 +25,8 @@ import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 
+import numpy as np
+
 from rwp_twin.params import Params
 from rwp_twin.runtime.backend import Backend, Measurement
 
@@ -128,7 +130,7 @@ class Supervisor:
         now: float,
         measurement: Measurement | None,
         request: float,
-        estimate: Sequence[float] | None = None,
+        estimate: Sequence[float] | np.ndarray | None = None,
     ) -> float:
         """Check, clamp and send the controller's ``request`` [A]; returns what was sent.
 
@@ -190,7 +192,7 @@ class Supervisor:
         now: float,
         m: Measurement | None,
         request: float,
-        estimate: Sequence[float] | None = None,
+        estimate: Sequence[float] | np.ndarray | None = None,
     ) -> tuple[str, str] | None:
         """None when safe, else (which check failed, why)."""
         limits = self.limits

@@ -130,11 +130,11 @@ def plant_params(model: Params, factors: dict[str, Any]) -> Params:
         fields[key] = current * (1.0 + error)
     if not changes:
         return model
-    parts = {
+    replaced = {
         section: dataclasses.replace(getattr(model, section), **fields)
         for section, fields in changes.items()
     }
-    return dataclasses.replace(model, **parts)
+    return dataclasses.replace(model, **replaced)
 
 
 def _delay_samples(core: StudyCore, task: ChunkInput, rate: float) -> int:
@@ -246,7 +246,8 @@ def run_chunk(core: StudyCore, task: ChunkInput, threads: int | None = 1) -> dic
     with _KERNEL_LOCK:
         previous = numba.get_num_threads()
         if threads is not None:
-            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+            available = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]  # set at import
+            numba.set_num_threads(min(threads, available))
         try:
             result = run_batch(arguments.pop("params"), **arguments)
         finally:
