@@ -111,7 +111,7 @@ class Installed:
     def command(self) -> str:
         return str(self.venv / "bin" / "rwp-twin")
 
-    def run(self, *args: str, timeout: float = 180) -> subprocess.CompletedProcess[str]:
+    def run(self, *args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
         return subprocess.run([self.command, *args], cwd=self.empty, capture_output=True,
                               text=True, timeout=timeout, env=_clean_env())
 
@@ -225,11 +225,13 @@ def test_emulate_and_run_on_the_can_backend_from_an_empty_directory(installed) -
     emulator = installed.start("emulate", "--rig", "emulated-odrive", "--port", str(port),
                                "--watchdog", "0.5", "--duration", "120")
     with _stopped_at_exit(emulator):
-        _read_line(emulator.stderr, time.monotonic() + 120, r"^emulate: ODrive node 0")
+        # Deadlines, not expectations: a cold numba cache compiles in both processes, which
+        # takes minutes on a 2-core machine shared with other work.
+        _read_line(emulator.stderr, time.monotonic() + 300, r"^emulate: ODrive node 0")
         done = installed.run("run", "--backend", "can", "--rig", "rig.toml", "--arm",
                              "--rate", "200", "--duration", "1", "--rt-priority", "0",
-                             "--no-status", "--json", "summary.json")
-        assert done.returncode == 0, f"run failed: {done.stderr}"
+                             "--no-status", "--json", "summary.json", timeout=300)
+        assert done.returncode == 0, f"run failed ({done.returncode}): {done.stderr}"
     summary = json.loads((installed.empty / "summary.json").read_text(encoding="utf-8"))
     assert summary["stop_reason"] == "duration reached", summary["stop_reason"]
     assert [e["what"] for e in summary["safety_events"]] == ["zero current on exit"]
