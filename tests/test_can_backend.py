@@ -400,7 +400,9 @@ def test_the_estimator_integrates_the_encoder_frames_times_not_the_tick_period()
     engine = LoopEngine(rig.params, backend, prepared, LoopConfig(rate=rate, arm=False))
     stamps, used = [], []
     for k in range(40):
-        stepped.step(0.0 if k == 0 else 1 / rate)
+        # The drive runs in 0.5 ms steps, stamping each frame when it is due.
+        for _ in range(0 if k == 0 else 5):
+            stepped.step(0.5e-3)
         engine.step_headless()
         stamps.append(backend.latest().timestamp)
         used.append(engine.step.last_time)

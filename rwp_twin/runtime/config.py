@@ -38,9 +38,10 @@ class LoopConfig:
     """Grace time before ``on_clients_gone`` acts [s]."""
     arm: bool = True
     """Arm at the first tick (refused, and recorded, if unsafe)."""
-    max_missed_periods: int = 20
-    """A sample arriving this many periods or more after the previous one disarms the loop
-    (a stall: at 1 kHz a 20 ms gap is about what topples the design-study pendulum)."""
+    max_missed_periods: int = 100
+    """A sample arriving this many periods or more after the previous one disarms the loop:
+    a loop that was stopped (0.1 s at 1 kHz). Shorter stalls are integrated as measured; a
+    trip cannot undo a stall, only drop a pendulum that survived it (docs/runtime.md)."""
     status_interval: float | None = None
     """Print a one-line status this often [s] (a TTY's carriage-return line); None: never."""
 
