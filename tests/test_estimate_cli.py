@@ -76,3 +76,20 @@ def test_a_bad_settling_time_is_rejected(capsys, settle):
     assert main(["estimate", str(DATA / "chirp-a.csv"), "--estimator", "homd",
                  "--settle", settle]) == 2
     assert "--settle" in capsys.readouterr().err
+
+
+def test_the_cli_states_the_same_settling_default_and_starts_without_scipy_signal():
+    import subprocess
+    import sys
+
+    from rwp_twin.commands import estimate
+    from rwp_twin.identify import offline
+
+    assert estimate.DEFAULT_SETTLE == offline.DEFAULT_SETTLE
+    # Every `rwp-twin` start builds the full parser: the loop's own start must not wait
+    # for scipy.signal, which only the identification needs (seconds to import under load).
+    code = ("import sys, rwp_twin.cli as c; c.build_parser(); "
+            "print(sorted(m for m in ('scipy.signal',) if m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            check=True, timeout=300)
+    assert result.stdout.strip() == "[]"

@@ -18,26 +18,16 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from rwp_twin.bench.timing import median, time_repeats
 from rwp_twin.commands.common import write_json
 from rwp_twin.errors import UserError
-from rwp_twin.identify import model
-from rwp_twin.identify.fit import (
-    FIT_STEP,
-    FitResult,
-    Prepared,
-    Simulator,
-    compiled_simulator,
-    fit,
-)
-from rwp_twin.identify.logs import read_logs
-from rwp_twin.identify.physical import lumped_of
-from rwp_twin.params import rig
+
+if TYPE_CHECKING:
+    from rwp_twin.identify.fit import FitResult, Prepared, Simulator
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "tests" / "data" / "rig-2018"
 """The authors' five logs as the project keeps them."""
@@ -61,6 +51,10 @@ def register(targets: argparse._SubParsersAction) -> None:
 
 def solve_ivp_simulator(prepared: Prepared, p: np.ndarray) -> np.ndarray:
     """What a user would write: scipy's adaptive RK45 on the same equations."""
+    from scipy.integrate import solve_ivp
+
+    from rwp_twin.identify import model
+
     log = prepared.log
 
     def rhs(t: float, x: np.ndarray) -> np.ndarray:
@@ -79,6 +73,13 @@ def _constants(result: FitResult) -> dict[str, float]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark and print its figures."""
+    # scipy's optimiser and signal modules take seconds to import on a loaded machine:
+    # only this target pays for them, not every start of the command line.
+    from rwp_twin.identify.fit import FIT_STEP, Prepared, compiled_simulator, fit
+    from rwp_twin.identify.logs import read_logs
+    from rwp_twin.identify.physical import lumped_of
+    from rwp_twin.params import rig
+
     if args.repeats < 1:
         raise UserError("--repeats: must be at least 1")
     if args.baseline_simulations < 1:

@@ -12,8 +12,11 @@ from rwp_twin.commands.run import _estimator_options
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
 from rwp_twin.identify.logs import parse_columns, read_logs
-from rwp_twin.identify.offline import DEFAULT_SETTLE, compare, run_estimator
 from rwp_twin.params import resolve
+
+DEFAULT_SETTLE = 1.0
+"""Seconds left out of the RMS (rwp_twin.identify.offline.DEFAULT_SETTLE; repeated here so
+that building the parser does not import scipy.signal, seconds on a loaded machine)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -40,6 +43,8 @@ def _fmt(value: float | None, digits: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the estimator over each log and report; returns the exit status."""
+    from rwp_twin.identify.offline import compare, run_estimator
+
     if not (args.settle >= 0):
         raise UserError(f"--settle: must be >= 0, got {args.settle!r}")
     # The model parts of the estimators need a1, b1, b2: the rig's, unless a file is given.
