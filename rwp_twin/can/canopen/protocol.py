@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import can
 from canopen.objectdictionary import ObjectDictionary
@@ -96,7 +96,6 @@ class _Feedback:
     """[A], 0x6075 read from the drive."""
     last_emcy: str = ""
     statusword: int | None = None
-    history: list[str] = field(default_factory=list)
 
 
 def _ms(seconds: float) -> int:
