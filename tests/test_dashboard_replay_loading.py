@@ -131,9 +131,10 @@ def test_hung_loads_are_capped_given_up_on_and_never_block_the_caller(panel, mon
     assert all("loads are still reading" in r for r in replies[MAX_LOADS_IN_FLIGHT:])
     assert replay_panel.loads_in_flight == MAX_LOADS_IN_FLIGHT
     deadline = time.monotonic() + 10.0
-    while "gave up" not in replay_panel.guard.status.text:
-        assert time.monotonic() < deadline, "a hung load was never reported as given up"
+    while not all(a.given_up for a in list(replay_panel._loads)):
+        assert time.monotonic() < deadline, "a hung load was never given up on"
         time.sleep(0.02)
+    assert "gave up" in replay_panel.guard.status.text
     release.set()
     deadline = time.monotonic() + 10.0
     while replay_panel.loads_in_flight:
@@ -150,9 +151,10 @@ def test_a_damaged_recording_loads_in_the_panel_and_says_what_was_skipped(record
         replay_panel = ReplayPanel(server.gui, scene, None, load_recording)
         replay_panel.start_load(str(recording))
         deadline = time.monotonic() + 20.0
-        while not replay_panel.active:
+        while not replay_panel.guard.status.text.startswith("loaded"):
             assert time.monotonic() < deadline, replay_panel.guard.status.text
             time.sleep(0.02)
+        assert replay_panel.active
         assert "rows skipped at line 101" in replay_panel.info.content
         (recording / "meta.json").write_text("[]")
         replay_panel.start_load(str(recording))
