@@ -217,6 +217,9 @@ class ControlStep:
         self.estimate = np.full(ESTIMATE_SIZE, math.nan)
         """[θ̂, θ̇̂, θ̇_r̂, d̂] after the last tick [rad, rad/s, rad/s, rad]; d̂ NaN if not made."""
         self.last_time: float | None = None
+        self.estimating = False
+        """Whether :attr:`estimate` comes from a sample after the last reset; until then it is
+        NaN by design (a reset takes one reading, an estimate needs an interval)."""
         """Timestamp [s] of the last sample integrated (or reset from); None: untimed so far."""
         self._no_truth = np.zeros(PLANT_STATE_SIZE)
         self._last_reading = (0.0, 0.0)
@@ -268,6 +271,7 @@ class ControlStep:
         """
         self._last_reading = (float(y_theta), float(y_wheel))
         self.last_time = None if timestamp is None else float(timestamp)
+        self.estimating = False
         est, ctrl = self.block, self.control
         reset_from_python(
             est.kind,
@@ -327,4 +331,6 @@ class ControlStep:
             true_state,
             self.estimate,
         )
+        if dt > 0.0 or self.kind == KIND_TRUE:
+            self.estimating = True
         return command

@@ -312,7 +312,7 @@ def test_garbage_lands_in_the_counter_it_is_labelled_with() -> None:
 def test_canopen_rig_files_are_validated() -> None:
     with pytest.raises(CanConfigError, match=r"\[safety\] shutdown: expected one of shutdown"):
         _rig_with(safety={"shutdown": "idle"})
-    with pytest.raises(CanConfigError, match=r"\[wheel\] node: must be in 1..127, got 0"):
+    with pytest.raises(CanConfigError, match=r"\[wheel\] node: 0 is outside \[1, 127\]"):
         _rig_with(wheel={"node": 0})
     with pytest.raises(CanConfigError, match=r"\[canopen\] host_node: 1 is a drive's node id"):
         _rig_with(canopen={"host_node": 1})

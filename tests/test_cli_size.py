@@ -134,9 +134,13 @@ def test_negative_mass_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixtur
 
 
 def test_rotor_without_geometry_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    err = _one_line_error(capsys, ["size", "--preset", "rig"])
-    assert "preset rig: [flywheel] thickness, density: missing" in err
-    path = Path(__file__).parents[1] / "hardware" / "params" / "rig.toml"
+    """A wheel given only as explicit mass and inertia has no disk to sweep."""
+    shipped = Path(__file__).parents[1] / "hardware" / "params" / "rig.toml"
+    path = tmp_path / "no-disk.toml"
+    path.write_text("\n".join(
+        line for line in shipped.read_text(encoding="utf-8").splitlines()
+        if not line.startswith(("thickness", "density"))
+    ) + "\n", encoding="utf-8")
     err = _one_line_error(capsys, ["size", "--params", str(path)])
     assert f"{path}: [flywheel] thickness, density: missing" in err
 

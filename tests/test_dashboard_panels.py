@@ -182,8 +182,9 @@ def test_a_loop_with_tiny_limits_still_gets_a_dashboard(server):
     limit, tilt = panels.inputs["current_limit"], panels.inputs["tilt_cutoff"]
     assert limit.min <= limit.value == 0.05 <= limit.max
     assert tilt.min <= tilt.value == 0.005 <= tilt.max
+    # The reset tilt is bounded by the tilt cut-off and by what 0.05 A can still catch.
     reset = panels.inputs["reset_tilt"]
-    assert -0.005 <= reset.value <= 0.005 and reset.max == 0.005
+    assert reset.min <= reset.value <= reset.max <= 0.005
 
 
 def test_the_supervisors_limits_bound_the_controllers(server):

@@ -72,7 +72,10 @@ def test_every_preset_is_a_shipped_file_and_reads_back_as_its_file() -> None:
     assert preset_names() == sorted(PRESETS)
     for name in PRESETS:
         assert preset(name) == load_params(HARDWARE / "params" / f"{name}.toml")
-    assert rig_names() == ["authors-rig-odrive", "emulated-odrive"]
+    assert rig_names() == [
+        "authors-rig-epos2", "authors-rig-odrive", "emulated-epos2", "emulated-epos4",
+        "emulated-odrive",
+    ]
 
 
 def test_the_default_dbc_is_the_shipped_one() -> None:
@@ -94,8 +97,8 @@ def test_a_shipped_rig_is_found_by_name_from_any_directory(tmp_path, monkeypatch
     (tmp_path / "emulated-odrive").write_text("[rig]\n", encoding="utf-8")
     with pytest.raises(CanConfigError, match=r"^emulated-odrive: \[bus\]: missing section"):
         load_rig("emulated-odrive")
-    with pytest.raises(CanConfigError, match="shipped rigs, usable by name: "
-                       "authors-rig-odrive, emulated-odrive"):
+    with pytest.raises(CanConfigError, match="shipped rigs, usable by name: authors-rig-epos2, "
+                       "authors-rig-odrive, emulated-epos2, emulated-epos4, emulated-odrive"):
         load_rig("no-such-rig")
 
 

@@ -44,9 +44,9 @@ def test_the_defaults_are_the_parameters_encoders():
 @pytest.mark.parametrize(
     ("value", "reason"),
     [
-        (-1, "pendulum_cpr: must be at least 0"),
-        (10.5, "pendulum_cpr: must be a whole number of counts, got 10.5"),
-        (MAX_CPR + 1, f"pendulum_cpr: at most {MAX_CPR} counts/rev"),
+        (-1, rf"pendulum_cpr: -1 is outside \[0, {MAX_CPR}\]"),
+        (10.5, "pendulum_cpr: must be a whole number, got 10.5"),
+        (MAX_CPR + 1, rf"pendulum_cpr: {MAX_CPR + 1} is outside \[0, {MAX_CPR}\]"),
         (True, "pendulum_cpr: expected a number"),
         ("4096", "pendulum_cpr: expected a number"),
         (math.inf, "pendulum_cpr: must be finite"),

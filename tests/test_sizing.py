@@ -94,8 +94,9 @@ def test_sweep_constants_equal_params_with_diameter(p: Params) -> None:
 
 
 def test_sweep_rejects_a_rotor_given_as_mass_and_inertia() -> None:
-    with pytest.raises(UserError, match=r"preset rig: \[flywheel\] thickness, density: missing"):
-        flywheel_sweep(rig(), SWEEP, "preset rig")
+    no_disk = rig().with_flywheel(thickness=None, density=None)
+    with pytest.raises(UserError, match=r"rig file: \[flywheel\] thickness, density: missing"):
+        flywheel_sweep(no_disk, SWEEP, "rig file")
 
 
 def test_sweep_rejects_diameter_zero_without_hub_inertia() -> None:

@@ -179,7 +179,9 @@ class LoopEngine:
             request = step.tick(
                 m.theta, m.wheel_angle, applied, m.true_state, timestamp=m.timestamp
             )
-        current = self.supervisor.command(now, m, request, self.step.estimate)
+        # Right after a reset the estimate is NaN by design: only a diverged one is a trip.
+        estimate = step.estimate if step.estimating else None
+        current = self.supervisor.command(now, m, request, estimate)
         self._write_row(m, request, current, lateness, self._row_clock() - started)
 
     def _check_gap(self, interval: float) -> None:
