@@ -328,3 +328,31 @@ def test_shutdown_policy_stops_the_loop_once_its_clients_are_gone(tmp_path):
         server.close()
     assert summary["stop_reason"] == "no client connected for 0.3 s"
     assert summary["final"]["current"] == 0.0 and 0.3 < summary["duration"] < 5.0
+
+
+WARM_UP_PROBE = """
+import json
+from rwp_twin.params import rig
+from rwp_twin.plant_kernels import plant_kick
+from rwp_twin.runtime.backend import SimBackend
+
+backend = SimBackend(rig())
+before = len(plant_kick.signatures)
+backend.warm_up(1e-3)
+print(json.dumps([before, len(plant_kick.signatures)]))
+"""
+
+
+def test_warm_up_loads_the_kick_before_the_first_tick():
+    """Probe: the first kick on a fresh loop stalled it ~3 ms while numba loaded the kick's
+    compiled code. In a fresh interpreter (fresh dispatchers) warm_up must load it, so a
+    client's first kick costs a tick nothing extra."""
+    import json
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-c", WARM_UP_PROBE], capture_output=True, text=True,
+                         timeout=600, check=True)
+    before, after = json.loads(run.stdout.strip().splitlines()[-1])
+    assert before == 0, "the probe's fresh interpreter had loaded the kick already"
+    assert after == 1, "warm_up left the kick's compiled code unloaded"

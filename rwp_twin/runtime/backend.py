@@ -172,10 +172,13 @@ class SimBackend:
         self.disarm()
 
     def warm_up(self, dt: float) -> None:
-        """Run the plant's compiled code once on a spare plant (its first call loads it: ms)."""
+        """Run the plant's compiled code once on a spare plant (its first call loads it: ms),
+        the kick and the reset included: a client's first kick or reset must not stall a tick."""
         spare = SimulatedPlant(self.plant.params, **self._options)
         spare.advance(0.0, dt)
         spare.measure()
+        spare.kick(0.0)
+        spare.reset(theta0=0.0)
 
     def describe(self) -> dict[str, Any]:
         """The plant options and the sensor settings in force."""
