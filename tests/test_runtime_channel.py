@@ -211,3 +211,42 @@ def test_file_descriptors_above_1024_do_not_fault_either_end(tmp_path):
         for fd in filler:
             os.close(fd)
         resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+
+
+def test_an_estop_is_answered_before_a_flood_from_other_clients(tmp_path):
+    """Probe item 3: E-STOP must never wait behind anything, other clients' requests included."""
+    server = CommandServer(tmp_path / "loop.sock")
+    order: list[str] = []
+
+    def recording(command: str, args: dict) -> object:
+        order.append(command)
+        return {}
+
+    clients = []
+    try:
+        for _ in range(12):  # within the listen backlog: nobody accepts until serve()
+            raw = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+            raw.connect(str(server.path))
+            clients.append(raw)
+        deadline = time.monotonic() + 10.0
+        while server.clients < len(clients):  # accepting takes serve() rounds
+            assert time.monotonic() < deadline, f"only {server.clients} clients accepted in 10 s"
+            server.serve(recording, 0.01)
+        *flooders, estop = clients
+        for ident, raw in enumerate(flooders):  # already in the loop's buffers when it serves
+            raw.send(json.dumps({"id": ident, "command": "set_tunables",
+                                 "args": {"pad": "x" * 1000}}).encode())
+        estop.send(b'{"id": "stop", "command": "estop"}')
+        handled = 0
+        while handled < len(clients):
+            assert time.monotonic() < deadline, f"{handled} of {len(clients)} handled in 10 s"
+            handled += server.serve(recording, 0.01)
+        assert order[0] == "estop", (
+            f"the estop was answered after {order.index('estop')} queued requests of other "
+            f"clients")
+        estop.settimeout(5.0)
+        assert json.loads(estop.recv(1 << 16)) == {"id": "stop", "ok": True, "result": {}}
+    finally:
+        for raw in clients:
+            raw.close()
+        server.close()

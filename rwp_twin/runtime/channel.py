@@ -82,17 +82,24 @@ class CommandServer:
     def serve(self, handler: Handler, timeout: float) -> int:
         """Wait up to ``timeout`` [s] for traffic; accept and answer what arrived.
 
-        Returns the number of commands handled (0 on a plain timeout).
+        One message is read from every client with one waiting, then an ``estop``
+        among them is answered first: a flood from other clients delays it by no
+        request. Returns the number of commands handled (0 on a plain timeout).
         """
-        handled = 0
+        arrived: list[tuple[socket.socket, bytes]] = []
         for key, _ in self._selector.select(max(timeout, 0.0)):
             sock = key.fileobj
             assert isinstance(sock, socket.socket)
             if sock is self._listener:
                 self._accept()
             elif sock.fileno() >= 0:  # not dropped earlier in this round
-                handled += self._answer(sock, handler)
-        return handled
+                data = self._receive(sock)
+                if data is not None:
+                    arrived.append((sock, data))
+        arrived.sort(key=lambda item: not _is_estop(item[1]))  # stable: the rest keep order
+        for sock, data in arrived:
+            self._answer(sock, data, handler)
+        return len(arrived)
 
     def close(self) -> None:
         """Disconnect every client and remove the socket file."""
@@ -123,34 +130,54 @@ class CommandServer:
             sock.send(json.dumps(reply).encode())
         sock.close()
 
-    def _answer(self, sock: socket.socket, handler: Handler) -> int:
+    def _receive(self, sock: socket.socket) -> bytes | None:
+        """One message from ``sock``; None when there was none (a client gone is dropped)."""
         try:
             # One byte more than allowed: a longer message arrives cut there (the rest of a
             # SOCK_SEQPACKET record is discarded), so it can be refused as too long.
             data = sock.recv(MAX_MESSAGE + 1)
         except (BlockingIOError, InterruptedError):
-            return 0
+            return None
         except OSError:
             data = b""
         if not data:
             self._drop(sock)
-            return 0
+            return None
+        return data
+
+    def _answer(self, sock: socket.socket, data: bytes, handler: Handler) -> None:
         reply = _handle(data, handler)
         try:
             encoded = json.dumps(reply, default=_plain).encode()
         except (TypeError, ValueError, RecursionError) as exc:
             error = f"the reply could not be encoded: {type(exc).__name__}: {exc}"
             encoded = json.dumps({"id": reply.get("id"), "ok": False, "error": error}).encode()
+        if sock.fileno() < 0:
+            return
         try:
             sock.send(encoded)
         except OSError:  # full buffer or gone: a client that does not read is dropped
             self._drop(sock)
-        return 1
 
     def _drop(self, sock: socket.socket) -> None:
         self._selector.unregister(sock)
         self._clients.remove(sock)
         sock.close()
+
+
+_ESTOP_SCAN = 512
+"""An ``estop`` request is short; longer messages are not parsed twice to look for one [bytes]."""
+
+
+def _is_estop(data: bytes) -> bool:
+    """Whether ``data`` is an ``estop`` request (garbage is not)."""
+    if len(data) > _ESTOP_SCAN or b"estop" not in data:
+        return False
+    try:
+        request = json.loads(data)
+    except (ValueError, RecursionError):
+        return False
+    return isinstance(request, dict) and request.get("command") == "estop"
 
 
 def _handle(data: bytes, handler: Handler) -> dict[str, Any]:
