@@ -50,6 +50,10 @@ class FakeLink:
         self.commands.append((name, value))
         return f"{name}: ok"
 
+    def estop(self):
+        self.commands.append(("estop", 0.0))
+        return "e-stop: ok"
+
     def window(self, seconds):
         return None
 

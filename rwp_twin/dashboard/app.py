@@ -87,7 +87,8 @@ class Dashboard:
         place_camera(self.server, geometry)
         gui = self.server.gui
         gui.main_panel.dock_right()
-        self.panels = Panels(gui, self.session, self._switch, self._switch_preset)
+        self.panels = Panels(gui, self.session, self._switch, self._switch_preset,
+                             notify_all=self._notify_estop)
         plots_panel = gui.add_panel()
         with plots_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
             self.plots = LivePlots(gui)
@@ -103,6 +104,12 @@ class Dashboard:
             on_resync=self.panels.sync,
         )
         self.publisher.start()
+
+    def _notify_estop(self, title: str, body: str) -> None:
+        """A failed E-STOP, to every browser, until it is closed by hand."""
+        for client in self.server.get_clients().values():
+            client.add_notification(title=title, body=body, color="red",
+                                    auto_close_seconds=None)
 
     def _open_with_a_catch(self) -> None:
         """Once, for the first browser: reset to the opening tilt and arm (simulation only)."""

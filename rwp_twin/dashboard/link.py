@@ -82,6 +82,10 @@ class LoopLink(Protocol):
     def command(self, name: str, value: float = 0.0) -> str:
         """Run one of :data:`COMMANDS` (``value``: reset tilt [rad] or kick impulse [N·m·s])."""
 
+    def estop(self) -> str:
+        """Latch E-STOP now, over a connection no other request uses, from any thread;
+        UserError saying it was not sent when the loop cannot be reached."""
+
     def window(self, seconds: float) -> TelemetryWindow | None:
         """The last ``seconds`` of telemetry, or None before the first sample."""
 

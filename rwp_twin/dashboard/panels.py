@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import viser
 
+from rwp_twin.dashboard.estop import EstopButton, Notify
 from rwp_twin.dashboard.flywheel import DIAMETER_RANGE, MATERIALS, THICKNESS_RANGE
 from rwp_twin.dashboard.inputs import Guard, StatusLine
 from rwp_twin.dashboard.link import LoopStatus
@@ -79,8 +80,11 @@ class Panels:
     """All folders; :meth:`show_status` is the only call made after construction."""
 
     def __init__(self, gui: viser.GuiApi, session: Session, switch_backend: BackendSwitch,
-                 switch_preset: BackendSwitch | None = None) -> None:
+                 switch_preset: BackendSwitch | None = None,
+                 notify_all: Notify | None = None) -> None:
         self.gui = gui
+        self._notify_all = notify_all
+        """Where a failed E-STOP is announced (every browser); None: the clicking one."""
         self.session = session
         self._switch_backend = switch_backend
         self._switch_preset = switch_preset or _no_preset_switch
@@ -135,7 +139,11 @@ class Panels:
             for name, label, color in buttons:
                 button = self.gui.add_button(label, color=color)
                 self.inputs[f"button_{name}"] = button
-                guard.bind_button(button, self._command(name))
+                if name == "estop":  # apart from every other input: no shared lock, no pool
+                    self.estop = EstopButton(button, s.link.estop, guard.status,
+                                             self._notify_all)
+                else:
+                    guard.bind_button(button, self._command(name))
             tilt = s.link.tilt_limit
             self.inputs["reset_tilt"] = self.gui.add_number(
                 "reset tilt θ0 [rad]", min(0.05, tilt / 2), min=-tilt, max=tilt, step=0.01)

@@ -5,7 +5,9 @@ or refused with a reason; telemetry, the supervisor's mode and the loop's
 events are read from the shared-memory ring without disturbing the loop (no
 command round trip per frame). A tunables snapshot changed by another client
 (a script, a second dashboard) is noticed from the ring's ``tunables_version``
-column and fetched once.
+column and fetched once. E-STOP has a connection of its own
+(:class:`~rwp_twin.dashboard.estop.EstopLine`), so it never waits behind a
+request in flight on the shared one.
 """
 
 from __future__ import annotations
@@ -13,8 +15,10 @@ from __future__ import annotations
 import math
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
+from rwp_twin.dashboard.estop import EstopLine
 from rwp_twin.dashboard.link import LoopStatus
 from rwp_twin.dashboard.telemetry import TelemetryWindow, window_from_columns
 from rwp_twin.errors import UserError
@@ -49,6 +53,7 @@ class RuntimeLink:
         self.max_current = self.limits.max_current
         self.tilt_limit = self.limits.tilt_limit
         self._prepared, self._version = self._prepared_from(status)
+        self._estop = EstopLine(Path(client.announcement["socket"]))
 
     @property
     def backend(self) -> str:
@@ -94,6 +99,11 @@ class RuntimeLink:
         if isinstance(result, dict) and "mode" in result:
             return f"{label}: acknowledged, supervisor {result['mode']}"
         return f"{label}: acknowledged"
+
+    def estop(self) -> str:
+        """Latch E-STOP over the link's own E-STOP connection (no lock shared with other
+        requests); UserError saying it was not sent when the loop cannot be reached."""
+        return self._estop.send()
 
     def window(self, seconds: float) -> TelemetryWindow | None:
         """The last ``seconds`` of the ring."""
@@ -145,6 +155,7 @@ class RuntimeLink:
 
     def close(self) -> None:
         """Detach; the loop keeps running."""
+        self._estop.close()
         self.client.close()
 
 

@@ -306,7 +306,12 @@ class Session:
 
     def command(self, name: str, value: float = 0.0) -> str:
         """arm, disarm, estop, reset (tilt ``value`` [rad]), kick (``value`` [N·m·s]) or
-        reset_estimator, passed to the loop, which acknowledges or refuses."""
+        reset_estimator, passed to the loop, which acknowledges or refuses.
+
+        ``estop`` takes no lock of the session's and goes over the link's own E-STOP
+        connection: nothing in flight here may delay it."""
+        if name == "estop":
+            return self._link.estop()
         with self._lock:
             if name == "kick":
                 self._require_sim("kick")
