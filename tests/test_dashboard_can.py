@@ -104,7 +104,7 @@ def test_a_rig_left_without_a_dashboard_is_disarmed(link):
     session = Session(link)
     session.command("arm")
     wait_for(lambda: link.status().mode == "armed", what="armed")
-    link.client.close()  # the dashboard is gone: no client connected
+    link.close()  # the dashboard is gone: none of its connections (E-STOP too) is left
     time.sleep(3.0)  # the loop's client timeout is 2 s; then its policy for a rig disarms
     again = connect(LoopRequest(name=NAME))  # a new dashboard re-attaches
     link.client = again.client  # (for the fixture's teardown)
