@@ -4,7 +4,9 @@ Every tick the controller's request passes through :meth:`Supervisor.command`,
 which sends the backend zero unless the loop is armed and every check holds:
 
 - the measurement is fresh: its own timestamp is at most ``stale_limit`` old;
-- the measured tilt is within ``tilt_limit``;
+- the measured tilt is inside the current :class:`~rwp_twin.runtime.tilt_band.TiltBand`
+  (±``tilt_limit`` around upright unless the loop set another band for what it runs:
+  swing-up allows the full circle, an experiment a band around hanging);
 - the wheel speed is within ``wheel_speed_limit`` (the driver's reading when it
   has one, else a difference of encoder angles over ``speed_window``, wide
   enough to average a coarse encoder's counts);
@@ -29,6 +31,7 @@ import numpy as np
 
 from rwp_twin.params import Params
 from rwp_twin.runtime.backend import Backend, Measurement
+from rwp_twin.runtime.tilt_band import TiltBand
 
 MODE_DISARMED, MODE_ARMED, MODE_ESTOP, MODE_FAULTED = range(4)
 MODE_NAMES = ("disarmed", "armed", "e-stop", "faulted")
@@ -79,6 +82,8 @@ class Supervisor:
         """The wheel speed last checked [rad/s]."""
         self._ref: tuple[float, float] | None = None
         self._fault_reported = False
+        self.band = TiltBand(0.0, limits.tilt_limit, "balance")
+        """Where the measured tilt may be while armed (default ±tilt_limit around upright)."""
 
     @property
     def armed(self) -> bool:
@@ -122,6 +127,19 @@ class Supervisor:
         if self.mode == MODE_ESTOP:
             self.mode = MODE_DISARMED
             self._emit("command", "e-stop released", "reset")
+
+    def set_band(self, band: TiltBand, reason: str) -> None:
+        """Judge the tilt by ``band`` from now on; recorded when it changes anything.
+
+        A band centred on upright is never wider than ``tilt_limit``: the limit is
+        fixed for the life of the loop, and only a band for another purpose (full
+        circle, around hanging) may differ from it.
+        """
+        if band.centre == 0.0 and band.half_width is not None:
+            band = TiltBand(0.0, min(band.half_width, self.limits.tilt_limit), band.name)
+        if band != self.band:
+            self.band = band
+            self._emit("command", "tilt band", reason, band=band.describe())
 
     # --- every tick ---------------------------------------------------------------
 
@@ -204,9 +222,9 @@ class Supervisor:
                 f"the newest measurement is {1e3 * age:.1f} ms old "
                 f"(limit {1e3 * limits.stale_limit:.1f} ms)"
             )
-        if not abs(m.theta) <= limits.tilt_limit:
+        if not self.band.contains(m.theta):
             return "tilt cut-off", (
-                f"measured tilt {m.theta:+.3f} rad beyond ±{limits.tilt_limit:g} rad"
+                f"measured tilt {m.theta:+.3f} rad outside the tilt band ({self.band.describe()})"
             )
         if not abs(self.wheel_speed) <= limits.wheel_speed_limit:
             return "wheel-speed limit", (
