@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 from rwp_twin.can.backend import ARMING, DISARMED, ENABLED, CanBackend, DriveFaultError
-from rwp_twin.can.emulator import EmulatorConfig, FaultPlan, OdriveEmulator
+from rwp_twin.can.emulator import EmulatorConfig, OdriveEmulator
+from rwp_twin.can.emulator_core import FaultPlan
 from rwp_twin.can.errors import CanBusError
 from rwp_twin.can.odrive import WATCHDOG_TIMER_EXPIRED, AxisState, OdriveCodec
 from rwp_twin.can.rig import Rig, load_rig

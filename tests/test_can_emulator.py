@@ -14,7 +14,8 @@ from collections import Counter
 import can
 import pytest
 
-from rwp_twin.can.emulator import EmulatorConfig, FaultPlan, OdriveEmulator, run_emulator
+from rwp_twin.can.emulator import EmulatorConfig, OdriveEmulator
+from rwp_twin.can.emulator_core import FaultPlan, run_emulator
 from rwp_twin.can.errors import MalformedFrame
 from rwp_twin.can.odrive import (
     ESTOP_REQUESTED,

@@ -24,7 +24,7 @@ from rwp_twin.can.canopen.drive402 import Cia402Drive
 from rwp_twin.can.canopen.emulator import CanopenEmulator, emulator_for_rig
 from rwp_twin.can.canopen.garbage import CanopenGarbage
 from rwp_twin.can.canopen.protocol import CanopenProtocol
-from rwp_twin.can.emulator import FaultPlan
+from rwp_twin.can.emulator_core import FaultPlan
 from rwp_twin.can.errors import CanConfigError, MalformedFrame
 from rwp_twin.can.rig import Rig, load_rig
 from rwp_twin.can.transport import BusConfig
@@ -363,7 +363,7 @@ def test_the_authors_rig_file_describes_their_set_up() -> None:
 def test_can_check_lists_nmt_state_statusword_identity_and_emergencies() -> None:
     import threading
 
-    from rwp_twin.can.emulator import run_emulator
+    from rwp_twin.can.emulator_core import run_emulator
     from rwp_twin.can.inventory import check_rig
 
     rig = _rig()

@@ -55,7 +55,7 @@ from typing import Any, Protocol
 
 from rwp_twin.bench.loop import timing_figures
 from rwp_twin.can.backend import CanBackend
-from rwp_twin.can.emulator import FaultPlan, run_emulator
+from rwp_twin.can.emulator_core import FaultPlan, run_emulator
 from rwp_twin.can.registry import emulator_for
 from rwp_twin.can.rig import Rig
 from rwp_twin.can.transport import SIMULATED_INTERFACES, close_bus, open_bus

@@ -13,20 +13,19 @@ drive's own limits (0x6072/0x6073 for CST; 0x6410:01 for Current Mode).
 Node ``pendulum_node`` is a CiA 406 encoder (its own LocalNode), unless the
 rig puts the pendulum on the drive's auxiliary input.
 
-Like the ODrive emulator this is pure logic on explicit times: frames in
-through :meth:`handle`, time through :meth:`update`, frames out through
-:meth:`pop_due`; :func:`rwp_twin.can.emulator.run_emulator` serves it on a
-bus. The package's network object is given an outbox instead of a bus, so
-every frame the LocalNodes send passes the fault injection (drop, latency,
-silence) like the emulator's own.
+The plant, the operator's hold, the fault injection and the serving loop are
+the ones the ODrive emulator has too (:mod:`rwp_twin.can.emulator_core`);
+"powered" here means the CiA 402 state machine has torque on. Pure logic on
+explicit times: frames in through :meth:`handle`, time through :meth:`update`,
+frames out through :meth:`pop_due`; :func:`rwp_twin.can.emulator_core.run_emulator`
+serves it on a bus. The package's network object is given an outbox instead of
+a bus, so every frame the LocalNodes send passes the fault injection (drop,
+latency, silence) like the emulator's own.
 """
 
 from __future__ import annotations
 
-import heapq
-import itertools
 import math
-import random
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -50,10 +49,9 @@ from rwp_twin.can.canopen.dictionary import (
 from rwp_twin.can.canopen.drive402 import Cia402Drive
 from rwp_twin.can.canopen.garbage import CanopenGarbage
 from rwp_twin.can.canopen.layout import DUMMY_UNSIGNED16, EVENT_DRIVEN, Entry, variable
-from rwp_twin.can.emulator import EmulatorStats, FaultPlan, _Cyclic
+from rwp_twin.can.emulator_core import Cyclic, EmulatorCore, FaultPlan
 from rwp_twin.can.rig import Rig
 from rwp_twin.params import Params
-from rwp_twin.plant import SimulatedPlant
 
 TAU = 2.0 * math.pi
 RPM = TAU / 60.0
@@ -160,8 +158,8 @@ class _Node:
         self.id = node_id
         self.od = od
         self.local.nmt._state = 127  # PRE-OPERATIONAL after the boot-up the emulator sends
-        self.heartbeat = _Cyclic(0.0)
-        self.event_timers: dict[int, _Cyclic] = {}
+        self.heartbeat = Cyclic(0.0)
+        self.event_timers: dict[int, Cyclic] = {}
         self.emergencies: list[str] = []
         # Decoding through the object dictionary costs microseconds per object: values and
         # the TPDO mapping are cached, and a write through the SDO server or an RPDO drops
@@ -226,7 +224,7 @@ class _Node:
         return bytes(data)
 
 
-class CanopenEmulator:
+class CanopenEmulator(EmulatorCore):
     """An emulated CANopen drive (and encoder) and the plant they sit on, on explicit times."""
 
     def __init__(
@@ -238,9 +236,15 @@ class CanopenEmulator:
         rng_seed: int | None = None,
         plant_options: dict[str, Any] | None = None,
     ) -> None:
-        self.params = params
         self.config = cfg = config or CanopenEmulatorConfig()
-        self.faults = faults or FaultPlan()
+        super().__init__(
+            params,
+            faults,
+            theta0=cfg.theta0,
+            hold_when_idle=cfg.hold_when_idle,
+            rng_seed=rng_seed,
+            plant_options=plant_options,
+        )
         self.csp = cfg.protocol == "cia402"
         auxiliary = cfg.pendulum_source == "auxiliary"
         if auxiliary == (cfg.wheel_node != cfg.pendulum_node):
@@ -248,10 +252,6 @@ class CanopenEmulator:
                 "the pendulum encoder needs a node of its own, or the wheel's with source "
                 "'auxiliary'"
             )
-        self.stats = EmulatorStats()
-        self._outbox: list[tuple[float, int, can.Message]] = []
-        self._sequence = itertools.count()
-        self._rng = random.Random(rng_seed)
         self._now = 0.0
         self.network = _OutboxNetwork(self)
         self.drive_node = _Node(
@@ -271,25 +271,13 @@ class CanopenEmulator:
         )
         self.drive = Cia402Drive(frozenset(modes))
         self._configure()
-        self.plant = SimulatedPlant(params, rng_seed=rng_seed, **(plant_options or {}))
-        # Compile the plant's kernels now, not at the pendulum's release.
-        self.plant.advance(0.0, 1e-4)
-        self.plant.measure()
-        self.plant.reset(theta0=cfg.theta0)
         self._garbage = CanopenGarbage(cfg, seed=rng_seed)
-        self._garbage_due = math.inf
-        self._plant_time: float | None = None
-        self._released = False
-        self.armed_at: float | None = None
-        """When the drive first reached OPERATION_ENABLED [s]."""
         self._frozen: dict[str, int] | None = None
         self._reading: tuple[float, dict[str, int]] | None = None
         self._error_raised = False
         self._latched_setpoint = 0
         self._host_heard: float | None = None
         self._consumer_tripped = False
-        self.last_current = 0.0
-        """Current flowing in the motor [A], twin direction, as of the last plant step."""
 
     # --- set-up ---------------------------------------------------------------------
 
@@ -358,19 +346,15 @@ class CanopenEmulator:
             self._consumer_tripped = False
 
     def _enabled(self, now: float) -> None:
-        self._released = True
         self._latched_setpoint = 0
-        if self.armed_at is None:
-            self.armed_at = now
-            if self.faults.garbage_rate > 0:
-                self._garbage_due = now
+        self.mark_enabled(now)
 
     # --- time -----------------------------------------------------------------------
 
     def start(self, now: float) -> None:
         """Begin at ``now`` [s]: boot-up messages, then heartbeats on their periods."""
         self._now = now
-        self._plant_time = now
+        super().start(now)
         for node in self._nodes():
             self.emit(
                 can.Message(
@@ -379,17 +363,15 @@ class CanopenEmulator:
             )
             node.heartbeat.due = now
             for number, _, _, _ in node.tpdos():
-                node.event_timers[number] = _Cyclic(0.0, due=now)
+                node.event_timers[number] = Cyclic(0.0, due=now)
 
     def next_wakeup(self) -> float:
         """The earliest time anything is due [s]."""
-        times = [self._garbage_due]
+        times = [self.next_frame_due()]
         for node in self._nodes():
             if node.heartbeat.period > 0:
                 times.append(node.heartbeat.due)
             times += [t.due for t in node.event_timers.values() if t.period > 0]
-        if self._outbox:
-            times.append(self._outbox[0][0])
         deadline = self._consumer_deadline()
         if deadline is not None:
             times.append(deadline)
@@ -403,30 +385,13 @@ class CanopenEmulator:
 
     # --- physics --------------------------------------------------------------------
 
-    def _advance_plant(self, now: float) -> None:
-        if self._plant_time is None:
-            self.start(now)
-        assert self._plant_time is not None
-        dt = now - self._plant_time
-        if dt <= 0:
-            return
-        self._plant_time = now
-        cfg = self.config
-        current = cfg.wheel_sign * self._drive_current()
-        if not self.drive.torque_on and (cfg.hold_when_idle or not self._released):
-            self._coast_held(dt)
-            self.last_current = 0.0
-        else:
-            self.plant.advance(current, dt)
-            self.last_current = float(self.plant.applied_current)
+    def powered(self) -> bool:
+        """Whether the CiA 402 state machine has torque on."""
+        return bool(self.drive.torque_on)
 
-    def _coast_held(self, dt: float) -> None:
-        x = self.plant.state
-        decay = math.exp(-self.params.flywheel.friction / self.params.rotor_inertia * dt)
-        speed = x[2] * decay
-        self.plant.reset(
-            theta0=self.config.theta0, wheel_speed0=speed, wheel_angle0=x[0] + speed * dt
-        )
+    def motor_current(self) -> float:
+        """The current the drive makes now [A], twin direction."""
+        return self.config.wheel_sign * self._drive_current()
 
     def _drive_current(self) -> float:
         """The current the drive makes now [A], drive direction, within its limits."""
@@ -460,7 +425,7 @@ class CanopenEmulator:
     def handle(self, message: can.Message, now: float) -> None:
         """A frame seen on the bus at ``now`` [s]."""
         self._now = now
-        self._advance_plant(now)
+        self.advance_plant(now)
         counters = self.stats.received
         if message.is_error_frame or message.is_extended_id or message.is_fd:
             counters.malformed["not_classic"] += 1
@@ -534,7 +499,7 @@ class CanopenEmulator:
                 node.local.set_data(entry.index, entry.subindex, data[offset : offset + width])
             offset += width
         if not self.csp:
-            self._advance_plant(self._now)
+            self.advance_plant(self._now)
 
     def _on_sync(self, now: float) -> None:
         node = self.drive_node
@@ -554,7 +519,7 @@ class CanopenEmulator:
     def update(self, now: float) -> None:
         """Advance to ``now`` [s]: physics, consumer heartbeat, faults, cyclic frames."""
         self._now = now
-        self._advance_plant(now)
+        self.advance_plant(now)
         self._check_consumer(now)
         self._apply_faults(now)
         for node in self._nodes():
@@ -573,14 +538,14 @@ class CanopenEmulator:
             for number, cob, entries, transmission in node.tpdos():
                 if transmission < 254:
                     continue
-                timer = node.event_timers.setdefault(number, _Cyclic(0.0, due=now))
+                timer = node.event_timers.setdefault(number, Cyclic(0.0, due=now))
                 timer.period = node.get(0x1800 + number - 1, 5) / 1e3
                 if timer.fire(now):
                     if not refreshed:
                         self._refresh(node)
                         refreshed = True
                     self._emit_pdo(node, cob, entries)
-        self._send_garbage(now)
+        self.send_garbage(now)
 
     def _check_consumer(self, now: float) -> None:
         deadline = self._consumer_deadline()
@@ -609,10 +574,6 @@ class CanopenEmulator:
             self._fault(INJECTED_FAULT_EMCY, now)
         if plan.freeze_after is not None and elapsed >= plan.freeze_after and self._frozen is None:
             self._frozen = self._encoder_values()
-
-    def _silent(self, now: float) -> bool:
-        after = self.faults.silent_after
-        return after is not None and self.armed_at is not None and now - self.armed_at >= after
 
     def _encoder_values(self) -> dict[str, int]:
         cfg, x = self.config, self.plant.state
@@ -656,41 +617,12 @@ class CanopenEmulator:
 
     def emit(self, message: can.Message) -> None:
         """Queue a frame through the fault injection (the LocalNodes' frames come here too)."""
-        now = self._now
-        if self._silent(now):
-            return
-        if self.faults.drop > 0 and self._rng.random() < self.faults.drop:
-            self.stats.dropped += 1
-            return
-        self.stats.sent[_kind(message.arbitration_id)] += 1
-        heapq.heappush(self._outbox, (now + self.faults.latency, next(self._sequence), message))
-
-    def pop_due(self, now: float) -> list[can.Message]:
-        """Frames whose (possibly delayed) send time has come, oldest first."""
-        due = []
-        while self._outbox and self._outbox[0][0] <= now:
-            due.append(heapq.heappop(self._outbox)[2])
-        return due
-
-    def _send_garbage(self, now: float) -> None:
-        plan = self.faults
-        while self._garbage_due <= now:
-            total = sum(self.stats.garbage.values())
-            if plan.garbage_count and total >= plan.garbage_count:
-                self._garbage_due = math.inf
-                return
-            if self._silent(now):
-                return
-            reason, message = self._garbage.frame()
-            self.stats.garbage[reason] += 1
-            heapq.heappush(self._outbox, (now, next(self._sequence), message))
-            self._garbage_due += 1.0 / plan.garbage_rate
+        self.queue(message, _kind(message.arbitration_id), self._now)
 
     # --- summary --------------------------------------------------------------------
 
     def summary(self) -> dict[str, Any]:
         """Plain data: frames, faults, the nodes' NMT and CiA 402 states, the plant."""
-        x = self.plant.state
         nodes = {}
         for node in self._nodes():
             entry: dict[str, Any] = {
@@ -708,24 +640,11 @@ class CanopenEmulator:
             nodes[str(node.id)] = entry
         return {
             "protocol": self.config.protocol,
-            "sent": dict(self.stats.sent),
-            "dropped": self.stats.dropped,
-            "send_errors": dict(self.stats.send_errors),
-            "received": self.stats.received.as_dict(),
-            "garbage_sent": dict(self.stats.garbage),
-            "watchdog_trips": self.stats.watchdog_trips,
-            "watchdog_overshoot_s": list(self.stats.watchdog_overshoot),
+            **self.common_summary(),
             "encoder_skipped": sum(
                 t.skipped for n in self._nodes() for t in n.event_timers.values()
             ),
             "axes": nodes,
-            "plant": {
-                "wheel_angle": float(x[0]),
-                "theta": float(x[1]),
-                "wheel_speed": float(x[2]),
-                "theta_dot": float(x[3]),
-                "current": float(x[4]),
-            },
         }
 
 

@@ -1,0 +1,333 @@
+"""What every emulated drive family shares: the plant behind it, the held pendulum, the
+outbox with fault injection, the garbage pacing and the real-time serving loop.
+
+A family (ODrive CAN Simple in :mod:`rwp_twin.can.emulator`, CANopen in
+:mod:`rwp_twin.can.canopen.emulator`) subclasses :class:`EmulatorCore` and says
+only what is its own: how frames are decoded and answered, when the drive makes
+torque (:meth:`EmulatorCore.powered`) and which current it makes
+(:meth:`EmulatorCore.motor_current`). Everything on explicit times [s], so tests
+step an emulator with no bus; :func:`run_emulator` serves one on a python-can bus.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import random
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import can
+
+from rwp_twin.can.errors import CanBusError
+from rwp_twin.can.protocol import FrameCounters
+from rwp_twin.can.transport import send_frame
+from rwp_twin.params import Params
+from rwp_twin.plant import SimulatedPlant
+
+
+@dataclass(frozen=True)
+class FaultPlan:
+    """Faults to inject; times [s] count from the drive's first enable."""
+
+    drop: float = 0.0
+    """Fraction of outgoing feedback frames silently dropped (0..1)."""
+    latency: float = 0.0
+    """Extra delay of every outgoing frame [s]."""
+    freeze_after: float | None = None
+    """From then on encoder readings repeat their last values (frames keep flowing)."""
+    silent_after: float | None = None
+    """From then on nothing at all is sent (the drive still acts on commands)."""
+    error_after: float | None = None
+    """Then raise a drive error (it disarms)."""
+    error_bits: int = 0x00000020
+    """ODrive error to raise; default DRV_FAULT (a CANopen drive sends its own EMCY)."""
+    garbage_rate: float = 0.0
+    """Malformed frames sent per second [1/s]."""
+    garbage_count: int = 0
+    """Stop after this many malformed frames (0 = no limit)."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.drop <= 1.0:
+            raise ValueError(f"drop must be in 0..1, got {self.drop!r}")
+        for name in ("latency", "garbage_rate"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        for name in ("freeze_after", "silent_after", "error_after"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if self.garbage_count < 0:
+            raise ValueError(f"garbage_count must be >= 0, got {self.garbage_count!r}")
+
+
+@dataclass
+class Cyclic:
+    """A periodic message on an absolute schedule; late ticks are skipped, not queued."""
+
+    period: float
+    due: float = 0.0
+    skipped: int = 0
+
+    def fire(self, now: float) -> bool:
+        """Whether it is due at ``now`` [s]; moves the schedule on past ``now``."""
+        if self.period <= 0 or now < self.due:
+            return False
+        self.due += self.period
+        if self.due <= now:
+            missed = math.floor((now - self.due) / self.period) + 1
+            self.skipped += missed
+            self.due += missed * self.period
+        return True
+
+
+@dataclass
+class EmulatorStats:
+    """What the emulator did, for its summary."""
+
+    sent: Counter[str] = field(default_factory=Counter)
+    dropped: int = 0
+    watchdog_trips: int = 0
+    watchdog_overshoot: list[float] = field(default_factory=list)
+    """For each trip: how long after the timeout it was detected [s]."""
+    garbage: Counter[str] = field(default_factory=Counter)
+    received: FrameCounters = field(default_factory=FrameCounters)
+    send_errors: Counter[str] = field(default_factory=Counter)
+
+
+class GarbageSource(Protocol):
+    """A family's malformed-frame generator."""
+
+    def frame(self) -> tuple[str, can.Message]:
+        """(why it is malformed, the frame)."""
+        ...
+
+
+class EmulatorCore:
+    """The plant, the operator's hold, the outbox with fault injection, the garbage pacing.
+
+    The emulated operator holds the pendulum still at ``theta0`` while the drive
+    makes no torque, as one holds a real pendulum before arming (the wheel coasts
+    on its bearing meanwhile); with ``hold_when_idle`` False it is let go for good
+    once the drive has been enabled once, so a disarmed pendulum falls (and turns
+    through the full circle if it has the energy).
+    """
+
+    def __init__(
+        self,
+        params: Params,
+        faults: FaultPlan | None,
+        *,
+        theta0: float,
+        hold_when_idle: bool,
+        rng_seed: int | None,
+        plant_options: dict[str, Any] | None,
+    ) -> None:
+        self.params = params
+        self.faults = faults or FaultPlan()
+        self.theta0 = theta0
+        self.hold_when_idle = hold_when_idle
+        self.stats = EmulatorStats()
+        self.plant = SimulatedPlant(params, rng_seed=rng_seed, **(plant_options or {}))
+        # Compile the plant's kernels now: compiling at the first step after the
+        # pendulum's release would stall the emulated drives for up to seconds.
+        self.plant.advance(0.0, 1e-4)
+        self.plant.measure()
+        self.plant.reset(theta0=theta0)
+        self.armed_at: float | None = None
+        """When the drive first made torque [s]."""
+        self.last_current = 0.0
+        """Current flowing in the motor [A], twin direction, as of the last plant step."""
+        self._rng = random.Random(rng_seed)
+        self._outbox: list[tuple[float, int, can.Message]] = []
+        self._sequence = itertools.count()
+        self._plant_time: float | None = None
+        self._released = False
+        self._garbage: GarbageSource | None = None
+        self._garbage_due = math.inf
+
+    # --- what a family says ---------------------------------------------------------
+
+    def start(self, now: float) -> None:
+        """Begin at ``now`` [s] (a family also puts its first frames due)."""
+        self._plant_time = now
+
+    def powered(self) -> bool:
+        """Whether the drive makes torque now (else the operator may hold the pendulum)."""
+        raise NotImplementedError
+
+    def motor_current(self) -> float:
+        """The current the drive makes now [A], twin direction."""
+        raise NotImplementedError
+
+    # --- physics --------------------------------------------------------------------
+
+    def advance_plant(self, now: float) -> None:
+        """Integrate the plant to ``now`` [s] with the current the drive makes."""
+        if self._plant_time is None:
+            self.start(now)
+        assert self._plant_time is not None
+        dt = now - self._plant_time
+        if dt <= 0:
+            return
+        self._plant_time = now
+        current = self.motor_current()
+        if not self.powered() and (self.hold_when_idle or not self._released):
+            self._coast_held(dt)
+            self.last_current = 0.0
+        else:
+            self.plant.advance(current, dt)
+            self.last_current = float(self.plant.applied_current)
+
+    def _coast_held(self, dt: float) -> None:
+        # Pendulum held still: the rotor spins on its bearing alone, J_r·ω̇ = −C_r·ω.
+        x = self.plant.state
+        decay = math.exp(-self.params.flywheel.friction / self.params.rotor_inertia * dt)
+        speed = x[2] * decay
+        self.plant.reset(theta0=self.theta0, wheel_speed0=speed, wheel_angle0=x[0] + speed * dt)
+
+    def mark_enabled(self, now: float) -> None:
+        """The drive has just started making torque: the pendulum is released, fault
+        times count from the first time, garbage starts."""
+        self._released = True
+        if self.armed_at is None:
+            self.armed_at = now
+            if self.faults.garbage_rate > 0:
+                self._garbage_due = now
+
+    def fault_time(self, now: float) -> float | None:
+        """Time since the first enable [s]; None before it."""
+        return None if self.armed_at is None else now - self.armed_at
+
+    # --- frames out -----------------------------------------------------------------
+
+    def silent(self, now: float) -> bool:
+        """Whether the injected silence has begun."""
+        elapsed, after = self.fault_time(now), self.faults.silent_after
+        return after is not None and elapsed is not None and elapsed >= after
+
+    def queue(self, message: can.Message, kind: str, now: float) -> None:
+        """Send ``message`` through the fault injection (silence, drop, latency)."""
+        if self.silent(now):
+            return
+        if self.faults.drop > 0 and self._rng.random() < self.faults.drop:
+            self.stats.dropped += 1
+            return
+        self.stats.sent[kind] += 1
+        heapq.heappush(self._outbox, (now + self.faults.latency, next(self._sequence), message))
+
+    def pop_due(self, now: float) -> list[can.Message]:
+        """Frames whose (possibly delayed) send time has come, oldest first."""
+        due = []
+        while self._outbox and self._outbox[0][0] <= now:
+            due.append(heapq.heappop(self._outbox)[2])
+        return due
+
+    def next_frame_due(self) -> float:
+        """When the next queued or garbage frame goes out [s] (inf: none)."""
+        return min(self._garbage_due, self._outbox[0][0] if self._outbox else math.inf)
+
+    def send_garbage(self, now: float) -> None:
+        """Queue the malformed frames due by ``now`` (they bypass drop and latency)."""
+        plan = self.faults
+        while self._garbage_due <= now:
+            total = sum(self.stats.garbage.values())
+            if (plan.garbage_count and total >= plan.garbage_count) or self._garbage is None:
+                self._garbage_due = math.inf
+                return
+            if self.silent(now):
+                return
+            reason, message = self._garbage.frame()
+            self.stats.garbage[reason] += 1
+            heapq.heappush(self._outbox, (now, next(self._sequence), message))
+            self._garbage_due += 1.0 / plan.garbage_rate
+
+    # --- summary --------------------------------------------------------------------
+
+    def common_summary(self) -> dict[str, Any]:
+        """Frames sent and received, faults, and the plant's state, as plain data."""
+        x = self.plant.state
+        return {
+            "sent": dict(self.stats.sent),
+            "dropped": self.stats.dropped,
+            "send_errors": dict(self.stats.send_errors),
+            "received": self.stats.received.as_dict(),
+            "garbage_sent": dict(self.stats.garbage),
+            "watchdog_trips": self.stats.watchdog_trips,
+            "watchdog_overshoot_s": list(self.stats.watchdog_overshoot),
+            "plant": {
+                "wheel_angle": float(x[0]),
+                "theta": float(x[1]),
+                "wheel_speed": float(x[2]),
+                "theta_dot": float(x[3]),
+                "current": float(x[4]),
+            },
+        }
+
+
+class Served(Protocol):
+    """What :func:`run_emulator` needs of an emulator."""
+
+    stats: EmulatorStats
+
+    def start(self, now: float) -> None: ...
+    def next_wakeup(self) -> float: ...
+    def handle(self, message: can.Message, now: float) -> None: ...
+    def update(self, now: float) -> None: ...
+    def pop_due(self, now: float) -> list[can.Message]: ...
+    def summary(self) -> dict[str, Any]: ...
+
+
+MAX_RECEIVE_SKEW = 1.0
+"""A frame stamped further than this from the wall clock [s] is taken at the time read."""
+
+
+def run_emulator(
+    emulator: Served,
+    bus: can.BusABC,
+    *,
+    duration: float | None = None,
+    stop: threading.Event | None = None,
+    clock: Callable[[], float] = time.monotonic,
+    wall_clock: Callable[[], float] = time.time,
+) -> dict[str, Any]:
+    """Serve ``emulator`` on ``bus`` in real time until ``duration`` [s] or ``stop``; summary.
+
+    Every frame waiting is handled before time moves on, each at the time the bus
+    stamped it on arrival: a drive acts on a frame when it arrives, so an emulator
+    that woke late (a busy or virtual machine) must not find the host's heartbeat
+    "late" only because it read it late.
+    """
+    stop = stop or threading.Event()
+    now = clock()
+    emulator.start(now)
+    end = math.inf if duration is None else now + duration
+    while not stop.is_set() and now < end:
+        # Wake for the next due frame, or at once when a frame arrives; 50 ms caps the
+        # wait so that a stop request is seen promptly.
+        wait = min(emulator.next_wakeup(), end) - clock()
+        message = bus.recv(timeout=min(max(wait, 0.0), 0.05))
+        handled = now
+        while message is not None:
+            now = clock()
+            offset = now - wall_clock()
+            stamped = message.timestamp + offset
+            if not abs(stamped - now) <= MAX_RECEIVE_SKEW:
+                stamped = now
+            handled = min(max(stamped, handled), now)
+            emulator.handle(message, handled)
+            message = bus.recv(timeout=0.0)
+        now = clock()
+        emulator.update(now)
+        for frame in emulator.pop_due(now):
+            try:
+                send_frame(bus, frame)
+            except CanBusError as exc:
+                emulator.stats.send_errors[str(exc).split(": ", 1)[-1]] += 1
+    return emulator.summary()
