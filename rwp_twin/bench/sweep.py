@@ -2,7 +2,10 @@
 
 The study is a robustness Monte Carlo on the rig preset (initial tilt, encoder
 bias and noise, ±10 % error of the torque constant and the pendulum mass,
-homd-bias, LQR designed on the nominal model). Measured in one process:
+homd-bias, LQR designed on the nominal model). Measured in one process,
+``--repeats`` times in alternation (batch, Dask, batch, Dask, …) so that a load
+that changes during the run weighs on both halves alike; the medians and their
+ratio are reported:
 
 1. the bare batch kernel: one :func:`rwp_twin.batch.run_batch` call over all
    scenarios on ``--workers`` numba threads (the per-scenario parameter sets,
@@ -42,6 +45,7 @@ def register(targets: argparse._SubParsersAction) -> None:
     add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate (default 1000)")
     add("--workers", type=int, default=2, help="Dask workers and batch threads (default 2)")
     add("--chunk-size", type=int, help="scenarios per task (default: about 10^6 steps)")
+    add("--repeats", type=int, default=3, help="alternating runs of each half (default 3)")
     add("--json", metavar="PATH", help="write the figures as JSON")
     parser.set_defaults(func=run)
 
@@ -87,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     from rwp_twin.studies.spec import parse_spec
     from rwp_twin.studies.store import merge
 
-    for name in ("scenarios", "workers"):
+    for name in ("scenarios", "workers", "repeats"):
         if getattr(args, name) < 1:
             raise UserError(f"--{name}: must be >= 1, got {getattr(args, name)}")
     data = bench_spec_data(args.scenarios, args.duration, args.rate, args.chunk_size)
@@ -98,48 +102,66 @@ def run(args: argparse.Namespace) -> int:
     total_steps = steps * len(scenarios)
     print(
         f"{len(scenarios)} scenarios x {steps} samples = {total_steps:.3g} scenario-steps, "
-        f"{len(plan)} chunks, {args.workers} workers; load average "
-        f"{os.getloadavg()[0]:.2f} at start"
+        f"{len(plan)} chunks, {args.workers} workers, {args.repeats} alternating runs; "
+        f"load average {os.getloadavg()[0]:.2f} at start"
     )
     everything = Chunk(index=0, rows=scenarios.scenario)
     arguments = batch_arguments(core_of(spec, scenarios), chunk_input(scenarios, everything))
     params = arguments.pop("params")
     threads = numba.get_num_threads()
     available = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]  # set at import
+
+    def bare_batch() -> tuple[float, Any]:
+        numba.set_num_threads(min(args.workers, available))
+        try:
+            start = time.perf_counter()
+            result = run_batch(params, **arguments)
+            return time.perf_counter() - start, result
+        finally:
+            numba.set_num_threads(threads)
+
     numba.set_num_threads(min(args.workers, available))
     try:
         run_batch(params[:4], **_first(arguments, 4))  # load the compiled kernel
-        start = time.perf_counter()
-        direct = run_batch(params, **arguments)
-        batch_seconds = time.perf_counter() - start
     finally:
         numba.set_num_threads(threads)
-    batch_rate = total_steps / batch_seconds
-    print(
-        f"batch kernel, {args.workers} threads: {batch_seconds:.2f} s, "
-        f"{batch_rate:.3g} scenario-steps/s"
-    )
+    expected: dict[str, np.ndarray] | None = None
+    batch_times: list[float] = []
+    dask_times: list[float] = []
+    identical = True
     start = time.perf_counter()
-    with dask_client(None, args.workers) as client, tempfile.TemporaryDirectory() as tmp:
+    with dask_client(None, args.workers) as client:
         load_kernels(client, spec, scenarios)
         ready = time.perf_counter() - start
-        out = Path(tmp)
-        (out / "chunks").mkdir()
-        start = time.perf_counter()
-        run_chunks(client, spec, scenarios, plan, out, progress=False)
-        dask_seconds = time.perf_counter() - start
-        table = merge(out, len(plan))
-        rows = {
-            name: table.column(name).to_numpy()
-            for name in ("success", "max_abs_theta", "rms_current")
-        }
+        for repeat in range(args.repeats):
+            seconds, direct = bare_batch()
+            batch_times.append(seconds)
+            if expected is None:
+                expected = judge(direct, spec.success)
+            with tempfile.TemporaryDirectory() as tmp:
+                out = Path(tmp)
+                (out / "chunks").mkdir()
+                start = time.perf_counter()
+                run_chunks(client, spec, scenarios, plan, out, progress=False)
+                dask_times.append(time.perf_counter() - start)
+                table = merge(out, len(plan))
+                for name in ("success", "max_abs_theta", "rms_current"):
+                    identical &= bool(np.array_equal(table.column(name).to_numpy(),
+                                                     expected[name]))
+            print(
+                f"run {repeat + 1}: batch kernel {args.workers} threads {batch_times[-1]:.2f} s, "
+                f"Dask {args.workers} workers {dask_times[-1]:.2f} s, "
+                f"ratio {batch_times[-1] / dask_times[-1]:.3f}; load average "
+                f"{os.getloadavg()[0]:.2f}"
+            )
+    batch_seconds = float(np.median(batch_times))
+    dask_seconds = float(np.median(dask_times))
+    batch_rate = total_steps / batch_seconds
     dask_rate = total_steps / dask_seconds
-    expected = judge(direct, spec.success)
-    identical = all(np.array_equal(rows[k], expected[k]) for k in rows)
     print(
-        f"Dask LocalCluster, {args.workers} workers: {dask_seconds:.2f} s, "
-        f"{dask_rate:.3g} scenario-steps/s (cluster start and kernel load {ready:.1f} s, "
-        "not counted)"
+        f"medians: batch kernel {batch_rate:.3g} scenario-steps/s ({batch_seconds:.2f} s), "
+        f"Dask LocalCluster {dask_rate:.3g} scenario-steps/s ({dask_seconds:.2f} s; cluster "
+        f"start and kernel load {ready:.1f} s, not counted)"
     )
     print(
         f"ratio {dask_rate / batch_rate:.3f}; identical figures: {identical}; load average "
@@ -156,8 +178,9 @@ def run(args: argparse.Namespace) -> int:
                 "steps_per_scenario": steps,
                 "workers": args.workers,
                 "chunks": len(plan),
-                "batch_seconds": batch_seconds,
-                "dask_seconds": dask_seconds,
+                "repeats": args.repeats,
+                "batch_seconds": batch_times,
+                "dask_seconds": dask_times,
                 "cluster_ready_seconds": ready,
                 "identical": identical,
                 "load_average": os.getloadavg()[0],
