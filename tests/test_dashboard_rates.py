@@ -44,7 +44,9 @@ def test_every_frame_reaches_the_client(dashboard):
           f", {rates['bytes'] / 1e6:.2f} MB/s")
     assert frames > 0
     assert rates["scene"] >= 0.5 * frames
-    charts = {k: v for k, v in rates.items() if k.startswith("plot:") and "recoverable" not in k}
+    # The live charts; the sizing curve and the model-fit monitor (a 2 Hz chart) aside.
+    charts = {k: v for k, v in rates.items() if k.startswith("plot:") and "recoverable" not in k
+              and "model fit" not in k}
     assert len(charts) == 6
     for name, rate in charts.items():
         assert rate >= 0.5 * frames, name

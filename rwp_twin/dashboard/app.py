@@ -20,16 +20,22 @@ from pathlib import Path
 import viser
 
 from rwp_twin.dashboard.access import DashboardAccess, guard, new_token
+from rwp_twin.dashboard.fit_monitor import FitMonitor, FitMonitorPlot
+from rwp_twin.dashboard.identify_panel import IdentifyPanel, IdentifyState, UseParams
 from rwp_twin.dashboard.launch import LoopRequest, connect, loop_spec, start, stop_owned
 from rwp_twin.dashboard.link import LoopLink, LoopStatus
 from rwp_twin.dashboard.panels import BACKEND_LABELS, BackendSwitch, Panels
 from rwp_twin.dashboard.plots import LivePlots
 from rwp_twin.dashboard.publisher import Feed, Publisher
 from rwp_twin.dashboard.replay import Loader, ReplayPanel
+from rwp_twin.dashboard.replay_estimator import ReplayEstimator
 from rwp_twin.dashboard.scene import TwinGeometry, TwinScene, place_camera
 from rwp_twin.dashboard.session import Session
+from rwp_twin.dashboard.telemetry import TelemetryWindow
 from rwp_twin.errors import UserError
-from rwp_twin.params import preset
+from rwp_twin.identify.model import Lumped
+from rwp_twin.identify.physical import lumped_of
+from rwp_twin.params import Params, preset
 from rwp_twin.runtime.recorder import load_recording
 
 PLOTS_WIDTH = 460
@@ -59,6 +65,7 @@ class Dashboard:
         token: str | None = None,
         switch_preset: BackendSwitch | None = None,
         opening_tilt: float | None = None,
+        use_params: UseParams | None = None,
     ) -> None:
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner regardless
             self.server = viser.ViserServer(host=host, port=port, label="rwp-twin",
@@ -75,6 +82,9 @@ class Dashboard:
         self._load_recording = load_recording
         self._lock = threading.RLock()
         self.publisher: Publisher | None = None
+        self._use_params = use_params
+        self.identify_state = IdentifyState()
+        """What the Identify folder fitted and used (kept across the rebuild after a restart)."""
         self._build(link)
 
     # --- layout -----------------------------------------------------------------------------
@@ -89,11 +99,18 @@ class Dashboard:
         gui.main_panel.dock_right()
         self.panels = Panels(gui, self.session, self._switch, self._switch_preset,
                              notify_all=self._notify_estop)
+        self.identify = IdentifyPanel(gui, self.session, self.identify_state, self._recordings,
+                                      self._use_params)
+        self.monitor = FitMonitor(self._monitor_model())
         plots_panel = gui.add_panel()
         with plots_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
             self.plots = LivePlots(gui)
+        with plots_panel.add_tab("Model fit", viser.Icon.CHART_DOTS):
+            self.monitor_plot = FitMonitorPlot(gui, self.monitor)
         with plots_panel.add_tab("Replay", viser.Icon.PLAYER_PLAY):
             self.replay = ReplayPanel(gui, self.scene, self._recordings, self._load_recording)
+            self.replay_estimator = ReplayEstimator(gui, lambda: self.session.params,
+                                                    self._replayed_path)
         plots_panel.dock_left()
         plots_panel.set_width(PLOTS_WIDTH)
         self.publisher = Publisher(
@@ -102,8 +119,29 @@ class Dashboard:
             wheel_speed_per_bias=lambda: self.session.wheel_speed_per_bias,
             on_status=self._show_status,
             on_resync=self.panels.sync,
+            on_window=self._monitor_window,
         )
         self.publisher.start()
+
+    def _monitor_model(self) -> Lumped:
+        """The model the twin's controller and estimators use: the identified constants
+        (friction included) when the twin runs them, else those of its parameters."""
+        used, params = self.identify_state.used, self.session.params
+        return used.lumped if used is not None and used.params == params else lumped_of(params)
+
+    def _monitor_window(self, window: TelemetryWindow) -> None:
+        """Feed the model-fit monitor from the live loop (a replay is not the twin's loop)."""
+        if self.replay.active:
+            return
+        model = self._monitor_model()
+        if model != self.monitor.lumped:  # e.g. a flywheel edit changed b2
+            self.monitor.set_model(model)
+        if self.monitor.update(window):
+            self.monitor_plot.update(float(window.t[-1]))
+
+    def _replayed_path(self) -> str | None:
+        replay = self.replay.replay
+        return None if replay is None else str(replay.recording.path)
 
     def _notify_estop(self, title: str, body: str) -> None:
         """A failed E-STOP, to every browser, until it is closed by hand."""
@@ -201,9 +239,27 @@ class BackendSwitcher:
         if getattr(old, "process", None) is None:
             raise UserError(f"parameters {name}: this dashboard attached to a running loop; "
                             f"start `rwp-twin serve --preset {name}` to use them")
-        self.request = dataclasses.replace(self.request, params=preset(name))
+        self.request = dataclasses.replace(self.request, params=preset(name), plant_options={})
         threading.Thread(target=self._switch, args=(dashboard, "sim"), daemon=True).start()
         return f"restarting the simulated plant on the {name} preset…"
+
+    def switch_params(self, params: Params, plant_options: dict[str, float], label: str) -> str:
+        """Restart the simulated loop this dashboard started on ``params`` with the plant's
+        ``plant_options`` (the Identify folder's *Use for the twin*)."""
+        dashboard = self.dashboard
+        assert dashboard is not None
+        old = dashboard.link
+        if old.backend != "sim":
+            raise UserError("use for the twin: the CAN rig is the real thing; switch the "
+                            "backend to the simulated plant first")
+        if getattr(old, "process", None) is None:
+            raise UserError("use for the twin: this dashboard attached to a running loop; "
+                            "write the parameters (`rwp-twin identify --out`) and serve them")
+        self.request = dataclasses.replace(self.request, params=params,
+                                           plant_options=dict(plant_options))
+        threading.Thread(target=self._switch, args=(dashboard, "sim"), daemon=True).start()
+        return (f"restarting the simulated plant on the parameters {label}: a1 = "
+                f"{params.a1:.5g}, b1 = {params.b1:.5g}, b2 = {params.b2:.5g}…")
 
     def _switch(self, dashboard: Dashboard, backend: str) -> None:
         """Stop the old loop (zero current), start the new one; fall back if it fails."""
@@ -241,6 +297,7 @@ def serve(request: LoopRequest, *, host: str = "127.0.0.1", port: int = 8080,
                               recordings=lambda: list_recordings(recordings),
                               load_recording=load_recording,
                               switch_preset=switcher.switch_preset,
+                              use_params=switcher.switch_params,
                               opening_tilt=OPENING_TILT if owned_sim else None)
     except BaseException:
         if keep_loop:

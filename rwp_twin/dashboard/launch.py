@@ -13,8 +13,9 @@ started with ``--keep-loop`` (:mod:`rwp_twin.runtime.lifetime`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from rwp_twin.dashboard.runtime_link import RuntimeLink
 from rwp_twin.errors import UserError
@@ -45,6 +46,9 @@ class LoopRequest:
     """'sim' or 'can'; None takes whatever runs under ``name`` (sim when none does)."""
     params: Params | None = None
     """Parameters of a simulated plant the dashboard starts."""
+    plant_options: dict[str, Any] = field(default_factory=dict)
+    """Options of that simulated plant beyond the parameter file (Coulomb friction, current
+    lag: what the Identify folder fits and the file format cannot hold)."""
     rig: Path | None = None
     """Rig file for the CAN backend."""
     record: Path | None = None
@@ -78,7 +82,7 @@ def loop_spec(request: LoopRequest, backend: str) -> LoopSpec:
     else:
         if request.params is None:
             raise UserError("backend sim: needs parameters")
-        params, options = request.params, {}
+        params, options = request.params, dict(request.plant_options)
     simulated = backend == "sim"
     config = LoopConfig(
         rate=request.rate,

@@ -92,12 +92,15 @@ class Publisher:
         wheel_speed_per_bias: Callable[[], float],
         on_status: Callable[[LoopStatus], None],
         on_resync: Callable[[], None] = lambda: None,
+        on_window: Callable[[TelemetryWindow], None] = lambda _window: None,
         rate: float = FRAME_RATE,
     ) -> None:
         self._server = server
         self._scene, self._plots = scene, plots
         self._feed, self._geometry = feed, geometry
         self._ratio, self._on_status, self._on_resync = wheel_speed_per_bias, on_status, on_resync
+        self._on_window = on_window
+        """Called with each frame's window after the plots (the model-fit monitor)."""
         self._period = 1.0 / rate
         self._stop = threading.Event()
         self.stats = PublisherStats()
@@ -132,6 +135,7 @@ class Publisher:
                 return
             self._scene.show_pose(*pose_of(window))
             self._plots.update(window, self._ratio())
+            self._on_window(window)
 
     def _run(self) -> None:
         start, cpu0 = time.perf_counter(), time.thread_time()

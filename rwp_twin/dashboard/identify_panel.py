@@ -1,0 +1,373 @@
+"""The Identify folder: fit the model to measured logs, look at the fit, make it the twin.
+
+The user picks logs (the shipped authors' logs, the project's recordings
+directory, or any paths typed, ``;``-separated), *Fit* runs the same fit as
+``rwp-twin identify`` (:func:`rwp_twin.identify.fit.fit`) on a thread of its
+own, never on viser's pool of callback threads nor in the loop, and the folder
+shows the constants with their standard errors ("not identifiable" where the
+fit says so) and measured against predicted θ and wheel angle per file.
+*Use for the twin* restarts the simulated loop on the identified parameter set
+(:func:`rwp_twin.identify.physical.params_of`) with the Coulomb friction and
+current lag the file format cannot hold as plant options: the same path as the
+Plant folder's preset change, so the loop rebuilds the plant, the LQR and the
+estimators' model parts from them.
+
+What was fitted survives the dashboard's rebuild after a loop restart: it is
+kept in an :class:`IdentifyState` the dashboard owns, and each rebuilt folder
+shows it.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import viser
+
+from rwp_twin.dashboard.axes import PADDING_PX, format_tick, layout_for, nice_step
+from rwp_twin.dashboard.inputs import Guard, StatusLine
+from rwp_twin.dashboard.session import Session
+from rwp_twin.dashboard.telemetry import decimation_indices
+from rwp_twin.errors import UserError
+from rwp_twin.identify.fit import FitResult, fit
+from rwp_twin.identify.logs import expand_paths, read_logs
+from rwp_twin.identify.model import LUMPED_NAMES, LUMPED_UNITS, Lumped
+from rwp_twin.identify.physical import coulomb_torques, lumped_of, params_of
+from rwp_twin.identify.validate import predict
+from rwp_twin.params import PRESETS, Params, preset
+
+SHIPPED_LOGS = Path(__file__).resolve().parents[2] / "tests" / "data" / "rig-2018"
+"""The authors' logs shipped with the repository (a checkout; absent from a wheel)."""
+TWIN_BASE = "the twin's parameters"
+"""Base-parameters choice: the parameters the loop runs now."""
+MAX_POINTS = 600
+"""Most samples sent per plotted series."""
+
+UseParams = Callable[[Params, dict[str, float], str], str]
+"""Restart the simulated loop on (parameters, plant options, what they are); a report."""
+
+
+@dataclass(frozen=True)
+class FileFit:
+    """Measured against predicted traces of one fitted log."""
+
+    file: str
+    kind: str
+    t: np.ndarray
+    """Time since the log's first sample [s]."""
+    theta: np.ndarray
+    """Measured θ [rad]."""
+    theta_predicted: np.ndarray
+    wheel: np.ndarray
+    """Measured wheel angle relative to its start [rad]."""
+    wheel_predicted: np.ndarray
+    theta_rms: float
+    wheel_rms: float
+
+
+@dataclass(frozen=True)
+class Identified:
+    """One dashboard fit: the constants, the parameter set written, traces per file."""
+
+    result: FitResult
+    params: Params
+    coulomb: tuple[float, float]
+    """(pivot, bearing) Coulomb friction torques [N·m]."""
+    files: tuple[FileFit, ...]
+    sources: tuple[str, ...]
+
+    @property
+    def lumped(self) -> Lumped:
+        """The fitted lumped constants."""
+        return self.result.lumped
+
+    def plant_options(self) -> dict[str, float]:
+        """What the parameter file cannot hold, as options of the simulated plant."""
+        options = {"coulomb_pendulum": self.coulomb[0], "coulomb_wheel": self.coulomb[1]}
+        if self.result.current_lag is not None:
+            options["current_lag"] = self.result.current_lag
+        return options
+
+    def label(self) -> str:
+        """What the twin runs once these are used, for status lines."""
+        return f"identified from {len(self.sources)} log(s)"
+
+
+def split_paths(text: str) -> list[str]:
+    """The ``;``-separated paths typed (blank entries dropped)."""
+    return [part.strip() for part in text.split(";") if part.strip()]
+
+
+def _check_readable(paths: list[str]) -> list[str]:
+    """The logs ``paths`` stand for; FIFOs and devices are refused without being opened
+    (reading one would block the fit's thread for good)."""
+    out = []
+    for path in expand_paths(paths):
+        p = Path(path)
+        if not p.exists():
+            raise UserError(f"identify: {path}: no such file or directory")
+        if not (p.is_file() or p.is_dir()):
+            raise UserError(f"identify: {path}: not a regular file (a FIFO or a device?)")
+        out.append(path)
+    return out
+
+
+def identify_logs(paths: list[str], base: Params) -> Identified:
+    """Fit the logs at ``paths`` jointly from ``base`` (as ``rwp-twin identify`` does).
+
+    ``base`` supplies the prior of what the logs do not determine and the weighed
+    masses the written parameter set keeps. UserError when a log cannot serve or
+    the constants describe no rig.
+    """
+    if not paths:
+        raise UserError("identify: choose logs or type their paths")
+    logs = read_logs(_check_readable(paths))
+    result = fit(logs, lumped_of(base))
+    params = params_of(result.lumped, base)
+    coulomb = coulomb_torques(result.lumped, params.motor.torque_constant)
+    files = []
+    for log in logs:
+        row = predict(log, result.lumped)
+        files.append(FileFit(log.file, log.kind, log.t - log.t[0], log.theta, row["theta"],
+                             log.wheel - log.wheel[0], row["wheel_angle"],
+                             row["theta_rms"], row["wheel_rms"]))
+    return Identified(result, params, coulomb, tuple(files), tuple(log.file for log in logs))
+
+
+def _fmt(value: float | None) -> str:
+    if value is None or not math.isfinite(value):
+        return "—"
+    return f"{value:.5g}".replace("-", "−")
+
+
+def constants_markdown(found: Identified, base: Params) -> str:
+    """The constants with standard errors, notes, and the base's values, as a markdown table."""
+    result = found.result
+    prior = lumped_of(base).as_dict()
+    rows = ["| constant | fitted ± s.e. | unit | base |", "|---|---|---|---|"]
+    for name in LUMPED_NAMES:
+        value, error = getattr(result.lumped, name), result.stderr.get(name)
+        if name in result.not_identifiable:
+            shown = f"{_fmt(value)} (**not identifiable**)"
+        elif name in result.fixed:
+            shown = f"{_fmt(value)} (fixed)"
+        else:
+            shown = _fmt(value) + (f" ± {error:.2g}" if error is not None else "")
+            if name in result.at_bound:
+                shown += " (at its bound)"
+        rows.append(f"| {name} | {shown} | {LUMPED_UNITS[name]} | {_fmt(prior.get(name))} |")
+    if result.current_lag is not None:
+        lag_error = result.current_lag_stderr
+        rows.append(f"| current lag | {_fmt(result.current_lag * 1e3)}"
+                    + (f" ± {lag_error * 1e3:.2g}" if lag_error is not None else "")
+                    + " | ms | — |")
+    p = found.params
+    fits = "  \n".join(f"{Path(f.file).name} ({f.kind}): θ RMS {f.theta_rms:.4f} rad, wheel "
+                       f"RMS {f.wheel_rms:.3f} rad" for f in found.files)
+    return ("\n".join(rows) + f"\n\nJ = {p.J:.5g} kg·m², J_r = {p.rotor_inertia:.5g} kg·m², "
+            f"ml = {p.ml:.5g} kg·m (k = {p.motor.torque_constant:g} N·m/A); Coulomb torques "
+            f"pivot {found.coulomb[0]:.3g} N·m, bearing {found.coulomb[1]:.3g} N·m.  \n"
+            f"Open-loop fit: {fits}")
+
+
+def twin_line(params: Params, identified: Identified | None) -> str:
+    """The model the twin runs now: a1, b1, b2 and where they come from."""
+    source = "identified" if identified is not None and identified.params == params else \
+        "its start parameters"
+    return (f"The twin runs a1 = {_fmt(params.a1)} 1/s², b1 = {_fmt(params.b1)} rad/(s²·A), "
+            f"b2 = {_fmt(params.b2)} rad/(s²·A) ({source}).")
+
+
+@dataclass
+class IdentifyState:
+    """What the Identify folder found and used; outlives the folder's rebuilds."""
+
+    found: Identified | None = None
+    """The last successful fit."""
+    base: Params | None = None
+    """The base parameters of that fit."""
+    used: Identified | None = None
+    """The fit the twin was last restarted on."""
+    running: bool = False
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    panel: IdentifyPanel | None = None
+    """The folder shown now (the dashboard rebuilds it after a loop restart)."""
+
+
+def default_choices(recordings: Callable[[], list[str]] | None) -> tuple[str, ...]:
+    """Offered log sets: the shipped authors' logs (all, then each), then the recordings."""
+    found: list[str] = []
+    if SHIPPED_LOGS.is_dir():
+        found.append(str(SHIPPED_LOGS))
+        found += sorted(str(p) for p in SHIPPED_LOGS.glob("*.csv"))
+    if recordings is not None:
+        found += recordings()
+    return tuple(found) or ("(none found)",)
+
+
+def _x_axis(end: float) -> dict[str, Any]:
+    step = nice_step(end, 6)
+    splits = [float(v) for v in np.arange(0.0, end + step / 2, step)]
+    return {"splits": splits, "values": [format_tick(v, 0) for v in splits],
+            "label": "t [s]", "labelSize": 18}
+
+
+class IdentifyPanel:
+    """The Identify folder (see the module docstring)."""
+
+    def __init__(self, gui: viser.GuiApi, session: Session, state: IdentifyState,
+                 recordings: Callable[[], list[str]] | None, use_params: UseParams | None,
+                 lock: threading.RLock | None = None) -> None:
+        self._gui, self._session, self._state = gui, session, state
+        self._use_params = use_params
+        folder = gui.add_folder("Identify", expand_by_default=False)
+        with folder:
+            self.twin = gui.add_markdown("")
+            choices = default_choices(recordings)
+            self.logs = gui.add_dropdown("logs", choices, initial_value=choices[0])
+            self.paths = gui.add_text("or paths (;-separated)", "")
+            names = (*PRESETS, TWIN_BASE)
+            self.base = gui.add_dropdown("base (masses kept)", names,
+                                         initial_value="rig" if "rig" in PRESETS else names[0])
+            self.fit_button = gui.add_button("Fit", icon=viser.Icon.CHART_DOTS)
+            self.use_button = gui.add_button("Use for the twin", icon=viser.Icon.CHECK,
+                                             disabled=True)
+            self.constants = gui.add_markdown("")
+            self.file = gui.add_dropdown("show file", ("(fit first)",), visible=False)
+            self.theta_plot = self._plot("θ measured vs predicted [rad]")
+            self.wheel_plot = self._plot("wheel angle measured vs predicted [rad]")
+            self.guard = Guard(StatusLine(gui, order=1000.0), lock)
+        self.guard.bind_button(self.fit_button, self.start_fit)
+        self.guard.bind_button(self.use_button, self.use_for_twin)
+        self.guard.bind(self.file, self._show_file)
+        state.panel = self
+        self.show()
+
+    def _plot(self, title: str) -> viser.GuiUplotHandle:
+        empty = np.zeros(2)
+        return self._gui.add_uplot(
+            data=(np.array([0.0, 1.0]), empty, empty),
+            series=({"label": "t [s]"},
+                    {"label": "measured", "stroke": "#ff7f0e", "width": 1.5},
+                    {"label": "predicted", "stroke": "#1f77b4", "width": 1.5, "dash": [6, 4]}),
+            title=title, scales={"x": {"time": False}}, legend={"live": False},
+            aspect=2.0, padding=PADDING_PX, visible=False)
+
+    # --- actions ----------------------------------------------------------------------------
+
+    def _chosen_paths(self) -> list[str]:
+        typed = split_paths(self.paths.value)
+        if typed:
+            return typed
+        if self.logs.value == "(none found)":
+            raise UserError("identify: no logs found; type the path of a log or a directory")
+        return [self.logs.value]
+
+    def _base(self) -> Params:
+        name = self.base.value
+        if name == TWIN_BASE:
+            return self._session.link.params
+        if name not in PRESETS:
+            raise UserError(f"base: {name!r} is not one of {', '.join((*PRESETS, TWIN_BASE))}")
+        return preset(name)
+
+    def start_fit(self) -> str:
+        """Fit the chosen logs on a thread of its own; the outcome appears in the folder."""
+        paths, base = self._chosen_paths(), self._base()
+        state = self._state
+        with state.lock:
+            if state.running:
+                raise UserError("identify: a fit is running; wait for it to end")
+            state.running = True
+        threading.Thread(target=self._fit, args=(paths, base), daemon=True,
+                         name="identify-fit").start()
+        return f"fitting {', '.join(Path(p).name or p for p in paths)}…"
+
+    def _fit(self, paths: list[str], base: Params) -> None:
+        state = self._state
+        try:
+            found = identify_logs(paths, base)
+        except UserError as exc:
+            self._report(str(exc), rejected=True)
+            return
+        except Exception as exc:  # a bug must not vanish with the thread
+            self._report(f"identify: failed ({type(exc).__name__}: {exc})", rejected=True)
+            return
+        finally:
+            with state.lock:
+                state.running = False
+        with state.lock:
+            state.found, state.base = found, base
+        panel = state.panel or self  # the folder may have been rebuilt meanwhile
+        panel.show()
+        self._report(f"fitted {len(found.files)} log(s): a1 = {_fmt(found.lumped.a1)}, "
+                     f"b1 = {_fmt(found.lumped.b1)}, b2 = {_fmt(found.lumped.b2)}")
+
+    def _report(self, message: str, rejected: bool = False) -> None:
+        status = (self._state.panel or self).guard.status
+        if rejected:
+            status.reject(message)
+        else:
+            status.accepted(message)
+
+    def use_for_twin(self) -> str:
+        """Restart the simulated loop on the identified parameters and plant options."""
+        found = self._state.found
+        if found is None:
+            raise UserError("use for the twin: fit first")
+        if self._use_params is None:
+            raise UserError("use for the twin: this dashboard cannot restart the loop "
+                            "(write the parameters with `rwp-twin identify --out` and serve them)")
+        report = self._use_params(found.params, found.plant_options(), found.label())
+        self._state.used = found
+        return report
+
+    def _show_file(self, name: Any) -> str:
+        found = self._state.found
+        if found is None:
+            raise UserError("identify: fit first")
+        match = [f for f in found.files if Path(f.file).name == name]
+        if not match:
+            raise UserError(f"show file: {name!r} was not fitted")
+        self._draw(match[0])
+        return f"showing {name}"
+
+    # --- drawing ----------------------------------------------------------------------------
+
+    def show(self) -> None:
+        """Redraw from the state: the twin's model, the constants, the first file's traces."""
+        state, params = self._state, self._session.params
+        self.twin.content = twin_line(params, state.used)
+        found = state.found
+        if found is None:
+            self.constants.content = ("Fit the seed's current-input model (with friction) to "
+                                      "measured logs, as `rwp-twin identify` does.")
+            return
+        assert state.base is not None
+        self.constants.content = constants_markdown(found, state.base)
+        names = tuple(Path(f.file).name for f in found.files)
+        self.file.options = names
+        self.guard.set(self.file, names[0])
+        self.file.visible = True
+        self.use_button.disabled = self._session.link.backend != "sim"
+        self._draw(found.files[0])
+
+    def _draw(self, item: FileFit) -> None:
+        keep = decimation_indices(np.arange(len(item.t)), MAX_POINTS)
+        x = item.t[keep]
+        for plot, measured, predicted in ((self.theta_plot, item.theta, item.theta_predicted),
+                                          (self.wheel_plot, item.wheel, item.wheel_predicted)):
+            m, p = measured[keep], np.nan_to_num(predicted[keep], nan=0.0, posinf=0.0,
+                                                 neginf=0.0)
+            both = np.concatenate([m, p])
+            layout = layout_for(float(both.min()), float(both.max()), 0.002)
+            plot.scales = {"x": {"time": False, "range": (0.0, float(x[-1]))},
+                           "y": {"auto": False, "range": (layout.low, layout.high)}}
+            plot.axes = (_x_axis(float(x[-1])), layout.axis(scale="y"))
+            plot.data = (x, m, p)
+            plot.visible = True
