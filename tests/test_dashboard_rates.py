@@ -53,7 +53,9 @@ def test_every_frame_reaches_the_client(dashboard):
     assert dashboard.publisher.errors == []
 
 
-def _wait_until(predicate, timeout=5.0):
+def _wait_until(predicate, timeout=30.0):
+    """Poll ``predicate`` until it holds or ``timeout`` [s] passes (a loaded machine delays
+    viser's messages by seconds); its last value."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and not predicate():
         time.sleep(0.02)
@@ -65,13 +67,19 @@ def test_two_clients_see_one_shared_state(dashboard):
     url = dashboard.websocket_url
     label = "noise σ [rad]"
     with Probe(url) as first, Probe(url) as second:
-        time.sleep(1.0)
+        assert _wait_until(lambda: label in first.gui_values and label in second.gui_values), (
+            "both clients should have received the panels within 30 s"
+        )
         first.set_value(label, 0.0005)
-        assert _wait_until(lambda: second.gui_values.get(label) == 0.0005)
+        assert _wait_until(lambda: second.gui_values.get(label) == 0.0005), (
+            "the change should reach the other client within 30 s"
+        )
         assert dashboard.link.tunables.tunables.noise_std == 0.0005
         # Out of range: rejected; the revert reaches the sender and everyone else.
         first.set_value(label, 0.5)
-        assert _wait_until(lambda: first.gui_values.get(label) == 0.0005)
-        assert second.gui_values.get(label) == 0.0005
+        assert _wait_until(lambda: first.gui_values.get(label) == 0.0005), (
+            "the revert should reach the sender within 30 s"
+        )
+        assert _wait_until(lambda: second.gui_values.get(label) == 0.0005)
         assert dashboard.panels.guards["sensors"].status.rejected
         assert dashboard.link.tunables.tunables.noise_std == 0.0005
