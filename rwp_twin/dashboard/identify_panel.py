@@ -225,7 +225,8 @@ class IdentifyPanel:
                  lock: threading.RLock | None = None) -> None:
         self._gui, self._session, self._state = gui, session, state
         self._use_params = use_params
-        folder = gui.add_folder("Identify", expand_by_default=False)
+        # Open when rebuilt after a fit (the loop restart of Use for the twin rebuilds it).
+        folder = gui.add_folder("Identify", expand_by_default=state.found is not None)
         with folder:
             self.twin = gui.add_markdown("")
             choices = default_choices(recordings)

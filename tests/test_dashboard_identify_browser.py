@@ -1,0 +1,135 @@
+"""In Chromium: the Identify folder fits the shipped logs and makes them the twin; the Replay
+tab's estimator redraws when a gain changes.
+
+A dashboard on a live simulated loop (the `rig` preset) that can restart its loop, as
+`rwp-twin serve` builds it. Everything is driven through the page: the folder is opened
+and *Fit* clicked with the mouse, the constants are read from the page's text, *Use for
+the twin* restarts the loop and the folder's status line in the page shows the new
+a1, b1, b2; in the Replay tab *Run estimator on log* draws the estimate of the shipped
+chirp, and typing another HOMD gain makes the chart in the page hold new data. Waits poll
+the page's state with deadlines (software WebGL makes the page slow on this machine).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+from browser import artifact_path, browser_page, chromium_browser  # noqa: F401  (fixtures)
+
+from rwp_twin.dashboard.app import BackendSwitcher, Dashboard
+from rwp_twin.dashboard.identify_panel import SHIPPED_LOGS
+from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
+from rwp_twin.params import rig
+
+REPLAY_CHART = "replay θ̇: estimate vs smoothed reference [rad/s]"
+FIT_CHART = "θ measured vs predicted [rad]"
+
+_CHART_DATA = """title => {
+  const charts = Object.values(window.__viserTestpoints?.uplots ?? {});
+  const found = charts.find(c => c.chart.root.querySelector('.u-title')?.textContent === title);
+  return found ? found.chart.data.map(series => Array.from(series)) : null;
+}"""
+
+
+@pytest.fixture(scope="module")
+def dashboard():
+    request = LoopRequest(name=f"test-identify-browser-{os.getpid()}", params=rig())
+    switcher = BackendSwitcher(request)
+    board = Dashboard(start(request, "sim"), port=0, switch_backend=switcher,
+                      switch_preset=switcher.switch_preset, use_params=switcher.switch_params)
+    switcher.dashboard = board
+    yield board
+    board.stop()
+    stop_owned(board.link)
+
+
+def _wait(page, predicate, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        page.wait_for_timeout(200)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what} (polled in the page; "
+                         "a loaded machine renders slowly)")
+
+
+def _open(page, dashboard) -> None:
+    page.goto(dashboard.url)
+    page.get_by_text("Identify", exact=True).first.wait_for(timeout=120_000)
+
+
+def _press(page, locator) -> None:
+    """Click the middle of ``locator`` with the mouse. Not Playwright's ``click``: software
+    WebGL can keep the page too busy for it to see the element settle within its timeout."""
+    locator.wait_for(timeout=60_000)
+    locator.scroll_into_view_if_needed()
+    box = locator.bounding_box()
+    page.mouse.click(box["x"] + 0.5 * box["width"], box["y"] + 0.5 * box["height"])
+
+
+def _click(page, handle) -> None:
+    _press(page, page.locator(f"[id='{handle._impl.uuid}']"))
+
+
+def _page_text(page) -> str:
+    return page.evaluate("() => document.body.innerText")
+
+
+@pytest.mark.skipif(not SHIPPED_LOGS.is_dir(), reason="needs the repository's tests/data")
+def test_the_identify_folder_fits_the_shipped_logs_and_becomes_the_twin(browser_page, dashboard):  # noqa: F811
+    page = browser_page
+    _open(page, dashboard)
+    _press(page, page.get_by_text("Identify", exact=True).first)
+    panel = dashboard.identify
+    assert panel.logs.value == str(SHIPPED_LOGS)  # the default: all five shipped logs
+    _click(page, panel.fit_button)
+    _wait(page, lambda: "fitted 5 log(s)" in _page_text(page), 180, "the fit's report")
+    text = _page_text(page)
+    for name in ("a1", "b1", "b2", "wheel_coulomb", "current lag"):
+        assert name in text
+    assert "48.8" in text and "±" in text  # a1 with its standard error (docs: 48.87)
+    data = _wait(page, lambda: page.evaluate(_CHART_DATA, FIT_CHART), 60, "the fit chart")
+    assert len(data) == 3 and len(data[0]) > 100 and max(data[0]) > 9.9
+    page.screenshot(path=str(artifact_path("dashboard-identify.png")))
+
+    old = dashboard.link
+    _click(page, dashboard.identify.use_button)
+    # The loop restarts and the dashboard rebuilds; the new folder states the twin's model.
+    _wait(page, lambda: dashboard.link is not old, 120, "the loop restart")
+    _open(page, dashboard)
+    found = dashboard.identify_state.found
+    expected = f"a1 = {found.params.a1:.5g}"
+    _wait(page, lambda: expected in _page_text(page) and "(identified)" in _page_text(page),
+          60, f"'{expected} … (identified)' in the page")
+    assert f"b1 = {found.params.b1:.5g}".replace("-", "−") in _page_text(page)
+    assert dashboard.link.params == found.params
+    assert dashboard.link.params.a1 == pytest.approx(found.lumped.a1, rel=1e-9)
+    status = dashboard.link.status()
+    assert status.connected and status.mode == "armed"  # the identified twin balances
+    assert dashboard.monitor.lumped == found.lumped  # the shadow model is the identified one
+
+
+@pytest.mark.skipif(not SHIPPED_LOGS.is_dir(), reason="needs the repository's tests/data")
+def test_the_replay_estimator_redraws_when_a_gain_changes(browser_page, dashboard):  # noqa: F811
+    page = browser_page
+    _open(page, dashboard)
+    _press(page, page.get_by_text("Replay", exact=True).first)
+    estimator = dashboard.replay_estimator
+    _click(page, estimator.run_button)
+    first = _wait(page, lambda: page.evaluate(_CHART_DATA, REPLAY_CHART), 60, "the replay chart")
+    runs = estimator.runs
+    field = page.locator(f"[id='{estimator.inputs['gains']._impl.uuid}']")
+    field.scroll_into_view_if_needed()
+    field.fill("3")
+    field.press("Enter")
+    _wait(page, lambda: estimator.runs > runs, 60, "the re-run after the gain change")
+    assert estimator.options["gains"][0] == 3.0
+    redrawn = _wait(page, lambda: (d := page.evaluate(_CHART_DATA, REPLAY_CHART)) != first and d,
+                    60, "the chart in the page to hold the new estimate")
+    assert redrawn[1] == first[1]  # the reference is the same log's
+    assert redrawn[2] != first[2]  # the estimate changed with the gain
+    assert "k (k1, k2) = (3.0, 12.0)" in _page_text(page)
+    page.screenshot(path=str(artifact_path("dashboard-replay-estimator.png")))
