@@ -180,6 +180,7 @@ def test_the_replay_estimator_reruns_on_every_gain_change(server):
     # A gain the differentiator cannot take is refused with its reason and reverted.
     panel.inputs["alpha"].value = 1.5
     assert panel.guard.status.rejected and panel.inputs["alpha"].value == 0.75
+    assert "alpha" in panel.guard.status.text or "α" in panel.guard.status.text
     panel.name.value = "homd-bias"
     assert panel.inputs["bias_gain"].visible and not panel.inputs["observer_gains"].visible
     _wait(lambda: panel.runs >= 3, 60, "the run of the new estimator")
@@ -192,5 +193,32 @@ def test_the_replay_estimator_takes_the_loaded_recording_when_no_path_is_typed(s
         panel.load_and_run()
     loaded = ReplayEstimator(server.gui, rig, lambda: CHIRP_B)
     loaded.path.value = ""
-    assert loaded.load_and_run().startswith("chirp-b.csv")
+    assert loaded.load_and_run() == "reading chirp-b.csv…"
     _wait(lambda: loaded.runs >= 1, 60, "the run on the loaded recording")
+
+
+def test_a_log_that_cannot_serve_is_said_in_the_replay_status(server, tmp_path):
+    panel = ReplayEstimator(server.gui, rig, lambda: None)
+    panel.path.value = str(tmp_path / "missing.csv")
+    panel.load_and_run()
+    _wait(lambda: panel.guard.status.rejected, 30, "the reader's refusal")
+    assert "missing.csv" in panel.guard.status.text and panel.runs == 0
+
+
+def test_the_model_fit_tab_follows_a_live_loop():
+    """The monitor runs in the dashboard process on the telemetry the publisher reads."""
+    from rwp_twin.dashboard.app import Dashboard
+    from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
+
+    link = start(LoopRequest(name=f"test-fit-monitor-{os.getpid()}", params=rig()), "sim")
+    board = Dashboard(link, port=0)
+    try:
+        board.session.command("reset", 0.03)  # something to predict: the catch from a tilt
+        _wait(lambda: len(board.monitor.segments) >= 4, 60, "four 0.5 s predictions")
+        assert board.monitor.lumped == lumped_of(rig())
+        t = board.monitor_plot.chart.data[0]
+        assert len(t) > 100 and t[-1] <= 0.0 and "RMS" in board.monitor_plot.rms_text.content
+        assert np.isfinite(board.monitor.rms()) and board.publisher.errors == []
+    finally:
+        board.stop()
+        stop_owned(link)

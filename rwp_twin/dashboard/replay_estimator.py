@@ -105,7 +105,9 @@ class ReplayEstimator:
         self.result: dict[str, Any] | None = None
         self.runs = 0
         """Estimator runs finished (tests wait on it)."""
-        self._wanted: tuple[Log, str, dict[str, Any]] | None = None
+        self._path: str | None = None
+        """The log asked for last (read by the worker into :attr:`log`)."""
+        self._wanted: tuple[str | None, str, dict[str, Any]] | None = None
         self._worker: threading.Thread | None = None
         self._options: dict[str, Any] = {}
         self._build()
@@ -195,27 +197,35 @@ class ReplayEstimator:
     # --- running ----------------------------------------------------------------------------
 
     def load_and_run(self) -> str:
-        """Read the log (typed, else the loaded recording) and run the estimator on it."""
+        """Read the log (typed, else the loaded recording) on the worker and run on it.
+
+        The read happens on the worker thread, never on viser's pool of callback
+        threads: a hung network path must not hold the inputs of every browser."""
         path = self.path.value.strip() or self._loaded()
         if not path:
             raise UserError("replay estimator: load a recording or type the path of a log")
         p = Path(path)
         if p.exists() and not (p.is_file() or p.is_dir()):
             raise UserError(f"replay estimator: {path}: not a regular file (a FIFO?)")
-        self.log = read_log(path)
-        return f"{p.name}: {len(self.log.t)} samples ({self.log.kind}); " + self._rerun()
+        self._queue(path)
+        return f"reading {p.name}…"
 
     def _rerun(self) -> str:
         """Queue a run with the gains in force; the worker takes the newest request."""
-        if self.log is None:
+        if self.log is None and self._path is None:
             return "run it on a log to see it"
+        self._queue(None)
+        return "re-running…"
+
+    def _queue(self, path: str | None) -> None:
         with self._lock:
-            self._wanted = (self.log, self.name.value, dict(self._options))
+            if path is not None:
+                self._path = path
+            self._wanted = (self._path, self.name.value, dict(self._options))
             if self._worker is None or not self._worker.is_alive():
                 self._worker = threading.Thread(target=self._work, daemon=True,
                                                 name="replay-estimator")
                 self._worker.start()
-        return "re-running…"
 
     def _work(self) -> None:
         while True:
@@ -224,8 +234,14 @@ class ReplayEstimator:
                 if wanted is None:
                     self._worker = None
                     return
-            log, name, options = wanted
+            path, name, options = wanted
             try:
+                log = self.log
+                if log is None or (path is not None and log.file != path):
+                    log = read_log(path) if path is not None else None
+                if log is None:
+                    continue
+                self.log = log
                 result = estimate_log(log, self._params(), name, options)
             except UserError as exc:
                 self.guard.status.reject(str(exc))
@@ -238,6 +254,8 @@ class ReplayEstimator:
             with self._lock:
                 self.result = result
                 self.runs += 1
+            self.guard.status.accepted(f"{name} on {Path(log.file).name} ({len(log.t)} samples, "
+                                       f"{log.kind})")
 
     def _draw(self, result: dict[str, Any], name: str) -> None:
         t = result["t"] - result["t"][0]
