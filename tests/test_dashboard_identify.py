@@ -107,7 +107,7 @@ def test_the_folder_fits_off_the_callback_thread_and_uses_the_result(server):
     panel.paths.value = f"{CHIRP_A}; {VISE}"
     caller = threading.current_thread()
     fitted_on = []
-    import rwp_twin.dashboard.identify_panel as module
+    import rwp_twin.identify.fit as module  # the panel imports it when it fits
     real = module.fit
     module.fit = lambda *a, **k: fitted_on.append(threading.current_thread()) or real(*a, **k)
     try:
@@ -164,6 +164,10 @@ def test_the_replay_estimator_is_what_estimate_runs():
     assert mine["theta_dot_rms"] == theirs["theta_dot_rms"] < 0.2
     assert "true" not in REPLAY_ESTIMATORS
     assert option_defaults("homd-bias")["bias_gain"] == -0.033
+    from rwp_twin.dashboard.replay_estimator import SETTLE
+    from rwp_twin.identify.offline import DEFAULT_SETTLE
+
+    assert SETTLE == DEFAULT_SETTLE
 
 
 def test_the_replay_estimator_reruns_on_every_gain_change(server):

@@ -24,7 +24,7 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import viser
@@ -34,12 +34,13 @@ from rwp_twin.dashboard.inputs import Guard, StatusLine
 from rwp_twin.dashboard.session import Session
 from rwp_twin.dashboard.telemetry import decimation_indices
 from rwp_twin.errors import UserError
-from rwp_twin.identify.fit import FitResult, fit
 from rwp_twin.identify.logs import expand_paths, read_logs
 from rwp_twin.identify.model import LUMPED_NAMES, LUMPED_UNITS, Lumped
 from rwp_twin.identify.physical import coulomb_torques, lumped_of, params_of
-from rwp_twin.identify.validate import predict
 from rwp_twin.params import PRESETS, Params, preset
+
+if TYPE_CHECKING:
+    from rwp_twin.identify.fit import FitResult
 
 SHIPPED_LOGS = Path(__file__).resolve().parents[2] / "tests" / "data" / "rig-2018"
 """The authors' logs shipped with the repository (a checkout; absent from a wheel)."""
@@ -124,6 +125,11 @@ def identify_logs(paths: list[str], base: Params) -> Identified:
     masses the written parameter set keeps. UserError when a log cannot serve or
     the constants describe no rig.
     """
+    # Here, not at import: scipy.signal takes seconds to import on a loaded machine, and
+    # every `rwp-twin` start builds the parser that imports the dashboard (bench dashboard).
+    from rwp_twin.identify.fit import fit
+    from rwp_twin.identify.validate import predict
+
     if not paths:
         raise UserError("identify: choose logs or type their paths")
     logs = read_logs(_check_readable(paths))
@@ -293,21 +299,19 @@ class IdentifyPanel:
         state = self._state
         try:
             found = identify_logs(paths, base)
+            with state.lock:
+                state.found, state.base = found, base
+            (state.panel or self).show()  # the folder may have been rebuilt meanwhile
+            self._report(f"fitted {len(found.files)} log(s): a1 = {_fmt(found.lumped.a1)}, "
+                         f"b1 = {_fmt(found.lumped.b1)}, b2 = {_fmt(found.lumped.b2)}")
         except UserError as exc:
             self._report(str(exc), rejected=True)
-            return
         except Exception as exc:  # a bug must not vanish with the thread
             self._report(f"identify: failed ({type(exc).__name__}: {exc})", rejected=True)
-            return
         finally:
+            # Only now: whoever waits for the fit to end finds the folder redrawn.
             with state.lock:
                 state.running = False
-        with state.lock:
-            state.found, state.base = found, base
-        panel = state.panel or self  # the folder may have been rebuilt meanwhile
-        panel.show()
-        self._report(f"fitted {len(found.files)} log(s): a1 = {_fmt(found.lumped.a1)}, "
-                     f"b1 = {_fmt(found.lumped.b1)}, b2 = {_fmt(found.lumped.b2)}")
 
     def _report(self, message: str, rejected: bool = False) -> None:
         status = (self._state.panel or self).guard.status

@@ -31,9 +31,11 @@ from rwp_twin.dashboard.telemetry import decimation_indices
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_CLASSES, ESTIMATOR_NAMES, make_estimator
 from rwp_twin.identify.logs import Log, read_log
-from rwp_twin.identify.offline import DEFAULT_SETTLE, compare, run_estimator
 from rwp_twin.params import Params
 
+SETTLE = 1.0
+"""Seconds left out of the RMS: rwp_twin.identify.offline.DEFAULT_SETTLE (repeated so that
+importing the dashboard does not import scipy.signal; a test checks they agree)."""
 SHIPPED_EXAMPLE = SHIPPED_LOGS / "chirp-b.csv"
 """A free-swing log of the authors' rig shipped with the repository (a checkout only)."""
 REPLAY_ESTIMATORS = tuple(name for name in ESTIMATOR_NAMES if name != "true")
@@ -68,12 +70,14 @@ def option_defaults(name: str) -> dict[str, Any]:
 
 
 def estimate_log(log: Log, params: Params, name: str, options: dict[str, Any],
-                 settle: float = DEFAULT_SETTLE) -> dict[str, Any]:
+                 settle: float = SETTLE) -> dict[str, Any]:
     """Estimator ``name`` with ``options`` over ``log`` against the smoothed references.
 
     The keys of :func:`rwp_twin.identify.offline.compare` (series and RMS after
     ``settle`` seconds); UserError when the options make no valid estimator.
     """
+    from rwp_twin.identify.offline import compare, run_estimator  # scipy.signal: see SETTLE
+
     dt = float(np.median(np.diff(log.t)))
     estimator = make_estimator(name, params, dt, **options)
     return compare(log, run_estimator(log, estimator), settle)
@@ -275,7 +279,7 @@ class ReplayEstimator:
         bias = result["bias_final"]
         self.summary.content = (
             f"{name} on {Path(result['file']).name} ({result['kind']}), after "
-            f"{DEFAULT_SETTLE:g} s: θ̇ RMS **{_rms(result['theta_dot_rms'], 'rad/s')}**, "
+            f"{SETTLE:g} s: θ̇ RMS **{_rms(result['theta_dot_rms'], 'rad/s')}**, "
             f"θ̇r RMS **{_rms(result['wheel_speed_rms'], 'rad/s')}**, θ RMS "
             f"{_rms(result['theta_rms'], 'rad')}, final d̂ "
             f"{'n/a' if bias is None else f'{bias:.3g} rad'}")
