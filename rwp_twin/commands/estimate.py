@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import numpy as np
 
@@ -71,39 +70,8 @@ def run(args: argparse.Namespace) -> int:
                                "settle": args.settle, "params": params.to_dict(),
                                "logs": results})
     if args.plot:
-        _plot(args.plot, results, args.estimator)
+        from rwp_twin.identify.plot import plot_estimates
+
+        plot_estimates(args.plot, results, args.estimator)
     return 0
 
-
-def _plot(path: str, results: list[dict], name: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(len(results), 3, figsize=(15, 3.0 * len(results)), squeeze=False)
-    for row, result in zip(axes, results, strict=True):
-        t = result["t"] - result["t"][0]
-        label = Path(result["file"]).name
-        for ax, est, ref, title, unit in (
-            (row[0], "theta_dot_hat", "theta_dot_reference", "θ̇", "rad/s"),
-            (row[1], "wheel_speed_hat", "wheel_speed_reference", "θ̇_r", "rad/s"),
-        ):
-            ax.plot(t, result[ref], label="smoothed finite difference", lw=1.2)
-            ax.plot(t, result[est], "--", label=name, lw=1.0)
-            ax.set_title(f"{label}: {title}", fontsize=9)
-            ax.set_ylabel(f"{title} [{unit}]")
-            ax.legend(fontsize=8)
-        row[2].plot(t, result["bias_hat"], lw=1.0)
-        row[2].set_title(f"{label}: bias estimate", fontsize=9)
-        row[2].set_ylabel("d̂ [rad]")
-        for ax in row:
-            ax.set_xlabel("t [s]")
-            ax.grid(alpha=0.3)
-    fig.tight_layout()
-    try:
-        fig.savefig(path, dpi=80)
-    except OSError as exc:
-        raise UserError(f"{path}: cannot write: {exc.strerror}") from None
-    finally:
-        plt.close(fig)
