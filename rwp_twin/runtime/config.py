@@ -6,6 +6,7 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from rwp_twin.experiments.profile import ExperimentSpec
 from rwp_twin.runtime.scheduler import DEFAULT_SPIN, validate_rate
 from rwp_twin.runtime.supervisor import SafetyLimits
 
@@ -44,6 +45,10 @@ class LoopConfig:
     trip cannot undo a stall, only drop a pendulum that survived it (docs/runtime.md)."""
     status_interval: float | None = None
     """Print a one-line status this often [s] (a TTY's carriage-return line); None: never."""
+    experiment: ExperimentSpec | None = None
+    """Run this identification experiment's open-loop current in place of the controller's
+    command, in its own tilt band, and stop when it ends (:mod:`rwp_twin.runtime.experiment`);
+    None: the controller commands."""
 
     def __post_init__(self) -> None:
         try:
@@ -82,4 +87,6 @@ class LoopConfig:
         values = dict(data)
         if isinstance(values.get("limits"), dict):
             values["limits"] = SafetyLimits(**values["limits"])
+        if isinstance(values.get("experiment"), dict):
+            values["experiment"] = ExperimentSpec.from_dict(values["experiment"])
         return cls(**values)

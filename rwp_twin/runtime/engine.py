@@ -34,6 +34,7 @@ from rwp_twin.runtime.channel import CommandServer
 from rwp_twin.runtime.commands import CommandHandler
 from rwp_twin.runtime.config import LoopConfig
 from rwp_twin.runtime.events import EventLog
+from rwp_twin.runtime.experiment import ExperimentRun
 from rwp_twin.runtime.lifetime import ParentWatch
 from rwp_twin.runtime.scheduler import (
     IdleCollector,
@@ -144,6 +145,13 @@ class LoopEngine:
                 self.sim.set_params(prepared.params)
         for name, (value, bound) in loose.items():
             self.emit("tunables", "narrowed", f"{name} {value:g} → {bound:g}, the supervisor's")
+        self.experiment: ExperimentRun | None = None
+        """The identification experiment that replaces the controller's command, if any."""
+        if config.experiment is not None:
+            self.experiment = ExperimentRun(
+                config.experiment, self.supervisor, self.emit, self.request_stop,
+                self._status.events,
+            )  # fmt: skip
         self.commands = CommandHandler(self)
         self.handle = self.commands.handle
         """``handle(command, args)``: run one client command between ticks."""
@@ -166,6 +174,8 @@ class LoopEngine:
             refused = self.supervisor.arm(now, m, "armed at start")
             if refused is not None:
                 self.emit("safety", "arm refused", refused)
+                if self.experiment is not None:
+                    self.experiment.arm_refused(refused)
         step = self.step
         request = 0.0
         if m is not None:
@@ -181,6 +191,9 @@ class LoopEngine:
             )
         # Right after a reset the estimate is NaN by design: only a diverged one is a trip.
         estimate = step.estimate if step.estimating else None
+        if self.experiment is not None:
+            # The open-loop profile replaces the controller; it does not act on the estimate.
+            request, estimate = self.experiment.request(m), None
         current = self.supervisor.command(now, m, request, estimate)
         self._write_row(m, request, current, lateness, self._row_clock() - started)
 

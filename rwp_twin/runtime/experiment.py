@@ -1,0 +1,106 @@
+"""An identification experiment run by the loop engine in place of the controller.
+
+The engine keeps its one tick (backend → estimator → controller → supervisor);
+when its config carries an :class:`~rwp_twin.experiments.ExperimentSpec`, the
+controller's request is replaced by the profile's current
+(:func:`~rwp_twin.experiments.profile.experiment_current`) at the **measured**
+time since the experiment started: the timestamp of the first reading taken
+while armed. The estimator still runs (its estimates go to telemetry).
+
+The envelope is the supervisor's, as for any run: the current clamp, the
+wheel-speed trip, the stale-reading trip and a tilt band around hanging
+(:class:`~rwp_twin.runtime.tilt_band.TiltBand` centred on ``band_centre``), plus the
+profile's own wheel fade below the trip. The experiment ends, and the loop
+stops with zero current, when the duration is reached ("experiment complete"),
+when the supervisor disarms for any reason (a trip, a client, an e-stop:
+"experiment aborted"), or when arming at the start is refused.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from rwp_twin.experiments.profile import ExperimentSpec, experiment_current
+from rwp_twin.runtime.backend import Measurement
+from rwp_twin.runtime.events import EventLog
+from rwp_twin.runtime.supervisor import Supervisor
+from rwp_twin.runtime.tilt_band import TiltBand
+
+EXPERIMENT_BAND = "experiment"
+"""Name of the tilt band an experiment sets (the safety events say it)."""
+
+
+class ExperimentRun:
+    """The clock and the end of one experiment; :meth:`request` once per tick."""
+
+    def __init__(
+        self,
+        spec: ExperimentSpec,
+        supervisor: Supervisor,
+        emit: Callable[..., None],
+        stop: Callable[[str], None],
+        events: EventLog | None = None,
+    ) -> None:
+        self.spec = spec
+        self.supervisor = supervisor
+        self.profile = spec.as_array(supervisor.limits.wheel_speed_limit)
+        self._emit = emit
+        self._stop = stop
+        self._events = events
+        self.started_at: float | None = None
+        """Timestamp of the first reading taken while armed [s, loop clock]."""
+        self.elapsed = math.nan
+        """Measured time since the start at the last tick [s]."""
+        self.ended: str | None = None
+        """Why the experiment ended (None while it runs or waits to start)."""
+        self.band = TiltBand(spec.band_centre, spec.band_half_width, EXPERIMENT_BAND)
+        supervisor.set_band(self.band, f"{spec.kind} experiment")
+        soft, limit = spec.fade(supervisor.limits.wheel_speed_limit)
+        emit(
+            "experiment", "configured",
+            f"{spec.kind}, {spec.amplitude:g} A for {spec.duration:g} s; wheel fade "
+            f"{soft:g}→{limit:g} rad/s (trip at {supervisor.limits.wheel_speed_limit:g})",
+            spec=spec.to_dict(),
+        )  # fmt: skip
+
+    def arm_refused(self, reason: str) -> None:
+        """Arming at the start was refused: the experiment cannot run."""
+        self._end("experiment not started", f"arming refused: {reason}")
+
+    def request(self, measurement: Measurement | None) -> float:
+        """The current [A] to ask the supervisor for at this tick (0 unless running)."""
+        if self.ended is not None:
+            return 0.0
+        sup = self.supervisor
+        if not sup.armed:
+            if self.started_at is not None:
+                self._end("experiment aborted", self._why_disarmed())
+            return 0.0
+        if measurement is None:
+            return 0.0
+        if self.started_at is None:
+            self.started_at = measurement.timestamp
+            self._emit("experiment", "started", f"{self.spec.kind} at t {measurement.timestamp:g}")
+        self.elapsed = measurement.timestamp - self.started_at
+        if self.elapsed >= self.spec.duration:
+            sup.disarm("experiment complete")
+            self._end("experiment complete", f"{self.elapsed:.3f} s of {self.spec.kind}")
+            return 0.0
+        return experiment_current(self.profile, self.elapsed, sup.wheel_speed)
+
+    def _why_disarmed(self) -> str:
+        """The newest trip, e-stop, fault or client disarm, as its events say it."""
+        if self._events is None:
+            return "the supervisor disarmed"
+        candidates = [e for e in self._events.recent() if e["what"] == "disarmed"]
+        candidates += self._events.safety()
+        if not candidates:
+            return "the supervisor disarmed"
+        last = max(candidates, key=lambda e: e["tick"])
+        return f"{last['what']}: {last['reason']}"
+
+    def _end(self, what: str, reason: str) -> None:
+        self.ended = what
+        self._emit("experiment", what, reason)
+        self._stop(f"{what}: {reason}")

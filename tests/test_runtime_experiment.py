@@ -1,0 +1,147 @@
+"""An identification experiment through the loop engine (headless): the profile in place of
+the controller, its envelope, its end and zero current on every way out."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rwp_twin.experiments.profile import ExperimentSpec, profile_current
+from rwp_twin.params import rig
+from rwp_twin.runtime.backend import SimBackend
+from rwp_twin.runtime.config import LoopConfig
+from rwp_twin.runtime.engine import LoopEngine
+from rwp_twin.runtime.faults import FaultInjector
+from rwp_twin.runtime.supervisor import SafetyLimits
+from rwp_twin.runtime.telemetry import COLUMN_INDEX, TelemetryReader
+from rwp_twin.runtime.tunables import Tunables, prepare
+
+RATE = 500.0
+PERIOD = 1.0 / RATE
+
+
+def make_engine(spec: ExperimentSpec, theta0: float = math.pi, limits: SafetyLimits | None = None,
+                estimator: str = "homd"):
+    params = rig()
+    backend = FaultInjector(SimBackend(params, theta0=theta0, fixed_step=PERIOD, rng_seed=3))
+    prepared = prepare(Tunables.defaults(params, estimator=estimator), params, PERIOD)
+    config = LoopConfig(rate=RATE, experiment=spec, limits=limits, ring_seconds=30.0)
+    return LoopEngine(params, backend, prepared, config), backend
+
+
+def table(engine: LoopEngine) -> dict[str, np.ndarray]:
+    rows = TelemetryReader(engine.telemetry.buffer).latest(10**9)
+    return {name: rows[:, i] for name, i in COLUMN_INDEX.items()}
+
+
+def run(engine: LoopEngine, seconds: float) -> dict:
+    return engine.run_headless(round(seconds * RATE))
+
+
+def sent_after_end(backend: FaultInjector, engine: LoopEngine) -> list[float]:
+    """Currents the supervisor sent from the tick the experiment ended on."""
+    currents = [v for call, v in backend.commands if call == "apply_current"]
+    ended = [e for e in engine._status.events if e["kind"] == "experiment"][-1]["tick"]
+    return currents[ended:]
+
+
+def test_the_profile_replaces_the_controller_on_measured_time_and_ends_with_zero_current():
+    spec = ExperimentSpec(kind="chirp", amplitude=1.0, duration=2.0, f0=0.5, f1=3.0)
+    engine, backend = make_engine(spec)
+    summary = run(engine, 3.0)
+    assert summary["stop_reason"] == "experiment complete: 2.000 s of chirp"
+    assert not summary["faulted"]
+    assert summary["final"]["current"] == 0.0
+    assert [e["what"] for e in summary["safety_events"]] == ["zero current on exit"]
+    data = table(engine)
+    armed = data["armed"] > 0.5
+    # The command is the profile at the reading's time since the first armed reading
+    # (the wheel stays far below the fade, so nothing is scaled).
+    taken = data["t"] - data["measurement_age"]
+    start = taken[armed][0]
+    expected = [profile_current(engine.experiment.profile, x - start) for x in taken[armed]]
+    np.testing.assert_allclose(data["current_command"][armed], expected, rtol=0, atol=1e-12)
+    assert np.max(np.abs(data["current_command"])) > 0.95
+    assert np.count_nonzero(armed) == pytest.approx(2.0 * RATE, abs=1)
+    # Zero current from the end on: the supervisor disarmed, then the loop stopped.
+    assert set(sent_after_end(backend, engine)) == {0.0}
+    assert backend.commands[-1][0] in ("close", "disarm")
+    # The pendulum stayed near hanging: the band never tripped.
+    assert np.all(np.abs(data["theta_measured"][armed] - math.pi) < 0.5)
+
+
+def test_the_estimator_runs_but_a_diverged_estimate_does_not_stop_an_open_loop_experiment():
+    # homd-bias is unstable hanging (DESIGN.md §8); the profile does not act on it.
+    spec = ExperimentSpec(kind="steps", amplitude=1.0, duration=1.5)
+    engine, _ = make_engine(spec, estimator="homd-bias")
+    summary = run(engine, 2.0)
+    assert summary["stop_reason"].startswith("experiment complete")
+    assert np.any(np.isfinite(table(engine)["theta_dot_hat"]))
+
+
+def test_starting_outside_the_band_refuses_to_arm_and_never_sends_current():
+    spec = ExperimentSpec(kind="chirp", duration=1.0)
+    engine, backend = make_engine(spec, theta0=0.0)  # upright: π away from the band's centre
+    summary = run(engine, 1.0)
+    assert summary["stop_reason"].startswith("experiment not started: arming refused: measured")
+    assert "outside the tilt band (experiment: +3.142 ± 1 rad)" in summary["stop_reason"]
+    assert {v for call, v in backend.commands if call == "apply_current"} == {0.0}
+
+
+def test_a_swing_beyond_the_band_trips_the_supervisor_and_aborts_with_zero_current():
+    # A resonant doublet of 2 A swings the hanging pendulum far past a 0.1-rad band.
+    spec = ExperimentSpec(kind="free-swing", amplitude=2.0, duration=5.0, push_time=0.45,
+                          band_half_width=0.1)
+    engine, backend = make_engine(spec)
+    summary = run(engine, 5.0)
+    trips = [e for e in summary["safety_events"] if e["what"] == "tilt cut-off"]
+    assert trips, summary["safety_events"]
+    assert "experiment: +3.142 ± 0.1 rad" in trips[0]["reason"]
+    assert summary["stop_reason"].startswith("experiment aborted: tilt cut-off")
+    assert summary["duration"] < 2.0
+    assert set(sent_after_end(backend, engine)) == {0.0}
+    assert summary["final"]["current"] == 0.0
+
+
+def test_the_wheel_fade_keeps_the_wheel_below_the_trip():
+    # A push of 3 A for 1 s would spin the wheel to ~90 rad/s; the trip is at 60 rad/s.
+    limits = SafetyLimits(wheel_speed_limit=60.0)
+    spec = ExperimentSpec(kind="free-swing", amplitude=3.0, duration=3.0, push_time=1.0)
+    engine, _ = make_engine(spec, limits=limits)
+    summary = run(engine, 3.5)
+    assert summary["stop_reason"].startswith("experiment complete"), summary["safety_events"]
+    data = table(engine)
+    speed = np.abs(data["wheel_speed"])
+    soft, limit = spec.fade(60.0)
+    assert (soft, limit) == pytest.approx((36.0, 48.0))
+    assert np.max(speed) < 60.0  # never at the trip
+    assert np.max(speed) > soft  # the profile did push the wheel into the fade
+    faded = (np.abs(data["current_command"]) < 3.0 - 1e-9) & (data["armed"] > 0.5)
+    assert np.any(faded)
+
+
+def test_a_fault_in_the_tick_zeroes_the_current_and_ends_the_experiment():
+    spec = ExperimentSpec(kind="chirp", amplitude=1.0, duration=5.0)
+    engine, backend = make_engine(spec)
+    backend.schedule = [("backend-error", 0.5)]
+    summary = run(engine, 2.0)
+    assert summary["faulted"]
+    assert summary["final"]["current"] == 0.0
+    currents = [v for call, v in backend.commands if call == "apply_current"]
+    assert any(c != 0.0 for c in currents)
+    assert backend.commands[-1][0] in ("close", "disarm")
+    assert currents[-1] == 0.0
+
+
+def test_a_client_disarm_aborts_the_experiment():
+    spec = ExperimentSpec(kind="chirp", amplitude=1.0, duration=5.0)
+    engine, _ = make_engine(spec)
+    for _ in range(200):
+        engine.step_headless()
+    engine.supervisor.disarm("a client said so")
+    engine.step_headless()
+    assert engine.stop_reason == "experiment aborted: disarmed: a client said so"
+    engine.stop("test over")
+    assert engine.supervisor.current == 0.0
