@@ -17,6 +17,7 @@ from rwp_twin.runtime.faults import FaultInjector
 from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.telemetry import COLUMN_INDEX, TelemetryReader
 from rwp_twin.runtime.tunables import Tunables, prepare
+from tests.runtime_fakes import ScriptedBackend
 
 RATE = 500.0
 PERIOD = 1.0 / RATE
@@ -84,9 +85,12 @@ def test_the_estimator_runs_but_a_diverged_estimate_does_not_stop_an_open_loop_e
 def test_starting_outside_the_band_refuses_to_arm_and_never_sends_current():
     spec = ExperimentSpec(kind="chirp", duration=1.0)
     engine, backend = make_engine(spec, theta0=0.0)  # upright: π away from the band's centre
-    summary = run(engine, 1.0)
-    assert summary["stop_reason"].startswith("experiment not started: arming refused: measured")
-    assert "outside the tilt band (experiment: +3.142 ± 1 rad)" in summary["stop_reason"]
+    summary = run(engine, 1.5)
+    reason = summary["stop_reason"]
+    assert reason.startswith("experiment not started: arming refused for 1 s: measured")
+    assert summary["duration"] == pytest.approx(1.0, abs=0.01)  # it tried for ARM_TIMEOUT
+    assert "outside the tilt band (experiment: +3.142 ± 1 rad)" in reason
+    assert [e["what"] for e in summary["safety_events"]] == ["arm refused", "zero current on exit"]
     assert {v for call, v in backend.commands if call == "apply_current"} == {0.0}
 
 
@@ -145,3 +149,31 @@ def test_a_client_disarm_aborts_the_experiment():
     assert engine.stop_reason == "experiment aborted: disarmed: a client said so"
     engine.stop("test over")
     assert engine.supervisor.current == 0.0
+
+
+def test_a_stale_first_reading_is_retried_until_the_supervisor_accepts_one():
+    """A rig's first reading may predate the loop (the bus was quiet): the experiment arms
+    at the first fresh one instead of giving up at tick 0."""
+    params = rig()
+    backend = ScriptedBackend()
+    prepared = prepare(Tunables.defaults(params, estimator="homd"), params, PERIOD)
+    spec = ExperimentSpec(kind="free-swing", amplitude=1.0, duration=0.2, push_time=0.05)
+    engine = LoopEngine(params, backend, prepared, LoopConfig(rate=RATE, experiment=spec))
+    backend.set(-0.5, theta=math.pi)  # half a second old at tick 0
+    for _ in range(10):
+        engine.step_headless()
+    assert not engine.supervisor.armed and engine.stop_reason is None
+    for _ in range(140):
+        if engine.stop_reason is not None:
+            break
+        backend.set(engine.now + PERIOD, theta=math.pi)  # fresh from now on
+        engine.step_headless()
+    engine.stop("test over")
+    assert engine.stop_reason == "experiment complete: 0.200 s of free-swing"
+    commands = backend.commands()
+    first = next(i for i, c in enumerate(commands) if c != 0.0)
+    assert first == 10  # the first tick with a fresh reading
+    assert commands[first : first + 25] == [1.0] * 25
+    assert commands[first + 25 : first + 50] == [-1.0] * 25
+    assert set(commands[first + 50 :]) == {0.0}
+    assert len(commands) >= first + 101  # it ran its 0.2 s, then zero on the way out

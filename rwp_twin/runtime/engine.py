@@ -150,8 +150,9 @@ class LoopEngine:
         if config.experiment is not None:
             self.experiment = ExperimentRun(
                 config.experiment, self.supervisor, self.emit, self.request_stop,
-                self._status.events,
+                self._status.events, arm=config.arm,
             )  # fmt: skip
+            self._arm_next_tick = False  # the experiment arms itself once a reading allows
         self.commands = CommandHandler(self)
         self.handle = self.commands.handle
         """``handle(command, args)``: run one client command between ticks."""
@@ -174,8 +175,6 @@ class LoopEngine:
             refused = self.supervisor.arm(now, m, "armed at start")
             if refused is not None:
                 self.emit("safety", "arm refused", refused)
-                if self.experiment is not None:
-                    self.experiment.arm_refused(refused)
         step = self.step
         request = 0.0
         if m is not None:
@@ -193,7 +192,7 @@ class LoopEngine:
         estimate = step.estimate if step.estimating else None
         if self.experiment is not None:
             # The open-loop profile replaces the controller; it does not act on the estimate.
-            request, estimate = self.experiment.request(m), None
+            request, estimate = self.experiment.request(now, m), None
         current = self.supervisor.command(now, m, request, estimate)
         self._write_row(m, request, current, lateness, self._row_clock() - started)
 

@@ -10,10 +10,13 @@ while armed. The estimator still runs (its estimates go to telemetry).
 The envelope is the supervisor's, as for any run: the current clamp, the
 wheel-speed trip, the stale-reading trip and a tilt band around hanging
 (:class:`~rwp_twin.runtime.tilt_band.TiltBand` centred on ``band_centre``), plus the
-profile's own wheel fade below the trip. The experiment ends, and the loop
-stops with zero current, when the duration is reached ("experiment complete"),
-when the supervisor disarms for any reason (a trip, a client, an e-stop:
-"experiment aborted"), or when arming at the start is refused.
+profile's own wheel fade below the trip. The experiment arms the supervisor
+itself (when the config says to arm) at the first reading the supervisor
+accepts, trying for :data:`ARM_TIMEOUT`. It ends, and the loop stops with zero
+current, when the duration is reached ("experiment complete"), when the
+supervisor disarms for any reason (a trip, a client, an e-stop: "experiment
+aborted"), or when arming is refused for :data:`ARM_TIMEOUT` ("experiment not
+started"). With ``arm`` False it waits for a client to arm.
 """
 
 from __future__ import annotations
@@ -27,6 +30,10 @@ from rwp_twin.runtime.events import EventLog
 from rwp_twin.runtime.supervisor import Supervisor
 from rwp_twin.runtime.tilt_band import TiltBand
 
+ARM_TIMEOUT = 1.0
+"""How long the experiment keeps trying to arm [s]: a rig's first readings may be older than
+the stale limit (the bus was quiet before the loop started), and one refusal at the first
+tick must not abort it; a pendulum outside the band is refused for as long."""
 EXPERIMENT_BAND = "experiment"
 """Name of the tilt band an experiment sets (the safety events say it)."""
 
@@ -41,6 +48,8 @@ class ExperimentRun:
         emit: Callable[..., None],
         stop: Callable[[str], None],
         events: EventLog | None = None,
+        *,
+        arm: bool = True,
     ) -> None:
         self.spec = spec
         self.supervisor = supervisor
@@ -48,12 +57,17 @@ class ExperimentRun:
         self._emit = emit
         self._stop = stop
         self._events = events
+        self._arm = arm
+        self._first_try: float | None = None
         self.started_at: float | None = None
         """Timestamp of the first reading taken while armed [s, loop clock]."""
         self.elapsed = math.nan
         """Measured time since the start at the last tick [s]."""
         self.ended: str | None = None
         """Why the experiment ended (None while it runs or waits to start)."""
+        # The first call of a compiled function loads (or compiles) it: do it now, before
+        # the loop's schedule starts, not in the first armed tick.
+        experiment_current(self.profile, 0.0, 0.0)
         self.band = TiltBand(spec.band_centre, spec.band_half_width, EXPERIMENT_BAND)
         supervisor.set_band(self.band, f"{spec.kind} experiment")
         soft, limit = spec.fade(supervisor.limits.wheel_speed_limit)
@@ -64,19 +78,19 @@ class ExperimentRun:
             spec=spec.to_dict(),
         )  # fmt: skip
 
-    def arm_refused(self, reason: str) -> None:
-        """Arming at the start was refused: the experiment cannot run."""
-        self._end("experiment not started", f"arming refused: {reason}")
-
-    def request(self, measurement: Measurement | None) -> float:
-        """The current [A] to ask the supervisor for at this tick (0 unless running)."""
+    def request(self, now: float, measurement: Measurement | None) -> float:
+        """The current [A] to ask the supervisor for at the tick at loop time ``now`` [s]
+        (0 unless the experiment runs)."""
         if self.ended is not None:
             return 0.0
         sup = self.supervisor
         if not sup.armed:
             if self.started_at is not None:
                 self._end("experiment aborted", self._why_disarmed())
-            return 0.0
+            elif self._arm:
+                self._try_to_arm(now, measurement)
+            if not sup.armed:
+                return 0.0
         if measurement is None:
             return 0.0
         if self.started_at is None:
@@ -88,6 +102,15 @@ class ExperimentRun:
             self._end("experiment complete", f"{self.elapsed:.3f} s of {self.spec.kind}")
             return 0.0
         return experiment_current(self.profile, self.elapsed, sup.wheel_speed)
+
+    def _try_to_arm(self, now: float, measurement: Measurement | None) -> None:
+        """Arm at the first reading the supervisor accepts; give up after ARM_TIMEOUT."""
+        if self._first_try is None:
+            self._first_try = now
+        refused = self.supervisor.arm(now, measurement, f"{self.spec.kind} experiment")
+        if refused is not None and now - self._first_try >= ARM_TIMEOUT:
+            self._emit("safety", "arm refused", refused)
+            self._end("experiment not started", f"arming refused for {ARM_TIMEOUT:g} s: {refused}")
 
     def _why_disarmed(self) -> str:
         """The newest trip, e-stop, fault or client disarm, as its events say it."""
