@@ -33,6 +33,7 @@ COMMAND_MODULES = (
     "rwp_twin.commands.serve",
     "rwp_twin.commands.identify",
     "rwp_twin.commands.estimate",
+    "rwp_twin.commands.experiment",
     "rwp_twin.commands.sweep",
 )
 

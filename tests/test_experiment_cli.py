@@ -1,0 +1,226 @@
+"""``rwp-twin experiment`` end to end: through the real-time loop, recorded, then identified.
+
+The simulated case runs the `rig` preset; the CAN case an emulated rig whose parameter
+file is not a preset (a1 +8 %, b1 −15 %, b2 −14 % from `rig`, with friction), served by
+``rwp-twin emulate --params FILE --theta0 3.14159 --let-fall`` in a process of its own on
+udp_multicast: the pendulum held hanging until the drive is armed, then free. Both must
+come back from ``rwp-twin identify`` within 2 % on a1, b1 and b2.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import socket
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rwp_twin.cli import main
+from rwp_twin.params import load_params, rig
+from rwp_twin.runtime.recorder import load_recording
+from tests.runtime_helpers import unique_name
+
+HARDWARE = Path(__file__).resolve().parents[1] / "hardware"
+TOLERANCE = 0.02
+"""a1, b1 and b2 identified through an experiment: within 2 % (issue 9's target)."""
+
+
+def hidden_params(tmp_path: Path) -> Path:
+    """A parameter file ~10–15 % away from `rig` in a1, b1, b2, with pivot and bearing friction."""
+    text = (HARDWARE / "params" / "rig.toml").read_text(encoding="utf-8")
+    replacements = [
+        ("mass = 0.578", "mass = 0.70"),
+        ("com_distance = 0.1\n", "com_distance = 0.14\n"),
+        ("inertia = 0.0038", "inertia = 0.002"),
+        ("distance = 0.22", "distance = 0.21"),
+        ("inertia = 0.001248", "inertia = 0.00145"),
+        ("inertia = 0.002\nfriction = 0.0\n", "inertia = 0.002\nfriction = 0.0003\n"),
+        ("hub_mass = 0.0\nfriction = 0.0\n", "hub_mass = 0.0\nfriction = 0.00002\n"),
+    ]
+    for old, new in replacements:
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    path = tmp_path / "hidden.toml"
+    path.write_text(text, encoding="utf-8")
+    hidden, base = load_params(path), rig()
+    for name, low, high in (("a1", 0.05, 0.2), ("b1", 0.1, 0.2), ("b2", 0.1, 0.2)):
+        off = abs(getattr(hidden, name) / getattr(base, name) - 1.0)
+        assert low < off < high, (name, off)  # a file that is really not the preset
+    return path
+
+
+def identified(recording: Path, tmp_path: Path) -> dict:
+    out = tmp_path / "fit.json"
+    assert main(["identify", str(recording), "--preset", "rig", "--json", str(out)]) == 0
+    return json.loads(out.read_text(encoding="utf-8"))
+
+
+def assert_within(lumped: dict, params, tolerance: float = TOLERANCE, note: object = None) -> None:
+    for name in ("a1", "b1", "b2"):
+        truth = getattr(params, name)
+        assert lumped[name] == pytest.approx(truth, rel=tolerance), (
+            name, lumped[name], truth, note
+        )
+
+
+def run_experiment(*options: str) -> int:
+    return main(["experiment", *options, "--rt-priority", "0", "--no-status",
+                 "--name", unique_name("exp")])  # fmt: skip
+
+
+def test_a_chirp_on_the_simulated_plant_is_recorded_and_identified(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    recording = tmp_path / "chirp"
+    summary_path = tmp_path / "summary.json"
+    status = run_experiment("chirp", "--duration", "3", "--rate", "500", "--f0", "0.5",
+                            "--record", str(recording), "--json", str(summary_path))
+    out = capsys.readouterr().out
+    assert status == 0, out
+    assert "experiment: chirp, 1 A, 0.5→5 Hz log sweep; 3 s asked, ran 3.0" in out
+    assert f"identify it with: rwp-twin identify {recording}" in out
+    summary = json.loads(summary_path.read_text(encoding="utf-8"))
+    assert summary["experiment"]["outcome"] == "experiment complete"
+    assert summary["final"]["current"] == 0.0
+    rec = load_recording(recording)
+    assert rec.meta["config"]["experiment"]["kind"] == "chirp"
+    armed = rec["armed"] > 0.5
+    assert rec["theta_measured"][0] == pytest.approx(math.pi, abs=1e-3)  # it started hanging
+    assert np.max(np.abs(rec["current_command"])) > 0.9
+    after = np.flatnonzero(armed)[-1] + 1
+    assert np.all(rec["current_command"][after:] == 0.0)  # zero current once it ended
+    fit = identified(recording, tmp_path)
+    assert fit["fit"][0]["kind"] == "free-swing"
+    assert_within(fit["lumped"], rig())
+
+
+@pytest.mark.parametrize("kind", ["steps", "free-swing"])
+def test_steps_and_a_free_swing_on_the_simulated_plant_are_identified(
+    kind: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    recording = tmp_path / kind
+    assert run_experiment(kind, "--duration", "6", "--rate", "500",
+                          "--record", str(recording)) == 0  # fmt: skip
+    capsys.readouterr()
+    assert_within(identified(recording, tmp_path)["lumped"], rig())
+
+
+def test_a_trip_is_exit_1_with_zero_current_and_still_a_recording(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    recording = tmp_path / "tripped"
+    status = run_experiment("free-swing", "--amplitude", "2", "--band-half-width", "0.1",
+                            "--duration", "3", "--rate", "500", "--record", str(recording))
+    captured = capsys.readouterr()
+    assert status == 1
+    assert "rwp-twin experiment: error: experiment aborted: tilt cut-off" in captured.err
+    rec = load_recording(recording)
+    tripped = np.flatnonzero(rec["armed"] > 0.5)[-1] + 1
+    assert np.all(rec["current_command"][tripped:] == 0.0)
+    whats = [e["what"] for e in rec.events]
+    assert "tilt cut-off" in whats and "experiment aborted" in whats
+
+
+def physical_rig(tmp_path: Path) -> Path:
+    text = (HARDWARE / "emulated-odrive.toml").read_text(encoding="utf-8")
+    text = text.replace('interface = "udp_multicast"', 'interface = "socketcan"')
+    text = text.replace('channel = "239.74.163.2"', 'channel = "can0"')
+    text = text.replace("[bus.options]\nport = 43113\n", "")
+    path = tmp_path / "physical.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        (["chirp", "--amplitude", "7"], "--amplitude: 7 A is above the motor's current limit 5 A"),
+        (["chirp", "--f0", "3", "--f1", "1"], "--f1: 1 Hz is below --f0 3 Hz"),
+        (["chirp", "--duration", "-1"], "--duration"),
+        (["chirp", "--band-half-width", "4"], "--band-half-width: at most π rad"),
+        (["steps", "--seed", "-3"], "--seed"),
+        (["chirp", "--arm"], "--arm: only with --backend can"),
+        (["chirp", "--wheel-soft", "300", "--wheel-limit", "200"],
+         "--wheel-limit: 200 rad/s must exceed --wheel-soft 300 rad/s"),
+        (["chirp", "--backend", "can", "--rig", "emulated-odrive", "--theta0", "3"],
+         "--theta0: acts on the simulated plant only"),
+    ],
+)
+def test_bad_options_are_one_line_and_exit_2(
+    options: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert run_experiment(*options) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+
+
+def test_a_rig_on_a_physical_bus_is_refused_without_arm(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert run_experiment("chirp", "--backend", "can", "--rig", str(physical_rig(tmp_path))) == 2
+    err = capsys.readouterr().err
+    assert "is on a physical bus (socketcan)" in err and "pass --arm" in err
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.fixture
+def hidden_rig(tmp_path: Path) -> Iterator[tuple[Path, Path]]:
+    """``rwp-twin emulate --rig FILE --params HIDDEN --theta0 3.14159 --let-fall`` in a process
+    of its own, on udp_multicast at a port of this test's own; the rig file it serves."""
+    text = (HARDWARE / "emulated-odrive.toml").read_text(encoding="utf-8")
+    # This machine is shared (load average ~10 on 2 cores): the 20 ms stale limit and the
+    # drive's 50 ms watchdog would test its load (stalls of 100 ms were seen), not the
+    # experiment.
+    for old, new in (("port = 43113\n", f"port = {free_port()}\n"),
+                     ("stale_limit = 0.02\n", "stale_limit = 0.25\n"),
+                     ("watchdog_timeout = 0.05\n", "watchdog_timeout = 1.0\n")):
+        assert old in text, old
+        text = text.replace(old, new)
+    rig_path = tmp_path / "udp-rig.toml"
+    rig_path.write_text(text, encoding="utf-8")
+    params_path = hidden_params(tmp_path)
+    emulator = subprocess.Popen(
+        [sys.executable, "-m", "rwp_twin", "emulate", "--rig", str(rig_path), "--params",
+         str(params_path), "--theta0", "3.14159", "--let-fall", "--rt-priority", "0",
+         "--duration", "120", "--json", str(tmp_path / "emulator.json")],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert emulator.stderr is not None
+        line = emulator.stderr.readline()  # printed once it serves the bus
+        assert line.startswith("emulate: "), line
+        yield rig_path, params_path
+    finally:
+        emulator.send_signal(signal.SIGTERM)
+        emulator.wait(10)
+
+
+def test_a_chirp_through_the_can_backend_identifies_the_emulated_rig(
+    hidden_rig: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rig_path, params_path = hidden_rig
+    recording = tmp_path / "can-chirp"
+    status = run_experiment("chirp", "--backend", "can", "--rig", str(rig_path),
+                            "--duration", "6", "--rate", "500", "--stale-limit", "0.25",
+                            "--record", str(recording))
+    out = capsys.readouterr().out
+    assert status == 0, out
+    assert "bus: udp_multicast" in out
+    rec = load_recording(recording)
+    armed = rec["armed"] > 0.5
+    assert np.max(np.abs(rec["current_command"][armed])) > 0.9
+    assert rec["current_command"][-1] == 0.0
+    fit = identified(recording, tmp_path)
+    figures = [line for line in out.splitlines() if "stale ticks" in line or "lateness" in line]
+    assert_within(fit["lumped"], load_params(params_path), note=(figures, fit["fit"]))
