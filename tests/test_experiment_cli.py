@@ -9,6 +9,7 @@ come back from ``rwp-twin identify`` within 2 % on a1, b1 and b2.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import signal
@@ -174,10 +175,11 @@ def free_port() -> int:
         return probe.getsockname()[1]
 
 
-@pytest.fixture
-def hidden_rig(tmp_path: Path) -> Iterator[tuple[Path, Path]]:
-    """``rwp-twin emulate --rig FILE --params HIDDEN --theta0 3.14159 --let-fall`` in a process
-    of its own, on udp_multicast at a port of this test's own; the rig file it serves."""
+@contextlib.contextmanager
+def served(tmp_path: Path, *faults: str) -> Iterator[tuple[Path, Path, Path]]:
+    """``rwp-twin emulate --rig FILE --params HIDDEN --theta0 3.14159 --let-fall [faults]`` in a
+    process of its own, on udp_multicast at a port of this test's own; yields the rig file
+    it serves, the hidden parameter file and where its summary will be (once it stopped)."""
     text = (HARDWARE / "emulated-odrive.toml").read_text(encoding="utf-8")
     # This machine is shared (load average ~10 on 2 cores): the 20 ms stale limit and the
     # drive's 50 ms watchdog would test its load (stalls of 100 ms were seen), not the
@@ -190,30 +192,50 @@ def hidden_rig(tmp_path: Path) -> Iterator[tuple[Path, Path]]:
     rig_path = tmp_path / "udp-rig.toml"
     rig_path.write_text(text, encoding="utf-8")
     params_path = hidden_params(tmp_path)
+    summary = tmp_path / "emulator.json"
     emulator = subprocess.Popen(
         [sys.executable, "-m", "rwp_twin", "emulate", "--rig", str(rig_path), "--params",
          str(params_path), "--theta0", "3.14159", "--let-fall", "--rt-priority", "0",
-         "--duration", "120", "--json", str(tmp_path / "emulator.json")],
+         "--duration", "120", "--json", str(summary), *faults],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         assert emulator.stderr is not None
         line = emulator.stderr.readline()  # printed once it serves the bus
         assert line.startswith("emulate: "), line
-        yield rig_path, params_path
+        yield rig_path, params_path, summary
     finally:
         emulator.send_signal(signal.SIGTERM)
         emulator.wait(10)
 
 
-def test_a_chirp_through_the_can_backend_identifies_the_emulated_rig(
-    hidden_rig: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+def test_a_drive_fault_during_an_experiment_leaves_zero_current(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    rig_path, params_path = hidden_rig
+    recording = tmp_path / "faulted"
+    with served(tmp_path, "--error-after", "1.0") as (rig_path, _, emulator_summary):
+        status = run_experiment("chirp", "--backend", "can", "--rig", str(rig_path),
+                                "--rate", "500", "--stale-limit", "0.25",
+                                "--record", str(recording))  # fmt: skip
+    captured = capsys.readouterr()
+    assert status == 1
+    assert "rwp-twin experiment: error: fault: DriveFaultError" in captured.err
+    rec = load_recording(recording)
+    assert rec["current_command"][-1] == 0.0
+    assert np.max(np.abs(rec["current_command"])) > 0.5  # it was running when the drive failed
+    assert any(e["what"] == "exception in tick" for e in rec.events)
+    wheel = json.loads(emulator_summary.read_text(encoding="utf-8"))["axes"]["0"]
+    assert wheel["state"] == "IDLE"  # the drive was left with no torque
+
+
+def test_a_chirp_through_the_can_backend_identifies_the_emulated_rig(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     recording = tmp_path / "can-chirp"
-    status = run_experiment("chirp", "--backend", "can", "--rig", str(rig_path),
-                            "--duration", "6", "--rate", "500", "--stale-limit", "0.25",
-                            "--record", str(recording))
+    with served(tmp_path) as (rig_path, params_path, _):
+        status = run_experiment("chirp", "--backend", "can", "--rig", str(rig_path),
+                                "--duration", "6", "--rate", "500", "--stale-limit", "0.25",
+                                "--record", str(recording))  # fmt: skip
     out = capsys.readouterr().out
     assert status == 0, out
     assert "bus: udp_multicast" in out
