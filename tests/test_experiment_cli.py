@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from rwp_twin.cli import main
+from rwp_twin.identify.logs import CLAMPED_SPAN, read_log
 from rwp_twin.params import load_params, rig
 from rwp_twin.runtime.recorder import load_recording
 from tests.runtime_helpers import unique_name
@@ -128,6 +129,27 @@ def test_a_trip_is_exit_1_with_zero_current_and_still_a_recording(
     assert "tilt cut-off" in whats and "experiment aborted" in whats
 
 
+def test_identify_takes_the_kind_an_experiment_recorded_not_the_look_of_its_trace(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # 1 mA for 1 s moves the hanging pendulum less than a count of its encoder: by its θ
+    # trace alone the log would pass for a clamped run.
+    recording = tmp_path / "still"
+    assert run_experiment("free-swing", "--amplitude", "0.001", "--duration", "1",
+                          "--rate", "500", "--record", str(recording)) == 0  # fmt: skip
+    capsys.readouterr()
+    log = read_log(recording)
+    assert np.ptp(log.theta) < CLAMPED_SPAN
+    assert (log.kind, log.experiment) == ("free-swing", "free-swing")
+    # What a rig's run with --clamped records (the simulated plant has no clamp).
+    meta_path = recording / "meta.json"
+    meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    assert meta["config"]["experiment"]["clamped"] is False
+    meta["config"]["experiment"]["clamped"] = True
+    meta_path.write_text(json.dumps(meta), encoding="utf-8")
+    assert read_log(recording).kind == "clamped"
+
+
 def physical_rig(tmp_path: Path) -> Path:
     text = (HARDWARE / "emulated-odrive.toml").read_text(encoding="utf-8")
     text = text.replace('interface = "udp_multicast"', 'interface = "socketcan"')
@@ -151,6 +173,9 @@ def physical_rig(tmp_path: Path) -> Path:
          "--wheel-limit: 200 rad/s must exceed --wheel-soft 300 rad/s"),
         (["chirp", "--backend", "can", "--rig", "emulated-odrive", "--theta0", "3"],
          "--theta0: acts on the simulated plant only"),
+        (["chirp", "--clamped"], "--clamped: the simulated and emulated plants have no clamp"),
+        (["chirp", "--backend", "can", "--rig", "emulated-odrive", "--clamped"],
+         "--clamped: the simulated and emulated plants have no clamp"),
     ],
 )
 def test_bad_options_are_one_line_and_exit_2(

@@ -134,6 +134,7 @@ def test_the_fade_always_ends_below_the_supervisors_trip():
         ({"wheel_soft": 200.0, "wheel_limit": 100.0}, "wheel_limit (100 rad/s) must exceed"),
         ({"band_half_width": 4.0}, "band_half_width must be in (0, π] rad"),
         ({"band_centre": math.inf}, "band_centre must be finite"),
+        ({"clamped": 1}, "clamped must be true or false"),
     ],
 )
 def test_a_bad_spec_is_refused_with_what_and_why(changes, reason):
@@ -142,7 +143,7 @@ def test_a_bad_spec_is_refused_with_what_and_why(changes, reason):
 
 
 def test_the_spec_survives_the_loop_configs_trip_through_plain_data():
-    spec = ExperimentSpec(kind="steps", amplitude=0.7, seed=3, band_half_width=0.8)
+    spec = ExperimentSpec(kind="steps", amplitude=0.7, seed=3, band_half_width=0.8, clamped=True)
     config = LoopConfig(rate=500.0, experiment=spec)
     assert LoopConfig.from_dict(config.to_dict()) == config
     assert LoopConfig.from_dict(LoopConfig().to_dict()).experiment is None

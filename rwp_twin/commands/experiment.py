@@ -85,6 +85,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--band-half-width", type=float, default=_DEFAULTS.band_half_width, metavar="RAD",
         help=f"the pendulum may swing this far from the centre (default "
         f"{_DEFAULTS.band_half_width:g})")
+    add("--clamped", action="store_true",
+        help="the pendulum is clamped (a vise) at --band-centre: the recording is a clamped "
+        "run for identify (a rig only: the simulated and emulated plants cannot be clamped)")
     add("--wheel-speed-limit", type=float, default=500.0, metavar="RAD/S",
         help="wheel speed that trips the supervisor (default 500; a rig file may lower it)")
     add("--wheel-soft", type=float, metavar="RAD/S",
@@ -148,12 +151,27 @@ def _check(args: argparse.Namespace) -> None:
     if args.theta0 is not None and not (math.isfinite(args.theta0)
                                         and abs(args.theta0) <= math.pi):
         raise UserError(f"--theta0: must be a finite angle within ±π rad, got {args.theta0!r}")
+    if args.clamped and (args.backend == "sim" or _emulated_bus(args)):
+        raise UserError(
+            "--clamped: the simulated and emulated plants have no clamp; it is for a rig "
+            "whose pendulum is held in a vise"
+        )
     if args.backend != "sim":
         for option, value in (("--theta0", args.theta0), ("--current-lag", args.current_lag)):
             if value is not None:
                 raise UserError(
                     f"{option}: acts on the simulated plant only, not on --backend {args.backend}"
                 )
+
+
+def _emulated_bus(args: argparse.Namespace) -> bool:
+    """Whether --rig names a rig on a bus without hardware (udp_multicast, virtual)."""
+    if args.rig is None:
+        return False
+    from rwp_twin.can.rig import load_rig
+    from rwp_twin.can.transport import SIMULATED_INTERFACES
+
+    return load_rig(args.rig).bus.interface in SIMULATED_INTERFACES
 
 
 def _plant(args: argparse.Namespace) -> LoopPlant:
@@ -194,6 +212,7 @@ def experiment_spec(args: argparse.Namespace, params: Params) -> ExperimentSpec:
             f1=args.f1, sweep=args.sweep, step_time=args.step_time, seed=args.seed,
             push_time=push, wheel_soft=args.wheel_soft, wheel_limit=args.wheel_limit,
             band_centre=args.band_centre, band_half_width=args.band_half_width,
+            clamped=args.clamped,
         )  # fmt: skip
     except ValueError as exc:
         raise UserError(str(exc)) from None
@@ -276,8 +295,9 @@ def _experiment_line(experiment: dict[str, Any]) -> str:
     elapsed = experiment["elapsed"]
     ran = "did not start" if elapsed is None else f"ran {elapsed:.3f} s"
     soft, limit = experiment["fade"]
+    clamped = ", clamped" if experiment["clamped"] else ""
     return (
-        f"  experiment: {kind}, {experiment['amplitude']:g} A, {what}; "
+        f"  experiment: {kind}{clamped}, {experiment['amplitude']:g} A, {what}; "
         f"{experiment['duration']:g} s asked, {ran}: {experiment['outcome']}; "
         f"band {experiment['band_centre']:+.3f} ± {experiment['band_half_width']:g} rad, "
         f"wheel fade {soft:g}→{limit:g} rad/s"

@@ -89,6 +89,9 @@ class ExperimentSpec:
     """Centre of the pendulum envelope [rad]: π hanging, or where a clamp holds it."""
     band_half_width: float = 1.0
     """Half-width of the pendulum envelope around ``band_centre`` [rad]."""
+    clamped: bool = False
+    """The pendulum is clamped (a vise) at ``band_centre``: the recording is a clamped run
+    for ``rwp-twin identify`` (only the wheel moves), whatever its θ trace looks like."""
 
     def __post_init__(self) -> None:
         if self.kind not in EXPERIMENT_KINDS:
@@ -124,6 +127,8 @@ class ExperimentSpec:
         seed = self.seed
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
             raise ValueError(f"experiment seed must be a whole number 0…{MAX_SEED}, got {seed!r}")
+        if not isinstance(self.clamped, bool):
+            raise ValueError(f"experiment clamped must be true or false, got {self.clamped!r}")
         if not math.isfinite(self.band_centre):
             raise ValueError(f"experiment band_centre must be finite, got {self.band_centre!r}")
         width = self.band_half_width

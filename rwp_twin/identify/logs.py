@@ -19,7 +19,7 @@ import csv
 import io
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -78,10 +78,18 @@ class Log:
     """Pendulum angle from upright θ [rad]."""
     reference: np.ndarray | None = None
     """The current the host asked for [A], when the log has it."""
+    declared_kind: str | None = None
+    """What the log says it is (a recording of ``rwp-twin experiment``: ``clamped`` or
+    ``free-swing``); None: judged from the θ trace."""
+    experiment: str | None = None
+    """The experiment that made the log (chirp, steps, free-swing), when it says so."""
 
     @property
     def kind(self) -> str:
-        """``"clamped"`` when the pendulum did not move (θ constant), else ``"free-swing"``."""
+        """``"clamped"`` or ``"free-swing"``: as the log declares it, else clamped when the
+        pendulum did not move (θ constant)."""
+        if self.declared_kind is not None:
+            return self.declared_kind
         return "clamped" if float(np.ptp(self.theta)) < CLAMPED_SPAN else "free-swing"
 
     @property
@@ -221,13 +229,21 @@ def read_recording(path: str | Path) -> Log:
     command = rec["current_command"]
     # A backend that cannot report its current (NaN) leaves the command as the best input.
     current = command if measured is None or np.isnan(measured).all() else measured
-    return _build(file, {
+    log = _build(file, {
         "time": rec["t"],
         "current": current,
         "wheel": rec["wheel_angle_measured"],
         "pendulum": rec["theta_measured"],
         "reference": command,
     })
+    experiment = (rec.meta.get("config") or {}).get("experiment")
+    if not isinstance(experiment, dict):
+        return log
+    # An experiment knows whether the pendulum was clamped; a free pendulum that an aborted
+    # experiment barely moved would otherwise be taken for a clamped one.
+    declared = "clamped" if experiment.get("clamped") else "free-swing"
+    kind = experiment.get("kind")
+    return replace(log, declared_kind=declared, experiment=kind if isinstance(kind, str) else None)
 
 
 def read_log(path: str | Path, columns: dict[str, tuple[str, float]] | None = None) -> Log:
