@@ -199,10 +199,10 @@ def profile_current(profile: np.ndarray, elapsed: float) -> float:
     """The profile's current [A] at ``elapsed`` [s] since the start, before the wheel fade."""
     if not math.isfinite(elapsed) or elapsed < 0.0 or elapsed >= profile[P_DURATION]:
         return 0.0
-    amplitude = profile[P_AMPLITUDE]
+    amplitude = float(profile[P_AMPLITUDE])
     kind = int(profile[P_KIND])
     if kind == KIND_CHIRP:
-        f0, f1, length = profile[P_F0], profile[P_F1], profile[P_DURATION]
+        f0, f1, length = float(profile[P_F0]), float(profile[P_F1]), float(profile[P_DURATION])
         if profile[P_LOG_SWEEP] > 0.5 and f1 > f0:
             ratio = math.log(f1 / f0)
             phase = 2.0 * math.pi * f0 * length / ratio * (math.exp(ratio * elapsed / length) - 1.0)
@@ -212,7 +212,7 @@ def profile_current(profile: np.ndarray, elapsed: float) -> float:
     if kind == KIND_STEPS:
         index = int(elapsed / profile[P_STEP_TIME])
         return amplitude * _step_level(int(profile[P_SEED]), index)
-    push = profile[P_PUSH_TIME]
+    push = float(profile[P_PUSH_TIME])
     if elapsed < push:
         return amplitude
     if elapsed < 2.0 * push:
