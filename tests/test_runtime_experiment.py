@@ -13,6 +13,7 @@ from rwp_twin.params import rig
 from rwp_twin.runtime.backend import SimBackend
 from rwp_twin.runtime.config import LoopConfig
 from rwp_twin.runtime.engine import LoopEngine
+from rwp_twin.runtime.experiment import FLOWING_READINGS
 from rwp_twin.runtime.faults import FaultInjector
 from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.telemetry import COLUMN_INDEX, TelemetryReader
@@ -153,7 +154,8 @@ def test_a_client_disarm_aborts_the_experiment():
 
 def test_a_stale_first_reading_is_retried_until_the_supervisor_accepts_one():
     """A rig's first reading may predate the loop (the bus was quiet): the experiment arms
-    at the first fresh one instead of giving up at tick 0."""
+    once fresh readings flow instead of giving up at tick 0 (or arming on the old one and
+    tripping on the gap to the next)."""
     params = rig()
     backend = ScriptedBackend()
     prepared = prepare(Tunables.defaults(params, estimator="homd"), params, PERIOD)
@@ -172,7 +174,8 @@ def test_a_stale_first_reading_is_retried_until_the_supervisor_accepts_one():
     assert engine.stop_reason == "experiment complete: 0.200 s of free-swing"
     commands = backend.commands()
     first = next(i for i, c in enumerate(commands) if c != 0.0)
-    assert first == 10  # the first tick with a fresh reading
+    # Tick 10 brings the first fresh reading; three more in a row show that readings flow.
+    assert first == 10 + FLOWING_READINGS
     assert commands[first : first + 25] == [1.0] * 25
     assert commands[first + 25 : first + 50] == [-1.0] * 25
     assert set(commands[first + 50 :]) == {0.0}

@@ -11,12 +11,13 @@ The envelope is the supervisor's, as for any run: the current clamp, the
 wheel-speed trip, the stale-reading trip and a tilt band around hanging
 (:class:`~rwp_twin.runtime.tilt_band.TiltBand` centred on ``band_centre``), plus the
 profile's own wheel fade below the trip. The experiment arms the supervisor
-itself (when the config says to arm) at the first reading the supervisor
-accepts, trying for :data:`ARM_TIMEOUT`. It ends, and the loop stops with zero
-current, when the duration is reached ("experiment complete"), when the
-supervisor disarms for any reason (a trip, a client, an e-stop: "experiment
-aborted"), or when arming is refused for :data:`ARM_TIMEOUT` ("experiment not
-started"). With ``arm`` False it waits for a client to arm.
+itself (when the config says to arm) once readings flow (:data:`FLOWING_READINGS`
+new ones in a row) and the supervisor accepts one, trying for :data:`ARM_TIMEOUT`.
+It ends, and the loop stops with zero current, when the duration is reached
+("experiment complete"), when the supervisor disarms for any reason (a trip, a
+client, an e-stop: "experiment aborted"), or when arming is refused for
+:data:`ARM_TIMEOUT` ("experiment not started"). With ``arm`` False it waits for
+a client to arm.
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ ARM_TIMEOUT = 1.0
 """How long the experiment keeps trying to arm [s]: a rig's first readings may be older than
 the stale limit (the bus was quiet before the loop started), and one refusal at the first
 tick must not abort it; a pendulum outside the band is refused for as long."""
+FLOWING_READINGS = 3
+"""New readings in a row, each within the stale limit of the one before, before arming."""
 EXPERIMENT_BAND = "experiment"
 """Name of the tilt band an experiment sets (the safety events say it)."""
 
@@ -59,6 +62,8 @@ class ExperimentRun:
         self._events = events
         self._arm = arm
         self._first_try: float | None = None
+        self._last_stamp: float | None = None
+        self._flowing = 0
         self.started_at: float | None = None
         """Timestamp of the first reading taken while armed [s, loop clock]."""
         self.elapsed = math.nan
@@ -104,13 +109,32 @@ class ExperimentRun:
         return experiment_current(self.profile, self.elapsed, sup.wheel_speed)
 
     def _try_to_arm(self, now: float, measurement: Measurement | None) -> None:
-        """Arm at the first reading the supervisor accepts; give up after ARM_TIMEOUT."""
+        """Arm once readings flow and the supervisor accepts one; give up after ARM_TIMEOUT."""
         if self._first_try is None:
             self._first_try = now
-        refused = self.supervisor.arm(now, measurement, f"{self.spec.kind} experiment")
+        if not self._readings_flow(measurement):
+            refused: str | None = "waiting for the readings to flow (a new one each tick)"
+        else:
+            refused = self.supervisor.arm(now, measurement, f"{self.spec.kind} experiment")
         if refused is not None and now - self._first_try >= ARM_TIMEOUT:
             self._emit("safety", "arm refused", refused)
             self._end("experiment not started", f"arming refused for {ARM_TIMEOUT:g} s: {refused}")
+
+    def _readings_flow(self, measurement: Measurement | None) -> bool:
+        """Whether the last FLOWING_READINGS readings each came within the stale limit of the
+        one before: the first reading after a quiet bus may be old, and the loop's gap check
+        would trip on the jump to the next one right after arming."""
+        if measurement is None:
+            return False
+        stamp, last = measurement.timestamp, self._last_stamp
+        if last is not None and stamp == last:
+            return self._flowing >= FLOWING_READINGS  # held: no news, no change
+        if last is not None and 0.0 < stamp - last <= self.supervisor.limits.stale_limit:
+            self._flowing += 1
+        else:
+            self._flowing = 0
+        self._last_stamp = stamp
+        return self._flowing >= FLOWING_READINGS
 
     def _why_disarmed(self) -> str:
         """The newest trip, e-stop, fault or client disarm, as its events say it."""
