@@ -39,6 +39,7 @@ from rwp_twin.plant import (
     restart_sensors,
 )
 from rwp_twin.plant_kernels import PLANT_STATE_SIZE, X_CURRENT, X_THETA, X_WHEEL_SPEED
+from rwp_twin.region_rule import LOST, UNDECIDED, stop_verdict
 from rwp_twin.sensors import new_delay_ring, sensor_params
 
 F_MAX_THETA, F_SETTLED_AT, F_WHEEL_MEAN, F_RMS_CURRENT, F_LAST_OUTSIDE, F_MAX_WHEEL = range(6)
@@ -46,7 +47,10 @@ F_MAX_THETA, F_SETTLED_AT, F_WHEEL_MEAN, F_RMS_CURRENT, F_LAST_OUTSIDE, F_MAX_WH
 |θ| above the band [s] (0: never above), mean θ̇_r over the final window [rad/s], RMS
 current [A], index of that last sample (−1: none), max |θ̇_r| over the run, final state
 included [rad/s]."""
-FIGURE_SIZE = 6
+F_VERDICT, F_STEPS_RUN = 6, 7
+"""With a stop rule: its verdict (:mod:`rwp_twin.region_rule` CAUGHT, LOST or UNDECIDED)
+and the samples simulated before it (all of them when undecided)."""
+FIGURE_SIZE = 8
 
 
 class Scenarios(NamedTuple):
@@ -94,8 +98,14 @@ def run_scenario(
     timing_rng: np.ndarray,
     schedule: Schedule,
     figures: np.ndarray,
+    stop_rule: np.ndarray,
 ) -> None:
-    """Reset and run one scenario in place; its figures (F_* columns) into ``figures``."""
+    """Reset and run one scenario in place; its figures (F_* columns) into ``figures``.
+
+    A non-empty ``stop_rule`` (:func:`rwp_twin.region_rule.design_stop_rule`) ends the
+    scenario at the first sample whose outcome it proves; the running figures then cover
+    the samples simulated so far.
+    """
     restart_sensors(plant)
     y_theta, y_wheel, last_time = read_sensors(plant)
     control_reset(est, ctrl, y_theta, y_wheel, estimate)
@@ -104,6 +114,8 @@ def run_scenario(
     steps, window = schedule.steps, schedule.window_steps
     max_theta, last_outside, settled_at, wheel_sum, square_sum = 0.0, -1, 0.0, 0.0, 0.0
     max_wheel = 0.0
+    stopping = stop_rule.shape[0] > 0
+    verdict, dwell, ran = UNDECIDED, 0, steps
     for k in range(steps):
         magnitude = abs(x[X_THETA])
         if not magnitude <= schedule.settle_band:
@@ -124,6 +136,11 @@ def run_scenario(
             last_time = taken
         sample = Sample(y_theta, y_wheel, applied, since)
         command = control_tick(est, ctrl, sample, x, estimate)
+        if stopping:
+            verdict, dwell = stop_verdict(stop_rule, x, estimate, dwell, k)
+            if verdict != UNDECIDED:
+                ran = k
+                break
         interval = schedule.dt
         if schedule.jitter > 0.0:
             interval *= 1.0 + schedule.jitter * (2.0 * uniform_open(timing_rng) - 1.0)
@@ -132,14 +149,18 @@ def run_scenario(
     figures[F_MAX_THETA] = max_theta
     figures[F_SETTLED_AT] = settled_at
     figures[F_WHEEL_MEAN] = wheel_sum / window
-    figures[F_RMS_CURRENT] = math.sqrt(square_sum / steps)
+    figures[F_RMS_CURRENT] = math.sqrt(square_sum / max(ran, 1))
+    figures[F_VERDICT] = verdict
+    figures[F_STEPS_RUN] = ran
     figures[F_LAST_OUTSIDE] = last_outside
     wheel = abs(x[X_WHEEL_SPEED])
     figures[F_MAX_WHEEL] = wheel if wheel > max_wheel or math.isnan(wheel) else max_wheel
 
 
 @njit(cache=True, parallel=True)
-def run_scenarios(batch: Scenarios, schedule: Schedule, figures: np.ndarray) -> None:
+def run_scenarios(
+    batch: Scenarios, schedule: Schedule, figures: np.ndarray, stop_rule: np.ndarray
+) -> None:
     """:func:`run_scenario` for every row i of ``batch``; figures[i] = its result."""
     # numba's parallel loop takes arrays and scalars, not tuples of them: unpack
     # here and build each scenario's bundles inside the loop.
@@ -159,6 +180,7 @@ def run_scenarios(batch: Scenarios, schedule: Schedule, figures: np.ndarray) -> 
             timing_rng[i],
             Schedule(kind, dt, jitter, steps, band, window),
             figures[i],
+            stop_rule,
         )
 
 
@@ -184,11 +206,16 @@ class BatchResult:
     """[θ̂, θ̇̂, θ̇_r̂, d̂] at the last sample, shape (N, 4)."""
     steps: int
     """Samples per scenario."""
+    verdict: np.ndarray
+    """Per scenario, the stop rule's CAUGHT (1), LOST (−1) or UNDECIDED (0; always 0
+    without a stop rule). A stopped scenario's figures cover the samples it ran."""
+    steps_run: np.ndarray
+    """Samples each scenario simulated (``steps`` unless a stop rule ended it)."""
 
     @property
     def scenario_steps(self) -> int:
         """Total closed-loop samples simulated."""
-        return self.steps * len(self.success)
+        return int(self.steps_run.sum())
 
 
 def _broadcast(name: str, value: Any, n: int) -> np.ndarray:
@@ -224,6 +251,7 @@ def run_batch(
     delay_samples: int = 0,
     jitter: float = 0.0,
     noise_seeds: Any = None,
+    stop_rule: np.ndarray | None = None,
     **plant_options: Any,
 ) -> BatchResult:
     """Run N closed loops; N is the common length of the per-scenario arguments.
@@ -242,6 +270,9 @@ def run_batch(
     spaces each scenario's samples unevenly, dt·(1 + jitter·u) with u uniform
     in [−1, 1] from a timing stream of its own; the estimators integrate the
     actual spacing. ``plant_options`` go to :func:`rwp_twin.plant.plant_params`.
+    ``stop_rule`` (:func:`rwp_twin.region_rule.design_stop_rule`'s vector) stops each
+    scenario once its outcome is proved (``verdict``); it is valid only for the plant it
+    was derived for, without measurement delay, current lag or Coulomb friction.
     """
     if not (math.isfinite(rate) and rate > 0):
         raise ValueError(f"rate must be finite and > 0, got {rate!r}")
@@ -254,6 +285,17 @@ def run_batch(
     sets = [params] * n if isinstance(params, Params) else list(params)
     estimators = _per_scenario("estimator", estimator, n)
     controllers = _per_scenario("controller", controller, n)
+    if stop_rule is None:
+        rule = np.zeros(0)
+    else:
+        rule = np.ascontiguousarray(stop_rule, dtype=np.float64)
+        outside = [k for k in ("current_lag", "coulomb_pendulum", "coulomb_wheel")
+                   if plant_options.get(k, 0.0)]
+        if delay_samples or jitter or outside:
+            raise ValueError(
+                "stop_rule: the proof covers no delay, jitter, current lag or Coulomb "
+                f"friction (given: delay={delay_samples}, jitter={jitter}, {outside})"
+            )
     dt, steps = 1.0 / rate, max(1, round(duration * rate))
     tol = tolerances or Tolerances()
     window = min(steps, max(1, round(tol.steady_window * rate)))
@@ -289,10 +331,13 @@ def run_batch(
     )
     figures = np.zeros((n, FIGURE_SIZE))
     schedule = Schedule(kind, dt, float(jitter), steps, tol.settle_theta, window)
-    run_scenarios(batch, schedule, figures)
+    run_scenarios(batch, schedule, figures, rule)
     last_outside = figures[:, F_LAST_OUTSIDE].astype(np.int64)
+    verdict = figures[:, F_VERDICT].astype(np.int64)
     return BatchResult(
-        success=(last_outside < steps - window) & np.isfinite(x).all(axis=1),
+        success=(last_outside < steps - window)
+        & np.isfinite(x).all(axis=1)
+        & (verdict != LOST),
         settling_time=figures[:, F_SETTLED_AT].copy(),
         max_abs_theta=figures[:, F_MAX_THETA].copy(),
         steady_wheel_speed=figures[:, F_WHEEL_MEAN].copy(),
@@ -301,6 +346,8 @@ def run_batch(
         final_state=x,
         final_estimate=estimate,
         steps=steps,
+        verdict=verdict,
+        steps_run=figures[:, F_STEPS_RUN].astype(np.int64),
     )
 
 

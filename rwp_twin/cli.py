@@ -34,6 +34,7 @@ COMMAND_MODULES = (
     "rwp_twin.commands.identify",
     "rwp_twin.commands.estimate",
     "rwp_twin.commands.sweep",
+    "rwp_twin.commands.region",
 )
 
 

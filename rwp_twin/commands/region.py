@@ -1,0 +1,117 @@
+"""``rwp-twin region``: the catching region of the running balance loop over a (θ0, θ̇0) grid."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+from rwp_twin import checks
+from rwp_twin.commands.common import MAX_SPEED, add_params_options, params_from_args, write_json
+from rwp_twin.errors import UserError
+from rwp_twin.estimators import ESTIMATOR_NAMES
+from rwp_twin.metrics import Tolerances
+
+MAX_RATE = 100_000.0
+"""Fastest loop rate accepted [Hz]."""
+MAX_HORIZON = 60.0
+"""Longest horizon accepted [s]."""
+MAX_CELLS = 1_000_000
+"""Most grid cells one map may ask for."""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``region`` sub-command."""
+    parser = subparsers.add_parser(
+        "region",
+        help="map the initial states the balance loop catches",
+        description=(
+            "For each initial (theta, theta_dot), wheel at --wheel-speed, whether the LQR loop "
+            "(clamp, rate, encoder quantisation, estimator) brings the pendulum to balance "
+            "without passing the tilt cut-off; the semi-analytic catching slab is drawn over it. "
+            "JSON: caught[i][j] is theta_dot[i], theta[j]."
+        ),
+    )
+    add_params_options(parser)
+    add = parser.add_argument
+    add("--estimator", choices=list(ESTIMATOR_NAMES), default="homd-bias",
+        help="velocity/bias estimator (default: homd-bias)")
+    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate (default 1000)")
+    add("--theta", default="-0.3:0.3:64", metavar="A:B:N",
+        help="initial tilts: N values from A to B [rad] (default -0.3:0.3:64)")
+    add("--theta-dot", default="-2:2:64", metavar="A:B:N",
+        help="initial tilt rates: N values from A to B [rad/s] (default -2:2:64)")
+    add("--wheel-speed", type=float, default=0.0, metavar="RAD/S",
+        help="initial wheel speed of every cell (default 0)")
+    add("--horizon", type=float, default=5.0, metavar="S",
+        help="simulated time per cell (default 5; over the 1 s settling window)")
+    add("--json", metavar="PATH", help="write the map as JSON")
+    add("--plot", metavar="PATH.png", help="draw the map and the catching slab as a PNG")
+    parser.set_defaults(func=run)
+
+
+def grid(option: str, text: str) -> np.ndarray:
+    """``A:B:N`` → N evenly spaced values from A to B; a UserError naming ``option`` if bad."""
+    parts = text.split(":")
+    if len(parts) != 3:
+        raise UserError(f"{option}: expected A:B:N such as -0.3:0.3:64, got {text!r}")
+    try:
+        low, high = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise UserError(f"{option}: A and B must be numbers, got {text!r}") from None
+    if not (math.isfinite(low) and math.isfinite(high)):
+        raise UserError(f"{option}: A and B must be finite, got {text!r}")
+    if not low < high:
+        raise UserError(f"{option}: A must be below B, got {text!r}")
+    try:
+        count = int(parts[2])
+    except ValueError:
+        raise UserError(f"{option}: N must be a whole number >= 2, got {parts[2]!r}") from None
+    if count < 2:
+        raise UserError(f"{option}: N must be a whole number >= 2, got {count}")
+    return np.linspace(low, high, count)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Compute, print a summary, write the JSON and the plot."""
+    from rwp_twin.region import catching_map  # numba kernels only when the command runs
+
+    params = params_from_args(args)
+    window = Tolerances().steady_window
+    with checks.as_error(UserError):
+        checks.positive("--rate", args.rate, MAX_RATE, "Hz")
+        checks.in_range("--wheel-speed", args.wheel_speed, -MAX_SPEED, MAX_SPEED, "rad/s")
+        checks.in_range("--horizon", args.horizon, window, MAX_HORIZON, "s", low_open=True)
+    theta = grid("--theta", args.theta)
+    theta_dot = grid("--theta-dot", args.theta_dot)
+    if theta.size * theta_dot.size > MAX_CELLS:
+        raise UserError(f"--theta × --theta-dot: {theta.size * theta_dot.size} cells, "
+                        f"more than {MAX_CELLS}")
+    if args.horizon * args.rate < 2:
+        raise UserError(f"--horizon: {args.horizon:g} s at {args.rate:g} Hz is under 2 samples")
+    start = time.perf_counter()
+    result = catching_map(
+        params, theta, theta_dot, wheel_speed=args.wheel_speed, estimator=args.estimator,
+        rate=args.rate, horizon=args.horizon,
+    )
+    elapsed = time.perf_counter() - start
+    cells = result.caught.size
+    print(f"catching region: {theta.size} x {theta_dot.size} cells (theta x theta_dot), "
+          f"wheel at {args.wheel_speed:g} rad/s, {args.estimator} at {args.rate:g} Hz, "
+          f"horizon {args.horizon:g} s")
+    print(f"caught: {int(result.caught.sum())} of {cells} cells; decided early: "
+          f"{int(result.decided_early.sum())}; {elapsed:.2f} s")
+    print(f"catching slab (current input): |theta + {result.bound.row[1]:.4g}*theta_dot"
+          f" + {result.bound.row[2]:.3g}*wheel_speed| < {result.bound.reach:.4g} rad")
+    if not result.rule.caught_on:
+        print(f"no caught certificate: {result.rule.why_no_certificate}; caught cells ran the "
+              "full horizon")
+    if args.json:
+        write_json(args.json, result.to_json())
+    if args.plot:
+        from rwp_twin.region_plot import save_region_plot
+
+        save_region_plot(result, args.plot)
+    return 0

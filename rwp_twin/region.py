@@ -1,0 +1,155 @@
+"""The catching region: from which (θ0, θ̇0), wheel at W, the running balance loop catches.
+
+Every cell of a grid is one closed-loop scenario of the batch (:mod:`rwp_twin.batch`):
+the nonlinear plant with the LQR, its clamp, rate, encoder quantisation and the
+chosen estimator. A cell is **caught** when the pendulum is inside the settling
+band over the final window of the horizon (the batch's success) and its tilt never
+passed the cut-off on the way (the supervisor trips there and stays disarmed; the
+batch, which has no supervisor, would let it swing round and try again).
+
+With ``early=True`` (the default) each scenario stops as soon as the proved rule of
+:mod:`rwp_twin.region_rule` decides it; ``early=False`` runs every scenario over the
+full horizon and decides it the same way at the end, which is what the tests
+compare the early map with, cell by cell. The semi-analytic slab of
+:mod:`rwp_twin.catching_bound` (current input) is the outer bound drawn over it.
+
+Layout: ``caught[i][j]`` is the cell at ``theta_dot[i]``, ``theta[j]`` (rows θ̇0,
+columns θ0), in the arrays and in the JSON.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from rwp_twin.batch import run_batch
+from rwp_twin.catching_bound import CatchingBound, current_catching_bound
+from rwp_twin.controller import ControllerConfig
+from rwp_twin.estimators import ESTIMATOR_NAMES
+from rwp_twin.metrics import Tolerances
+from rwp_twin.params import Params
+from rwp_twin.region_rule import StopRule, design_stop_rule
+
+LAYOUT = "caught[i][j] is theta_dot[i], theta[j]"
+"""The grid layout, said in the JSON too."""
+
+
+@dataclass(frozen=True)
+class RegionMap:
+    """Caught or not over a (θ̇0 × θ0) grid (SI units); arrays have shape (len(θ̇0), len(θ0))."""
+
+    theta: np.ndarray
+    """Initial tilts θ0 [rad] (columns)."""
+    theta_dot: np.ndarray
+    """Initial tilt rates θ̇0 [rad/s] (rows)."""
+    wheel_speed: float
+    """Initial wheel speed θ̇_r0 [rad/s] of every cell."""
+    caught: np.ndarray
+    """The loop brought the pendulum to balance without passing the cut-off (bool)."""
+    settle_time: np.ndarray
+    """Time after which |θ| stayed in the settling band [s]; NaN where not caught."""
+    decided_early: np.ndarray
+    """The stop rule decided the cell before the horizon (bool)."""
+    steps_run: np.ndarray
+    """Samples simulated per cell."""
+    bound: CatchingBound
+    """The semi-analytic slab of the clamped current-input plant."""
+    rule: StopRule
+    """The stop rule of this design (its bounds and budgets)."""
+    horizon: float
+    """Simulated time per cell [s]."""
+    rate: float
+    """Loop rate [Hz]."""
+    estimator: str
+    """Estimator name."""
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON document of ``rwp-twin region --json`` (NaN becomes null on writing)."""
+        low, high = self.bound.theta_limits(self.theta_dot, self.wheel_speed)
+        return {
+            "layout": LAYOUT,
+            "theta": self.theta.tolist(),
+            "theta_dot": self.theta_dot.tolist(),
+            "wheel_speed": self.wheel_speed,
+            "caught": self.caught.tolist(),
+            "settle_time": self.settle_time.tolist(),
+            "decided_early": self.decided_early.tolist(),
+            "bound": {
+                "row": self.bound.row.tolist(),
+                "reach": self.bound.reach,
+                "theta_low": low.tolist(),
+                "theta_high": high.tolist(),
+            },
+            "horizon": self.horizon,
+            "rate": self.rate,
+            "estimator": self.estimator,
+            "caught_cells": int(self.caught.sum()),
+            "samples": int(self.steps_run.sum()),
+        }
+
+
+def catching_map(
+    params: Params,
+    theta: np.ndarray | list[float],
+    theta_dot: np.ndarray | list[float],
+    *,
+    wheel_speed: float = 0.0,
+    estimator: str = "homd-bias",
+    rate: float = 1000.0,
+    horizon: float = 5.0,
+    controller: ControllerConfig | None = None,
+    early: bool = True,
+    tolerances: Tolerances | None = None,
+) -> RegionMap:
+    """The catching region of ``params``' loop over the grid ``theta`` × ``theta_dot``.
+
+    ``controller`` defaults to the LQR designed for ``rate`` [Hz]; ``horizon`` [s] is the
+    simulated time per cell (it must exceed the settling window, 1 s by default).
+    """
+    if estimator not in ESTIMATOR_NAMES:
+        raise ValueError(f"unknown estimator {estimator!r}; one of {', '.join(ESTIMATOR_NAMES)}")
+    tol = tolerances or Tolerances()
+    if not (math.isfinite(horizon) and horizon > tol.steady_window):
+        raise ValueError(
+            f"horizon must be finite and longer than the {tol.steady_window:g} s settling "
+            f"window, got {horizon!r}"
+        )
+    dt = 1.0 / rate
+    config = controller or ControllerConfig.from_params(params, dt=dt)
+    theta = np.asarray(theta, dtype=np.float64)
+    theta_dot = np.asarray(theta_dot, dtype=np.float64)
+    grid_theta, grid_rate = np.meshgrid(theta, theta_dot)
+    rule = design_stop_rule(params, config, dt, ESTIMATOR_NAMES[estimator], tol.settle_theta)
+    result = run_batch(
+        params,
+        theta0=grid_theta.ravel(),
+        theta_dot0=grid_rate.ravel(),
+        wheel_speed0=float(wheel_speed),
+        estimator=estimator,
+        controller=config,
+        rate=rate,
+        duration=horizon,
+        tolerances=tol,
+        stop_rule=rule.vector if early else None,
+    )
+    # A lost verdict already fails the batch's success; a caught one never passed the cut-off.
+    caught = result.success & (result.max_abs_theta <= config.tilt_limit)
+    shape = grid_theta.shape
+    settle = np.where(caught, result.settling_time, np.nan).reshape(shape)
+    return RegionMap(
+        theta=theta,
+        theta_dot=theta_dot,
+        wheel_speed=float(wheel_speed),
+        caught=caught.reshape(shape),
+        settle_time=settle,
+        decided_early=(result.verdict != 0).reshape(shape),
+        steps_run=result.steps_run.reshape(shape),
+        bound=current_catching_bound(params, config.max_current),
+        rule=rule,
+        horizon=float(horizon),
+        rate=float(rate),
+        estimator=estimator,
+    )
