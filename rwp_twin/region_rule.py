@@ -218,10 +218,10 @@ def reading_error(params: Params) -> float:
     return half_count + NOISE_SIGMAS * sensors.noise_std
 
 
-BUDGET_SHAPE = (1.0, 20.0, 500.0)
+BUDGET_SHAPE = (1.0, 10.0, 300.0)
 """Relative error budget on (θ, θ̇, θ̇_r) of an estimator other than ``true`` (the shape of
-``Tolerances``' bands: 1 mrad, 20 mrad/s, 0.5 rad/s)."""
-BUDGET_SHARE = 0.5
+the HOMD family: its rate error settles near 10× its angle error)."""
+BUDGET_SHARE = 0.7
 """Largest share of any bound of the caught test that the estimate's error may take."""
 
 def design_stop_rule(

@@ -16,6 +16,7 @@ BENCH_MODULES: tuple[str, ...] = (
     "rwp_twin.bench.dashboard",
     "rwp_twin.bench.identify",
     "rwp_twin.bench.sweep",
+    "rwp_twin.bench.region",
 )
 
 

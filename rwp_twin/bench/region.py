@@ -1,0 +1,106 @@
+"""``rwp-twin bench region``: the catching-region map against the brute-force batch.
+
+Times, in one run and on the same grids: the 64 × 64 map and the 16 × 16 draft with the
+proved early stop (median of repeats), and the same grids run by the batch over the full
+horizon (the brute force a user would write), which is the baseline of the ratio. The
+controller is designed once beforehand (a map is asked for a given set of gains); the
+stop rule's design is inside every timed map. Figures only, never pass/fail.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from rwp_twin.bench.timing import median, time_repeats
+from rwp_twin.commands.common import add_params_options, params_from_args, write_json
+from rwp_twin.controller import ControllerConfig
+from rwp_twin.errors import UserError
+from rwp_twin.estimators import ESTIMATOR_NAMES
+from rwp_twin.region import catching_map
+
+GRIDS = (64, 16)
+"""Cells per side of the two maps timed: the full map and the dashboard's draft."""
+
+
+def register(targets: argparse._SubParsersAction) -> None:
+    """Add the ``region`` bench target."""
+    parser = targets.add_parser(
+        "region", help="catching-region maps (64x64, 16x16) against the full-horizon batch"
+    )
+    add_params_options(parser, default="rig")
+    add = parser.add_argument
+    add("--estimator", choices=list(ESTIMATOR_NAMES), default="homd-bias",
+        help="estimator of the loop (default homd-bias)")
+    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate (default 1000)")
+    add("--horizon", type=float, default=5.0, metavar="S", help="horizon per cell (default 5)")
+    add("--repeats", type=int, default=5, help="repeats of each early map (default 5)")
+    add("--baseline-repeats", type=int, default=2,
+        help="repeats of each full-horizon baseline (default 2)")
+    add("--json", metavar="PATH", help="also write the figures as JSON")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark and print its figures."""
+    for name in ("repeats", "baseline_repeats"):
+        if getattr(args, name) < 1:
+            raise UserError(f"--{name.replace('_', '-')}: must be at least 1")
+    if not (1.0 <= args.rate <= 100_000.0):
+        raise UserError(f"--rate: {args.rate:g} Hz is outside [1, 100000] Hz")
+    if not (1.0 < args.horizon <= 60.0):
+        raise UserError(f"--horizon: {args.horizon:g} s is outside (1, 60] s")
+    figures = measure(args)
+    report(figures)
+    if args.json is not None:
+        write_json(args.json, figures)
+    return 0
+
+
+def measure(args: argparse.Namespace) -> dict:
+    """Medians [s], the ratios to the baseline, and whether the maps agree cell by cell."""
+    params = params_from_args(args)
+    config = ControllerConfig.from_params(params, dt=1.0 / args.rate)
+    options = {"estimator": args.estimator, "rate": args.rate, "horizon": args.horizon,
+               "controller": config}
+    start = time.perf_counter()
+    catching_map(params, [-0.1, 0.1], [-0.5, 0.5], **options)
+    figures: dict = {"source": args.params or f"preset {args.preset or 'rig'}",
+                     "estimator": args.estimator, "rate_hz": args.rate,
+                     "horizon_s": args.horizon, "first_call_s": time.perf_counter() - start}
+    for n in GRIDS:
+        theta = np.linspace(-config.tilt_limit, config.tilt_limit, n)
+        theta_dot = np.linspace(-2.0, 2.0, n)
+
+        def early(theta: np.ndarray = theta, theta_dot: np.ndarray = theta_dot) -> object:
+            return catching_map(params, theta, theta_dot, **options)
+
+        def full(theta: np.ndarray = theta, theta_dot: np.ndarray = theta_dot) -> object:
+            return catching_map(params, theta, theta_dot, early=False, **options)
+
+        fast = time_repeats(early, args.repeats)
+        slow = time_repeats(full, args.baseline_repeats)
+        a, b = catching_map(params, theta, theta_dot, **options), full()
+        figures[f"map_{n}x{n}"] = {
+            "early_median_s": median(fast),
+            "full_horizon_median_s": median(slow),
+            "ratio": median(slow) / median(fast),
+            "caught_cells": int(a.caught.sum()),
+            "cells_agree": bool((a.caught == b.caught).all()),
+            "samples_fraction": float(a.steps_run.sum() / b.steps_run.sum()),
+        }
+    return figures
+
+
+def report(f: dict) -> None:
+    """Print the figures of :func:`measure`."""
+    print(f"catching region, {f['source']}, {f['estimator']} at {f['rate_hz']:g} Hz, "
+          f"horizon {f['horizon_s']:g} s (first call {f['first_call_s']:.2f} s)")
+    for n in GRIDS:
+        m = f[f"map_{n}x{n}"]
+        print(f"  {n:>2} x {n:<2} early stop {m['early_median_s'] * 1e3:8.1f} ms   "
+              f"full horizon {m['full_horizon_median_s'] * 1e3:8.1f} ms   "
+              f"ratio {m['ratio']:5.1f}   samples {m['samples_fraction']:.1%}   "
+              f"caught {m['caught_cells']}   cells agree: {m['cells_agree']}")
