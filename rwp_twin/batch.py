@@ -157,7 +157,8 @@ def run_scenario(
     figures[F_MAX_WHEEL] = wheel if wheel > max_wheel or math.isnan(wheel) else max_wheel
 
 
-@njit(cache=True, parallel=True)
+# nogil: a dashboard computing a map in a worker thread keeps its other threads running.
+@njit(cache=True, parallel=True, nogil=True)
 def run_scenarios(
     batch: Scenarios, schedule: Schedule, figures: np.ndarray, stop_rule: np.ndarray
 ) -> None:

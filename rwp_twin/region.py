@@ -29,6 +29,7 @@ from rwp_twin.batch import run_batch
 from rwp_twin.catching_bound import CatchingBound, current_catching_bound
 from rwp_twin.controller import ControllerConfig
 from rwp_twin.estimators import ESTIMATOR_NAMES
+from rwp_twin.loop import EstimatorLike
 from rwp_twin.metrics import Tolerances
 from rwp_twin.params import Params
 from rwp_twin.region_rule import StopRule, design_stop_rule
@@ -97,7 +98,7 @@ def catching_map(
     theta_dot: np.ndarray | list[float],
     *,
     wheel_speed: float = 0.0,
-    estimator: str = "homd-bias",
+    estimator: str | EstimatorLike = "homd-bias",
     rate: float = 1000.0,
     horizon: float = 5.0,
     controller: ControllerConfig | None = None,
@@ -107,10 +108,18 @@ def catching_map(
     """The catching region of ``params``' loop over the grid ``theta`` × ``theta_dot``.
 
     ``controller`` defaults to the LQR designed for ``rate`` [Hz]; ``horizon`` [s] is the
-    simulated time per cell (it must exceed the settling window, 1 s by default).
+    simulated time per cell (it must exceed the settling window, 1 s by default);
+    ``estimator`` a name (default options) or an estimator object (the options in force).
     """
-    if estimator not in ESTIMATOR_NAMES:
-        raise ValueError(f"unknown estimator {estimator!r}; one of {', '.join(ESTIMATOR_NAMES)}")
+    if isinstance(estimator, str):
+        if estimator not in ESTIMATOR_NAMES:
+            raise ValueError(
+                f"unknown estimator {estimator!r}; one of {', '.join(ESTIMATOR_NAMES)}"
+            )
+        kind, name = ESTIMATOR_NAMES[estimator], estimator
+    else:
+        kind = int(estimator.kind)
+        name = str(getattr(estimator, "name", kind))
     tol = tolerances or Tolerances()
     if not (math.isfinite(horizon) and horizon > tol.steady_window):
         raise ValueError(
@@ -122,7 +131,7 @@ def catching_map(
     theta = np.asarray(theta, dtype=np.float64)
     theta_dot = np.asarray(theta_dot, dtype=np.float64)
     grid_theta, grid_rate = np.meshgrid(theta, theta_dot)
-    rule = design_stop_rule(params, config, dt, ESTIMATOR_NAMES[estimator], tol.settle_theta)
+    rule = design_stop_rule(params, config, dt, kind, tol.settle_theta)
     result = run_batch(
         params,
         theta0=grid_theta.ravel(),
@@ -151,5 +160,5 @@ def catching_map(
         rule=rule,
         horizon=float(horizon),
         rate=float(rate),
-        estimator=estimator,
+        estimator=name,
     )

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import io
+import math
 import sys
 import threading
 from collections.abc import Callable
@@ -27,6 +28,7 @@ from rwp_twin.dashboard.link import LoopLink, LoopStatus
 from rwp_twin.dashboard.panels import BACKEND_LABELS, BackendSwitch, Panels
 from rwp_twin.dashboard.plots import LivePlots
 from rwp_twin.dashboard.publisher import Feed, Publisher
+from rwp_twin.dashboard.region_map import RegionMapPanel
 from rwp_twin.dashboard.replay import Loader, ReplayPanel
 from rwp_twin.dashboard.replay_estimator import ReplayEstimator
 from rwp_twin.dashboard.scene import TwinGeometry, TwinScene, place_camera
@@ -102,6 +104,8 @@ class Dashboard:
         self.identify = IdentifyPanel(gui, self.session, self.identify_state, self._recordings,
                                       self._use_params)
         self.monitor = FitMonitor(self._monitor_model())
+        self.region_map = RegionMapPanel(gui, self.session, self._estimate,
+                                         notify=self._notify_warning)
         plots_panel = gui.add_panel()
         with plots_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
             self.plots = LivePlots(gui)
@@ -149,6 +153,18 @@ class Dashboard:
             client.add_notification(title=title, body=body, color="red",
                                     auto_close_seconds=None)
 
+    def _notify_warning(self, title: str, body: str) -> None:
+        for client in self.server.get_clients().values():
+            client.add_notification(title=title, body=body, color="yellow",
+                                    auto_close_seconds=10.0)
+
+    def _estimate(self) -> tuple[float, float]:
+        """(θ̂, θ̇̂) of the newest telemetry sample, NaN while there is none."""
+        window = self._feed().window(0.1)
+        if window is None or len(window) == 0:
+            return math.nan, math.nan
+        return window.last("theta_hat"), window.last("theta_dot_hat")
+
     def _open_with_a_catch(self) -> None:
         """Once, for the first browser: reset to the opening tilt and arm (simulation only)."""
         with self._lock:
@@ -173,6 +189,7 @@ class Dashboard:
         with self._lock:
             if self.publisher is not None:
                 self.publisher.stop()
+            self.region_map.stop()
             self.server.gui.reset()
             self.server.scene.reset()
             self._build(link)
@@ -198,6 +215,7 @@ class Dashboard:
         """Stop publishing and serving; the loop is left running and untouched."""
         if self.publisher is not None:
             self.publisher.stop()
+        self.region_map.stop()
         with contextlib.redirect_stdout(io.StringIO()):  # viser's "Server stopped" line
             self.server.stop()
 
