@@ -132,6 +132,7 @@ _IMAGE_SRC = f"""() => {{
 
 def test_the_map_is_in_the_page_and_redrawn_when_a_slider_moves(dashboard, browser_page):  # noqa: F811
     page = browser_page
+    page.set_default_timeout(120_000)  # software WebGL on a loaded 2-core machine is slow
     panel = dashboard.region_map
     page.goto(dashboard.url)
     page.get_by_text("Catching region", exact=True).first.wait_for(timeout=120_000)
