@@ -280,8 +280,9 @@ def design_stop_rule(
 
     if kind != KIND_TRUE:
         room, _ = bounds((0.0, 0.0, 0.0))
-        unit, _ = bounds(tuple(1e-6 * v for v in BUDGET_SHAPE))
-        cost = (room - unit) / 1e-6
+        tiny = 1e-6
+        unit, _ = bounds((tiny * BUDGET_SHAPE[0], tiny * BUDGET_SHAPE[1], tiny * BUDGET_SHAPE[2]))
+        cost = (room - unit) / tiny
         share = np.where(cost > 0, BUDGET_SHARE * room / np.maximum(cost, 1e-300), np.inf)
         scale = float(np.min(share))
         scale = max(scale, 2.0 * reading) if math.isfinite(scale) else 2.0 * reading

@@ -19,7 +19,7 @@ from rwp_twin.commands.common import add_params_options, params_from_args, write
 from rwp_twin.controller import ControllerConfig
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES
-from rwp_twin.region import catching_map
+from rwp_twin.region import RegionMap, catching_map
 
 GRIDS = (64, 16)
 """Cells per side of the two maps timed: the full map and the dashboard's draft."""
@@ -74,10 +74,10 @@ def measure(args: argparse.Namespace) -> dict:
         theta = np.linspace(-config.tilt_limit, config.tilt_limit, n)
         theta_dot = np.linspace(-2.0, 2.0, n)
 
-        def early(theta: np.ndarray = theta, theta_dot: np.ndarray = theta_dot) -> object:
+        def early(theta: np.ndarray = theta, theta_dot: np.ndarray = theta_dot) -> RegionMap:
             return catching_map(params, theta, theta_dot, **options)
 
-        def full(theta: np.ndarray = theta, theta_dot: np.ndarray = theta_dot) -> object:
+        def full(theta: np.ndarray = theta, theta_dot: np.ndarray = theta_dot) -> RegionMap:
             return catching_map(params, theta, theta_dot, early=False, **options)
 
         fast = time_repeats(early, args.repeats)
