@@ -11,15 +11,17 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from rwp_twin.bench.timing import median, time_repeats
 from rwp_twin.commands.common import add_params_options, params_from_args, write_json
-from rwp_twin.controller import ControllerConfig
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES
-from rwp_twin.region import RegionMap, catching_map
+
+if TYPE_CHECKING:
+    from rwp_twin.region import RegionMap
 
 GRIDS = (64, 16)
 """Cells per side of the two maps timed: the full map and the dashboard's draft."""
@@ -61,6 +63,10 @@ def run(args: argparse.Namespace) -> int:
 
 def measure(args: argparse.Namespace) -> dict:
     """Medians [s], the ratios to the baseline, and whether the maps agree cell by cell."""
+    # The batch and the controller design only when the bench runs, not at every CLI start.
+    from rwp_twin.controller import ControllerConfig
+    from rwp_twin.region import catching_map
+
     params = params_from_args(args)
     config = ControllerConfig.from_params(params, dt=1.0 / args.rate)
     options = {"estimator": args.estimator, "rate": args.rate, "horizon": args.horizon,
