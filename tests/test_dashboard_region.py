@@ -156,10 +156,15 @@ def test_the_map_is_in_the_page_and_redrawn_when_a_slider_moves(dashboard, brows
     diameter = _wait(lambda: abs(dashboard.session.params.flywheel.display_diameter
                                  - handle.value) < 1e-9 and abs(handle.value - target) < 0.05
                      and handle.value, 30, "the dragged diameter to reach the loop")
-    _wait(lambda: panel.maps_drawn >= drawn + 2, 60,
-          f"the maps of D = {diameter:.3f} m (draft then fine)")
-    assert panel.result.bound.reach == pytest.approx(
-        abs(dashboard.session.params.b1) * dashboard.session.prepared.controller.max_current
-        / dashboard.session.params.a1, rel=1e-9)
+    def drawn_for_the_new_wheel() -> bool:
+        # The drag passes through several diameters; wait for the fine map of the last one.
+        params, limit = dashboard.session.params, dashboard.session.prepared.controller.max_current
+        result = panel.result
+        return (panel.maps_drawn >= drawn + 2 and result is not None
+                and result.caught.shape == (40, 40)
+                and math.isclose(result.bound.reach, abs(params.b1) * limit / params.a1,
+                                 rel_tol=1e-9))
+
+    _wait(drawn_for_the_new_wheel, 60, f"the fine map of D = {diameter:.3f} m")
     _wait(lambda: page.evaluate(_IMAGE_SRC) not in (None, first), 30,
           "the page's image to change")
