@@ -35,6 +35,7 @@ COMMAND_MODULES = (
     "rwp_twin.commands.estimate",
     "rwp_twin.commands.experiment",
     "rwp_twin.commands.sweep",
+    "rwp_twin.commands.region",
 )
 
 
