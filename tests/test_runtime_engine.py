@@ -235,7 +235,8 @@ def test_an_arm_pipelined_behind_a_reset_is_judged_on_the_new_state():
     with pytest.raises(CommandRejectedError, match="no measurement yet"):
         engine.handle("arm", {})
     engine.step_headless()
-    with pytest.raises(CommandRejectedError, match=r"measured tilt \+1\.0\d\d rad beyond"):
+    with pytest.raises(CommandRejectedError,
+                       match=r"measured tilt \+1\.0\d\d rad outside the tilt band"):
         engine.handle("arm", {})
     assert engine.status()["mode"] == "disarmed"
 
