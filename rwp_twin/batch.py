@@ -26,6 +26,8 @@ import numpy as np
 from numba import njit, prange
 
 from rwp_twin.controller import CONTROLLER_STATE_SIZE, ControllerBlock, ControllerConfig
+from rwp_twin.controller_layout import CS_BALANCE_START, CS_MODE
+from rwp_twin.controller_modes import wrapped
 from rwp_twin.estimators import ESTIMATE_SIZE, STATE_SIZE, EstimatorBlock
 from rwp_twin.loop import EstimatorLike, Sample, control_reset, control_tick, resolve_estimator
 from rwp_twin.metrics import Tolerances
@@ -46,11 +48,15 @@ F_MAX_THETA, F_SETTLED_AT, F_WHEEL_MEAN, F_RMS_CURRENT, F_LAST_OUTSIDE, F_MAX_WH
 """Columns of the per-scenario figures: max |θ| [rad], time after the last sample with
 |θ| above the band [s] (0: never above), mean θ̇_r over the final window [rad/s], RMS
 current [A], index of that last sample (−1: none), max |θ̇_r| over the run, final state
-included [rad/s]."""
+included [rad/s]. The band is judged on θ wrapped into (−π, π] (a pendulum swung up
+over the top and balanced is upright); max |θ| is of θ as it is."""
 F_VERDICT, F_STEPS_RUN = 6, 7
 """With a stop rule: its verdict (:mod:`rwp_twin.region_rule` CAUGHT, LOST or UNDECIDED)
 and the samples simulated before it (all of them when undecided)."""
-FIGURE_SIZE = 8
+F_BALANCE_START, F_MODE = 8, 9
+"""The controller's balance start (its own clock, from the reset; NaN: never) [s], and its
+mode at the end (MODE_*)."""
+FIGURE_SIZE = 10
 
 
 class Scenarios(NamedTuple):
@@ -118,7 +124,7 @@ def run_scenario(
     verdict, dwell, ran = UNDECIDED, 0, steps
     for k in range(steps):
         magnitude = abs(x[X_THETA])
-        if not magnitude <= schedule.settle_band:
+        if not abs(wrapped(x[X_THETA])) <= schedule.settle_band:
             last_outside = k
             settled_at = math.nan
         elif math.isnan(settled_at):
@@ -155,6 +161,8 @@ def run_scenario(
     figures[F_LAST_OUTSIDE] = last_outside
     wheel = abs(x[X_WHEEL_SPEED])
     figures[F_MAX_WHEEL] = wheel if wheel > max_wheel or math.isnan(wheel) else max_wheel
+    figures[F_BALANCE_START] = ctrl.state[CS_BALANCE_START]
+    figures[F_MODE] = ctrl.state[CS_MODE]
 
 
 # nogil: a dashboard computing a map in a worker thread keeps its other threads running.
@@ -205,6 +213,11 @@ class BatchResult:
     """Plant state (θ_r, θ, θ̇_r, θ̇, I) at the end, shape (N, 5)."""
     final_estimate: np.ndarray
     """[θ̂, θ̇̂, θ̇_r̂, d̂] at the last sample, shape (N, 4)."""
+    balance_start: np.ndarray
+    """When the controller last entered balance, on its clock from the reset [s] (NaN:
+    never; 0 when it started in balance)."""
+    final_mode: np.ndarray
+    """The controller's mode at the end (``rwp_twin.controller_layout`` MODE_*, int)."""
     steps: int
     """Samples per scenario."""
     verdict: np.ndarray
@@ -346,6 +359,8 @@ def run_batch(
         max_wheel_speed=figures[:, F_MAX_WHEEL].copy(),
         final_state=x,
         final_estimate=estimate,
+        balance_start=figures[:, F_BALANCE_START].copy(),
+        final_mode=figures[:, F_MODE].astype(np.int64),
         steps=steps,
         verdict=verdict,
         steps_run=figures[:, F_STEPS_RUN].astype(np.int64),
@@ -398,7 +413,7 @@ def _scenario_arrays(
                 sensors.pendulum_bias, sensors.noise_std, sensors.pendulum_cpr, sensors.wheel_cpr
             ),
             np.asarray(est.params_array(), dtype=np.float64),
-            np.asarray(config.as_array(), dtype=np.float64),
+            np.asarray(config.block_params(), dtype=np.float64),
             int(est.kind),
         )
     kinds = {row[4] for row in designed.values()}

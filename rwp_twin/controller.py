@@ -8,17 +8,18 @@ clamp and the tilt cut-off, and packs them for the compiled
 
 The closed loop sees the controller as a block (:class:`ControllerBlock`):
 a parameter vector and a state vector, stepped by :func:`controller_step` with
-the estimate and the *measured* time since the previous sample. The LQR law
-is static, so its state is only the last command (what a repeated sample
-holds, see :mod:`rwp_twin.loop`); a controller with modes keeps them in the
-state vector and its timers advance by that measured time, so adding one
-changes no kernel signature.
+the estimate and the *measured* time since the previous sample. Its state is
+the last command (what a repeated sample holds, see :mod:`rwp_twin.loop`) and
+the mode machine of :mod:`rwp_twin.controller_modes` (idle, swing-up, catch,
+balance), whose timers advance by that measured time; the slots of both vectors
+are named in :mod:`rwp_twin.controller_layout`. The defaults (start in balance,
+stay there after a fall) are the static LQR with its cut-off.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import ModuleType
 from typing import NamedTuple
 
@@ -26,27 +27,68 @@ import numpy as np
 from numba import njit
 
 from rwp_twin import checks
+from rwp_twin.catching_bound import current_catching_bound
+from rwp_twin.controller_layout import (
+    AFTER_FALL_NAMES,
+    AFTER_FALL_STAY,
+    CONTROLLER_SIZE,
+    CONTROLLER_STATE_SIZE,
+    CP_A1,
+    CP_AFTER_FALL,
+    CP_B1,
+    CP_B2,
+    CP_CATCH_ENTER,
+    CP_CATCH_EXIT,
+    CP_K1,
+    CP_K2,
+    CP_K3,
+    CP_LAW,
+    CP_MAX_CURRENT,
+    CP_MAX_VOLTAGE,
+    CP_RESISTANCE,
+    CP_SETTLE_BAND,
+    CP_SETTLE_TIME,
+    CP_SLAB_REACH,
+    CP_SLAB_ROW,
+    CP_START_MODE,
+    CP_TILT_LIMIT,
+    CP_TORQUE_CONSTANT,
+    CP_WHEEL_TERM_LIMIT,
+    CS_COMMAND,
+    LQR_SIZE,
+    MODE_NAMES,
+)
+from rwp_twin.controller_modes import mode_step, modes_reset
 from rwp_twin.errors import UserError
 from rwp_twin.model import linearize_current
 from rwp_twin.params import Params
+from rwp_twin.swing_up_law import LAW_SIZE, SwingUpLaw
+
+__all__ = [
+    "CONTROLLER_SIZE",
+    "CONTROLLER_STATE_SIZE",
+    "CP_K1",
+    "CP_K2",
+    "CP_K3",
+    "CP_MAX_CURRENT",
+    "CP_TILT_LIMIT",
+    "CS_COMMAND",
+    "LQR_SIZE",
+    "ControllerBlock",
+    "ControllerConfig",
+    "ControllerModel",
+    "control_current",
+    "controller_block",
+    "controller_hold",
+    "controller_reset",
+    "controller_step",
+    "design_lqr",
+]
 
 DEFAULT_Q = 0.3 * np.diag([3.0, 2.0, 2.0])
 """The authors' state weight on (θ, θ̇, θ̇_r) (DESIGN.md §4)."""
 DEFAULT_R = 1.0
 """The authors' weight on the current [1/A²]."""
-CONTROLLER_SIZE = 5
-"""Length of ``ControllerConfig.as_array()``: k1, k2, k3, max_current, tilt_limit."""
-CP_K1, CP_K2, CP_K3 = 0, 1, 2
-"""Indices of the gains on θ, θ̇, θ̇_r in ``ControllerConfig.as_array()``."""
-CP_MAX_CURRENT = 3
-"""Index of the current clamp [A]."""
-CP_TILT_LIMIT = 4
-"""Index of the tilt cut-off [rad]."""
-CONTROLLER_STATE_SIZE = 1
-"""Length of a :class:`ControllerBlock`'s state vector."""
-CS_COMMAND = 0
-"""state[CS_COMMAND]: the command of the last sample the controller stepped on [A]."""
-
 
 def _as_array(value: object, where: str) -> np.ndarray:
     try:
@@ -148,8 +190,52 @@ def _check_stabilising(params: Params, k: np.ndarray, dt: float | None, q: np.nd
 
 
 @dataclass(frozen=True)
+class ControllerModel:
+    """What the mode machine needs of the plant: the lumped model, the drive and the slab."""
+
+    a1: float
+    """ml·g/J [1/s²]."""
+    b1: float
+    """−k/J [rad/(s²·A)]."""
+    b2: float
+    """(J + J_r)·k/(J·J_r) [rad/(s²·A)]."""
+    torque_constant: float
+    """k [N·m/A]."""
+    resistance: float
+    """R [Ω]."""
+    max_voltage: float
+    """U_max [V]."""
+    slab_row: tuple[float, float, float]
+    """w of the catching slab on (θ, θ̇, θ̇_r), w_θ = 1."""
+    slab_reach_per_amp: float
+    """The slab's reach per ampere of clamp [rad/A] (it is linear in the clamp)."""
+
+    @classmethod
+    def from_params(cls, params: Params) -> ControllerModel:
+        """The model of ``params`` and its current-input catching slab."""
+        bound = current_catching_bound(params, 1.0)
+        motor = params.motor
+        return cls(
+            a1=params.a1,
+            b1=params.b1,
+            b2=params.b2,
+            torque_constant=motor.torque_constant,
+            resistance=motor.resistance,
+            max_voltage=motor.max_voltage,
+            slab_row=tuple(float(v) for v in bound.row),  # type: ignore[arg-type]
+            slab_reach_per_amp=bound.reach,
+        )
+
+
+def _mode_code(name: str, names: tuple[str, ...], what: str) -> int:
+    if name not in names:
+        raise UserError(f"controller: {what} must be one of {', '.join(names)}, got {name!r}")
+    return names.index(name)
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
-    """Balancing controller: gains, current clamp and tilt cut-off."""
+    """Balancing controller: gains, current clamp and tilt cut-off; swing-up and its modes."""
 
     K: tuple[float, float, float]
     """State-feedback gains on (θ, θ̇, θ̇_r) [A/rad, A·s/rad, A·s/rad]; I = −K·X."""
@@ -157,17 +243,62 @@ class ControllerConfig:
     """Clamp on |I| [A]."""
     tilt_limit: float = 0.3
     """|θ| beyond this [rad] disarms: zero current."""
+    start_mode: str = "balance"
+    """Mode after a reset: ``idle``, ``swing-up``, ``catch`` or ``balance``."""
+    after_fall: str = "stay"
+    """Catch/balance beyond the tilt cut-off: ``stay`` (the static LQR: 0 A there, the LQR
+    again inside), ``swing-up`` (pump again) or ``disarm`` (idle, 0 A)."""
+    swing_up: SwingUpLaw = field(default_factory=SwingUpLaw)
+    """The energy-pumping law's tunables."""
+    catch_margin: float = 0.3
+    """Fraction of the catching slab's reach kept as margin: swing-up hands over to catch
+    once |w·X| < (1 − margin)·reach."""
+    catch_hysteresis: float = 0.3
+    """Catch gives up (back to swing-up) once |w·X| > (1 − margin + hysteresis)·reach."""
+    settle_band: float = 0.05
+    """|θ| [rad] within which catch counts as settled."""
+    settle_time: float = 0.5
+    """Time [s] settled after which catch becomes balance (and the bias estimator runs)."""
+    model: ControllerModel | None = None
+    """The plant model for swing-up and the slab (required when swing-up can be entered)."""
 
     def __post_init__(self) -> None:
         k = tuple(float(v) for v in _as_array(self.K, "controller: K").reshape(-1))
         if len(k) != 3 or not all(math.isfinite(v) for v in k):
             raise UserError(f"controller: K must be 3 finite gains, got {self.K!r}")
         object.__setattr__(self, "K", k)
-        for name in ("max_current", "tilt_limit"):
+        for name in ("max_current", "tilt_limit", "settle_band"):
             value = float(_as_array(getattr(self, name), f"controller: {name}").reshape(-1)[0])
             if not (math.isfinite(value) and value > 0):
                 raise UserError(f"controller: {name} must be positive and finite, got {value!r}")
             object.__setattr__(self, name, value)
+        for name, high in (("catch_margin", 1.0), ("catch_hysteresis", math.inf),
+                           ("settle_time", math.inf)):
+            value = float(_as_array(getattr(self, name), f"controller: {name}").reshape(-1)[0])
+            if not (math.isfinite(value) and 0.0 <= value < high):
+                bound = "a fraction in [0, 1)" if high == 1.0 else "finite and >= 0"
+                raise UserError(f"controller: {name} must be {bound}, got {value!r}")
+            object.__setattr__(self, name, value)
+        _mode_code(self.start_mode, MODE_NAMES, "start_mode")
+        policy = _mode_code(self.after_fall, AFTER_FALL_NAMES, "after_fall")
+        if not isinstance(self.swing_up, SwingUpLaw):
+            raise UserError(f"controller: swing_up must be a SwingUpLaw, got {self.swing_up!r}")
+        static = self.start_mode == "balance" and policy == AFTER_FALL_STAY
+        if self.model is None and not static:
+            raise UserError(
+                f"controller: start_mode {self.start_mode!r} with after_fall "
+                f"{self.after_fall!r} needs the plant model (ControllerConfig.from_params)"
+            )
+
+    @property
+    def catch_enter(self) -> float:
+        """Fraction of the slab's reach inside which swing-up hands over to catch."""
+        return 1.0 - self.catch_margin
+
+    @property
+    def catch_exit(self) -> float:
+        """Fraction of the slab's reach beyond which catch goes back to swing-up."""
+        return self.catch_enter + self.catch_hysteresis
 
     @classmethod
     def from_params(
@@ -178,18 +309,53 @@ class ControllerConfig:
         dt: float | None = None,
         K: object = None,
         tilt_limit: float = 0.3,
+        **modes: object,
     ) -> ControllerConfig:
-        """LQR gains for ``params`` (or the given ``K``), clamped at the motor's max_current."""
+        """LQR gains for ``params`` (or the given ``K``), clamped at the motor's max_current,
+        with the plant model for swing-up; ``modes``: the mode fields (start_mode, ...)."""
         gains = design_lqr(params, Q, R, dt) if K is None else _as_array(K, "controller: K")
         return cls(
             K=tuple(gains.reshape(-1).tolist()),
             max_current=params.motor.max_current,
             tilt_limit=tilt_limit,
+            model=ControllerModel.from_params(params),
+            **modes,  # type: ignore[arg-type]
         )
 
     def as_array(self) -> np.ndarray:
         """[k1, k2, k3, max_current, tilt_limit] for :func:`control_current`."""
         return np.array([*self.K, self.max_current, self.tilt_limit])
+
+    def block_params(self) -> np.ndarray:
+        """The whole parameter vector of a :class:`ControllerBlock` (CP_* slots): the LQR's
+        :meth:`as_array`, then the mode machine's."""
+        p = np.zeros(CONTROLLER_SIZE)
+        p[:LQR_SIZE] = self.as_array()
+        p[CP_START_MODE] = MODE_NAMES.index(self.start_mode)
+        p[CP_AFTER_FALL] = AFTER_FALL_NAMES.index(self.after_fall)
+        p[CP_CATCH_ENTER] = self.catch_enter
+        p[CP_CATCH_EXIT] = self.catch_exit
+        p[CP_SETTLE_BAND] = self.settle_band
+        p[CP_SETTLE_TIME] = self.settle_time
+        # The margin the slab keeps is the current the wheel's term may take while catching;
+        # the static controller (never swinging up) is the plain LQR.
+        share = self.catch_margin * self.max_current
+        p[CP_WHEEL_TERM_LIMIT] = share if self.swings_up else math.inf
+        model = self.model
+        if model is not None:
+            p[CP_LAW : CP_LAW + LAW_SIZE] = self.swing_up.as_array(model.a1)
+            p[CP_A1], p[CP_B1], p[CP_B2] = model.a1, model.b1, model.b2
+            p[CP_MAX_VOLTAGE] = model.max_voltage
+            p[CP_RESISTANCE] = model.resistance
+            p[CP_TORQUE_CONSTANT] = model.torque_constant
+            p[CP_SLAB_ROW : CP_SLAB_ROW + 3] = model.slab_row
+            p[CP_SLAB_REACH] = model.slab_reach_per_amp * self.max_current
+        return p
+
+    @property
+    def swings_up(self) -> bool:
+        """Whether this controller can pump (it starts in swing-up or returns to it)."""
+        return self.start_mode == "swing-up" or self.after_fall == "swing-up"
 
 
 @njit(cache=True)
@@ -220,33 +386,35 @@ class ControllerBlock(NamedTuple):
     """The controller as the compiled loop sees it: parameters and state, both float64."""
 
     params: np.ndarray
-    """``ControllerConfig.as_array()`` (length :data:`CONTROLLER_SIZE`)."""
+    """``ControllerConfig.block_params()`` (length :data:`CONTROLLER_SIZE`; indices CP_*)."""
     state: np.ndarray
     """Length :data:`CONTROLLER_STATE_SIZE`; indices CS_*."""
 
 
 def controller_block(config: ControllerConfig) -> ControllerBlock:
-    """A fresh block (state reset) for ``config``."""
-    return ControllerBlock(
-        np.ascontiguousarray(config.as_array(), dtype=np.float64),
+    """A fresh block for ``config``, reset: in its start mode, no command yet."""
+    block = ControllerBlock(
+        np.ascontiguousarray(config.block_params(), dtype=np.float64),
         np.zeros(CONTROLLER_STATE_SIZE),
     )
+    controller_reset(block)
+    return block
 
 
 @njit(cache=True)
 def controller_reset(ctrl: ControllerBlock) -> None:
-    """Forget the past: no command yet (0 A)."""
-    ctrl.state[:] = 0.0
+    """Forget the past: no command yet (0 A), the start mode, its timers at 0."""
+    modes_reset(ctrl.params, ctrl.state)
 
 
 @njit(cache=True)
 def controller_step(ctrl: ControllerBlock, estimate: np.ndarray, dt: float) -> float:
     """The command [A] for ``estimate`` = (θ̂, θ̇̂, θ̇_r̂, …), ``dt`` [s] after the last sample.
 
-    The LQR law is static and its gains are designed for the nominal period,
-    so it does not read ``dt``; the command is kept in the state for holding.
+    The mode machine's timers advance by ``dt``; the LQR's gains are designed for the
+    nominal period and do not read it. The command is kept in the state for holding.
     """
-    command = control_current(ctrl.params, estimate[0], estimate[1], estimate[2])
+    command = mode_step(ctrl.params, ctrl.state, estimate, dt)
     ctrl.state[CS_COMMAND] = command
     return command
 

@@ -36,6 +36,8 @@ from rwp_twin.controller import (
     controller_reset,
     controller_step,
 )
+from rwp_twin.controller_layout import CS_BALANCE_START, CS_MODE, MODE_NAMES
+from rwp_twin.controller_modes import bias_estimation_allowed, enter_mode
 from rwp_twin.estimators import (
     ESTIMATE_SIZE,
     KIND_TRUE,
@@ -45,7 +47,13 @@ from rwp_twin.estimators import (
     estimator_step,
     make_estimator,
 )
-from rwp_twin.estimators.layout import OUT_BIAS, OUT_THETA, OUT_THETA_DOT, OUT_WHEEL_SPEED
+from rwp_twin.estimators.layout import (
+    OUT_BIAS,
+    OUT_THETA,
+    OUT_THETA_DOT,
+    OUT_WHEEL_SPEED,
+    P_BIAS_FROZEN,
+)
 from rwp_twin.params import Params
 from rwp_twin.plant_kernels import PLANT_STATE_SIZE, X_THETA_DOT, X_WHEEL_SPEED
 
@@ -87,6 +95,13 @@ def true_estimate(y_theta: float, true_state: np.ndarray, out: np.ndarray) -> No
 
 
 @njit(cache=True)
+def gate_bias_estimation(est: EstimatorBlock, ctrl: ControllerBlock) -> None:
+    """Let the estimator learn the bias only while the controller balances (DESIGN.md §4)."""
+    if est.params.shape[0] > P_BIAS_FROZEN:
+        est.params[P_BIAS_FROZEN] = 0.0 if bias_estimation_allowed(ctrl.state) else 1.0
+
+
+@njit(cache=True)
 def control_reset(
     est: EstimatorBlock, ctrl: ControllerBlock, y_theta: float, y_wheel: float, out: np.ndarray
 ) -> None:
@@ -94,6 +109,7 @@ def control_reset(
     if est.kind != KIND_TRUE:
         estimator_reset(est.kind, est.state, est.params, y_theta, y_wheel)
     controller_reset(ctrl)
+    gate_bias_estimation(est, ctrl)
     out[:] = math.nan
 
 
@@ -127,7 +143,9 @@ def control_tick(
             dt,
             out,
         )
-    return controller_step(ctrl, out, dt)
+    command = controller_step(ctrl, out, dt)
+    gate_bias_estimation(est, ctrl)
+    return command
 
 
 # Python callers enter through these flat signatures: numba's dispatcher types a
@@ -235,8 +253,38 @@ class ControlStep:
 
     @property
     def ctrl(self) -> np.ndarray:
-        """The controller's parameter vector (``ControllerConfig.as_array()``)."""
+        """The controller's parameter vector (``ControllerConfig.block_params()``)."""
         return self.control.params
+
+    @property
+    def mode(self) -> int:
+        """The controller's mode (``rwp_twin.controller_layout`` MODE_*)."""
+        return int(self.control.state[CS_MODE])
+
+    @property
+    def mode_name(self) -> str:
+        """The controller's mode by name: idle, swing-up, catch or balance."""
+        return MODE_NAMES[self.mode]
+
+    @property
+    def balance_start(self) -> float:
+        """Controller time [s] (measured, since the last reset) when balance last began;
+        NaN while it has not."""
+        return float(self.control.state[CS_BALANCE_START])
+
+    def set_mode(self, name: str) -> None:
+        """Switch the controller to mode ``name`` now (e.g. idle → swing-up on a button).
+
+        Swing-up needs a controller built with the plant model
+        (``ControllerConfig.from_params``); a ValueError names what is wrong.
+        """
+        if name not in MODE_NAMES:
+            raise ValueError(f"controller mode must be one of {', '.join(MODE_NAMES)}, "
+                             f"got {name!r}")
+        if name in ("swing-up", "catch") and self.controller.model is None:
+            raise ValueError(f"controller mode {name!r} needs a controller with the plant model")
+        enter_mode(self.control.state, MODE_NAMES.index(name))
+        gate_bias_estimation(self.block, self.control)
 
     def configure(
         self,
@@ -261,7 +309,8 @@ class ControlStep:
         if controller is not None:
             self.controller = controller
             self.control = ControllerBlock(
-                np.ascontiguousarray(controller.as_array(), dtype=np.float64), self.control.state
+                np.ascontiguousarray(controller.block_params(), dtype=np.float64),
+                self.control.state,
             )
 
     def reset(self, y_theta: float, y_wheel: float, timestamp: float | None = None) -> None:

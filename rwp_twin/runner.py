@@ -24,6 +24,7 @@ import numpy as np
 from numba import njit
 
 from rwp_twin.controller import ControllerBlock, ControllerConfig
+from rwp_twin.controller_layout import CS_BALANCE_START, CS_MODE, CS_TIME, MODE_NAMES
 from rwp_twin.estimators import EstimatorBlock
 from rwp_twin.loop import ControlStep, EstimatorLike, Sample, control_tick
 from rwp_twin.params import Params
@@ -56,6 +57,8 @@ class Records(NamedTuple):
     """Current command [A]."""
     current: np.ndarray
     """Mean current over the sample [A]."""
+    mode: np.ndarray
+    """Controller mode after the sample (MODE_*, as float)."""
 
 
 @njit(cache=True)
@@ -98,6 +101,7 @@ def run_steps(
         command = control_tick(est, ctrl, sample, plant.state, estimate)
         rec.estimate[k, :] = estimate
         rec.command[k] = command
+        rec.mode[k] = ctrl.state[CS_MODE]
         applied = advance_and_sense(plant, command, intervals[k])
         rec.current[k] = applied
     return applied, last_time
@@ -139,6 +143,16 @@ class Trajectory:
     """The true pendulum encoder bias δ [rad] during the run."""
     estimator_kind: int
     """Kind of the estimator (``rwp_twin.estimators`` KIND_*)."""
+    mode: np.ndarray | None = None
+    """Controller mode after each sample (``rwp_twin.controller_layout`` MODE_*, int)."""
+    balance_start: float = math.nan
+    """Time [s] of the reading on which the controller last entered balance, on the run's
+    clock (NaN: never; the reset's reading if it started there)."""
+
+    @property
+    def mode_names(self) -> list[str]:
+        """The controller mode of each sample by name."""
+        return [] if self.mode is None else [MODE_NAMES[m] for m in self.mode]
 
     @property
     def theta(self) -> np.ndarray:
@@ -219,6 +233,8 @@ class ClosedLoop:
             rec,
         )
         step.last_time = last_time
+        # The controller's clock runs on the readings' stamps: map it onto the run's.
+        balance = float(step.control.state[CS_BALANCE_START])
         step._last_reading = (float(rec.measurement[-1, 0]), float(rec.measurement[-1, 1]))
         return Trajectory(
             t=rec.time,
@@ -229,6 +245,8 @@ class ClosedLoop:
             current=rec.current,
             bias=float(plant.sensor_params[SP_BIAS]),
             estimator_kind=step.kind,
+            mode=rec.mode.astype(np.int64),
+            balance_start=last_time - (float(step.control.state[CS_TIME]) - balance),
         )
 
 
@@ -249,6 +267,7 @@ def _records(steps: int) -> Records:
         np.empty((steps, 5)),
         np.empty((steps, 2)),
         np.empty((steps, 4)),
+        np.empty(steps),
         np.empty(steps),
         np.empty(steps),
     )

@@ -41,9 +41,15 @@ unbounded): cos q is replaced by cₛ = sign(cos q)·max(|cos q|, ε). For
 s³ + c2·s² + c1·s + c0·|cos q|/ε: the velocity modes keep their design, the
 bias mode slows down towards 0 as the information vanishes, the polynomial
 stays Hurwitz (c2·c1 > c0 ≥ c0·|cos q|/ε), and |l1|, |l3| stay below
-c0/(a1·ε) + c2. c0, c1, c2 at P_CANONICAL_C0..C2, ε at P_CANONICAL_COS_GUARD; the gains are
-recomputed from q = y − d̂ at every stage of the integration
-(``canonical_gains`` below).
+c0/(a1·ε) + c2.
+
+With P_BIAS_FROZEN set (the controller is not balancing) d̂ is held (l3 = 0) and
+the remaining (θ̃, θ̃') error has the polynomial s² + l1·s + l2; the canonical
+l1 is then c2 + |c0/(a1·cₛ)|, positive on the whole circle.
+
+c0, c1, c2 at P_CANONICAL_C0..C2, ε at P_CANONICAL_COS_GUARD; the gains are
+recomputed from q = y − d̂ at every stage of the integration (``canonical_gains``
+below).
 """
 
 from __future__ import annotations
@@ -57,6 +63,7 @@ from rwp_twin.estimators.homd_pair import wheel_homd_step
 from rwp_twin.estimators.layout import (
     P_A1,
     P_B1,
+    P_BIAS_FROZEN,
     P_CANONICAL_C0,
     P_CANONICAL_C1,
     P_CANONICAL_C2,
@@ -118,6 +125,12 @@ def _derivative(
         )
     else:
         l1, l2, l3 = p[P_OBSERVER_L1], p[P_OBSERVER_L2], p[P_OBSERVER_L3]
+    if p[P_BIAS_FROZEN] != 0.0:
+        # d̂ held: what is left is s² + l1·s + l2 on (θ̃, θ̃'), Hurwitz for l1, l2 > 0;
+        # the canonical l1 = c0/(a1·cos q) + c2 may be negative hanging, so its size is used.
+        if canonical:
+            l1 = p[P_CANONICAL_C2] + abs(l1 - p[P_CANONICAL_C2])
+        l3 = 0.0
     residual = theta + bias - y
     return (
         rate - l1 * residual,

@@ -14,6 +14,9 @@ bias-corrected measurement y − d̂ (its x̂1 then estimates the true angle), a
 d̂ is updated afterwards with the error the HOMD step used. Treating d̂
 implicitly too would put h·(h + L)·k2 in front of ⌈e⌋^(2α−1) in the implicit
 equation, which is negative for L < −h and would break its uniqueness.
+
+With P_BIAS_FROZEN set (the controller is not balancing) d̂ is held and the
+HOMD runs on y − d̂ alone: its model part a1·sin θ holds over the full circle.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from rwp_twin.estimators.homd_pair import pendulum_homd_step, wheel_homd_step
 from rwp_twin.estimators.layout import (
     P_A1,
     P_B1,
+    P_BIAS_FROZEN,
     P_HOMD_BIAS_L,
     P_PENDULUM_ALPHA,
     P_PENDULUM_K2,
@@ -59,8 +63,9 @@ def homd_bias_step(
     e = pendulum_homd_step(
         state, p, theta_end, drive + a1 * math.sin(theta_start), drive + a1 * math.sin(theta_end), h
     )
-    beta = 2.0 * p[P_PENDULUM_ALPHA] - 1.0
-    state[S_BIAS] = bias - h * p[P_HOMD_BIAS_L] * p[P_PENDULUM_K2] * signed_power(e, beta)
+    if p[P_BIAS_FROZEN] == 0.0:
+        beta = 2.0 * p[P_PENDULUM_ALPHA] - 1.0
+        state[S_BIAS] = bias - h * p[P_HOMD_BIAS_L] * p[P_PENDULUM_K2] * signed_power(e, beta)
     wheel_homd_step(state, p, y_wheel, theta_start, theta_end, current, h)
     state[S_PREVIOUS_THETA] = y_theta
     write_estimate(out, state[S_PENDULUM_1], state[S_PENDULUM_2], state[S_WHEEL_2], state[S_BIAS])

@@ -29,6 +29,7 @@ from rwp_twin.estimators.homd_pair import pendulum_homd_step, wheel_homd_step
 from rwp_twin.estimators.layout import (
     P_A1,
     P_B1,
+    P_BIAS_FROZEN,
     P_REDUCED_L0,
     P_SCHEME,
     S_BIAS,
@@ -56,6 +57,8 @@ def reduced_order_step(
     q_start = state[S_PREVIOUS_THETA] - bias
     q_end = y_theta - bias
     gain = -p[P_REDUCED_L0] if math.cos(q_end) >= 0.0 else p[P_REDUCED_L0]
+    if p[P_BIAS_FROZEN] != 0.0:
+        gain = 0.0  # the loop holds d̂ (layout.P_BIAS_FROZEN)
     accel_start = b1 * current + a1 * math.sin(q_start)
     accel_end = b1 * current + a1 * math.sin(q_end)
     velocity_before = state[S_PENDULUM_2]

@@ -1,0 +1,196 @@
+"""The controller's mode machine: idle → swing-up → catch → balance, and after a fall.
+
+One compiled step per sample (:func:`mode_step`), on the block's flat vectors
+(slots in :mod:`rwp_twin.controller_layout`); every timer advances by the
+*measured* interval of the sample. With X = (θ, θ̇, θ̇_r), θ wrapped into
+(−π, π] (an encoder that counts whole turns after the pendulum went over the
+top), and z = w·X the unstable modal coordinate of the catching slab
+|z| < reach (:mod:`rwp_twin.catching_bound`, at the controller's clamp):
+
+- **idle**: 0 A.
+- **swing-up**: the energy-pumping law (:mod:`rwp_twin.swing_up_law`) inside the
+  drive's back-EMF window. Hands over to catch once |z| < enter·reach and
+  |θ| is within the tilt cut-off.
+- **catch**: the LQR, its wheel-speed term k3·θ̇_r bounded by the share of the
+  clamp the slab's margin left over (a wheel spun up by pumping would otherwise
+  saturate the current against the pendulum). Back to swing-up once |z| > exit·reach (exit ≥ enter:
+  the gap is the hysteresis, so noise at the edge does not chatter); balance
+  once |θ| stayed within the settle band for the settle time.
+- **balance**: the same bounded LQR (while |k3·θ̇_r| is within the bound, the LQR
+  itself: the wheel is slowed at that current and then held); the only mode in
+  which the bias estimator integrates (DESIGN.md §4: its injection is stable near
+  upright only).
+- A **fall** (catch or balance with |θ| beyond the tilt cut-off) follows the
+  after-fall policy: ``stay`` keeps the mode (the LQR's 0 A beyond the cut-off,
+  the LQR again inside: exactly the static controller), ``swing-up`` pumps
+  again, ``disarm`` goes idle.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from rwp_twin.controller_layout import (
+    AFTER_FALL_DISARM,
+    AFTER_FALL_SWING_UP,
+    CP_A1,
+    CP_AFTER_FALL,
+    CP_B2,
+    CP_CATCH_ENTER,
+    CP_CATCH_EXIT,
+    CP_K1,
+    CP_K2,
+    CP_K3,
+    CP_LAW,
+    CP_MAX_CURRENT,
+    CP_MAX_VOLTAGE,
+    CP_RESISTANCE,
+    CP_SETTLE_BAND,
+    CP_SETTLE_TIME,
+    CP_SLAB_REACH,
+    CP_SLAB_ROW,
+    CP_START_MODE,
+    CP_TILT_LIMIT,
+    CP_TORQUE_CONSTANT,
+    CP_WHEEL_TERM_LIMIT,
+    CS_BALANCE_START,
+    CS_FALLS,
+    CS_MODE,
+    CS_SETTLED_FOR,
+    CS_TIME,
+    CS_TIME_IN_MODE,
+    MODE_BALANCE,
+    MODE_CATCH,
+    MODE_IDLE,
+    MODE_SWING_UP,
+)
+from rwp_twin.swing_up_law import LAW_SIZE, current_window, swing_up_current
+
+
+@njit(cache=True)
+def wrapped(theta: float) -> float:
+    """θ [rad] wrapped into (−π, π] (NaN stays NaN); an angle inside is returned as is."""
+    if -math.pi < theta <= math.pi or not math.isfinite(theta):
+        return theta
+    turn = 2.0 * math.pi
+    angle = theta - turn * math.floor((theta + math.pi) / turn)
+    return angle + turn if angle <= -math.pi else angle
+
+
+@njit(cache=True)
+def modes_reset(p: np.ndarray, state: np.ndarray) -> None:
+    """Start in the configured mode; timers at 0; balance not yet begun unless started in it."""
+    state[:] = 0.0
+    state[CS_BALANCE_START] = math.nan
+    enter_mode(state, int(p[CP_START_MODE]))
+
+
+@njit(cache=True)
+def enter_mode(state: np.ndarray, mode: int) -> None:
+    """Switch to ``mode`` (MODE_*) now: its timer restarts; balance notes when it began."""
+    state[CS_MODE] = mode
+    state[CS_TIME_IN_MODE] = 0.0
+    state[CS_SETTLED_FOR] = 0.0
+    if mode == MODE_BALANCE:
+        state[CS_BALANCE_START] = state[CS_TIME]
+
+
+@njit(cache=True)
+def bias_estimation_allowed(state: np.ndarray) -> bool:
+    """Whether the bias estimator may integrate: only in balance (near upright, settled)."""
+    return int(state[CS_MODE]) == MODE_BALANCE
+
+
+@njit(cache=True)
+def slab_coordinate(p: np.ndarray, theta: float, theta_dot: float, wheel_speed: float) -> float:
+    """z = w·X [rad] of the catching slab (θ already wrapped)."""
+    return (
+        p[CP_SLAB_ROW] * theta
+        + p[CP_SLAB_ROW + 1] * theta_dot
+        + p[CP_SLAB_ROW + 2] * wheel_speed
+    )
+
+
+@njit(cache=True)
+def lqr_current(p: np.ndarray, theta: float, theta_dot: float, wheel_speed: float) -> float:
+    """−K·X clamped to ±max_current [A], the wheel's term k3·θ̇_r bounded by
+    CP_WHEEL_TERM_LIMIT; 0 beyond the tilt cut-off (θ already wrapped)."""
+    if abs(theta) > p[CP_TILT_LIMIT]:
+        return 0.0
+    bound = p[CP_WHEEL_TERM_LIMIT]
+    wheel_term = min(max(p[CP_K3] * wheel_speed, -bound), bound)
+    current: float = -(p[CP_K1] * theta + p[CP_K2] * theta_dot + wheel_term)
+    limit: float = p[CP_MAX_CURRENT]
+    return min(max(current, -limit), limit)
+
+
+@njit(cache=True)
+def pumping_current(p: np.ndarray, theta: float, theta_dot: float, wheel_speed: float) -> float:
+    """The swing-up law's current [A] within the drive's window at this wheel speed."""
+    low, high = current_window(
+        p[CP_MAX_CURRENT],
+        p[CP_MAX_VOLTAGE],
+        p[CP_RESISTANCE],
+        p[CP_TORQUE_CONSTANT],
+        wheel_speed,
+    )
+    law = p[CP_LAW : CP_LAW + LAW_SIZE]
+    return swing_up_current(law, p[CP_A1], p[CP_B2], theta, theta_dot, wheel_speed, low, high)
+
+
+@njit(cache=True)
+def _next_mode(p: np.ndarray, state: np.ndarray, theta: float, z: float) -> int:
+    """The mode after this sample's transitions (θ wrapped, z the slab coordinate)."""
+    mode = int(state[CS_MODE])
+    reach = p[CP_SLAB_REACH]
+    upright = abs(theta) <= p[CP_TILT_LIMIT]
+    if mode == MODE_SWING_UP:
+        if upright and abs(z) < p[CP_CATCH_ENTER] * reach:
+            return MODE_CATCH
+        return mode
+    if mode != MODE_CATCH and mode != MODE_BALANCE:
+        return mode
+    if not upright:
+        state[CS_FALLS] += 1.0
+        policy = int(p[CP_AFTER_FALL])
+        if policy == AFTER_FALL_SWING_UP:
+            return MODE_SWING_UP
+        if policy == AFTER_FALL_DISARM:
+            return MODE_IDLE
+        return mode  # AFTER_FALL_STAY: the static controller's 0 A beyond the cut-off
+    if mode == MODE_CATCH:
+        if abs(z) > p[CP_CATCH_EXIT] * reach:
+            return MODE_SWING_UP
+        if state[CS_SETTLED_FOR] >= p[CP_SETTLE_TIME]:
+            return MODE_BALANCE
+    return mode
+
+
+@njit(cache=True)
+def mode_step(p: np.ndarray, state: np.ndarray, estimate: np.ndarray, dt: float) -> float:
+    """Advance the mode machine by ``dt`` [s] on ``estimate`` = (θ̂, θ̇̂, θ̇_r̂, …); the command [A].
+
+    A non-finite estimate commands 0 A and changes no mode (a dropped sample).
+    """
+    if math.isfinite(dt) and dt > 0.0:
+        state[CS_TIME] += dt
+        state[CS_TIME_IN_MODE] += dt
+    theta, theta_dot, wheel_speed = wrapped(estimate[0]), estimate[1], estimate[2]
+    if not (math.isfinite(theta) and math.isfinite(theta_dot) and math.isfinite(wheel_speed)):
+        return 0.0
+    mode = int(state[CS_MODE])
+    if mode == MODE_CATCH and math.isfinite(dt) and dt > 0.0:
+        inside = abs(theta) <= p[CP_SETTLE_BAND]
+        state[CS_SETTLED_FOR] = state[CS_SETTLED_FOR] + dt if inside else 0.0
+    following = _next_mode(p, state, theta, slab_coordinate(p, theta, theta_dot, wheel_speed))
+    if following != mode:
+        enter_mode(state, following)
+    if following == MODE_SWING_UP:
+        return pumping_current(p, theta, theta_dot, wheel_speed)
+    if following == MODE_CATCH or following == MODE_BALANCE:
+        return lqr_current(p, theta, theta_dot, wheel_speed)
+    return 0.0
+
