@@ -36,7 +36,14 @@ from rwp_twin.controller import (
     controller_reset,
     controller_step,
 )
-from rwp_twin.controller_layout import CS_BALANCE_START, CS_MODE, MODE_NAMES
+from rwp_twin.controller_layout import (
+    CS_BALANCE_START,
+    CS_FALLS,
+    CS_MODE,
+    MODE_IDLE,
+    MODE_NAMES,
+    MODE_SWING_UP,
+)
 from rwp_twin.controller_modes import bias_estimation_allowed, enter_mode
 from rwp_twin.estimators import (
     ESTIMATE_SIZE,
@@ -284,6 +291,16 @@ class ControlStep:
         if name in ("swing-up", "catch") and self.controller.model is None:
             raise ValueError(f"controller mode {name!r} needs a controller with the plant model")
         enter_mode(self.control.state, MODE_NAMES.index(name))
+        gate_bias_estimation(self.block, self.control)
+
+    def fall(self) -> None:
+        """A fall seen outside the controller (the loop's measured tilt beyond the cut-off
+        before the estimate is): apply the controller's after-fall policy now."""
+        policy = self.controller.after_fall
+        if policy == "stay":
+            return
+        self.control.state[CS_FALLS] += 1.0
+        enter_mode(self.control.state, MODE_SWING_UP if policy == "swing-up" else MODE_IDLE)
         gate_bias_estimation(self.block, self.control)
 
     def configure(

@@ -41,6 +41,7 @@ class CommandHandler:
             "reset_estimator": self._reset_estimator,
             "kick": self._kick,
             "set_tunables": self._set_tunables,
+            "controller_mode": self._controller_mode,
             "shutdown": self._shutdown,
         }
 
@@ -121,6 +122,14 @@ class CommandHandler:
             )
         version = engine.queue_tunables(prepared)
         return {"version": version, "applies_at_tick": engine.next_tick}
+
+    def _controller_mode(self, args: dict[str, Any]) -> dict[str, Any]:
+        """Switch the controller's mode (``{"mode": "swing-up"}``: the Swing-up button)."""
+        name = args.get("mode")
+        if not isinstance(name, str):
+            raise CommandRejectedError(f"controller_mode: mode must be a name, got {name!r}")
+        self.engine.set_controller_mode(name)
+        return {"controller_mode": self.engine.step.mode_name}
 
     def _timing(self, args: dict[str, Any]) -> dict[str, Any]:
         """Timing figures of the current window; ``reset: true`` then starts a new window

@@ -27,6 +27,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from rwp_twin.controller_layout import MODE_BALANCE, MODE_CATCH, MODE_IDLE, MODE_SWING_UP
 from rwp_twin.loop import ControlStep
 from rwp_twin.params import Params
 from rwp_twin.runtime.backend import Backend, Measurement, SimulationControls
@@ -53,6 +54,7 @@ from rwp_twin.runtime.telemetry import (
     STATE_STOPPED,
     TelemetryWriter,
 )
+from rwp_twin.runtime.tilt_band import TiltBand
 from rwp_twin.runtime.tunables import PreparedTunables, Tunables, beyond_limits, tightened_to
 
 IDLE_WORK_BUDGET = 300e-6
@@ -111,6 +113,8 @@ class LoopEngine:
             prepared.params, prepared.estimator, prepared.controller, self.period
         )
         self.supervisor = Supervisor(backend, limits, self.emit)
+        self._controller_mode = -1
+        """The controller mode the supervisor's tilt band was last set for (−1: none yet)."""
         self.telemetry = telemetry or TelemetryWriter.private(
             rate=config.rate, seconds=config.ring_seconds
         )
@@ -153,6 +157,7 @@ class LoopEngine:
                 self._status.events, arm=config.arm,
             )  # fmt: skip
             self._arm_next_tick = False  # the experiment arms itself once a reading allows
+        self.follow_controller_mode(None, 0.0)
         self.commands = CommandHandler(self)
         self.handle = self.commands.handle
         """``handle(command, args)``: run one client command between ticks."""
@@ -188,6 +193,7 @@ class LoopEngine:
             request = step.tick(
                 m.theta, m.wheel_angle, applied, m.true_state, timestamp=m.timestamp
             )
+        request = self.follow_controller_mode(m, request)
         # Right after a reset the estimate is NaN by design: only a diverged one is a trip.
         estimate = step.estimate if step.estimating else None
         if self.experiment is not None:
@@ -195,6 +201,47 @@ class LoopEngine:
             request, estimate = self.experiment.request(now, m), None
         current = self.supervisor.command(now, m, request, estimate)
         self._write_row(m, request, current, lateness, self._row_clock() - started)
+
+    def follow_controller_mode(self, m: Measurement | None, request: float) -> float:
+        """Move the supervisor's tilt band with the controller's mode; the request to send.
+
+        Idle and swing-up may turn through the full circle; catch and balance keep to
+        ±tilt_limit. The controller judges a fall on its estimate, the supervisor on the
+        measured tilt: when the measurement is beyond the cut-off first, the controller's
+        after-fall policy is applied here, before the supervisor's check, so that with
+        ``after_fall = swing-up`` the loop pumps again instead of tripping (0 A for this
+        one tick), and with ``disarm`` it disarms. Only a change of mode moves the band, so
+        a band set for another purpose stays while the mode does; an identification
+        experiment (which replaces the controller's command) keeps its own band.
+        """
+        if self.experiment is not None:
+            return request
+        step = self.step
+        upright = TiltBand(0.0, self.supervisor.limits.tilt_limit, "balance")
+        falling = m is not None and not upright.contains(m.theta)
+        if falling and step.mode in (MODE_CATCH, MODE_BALANCE):
+            before = step.mode
+            step.fall()
+            if step.mode != before:
+                request = 0.0
+        mode = step.mode
+        if mode == self._controller_mode:
+            return request
+        before, self._controller_mode = self._controller_mode, mode
+        swinging = mode in (MODE_IDLE, MODE_SWING_UP)
+        band = TiltBand(0.0, None, "swing-up") if swinging else upright
+        self.supervisor.set_band(band, f"controller {step.mode_name}")
+        if before in (MODE_CATCH, MODE_BALANCE) and mode == MODE_IDLE:
+            self.supervisor.disarm("the pendulum fell (after_fall = disarm)")
+        if before >= 0:
+            self.emit("controller", "mode", step.mode_name)
+        return request
+
+    def set_controller_mode(self, name: str) -> None:
+        """Switch the controller to mode ``name`` now (a client's request); ValueError if the
+        name is unknown. The tilt band follows at once, so an arm right after is judged by it."""
+        self.step.set_mode(name)
+        self.follow_controller_mode(None, 0.0)
 
     def _check_gap(self, interval: float) -> None:
         """Trip after ``max_missed_periods`` periods without a sample, and start the estimator
@@ -235,7 +282,7 @@ class LoopEngine:
             est[0], est[1], est[2], est[3],
             request, current, measured[3], sup.wheel_speed,
             1.0 if sup.mode == MODE_ARMED else 0.0, sup.mode, self.version,
-            *true_values,
+            *true_values, self.step.mode, self.step.balance_start,
         )
         self.telemetry.write(row, self._now)
         if compute > 0.0:
@@ -407,7 +454,8 @@ class LoopEngine:
         late = self.scheduler.stats.lateness.percentiles((99.0,))[0]
         theta = m.theta if m is not None else math.nan
         line = (
-            f"\rt {self._t:7.2f} s  {MODE_NAMES[sup.mode]:<8}  θ {theta:+.4f} rad  "
+            f"\rt {self._t:7.2f} s  {MODE_NAMES[sup.mode]:<8} {self.step.mode_name:<8}  "
+            f"θ {theta:+.4f} rad  "
             f"θ̇r {est[2]:+8.2f} rad/s  I {sup.current:+6.3f} A  "
             f"late p99 {1e6 * late:6.0f} µs  overruns {self.scheduler.overruns}"
         )
@@ -469,6 +517,8 @@ class LoopEngine:
         m = self._measurement
         return {
             "mode": MODE_NAMES[self.supervisor.mode],
+            "controller_mode": self.step.mode_name,
+            "balance_start": _json_number(self.step.balance_start),
             "tick": self._index,
             "t": self._t,
             "rate": self.config.rate,
@@ -552,6 +602,8 @@ class LoopEngine:
         truth = None if m is None else m.true_state
         return {
             "mode": MODE_NAMES[self.supervisor.mode],
+            "controller_mode": self.step.mode_name,
+            "balance_start": _json_number(self.step.balance_start),
             "current": self.supervisor.current,
             "estimate": estimate,
             "measured": None if m is None else {"theta": m.theta, "wheel_angle": m.wheel_angle},
@@ -559,6 +611,11 @@ class LoopEngine:
                 zip(_STATE_NAMES, truth.tolist(), strict=True)
             ),
         }
+
+
+def _json_number(value: float) -> float | None:
+    """A float for JSON, None for NaN (JSON has no NaN)."""
+    return None if math.isnan(value) else value
 
 
 def _sim_sensors(tunables: Tunables) -> dict[str, Any]:

@@ -76,6 +76,8 @@ TELEMETRY_COLUMNS: tuple[Column, ...] = (
     Column("wheel_speed", "rad/s", "true wheel speed relative to the pendulum (simulated plant)"),
     Column("current", "A", "true motor current (simulated plant)"),
     Column("bias_injected", "rad", "simulated encoder bias delta (simulated plant)"),
+    Column("controller_mode", "1", "controller mode: 0 idle, 1 swing-up, 2 catch, 3 balance"),
+    Column("balance_start", "s", "controller time when balance last began (NaN: not yet)"),
 )
 COLUMN_NAMES = tuple(c.name for c in TELEMETRY_COLUMNS)
 COLUMN_INDEX = {name: i for i, name in enumerate(COLUMN_NAMES)}

@@ -24,11 +24,19 @@ from typing import Any
 import numpy as np
 
 from rwp_twin import checks
-from rwp_twin.controller import DEFAULT_Q, DEFAULT_R, ControllerConfig, design_lqr
+from rwp_twin.controller import (
+    DEFAULT_Q,
+    DEFAULT_R,
+    ControllerConfig,
+    ControllerModel,
+    design_lqr,
+)
+from rwp_twin.controller_layout import AFTER_FALL_NAMES, MODE_NAMES
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, PARAM_SIZE, estimator_options, make_estimator
 from rwp_twin.estimators.layout import P_A1, P_B1, P_B2
 from rwp_twin.params import MAX_CPR, MAX_CURRENT, Flywheel, ParameterError, Params
+from rwp_twin.swing_up_law import SwingUpLaw
 
 FLYWHEEL_KEYS = tuple(f.name for f in dataclasses.fields(Flywheel))
 SIMULATION_FIELDS = ("sensor_bias", "noise_std", "pendulum_cpr", "wheel_cpr")
@@ -44,6 +52,10 @@ MAX_WEIGHT = 1e6
 MIN_R = 1e-6
 """Smallest LQR current weight R accepted [1/A²]: below it the design asks for gains beyond
 :data:`~rwp_twin.checks.MAX_GAIN`."""
+MAX_SWING_GAIN = 10.0
+"""Largest swing-up energy gain accepted [A·s³/rad³] (the default is 0.05)."""
+MAX_TARGET_FACTOR = 2.0
+"""Largest swing-up target energy factor accepted (1 aims at upright)."""
 MAX_ESTIMATOR_PARAM = 1e9
 """Largest magnitude of any entry of a prepared estimator's parameter array (gains, model
 constants, sub-steps): the loop refuses a snapshot beyond it whoever prepared it."""
@@ -117,6 +129,16 @@ class Tunables:
     """Simulated motor encoder resolution [counts/rev]; 0 = ideal."""
     flywheel: tuple[tuple[str, float | None], ...] = ()
     """Overrides of the flywheel's parameters (``[flywheel]`` keys of a parameter file)."""
+    start_mode: str = "balance"
+    """Controller mode after a reset: idle, swing-up, catch or balance."""
+    after_fall: str = "stay"
+    """What catch/balance do beyond the tilt cut-off: stay, swing-up or disarm."""
+    swing_gain: float = SwingUpLaw.gain
+    """Swing-up energy gain G [A·s³/rad³]."""
+    swing_target: float = SwingUpLaw.target_factor
+    """Swing-up target energy factor η (E* = (η − 1)·2·a1; 1 aims at upright)."""
+    catch_margin: float = 0.3
+    """Fraction of the catching slab kept as margin when swing-up hands over to catch."""
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATOR_NAMES:
@@ -156,6 +178,18 @@ class Tunables:
         object.__setattr__(self, "pendulum_cpr", _counts("pendulum_cpr", self.pendulum_cpr))
         object.__setattr__(self, "wheel_cpr", _counts("wheel_cpr", self.wheel_cpr))
         object.__setattr__(self, "flywheel", _flywheel_overrides(self.flywheel))
+        for name, names in (("start_mode", MODE_NAMES), ("after_fall", AFTER_FALL_NAMES)):
+            if getattr(self, name) not in names:
+                raise TunablesError(
+                    f"tunable {name}: unknown {getattr(self, name)!r} "
+                    f"(expected one of {', '.join(names)})"
+                )
+        object.__setattr__(self, "swing_gain", _number("swing_gain", self.swing_gain, low=0.0,
+                                                       high=MAX_SWING_GAIN))
+        object.__setattr__(self, "swing_target", _number("swing_target", self.swing_target,
+                                                         low=0.0, high=MAX_TARGET_FACTOR))
+        object.__setattr__(self, "catch_margin", _number("catch_margin", self.catch_margin,
+                                                         low=0.0, high=0.95))
 
     @classmethod
     def defaults(cls, params: Params, **changes: Any) -> Tunables:
@@ -282,12 +316,28 @@ def prepare(tunables: Tunables, base: Params, dt: float) -> PreparedTunables:
     packed = PackedEstimator(
         tunables.estimator, int(estimator.kind), tuple(estimator.params_array().tolist())
     )
-    controller = ControllerConfig(
-        K=gains,
-        max_current=tunables.max_current,
-        tilt_limit=tunables.tilt_limit,
-    )
+    controller = controller_config(tunables, params, gains)
     return PreparedTunables(tunables, params, packed, controller)
+
+
+def controller_config(
+    tunables: Tunables, params: Params, gains: tuple[float, float, float]
+) -> ControllerConfig:
+    """The controller of ``tunables`` with gains K, its modes built on ``params``' model."""
+    law = SwingUpLaw(gain=tunables.swing_gain, target_factor=tunables.swing_target)
+    try:
+        return ControllerConfig(
+            K=gains,
+            max_current=tunables.max_current,
+            tilt_limit=tunables.tilt_limit,
+            start_mode=tunables.start_mode,
+            after_fall=tunables.after_fall,
+            swing_up=law,
+            catch_margin=tunables.catch_margin,
+            model=ControllerModel.from_params(params),
+        )
+    except (UserError, ValueError) as exc:
+        raise TunablesError(f"tunables: {exc}") from None
 
 
 def stable_gains(params: Params, gains: Any, dt: float) -> tuple[float, float, float]:
@@ -331,7 +381,7 @@ def from_wire(data: Any, base: Params, dt: float) -> PreparedTunables:
     gains = stable_gains(params, data["K"], dt)
     if tunables.K is not None and gains != tunables.K:
         raise TunablesError(f"prepared snapshot: K {list(gains)} differs from tunable K")
-    controller = ControllerConfig(gains, tunables.max_current, tunables.tilt_limit)
+    controller = controller_config(tunables, params, gains)
     packed = PackedEstimator(tunables.estimator, kind, values)
     return PreparedTunables(tunables, params, packed, controller)
 
