@@ -19,7 +19,7 @@ stay there after a fall) are the static LQR with its cut-off.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from types import ModuleType
 from typing import NamedTuple
 
@@ -58,7 +58,7 @@ from rwp_twin.controller_layout import (
     LQR_SIZE,
     MODE_NAMES,
 )
-from rwp_twin.controller_modes import mode_step, modes_reset
+from rwp_twin.controller_modes import deadbeat_gain, mode_step, modes_reset
 from rwp_twin.errors import UserError
 from rwp_twin.model import linearize_current
 from rwp_twin.params import Params
@@ -248,13 +248,18 @@ class ControllerConfig:
     after_fall: str = "stay"
     """Catch/balance beyond the tilt cut-off: ``stay`` (the static LQR: 0 A there, the LQR
     again inside), ``swing-up`` (pump again) or ``disarm`` (idle, 0 A)."""
-    swing_up: SwingUpLaw = field(default_factory=SwingUpLaw)
-    """The energy-pumping law's tunables."""
+    swing_up: SwingUpLaw | None = None
+    """The energy-pumping law's tunables; None: the defaults with the gain
+    :func:`~rwp_twin.controller_modes.deadbeat_gain` of the model."""
     catch_margin: float = 0.3
     """Fraction of the catching slab's reach kept as margin: swing-up hands over to catch
     once |w·X| < (1 − margin)·reach."""
     catch_hysteresis: float = 0.3
     """Catch gives up (back to swing-up) once |w·X| > (1 − margin + hysteresis)·reach."""
+    wheel_share: float = 0.2
+    """Fraction of the clamp the LQR's wheel-speed term may take in catch and balance once
+    the controller swings up (a wheel spun up by pumping would otherwise saturate the
+    current against the pendulum); the slab is judged on the rest of the clamp."""
     settle_band: float = 0.05
     """|θ| [rad] within which catch counts as settled."""
     settle_time: float = 0.5
@@ -272,7 +277,8 @@ class ControllerConfig:
             if not (math.isfinite(value) and value > 0):
                 raise UserError(f"controller: {name} must be positive and finite, got {value!r}")
             object.__setattr__(self, name, value)
-        for name, high in (("catch_margin", 1.0), ("catch_hysteresis", math.inf),
+        for name, high in (("catch_margin", 1.0), ("wheel_share", 1.0),
+                           ("catch_hysteresis", math.inf),
                            ("settle_time", math.inf)):
             value = float(_as_array(getattr(self, name), f"controller: {name}").reshape(-1)[0])
             if not (math.isfinite(value) and 0.0 <= value < high):
@@ -281,7 +287,7 @@ class ControllerConfig:
             object.__setattr__(self, name, value)
         _mode_code(self.start_mode, MODE_NAMES, "start_mode")
         policy = _mode_code(self.after_fall, AFTER_FALL_NAMES, "after_fall")
-        if not isinstance(self.swing_up, SwingUpLaw):
+        if self.swing_up is not None and not isinstance(self.swing_up, SwingUpLaw):
             raise UserError(f"controller: swing_up must be a SwingUpLaw, got {self.swing_up!r}")
         static = self.start_mode == "balance" and policy == AFTER_FALL_STAY
         if self.model is None and not static:
@@ -289,6 +295,15 @@ class ControllerConfig:
                 f"controller: start_mode {self.start_mode!r} with after_fall "
                 f"{self.after_fall!r} needs the plant model (ControllerConfig.from_params)"
             )
+
+    @property
+    def law(self) -> SwingUpLaw:
+        """The swing-up law in force (the deadbeat gain unless one was given)."""
+        if self.swing_up is not None:
+            return self.swing_up
+        if self.model is None:
+            return SwingUpLaw()
+        return SwingUpLaw(gain=deadbeat_gain(self.model.a1, self.model.b1))
 
     @property
     def catch_enter(self) -> float:
@@ -337,19 +352,19 @@ class ControllerConfig:
         p[CP_CATCH_EXIT] = self.catch_exit
         p[CP_SETTLE_BAND] = self.settle_band
         p[CP_SETTLE_TIME] = self.settle_time
-        # The margin the slab keeps is the current the wheel's term may take while catching;
-        # the static controller (never swinging up) is the plain LQR.
-        share = self.catch_margin * self.max_current
-        p[CP_WHEEL_TERM_LIMIT] = share if self.swings_up else math.inf
+        # The static controller (never swinging up) is the plain LQR.
+        share = self.wheel_share if self.swings_up else 0.0
+        p[CP_WHEEL_TERM_LIMIT] = share * self.max_current if self.swings_up else math.inf
         model = self.model
         if model is not None:
-            p[CP_LAW : CP_LAW + LAW_SIZE] = self.swing_up.as_array(model.a1)
+            p[CP_LAW : CP_LAW + LAW_SIZE] = self.law.as_array(model.a1)
             p[CP_A1], p[CP_B1], p[CP_B2] = model.a1, model.b1, model.b2
             p[CP_MAX_VOLTAGE] = model.max_voltage
             p[CP_RESISTANCE] = model.resistance
             p[CP_TORQUE_CONSTANT] = model.torque_constant
             p[CP_SLAB_ROW : CP_SLAB_ROW + 3] = model.slab_row
-            p[CP_SLAB_REACH] = model.slab_reach_per_amp * self.max_current
+            # What the wheel's term may take is not there for catching the pendulum.
+            p[CP_SLAB_REACH] = model.slab_reach_per_amp * self.max_current * (1.0 - share)
         return p
 
     @property

@@ -42,7 +42,8 @@ CP_TORQUE_CONSTANT = CP_A1 + 5
 CP_SLAB_ROW = CP_A1 + 6
 """First of three: w of the catching slab |w·X| < reach (``rwp_twin.catching_bound``)."""
 CP_SLAB_REACH = CP_SLAB_ROW + 3
-"""The slab's reach at the controller's clamp [rad]."""
+"""The slab's reach [rad] at the part of the clamp left to the pendulum (the clamp less
+the wheel term's share, see CP_WHEEL_TERM_LIMIT)."""
 CP_CATCH_ENTER = CP_SLAB_REACH + 1
 """Swing-up hands over to catch once |w·X| < this fraction of the reach."""
 CP_CATCH_EXIT = CP_SLAB_REACH + 2
@@ -71,7 +72,14 @@ CS_SETTLED_FOR = 5
 """Time [s] catch has kept |θ| within the settle band without a break."""
 CS_FALLS = 6
 """Falls (catch/balance beyond the tilt cut-off) since the reset."""
-CONTROLLER_STATE_SIZE = 7
+CS_ENERGY_HELD = 7
+"""Swing-up: the energy E − E* [rad²/s²] judged at the last turning point or upright
+crossing (NaN: judge at the next sample)."""
+CS_PREVIOUS_RATE = 8
+"""Swing-up: θ̇ of the previous sample [rad/s] (turning points)."""
+CS_PREVIOUS_THETA = 9
+"""Swing-up: wrapped θ of the previous sample [rad] (upright crossings)."""
+CONTROLLER_STATE_SIZE = 10
 """Length of a :class:`~rwp_twin.controller.ControllerBlock`'s state vector."""
 
 # --- codes ----------------------------------------------------------------------

@@ -9,13 +9,21 @@ top), and z = w·X the unstable modal coordinate of the catching slab
 
 - **idle**: 0 A.
 - **swing-up**: the energy-pumping law (:mod:`rwp_twin.swing_up_law`) inside the
-  drive's back-EMF window. Hands over to catch once |z| < enter·reach and
-  |θ| is within the tilt cut-off.
-- **catch**: the LQR, its wheel-speed term k3·θ̇_r bounded by the share of the
-  clamp the slab's margin left over (a wheel spun up by pumping would otherwise
-  saturate the current against the pendulum). Back to swing-up once |z| > exit·reach (exit ≥ enter:
-  the gap is the hysteresis, so noise at the edge does not chatter); balance
-  once |θ| stayed within the settle band for the settle time.
+  drive's back-EMF window, on the energy judged where the model's error does not
+  bias it: at turning points (θ̇ = 0, E = a1·(cos θ − 1): zero exactly when the
+  turn is at upright, whatever the true a1) and at upright crossings
+  (cos θ = 1, E = ½·θ̇², exact), held in between. Judged at every sample instead,
+  a plant whose a1 is 10 % above the model's settles on a swing that never
+  reaches upright (the law's fixed point is where the θ̇²-weighted mean of the
+  model's energy is 0, not the plant's). The gain defaults to the deadbeat one
+  (:func:`deadbeat_gain`). Hands over to catch once |z| < enter·reach and |θ| is
+  within the tilt cut-off.
+- **catch**: the LQR, its wheel-speed term k3·θ̇_r bounded by a share of the
+  clamp (a wheel spun up by pumping would otherwise saturate the current against
+  the pendulum); the slab's reach is that of the rest of the clamp. Back to
+  swing-up once |z| > exit·reach (exit ≥ enter: the gap is the hysteresis, so
+  noise at the edge does not chatter); balance once |θ| stayed within the
+  settle band for the settle time.
 - **balance**: the same bounded LQR (while |k3·θ̇_r| is within the bound, the LQR
   itself: the wheel is slowed at that current and then held); the only mode in
   which the bias estimator integrates (DESIGN.md §4: its injection is stable near
@@ -57,8 +65,11 @@ from rwp_twin.controller_layout import (
     CP_TORQUE_CONSTANT,
     CP_WHEEL_TERM_LIMIT,
     CS_BALANCE_START,
+    CS_ENERGY_HELD,
     CS_FALLS,
     CS_MODE,
+    CS_PREVIOUS_RATE,
+    CS_PREVIOUS_THETA,
     CS_SETTLED_FOR,
     CS_TIME,
     CS_TIME_IN_MODE,
@@ -67,7 +78,13 @@ from rwp_twin.controller_layout import (
     MODE_IDLE,
     MODE_SWING_UP,
 )
-from rwp_twin.swing_up_law import LAW_SIZE, current_window, swing_up_current
+from rwp_twin.swing_up_law import (
+    LAW_SIZE,
+    LAW_TARGET,
+    current_for_excess,
+    current_window,
+    pendulum_energy,
+)
 
 
 @njit(cache=True)
@@ -94,6 +111,7 @@ def enter_mode(state: np.ndarray, mode: int) -> None:
     state[CS_MODE] = mode
     state[CS_TIME_IN_MODE] = 0.0
     state[CS_SETTLED_FOR] = 0.0
+    state[CS_ENERGY_HELD] = math.nan
     if mode == MODE_BALANCE:
         state[CS_BALANCE_START] = state[CS_TIME]
 
@@ -127,9 +145,40 @@ def lqr_current(p: np.ndarray, theta: float, theta_dot: float, wheel_speed: floa
     return min(max(current, -limit), limit)
 
 
+def deadbeat_gain(a1: float, b1: float) -> float:
+    """The law's gain G [A·s³/rad³] that pumps a held energy error away in one half swing.
+
+    Between two turning points near the orbit through upright θ̇ = 2·√a1·sin(φ/2) over
+    φ ∈ [0, 2π] (φ from upright), so ∫θ̇²dt = ∫|θ̇|dφ = 8·√a1 and a held error e changes the
+    energy by |b1|·G·e·8·√a1: G = 1/(8·|b1|·√a1) removes it. Twice that and the error
+    only flips sign; more, and the swings grow (the law's 0.05 is 4× this on the rig).
+    A model error of ±20 % in |b1|·√a1 leaves the half-swing factor within (−0.2, 0.2).
+    """
+    return 1.0 / (8.0 * abs(b1) * math.sqrt(a1))
+
+
 @njit(cache=True)
-def pumping_current(p: np.ndarray, theta: float, theta_dot: float, wheel_speed: float) -> float:
-    """The swing-up law's current [A] within the drive's window at this wheel speed."""
+def held_energy(p: np.ndarray, state: np.ndarray, theta: float, theta_dot: float) -> float:
+    """E − E* [rad²/s²] as last judged at a turning point or an upright crossing (θ wrapped);
+    the first sample in swing-up judges it on the spot."""
+    held = state[CS_ENERGY_HELD]
+    target = p[CP_LAW + LAW_TARGET]
+    previous_theta = state[CS_PREVIOUS_THETA]
+    if math.isnan(held) or state[CS_PREVIOUS_RATE] * theta_dot <= 0.0:
+        held = pendulum_energy(p[CP_A1], theta, theta_dot) - target
+    elif previous_theta * theta < 0.0 and abs(theta) < 0.5 * math.pi:
+        held = 0.5 * theta_dot * theta_dot - target
+    state[CS_ENERGY_HELD] = held
+    state[CS_PREVIOUS_RATE] = theta_dot
+    state[CS_PREVIOUS_THETA] = theta
+    return held
+
+
+@njit(cache=True)
+def pumping_current(
+    p: np.ndarray, state: np.ndarray, theta: float, theta_dot: float, wheel_speed: float
+) -> float:
+    """The swing-up law's current [A] on the held energy, within the drive's window."""
     low, high = current_window(
         p[CP_MAX_CURRENT],
         p[CP_MAX_VOLTAGE],
@@ -137,8 +186,9 @@ def pumping_current(p: np.ndarray, theta: float, theta_dot: float, wheel_speed: 
         p[CP_TORQUE_CONSTANT],
         wheel_speed,
     )
+    excess = held_energy(p, state, theta, theta_dot)
     law = p[CP_LAW : CP_LAW + LAW_SIZE]
-    return swing_up_current(law, p[CP_A1], p[CP_B2], theta, theta_dot, wheel_speed, low, high)
+    return current_for_excess(law, excess, p[CP_B2], theta_dot, wheel_speed, low, high)
 
 
 @njit(cache=True)
@@ -189,7 +239,7 @@ def mode_step(p: np.ndarray, state: np.ndarray, estimate: np.ndarray, dt: float)
     if following != mode:
         enter_mode(state, following)
     if following == MODE_SWING_UP:
-        return pumping_current(p, theta, theta_dot, wheel_speed)
+        return pumping_current(p, state, theta, theta_dot, wheel_speed)
     if following == MODE_CATCH or following == MODE_BALANCE:
         return lqr_current(p, theta, theta_dot, wheel_speed)
     return 0.0

@@ -120,6 +120,24 @@ def swing_up_current(
     if not (math.isfinite(theta) and math.isfinite(theta_dot) and math.isfinite(wheel_speed)):
         return 0.0
     excess = pendulum_energy(a1, theta, theta_dot) - law[LAW_TARGET]
+    return current_for_excess(law, excess, b2, theta_dot, wheel_speed, low, high)
+
+
+@njit(cache=True)
+def current_for_excess(
+    law: np.ndarray,
+    excess: float,
+    b2: float,
+    theta_dot: float,
+    wheel_speed: float,
+    low: float,
+    high: float,
+) -> float:
+    """The law for a given energy excess E − E* [rad²/s²] (however the energy was judged).
+
+    :func:`swing_up_current` judges it on the present state; a caller may hold a value
+    judged where the model's error does not enter it (see rwp_twin.controller_modes).
+    """
     if abs(theta_dot) < law[LAW_START_SPEED] and excess < 0.0:
         # From rest the law gives nothing: push against the velocity (or forward at rest).
         current = -high if theta_dot >= 0.0 else -low

@@ -72,7 +72,7 @@ def test_the_lqr_acts_on_the_angle_modulo_whole_turns():
 
 def test_swing_up_hands_over_inside_the_slab_with_the_margin_and_back_beyond_the_exit():
     config = modes_config(catch_margin=0.4, catch_hysteresis=0.3)
-    reach = current_catching_bound(rig()).reach
+    reach = current_catching_bound(rig()).reach * (1.0 - config.wheel_share)
     block = controller_block(config)
     assert block.state[CS_MODE] == MODE_SWING_UP
     step_at(block, 0.62 * reach)
@@ -185,13 +185,11 @@ def test_rig_swings_up_from_hanging_at_rest_and_balances_within_ten_seconds():
 # --- an independent simulation: the modes and the law written out, the plant by solve_ivp ---
 
 
-def _reference_law(config, a1, b2, theta, rate, wheel):
-    law, model = config.swing_up, config.model
+def _reference_law(config, a1, b2, excess, rate, wheel):
+    law, model = config.law, config.model
     back_emf = model.torque_constant * wheel
     high = min(config.max_current, (model.max_voltage - back_emf) / model.resistance)
     low = max(-config.max_current, (-model.max_voltage - back_emf) / model.resistance)
-    energy = 0.5 * rate * rate + a1 * (math.cos(theta) - 1.0)
-    excess = energy - (law.target_factor - 1.0) * 2.0 * a1
     if abs(rate) < law.start_speed and excess < 0:
         current = -high if rate >= 0 else -low
     else:
@@ -207,10 +205,12 @@ def _reference_law(config, a1, b2, theta, rate, wheel):
 
 def _reference_run(config, params, seconds):
     a1, b1, b2 = params.a1, params.b1, params.b2
-    row = current_catching_bound(params, config.max_current)
+    row = current_catching_bound(params, config.max_current * (1.0 - config.wheel_share))
     k1, k2, k3 = config.K
     x = np.array([math.pi, 0.0, 0.0])  # θ, θ̇, θ̇_r
     mode, settled, switches = "swing-up", 0.0, []
+    target = (config.law.target_factor - 1.0) * 2.0 * a1
+    held, previous_rate, previous_theta = math.nan, 0.0, 0.0
     for n in range(round(seconds / DT)):
         theta = (x[0] + math.pi) % (2 * math.pi) - math.pi
         if n > 0:  # the step's first sample is the reset's own reading: held
@@ -228,12 +228,18 @@ def _reference_run(config, params, seconds):
             elif mode == "catch" and settled >= config.settle_time:
                 mode = "balance"
             if mode != before:
-                settled = 0.0
+                settled, held = 0.0, math.nan
                 switches.append((n, mode))
             if mode == "swing-up":
-                current = _reference_law(config, a1, b2, theta, x[1], x[2])
+                # The energy judged at turning points and upright crossings, held between.
+                if math.isnan(held) or previous_rate * x[1] <= 0.0:
+                    held = 0.5 * x[1] ** 2 + a1 * (math.cos(theta) - 1.0) - target
+                elif previous_theta * theta < 0.0 and abs(theta) < math.pi / 2:
+                    held = 0.5 * x[1] ** 2 - target
+                previous_rate, previous_theta = x[1], theta
+                current = _reference_law(config, a1, b2, held, x[1], x[2])
             else:
-                share = config.catch_margin * config.max_current
+                share = config.wheel_share * config.max_current
                 lqr = -(k1 * theta + k2 * x[1] + min(max(k3 * x[2], -share), share))
                 current = min(max(lqr, -config.max_current), config.max_current)
         else:

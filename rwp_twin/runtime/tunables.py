@@ -32,6 +32,7 @@ from rwp_twin.controller import (
     design_lqr,
 )
 from rwp_twin.controller_layout import AFTER_FALL_NAMES, MODE_NAMES
+from rwp_twin.controller_modes import deadbeat_gain
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, PARAM_SIZE, estimator_options, make_estimator
 from rwp_twin.estimators.layout import P_A1, P_B1, P_B2
@@ -133,8 +134,8 @@ class Tunables:
     """Controller mode after a reset: idle, swing-up, catch or balance."""
     after_fall: str = "stay"
     """What catch/balance do beyond the tilt cut-off: stay, swing-up or disarm."""
-    swing_gain: float = SwingUpLaw.gain
-    """Swing-up energy gain G [A·s³/rad³]."""
+    swing_gain: float | None = None
+    """Swing-up energy gain G [A·s³/rad³]; None: the model's deadbeat gain."""
     swing_target: float = SwingUpLaw.target_factor
     """Swing-up target energy factor η (E* = (η − 1)·2·a1; 1 aims at upright)."""
     catch_margin: float = 0.3
@@ -184,8 +185,9 @@ class Tunables:
                     f"tunable {name}: unknown {getattr(self, name)!r} "
                     f"(expected one of {', '.join(names)})"
                 )
-        object.__setattr__(self, "swing_gain", _number("swing_gain", self.swing_gain, low=0.0,
-                                                       high=MAX_SWING_GAIN))
+        if self.swing_gain is not None:
+            gain = _number("swing_gain", self.swing_gain, low=0.0, high=MAX_SWING_GAIN)
+            object.__setattr__(self, "swing_gain", gain)
         object.__setattr__(self, "swing_target", _number("swing_target", self.swing_target,
                                                          low=0.0, high=MAX_TARGET_FACTOR))
         object.__setattr__(self, "catch_margin", _number("catch_margin", self.catch_margin,
@@ -324,8 +326,12 @@ def controller_config(
     tunables: Tunables, params: Params, gains: tuple[float, float, float]
 ) -> ControllerConfig:
     """The controller of ``tunables`` with gains K, its modes built on ``params``' model."""
-    law = SwingUpLaw(gain=tunables.swing_gain, target_factor=tunables.swing_target)
     try:
+        model = ControllerModel.from_params(params)
+        gain = tunables.swing_gain
+        if gain is None:
+            gain = deadbeat_gain(model.a1, model.b1)
+        law = SwingUpLaw(gain=gain, target_factor=tunables.swing_target)
         return ControllerConfig(
             K=gains,
             max_current=tunables.max_current,
@@ -334,7 +340,7 @@ def controller_config(
             after_fall=tunables.after_fall,
             swing_up=law,
             catch_margin=tunables.catch_margin,
-            model=ControllerModel.from_params(params),
+            model=model,
         )
     except (UserError, ValueError) as exc:
         raise TunablesError(f"tunables: {exc}") from None
