@@ -24,6 +24,7 @@ from rwp_twin.commands.common import (
     check_loop_name,
     write_json,
 )
+from rwp_twin.controller_layout import AFTER_FALL_NAMES, MODE_NAMES
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
 from rwp_twin.params import MAX_LENGTH
@@ -66,6 +67,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--bias", type=float, metavar="RAD", help="simulated encoder bias δ (default: params)")
     add("--noise", type=float, metavar="STD", help="simulated encoder noise σ [rad]")
     add("--diameter", type=float, metavar="M", help="flywheel disk diameter (geometry presets)")
+    add("--mode", choices=[m for m in MODE_NAMES if m != "catch"], default="balance",
+        help="controller mode at the start: balance (the static LQR), swing-up or idle")
+    add("--after-fall", choices=list(AFTER_FALL_NAMES),
+        help="after a fall: stay, swing-up or disarm (default swing-up with --mode swing-up, "
+        "else stay)")
+    add("--swing-gain", type=float, metavar="G",
+        help="swing-up energy gain [A·s³/rad³] (default: the model's deadbeat gain)")
+    add("--target-energy", type=float, metavar="FACTOR",
+        help="swing-up target energy factor η, 1 = the orbit through upright (default 1)")
+    add("--catch-margin", type=float, metavar="FRACTION",
+        help="fraction of the catching slab kept as margin at the hand-over (default 0.3)")
     sim = parser.add_argument_group("simulated plant (--backend sim only)")
     sim.add_argument("--theta0", type=float, metavar="RAD", help="initial tilt (0)")
     sim.add_argument("--seed", type=int, help="noise seed (default: random)")
@@ -132,8 +144,13 @@ def _tunables(args: argparse.Namespace, params: Any) -> Tunables:
         "estimator": args.estimator,
         "estimator_options": _estimator_options(args.estimator_option),
         "tilt_limit": args.tilt_limit,
+        "start_mode": args.mode,
+        "after_fall": args.after_fall or ("swing-up" if args.mode == "swing-up" else "stay"),
     }
     optional = {
+        "swing_gain": args.swing_gain,
+        "swing_target": args.target_energy,
+        "catch_margin": args.catch_margin,
         "K": _floats("--gains", args.gains, 3),
         "Q": _floats("--q", args.q, 3),
         "R": args.r,
@@ -163,6 +180,8 @@ _TUNABLE_OPTIONS = {
     "Q": "--q", "R": "--r", "K": "--gains", "max_current": "--max-current",
     "tilt_limit": "--tilt-limit", "sensor_bias": "--bias", "noise_std": "--noise",
     "flywheel": "--diameter", "estimator_options": "--estimator-option",
+    "start_mode": "--mode", "after_fall": "--after-fall", "swing_gain": "--swing-gain",
+    "swing_target": "--target-energy", "catch_margin": "--catch-margin",
 }  # fmt: skip
 
 
@@ -321,7 +340,9 @@ def format_summary(summary: dict[str, Any]) -> str:
     ]
     est = final["estimate"]
     lines.append(
-        f"  final: {final['mode']}, current {final['current']:+.3f} A; estimate θ "
+        f"  final: {final['mode']}, controller {final.get('controller_mode', 'balance')}"
+        f"{_balance_note(final.get('balance_start'))}, current {final['current']:+.3f} A; "
+        f"estimate θ "
         f"{est['theta']:+.5f} rad, θ̇ {est['theta_dot']:+.4f} rad/s, θ̇r "
         f"{est['wheel_speed']:+.3f} rad/s, bias {est['bias']:+.5f} rad"
     )
@@ -334,6 +355,11 @@ def format_summary(summary: dict[str, Any]) -> str:
     if summary.get("recording"):
         lines.append(f"  recording: {summary['recording']}")
     return "\n".join(lines)
+
+
+def _balance_note(start: float | None) -> str:
+    """ " (balancing since t s)" on the controller's clock, or nothing."""
+    return "" if start is None else f" (balance began {start:.2f} s)"
 
 
 def _bus_lines(backend: dict[str, Any], ticks: int) -> list[str]:

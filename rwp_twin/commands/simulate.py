@@ -18,12 +18,15 @@ from rwp_twin.commands.common import (
     write_json,
 )
 from rwp_twin.controller import ControllerConfig
+from rwp_twin.controller_layout import AFTER_FALL_NAMES, MODE_NAMES
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
 from rwp_twin.metrics import LoopMetrics, Tolerances, estimation_errors, loop_metrics
 from rwp_twin.params import MAX_CPR, Params
 from rwp_twin.runner import Trajectory, simulate
 from rwp_twin.runtime.commands import MAX_KICK
+from rwp_twin.swing_up_law import SwingUpLaw
+from rwp_twin.swing_up_trials import balanced_from, swing_up_monte_carlo
 
 _ESTIMATE_SERIES = ("theta_hat", "theta_dot_hat", "wheel_speed_hat", "bias_hat")
 
@@ -72,11 +75,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="S",
         help="current-loop time constant (default 0 = ideal)",
     )
-    add("--delay", type=int, default=0, metavar="SAMPLES", help="measurement delay (default 0)")
+    add("--delay", type=int, metavar="SAMPLES", help="measurement delay (default 0)")
     add("--coulomb-pendulum", type=float, default=0.0, metavar="NM", help="pivot Coulomb friction")
     add("--coulomb-wheel", type=float, default=0.0, metavar="NM", help="bearing Coulomb friction")
     add("--gains", metavar="K1,K2,K3", help="state-feedback gains instead of the LQR design")
     add("--json", metavar="PATH", help="write gains, metrics and time series as JSON")
+    modes = parser.add_argument_group("controller modes and swing-up (docs/swing-up.md)")
+    add = modes.add_argument
+    add("--mode", choices=[m for m in MODE_NAMES if m != "catch"], default="balance",
+        help="controller mode at the start (default balance: the static LQR)")
+    add("--after-fall", choices=list(AFTER_FALL_NAMES),
+        help="after a fall: stay, swing-up or disarm (default swing-up with --mode swing-up, "
+        "else stay)")
+    add("--swing-gain", type=float, metavar="G",
+        help="swing-up energy gain [A·s³/rad³] (default: the model's deadbeat gain)")
+    add("--target-energy", type=float, default=1.0, metavar="FACTOR",
+        help="swing-up target energy factor η, 1 = the orbit through upright (default 1)")
+    add("--catch-margin", type=float, default=0.3, metavar="FRACTION",
+        help="fraction of the catching slab kept as margin at the hand-over (default 0.3)")
+    add("--monte-carlo", type=int, metavar="N",
+        help="instead of one run: N swing-ups from hanging on plants off the model by "
+        "±--spread (noise --noise, default 1e-4 rad; delay --delay, default 1 sample)")
+    add("--spread", type=float, default=0.1, metavar="FRACTION",
+        help="Monte Carlo parameter error between model and plant (default 0.1)")
+    add("--within", type=float, default=15.0, metavar="S",
+        help="Monte Carlo: balanced by this time counts (default 15)")
+    add("--hold", type=float, default=5.0, metavar="S",
+        help="balanced: |θ| < 0.02 rad for this long (default 5)")
     parser.set_defaults(func=run)
 
 
@@ -112,6 +137,15 @@ def _check(args: argparse.Namespace) -> None:
                 checks.whole_number(option, value, 0, MAX_CPR)
         checks.non_negative("--current-lag", args.current_lag, 1.0, "s")
         check_delay("--delay", args.delay, args.rate)
+        if args.swing_gain is not None:
+            checks.non_negative("--swing-gain", args.swing_gain, 10.0, "A·s³/rad³")
+        checks.in_range("--target-energy", args.target_energy, 0.0, 2.0)
+        checks.in_range("--catch-margin", args.catch_margin, 0.0, 0.95)
+        if args.monte_carlo is not None:
+            checks.whole_number("--monte-carlo", args.monte_carlo, 1, 100_000)
+            checks.in_range("--spread", args.spread, 0.0, 0.5, high_open=True)
+            checks.positive("--within", args.within, 3600.0, "s")
+        checks.positive("--hold", args.hold, 3600.0, "s")
         checks.non_negative("--coulomb-pendulum", args.coulomb_pendulum, 100.0, "N·m")
         checks.non_negative("--coulomb-wheel", args.coulomb_wheel, 100.0, "N·m")
 
@@ -133,13 +167,27 @@ def _kicks(texts: list[str], duration: float) -> list[tuple[float, float]]:
     return kicks
 
 
+def _modes(args: argparse.Namespace) -> dict[str, Any]:
+    """The controller's mode settings from the options."""
+    after_fall = args.after_fall
+    if after_fall is None:
+        after_fall = "swing-up" if args.mode == "swing-up" else "stay"
+    law = None
+    if args.swing_gain is not None or args.target_energy != 1.0:
+        gain = SwingUpLaw.gain if args.swing_gain is None else args.swing_gain
+        law = SwingUpLaw(gain=gain, target_factor=args.target_energy)
+    return {"start_mode": args.mode, "after_fall": after_fall, "swing_up": law,
+            "catch_margin": args.catch_margin}
+
+
 def _controller(args: argparse.Namespace, params: Params, dt: float) -> ControllerConfig:
+    modes = _modes(args)
     if args.gains is None:
-        return ControllerConfig.from_params(params, dt=dt)
+        return ControllerConfig.from_params(params, dt=dt, **modes)
     with checks.as_error(UserError):
         gains = checks.number_list("--gains", args.gains, 3)
         stable = checks.stable_gains("--gains", gains, params.a1, params.b1, params.b2, 1 / dt)
-    return ControllerConfig.from_params(params, K=np.array(stable))
+    return ControllerConfig.from_params(params, K=np.array(stable), **modes)
 
 
 def _with_sensors(args: argparse.Namespace, params: Params) -> Params:
@@ -181,6 +229,8 @@ def run(args: argparse.Namespace) -> int:
     kicks = _kicks(args.kick, args.duration)
     dt = 1.0 / args.rate
     controller = _controller(args, params, dt)
+    if args.monte_carlo is not None:
+        return _monte_carlo(args, params, controller)
     options = {} if args.discretization is None else {"discretization": args.discretization}
     estimator = make_estimator(args.estimator, params, dt, **options)
     trajectory = simulate(
@@ -195,7 +245,7 @@ def run(args: argparse.Namespace) -> int:
         kicks=kicks,
         rng_seed=args.seed,
         current_lag=args.current_lag,
-        delay_samples=args.delay,
+        delay_samples=args.delay or 0,
         coulomb_pendulum=args.coulomb_pendulum,
         coulomb_wheel=args.coulomb_wheel,
     )
@@ -204,7 +254,9 @@ def run(args: argparse.Namespace) -> int:
     bias = params.sensors.pendulum_bias
     predicted = -bias * gains[0] / gains[2] + 0.0  # + 0.0: no "-0" for δ = 0
     _print_summary(args, params, gains, predicted, metrics)
-    if metrics.max_abs_theta > controller.tilt_limit:
+    balanced = balanced_from(trajectory.t, trajectory.theta, hold=args.hold)
+    _print_modes(trajectory, balanced, args.hold)
+    if args.mode == "balance" and metrics.max_abs_theta > controller.tilt_limit:
         print(
             f"FELL               |θ| passed the {controller.tilt_limit:g} rad tilt limit, "
             "where the controller cuts the current"
@@ -224,9 +276,63 @@ def run(args: argparse.Namespace) -> int:
                 "predicted_wheel_speed": predicted,
                 "metrics": metrics.to_dict(),
                 "fell": metrics.max_abs_theta > controller.tilt_limit,
+                "start_mode": controller.start_mode,
+                "after_fall": controller.after_fall,
+                "balance_start": trajectory.balance_start,
+                "balanced_from": balanced,
                 **series(trajectory),
+                "controller_mode": trajectory.mode_names,
             },
         )
+    return 0
+
+
+def _print_modes(trajectory: Trajectory, balanced: float | None, hold: float) -> None:
+    """The controller's modes over the run, and when it balanced."""
+    modes = trajectory.mode
+    if modes is None or len(modes) == 0:
+        return
+    changes = np.flatnonzero(np.diff(modes) != 0) + 1
+    steps = [f"{trajectory.mode_names[0]} {trajectory.t[0]:.2f} s"]
+    steps += [f"{trajectory.mode_names[i]} {trajectory.t[i]:.2f} s" for i in changes[:8]]
+    more = f" (+{len(changes) - 8} more)" if len(changes) > 8 else ""
+    print(f"controller modes   {' → '.join(steps)}{more}")
+    start = trajectory.balance_start
+    print(f"balance began      {_fmt(None if math.isnan(start) else start, 's')}")
+    print(f"balanced           {_fmt(balanced, 's')}  (|θ| < 0.02 rad for {hold:g} s from then)")
+
+
+def _monte_carlo(args: argparse.Namespace, params: Params, controller: ControllerConfig) -> int:
+    """``--monte-carlo N``: swing-ups from hanging on perturbed plants; summary and JSON."""
+    noise = 1e-4 if args.noise is None else args.noise
+    delay = 1 if args.delay is None else args.delay
+    result = swing_up_monte_carlo(
+        params,
+        controller,
+        runs=args.monte_carlo,
+        spread=args.spread,
+        estimator=args.estimator,
+        rate=args.rate,
+        noise=noise,
+        delay_samples=delay,
+        within=args.within,
+        hold=args.hold,
+        seed=args.seed,
+    )
+    times = result.swing_up_times()
+    print(f"Monte Carlo        {args.monte_carlo} swing-ups from hanging, plant ±{args.spread:g} "
+          f"off the model, noise σ {noise:g} rad, delay {delay} sample(s), {args.estimator} at "
+          f"{args.rate:g} Hz")
+    print(f"balanced by {args.within:g} s  {100 * result.success_rate:.1f} %  "
+          f"(|θ| < 0.02 rad from then to the end, {args.within + args.hold:g} s)")
+    if times:
+        print("swing-up time [s]  " + "  ".join(f"{k} {v:.2f}" for k, v in times.items()))
+    print(f"max wheel speed    {np.max(result.max_wheel_speed):.1f} rad/s")
+    if args.json:
+        write_json(args.json, {"params": params.to_dict(), "K": list(controller.K),
+                               "spread": args.spread, "noise": noise, "delay": delay,
+                               "estimator": args.estimator, "rate": args.rate,
+                               "seed": args.seed, **result.to_dict()})
     return 0
 
 
