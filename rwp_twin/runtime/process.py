@@ -389,6 +389,11 @@ class LoopClient:
         """Angular impulse [N·m·s] on a simulated pendulum."""
         self.request("kick", impulse=impulse)
 
+    def controller_mode(self, mode: str) -> str:
+        """Switch the controller to ``mode`` (idle, swing-up, catch, balance); the mode now."""
+        reply: str = self.request("controller_mode", mode=mode)["controller_mode"]
+        return reply
+
     def shutdown(self) -> None:
         """Ask the loop to stop (zero current, then exit)."""
         self.request("shutdown")
