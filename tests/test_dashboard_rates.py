@@ -47,7 +47,7 @@ def test_every_frame_reaches_the_client(dashboard):
     # The live charts; the sizing curve and the model-fit monitor (a 2 Hz chart) aside.
     charts = {k: v for k, v in rates.items() if k.startswith("plot:") and "recoverable" not in k
               and "model fit" not in k}
-    assert len(charts) == 6
+    assert len(charts) == 7  # six of the balancing loop and the swing-up's energy
     for name, rate in charts.items():
         assert rate >= 0.5 * frames, name
     assert dashboard.publisher.errors == []

@@ -150,6 +150,14 @@ class Panels:
             self.inputs["kick_impulse"] = self.gui.add_number(
                 "kick impulse [N·m·s]", 0.01, min=-MAX_KICK, max=MAX_KICK, step=0.001)
             self.envelope_text = self.gui.add_markdown("")
+            self._build_swing_up(guard)
+
+    def _build_swing_up(self, guard: Guard) -> None:
+        """The Swing-up button: pump from wherever the pendulum is, catch, balance, and pump
+        again after a fall (docs/swing-up.md); the mode is shown on the scene."""
+        button = self.gui.add_button("Swing-up", color="blue")
+        self.inputs["button_swing_up"] = button
+        guard.bind_button(button, self.session.swing_up)
 
     def _choose_preset(self, name: Any) -> str:
         if name not in PRESETS:

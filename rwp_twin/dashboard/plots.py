@@ -144,11 +144,26 @@ def charts(optional: frozenset[str]) -> tuple[Chart, ...]:
             Curve("I command", _BLUE, _channel("current_command")),
             *current_curves,
         ), min_span=0.1),
+        *_energy_charts(optional),
         Chart("timing", "loop lateness [ms] and overruns", (
             Curve("lateness (max)", _BLUE, _lateness_ms),
             Curve("overruns", _RED, _channel("overruns"), scale="right"),
         ), min_span=0.1, right_axis="overruns"),
     )
+
+
+def _energy_charts(optional: frozenset[str]) -> tuple[Chart, ...]:
+    """The swing-up's chart: the pendulum's energy (0: the orbit through upright) and the
+    controller's mode on the right axis; none for a window without them (old recordings)."""
+    if "energy" not in optional:
+        return ()
+    modes = (
+        (Curve("mode", _GREY, _channel("controller_mode"), scale="right"),)
+        if "controller_mode" in optional else ()
+    )
+    return (Chart("energy", "pendulum energy E/J [rad²/s²] and controller mode", (
+        Curve("E", _BLUE, _channel("energy")), *modes,
+    ), min_span=1.0, right_axis="mode: 0 idle 1 swing-up 2 catch 3 balance" if modes else None),)
 
 
 def _series(chart: Chart) -> tuple[dict, ...]:

@@ -20,6 +20,7 @@ from typing import Protocol
 
 import viser
 
+from rwp_twin.controller_layout import MODE_NAMES
 from rwp_twin.dashboard.link import LoopStatus
 from rwp_twin.dashboard.plots import WINDOW_SECONDS, LivePlots
 from rwp_twin.dashboard.scene import TwinGeometry, TwinScene
@@ -78,6 +79,14 @@ def pose_of(window: TelemetryWindow) -> tuple[float, float, float | None]:
     return theta, wheel, estimate if math.isfinite(estimate) else None
 
 
+def mode_of(window: TelemetryWindow) -> str | None:
+    """The controller's mode at the newest sample by name (None: the window has no mode)."""
+    if window.controller_mode is None:
+        return None
+    code = window.last("controller_mode")
+    return MODE_NAMES[int(code)] if 0 <= code < len(MODE_NAMES) else None
+
+
 class Publisher:
     """Publishes ``feed()`` into ``scene`` and ``plots`` from a daemon thread."""
 
@@ -134,6 +143,7 @@ class Publisher:
                 self.stats.empty += 1
                 return
             self._scene.show_pose(*pose_of(window))
+            self._scene.show_mode(mode_of(window))
             self._plots.update(window, self._ratio())
             self._on_window(window)
 

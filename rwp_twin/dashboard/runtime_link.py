@@ -89,6 +89,8 @@ class RuntimeLink:
     def command(self, name: str, value: float = 0.0) -> str:
         """arm, disarm, estop, reset (θ0 = ``value``), kick (impulse = ``value``), or
         reset_estimator; the loop's refusal comes back as a UserError with its reason."""
+        if name == "swing_up":
+            return self._swing_up()
         args: dict[str, Any] = {}
         if name == "reset":
             args["theta0"] = float(value)
@@ -99,6 +101,12 @@ class RuntimeLink:
         if isinstance(result, dict) and "mode" in result:
             return f"{label}: acknowledged, supervisor {result['mode']}"
         return f"{label}: acknowledged"
+
+    def _swing_up(self) -> str:
+        """The controller to swing-up, then arm (the tilt band is the full circle by then)."""
+        self._request("controller_mode", mode="swing-up")
+        result = self._request("arm")
+        return f"swing-up: acknowledged, supervisor {result['mode']}"
 
     def estop(self) -> str:
         """Latch E-STOP over the link's own E-STOP connection (no lock shared with other

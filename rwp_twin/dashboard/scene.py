@@ -120,6 +120,7 @@ class TwinScene:
         self._backend_label = scene.add_label(
             "/twin/backend", backend_label, position=(0.0, 0.075, 0.02)
         )
+        self._mode_label = scene.add_label("/twin/mode", "", position=(0.0, 0.075, -0.02))
 
     @property
     def _pivot(self) -> tuple[float, float, float]:
@@ -239,6 +240,17 @@ class TwinScene:
         self._lamp.color = _LAMP_COLORS[key[0]]
         self._status_label.text = key[1]
         self._status_label.visible = bool(key[1])
+
+    def show_mode(self, name: str | None) -> None:
+        """The controller's mode under the stand ('' when unknown: an old recording)."""
+        text = "" if name is None else f"controller: {name}"
+        if self._mode_label.text != text:
+            self._mode_label.text = text
+
+    @property
+    def mode_text(self) -> str:
+        """The controller-mode label as shown."""
+        return self._mode_label.text
 
     @property
     def backend_label(self) -> str:

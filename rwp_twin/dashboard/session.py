@@ -304,6 +304,14 @@ class Session:
 
     # --- commands ---------------------------------------------------------------------------
 
+    def swing_up(self) -> str:
+        """Swing up from wherever the pendulum is, and again after every fall: the tunables'
+        after-fall policy becomes swing-up, then the loop switches and arms."""
+        with self._lock:
+            if self.tunables.after_fall != "swing-up":
+                self._apply(after_fall="swing-up")
+            return self._link.command("swing_up")
+
     def command(self, name: str, value: float = 0.0) -> str:
         """arm, disarm, estop, reset (tilt ``value`` [rad]), kick (``value`` [N·m·s]) or
         reset_estimator, passed to the loop, which acknowledges or refuses.

@@ -16,7 +16,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 OPTIONAL_CHANNELS = (
-    "theta", "theta_dot", "wheel_angle", "wheel_speed", "bias_injected", "current_measured"
+    "theta", "theta_dot", "wheel_angle", "wheel_speed", "bias_injected", "current_measured",
+    "controller_mode", "energy",
 )
 """Channels that only some backends have."""
 
@@ -61,6 +62,10 @@ class TelemetryWindow:
     """Injected encoder bias δ [rad] (simulated plant only)."""
     current_measured: np.ndarray | None = None
     """Current the driver reports [A] (CAN rig only)."""
+    controller_mode: np.ndarray | None = None
+    """Controller mode (0 idle, 1 swing-up, 2 catch, 3 balance); absent in old recordings."""
+    energy: np.ndarray | None = None
+    """Pendulum energy per J of the estimate [rad²/s²]: 0 on the orbit through upright."""
 
     def __post_init__(self) -> None:
         n = len(self.t)

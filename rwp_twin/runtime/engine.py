@@ -283,6 +283,7 @@ class LoopEngine:
             request, current, measured[3], sup.wheel_speed,
             1.0 if sup.mode == MODE_ARMED else 0.0, sup.mode, self.version,
             *true_values, self.step.mode, self.step.balance_start,
+            0.5 * est[1] * est[1] + self.prepared.params.a1 * (math.cos(est[0]) - 1.0),
         )
         self.telemetry.write(row, self._now)
         if compute > 0.0:

@@ -78,6 +78,7 @@ TELEMETRY_COLUMNS: tuple[Column, ...] = (
     Column("bias_injected", "rad", "simulated encoder bias delta (simulated plant)"),
     Column("controller_mode", "1", "controller mode: 0 idle, 1 swing-up, 2 catch, 3 balance"),
     Column("balance_start", "s", "controller time when balance last began (NaN: not yet)"),
+    Column("energy", "rad²/s²", "pendulum energy per J of the estimate, ½θ̇̂² + a1·(cos θ̂ − 1)"),
 )
 COLUMN_NAMES = tuple(c.name for c in TELEMETRY_COLUMNS)
 COLUMN_INDEX = {name: i for i, name in enumerate(COLUMN_NAMES)}
