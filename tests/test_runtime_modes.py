@@ -7,6 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from rwp_twin.can.emulator import EmulatorConfig, OdriveEmulator
+from rwp_twin.can.odrive import OdriveCodec, OdriveProtocol
+from rwp_twin.can.protocol import EncoderEstimate
 from rwp_twin.controller_layout import MODE_BALANCE, MODE_SWING_UP
 from rwp_twin.params import rig
 from rwp_twin.runtime.backend import SimBackend
@@ -118,3 +121,23 @@ def test_the_swing_up_command_switches_the_mode_and_an_arm_at_hanging_is_then_al
 def test_bad_mode_tunables_are_rejected_with_the_field(changes, match):
     with pytest.raises(TunablesError, match=match):
         Tunables.defaults(rig(), **changes)
+
+
+def test_the_emulated_can_rig_lets_the_pendulum_turn_past_hanging_unwrapped():
+    """Swing-up needs the full circle: the emulator's plant must not clamp θ, and the angle
+    the host decodes must be the unwrapped one (raw = −θ + 0.5 rad on this rig)."""
+    host = OdriveProtocol([0, 1], 0.0369, OdriveCodec())
+    config = EmulatorConfig(theta0=0.3, watchdog_timeout=0.0, hold_when_idle=False)
+    emulator = OdriveEmulator(rig(), config, rng_seed=1)
+    emulator.start(0.0)
+    for message in host.startup_frames(0, 5.0, 300.0):
+        emulator.handle(message, 0.0)
+    t, deepest = 0.0, 0.0
+    while t < 1.5:  # released near upright, no friction: it falls through hanging
+        t += 1e-3
+        emulator.update(t)
+        deepest = max(deepest, emulator.plant.state[1])
+    assert deepest > 1.5 * math.pi, f"θ reached only {deepest:.3f} rad"
+    decoded = [host.decode(m) for m in emulator.pop_due(t)]
+    pendulum = [e for e in decoded if isinstance(e, EncoderEstimate) and e.node == 1][-1]
+    assert -(pendulum.position - 0.5) == pytest.approx(emulator.plant.state[1], abs=1e-3)
