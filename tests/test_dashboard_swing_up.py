@@ -80,8 +80,8 @@ def test_the_button_swings_a_hanging_loop_up_and_it_balances():
         def balanced():
             w = link.window(0.5)
             status = link.status()
-            if not status.armed:
-                pytest.fail(f"the loop disarmed while swinging up: {status.fault}")
+            if status.fault:  # a trip; the rows before the arm say disarmed without one
+                pytest.fail(f"the loop tripped while swinging up: {status.fault}")
             theta = np.remainder(w.theta + np.pi, 2 * np.pi) - np.pi
             return w.controller_mode[-1] == MODE_BALANCE and np.abs(theta).max() < 0.05
 
