@@ -115,6 +115,8 @@ class LoopEngine:
         self.supervisor = Supervisor(backend, limits, self.emit)
         self._controller_mode = -1
         """The controller mode the supervisor's tilt band was last set for (−1: none yet)."""
+        self._upright = TiltBand(0.0, limits.tilt_limit, "balance")
+        """The band of catch and balance (built once: the check runs every tick)."""
         self.telemetry = telemetry or TelemetryWriter.private(
             rate=config.rate, seconds=config.ring_seconds
         )
@@ -217,14 +219,14 @@ class LoopEngine:
         if self.experiment is not None:
             return request
         step = self.step
-        upright = TiltBand(0.0, self.supervisor.limits.tilt_limit, "balance")
-        falling = m is not None and not upright.contains(m.theta)
-        if falling and step.mode in (MODE_CATCH, MODE_BALANCE):
-            before = step.mode
-            step.fall()
-            if step.mode != before:
-                request = 0.0
         mode = step.mode
+        upright = self._upright
+        if (m is not None and (mode == MODE_CATCH or mode == MODE_BALANCE)
+                and step.controller.after_fall != "stay" and not upright.contains(m.theta)):
+            step.fall()
+            if step.mode != mode:
+                request = 0.0
+            mode = step.mode
         if mode == self._controller_mode:
             return request
         before, self._controller_mode = self._controller_mode, mode
