@@ -290,8 +290,7 @@ class ControlStep:
                              f"got {name!r}")
         if name in ("swing-up", "catch") and self.controller.model is None:
             raise ValueError(f"controller mode {name!r} needs a controller with the plant model")
-        enter_mode(self.control.state, MODE_NAMES.index(name))
-        gate_bias_estimation(self.block, self.control)
+        self._enter_mode(MODE_NAMES.index(name))
 
     def fall(self) -> None:
         """A fall seen outside the controller (the loop's measured tilt beyond the cut-off
@@ -300,8 +299,16 @@ class ControlStep:
         if policy == "stay":
             return
         self.control.state[CS_FALLS] += 1.0
-        enter_mode(self.control.state, MODE_SWING_UP if policy == "swing-up" else MODE_IDLE)
-        gate_bias_estimation(self.block, self.control)
+        self._enter_mode(MODE_SWING_UP if policy == "swing-up" else MODE_IDLE)
+
+    def _enter_mode(self, mode: int) -> None:
+        # The kernels' own Python bodies: a compiled call from Python would compile its own
+        # entry on first use (seconds under load, inside a loop's command) and type its
+        # arguments on every call.
+        enter_mode.py_func(self.control.state, mode)
+        if self.est_params.shape[0] > P_BIAS_FROZEN:
+            allowed = bias_estimation_allowed.py_func(self.control.state)
+            self.est_params[P_BIAS_FROZEN] = 0.0 if allowed else 1.0
 
     def configure(
         self,

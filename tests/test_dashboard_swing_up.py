@@ -91,3 +91,21 @@ def test_the_button_swings_a_hanging_loop_up_and_it_balances():
         assert window.energy is not None and np.abs(window.energy[-50:]).max() < 0.5
     finally:
         stop_owned(link)
+
+
+def test_the_swing_up_tunables_reach_the_loop_and_bad_ones_are_reverted(server):
+    link = FakeLink(design_study())
+    session = Session(link)
+    panels = Panels(server.gui, session, lambda name: name)
+    deadbeat = link.tunables.controller.law.gain
+    assert panels.inputs["swing_gain"].value == pytest.approx(deadbeat)
+    panels.inputs["swing_gain"].value = 0.02
+    panels.inputs["swing_target"].value = 1.01
+    panels.inputs["catch_margin"].value = 0.4
+    tunables = link.tunables.tunables
+    assert (tunables.swing_gain, tunables.swing_target, tunables.catch_margin) == (0.02, 1.01, 0.4)
+    assert link.tunables.controller.law.target_factor == 1.01
+    panels.inputs["catch_margin"].value = 0.99  # viser does not clamp
+    assert panels.inputs["catch_margin"].value == 0.4
+    status = panels.guards["plant"].status
+    assert status.rejected and "catch_margin" in status.text

@@ -28,6 +28,8 @@ from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
 from rwp_twin.params import PRESETS, Params
 from rwp_twin.runtime.tunables import (
     MAX_CPR,
+    MAX_SWING_GAIN,
+    MAX_TARGET_FACTOR,
     MAX_WEIGHT,
     MIN_CURRENT_LIMIT,
     MIN_R,
@@ -155,9 +157,20 @@ class Panels:
     def _build_swing_up(self, guard: Guard) -> None:
         """The Swing-up button: pump from wherever the pendulum is, catch, balance, and pump
         again after a fall (docs/swing-up.md); the mode is shown on the scene."""
+        s = self.session
         button = self.gui.add_button("Swing-up", color="blue")
         self.inputs["button_swing_up"] = button
-        guard.bind_button(button, self.session.swing_up)
+        guard.bind_button(button, s.swing_up)
+        tun = s.tunables
+        gain = self.gui.add_number("swing-up gain [A·s³/rad³]", s.prepared.controller.law.gain,
+                                   min=0.0, max=MAX_SWING_GAIN, step=0.001)
+        self._bind(guard, "swing_gain", gain, lambda v: s.set_swing_up("swing_gain", v))
+        target = self.gui.add_number("target energy η", tun.swing_target, min=0.0,
+                                     max=MAX_TARGET_FACTOR, step=0.001)
+        self._bind(guard, "swing_target", target, lambda v: s.set_swing_up("swing_target", v))
+        margin = self.gui.add_number("catch margin", tun.catch_margin, min=0.0, max=0.95,
+                                     step=0.05)
+        self._bind(guard, "catch_margin", margin, lambda v: s.set_swing_up("catch_margin", v))
 
     def _choose_preset(self, name: Any) -> str:
         if name not in PRESETS:
@@ -381,6 +394,9 @@ class Panels:
             ("sensors", "noise"): tun.noise_std,
             ("sensors", "pendulum_cpr"): float(tun.pendulum_cpr),
             ("sensors", "wheel_cpr"): float(tun.wheel_cpr),
+            ("plant", "swing_gain"): controller.law.gain,
+            ("plant", "swing_target"): tun.swing_target,
+            ("plant", "catch_margin"): tun.catch_margin,
             ("estimators", "estimator"): tun.estimator,
             ("estimators", "alpha"): float(opts.get("alpha", 0.75)),
             ("estimators", "bias_gain"): float(opts.get("bias_gain", -0.033)),

@@ -304,6 +304,15 @@ class Session:
 
     # --- commands ---------------------------------------------------------------------------
 
+    def set_swing_up(self, name: str, value: Any) -> str:
+        """A swing-up tunable: ``swing_gain`` [A·s³/rad³], ``swing_target`` (η) or
+        ``catch_margin`` (fraction of the slab); the tunables' checks judge it."""
+        if name not in ("swing_gain", "swing_target", "catch_margin"):
+            raise UserError(f"swing-up: no tunable {name!r}")
+        with self._lock:
+            prepared = self._apply(**{name: value})
+            return f"{name.replace('_', ' ')} {getattr(prepared.tunables, name):g}"
+
     def swing_up(self) -> str:
         """Swing up from wherever the pendulum is, and again after every fall: the tunables'
         after-fall policy becomes swing-up, then the loop switches and arms."""
