@@ -19,6 +19,7 @@ columns θ0), in the arrays and in the JSON.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -128,6 +129,10 @@ def catching_map(
         )
     dt = 1.0 / rate
     config = controller or ControllerConfig.from_params(params, dt=dt)
+    if (config.start_mode, config.after_fall) != ("balance", "stay"):
+        # The map is the balance controller's: from each cell it balances or it falls; a
+        # swing-up after a fall is another question (and outside the stop rule's proof).
+        config = dataclasses.replace(config, start_mode="balance", after_fall="stay")
     theta = np.asarray(theta, dtype=np.float64)
     theta_dot = np.asarray(theta_dot, dtype=np.float64)
     grid_theta, grid_rate = np.meshgrid(theta, theta_dot)

@@ -239,6 +239,11 @@ def design_stop_rule(
     viscous (as in ``params``); Coulomb friction, a current lag and a measurement delay
     are outside the proof (the batch refuses a stop rule with them).
     """
+    if (controller.start_mode, controller.after_fall) != ("balance", "stay"):
+        raise ValueError(
+            "stop rule: the proof is for the balance controller (start_mode 'balance', "
+            f"after_fall 'stay'), got {controller.start_mode!r}, {controller.after_fall!r}"
+        )
     a, b = linearize_current(params)
     phi, gamma = _zoh(a, b, dt)
     k = np.asarray(controller.K, dtype=float)

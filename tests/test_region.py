@@ -183,3 +183,15 @@ def test_unknown_estimator_is_refused(capsys):
         main(["region", "--estimator", "kalman"])
     assert exit_info.value.code == 2
     assert "invalid choice: 'kalman'" in capsys.readouterr().err
+
+
+def test_the_map_is_the_balance_controllers_even_when_the_loop_swings_up():
+    params = rig()
+    config = ControllerConfig.from_params(params, dt=1e-3)
+    swing = ControllerConfig.from_params(params, dt=1e-3, after_fall="swing-up")
+    with pytest.raises(ValueError, match="balance controller"):
+        design_stop_rule(params, swing, 1e-3, KIND_TRUE, 0.01)
+    theta, theta_dot = np.linspace(-0.2, 0.2, 5), np.linspace(-1.0, 1.0, 3)
+    a = catching_map(params, theta, theta_dot, estimator="true", controller=swing, horizon=2.0)
+    b = catching_map(params, theta, theta_dot, estimator="true", controller=config, horizon=2.0)
+    np.testing.assert_array_equal(a.caught, b.caught)
