@@ -116,3 +116,24 @@ def test_refused_realtime_priority_says_how_to_grant_it(monkeypatch):
 def test_priority_zero_does_not_ask():
     status = request_realtime(0)
     assert not status.granted and status.requested == 0
+
+
+def test_lock_memory_says_what_it_did_and_never_raises(monkeypatch):
+    import subprocess
+    import sys
+
+    from rwp_twin.runtime import scheduler
+
+    # In a child: a lock that succeeds would hold all of this test process's memory.
+    child = subprocess.run(
+        [sys.executable, "-c",
+         "from rwp_twin.runtime.scheduler import lock_memory; print(lock_memory().message)"],
+        capture_output=True, text=True, timeout=60, check=True,
+    )
+    assert child.stdout.startswith(("memory locked", "memory not locked")), child.stdout
+    # Without privilege and with a small limit it does not even try (MCL_FUTURE would make
+    # later allocations fail), and says how to allow it.
+    monkeypatch.setattr(scheduler.os, "geteuid", lambda: 1000)
+    monkeypatch.setattr(scheduler.resource, "getrlimit", lambda _: (8192 * 1024, 8192 * 1024))
+    refused = scheduler.lock_memory()
+    assert not refused.locked and "ulimit -l is 8192 KiB" in refused.message

@@ -10,8 +10,10 @@ of queueing them: they are counted as overruns.
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import os
+import resource
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -121,6 +123,9 @@ class RealtimeStatus:
 def request_realtime(priority: int) -> RealtimeStatus:
     """Ask for SCHED_FIFO at ``priority`` (1–99) for this process; never raises.
 
+    Once granted, the process's memory is locked too (:func:`lock_memory`): a
+    real-time priority is worth little while a tick can wait on a page fault.
+
     SCHED_RESET_ON_FORK keeps children (a recorder, a compiler) at normal priority.
     """
     if priority <= 0:
@@ -138,7 +143,53 @@ def request_realtime(priority: int) -> RealtimeStatus:
             f"SCHED_FIFO priority {priority} refused ({reason}): running at normal priority; "
             + GRANT_HINT,
         )
-    return RealtimeStatus(priority, True, f"running at SCHED_FIFO priority {priority}")
+    memory = lock_memory()
+    return RealtimeStatus(
+        priority, True, f"running at SCHED_FIFO priority {priority}; {memory.message}"
+    )
+
+
+MCL_CURRENT, MCL_FUTURE, MCL_ONFAULT = 1, 2, 4
+"""mlockall(2) flags (Linux)."""
+
+
+@dataclass(frozen=True)
+class MemoryLockStatus:
+    """Whether this process's memory is locked in RAM."""
+
+    locked: bool
+    message: str
+    """One line for the user."""
+
+
+def lock_memory() -> MemoryLockStatus:
+    """Lock every page of this process in RAM, now and later (``mlockall``); never raises.
+
+    A real-time loop must not wait for the kernel to read a page back: a memory
+    reclaimer (kswapd, or DAMON's pageout scheme on virtual machines) drops cold
+    file-backed pages, code included, and the next tick that runs that code stalls
+    for milliseconds on a major fault. Only asked for when the limit allows locking
+    everything (root, CAP_IPC_LOCK or an unlimited ``ulimit -l``): with a small
+    limit, MCL_FUTURE would turn later allocations into failures. MCL_ONFAULT
+    locks pages as they are touched instead of reading in every mapping at once.
+    """
+    soft, _ = resource.getrlimit(resource.RLIMIT_MEMLOCK)
+    if os.geteuid() != 0 and soft != resource.RLIM_INFINITY:
+        return MemoryLockStatus(
+            False,
+            f"memory not locked (ulimit -l is {soft // 1024} KiB): a reclaimed page can stall "
+            "a tick; `ulimit -l unlimited` or CAP_IPC_LOCK lets the loop lock it",
+        )
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        mlockall = libc.mlockall
+    except (OSError, AttributeError):
+        return MemoryLockStatus(False, "memory not locked: mlockall is not available here")
+    for flags in (MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT, MCL_CURRENT | MCL_FUTURE):
+        if mlockall(flags) == 0:
+            return MemoryLockStatus(True, "memory locked (mlockall)")
+    reason = os.strerror(ctypes.get_errno())
+    return MemoryLockStatus(False, f"memory not locked (mlockall: {reason})")
 
 
 def pin_to_cpu(cpu: int) -> None:
