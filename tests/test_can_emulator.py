@@ -6,6 +6,7 @@ threads, so every check is exact and independent of this machine's timing.
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 import time
@@ -298,3 +299,29 @@ def test_emulator_serves_a_virtual_bus_until_stopped() -> None:
     assert result["axes"]["0"]["commands"]["Set_Axis_State"] == 1  # type: ignore[index]
     served.shutdown()
     host.shutdown()
+
+
+def test_a_planned_kick_taps_the_pendulum_once_at_its_time_on_both_families() -> None:
+    from rwp_twin.can.canopen.emulator import CanopenEmulator, CanopenEmulatorConfig
+
+    params = rig()
+    impulse = 0.004
+    plan = FaultPlan(kick_after=0.05, kick_impulse=impulse)
+    emulator = _armed(EmulatorConfig(theta0=0.0, watchdog_timeout=0.0), plan)
+    speeds = []
+    for step in range(1, 101):
+        emulator.handle(HOST.current_frame(0, 0.0), step * 1e-3)
+        emulator.update(step * 1e-3)
+        speeds.append(emulator.plant.state[3])
+    jumps = [b - a for a, b in itertools.pairwise(speeds)]
+    # At rest upright with 0 A the pendulum only moves by the tap: Δθ̇ = impulse / J.
+    tap = impulse / params.J
+    # Over one 1 ms sample gravity adds far less than the tap (a1·θ·dt, θ tiny).
+    assert max(jumps) == pytest.approx(tap, rel=0.01)
+    assert sum(j > 0.5 * tap for j in jumps) == 1, "one tap, at one sample"
+    assert emulator.summary()["kicked_after_s"] == pytest.approx(0.05, abs=1e-3)
+    # The CANopen family shares the core: it taps too (never before the drive is enabled).
+    canopen = CanopenEmulator(params, CanopenEmulatorConfig(theta0=0.0), plan)
+    canopen.start(0.0)
+    canopen.update(1.0)
+    assert canopen.summary()["kicked_after_s"] is None and canopen.plant.state[3] == 0.0

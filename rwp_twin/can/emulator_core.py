@@ -51,6 +51,10 @@ class FaultPlan:
     """Malformed frames sent per second [1/s]."""
     garbage_count: int = 0
     """Stop after this many malformed frames (0 = no limit)."""
+    kick_after: float | None = None
+    """Then tap the pendulum once with ``kick_impulse`` (a disturbance, not a fault)."""
+    kick_impulse: float = 0.0
+    """Angular impulse of the tap [N·m·s] on the pendulum, in the twin's θ direction."""
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.drop <= 1.0:
@@ -59,7 +63,9 @@ class FaultPlan:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
-        for name in ("freeze_after", "silent_after", "error_after"):
+        if not math.isfinite(self.kick_impulse):
+            raise ValueError(f"kick_impulse must be finite, got {self.kick_impulse!r}")
+        for name in ("freeze_after", "silent_after", "error_after", "kick_after"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
@@ -151,6 +157,8 @@ class EmulatorCore:
         self._released = False
         self._garbage: GarbageSource | None = None
         self._garbage_due = math.inf
+        self.kicked_at: float | None = None
+        """When the planned tap was given [s]."""
 
     # --- what a family says ---------------------------------------------------------
 
@@ -184,6 +192,14 @@ class EmulatorCore:
         else:
             self.plant.advance(current, dt)
             self.last_current = float(self.plant.applied_current)
+            self._maybe_kick(now)
+
+    def _maybe_kick(self, now: float) -> None:
+        elapsed, after = self.fault_time(now), self.faults.kick_after
+        if after is None or elapsed is None or elapsed < after or self.kicked_at is not None:
+            return
+        self.kicked_at = now
+        self.plant.kick(self.faults.kick_impulse)
 
     def _coast_held(self, dt: float) -> None:
         # Pendulum held still: the rotor spins on its bearing alone, J_r·ω̇ = −C_r·ω.
@@ -261,6 +277,8 @@ class EmulatorCore:
             "garbage_sent": dict(self.stats.garbage),
             "watchdog_trips": self.stats.watchdog_trips,
             "watchdog_overshoot_s": list(self.stats.watchdog_overshoot),
+            "kicked_after_s": None if self.kicked_at is None or self.armed_at is None
+            else self.kicked_at - self.armed_at,
             "plant": {
                 "wheel_angle": float(x[0]),
                 "theta": float(x[1]),

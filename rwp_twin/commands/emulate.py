@@ -52,6 +52,8 @@ _FAULT_OPTIONS = (
     "error_bits",
     "garbage_rate",
     "garbage_count",
+    "kick_after",
+    "kick_impulse",
 )
 
 
@@ -105,6 +107,14 @@ def _add_fault_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--freeze-after", type=float, metavar="S", help="freeze encoder values")
     group.add_argument("--silent-after", type=float, metavar="S", help="stop sending anything")
     group.add_argument("--error-after", type=float, metavar="S", help="raise an axis error")
+    group.add_argument(
+        "--kick-after", type=float, metavar="S",
+        help="tap the pendulum once, S seconds after the drive is first enabled",
+    )
+    group.add_argument(
+        "--kick-impulse", type=float, metavar="NMS",
+        help="angular impulse of that tap [N·m·s] (default 0.01)",
+    )
     group.add_argument(
         "--error-bits",
         type=_hex_int,
@@ -199,6 +209,8 @@ def _setup(
     faults = {
         name: getattr(args, name) for name in _FAULT_OPTIONS if getattr(args, name) is not None
     }
+    if "kick_after" in faults:
+        faults.setdefault("kick_impulse", 0.01)
     try:
         return params, config, FaultPlan(**faults), bus, rig, overrides
     except ValueError as exc:
