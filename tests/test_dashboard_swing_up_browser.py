@@ -1,0 +1,80 @@
+"""In Chromium: the Swing-up button, clicked with the mouse on a hanging pendulum, swings it up
+and it balances; the energy chart and the catching-region map are in the page.
+
+A dashboard on a live simulated loop (the `rig` preset, as `make serve` opens it). The plant
+is reset to hanging through the loop's channel, then the button in the page is clicked.
+Waits poll the loop's state and the page with deadlines: software WebGL makes the page slow
+on this machine, and the rig needs about 6 s of real time from the click to balance.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import pytest
+from browser import browser_page, chromium_browser  # noqa: F401  (fixtures)
+
+from rwp_twin.controller_layout import MODE_BALANCE
+from rwp_twin.dashboard.app import Dashboard
+from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
+from rwp_twin.params import rig
+
+ENERGY_CHART = "pendulum energy E/J [rad²/s²] and controller mode"
+
+_CHART_TITLES = """() => Object.values(window.__viserTestpoints?.uplots ?? {})
+  .map(c => c.chart.root.querySelector('.u-title')?.textContent ?? '')"""
+
+
+@pytest.fixture(scope="module")
+def dashboard():
+    link = start(LoopRequest(name=f"test-swing-browser-{os.getpid()}", params=rig()), "sim")
+    board = Dashboard(link, port=0)
+    yield board
+    board.stop()
+    stop_owned(link)
+
+
+def _wait(predicate, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def _wrapped(theta: np.ndarray) -> np.ndarray:
+    return np.remainder(theta + np.pi, 2 * np.pi) - np.pi
+
+
+def test_the_swing_up_button_in_the_page_swings_a_hanging_pendulum_up(dashboard, browser_page):  # noqa: F811
+    page, link = browser_page, dashboard.link
+    page.goto(dashboard.url)
+    button = page.get_by_role("button", name="Swing-up")
+    button.first.wait_for(timeout=120_000)
+    _wait(lambda: link.window(0.05) is not None, 120, "the loop ticking (a first run compiles)")
+    link.client.request("reset", theta0=3.14159)
+    _wait(lambda: (w := link.window(0.05)) is not None and abs(w.theta[-1]) > 3.0, 30,
+          "the reset plant hanging")
+    clicked = time.monotonic()
+    button.first.scroll_into_view_if_needed(timeout=30_000)
+    button.first.click(timeout=60_000)
+
+    def balanced():
+        status = link.status()
+        if status.fault:
+            pytest.fail(f"the loop tripped while swinging up: {status.fault}")
+        w = link.window(0.5)
+        return (w is not None and w.controller_mode is not None
+                and w.controller_mode[-1] == MODE_BALANCE
+                and np.abs(_wrapped(w.theta)).max() < 0.05)
+
+    _wait(balanced, 60, "balance within 60 s of the click (about 6 s on a quiet machine)")
+    print(f"\nswing-up: balanced {time.monotonic() - clicked:.1f} s after the click")
+    assert link.tunables.tunables.after_fall == "swing-up", "the button makes falls pump again"
+    titles = _wait(lambda: page.evaluate(_CHART_TITLES), 60, "the page's charts")
+    assert ENERGY_CHART in titles
+    assert page.get_by_text("Catching region", exact=True).count() >= 1
