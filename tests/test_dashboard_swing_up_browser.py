@@ -20,6 +20,7 @@ from rwp_twin.controller_layout import MODE_BALANCE
 from rwp_twin.dashboard.app import Dashboard
 from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
 from rwp_twin.params import rig
+from tests.runtime_helpers import wait_for as _wait
 
 ENERGY_CHART = "pendulum energy E/J [rad²/s²] and controller mode"
 
@@ -34,16 +35,6 @@ def dashboard():
     yield board
     board.stop()
     stop_owned(link)
-
-
-def _wait(predicate, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 def _wrapped(theta: np.ndarray) -> np.ndarray:
