@@ -231,10 +231,14 @@ def test_emulate_and_run_on_the_can_backend_from_an_empty_directory(installed) -
         # Deadlines, not expectations: a cold numba cache compiles in both processes, which
         # takes minutes on a 2-core machine shared with other work.
         _read_line(emulator.stderr, time.monotonic() + 300, r"^emulate: ODrive node 0")
-        done = installed.run("run", "--backend", "can", "--rig", "rig.toml", "--arm",
-                             "--rate", "200", "--duration", "1", "--rt-priority", "0",
-                             "--no-status", "--json", "summary.json", timeout=300)
-        assert done.returncode == 0, f"run failed ({done.returncode}): {done.stderr}"
+        # The first run also finishes the cold compilation in both processes (under a
+        # loaded suite it has stalled the feedback for over 0.5 s once): it must work,
+        # and the second, with everything compiled, is held to a clean run.
+        for _ in range(2):
+            done = installed.run("run", "--backend", "can", "--rig", "rig.toml", "--arm",
+                                 "--rate", "200", "--duration", "1", "--rt-priority", "0",
+                                 "--no-status", "--json", "summary.json", timeout=300)
+            assert done.returncode == 0, f"run failed ({done.returncode}): {done.stderr}"
     summary = json.loads((installed.empty / "summary.json").read_text(encoding="utf-8"))
     assert summary["stop_reason"] == "duration reached", summary["stop_reason"]
     assert [e["what"] for e in summary["safety_events"]] == ["zero current on exit"]
