@@ -242,10 +242,10 @@ class ControlStep:
         self.estimate = np.full(ESTIMATE_SIZE, math.nan)
         """[θ̂, θ̇̂, θ̇_r̂, d̂] after the last tick [rad, rad/s, rad/s, rad]; d̂ NaN if not made."""
         self.last_time: float | None = None
+        """Timestamp [s] of the last sample integrated (or reset from); None: untimed so far."""
         self.estimating = False
         """Whether :attr:`estimate` comes from a sample after the last reset; until then it is
         NaN by design (a reset takes one reading, an estimate needs an interval)."""
-        """Timestamp [s] of the last sample integrated (or reset from); None: untimed so far."""
         self._no_truth = np.zeros(PLANT_STATE_SIZE)
         self._last_reading = (0.0, 0.0)
         self.estimator: EstimatorLike = resolve_estimator(estimator, params, self.dt)

@@ -41,6 +41,37 @@ def check_loop_name(option: str, name: str) -> str:
     return name
 
 
+def add_mode_options(
+    add: Any, *, target_default: float | None = None, margin_default: float | None = None
+) -> None:
+    """The controller-mode and swing-up options of ``simulate`` and ``run`` (``add`` is an
+    ``add_argument``); None defaults leave the value to the loop's tunables."""
+    from rwp_twin.controller_layout import AFTER_FALL_NAMES, MODE_NAMES
+
+    add("--mode", choices=[m for m in MODE_NAMES if m != "catch"], default="balance",
+        help="controller mode at the start: balance (the static LQR), swing-up or idle")
+    add("--after-fall", choices=list(AFTER_FALL_NAMES),
+        help="after a fall: stay, swing-up or disarm (default swing-up with --mode swing-up, "
+        "else stay)")
+    add("--swing-gain", type=float, metavar="G",
+        help="swing-up energy gain [A·s³/rad³] (default: the model's deadbeat gain)")
+    add("--target-energy", type=float, default=target_default, metavar="FACTOR",
+        help="swing-up target energy factor η, 1 = the orbit through upright (default 1)")
+    add("--catch-margin", type=float, default=margin_default, metavar="FRACTION",
+        help="fraction of the catching slab kept as margin at the hand-over (default 0.3)")
+
+
+def check_loop_options(args: argparse.Namespace) -> None:
+    """``--rate`` within the runtime's range and ``--name`` a valid loop name, or a UserError."""
+    from rwp_twin.runtime.scheduler import validate_rate
+
+    try:
+        validate_rate(args.rate)
+    except ValueError as exc:
+        raise UserError(f"--rate: {exc}") from None
+    check_loop_name("--name", args.name)
+
+
 def add_params_options(parser: argparse.ArgumentParser, default: str = "design-study") -> None:
     """``--preset NAME | --params FILE`` (mutually exclusive; a file wins over ``default``)."""
     group = parser.add_mutually_exclusive_group()

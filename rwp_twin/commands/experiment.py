@@ -19,7 +19,7 @@ from typing import Any
 
 from rwp_twin import checks
 from rwp_twin.commands.backend_options import LoopPlant, add_backend_options, loop_plant
-from rwp_twin.commands.common import check_loop_name, write_json
+from rwp_twin.commands.common import check_loop_options, write_json
 from rwp_twin.commands.run import _EXIT_BY_SIGNAL, format_summary
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES
@@ -28,7 +28,6 @@ from rwp_twin.params import PRESETS, Params
 from rwp_twin.runtime.config import LoopConfig
 from rwp_twin.runtime.faults import FAULTS, parse_injection
 from rwp_twin.runtime.process import LoopSpec, open_loop
-from rwp_twin.runtime.scheduler import validate_rate
 from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.tunables import Tunables, TunablesError
 
@@ -113,11 +112,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
-    try:
-        validate_rate(args.rate)
-    except ValueError as exc:
-        raise UserError(f"--rate: {exc}") from None
-    check_loop_name("--name", args.name)
+    check_loop_options(args)
     positive = {
         "--amplitude": args.amplitude, "--duration": args.duration, "--f0": args.f0,
         "--f1": args.f1, "--step-time": args.step_time, "--push-time": args.push_time,

@@ -19,19 +19,18 @@ from typing import Any
 from rwp_twin import checks
 from rwp_twin.commands.backend_options import LoopPlant, add_backend_options, loop_plant
 from rwp_twin.commands.common import (
+    add_mode_options,
     add_params_options,
     check_delay,
-    check_loop_name,
+    check_loop_options,
     write_json,
 )
-from rwp_twin.controller_layout import AFTER_FALL_NAMES, MODE_NAMES
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
 from rwp_twin.params import MAX_LENGTH
 from rwp_twin.runtime.config import CLIENT_POLICIES, LoopConfig
 from rwp_twin.runtime.faults import FAULTS, parse_injection
 from rwp_twin.runtime.process import LoopSpec, open_loop
-from rwp_twin.runtime.scheduler import validate_rate
 from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.tunables import Tunables, TunablesError
 
@@ -67,17 +66,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--bias", type=float, metavar="RAD", help="simulated encoder bias δ (default: params)")
     add("--noise", type=float, metavar="STD", help="simulated encoder noise σ [rad]")
     add("--diameter", type=float, metavar="M", help="flywheel disk diameter (geometry presets)")
-    add("--mode", choices=[m for m in MODE_NAMES if m != "catch"], default="balance",
-        help="controller mode at the start: balance (the static LQR), swing-up or idle")
-    add("--after-fall", choices=list(AFTER_FALL_NAMES),
-        help="after a fall: stay, swing-up or disarm (default swing-up with --mode swing-up, "
-        "else stay)")
-    add("--swing-gain", type=float, metavar="G",
-        help="swing-up energy gain [A·s³/rad³] (default: the model's deadbeat gain)")
-    add("--target-energy", type=float, metavar="FACTOR",
-        help="swing-up target energy factor η, 1 = the orbit through upright (default 1)")
-    add("--catch-margin", type=float, metavar="FRACTION",
-        help="fraction of the catching slab kept as margin at the hand-over (default 0.3)")
+    add_mode_options(add)
     sim = parser.add_argument_group("simulated plant (--backend sim only)")
     sim.add_argument("--theta0", type=float, metavar="RAD", help="initial tilt (0)")
     sim.add_argument("--seed", type=int, help="noise seed (default: random)")
@@ -202,11 +191,7 @@ def _refuse_sim_only(args: argparse.Namespace) -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
-    try:
-        validate_rate(args.rate)
-    except ValueError as exc:
-        raise UserError(f"--rate: {exc}") from None
-    check_loop_name("--name", args.name)
+    check_loop_options(args)
     check_delay("--delay", args.delay, args.rate)
     if args.diameter is not None:
         with checks.as_error(UserError):

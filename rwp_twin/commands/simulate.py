@@ -12,13 +12,13 @@ import numpy as np
 from rwp_twin import checks
 from rwp_twin.commands.common import (
     MAX_SPEED,
+    add_mode_options,
     add_params_options,
     check_delay,
     params_from_args,
     write_json,
 )
 from rwp_twin.controller import ControllerConfig
-from rwp_twin.controller_layout import AFTER_FALL_NAMES, MODE_NAMES
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
 from rwp_twin.metrics import LoopMetrics, Tolerances, estimation_errors, loop_metrics
@@ -82,17 +82,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--json", metavar="PATH", help="write gains, metrics and time series as JSON")
     modes = parser.add_argument_group("controller modes and swing-up (docs/swing-up.md)")
     add = modes.add_argument
-    add("--mode", choices=[m for m in MODE_NAMES if m != "catch"], default="balance",
-        help="controller mode at the start (default balance: the static LQR)")
-    add("--after-fall", choices=list(AFTER_FALL_NAMES),
-        help="after a fall: stay, swing-up or disarm (default swing-up with --mode swing-up, "
-        "else stay)")
-    add("--swing-gain", type=float, metavar="G",
-        help="swing-up energy gain [A·s³/rad³] (default: the model's deadbeat gain)")
-    add("--target-energy", type=float, default=1.0, metavar="FACTOR",
-        help="swing-up target energy factor η, 1 = the orbit through upright (default 1)")
-    add("--catch-margin", type=float, default=0.3, metavar="FRACTION",
-        help="fraction of the catching slab kept as margin at the hand-over (default 0.3)")
+    add_mode_options(add, target_default=1.0, margin_default=0.3)
     add("--monte-carlo", type=int, metavar="N",
         help="instead of one run: N swing-ups from hanging on plants off the model by "
         "±--spread (noise --noise, default 1e-4 rad; delay --delay, default 1 sample)")

@@ -56,6 +56,7 @@ from rwp_twin.runtime.telemetry import (
 )
 from rwp_twin.runtime.tilt_band import TiltBand
 from rwp_twin.runtime.tunables import PreparedTunables, Tunables, beyond_limits, tightened_to
+from rwp_twin.swing_up_law import pendulum_energy
 
 IDLE_WORK_BUDGET = 300e-6
 """Slack that must remain before the engine does any idle work (a command, gc, status) [s]."""
@@ -285,7 +286,7 @@ class LoopEngine:
             request, current, measured[3], sup.wheel_speed,
             1.0 if sup.mode == MODE_ARMED else 0.0, sup.mode, self.version,
             *true_values, self.step.mode, self.step.balance_start,
-            0.5 * est[1] * est[1] + self.prepared.params.a1 * (math.cos(est[0]) - 1.0),
+            pendulum_energy.py_func(self.prepared.params.a1, est[0], est[1]),
         )
         self.telemetry.write(row, self._now)
         if compute > 0.0:
