@@ -17,6 +17,7 @@ from pathlib import Path
 import can
 import pytest
 
+from rwp_twin.bench.can_loop import kill_detection
 from rwp_twin.can.emulator import EmulatorConfig, OdriveEmulator
 from rwp_twin.can.emulator_core import FaultPlan, run_emulator
 from rwp_twin.can.rig import load_rig
@@ -24,6 +25,7 @@ from rwp_twin.cli import main
 from rwp_twin.commands.backend_options import loop_plant
 from rwp_twin.errors import UserError
 from rwp_twin.params import design_study, rig
+from tests.rig_files import SLACK, on_virtual_bus, with_slack
 from tests.runtime_helpers import children_of, unique_name
 
 HARDWARE = Path(__file__).resolve().parents[1] / "hardware"
@@ -31,12 +33,10 @@ EMULATED = HARDWARE / "emulated-odrive.toml"
 AUTHORS = HARDWARE / "authors-rig-odrive.toml"
 
 
-def _virtual_rig(tmp_path: Path, channel: str) -> Path:
-    """hardware/emulated-odrive.toml moved onto python-can's in-process virtual bus."""
-    text = EMULATED.read_text(encoding="utf-8")
-    text = text.replace('interface = "udp_multicast"', 'interface = "virtual"')
-    text = text.replace('channel = "239.74.163.2"', f'channel = "{channel}"')
-    text = text.replace("[bus.options]\nport = 43113\n", "")
+def _virtual_rig(tmp_path: Path, channel: str, keep: tuple[str, ...] = ()) -> Path:
+    """hardware/emulated-odrive.toml on python-can's in-process virtual bus, with a loaded
+    machine's time limits except those in ``keep`` (see tests/rig_files.py)."""
+    text = with_slack(on_virtual_bus(EMULATED.read_text(encoding="utf-8"), channel), keep)
     path = tmp_path / "virtual-rig.toml"
     path.write_text(text, encoding="utf-8")
     assert load_rig(path).bus.interface == "virtual"
@@ -86,7 +86,10 @@ def test_bench_loop_can_starts_an_emulator_process_and_reports_the_round_trip(
 ) -> None:
     before = set(children_of(os.getpid()))
     policy = os.sched_getscheduler(0)
-    report = _bench(tmp_path, "--rig", str(EMULATED), "--cases", "alone", "--rate", "500")
+    rig_file = tmp_path / "rig.toml"  # the shipped rig, but a stall must not stop the run
+    text = with_slack(EMULATED.read_text(encoding="utf-8"), keep=["stale_limit"])
+    rig_file.write_text(text, encoding="utf-8")
+    report = _bench(tmp_path, "--rig", str(rig_file), "--cases", "alone", "--rate", "500")
     out = capsys.readouterr().out
     assert report["backend"] == "can"
     assert report["parameters"] == "preset rig (the rig file's)"
@@ -106,15 +109,34 @@ def test_bench_loop_can_starts_an_emulator_process_and_reports_the_round_trip(
 def test_bench_loop_can_on_a_virtual_bus_serves_it_in_process_and_sees_a_kill(
     tmp_path: Path,
 ) -> None:
+    # With the slack's 0.5 s stale limit, only a longer stall before the kill could trip the
+    # supervisor first (and leave the kill without a figure, see test_bench_kill_detection).
     path = _virtual_rig(tmp_path, unique_name("rwp-virtual"))
     report = _bench(tmp_path, "--rig", str(path), "--cases", "alone,kill", "--rt-priority", "0")
     assert "thread of this process" in report["served_by"]
     _check_can_figures(report["cases"]["alone"]["runs"][0], 1000.0, 1.2)
     kill = report["cases"]["kill"]["runs"][0]
     # Once the emulator stops, the feedback goes stale and the supervisor says so.
+    assert kill["details"]["tripped_before_kill"] is None, kill["details"]["events"]
     assert any(e.startswith("stale measurement") for e in kill["details"]["events"])
     assert kill["figures"]["stale_declared_after_kill_ms"] > 0
-    assert kill["figures"]["bound_ms"] == pytest.approx(1e3 * (3 / 1000 + 0.02))
+    assert kill["figures"]["bound_ms"] == pytest.approx(1e3 * (3 / 1000 + SLACK["stale_limit"]))
+
+
+def _event(t: float, what: str) -> dict:
+    return {"t": t, "what": what, "reason": f"{what} reason"}
+
+
+def test_bench_kill_detection_times_the_first_trip_after_the_kill_or_none() -> None:
+    stale, exit_ = "stale measurement", "zero current on exit"
+    assert kill_detection([_event(2.025, stale), _event(3.0, exit_)], 2.0) == (
+        pytest.approx(0.025), None)  # fmt: skip
+    # Nothing declared: no figure, nothing spoiled.
+    assert kill_detection([_event(3.0, exit_)], 2.0) == (None, None)
+    # A stall before the kill tripped the (latching) supervisor: no figure, and why.
+    after, spoiled = kill_detection([_event(1.2, stale), _event(3.0, exit_)], 2.0)
+    assert after is None and spoiled == "stale measurement at 1.200 s: stale measurement reason"
+    assert kill_detection([_event(1.9, "tilt limit"), _event(2.1, stale)], 2.0)[0] is None
 
 
 @pytest.fixture
@@ -145,8 +167,9 @@ def test_run_on_a_rig_takes_the_rig_files_parameters(
     status = main(["run", "--backend", "can", "--rig", str(virtual_rig), "--duration", "1",
                    "--arm", "--rt-priority", "0", "--no-status", "--name", unique_name("rig"),
                    "--json", str(out)])  # fmt: skip
-    text = capsys.readouterr().out
-    assert status == 0
+    captured = capsys.readouterr()
+    text = captured.out
+    assert status == 0, f"the 1 s armed run failed:\n{text}\n{captured.err}"
     summary = json.loads(out.read_text(encoding="utf-8"))
     assert summary["parameters"] == "preset rig (the rig file's)"
     assert summary["backend"]["rig_file"] == str(virtual_rig)
@@ -161,8 +184,8 @@ def test_run_on_a_rig_without_arm_never_closes_the_drives_loop(
     path, emulator = virtual_rig
     status = main(["run", "--backend", "can", "--rig", str(path), "--duration", "0.5",
                    "--rt-priority", "0", "--no-status", "--name", unique_name("rig")])  # fmt: skip
-    capsys.readouterr()
-    assert status == 0
+    captured = capsys.readouterr()
+    assert status == 0, f"the 0.5 s unarmed run failed:\n{captured.out}\n{captured.err}"
     assert emulator.armed_at is None  # hardware motion needs an explicit arm
     assert emulator.last_current == 0.0
 

@@ -29,6 +29,7 @@ from rwp_twin.can.rig import Rig, load_rig
 from rwp_twin.runtime.engine import LoopConfig, LoopEngine
 from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.tunables import Tunables, prepare
+from tests.rig_files import rig_with_slack
 
 EMULATED = Path(__file__).resolve().parents[1] / "hardware" / "emulated-odrive.toml"
 RATE = 500.0
@@ -49,10 +50,8 @@ def _scheduling_restored() -> Iterator[None]:
 def rig_and_emulator() -> Iterator[tuple[Rig, subprocess.Popen[str]]]:
     port = random.Random(os.getpid()).randrange(40_000, 60_000)
     rig = load_rig(EMULATED)
-    rig = dataclasses.replace(
-        rig,
-        bus=dataclasses.replace(rig.bus, options={"port": port}),
-        safety=dataclasses.replace(rig.safety, stale_limit=0.5, heartbeat_timeout=1.0),
+    rig = rig_with_slack(
+        dataclasses.replace(rig, bus=dataclasses.replace(rig.bus, options={"port": port}))
     )
     command = [
         sys.executable, "-m", "rwp_twin", "emulate", "--port", str(port), "--watchdog", "0.5",

@@ -28,6 +28,7 @@ from rwp_twin.can.rig import load_rig
 from rwp_twin.runtime.engine import LoopConfig, LoopEngine
 from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.tunables import Tunables, prepare
+from tests.rig_files import rig_with_slack
 
 HARDWARE = Path(__file__).resolve().parents[1] / "hardware"
 RATE = 500.0
@@ -64,12 +65,12 @@ def test_balances_the_emulated_canopen_rig_across_processes(name: str, tmp_path:
     port = random.Random(f"{os.getpid()}{name}").randrange(40_000, 60_000)
     path = HARDWARE / f"{name}.toml"
     rig = load_rig(path)
-    rig = dataclasses.replace(
-        rig,
-        bus=dataclasses.replace(rig.bus, options={"port": port}),
-        wheel=dataclasses.replace(rig.wheel, watchdog_timeout=0.5),
-        messages=dataclasses.replace(rig.messages, encoder=1 / RATE),
-        safety=dataclasses.replace(rig.safety, stale_limit=0.5, heartbeat_timeout=1.0),
+    rig = rig_with_slack(
+        dataclasses.replace(
+            rig,
+            bus=dataclasses.replace(rig.bus, options={"port": port}),
+            messages=dataclasses.replace(rig.messages, encoder=1 / RATE),
+        )
     )
     summary_file = tmp_path / "emulator.json"
     command = [

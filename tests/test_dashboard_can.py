@@ -23,6 +23,7 @@ from rwp_twin.dashboard.panels import Panels
 from rwp_twin.dashboard.plots import LivePlots
 from rwp_twin.dashboard.session import Session
 from rwp_twin.errors import UserError
+from tests.rig_files import with_slack
 from tests.runtime_helpers import wait_for as shared_wait_for
 
 EMULATED = Path(__file__).resolve().parents[1] / "hardware" / "emulated-odrive.toml"
@@ -40,7 +41,8 @@ def rig_file(tmp_path_factory):
     text = EMULATED.read_text(encoding="utf-8")
     assert "port = 43113" in text
     path = tmp_path_factory.mktemp("rig") / "rig.toml"
-    path.write_text(text.replace("port = 43113", f"port = {port}"), encoding="utf-8")
+    # A loaded machine's time limits (tests/rig_files.py): a stall must not end the session.
+    path.write_text(with_slack(text.replace("port = 43113", f"port = {port}")), encoding="utf-8")
     emulator = subprocess.Popen(  # -u: its "serving" line (stderr) must not wait in a buffer
         [sys.executable, "-u", "-m", "rwp_twin", "emulate", "--rig", str(path),
          "--duration", "300"],

@@ -27,6 +27,7 @@ from rwp_twin.cli import main
 from rwp_twin.identify.logs import CLAMPED_SPAN, read_log
 from rwp_twin.params import load_params, rig
 from rwp_twin.runtime.recorder import load_recording
+from tests.rig_files import with_slack
 from tests.runtime_helpers import unique_name
 
 HARDWARE = Path(__file__).resolve().parents[1] / "hardware"
@@ -234,14 +235,11 @@ def served(
     The multicast group is one of its own too: other jobs on this machine serve emulated
     rigs on udp_multicast, and frames of two plants mixed on one bus identify neither."""
     text = (HARDWARE / "emulated-odrive.toml").read_text(encoding="utf-8")
-    # This machine is shared (load average ~10 on 2 cores): the 20 ms stale limit and the
-    # drive's 50 ms watchdog would test its load (stalls of 100 ms were seen), not the
-    # experiment.
+    # A loaded machine's time limits (tests/rig_files.py): this test is about the experiment.
+    text = with_slack(text)
     group = f"239.74.{random.randrange(256)}.{random.randrange(1, 255)}"
     for old, new in (("port = 43113\n", f"port = {free_port()}\n"),
-                     ('channel = "239.74.163.2"', f'channel = "{group}"'),
-                     ("stale_limit = 0.02\n", "stale_limit = 0.25\n"),
-                     ("watchdog_timeout = 0.05\n", "watchdog_timeout = 1.0\n")):
+                     ('channel = "239.74.163.2"', f'channel = "{group}"')):
         assert old in text, old
         text = text.replace(old, new)
     rig_path = tmp_path / "udp-rig.toml"

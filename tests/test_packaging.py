@@ -35,6 +35,7 @@ from rwp_twin.can.errors import CanConfigError
 from rwp_twin.can.rig import load_rig
 from rwp_twin.params import PRESETS, load_params, preset
 from rwp_twin.shipped import DATA_PACKAGE, preset_names, rig_names
+from tests.rig_files import with_slack
 from tests.runtime_helpers import children_of
 
 REPO = Path(__file__).resolve().parents[1]
@@ -219,11 +220,7 @@ def test_emulate_and_run_on_the_can_backend_from_an_empty_directory(installed) -
     # slack (the tight limits are for a quiet one; bench loop measures those).
     text = load_rig("emulated-odrive").path.read_text(encoding="utf-8")
     assert "port = 43113" in text and "stale_limit = 0.02" in text
-    text = text.replace("port = 43113", f"port = {port}").replace(
-        "stale_limit = 0.02", "stale_limit = 0.5").replace(
-        "heartbeat_timeout = 0.35", "heartbeat_timeout = 2.0").replace(
-        "startup_timeout = 1.0", "startup_timeout = 10.0").replace(
-        "watchdog_timeout = 0.05", "watchdog_timeout = 0.5")
+    text = with_slack(text.replace("port = 43113", f"port = {port}"))
     (installed.empty / "rig.toml").write_text(text, encoding="utf-8")
     emulator = installed.start("emulate", "--rig", "emulated-odrive", "--port", str(port),
                                "--watchdog", "0.5", "--duration", "120")

@@ -40,6 +40,7 @@ import contextlib
 import dataclasses
 import itertools
 import json
+import math
 import os
 import random
 import select
@@ -352,6 +353,23 @@ def _garbage(rig: Rig, args: argparse.Namespace) -> dict[str, Any]:
     return result
 
 
+def kill_detection(events: list[dict[str, Any]], kill_t: float) -> tuple[float | None, str | None]:
+    """How long after the kill at ``kill_t`` [s of loop time] the supervisor declared the
+    measurement stale [s], and what tripped it before the kill, if anything did.
+
+    A stall of the machine before the kill may already have tripped the supervisor, which
+    latches: such a run has no kill figure (None), never the time from the kill to that
+    earlier trip (a negative figure that would pass for a fast detection).
+    """
+    events = [e for e in events if e["what"] != "zero current on exit"]
+    before = [e for e in events if e["t"] < kill_t]
+    if before:
+        first = before[0]
+        return None, f"{first['what']} at {first['t']:.3f} s: {first['reason']}"
+    stale = [e for e in events if e["what"] == "stale measurement"]
+    return (stale[0]["t"] - kill_t if stale else None), None
+
+
 def _kill(rig: Rig, args: argparse.Namespace) -> dict[str, Any]:
     serving = _serve(rig, args)
     killed: list[float] = []
@@ -368,10 +386,11 @@ def _kill(rig: Rig, args: argparse.Namespace) -> dict[str, Any]:
         timer.join()
     finally:
         serving.finish()
-    stale = [e for e in summary["safety_events"] if e["what"] == "stale measurement"]
     result = _figures(summary, None)
-    after = engine.scheduler.origin + stale[0]["t"] - killed[0] if stale and killed else None
+    kill_t = killed[0] - engine.scheduler.origin if killed else math.inf
+    after, spoiled = kill_detection(summary["safety_events"], kill_t)
     result["figures"]["stale_declared_after_kill_ms"] = None if after is None else 1e3 * after
+    result["details"]["tripped_before_kill"] = spoiled
     result["figures"]["bound_ms"] = 1e3 * (3.0 / args.rate + backend.rig.safety.stale_limit)
     return result
 
@@ -431,6 +450,13 @@ def line(case: str, m: dict[str, Any], runs: list[dict[str, Any]]) -> str:
             f"\n{'':<12} stale declared {_num(m['stale_declared_after_kill_ms'], ' ms', 1)} "
             f"after the kill (bound {_num(m['bound_ms'], ' ms', 1)})"
         )
+        spoiled = [r["details"]["tripped_before_kill"] for r in runs]
+        spoiled = [s for s in spoiled if s]
+        if spoiled:
+            text += (
+                f"\n{'':<12} {len(spoiled)} of {len(runs)} runs had tripped before the kill "
+                f"(no kill figure); first: {spoiled[0]}"
+            )
     elif case == "freeze":
         text += (
             f"\n{'':<12} loop stalled {_num(m['stall_ms'], ' ms')}: watchdog trips "
