@@ -10,10 +10,11 @@ import pytest
 import viser
 
 from rwp_twin.controller import design_lqr
+from rwp_twin.dashboard.inputs import Guard, StatusLine
 from rwp_twin.dashboard.link import LoopStatus
 from rwp_twin.dashboard.panels import Panels
 from rwp_twin.dashboard.session import Session
-from rwp_twin.errors import UserError
+from rwp_twin.errors import UserError, Warned
 from rwp_twin.params import design_study
 from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.tunables import MAX_CPR, Tunables, prepare, tightened_to
@@ -301,26 +302,69 @@ def test_estimator_gains_are_bounded(server, name, value, reason):
 
 
 def test_disturbance_inputs_are_bounded_by_what_the_configuration_survives(server):
-    """The design study's 5 A clamp holds 0.048 rad: δ = 0.02 rad (the probe's topple) is
-    refused with the reason, and the slider and numbers offer only the survivable range."""
+    """The design study's 5 A clamp holds 0.048 rad: a reset tilt or a kick beyond what it
+    survives is refused with the reason, and the numbers offer only the survivable range.
+    A bias beyond it (δ = 0.02 rad, the probe's topple) is a fact of the sensor: it is
+    applied, and the status line says, before the pendulum falls, that it will."""
     link, session, panels = make_panels(server)
     env = session.envelope()
     slider = panels.inputs["bias"]
-    assert 0 < slider.max <= env.bias < 0.02 and slider.min == -slider.max
+    assert env.bias < 0.02 <= slider.max and slider.min == -slider.max
+    assert f"|δ| ≤ {env.bias:.3g} rad is ridden out" in slider.hint
     assert 0 < panels.inputs["reset_tilt"].max <= env.tilt
     assert abs(panels.inputs["reset_tilt"].value) <= env.tilt
     assert 0 < panels.inputs["kick_impulse"].max <= env.kick
     assert f"{env.holdable_tilt:.3g} rad of tilt" in panels.envelope_text.content
-    slider.value = 0.02
     status = panels.guards["sensors"].status
-    assert status.rejected and "would topple the pendulum" in status.text
-    assert link.tunables.tunables.sensor_bias == 0.0 and slider.value == 0.0
+    slider.value = 0.5 * env.bias
+    assert not status.rejected and status.warning == ""
+    assert link.tunables.tunables.sensor_bias == 0.5 * env.bias
+    slider.value = 0.02
+    assert not status.rejected and link.tunables.tunables.sensor_bias == 0.02
+    assert status.warning.startswith("bias δ: 0.02 rad would topple the pendulum")
+    assert f"rides out |δ| ≤ {env.bias:.3g} rad" in status.warning
+    assert status.text.startswith("δ = 0.02 rad: expect θ̇r")
     with pytest.raises(UserError, match=r"reset tilt θ0: 0\.04 rad would topple"):
         session.command("reset", 0.04)
     with pytest.raises(UserError, match=r"kick impulse: 0\.045 N·m·s would topple"):
         session.command("kick", 0.045)
     session.command("reset", 0.5 * env.tilt)
     assert link.commands[-1] == ("reset", 0.5 * env.tilt)
+
+
+class _Client:
+    """Stands for the browser that sent a change: records its toasts."""
+
+    def __init__(self) -> None:
+        self.toasts: list[dict] = []
+
+    def add_notification(self, **toast) -> None:
+        self.toasts.append(toast)
+
+
+def _sent_by(client: _Client, handle, value) -> None:
+    """``value`` arriving from ``client``'s browser, through viser's own update callbacks."""
+    handle._impl.value = value  # what viser stores before it runs the callbacks
+    for callback in handle._impl.update_cb:
+        callback(viser.GuiEvent(client=client, client_id=1, target=handle))
+
+
+def test_a_warned_change_is_applied_and_the_sender_gets_a_yellow_toast(server):
+    status = StatusLine(server.gui)
+    guard = Guard(status)
+    slider = server.gui.add_slider("warned", min=0.0, max=1.0, step=0.1, initial_value=0.0)
+    applied = []
+    guard.bind(slider, lambda v: applied.append(v) or (
+        Warned(f"x = {v:g}", "it will topple") if v > 0.5 else f"x = {v:g}"))
+    client = _Client()
+    _sent_by(client, slider, 0.3)
+    assert status.text == "x = 0.3" and status.warning == "" and client.toasts == []
+    _sent_by(client, slider, 0.8)
+    assert applied == [0.3, 0.8] and slider.value == 0.8 and not status.rejected
+    assert status.text == "x = 0.8" and status.warning == "it will topple"
+    assert [(t["color"], t["body"]) for t in client.toasts] == [("yellow", "it will topple")]
+    _sent_by(client, slider, 0.2)  # the next plain change clears the warning
+    assert status.warning == "" and len(client.toasts) == 1
 
 
 def test_lowering_the_current_limit_narrows_the_bounds(server):

@@ -6,6 +6,9 @@ outside its options). Each input is bound through a :class:`Guard` to an
 report, or raises :class:`~rwp_twin.errors.UserError`. On a rejection the input
 goes back to its last accepted value (so every browser shows what is in force),
 the folder's status line says why, and the browser that sent it gets a toast.
+A report that is a :class:`Warned` was applied, but with a consequence the user
+must hear of before it happens (a bias that will topple the pendulum): the
+status line and a yellow toast say so.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from typing import Any
 
 import viser
 
-from rwp_twin.errors import UserError
+from rwp_twin.errors import UserError, Warned
 
 _log = logging.getLogger(__name__)
 
@@ -32,6 +35,7 @@ class StatusLine:
         self._markdown = gui.add_markdown("", order=order)
         self._text = ""
         self._rejected = False
+        self._warning = ""
 
     @property
     def text(self) -> str:
@@ -43,17 +47,22 @@ class StatusLine:
         """Whether the last message was a rejection."""
         return self._rejected
 
+    @property
+    def warning(self) -> str:
+        """The warning the last accepted change came with ('' if none)."""
+        return self._warning
+
     def accepted(self, message: str) -> None:
-        """Show an accepted change."""
-        self._show(message, rejected=False)
+        """Show an accepted change (with its warning if ``message`` is :class:`Warned`)."""
+        warning = message.warning if isinstance(message, Warned) else ""
+        self._text, self._rejected, self._warning = str(message), False, warning
+        self._markdown.content = (f"**⚠ applied, but:** {warning}  \n{message}" if warning
+                                  else f"✓ {message}")
 
     def reject(self, message: str) -> None:
         """Show a rejected change and its reason."""
-        self._show(message, rejected=True)
-
-    def _show(self, message: str, rejected: bool) -> None:
-        self._text, self._rejected = message, rejected
-        self._markdown.content = f"**✗ rejected:** {message}" if rejected else f"✓ {message}"
+        self._text, self._rejected, self._warning = message, True, ""
+        self._markdown.content = f"**✗ rejected:** {message}"
 
 
 class Guard:
@@ -86,7 +95,7 @@ class Guard:
         def _(event: viser.GuiEvent) -> None:
             with self._lock:
                 try:
-                    self.status.accepted(action())
+                    self._report(event.client, action())
                 except UserError as exc:
                     self._tell(event.client, str(exc))
                 except Exception as exc:  # a bug in an action must not kill viser's callback
@@ -123,7 +132,13 @@ class Guard:
                 self._tell(client, f"not applied (internal error: {type(exc).__name__}: {exc})")
                 return
             self._accepted[id(handle)] = value
-            self.status.accepted(report)
+            self._report(client, report)
+
+    def _report(self, client: viser.ClientHandle | None, report: str) -> None:
+        self.status.accepted(report)
+        if isinstance(report, Warned) and client is not None:
+            client.add_notification(title="Applied, with a warning", body=report.warning,
+                                    color="yellow", auto_close_seconds=10.0)
 
     def _tell(self, client: viser.ClientHandle | None, reason: str) -> None:
         self.status.reject(reason)

@@ -328,11 +328,11 @@ class Panels:
         self._show_envelope()
 
     def _show_envelope(self) -> None:
-        """Bound the disturbance inputs by what the configuration in force survives."""
+        """Bound the reset tilt and the kick by what the configuration in force survives;
+        mark that bound on the bias slider, whose larger values apply with a warning."""
         env = self.session.envelope()
-        bias = _floor_to(env.bias, BIAS_STEP)
-        slider = self.inputs["bias"]
-        slider.min, slider.max = -bias, bias
+        self.inputs["bias"].hint = (f"|δ| ≤ {env.bias:.3g} rad is ridden out; a larger bias "
+                                    "is applied with a warning (the pendulum will topple)")
         tilt, kick = self.inputs["reset_tilt"], self.inputs["kick_impulse"]
         tilt.min, tilt.max = -_floor_to(env.tilt, 0.001), _floor_to(env.tilt, 0.001)
         kick.min, kick.max = -_floor_to(env.kick, 0.001), _floor_to(env.kick, 0.001)
@@ -342,9 +342,10 @@ class Panels:
         limit = self.session.prepared.controller.max_current
         self.envelope_text.content = (
             f"This configuration rides out |δ| ≤ {env.bias:.3g} rad, a reset tilt |θ0| ≤ "
-            f"{env.tilt:.3g} rad and a kick ≤ {env.kick:.3g} N·m·s; larger ones are refused "
-            f"(they would topple it). {limit:g} A holds at most {env.holdable_tilt:.3g} rad of "
-            f"tilt; −δ·k1/k3 reaches the wheel-speed limit at |δ| = "
+            f"{env.tilt:.3g} rad and a kick ≤ {env.kick:.3g} N·m·s. A larger reset tilt or "
+            f"kick is refused; a larger bias (a fact of the sensor) is applied with a warning, "
+            f"and the pendulum will topple. {limit:g} A holds at most "
+            f"{env.holdable_tilt:.3g} rad of tilt; −δ·k1/k3 reaches the wheel-speed limit at |δ| = "
             f"{env.bias_at_wheel_limit:.3g} rad.")
 
     def _show_gain_inputs(self) -> None:

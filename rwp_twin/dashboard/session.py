@@ -27,7 +27,7 @@ from rwp_twin.dashboard.flywheel import (
     sizing_curve,
 )
 from rwp_twin.dashboard.link import LoopLink
-from rwp_twin.errors import UserError
+from rwp_twin.errors import UserError, Warned
 from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
 from rwp_twin.params import Params
 from rwp_twin.runtime.tunables import (
@@ -146,15 +146,20 @@ class Session:
                     limits.wheel_speed_limit, max_bias=MAX_BIAS, max_kick=MAX_KICK)
             return self._envelope[1]
 
+    def _beyond_envelope(self, label: str, value: float, bound: float, unit: str) -> str:
+        """Why the configuration in force would not survive this disturbance ('' if it would)."""
+        if abs(value) <= bound:
+            return ""
+        env, limit = self.envelope(), self.prepared.controller.max_current
+        return (f"{label}: {value:g} {unit} would topple the pendulum; this configuration rides "
+                f"out |{label.split()[-1]}| ≤ {bound:.3g} {unit} ({limit:g} A holds at most "
+                f"{env.holdable_tilt:.3g} rad of tilt)")
+
     def _within_envelope(self, label: str, value: float, bound: float, unit: str) -> None:
         """Refuse a disturbance the configuration in force would not survive, saying why."""
-        if abs(value) <= bound:
-            return
-        env, limit = self.envelope(), self.prepared.controller.max_current
-        raise UserError(
-            f"{label}: {value:g} {unit} would topple the pendulum; this configuration rides "
-            f"out |{label.split()[-1]}| ≤ {bound:.3g} {unit} ({limit:g} A holds at most "
-            f"{env.holdable_tilt:.3g} rad of tilt)")
+        reason = self._beyond_envelope(label, value, bound, unit)
+        if reason:
+            raise UserError(reason)
 
     # --- applying a change ------------------------------------------------------------------
 
@@ -252,14 +257,20 @@ class Session:
     # --- sensors ----------------------------------------------------------------------------
 
     def set_bias(self, bias: Any) -> str:
-        """Simulated pendulum encoder bias δ [rad]."""
+        """Simulated pendulum encoder bias δ [rad] within ±MAX_BIAS.
+
+        A bias is a fact of the sensor, not a command, so one beyond what the configuration
+        in force survives is applied all the same (the simulated pendulum shows what it
+        does), with a :class:`Warned` report that says so before the pendulum falls.
+        """
         with self._lock:
             self._require_sim("bias δ")
             value = check.in_range("bias δ", bias, -MAX_BIAS, MAX_BIAS, "rad")
-            self._within_envelope("bias δ", value, self.envelope().bias, "rad")
+            warning = self._beyond_envelope("bias δ", value, self.envelope().bias, "rad")
             self._apply(sensor_bias=value)
-            return (f"δ = {value:g} rad: expect θ̇r → −δ·k1/k3 = "
-                    f"{value * self.wheel_speed_per_bias:.3g} rad/s without bias estimation")
+            report = (f"δ = {value:g} rad: expect θ̇r → −δ·k1/k3 = "
+                      f"{value * self.wheel_speed_per_bias:.3g} rad/s without bias estimation")
+            return Warned(report, warning) if warning else report
 
     def set_noise(self, noise_std: Any) -> str:
         """Simulated encoder noise σ [rad]."""
