@@ -119,9 +119,15 @@ class Installed:
         return subprocess.run([self.command, *args], cwd=self.empty, capture_output=True,
                               text=True, timeout=timeout, env=_clean_env())
 
-    def start(self, *args: str) -> subprocess.Popen[str]:
+    def start(self, *args: str, cold_cache: Path | None = None) -> subprocess.Popen[str]:
+        """``rwp-twin ARGS`` from the empty directory; with ``cold_cache``, on a numba cache
+        of its own there (empty, as on a fresh machine)."""
+        env = _clean_env()
+        if cold_cache is not None:
+            env.pop("NUMBA_CACHE_DIR", None)
+            env["XDG_CACHE_HOME"] = str(cold_cache)
         return subprocess.Popen([self.command, *args], cwd=self.empty, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, env=_clean_env())
+                                stderr=subprocess.PIPE, text=True, env=env)
 
 
 def _clean_env() -> dict[str, str]:
@@ -242,10 +248,19 @@ def test_emulate_and_run_on_the_can_backend_from_an_empty_directory(installed) -
     assert abs(summary["final"]["measured"]["theta"]) < 0.1, "the emulated rig did not balance"
 
 
-def test_serve_answers_over_http_from_an_empty_directory(installed) -> None:
-    server = installed.start("serve", "--port", "0")
+def test_serve_answers_over_http_from_an_empty_directory(installed, tmp_path) -> None:
+    """`make serve` on a fresh machine: numba's cache is empty, so the loop compiles first
+    (seconds). It once announced itself before that and the dashboard's first request
+    failed: 'rwp-twin serve: error: …/default.sock: no reply within 5 s'."""
+    server = installed.start("serve", "--port", "0", cold_cache=tmp_path / "cache")
     with _stopped_at_exit(server):
-        line = _read_line(server.stdout, time.monotonic() + 120, r"http://[\d.]+:\d+")
+        # A deadline, not an expectation: the compile takes minutes on a loaded 2-core machine.
+        try:
+            line = _read_line(server.stdout, time.monotonic() + 300, r"http://[\d.]+:\d+")
+        except AssertionError as exc:
+            ready, _, _ = select.select([server.stderr], [], [], 1.0)
+            said = os.read(server.stderr.fileno(), 65536).decode() if ready else ""
+            raise AssertionError(f"{exc}; stderr: {said!r}") from None
         url = re.search(r"http://[\d.]+:\d+", line).group(0)
         deadline = time.monotonic() + 30
         page, error = None, None

@@ -350,7 +350,7 @@ class LoopEngine:
             print(f"rwp-twin loop: {self.realtime_status.message}", file=sys.stderr)
         if config.cpu is not None:
             pin_to_cpu(config.cpu)
-        self._warm_up()
+        self.warm_up()
         scheduler = self.scheduler
         last = None if config.duration is None else round(config.duration * config.rate) - 1
         with stop_signals(self.request_stop), gc_paused():
@@ -374,9 +374,12 @@ class LoopEngine:
                 self.stop("interrupted")
         return self.summary()
 
-    def _warm_up(self) -> None:
+    def warm_up(self) -> None:
         """Make the first real tick as fast as the others: numba loads compiled code on a
-        function's first call, which takes milliseconds."""
+        function's first call, which takes milliseconds (seconds when it compiles, on a
+        cold cache). :func:`~rwp_twin.runtime.process.open_loop` calls it before the loop
+        announces itself, so that a client that finds the loop gets answers; the run calls
+        it again just before its first tick (cheap by then), for the backend's sake."""
         prepared = self.prepared
         spare = ControlStep(prepared.params, prepared.estimator, prepared.controller, self.period)
         spare.reset(0.0, 0.0)

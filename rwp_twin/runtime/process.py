@@ -177,14 +177,18 @@ def open_loop(
             stack.callback(telemetry.close)
             server = CommandServer(socket_path(spec.name))
             stack.callback(server.close)
-            announcement = _announce(spec, telemetry, server.path)
-            stack.callback(announcement.unlink, missing_ok=True)
         else:
             telemetry = TelemetryWriter.private(rate=config.rate, seconds=config.ring_seconds)
         engine = LoopEngine(
             spec.params, backend, prepared, config,
             telemetry=telemetry, server=server, status_stream=status_stream,
         )
+        if server is not None:
+            # Compiled code first (seconds on a cold numba cache, during which the channel
+            # is not served): a client that finds the announcement must get its answers.
+            engine.warm_up()
+            announcement = _announce(spec, telemetry, server.path)
+            stack.callback(announcement.unlink, missing_ok=True)
         if spec.record is not None:
             recorder = _start_recording(spec, engine, telemetry)
             stack.callback(_finish_recording, recorder)
