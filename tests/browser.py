@@ -91,3 +91,27 @@ def browser_page(chromium_browser: Any) -> Iterator[Any]:
         yield page
     finally:
         context.close()
+
+
+# Wall-clock times [ms] of the page's pointer moves, stamped by the page itself.
+_STAMP_MOVES = """() => {
+  window.__moves = [];
+  document.addEventListener('pointermove', () => window.__moves.push(Date.now()), true);
+}"""
+
+
+def drag_slider(page, uuid: str, value: float, low: float, high: float) -> float:
+    """Drag the slider's thumb to ``value`` with the mouse; wall time [s] of the page's last
+    pointer event (the one that set the final value)."""
+    thumb = page.locator(f"[id='{uuid}'] [role=slider]")
+    track = page.locator(f"[id='{uuid}'] .mantine-Slider-track")
+    thumb.scroll_into_view_if_needed()
+    box, start = track.bounding_box(), thumb.bounding_box()
+    x = box["x"] + box["width"] * (value - low) / (high - low)
+    y = start["y"] + 0.5 * start["height"]
+    page.evaluate(_STAMP_MOVES)
+    page.mouse.move(start["x"] + 0.5 * start["width"], y)
+    page.mouse.down()
+    page.mouse.move(x, y, steps=5)
+    page.mouse.up()
+    return page.evaluate("() => window.__moves[window.__moves.length - 1]") / 1e3

@@ -22,7 +22,12 @@ import time
 from pathlib import Path
 
 import pytest
-from browser import artifact_path, browser_page, chromium_browser  # noqa: F401  (fixtures)
+from browser import (  # noqa: F401  (fixtures)
+    artifact_path,
+    browser_page,
+    chromium_browser,
+    drag_slider,
+)
 
 from rwp_twin.dashboard.app import Dashboard
 from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
@@ -94,30 +99,6 @@ def _first_tick_with_bias(link, bias: float, since: float) -> float | None:
     return float(hits[0]) if len(hits) else None
 
 
-# Wall-clock times [ms] of the page's pointer moves, stamped by the page itself.
-_STAMP_MOVES = """() => {
-  window.__moves = [];
-  document.addEventListener('pointermove', () => window.__moves.push(Date.now()), true);
-}"""
-
-
-def _drag_slider(page, uuid: str, value: float, low: float, high: float) -> float:
-    """Drag the slider's thumb to ``value`` with the mouse; wall time [s] of the page's last
-    pointer event (the one that set the final value)."""
-    thumb = page.locator(f"[id='{uuid}'] [role=slider]")
-    track = page.locator(f"[id='{uuid}'] .mantine-Slider-track")
-    thumb.scroll_into_view_if_needed()
-    box, start = track.bounding_box(), thumb.bounding_box()
-    x = box["x"] + box["width"] * (value - low) / (high - low)
-    y = start["y"] + 0.5 * start["height"]
-    page.evaluate(_STAMP_MOVES)
-    page.mouse.move(start["x"] + 0.5 * start["width"], y)
-    page.mouse.down()
-    page.mouse.move(x, y, steps=5)
-    page.mouse.up()
-    return page.evaluate("() => window.__moves[window.__moves.length - 1]") / 1e3
-
-
 def _open(page, dashboard) -> None:
     """Load the page and wait for every folder and the live charts."""
     page.goto(dashboard.url)
@@ -132,7 +113,7 @@ def _drag_bias(page, dashboard, value: float) -> tuple[float, float]:
     """Drag the bias slider to ``value``; (δ the loop took, wall time of the last move)."""
     handle = dashboard.panels.inputs["bias"]
     assert -MAX_BIAS <= handle.min < value < handle.max <= MAX_BIAS
-    moved = _drag_slider(page, handle._impl.uuid, value, handle.min, handle.max)
+    moved = drag_slider(page, handle._impl.uuid, value, handle.min, handle.max)
     bias = _wait(page, lambda: handle.value == dashboard.link.tunables.tunables.sensor_bias
                  and handle.value, 30, "the dragged δ to reach the loop")
     assert 0.5 * value < bias < 1.5 * value

@@ -321,12 +321,12 @@ def test_disturbance_inputs_are_bounded_by_what_the_configuration_survives(serve
     assert link.tunables.tunables.sensor_bias == 0.5 * env.bias
     slider.value = 0.02
     assert not status.rejected and link.tunables.tunables.sensor_bias == 0.02
-    assert status.warning.startswith("bias δ: 0.02 rad would topple the pendulum")
-    assert f"rides out |δ| ≤ {env.bias:.3g} rad" in status.warning
+    assert status.warning.startswith("bias δ: 0.02 rad may topple the pendulum")
+    assert f"known to ride out |δ| ≤ {env.bias:.3g} rad" in status.warning
     assert status.text.startswith("δ = 0.02 rad: expect θ̇r")
-    with pytest.raises(UserError, match=r"reset tilt θ0: 0\.04 rad would topple"):
+    with pytest.raises(UserError, match=r"reset tilt θ0: 0\.04 rad may topple"):
         session.command("reset", 0.04)
-    with pytest.raises(UserError, match=r"kick impulse: 0\.045 N·m·s would topple"):
+    with pytest.raises(UserError, match=r"kick impulse: 0\.045 N·m·s may topple"):
         session.command("kick", 0.045)
     session.command("reset", 0.5 * env.tilt)
     assert link.commands[-1] == ("reset", 0.5 * env.tilt)

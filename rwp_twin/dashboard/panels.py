@@ -332,7 +332,7 @@ class Panels:
         mark that bound on the bias slider, whose larger values apply with a warning."""
         env = self.session.envelope()
         self.inputs["bias"].hint = (f"|δ| ≤ {env.bias:.3g} rad is ridden out; a larger bias "
-                                    "is applied with a warning (the pendulum will topple)")
+                                    "is applied with a warning (the pendulum may topple)")
         tilt, kick = self.inputs["reset_tilt"], self.inputs["kick_impulse"]
         tilt.min, tilt.max = -_floor_to(env.tilt, 0.001), _floor_to(env.tilt, 0.001)
         kick.min, kick.max = -_floor_to(env.kick, 0.001), _floor_to(env.kick, 0.001)
@@ -344,7 +344,7 @@ class Panels:
             f"This configuration rides out |δ| ≤ {env.bias:.3g} rad, a reset tilt |θ0| ≤ "
             f"{env.tilt:.3g} rad and a kick ≤ {env.kick:.3g} N·m·s. A larger reset tilt or "
             f"kick is refused; a larger bias (a fact of the sensor) is applied with a warning, "
-            f"and the pendulum will topple. {limit:g} A holds at most "
+            f"as it may topple the pendulum. {limit:g} A holds at most "
             f"{env.holdable_tilt:.3g} rad of tilt; −δ·k1/k3 reaches the wheel-speed limit at |δ| = "
             f"{env.bias_at_wheel_limit:.3g} rad.")
 

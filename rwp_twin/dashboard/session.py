@@ -151,9 +151,11 @@ class Session:
         if abs(value) <= bound:
             return ""
         env, limit = self.envelope(), self.prepared.controller.max_current
-        return (f"{label}: {value:g} {unit} would topple the pendulum; this configuration rides "
-                f"out |{label.split()[-1]}| ≤ {bound:.3g} {unit} ({limit:g} A holds at most "
-                f"{env.holdable_tilt:.3g} rad of tilt)")
+        # "may": the bound offered is a margin below the largest disturbance the clamped
+        # simulation survives (dashboard/envelope.py), so a value just past it may survive.
+        return (f"{label}: {value:g} {unit} may topple the pendulum; this configuration is "
+                f"known to ride out |{label.split()[-1]}| ≤ {bound:.3g} {unit} ({limit:g} A "
+                f"holds at most {env.holdable_tilt:.3g} rad of tilt)")
 
     def _within_envelope(self, label: str, value: float, bound: float, unit: str) -> None:
         """Refuse a disturbance the configuration in force would not survive, saying why."""
