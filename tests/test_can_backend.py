@@ -249,6 +249,46 @@ def test_stale_feedback_trips_the_supervisor_which_zeroes_and_disarms(stepped: S
     assert stepped.commands()[-2:] == ["Set_Input_Torque", "Set_Axis_State"]
 
 
+@pytest.mark.parametrize("drive_alive", [True, False])
+def test_after_a_stall_of_host_and_drive_together_the_next_tick_waits_for_a_fresh_reading(
+    stepped: SteppedRig, monkeypatch: pytest.MonkeyPatch, drive_alive: bool
+) -> None:
+    """Two processes in one VM stall together: 40 ms in which neither the loop nor the
+    (streaming) drive runs. Without re-synchronising, the first tick after it acts on a
+    reading 40 ms old and the 20 ms stale check trips, which a real drive (on its own
+    hardware, streaming through the host's stall) never causes. A dead drive still trips."""
+    backend = stepped.backend
+    events: list[tuple[str, str, str]] = []
+    limits = SafetyLimits.for_params(stepped.rig.params, **backend.safety_overrides())
+    supervisor = Supervisor(
+        backend, limits, lambda kind, what, reason, **_: events.append((kind, what, reason))
+    )
+    backend.poll(stepped.t)
+    assert supervisor.arm(stepped.t, backend.latest(), "test") is None
+    for _ in range(150):
+        backend.poll(stepped.t)
+        supervisor.command(stepped.t, backend.latest(), 0.0)
+        stepped.step(1e-3)
+        if backend.state == ENABLED:
+            break
+    assert backend.state == ENABLED and supervisor.armed
+    # The backend's wait for a reading is the only sleep from here on; on the fake clock it
+    # lets the drive run for that long (as the drive's process runs while the host waits).
+    import rwp_twin.can.backend as backend_module
+
+    monkeypatch.setattr(backend_module.time, "sleep", stepped.step)
+    stepped.silent = not drive_alive
+    stepped.t += 0.040  # the stall: nobody ran, the plant's time went on
+    resumed = stepped.t
+    backend.poll(resumed)
+    assert stepped.t - resumed <= 0.003 + 1e-9  # the wait is bounded, alive drive or not
+    supervisor.command(resumed, backend.latest(), 0.0)
+    if drive_alive:
+        assert backend.latest().timestamp >= resumed and supervisor.armed, events
+    else:
+        assert not supervisor.armed and events[-1][:2] == ("safety", "stale measurement")
+
+
 class _DeadBus(can.BusABC):
     def __init__(self) -> None:
         super().__init__(channel="dead")

@@ -63,7 +63,8 @@ ROUND_TRIP_MATCH = 1e-5
 
 
 RESYNC_AFTER = 0.01
-"""A SYNC-driven drive not sent its cycle frames for this long [s] is re-synchronised."""
+"""After a pause of the loop this long [s] (no cycle frames sent), the next poll first
+waits for a reading newer than the pause (see :meth:`CanBackend._resync`)."""
 RESYNC_WAIT = 0.003
 """Longest wait for the reading a re-synchronisation brings [s]."""
 
@@ -172,11 +173,16 @@ class CanBackend:
         self._resync(10 * dt)
 
     def _resync(self, wait: float) -> None:
-        """Send the cycle frames and wait at most ``wait`` [s] for the reading they bring.
+        """Send the cycle frames and wait at most ``wait`` [s] for a reading newer than now.
 
         A SYNC-driven drive sends no feedback while the loop does not tick (between
         :meth:`wait_for_feedback` and the first tick, or after a stall): the tick after
         such a pause would act on (and refuse to arm with) a reading as old as the pause.
+        A streaming drive keeps sending while the host stalls, so its fresh frames are
+        already waiting and this returns at once; but where host and drive stall together
+        (the emulated rigs: two processes in one VM whose CPUs the hypervisor takes away)
+        its next frame comes just after the pause. A drive that sends nothing within
+        ``wait`` leaves the reading old, and the supervisor's stale check trips on it.
         """
         start = self.clock()
         self._send_cycle()
@@ -201,7 +207,7 @@ class CanBackend:
 
     def poll(self, now: float) -> None:
         """Drain the bus, update the reading, watch the drives; may raise DriveFaultError once."""
-        if self.protocol.synchronous and now - self._last_cycle > RESYNC_AFTER:
+        if now - self._last_cycle > RESYNC_AFTER:
             self._resync(RESYNC_WAIT)
         events = self.pump.drain()
         for event in events:
