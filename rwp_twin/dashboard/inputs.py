@@ -7,7 +7,7 @@ report, or raises :class:`~rwp_twin.errors.UserError`. On a rejection the input
 goes back to its last accepted value (so every browser shows what is in force),
 the folder's status line says why, and the browser that sent it gets a toast.
 A report that is a :class:`Warned` was applied, but with a consequence the user
-must hear of before it happens (a bias that will topple the pendulum): the
+must hear of before it happens (a bias that may topple the pendulum): the
 status line and a yellow toast say so.
 """
 

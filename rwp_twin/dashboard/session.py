@@ -147,7 +147,7 @@ class Session:
             return self._envelope[1]
 
     def _beyond_envelope(self, label: str, value: float, bound: float, unit: str) -> str:
-        """Why the configuration in force would not survive this disturbance ('' if it would)."""
+        """Why the configuration in force may not survive this disturbance ('' if it will)."""
         if abs(value) <= bound:
             return ""
         env, limit = self.envelope(), self.prepared.controller.max_current
@@ -263,7 +263,7 @@ class Session:
 
         A bias is a fact of the sensor, not a command, so one beyond what the configuration
         in force survives is applied all the same (the simulated pendulum shows what it
-        does), with a :class:`Warned` report that says so before the pendulum falls.
+        does), with a :class:`Warned` report that says so before the pendulum can fall.
         """
         with self._lock:
             self._require_sim("bias δ")
