@@ -77,14 +77,16 @@ _AXES = """() => Object.values(window.__viserTestpoints?.uplots ?? {}).map(({cha
 }))"""
 
 
-def _wait(page, predicate, timeout: float, what: str):
+def _wait(page, predicate, timeout: float, what: str, state=None):
+    """Poll ``predicate`` in the page's time; on the deadline, say what ``state()`` shows."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = predicate()
         if value:
             return value
         page.wait_for_timeout(100)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+    seen = f" ({state()})" if state is not None else ""
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}{seen}")
 
 
 def _first_tick_with_bias(link, bias: float, since: float) -> float | None:
@@ -115,7 +117,10 @@ def _drag_bias(page, dashboard, value: float) -> tuple[float, float]:
     assert -MAX_BIAS <= handle.min < value < handle.max <= MAX_BIAS
     moved = drag_slider(page, handle._impl.uuid, value, handle.min, handle.max)
     bias = _wait(page, lambda: handle.value == dashboard.link.tunables.tunables.sensor_bias
-                 and handle.value, 30, "the dragged δ to reach the loop")
+                 and handle.value, 30, "the dragged δ to reach the loop",
+                 lambda: f"the slider (server) at {handle.value!r}, the loop's δ at "
+                         f"{dashboard.link.tunables.tunables.sensor_bias!r}, the Sensors "
+                         f"status {dashboard.panels.guards['sensors'].status.text!r}")
     assert 0.5 * value < bias < 1.5 * value
     return bias, moved
 

@@ -322,3 +322,67 @@ def test_killed_worker_loses_nothing(kill_spec_path, reference, tcp_cluster, tmp
     assert client.returncode == 0, stderr
     assert f"{KILL_CHUNKS} chunks" in stdout
     assert_equals_reference(out, reference)
+
+
+class _CancellingClient:
+    """A real client whose cluster cancels the first ``times`` submissions of one chunk
+    unasked, as distributed does when the worker holding a finished result dies."""
+
+    def __init__(self, client, chunk: int, times: int) -> None:
+        self._client, self._chunk, self._left = client, chunk, times
+        self.cancelled: list[str] = []
+
+    def __getattr__(self, name: str):
+        return getattr(self._client, name)
+
+    def submit(self, *args, key: str, **kwargs):
+        future = self._client.submit(*args, key=key, **kwargs)
+        if self._left > 0 and f"-chunk-{self._chunk}" in key:
+            self._left -= 1
+            self.cancelled.append(key)
+            future.cancel()
+        return future
+
+
+@pytest.fixture(scope="module")
+def threads_client():
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                      dashboard_address=":0") as cluster, Client(cluster) as client:  # fmt: skip
+        yield client
+
+
+def test_a_chunk_the_cluster_cancels_unasked_is_submitted_again(
+    spec_path, reference, threads_client
+):
+    from rwp_twin.studies.dask_run import RESUBMITS, run_chunks
+    from rwp_twin.studies.expand import chunks
+
+    spec = load_spec(spec_path)
+    scenarios = expand(spec)
+    todo = chunks(spec, scenarios)
+    client = _CancellingClient(threads_client, chunk=3, times=RESUBMITS)
+    kept = run_chunks(client, spec, scenarios, todo, None, progress=False)
+    assert len(client.cancelled) == RESUBMITS  # the original and all but the last resubmission
+    assert sorted(kept) == [c.index for c in todo]
+    for chunk in todo:
+        for name in RESULT_COLUMNS:
+            column, expected = kept[chunk.index][name], reference[name][chunk.rows]
+            assert np.array_equal(column, expected, equal_nan=column.dtype.kind == "f"), name
+
+
+def test_a_chunk_cancelled_more_often_than_allowed_fails_the_study(
+    spec_path, threads_client
+):
+    from distributed.client import FutureCancelledError
+
+    from rwp_twin.studies.dask_run import RESUBMITS, run_chunks
+    from rwp_twin.studies.expand import chunks
+
+    spec = load_spec(spec_path)
+    scenarios = expand(spec)
+    client = _CancellingClient(threads_client, chunk=0, times=RESUBMITS + 1)
+    with pytest.raises(FutureCancelledError):
+        run_chunks(client, spec, scenarios, chunks(spec, scenarios), None,
+                   progress=False)  # fmt: skip

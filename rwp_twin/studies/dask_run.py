@@ -36,6 +36,10 @@ WORKER_ENV = {
 """Environment of local workers: one compute thread each (Dask supplies the parallelism)."""
 CONNECT_TIMEOUT = 20.0
 """Seconds to reach a scheduler, or to see the requested number of workers join it."""
+RESUBMITS = 3
+"""Times one chunk is submitted again after the cluster cancelled it unasked."""
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -184,27 +188,47 @@ def run_chunks(
     """Submit ``todo`` and write each chunk to ``out`` as it finishes (``out`` None: return them).
 
     A UserError in a chunk (a factor combination that is no rig) cancels the
-    rest and is raised here.
+    rest and is raised here. A chunk whose future the cluster cancels without
+    being asked (distributed does that when the worker holding a finished result
+    dies while the client gathers it: "FutureCancelledError: … cancelled for
+    reason: unknown") is submitted again under a new key, up to
+    :data:`RESUBMITS` times; its scenarios are deterministic, so nothing changes.
     """
     from distributed import as_completed
+    from distributed.client import FutureCancelledError
     from tqdm import tqdm
 
     core = client.scatter(core_of(spec, scenarios), broadcast=True)
-    by_key = {}
+    by_key: dict[str, Chunk] = {}
     for chunk in todo:
-        key = f"rwp-{spec.digest}-chunk-{chunk.index}"
-        by_key[key] = chunk
+        by_key[f"rwp-{spec.digest}-chunk-{chunk.index}"] = chunk
     futures = [
         client.submit(run_chunk, core, chunk_input(scenarios, chunk), key=key)
         for key, chunk in by_key.items()
     ]
+    resubmitted: dict[int, int] = {}
     kept: dict[int, dict[str, Any]] = {}
     total = sum(len(c.rows) for c in todo)
     with tqdm(total=total, unit="scen", disable=not progress, file=sys.stderr) as bar:
         try:
-            for future in as_completed(futures):
+            finished = as_completed(futures)
+            for future in finished:
                 chunk = by_key[future.key]
-                figures = future.result()
+                try:
+                    figures = future.result()
+                except FutureCancelledError:
+                    again = resubmitted.get(chunk.index, 0) + 1
+                    if again > RESUBMITS:
+                        raise
+                    resubmitted[chunk.index] = again
+                    key = f"rwp-{spec.digest}-chunk-{chunk.index}-again-{again}"
+                    _log.warning("chunk %d was cancelled by the cluster (a lost worker); "
+                                 "submitting it again (%d of %d)", chunk.index, again, RESUBMITS)
+                    by_key[key] = chunk
+                    retry = client.submit(run_chunk, core, chunk_input(scenarios, chunk), key=key)
+                    futures.append(retry)
+                    finished.add(retry)
+                    continue
                 if out is None:
                     kept[chunk.index] = figures
                 else:
