@@ -221,7 +221,11 @@ def test_lost_heartbeat_is_a_fault(stepped: SteppedRig) -> None:
             stepped.tick()
 
 
-def test_stale_feedback_trips_the_supervisor_which_zeroes_and_disarms(stepped: SteppedRig) -> None:
+def _supervised(
+    stepped: SteppedRig, current: float
+) -> tuple[Supervisor, SafetyLimits, list[tuple[str, str, str]]]:
+    """A supervisor over the stepped rig, armed and ticked (commanding ``current`` [A]) until
+    the drive is in closed loop; its limits and the events it reports."""
     backend = stepped.backend
     events: list[tuple[str, str, str]] = []
     limits = SafetyLimits.for_params(stepped.rig.params, **backend.safety_overrides())
@@ -232,10 +236,16 @@ def test_stale_feedback_trips_the_supervisor_which_zeroes_and_disarms(stepped: S
     assert supervisor.arm(stepped.t, backend.latest(), "test") is None
     for _ in range(150):
         backend.poll(stepped.t)
-        supervisor.command(stepped.t, backend.latest(), 0.1)
+        supervisor.command(stepped.t, backend.latest(), current)
         stepped.step(1e-3)
         if backend.state == ENABLED:
             break
+    return supervisor, limits, events
+
+
+def test_stale_feedback_trips_the_supervisor_which_zeroes_and_disarms(stepped: SteppedRig) -> None:
+    backend = stepped.backend
+    supervisor, limits, events = _supervised(stepped, 0.1)
     stepped.silent = True  # the emulator dies
     killed = stepped.t
     while supervisor.armed:
@@ -258,19 +268,7 @@ def test_after_a_stall_of_host_and_drive_together_the_next_tick_waits_for_a_fres
     reading 40 ms old and the 20 ms stale check trips, which a real drive (on its own
     hardware, streaming through the host's stall) never causes. A dead drive still trips."""
     backend = stepped.backend
-    events: list[tuple[str, str, str]] = []
-    limits = SafetyLimits.for_params(stepped.rig.params, **backend.safety_overrides())
-    supervisor = Supervisor(
-        backend, limits, lambda kind, what, reason, **_: events.append((kind, what, reason))
-    )
-    backend.poll(stepped.t)
-    assert supervisor.arm(stepped.t, backend.latest(), "test") is None
-    for _ in range(150):
-        backend.poll(stepped.t)
-        supervisor.command(stepped.t, backend.latest(), 0.0)
-        stepped.step(1e-3)
-        if backend.state == ENABLED:
-            break
+    supervisor, _, events = _supervised(stepped, 0.0)
     assert backend.state == ENABLED and supervisor.armed
     # The backend's wait for a reading is the only sleep from here on; on the fake clock it
     # lets the drive run for that long (as the drive's process runs while the host waits).
