@@ -8,8 +8,9 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 from rwp_twin.runtime.channel import LoopUnavailableError
 from rwp_twin.runtime.discovery import announcement_path, read_announcement, socket_path
@@ -80,3 +81,20 @@ def process_gone(pid: int) -> bool:
     except ProcessLookupError:
         return True
     return False
+
+
+@contextlib.contextmanager
+def rig_dashboard(prefix: str) -> Iterator[Any]:
+    """A dashboard (any free port) on a loop of its own on the simulated `rig` preset, the one
+    `make serve` opens on; the loop is named ``prefix`` and this process's pid. Stopped after."""
+    from rwp_twin.dashboard.app import Dashboard
+    from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
+    from rwp_twin.params import rig
+
+    link = start(LoopRequest(name=f"{prefix}-{os.getpid()}", params=rig()), "sim")
+    board = Dashboard(link, port=0)
+    try:
+        yield board
+    finally:
+        board.stop()
+        stop_owned(link)

@@ -29,12 +29,10 @@ from browser import (  # noqa: F401  (fixtures)
     drag_slider,
 )
 
-from rwp_twin.dashboard.app import Dashboard
-from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
 from rwp_twin.dashboard.plots import charts
 from rwp_twin.dashboard.session import MAX_BIAS
-from rwp_twin.params import rig
 from rwp_twin.runtime.telemetry import COLUMN_INDEX
+from tests.runtime_helpers import rig_dashboard
 
 FOLDERS = ("Plant", "Flywheel", "Controller", "Sensors (simulated)", "Estimators", "Sizing")
 WHEEL_CHART = "wheel speed θ̇r [rad/s]"
@@ -53,12 +51,8 @@ _CHART_DATA = """title => {
 
 @pytest.fixture(scope="module")
 def dashboard():
-    # The preset `make serve` opens on.
-    link = start(LoopRequest(name=f"test-browser-{os.getpid()}", params=rig()), "sim")
-    board = Dashboard(link, port=0)
-    yield board
-    board.stop()
-    stop_owned(link)
+    with rig_dashboard("test-browser") as board:
+        yield board
 
 
 # Every chart's axes as drawn: side, allotted size, tick and gap, the split values and the

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import time
 
 import numpy as np
@@ -13,8 +12,6 @@ import pytest
 from browser import browser_page, chromium_browser  # noqa: F401  (fixtures)
 
 from rwp_twin.controller import ControllerConfig
-from rwp_twin.dashboard.app import Dashboard
-from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
 from rwp_twin.dashboard.region_map import (
     CAUGHT,
     DOT,
@@ -28,6 +25,7 @@ from rwp_twin.dashboard.region_map import (
 )
 from rwp_twin.params import rig
 from rwp_twin.region import catching_map
+from tests.runtime_helpers import rig_dashboard
 
 MAP_TIMEOUT = 120.0
 """Seconds a map may take to appear: the first one loads the compiled batch (a few s alone;
@@ -71,11 +69,8 @@ def test_a_bias_beyond_the_wheel_limit_is_said(small_map):
 
 @pytest.fixture(scope="module")
 def dashboard():
-    link = start(LoopRequest(name=f"test-region-{os.getpid()}", params=rig()), "sim")
-    board = Dashboard(link, port=0)
-    yield board
-    board.stop()
-    stop_owned(link)
+    with rig_dashboard("test-region") as board:
+        yield board
 
 
 def _wait(predicate, timeout: float, what: str):

@@ -11,7 +11,6 @@ on this machine, and the rig needs about 6 s of real time from the click to bala
 
 from __future__ import annotations
 
-import os
 import time
 
 import numpy as np
@@ -19,9 +18,7 @@ import pytest
 from browser import browser_page, chromium_browser, drag_slider  # noqa: F401  (fixtures)
 
 from rwp_twin.controller_layout import MODE_BALANCE
-from rwp_twin.dashboard.app import Dashboard
-from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
-from rwp_twin.params import rig
+from tests.runtime_helpers import rig_dashboard
 from tests.runtime_helpers import wait_for as _wait
 
 ENERGY_CHART = "pendulum energy E/J [rad²/s²] and controller mode"
@@ -32,11 +29,8 @@ _CHART_TITLES = """() => Object.values(window.__viserTestpoints?.uplots ?? {})
 
 @pytest.fixture(scope="module")
 def dashboard():
-    link = start(LoopRequest(name=f"test-swing-browser-{os.getpid()}", params=rig()), "sim")
-    board = Dashboard(link, port=0)
-    yield board
-    board.stop()
-    stop_owned(link)
+    with rig_dashboard("test-swing-browser") as board:
+        yield board
 
 
 def _wrapped(theta: np.ndarray) -> np.ndarray:

@@ -112,7 +112,7 @@ def _add_fault_options(parser: argparse.ArgumentParser) -> None:
         help="tap the pendulum once, S seconds after the drive is first enabled",
     )
     group.add_argument(
-        "--kick-impulse", type=float, metavar="NMS",
+        "--kick-impulse", type=float, default=0.01, metavar="NMS",
         help="angular impulse of that tap [N·m·s] (default 0.01)",
     )
     group.add_argument(
@@ -209,8 +209,6 @@ def _setup(
     faults = {
         name: getattr(args, name) for name in _FAULT_OPTIONS if getattr(args, name) is not None
     }
-    if "kick_after" in faults:
-        faults.setdefault("kick_impulse", 0.01)
     try:
         return params, config, FaultPlan(**faults), bus, rig, overrides
     except ValueError as exc:

@@ -200,12 +200,16 @@ def run_chunks(
 
     core = client.scatter(core_of(spec, scenarios), broadcast=True)
     by_key: dict[str, Chunk] = {}
+    futures: list[Any] = []
+
+    def submit(chunk: Chunk, suffix: str = "") -> Any:
+        key = f"rwp-{spec.digest}-chunk-{chunk.index}{suffix}"
+        by_key[key] = chunk
+        futures.append(client.submit(run_chunk, core, chunk_input(scenarios, chunk), key=key))
+        return futures[-1]
+
     for chunk in todo:
-        by_key[f"rwp-{spec.digest}-chunk-{chunk.index}"] = chunk
-    futures = [
-        client.submit(run_chunk, core, chunk_input(scenarios, chunk), key=key)
-        for key, chunk in by_key.items()
-    ]
+        submit(chunk)
     resubmitted: dict[int, int] = {}
     kept: dict[int, dict[str, Any]] = {}
     total = sum(len(c.rows) for c in todo)
@@ -221,13 +225,9 @@ def run_chunks(
                     if again > RESUBMITS:
                         raise
                     resubmitted[chunk.index] = again
-                    key = f"rwp-{spec.digest}-chunk-{chunk.index}-again-{again}"
                     _log.warning("chunk %d was cancelled by the cluster (a lost worker); "
                                  "submitting it again (%d of %d)", chunk.index, again, RESUBMITS)
-                    by_key[key] = chunk
-                    retry = client.submit(run_chunk, core, chunk_input(scenarios, chunk), key=key)
-                    futures.append(retry)
-                    finished.add(retry)
+                    finished.add(submit(chunk, f"-again-{again}"))
                     continue
                 if out is None:
                     kept[chunk.index] = figures
