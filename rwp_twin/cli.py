@@ -9,7 +9,6 @@ tool killed by SIGPIPE would.
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import re
 import select
@@ -17,38 +16,75 @@ import signal
 import sys
 from collections.abc import Sequence
 
-from rwp_twin import __version__, checks
+from rwp_twin import __version__
+from rwp_twin.commands.registry import Command, add_commands
 from rwp_twin.errors import UserError
 
-# Each module has register(subparsers) that adds its parser and sets
-# defaults(func=run), with run(args) -> exit status.
-COMMAND_MODULES = (
-    "rwp_twin.commands.params",
-    "rwp_twin.commands.bench",
-    "rwp_twin.commands.size",
-    "rwp_twin.commands.simulate",
-    "rwp_twin.commands.run",
-    "rwp_twin.commands.emulate",
-    "rwp_twin.commands.can_check",
-    "rwp_twin.commands.serve",
-    "rwp_twin.commands.identify",
-    "rwp_twin.commands.estimate",
-    "rwp_twin.commands.experiment",
-    "rwp_twin.commands.sweep",
-    "rwp_twin.commands.region",
-)
+# The sub-commands in the order of `--help`: each module has register(subparsers) that
+# adds its parser under this name with this help and sets defaults(func=run), with
+# run(args) -> exit status. Only the chosen one is imported (see commands/registry.py);
+# tests/test_cli_startup.py checks this table against the modules.
+COMMANDS: dict[str, Command] = {
+    "params": Command("rwp_twin.commands.params", "print resolved and derived parameters"),
+    "bench": Command(
+        "rwp_twin.commands.bench", "run a benchmark and print its figures", nested=True
+    ),
+    "size": Command(
+        "rwp_twin.commands.size", "largest recoverable tilt versus flywheel diameter"
+    ),
+    "simulate": Command(
+        "rwp_twin.commands.simulate", "run the balancing loop on the simulated plant"
+    ),
+    "run": Command(
+        "rwp_twin.commands.run", "run the real-time balancing loop against a backend"
+    ),
+    "emulate": Command(
+        "rwp_twin.commands.emulate",
+        "serve an emulated ODrive or CANopen rig (simulated plant) on a CAN bus",
+    ),
+    "can-check": Command(
+        "rwp_twin.commands.can_check",
+        "list the nodes on a rig's CAN bus without moving anything",
+    ),
+    "serve": Command(
+        "rwp_twin.commands.serve",
+        "open the dashboard (3D twin, live tuning and plots) on a loop",
+    ),
+    "identify": Command(
+        "rwp_twin.commands.identify",
+        "fit the model to measured logs and write a parameter file",
+    ),
+    "estimate": Command(
+        "rwp_twin.commands.estimate",
+        "run an estimator over measured logs against smoothed references",
+    ),
+    "experiment": Command(
+        "rwp_twin.commands.experiment",
+        "run an identification experiment (open-loop current profile) through the loop",
+    ),
+    "sweep": Command(
+        "rwp_twin.commands.sweep",
+        "run a design/robustness study (grid × Monte Carlo) on Dask",
+    ),
+    "region": Command(
+        "rwp_twin.commands.region", "map the initial states the balance loop catches"
+    ),
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full argument parser with every sub-command registered."""
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser for ``argv`` (the arguments after ``rwp-twin``).
+
+    Only the sub-command ``argv`` names is imported and registered in full, the others
+    are listed by name and help. ``None``: every sub-command in full (imports them all).
+    """
     parser = argparse.ArgumentParser(
         prog="rwp-twin",
         description="Digital twin of a reaction-wheel inverted pendulum.",
     )
     parser.add_argument("--version", action="version", version=f"rwp-twin {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(subparsers)
+    add_commands(subparsers, COMMANDS, argv)
     return parser
 
 
@@ -95,6 +131,8 @@ def check_output_paths(args: argparse.Namespace) -> None:
     """Every sub-command's output paths, before it runs (a long run must not end in "cannot
     write"): ``--json``/``--csv``/``--plot`` files go into an existing, writable folder, a
     ``--record`` directory does not exist yet."""
+    from rwp_twin import checks  # numpy: not needed for --help, which never gets here
+
     for dest in ("json", "csv", "plot"):
         value = getattr(args, dest, None)
         if isinstance(value, str | os.PathLike):
@@ -106,8 +144,8 @@ def check_output_paths(args: argparse.Namespace) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the process exit status."""
-    parser = build_parser()
     raw = sys.argv[1:] if argv is None else argv
+    parser = build_parser(raw)
     args = parser.parse_args(glue_negative_values(parser, raw))
     try:
         check_output_paths(args)

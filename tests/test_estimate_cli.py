@@ -86,8 +86,8 @@ def test_the_cli_states_the_same_settling_default_and_starts_without_scipy_signa
     from rwp_twin.identify import offline
 
     assert estimate.DEFAULT_SETTLE == offline.DEFAULT_SETTLE
-    # Every `rwp-twin` start builds the full parser: the loop's own start must not wait
-    # for scipy.signal, which only the identification needs (seconds to import under load).
+    # Even the full parser (every command's module) must not import scipy.signal, which
+    # only the identification needs (seconds to import under load).
     code = ("import sys, rwp_twin.cli as c; c.build_parser(); "
             "print(sorted(m for m in ('scipy.signal',) if m in sys.modules))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
