@@ -17,10 +17,16 @@ $(BIN)/rwp-twin: pyproject.toml
 serve: $(BIN)/rwp-twin
 	$(BIN)/rwp-twin serve --preset rig --host 127.0.0.1 --port 8080
 
+# The suite in two steps (docs/testing.md): what does not depend on the machine's timing on
+# two xdist workers, one test file per worker, then the timing-sensitive tests alone. Both
+# steps run; the target fails if either does.
 test: $(BIN)/rwp-twin
 	$(BIN)/ruff check rwp_twin tests
 	$(BIN)/mypy
-	$(BIN)/python -m pytest
+	status=0; \
+	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not serial" || status=$$?; \
+	$(BIN)/python -m pytest -m serial || status=$$?; \
+	exit $$status
 
 lint: $(BIN)/rwp-twin
 	$(BIN)/ruff check rwp_twin tests

@@ -5,11 +5,8 @@ package ``chromium``) through ``executable_path``. When the browser or
 Playwright is missing, a test using these fixtures FAILS if the environment
 variable ``CI`` is ``"true"`` (CI must run it) and is skipped otherwise.
 
-Use from a test module::
-
-    from browser import browser_page, chromium_browser  # noqa: F401  (fixtures)
-
-or suite-wide with ``pytest_plugins = ["browser"]`` in ``tests/conftest.py``.
+Its fixtures reach every test through ``tests/conftest.py``; name ``browser_page`` as a
+test's argument.
 Screenshots go to ``test-artifacts/`` (git-ignored) via :func:`artifact_path`.
 """
 
@@ -62,9 +59,10 @@ def artifact_path(name: str) -> Path:
     return ARTIFACTS / name
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def chromium_browser() -> Iterator[Any]:
-    """A headless Chromium (Playwright ``Browser``) shared by a module's tests."""
+    """A headless Chromium (Playwright ``Browser``) shared by the session's tests: one launch
+    for every browser module (each test still gets a fresh context from :func:`browser_page`)."""
     executable = chromium_executable()
     if executable is None:
         unavailable("Chromium not found (Debian package chromium)")

@@ -28,6 +28,10 @@ from rwp_twin.params import design_study, rig
 from tests.rig_files import SLACK, on_virtual_bus, with_slack
 from tests.runtime_helpers import children_of, unique_name
 
+# Serial (docs/testing.md): real-time runs and `bench loop` on a CAN rig.
+pytestmark = pytest.mark.serial
+
+
 HARDWARE = Path(__file__).resolve().parents[1] / "hardware"
 EMULATED = HARDWARE / "emulated-odrive.toml"
 AUTHORS = HARDWARE / "authors-rig-odrive.toml"

@@ -31,6 +31,10 @@ from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.tunables import Tunables, prepare
 from tests.rig_files import rig_with_slack
 
+# Serial (docs/testing.md): the emulator and the loop in two processes on udp_multicast.
+pytestmark = pytest.mark.serial
+
+
 EMULATED = Path(__file__).resolve().parents[1] / "hardware" / "emulated-odrive.toml"
 RATE = 500.0
 

@@ -6,8 +6,12 @@ import time
 from typing import Any
 
 import can
+import pytest
 
 from rwp_twin.can.emulator_core import EmulatorStats, run_emulator
+
+# Serial (docs/testing.md): it checks frame stamps against the wall clock within 5 ms.
+pytestmark = pytest.mark.serial
 
 
 class Recorder:

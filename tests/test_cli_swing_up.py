@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -68,11 +69,12 @@ def test_bad_swing_up_options_are_one_line_errors(args, message, capsys):
     assert len(err) == 1 and message in err[0], err
 
 
+@pytest.mark.serial  # a 9 s real-time run (docs/testing.md)
 def test_run_swings_up_on_the_simulated_plant_armed_throughout(tmp_path, capsys):
     path = tmp_path / "summary.json"
     args = ["run", "--preset", "rig", "--mode", "swing-up", "--theta0", "3.14159",
-            "--duration", "9", "--no-status", "--rt-priority", "0", "--name", "swing-cli",
-            "--json", str(path)]
+            "--duration", "9", "--no-status", "--rt-priority", "0",
+            "--name", f"swing-cli-{os.getpid()}", "--json", str(path)]
     assert main(args) == 0
     summary = json.loads(path.read_text())
     final = summary["final"]

@@ -25,6 +25,10 @@ from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
 from rwp_twin.dashboard.probe import Probe, _camera_message
 from rwp_twin.params import design_study
 
+# Serial (docs/testing.md): a real-time loop process behind the dashboard.
+pytestmark = pytest.mark.serial
+
+
 PROTOCOL = f"viser-v{viser.__version__}"
 REFUSAL_WAIT = 10.0
 """How long a refused client waits for the close [s] (the server closes at once)."""

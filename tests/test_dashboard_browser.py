@@ -22,17 +22,16 @@ import time
 from pathlib import Path
 
 import pytest
-from browser import (  # noqa: F401  (fixtures)
-    artifact_path,
-    browser_page,
-    chromium_browser,
-    drag_slider,
-)
+from browser import artifact_path, drag_slider
 
 from rwp_twin.dashboard.plots import charts
 from rwp_twin.dashboard.session import MAX_BIAS
 from rwp_twin.runtime.telemetry import COLUMN_INDEX
 from tests.runtime_helpers import rig_dashboard
+
+# Serial (docs/testing.md): Chromium under software WebGL and a real-time loop.
+pytestmark = pytest.mark.serial
+
 
 FOLDERS = ("Plant", "Flywheel", "Controller", "Sensors (simulated)", "Estimators", "Sizing")
 WHEEL_CHART = "wheel speed θ̇r [rad/s]"
@@ -119,7 +118,7 @@ def _drag_bias(page, dashboard, value: float) -> tuple[float, float]:
     return bias, moved
 
 
-def test_the_bias_estimate_converges_in_the_page(dashboard, browser_page):  # noqa: F811
+def test_the_bias_estimate_converges_in_the_page(dashboard, browser_page):
     """The dashboard's estimator: d̂ → δ in the bias chart, the wheel spins up and stops."""
     page = browser_page
     dashboard.panels.inputs["estimator"].value = "homd-bias"  # a fresh dashboard's own
@@ -163,7 +162,7 @@ def test_the_bias_estimate_converges_in_the_page(dashboard, browser_page):  # no
     dashboard.panels.inputs["bias"].value = 0.0  # through the folder, so the slider shows it
 
 
-def test_move_the_bias_slider_and_watch_the_wheel(dashboard, browser_page):  # noqa: F811
+def test_move_the_bias_slider_and_watch_the_wheel(dashboard, browser_page):
     """The ideal-velocity estimator: the wheel settles at −δ·k1/k3 exactly (seed §3.3)."""
     page = browser_page
     dashboard.panels.inputs["estimator"].value = "true"  # as if chosen in the Estimators folder
@@ -214,7 +213,7 @@ def _kicked_charts(page, dashboard, *, every_live_chart_labelled: bool) -> list[
 
 
 def test_tick_labels_keep_their_sign_and_fit_their_axes_after_a_kick(dashboard,
-                                                                     browser_page):  # noqa: F811
+                                                                     browser_page):
     """The probe's finding: −0.005 read as 0.005 because uPlot's 50 px axis cut the minus.
     Every label drawn keeps its sign and fits its axis."""
     drawn = _kicked_charts(browser_page, dashboard, every_live_chart_labelled=False)
@@ -240,7 +239,7 @@ def test_tick_labels_keep_their_sign_and_fit_their_axes_after_a_kick(dashboard,
     "known defect: on a page loaded after the estimator changed, the velocity-error and "
     "bias charts are drawn with no tick labels at all (seen in dashboard-kick.png); "
     "not diagnosed yet"))
-def test_every_live_chart_has_tick_labels_after_a_kick(dashboard, browser_page):  # noqa: F811
+def test_every_live_chart_has_tick_labels_after_a_kick(dashboard, browser_page):
     _kicked_charts(browser_page, dashboard, every_live_chart_labelled=True)
 
 

@@ -26,6 +26,10 @@ from rwp_twin.errors import UserError
 from tests.rig_files import with_slack
 from tests.runtime_helpers import wait_for as shared_wait_for
 
+# Serial (docs/testing.md): an emulated rig and a loop in two processes on udp_multicast.
+pytestmark = pytest.mark.serial
+
+
 EMULATED = Path(__file__).resolve().parents[1] / "hardware" / "emulated-odrive.toml"
 NAME = f"test-dashboard-can-{os.getpid()}"
 

@@ -20,6 +20,10 @@ from rwp_twin.errors import UserError
 from rwp_twin.params import design_study
 from rwp_twin.runtime.channel import CommandClient, CommandServer
 
+# Serial (docs/testing.md): a real-time loop process behind the dashboard.
+pytestmark = pytest.mark.serial
+
+
 BOUND = 3.0
 """An E-STOP must reach the loop well before the 5 s a stalled set_tunables holds [s]; the
 margin is for a loaded 2-core machine (unloaded it takes milliseconds)."""

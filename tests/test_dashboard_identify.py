@@ -209,6 +209,7 @@ def test_a_log_that_cannot_serve_is_said_in_the_replay_status(server, tmp_path):
     assert "missing.csv" in panel.guard.status.text and panel.runs == 0
 
 
+@pytest.mark.serial  # a real-time loop process (docs/testing.md)
 def test_the_model_fit_tab_follows_a_live_loop():
     """The monitor runs in the dashboard process on the telemetry the publisher reads."""
     from rwp_twin.dashboard.app import Dashboard

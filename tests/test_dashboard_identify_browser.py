@@ -16,12 +16,16 @@ import os
 import time
 
 import pytest
-from browser import artifact_path, browser_page, chromium_browser  # noqa: F401  (fixtures)
+from browser import artifact_path
 
 from rwp_twin.dashboard.app import BackendSwitcher, Dashboard
 from rwp_twin.dashboard.identify_panel import SHIPPED_LOGS
 from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
 from rwp_twin.params import rig
+
+# Serial (docs/testing.md): Chromium under software WebGL and a real-time loop.
+pytestmark = pytest.mark.serial
+
 
 REPLAY_CHART = "replay θ̇: estimate vs smoothed reference [rad/s]"
 FIT_CHART = "θ measured vs predicted [rad]"
@@ -99,7 +103,7 @@ def _page_text(page) -> str:
 
 
 @pytest.mark.skipif(not SHIPPED_LOGS.is_dir(), reason="needs the repository's tests/data")
-def test_the_identify_folder_fits_the_shipped_logs_and_becomes_the_twin(browser_page, dashboard):  # noqa: F811
+def test_the_identify_folder_fits_the_shipped_logs_and_becomes_the_twin(browser_page, dashboard):
     page = browser_page
     _open(page, dashboard)
     _press(page, page.get_by_text("Identify", exact=True).first)
@@ -137,7 +141,7 @@ def test_the_identify_folder_fits_the_shipped_logs_and_becomes_the_twin(browser_
 
 
 @pytest.mark.skipif(not SHIPPED_LOGS.is_dir(), reason="needs the repository's tests/data")
-def test_the_replay_estimator_redraws_when_a_gain_changes(browser_page, dashboard):  # noqa: F811
+def test_the_replay_estimator_redraws_when_a_gain_changes(browser_page, dashboard):
     page = browser_page
     _open(page, dashboard)
     _press(page, page.get_by_text("Replay", exact=True).first)

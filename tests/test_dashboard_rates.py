@@ -20,6 +20,10 @@ from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
 from rwp_twin.dashboard.probe import Probe
 from rwp_twin.params import design_study
 
+# Serial (docs/testing.md): it measures update rates in wall time.
+pytestmark = pytest.mark.serial
+
+
 SECONDS = 3.0
 
 

@@ -9,7 +9,6 @@ import time
 
 import numpy as np
 import pytest
-from browser import browser_page, chromium_browser  # noqa: F401  (fixtures)
 
 from rwp_twin.controller import ControllerConfig
 from rwp_twin.dashboard.region_map import (
@@ -83,6 +82,7 @@ def _wait(predicate, timeout: float, what: str):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+@pytest.mark.serial  # a real-time loop process (docs/testing.md)
 def test_the_map_follows_the_configuration_and_the_estimate(dashboard):
     panel = dashboard.region_map
     _wait(lambda: panel.maps_drawn >= 2, MAP_TIMEOUT, "the draft and the fine map")
@@ -125,7 +125,8 @@ _IMAGE_SRC = f"""() => {{
 }}"""
 
 
-def test_the_map_is_in_the_page_and_redrawn_when_a_slider_moves(dashboard, browser_page):  # noqa: F811
+@pytest.mark.serial  # Chromium and a real-time loop (docs/testing.md)
+def test_the_map_is_in_the_page_and_redrawn_when_a_slider_moves(dashboard, browser_page):
     page = browser_page
     page.set_default_timeout(120_000)  # software WebGL on a loaded 2-core machine is slow
     panel = dashboard.region_map

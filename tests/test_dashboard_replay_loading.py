@@ -171,6 +171,7 @@ def _click(socket, button) -> None:
                                         "updates": {"value": True}}))
 
 
+@pytest.mark.serial  # a real-time loop process (docs/testing.md)
 def test_estop_acts_while_forty_loads_hang(tmp_path):
     """The probe's reproduction through the websocket: 40 Loads of a blocked path, then E-STOP."""
     release = threading.Event()

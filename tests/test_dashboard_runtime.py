@@ -28,6 +28,10 @@ from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.telemetry import COLUMN_INDEX
 from tests.runtime_helpers import wait_for as shared_wait_for
 
+# Serial (docs/testing.md): real-time loop processes, killed and restarted.
+pytestmark = pytest.mark.serial
+
+
 NAME = f"test-dashboard-{os.getpid()}"
 
 

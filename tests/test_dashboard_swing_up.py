@@ -66,6 +66,7 @@ def test_the_energy_chart_is_drawn_when_the_telemetry_has_it():
     assert energy.right_axis is not None
 
 
+@pytest.mark.serial  # a real-time loop process (docs/testing.md)
 def test_the_button_swings_a_hanging_loop_up_and_it_balances():
     link = start(LoopRequest(name=f"test-swing-{os.getpid()}", params=rig()), "sim")
     try:

@@ -15,11 +15,15 @@ import time
 
 import numpy as np
 import pytest
-from browser import browser_page, chromium_browser, drag_slider  # noqa: F401  (fixtures)
+from browser import drag_slider
 
 from rwp_twin.controller_layout import MODE_BALANCE
 from tests.runtime_helpers import rig_dashboard
 from tests.runtime_helpers import wait_for as _wait
+
+# Serial (docs/testing.md): Chromium under software WebGL and a real-time loop.
+pytestmark = pytest.mark.serial
+
 
 ENERGY_CHART = "pendulum energy E/J [rad²/s²] and controller mode"
 
@@ -37,7 +41,7 @@ def _wrapped(theta: np.ndarray) -> np.ndarray:
     return np.remainder(theta + np.pi, 2 * np.pi) - np.pi
 
 
-def test_the_swing_up_button_in_the_page_swings_a_hanging_pendulum_up(dashboard, browser_page):  # noqa: F811
+def test_the_swing_up_button_in_the_page_swings_a_hanging_pendulum_up(dashboard, browser_page):
     page, link = browser_page, dashboard.link
     page.goto(dashboard.url)
     button = page.get_by_role("button", name="Swing-up")
@@ -74,7 +78,7 @@ def _balanced_upright(link) -> bool:
 
 
 def test_a_bias_dragged_past_the_envelope_warns_in_the_page_and_the_map_redraws(
-    dashboard, browser_page  # noqa: F811
+    dashboard, browser_page
 ):
     """δ dragged with the mouse beyond what the configuration is known to ride out: it is
     applied, the page warns at once (toast and status line), and the map is recomputed for

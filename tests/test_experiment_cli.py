@@ -30,6 +30,10 @@ from rwp_twin.runtime.recorder import load_recording
 from tests.rig_files import with_slack
 from tests.runtime_helpers import unique_name
 
+# Serial (docs/testing.md): experiments through the real-time loop, some over udp_multicast.
+pytestmark = pytest.mark.serial
+
+
 HARDWARE = Path(__file__).resolve().parents[1] / "hardware"
 TOLERANCE = 0.02
 """a1, b1 and b2 identified through an experiment: within 2 % (issue 9's target)."""

@@ -38,6 +38,10 @@ from rwp_twin.shipped import DATA_PACKAGE, preset_names, rig_names
 from tests.rig_files import with_slack
 from tests.runtime_helpers import children_of
 
+# Serial (docs/testing.md): a wheel build and installed commands started on a cold numba cache.
+pytestmark = pytest.mark.serial
+
+
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "rwp_twin" / "data"
 HARDWARE = REPO / "hardware"

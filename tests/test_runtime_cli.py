@@ -20,6 +20,9 @@ from tests.runtime_helpers import (
     wait_for,
 )
 
+# Serial (docs/testing.md): `rwp-twin run` processes: signals, kill -9, faults at 200 Hz.
+pytestmark = pytest.mark.serial
+
 
 @pytest.mark.parametrize(("signum", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_signal_stops_the_run_with_zero_current_and_a_complete_recording(

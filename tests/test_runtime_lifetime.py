@@ -31,6 +31,10 @@ from rwp_twin.runtime.lifetime import ParentWatch
 from rwp_twin.runtime.process import LoopClient
 from rwp_twin.runtime.shm import shm_directory
 
+# Serial (docs/testing.md): real-time loop and dashboard processes, their signals and deaths.
+pytestmark = pytest.mark.serial
+
+
 STARTUP = 120.0
 """Deadline for a loop process to come up on a loaded machine (numba loads its cache) [s]."""
 ENDING = 60.0

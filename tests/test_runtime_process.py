@@ -17,6 +17,10 @@ from rwp_twin.runtime.tunables import Tunables, TunablesError
 from tests.runtime_helpers import announced, attach_telemetry, unique_name, wait_for
 
 # The smallest client there is: the command channel only (starts fast: no control imports).
+# Serial (docs/testing.md): a real-time loop process.
+pytestmark = pytest.mark.serial
+
+
 CLIENT = """
 import sys, time
 from pathlib import Path

@@ -264,6 +264,7 @@ def _written(out: Path) -> int:
     return len(list((out / "chunks").glob("chunk-*.parquet")))
 
 
+@pytest.mark.serial  # kills a process while a study runs (docs/testing.md)
 def test_killed_client_then_resume_equals_an_uninterrupted_run(
     kill_spec_path, reference, tcp_cluster, tmp_path
 ):
@@ -299,6 +300,7 @@ def test_killed_client_then_resume_equals_an_uninterrupted_run(
     assert_equals_reference(out, reference)
 
 
+@pytest.mark.serial  # kills a worker while a study runs (docs/testing.md)
 def test_killed_worker_loses_nothing(kill_spec_path, reference, tcp_cluster, tmp_path):
     address, processes = tcp_cluster
     out = tmp_path / "out"
