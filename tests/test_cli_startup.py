@@ -92,20 +92,42 @@ def test_the_chosen_word_is_the_first_that_is_not_an_option(argv, word):
     assert chosen_word(argv) == word
 
 
+def _named_modules(argv: list[str]) -> list[str]:
+    """The tables' modules of the sub-command (and bench target) ``argv`` names."""
+    words = [a for a in argv if not a.startswith("-")]
+    if not words or words[0] not in cli.COMMANDS:
+        return []
+    named = [cli.COMMANDS[words[0]].module]
+    if words[0] == "bench" and len(words) > 1:
+        named.append(bench.TARGETS[words[1]].module)
+    return named
+
+
 def _imported_after(argv: list[str]) -> list[str]:
-    """The :data:`HEAVY` libraries a fresh interpreter holds after ``rwp-twin ARGV``."""
+    """The :data:`HEAVY` libraries a fresh interpreter holds after ``rwp-twin ARGV``.
+
+    Also checks that the start imported no module of the tables beyond the ones ``argv``
+    names and what those import themselves (``estimate`` borrows options from ``run``).
+    """
+    tabled = [c.module for c in (*cli.COMMANDS.values(), *bench.TARGETS.values())]
     code = (
-        "import sys, json\n"
+        "import importlib, json, sys\n"
         "from rwp_twin.cli import main\n"
+        f"for name in {_named_modules(argv)!r}:\n"
+        "    importlib.import_module(name)\n"
+        f"before = set(m for m in {tabled!r} if m in sys.modules)\n"
         "try:\n"
         f"    main({argv!r})\n"
         "except SystemExit:\n"
         "    pass\n"
-        f"print(json.dumps(sorted(m for m in {HEAVY!r} if m in sys.modules)))\n"
+        f"print(json.dumps([sorted(m for m in {HEAVY!r} if m in sys.modules),\n"
+        f"                  sorted(set(m for m in {tabled!r} if m in sys.modules) - before)]))\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                             timeout=300, check=True)
-    return json.loads(result.stdout.strip().splitlines()[-1])
+    heavy, others = json.loads(result.stdout.strip().splitlines()[-1])
+    assert not others, f"rwp-twin {' '.join(argv)} also imported {others}"
+    return heavy
 
 
 NUMERIC = {"numba", "scipy"}  # the compiled plant, estimators and sizing
