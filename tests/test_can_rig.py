@@ -206,3 +206,83 @@ def test_optional_sections_and_zero_periods(tmp_path: Path) -> None:
     assert loaded.bus.options == {"port": 40000}
     with pytest.raises(CanConfigError, match=r"\[messages\] encoder_period: must be positive"):
         load_rig(_write(tmp_path, MINIMAL + "[messages]\nencoder_period = 0\n"))
+
+
+EPOS2 = HARDWARE_DIR / "emulated-epos2.toml"
+
+
+def _edited(tmp_path: Path, source: Path, *edits: tuple[str, str]) -> Path:
+    """``source``'s text with each (old line, new line) swapped; every old line must be there."""
+    text = source.read_text(encoding="utf-8")
+    for old, new in edits:
+        assert old in text, old
+        text = text.replace(old, new)
+    return _write(tmp_path, text, "edited.toml")
+
+
+@pytest.mark.parametrize(
+    ("source", "edits", "message"),
+    [
+        # K1: 65.536 s wrapped 0x1016:01 to time 0 (off); 100 s (ms meant) gave 34.5 s.
+        (EPOS2, [("watchdog_timeout = 0.05", "watchdog_timeout = 65.536")],
+         r"\[wheel\] watchdog_timeout: 65.536 s is outside \[0.001, 1\] s; 0 = off"),
+        (EPOS2, [("watchdog_timeout = 0.05", "watchdog_timeout = 100")],
+         r"\[wheel\] watchdog_timeout: 100 s is outside"),
+        (EPOS2, [("watchdog_timeout = 0.05", "watchdog_timeout = 100"),
+                 ("host_node = 127", "host_node = 2")],
+         r"\[wheel\] watchdog_timeout: 100 s is outside"),
+        (EPOS2, [("watchdog_timeout = 0.05", "watchdog_timeout = 0.0004")],
+         r"\[wheel\] watchdog_timeout: 0.0004 s is outside \[0.001, 1\] s"),
+        (EMULATED, [("watchdog_timeout = 0.05", "watchdog_timeout = 1e30")],
+         r"\[wheel\] watchdog_timeout: 1e\+30 s is outside \[0.001, 1\] s$"),
+        (EMULATED, [("watchdog_timeout = 0.05", "watchdog_timeout = 0.0")],
+         r"\[wheel\] watchdog_timeout: must be positive"),
+        # a watchdog nobody feeds is off; one fed slower than it trips trips on a healthy rig
+        (EPOS2, [("host_heartbeat_period = 0.01", "host_heartbeat_period = 0.0")],
+         r"\[wheel\] watchdog_timeout: 0.05 s needs the twin's heartbeat"),
+        (EPOS2, [("host_heartbeat_period = 0.01", "host_heartbeat_period = 0.05")],
+         r"\[canopen\] host_heartbeat_period: 0.05 s is not shorter than \[wheel\] watchdog"),
+        (EPOS2, [("host_heartbeat_period = 0.01", "host_heartbeat_period = 1e9")],
+         r"\[canopen\] host_heartbeat_period: 1e\+09 s is outside \[0.001, 1\] s; 0 = off"),
+        (EPOS2, [("host_node = 127", "host_node = 128")], r"\[canopen\] host_node: 128 is outside"),
+        (EPOS2, [("host_node = 127", "host_node = 1")], r"\[canopen\] host_node: 1 is a drive's"),
+        # every other period and timeout is bounded too
+        (EMULATED, [("encoder_period = 0.001", "encoder_period = 1e300")],
+         r"\[messages\] encoder_period: 1e\+300 s is outside \[0.001, 1\] s"),
+        (EMULATED, [("encoder_period = 0.001", "encoder_period = 0.05")],
+         r"\[messages\] encoder_period: 0.05 s is not shorter than \[safety\] stale_limit"),
+        (EMULATED, [("heartbeat_period = 0.1", "heartbeat_period = 1e300")],
+         r"\[messages\] heartbeat_period: 1e\+300 s is outside \[0.001, 10\] s$"),
+        (EMULATED, [("heartbeat_period = 0.1", "heartbeat_period = 0.5")],
+         r"\[messages\] heartbeat_period: 0.5 s is not shorter than \[safety\] heartbeat_timeout"),
+        (EMULATED, [("torques_period = 0.001", "torques_period = 1e-9")],
+         r"\[messages\] torques_period: 1e-09 s is outside \[0.001, 10\] s; 0 = off"),
+        (EMULATED, [("errors_period = 0.0", "errors_period = 1e9")],
+         r"\[messages\] errors_period: 1e\+09 s is outside"),
+        (EMULATED, [("startup_timeout = 1.0", "startup_timeout = 1e30")],
+         r"\[safety\] startup_timeout: 1e\+30 s is outside \[0.001, 60\] s$"),
+        (EMULATED, [("heartbeat_timeout = 0.35", "heartbeat_timeout = 1e30")],
+         r"\[safety\] heartbeat_timeout: 1e\+30 s is outside \[0.001, 5\] s$"),
+        (EMULATED, [("stale_limit = 0.02", "stale_limit = 100")],
+         r"\[safety\] stale_limit: 100 s is outside \[0.001, 1\] s$"),
+    ],
+)  # fmt: skip
+def test_times_out_of_their_physical_range_are_refused_in_one_line(
+    tmp_path: Path, source: Path, edits: list[tuple[str, str]], message: str
+) -> None:
+    path = _edited(tmp_path, source, *edits)
+    with pytest.raises(CanConfigError, match=message) as caught:
+        load_rig(path)
+    assert str(caught.value).startswith(str(path)) and "\n" not in str(caught.value)
+
+
+def test_the_edges_of_the_watchdog_range_load(tmp_path: Path) -> None:
+    for watchdog, host in (("1.0", "0.01"), ("0.002", "0.001")):
+        path = _edited(
+            tmp_path, EPOS2, ("watchdog_timeout = 0.05", f"watchdog_timeout = {watchdog}"),
+            ("host_heartbeat_period = 0.01", f"host_heartbeat_period = {host}"),
+        )
+        loaded = load_rig(path)
+        assert (loaded.wheel.watchdog_timeout, loaded.canopen.host_heartbeat_period) == (
+            float(watchdog), float(host)
+        )

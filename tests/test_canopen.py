@@ -396,3 +396,41 @@ def test_can_check_lists_nmt_state_statusword_identity_and_emergencies() -> None
     assert not any("host commands" in p for p in inventory.problems), (
         "our own identity requests are not another controller"
     )
+
+
+def test_the_drive_watches_the_node_the_twin_sends_its_heartbeat_from() -> None:
+    """K1: the consumer entry the twin writes names its own heartbeat's node and the rig's
+    time exactly (100 s with host node 2 once became "node 3, 34 464 ms")."""
+    from rwp_twin.can.canopen.heartbeat import consumer_fields
+
+    rig = dataclasses.replace(_rig(), canopen=dataclasses.replace(_rig().canopen, host_node=5))
+    stepped = Stepped(rig)
+    try:
+        stepped.enable()
+        stepped.run(30)
+    finally:
+        stepped.close()
+    writes = [
+        int.from_bytes(m.data[4:8], "little")
+        for m in stepped.to_drive
+        if m.arbitration_id == 0x600 + rig.wheel.node and bytes(m.data[1:4]) == b"\x16\x10\x01"
+    ]
+    armed = [w for w in writes if w]  # the set-up and the exit write 0 (consumer off)
+    assert armed and {consumer_fields(w) for w in armed} == {(5, 50)}
+    heartbeats = {m.arbitration_id for m in stepped.to_drive if m.arbitration_id >= 0x700}
+    assert heartbeats == {0x705}
+
+
+def test_the_emulated_drive_watches_the_node_its_consumer_entry_names() -> None:
+    """As a real drive: a heartbeat from another node does not feed the consumer."""
+    from rwp_twin.can.canopen.heartbeat import consumer_heartbeat
+
+    emulator = emulator_for_rig(_rig(), FaultPlan(), 1)
+    emulator.start(0.0)
+    beat = can.Message(arbitration_id=0x77F, data=b"\x05", is_extended_id=False)
+    emulator.drive_node.store(0x1016, 1, consumer_heartbeat(3, 0.05))
+    emulator.handle(beat, 0.01)
+    assert emulator._consumer_deadline() is None
+    emulator.drive_node.store(0x1016, 1, consumer_heartbeat(127, 0.05))
+    emulator.handle(beat, 0.02)
+    assert emulator._consumer_deadline() == pytest.approx(0.07, abs=1e-12)

@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from rwp_twin import checks
+from rwp_twin.can.canopen.heartbeat import HOST_NODE_IDS
 from rwp_twin.can.errors import CanConfigError
 from rwp_twin.can.registry import NODE_IDS, PROTOCOL_MODULES
 from rwp_twin.can.transport import TIMESTAMP_SOURCES, BusConfig
@@ -52,6 +53,23 @@ PENDULUM_SOURCES = ("odrive", "cia406", "auxiliary")
 ``cia406`` = a CiA 406 encoder node; ``auxiliary`` = the wheel drive's auxiliary input."""
 SHUTDOWN_MODES = ("idle", "estop", "shutdown", "quick_stop")
 """What the backend sends after zero torque on a fault or exit."""
+MIN_PERIOD = 1e-3
+"""Shortest period or timeout a rig file may give [s] other than 0 (off): the drives count
+their message rates, ODrive's watchdog aside, and CANopen's timers in whole milliseconds."""
+MAX_WATCHDOG = 1.0
+"""Longest drive watchdog [s]: the time a drive goes on with the last current after the twin
+died. The rig preset's pendulum falls with a time constant of 1/√a1 ≈ 0.14 s, so after 1 s
+(seven of them) an unbalanced pendulum is over; a longer watchdog guards nothing, and 65.536 s
+or more does not even fit CANopen's 0x1016 (it wrapped to "off")."""
+MAX_STALE_LIMIT = 1.0
+"""Longest stale cut-off [s]: a reading older than the watchdog is no reading to balance on."""
+MAX_HEARTBEAT_TIMEOUT = 5.0
+"""Longest wait for a silent drive's heartbeat while armed [s] (loaded test machines use 2 s)."""
+MAX_STARTUP_TIMEOUT = 60.0
+"""Longest wait for one start-up step or the first feedback [s] (a booting drive: seconds)."""
+MAX_MESSAGE_PERIOD = 10.0
+"""Longest cyclic message period [s] (heartbeat, torques, errors; CANopen's 0x1017 holds
+65.535 s, and a heartbeat slower than its timeout trips anyway)."""
 _SOURCES_BY_FAMILY = {"odrive": ("odrive",), "canopen": ("cia406", "auxiliary")}
 _SHUTDOWN_BY_FAMILY = {"odrive": ("idle", "estop"), "canopen": ("shutdown", "quick_stop")}
 
@@ -209,6 +227,24 @@ class _Table:
             return checks.in_range(label, number, max(minimum, -checks.FLOAT32_MAX), high,
                                    unit, low_open=strict)
 
+    def period(
+        self, key: str, default: float, *, high: float, off: bool = False
+    ) -> float:
+        """A time [s] in [:data:`MIN_PERIOD`, ``high``], or 0 where ``off`` allows it."""
+        given = self._get(key, default)
+        with checks.as_error(CanConfigError):
+            value = checks.number(f"{self.where}: [{self.section}] {key}", given)
+        if value == 0.0 and off:
+            return value
+        if value <= 0.0 and not off:
+            raise self.fail(key, f"must be positive, got {given!r}")
+        if not MIN_PERIOD <= value <= high:
+            zero = "; 0 = off" if off else ""
+            raise self.fail(
+                key, f"{value:g} s is outside [{MIN_PERIOD:g}, {high:g}] s{zero}"
+            )
+        return value
+
     def integer(self, key: str, default: Any = None, *, low: int = 0, high: int = 63) -> int:
         value = self._get(key, default)
         if isinstance(value, bool) or not isinstance(value, int):
@@ -341,8 +377,9 @@ def _wheel(table: _Table, params: Params, protocol: str) -> WheelAxis:
                                  maximum=motor.max_voltage / motor.torque_constant,
                                  unit="rad/s"),
         # 0 = no consumer heartbeat, possible on CANopen only (an ODrive always has one).
-        watchdog_timeout=table.number(
-            "watchdog_timeout", WheelAxis.watchdog_timeout, strict=family(protocol) != "canopen"
+        watchdog_timeout=table.period(
+            "watchdog_timeout", WheelAxis.watchdog_timeout, high=MAX_WATCHDOG,
+            off=family(protocol) == "canopen",
         ),
         counts_per_rev=table.integer(
             "counts_per_rev", WheelAxis.counts_per_rev, low=1, high=2**31 - 1
@@ -377,9 +414,13 @@ def _canopen(table: _Table, folder: Path, nodes: tuple[int, int]) -> CanopenSett
     settings = CanopenSettings(
         eds=path("eds"),
         encoder_eds=path("encoder_eds"),
-        host_node=table.integer("host_node", CanopenSettings.host_node, low=1, high=127),
-        host_heartbeat_period=table.number(
-            "host_heartbeat_period", CanopenSettings.host_heartbeat_period, strict=False
+        host_node=table.integer(
+            "host_node", CanopenSettings.host_node,
+            low=HOST_NODE_IDS.start, high=HOST_NODE_IDS.stop - 1,
+        ),
+        host_heartbeat_period=table.period(
+            "host_heartbeat_period", CanopenSettings.host_heartbeat_period,
+            high=MAX_WATCHDOG, off=True,
         ),
         configure_pdos=configure,
     )
@@ -392,10 +433,16 @@ def _messages(table: _Table, protocol: str) -> MessagePeriods:
     # A CANopen drive may have no heartbeat at all (the authors' EPOS2 set-up).
     canopen = family(protocol) == "canopen"
     periods = MessagePeriods(
-        encoder=table.number("encoder_period", MessagePeriods.encoder),
-        heartbeat=table.number("heartbeat_period", MessagePeriods.heartbeat, strict=not canopen),
-        torques=table.number("torques_period", MessagePeriods.torques, strict=False),
-        errors=table.number("errors_period", MessagePeriods.errors, strict=False),
+        encoder=table.period("encoder_period", MessagePeriods.encoder, high=MAX_STALE_LIMIT),
+        heartbeat=table.period(
+            "heartbeat_period", MessagePeriods.heartbeat, high=MAX_MESSAGE_PERIOD, off=canopen
+        ),
+        torques=table.period(
+            "torques_period", MessagePeriods.torques, high=MAX_MESSAGE_PERIOD, off=True
+        ),
+        errors=table.period(
+            "errors_period", MessagePeriods.errors, high=MAX_MESSAGE_PERIOD, off=True
+        ),
     )
     return periods
 
@@ -403,12 +450,52 @@ def _messages(table: _Table, protocol: str) -> MessagePeriods:
 def _safety(table: _Table, protocol: str) -> SafetySettings:
     modes = _SHUTDOWN_BY_FAMILY[family(protocol)]
     safety = SafetySettings(
-        startup_timeout=table.number("startup_timeout", SafetySettings.startup_timeout),
-        heartbeat_timeout=table.number("heartbeat_timeout", SafetySettings.heartbeat_timeout),
-        stale_limit=table.number("stale_limit", SafetySettings.stale_limit),
+        startup_timeout=table.period(
+            "startup_timeout", SafetySettings.startup_timeout, high=MAX_STARTUP_TIMEOUT
+        ),
+        heartbeat_timeout=table.period(
+            "heartbeat_timeout", SafetySettings.heartbeat_timeout, high=MAX_HEARTBEAT_TIMEOUT
+        ),
+        stale_limit=table.period("stale_limit", SafetySettings.stale_limit, high=MAX_STALE_LIMIT),
         shutdown=table.choice("shutdown", modes[0], modes),
     )
     return safety
+
+
+def _check_timing(
+    where: str,
+    protocol: str,
+    wheel: WheelAxis,
+    messages: MessagePeriods,
+    safety: SafetySettings,
+    canopen: CanopenSettings,
+) -> None:
+    """The times that only make sense together: each watcher waits longer than what it
+    watches comes, or it trips on a healthy rig (and a watchdog that cannot be fed is off)."""
+    if messages.encoder >= safety.stale_limit:
+        raise CanConfigError(
+            f"{where}: [messages] encoder_period: {messages.encoder:g} s is not shorter than "
+            f"[safety] stale_limit {safety.stale_limit:g} s: every reading would be stale"
+        )
+    if messages.heartbeat > 0 and messages.heartbeat >= safety.heartbeat_timeout:
+        raise CanConfigError(
+            f"{where}: [messages] heartbeat_period: {messages.heartbeat:g} s is not shorter "
+            f"than [safety] heartbeat_timeout {safety.heartbeat_timeout:g} s"
+        )
+    if family(protocol) != "canopen":
+        return
+    host, watchdog = canopen.host_heartbeat_period, wheel.watchdog_timeout
+    if watchdog > 0 and host == 0:
+        raise CanConfigError(
+            f"{where}: [wheel] watchdog_timeout: {watchdog:g} s needs the twin's heartbeat "
+            "([canopen] host_heartbeat_period > 0), which the drive's consumer watches; "
+            "set both, or both to 0 for no drive-side watchdog"
+        )
+    if watchdog > 0 and host >= watchdog:
+        raise CanConfigError(
+            f"{where}: [canopen] host_heartbeat_period: {host:g} s is not shorter than "
+            f"[wheel] watchdog_timeout {watchdog:g} s: the drive would trip between heartbeats"
+        )
 
 
 def rig_from_dict(data: dict[str, Any], path: Path) -> Rig:
@@ -446,6 +533,7 @@ def rig_from_dict(data: dict[str, Any], path: Path) -> Rig:
     canopen = _canopen(
         _section(where, data, "canopen", False), path.parent, (wheel.node, pendulum.node)
     )
+    _check_timing(where, protocol, wheel, messages, safety, canopen)
     return Rig(
         path,
         name,

@@ -48,6 +48,7 @@ from rwp_twin.can.canopen.dictionary import (
 )
 from rwp_twin.can.canopen.drive402 import Cia402Drive
 from rwp_twin.can.canopen.garbage import CanopenGarbage
+from rwp_twin.can.canopen.heartbeat import consumer_fields, consumer_heartbeat
 from rwp_twin.can.canopen.layout import DUMMY_UNSIGNED16, EVENT_DRIVEN, Entry, variable
 from rwp_twin.can.emulator_core import Cyclic, EmulatorCore, FaultPlan
 from rwp_twin.can.rig import Rig
@@ -287,10 +288,7 @@ class CanopenEmulator(EmulatorCore):
         for each in self._nodes():
             each.store(0x1017, 0, period_ms)
             each.heartbeat.period = cfg.heartbeat_period
-        consumer = 0
-        if cfg.watchdog_timeout > 0:
-            consumer = cfg.host_node << 16 | max(round(cfg.watchdog_timeout * 1e3), 1)
-        node.store(0x1016, 1, consumer)
+        node.store(0x1016, 1, consumer_heartbeat(cfg.host_node, cfg.watchdog_timeout))
         if self.csp:
             node.store(0x6075, 0, round(cfg.rated_current * 1e3))
             node.store(0x6076, 0, round(cfg.torque_constant * cfg.rated_current * 1e3))
@@ -378,10 +376,10 @@ class CanopenEmulator(EmulatorCore):
         return min(times)
 
     def _consumer_deadline(self) -> float | None:
-        setting = self.drive_node.get(0x1016, 1)
-        if not setting & 0xFFFF or self._host_heard is None or self._consumer_tripped:
+        node, ms = consumer_fields(self.drive_node.get(0x1016, 1))
+        if not ms or not node or self._host_heard is None or self._consumer_tripped:
             return None
-        return self._host_heard + (setting & 0xFFFF) / 1e3
+        return self._host_heard + ms / 1e3
 
     # --- physics --------------------------------------------------------------------
 
@@ -443,7 +441,9 @@ class CanopenEmulator(EmulatorCore):
             self._on_nmt(data, now)
         elif cob == HEARTBEAT_BASE + self.config.host_node:
             counters.decoded += 1
-            if len(data) == 1:
+            # A real consumer watches the node 0x1016:01 names, whatever the host thinks.
+            watched, _ = consumer_fields(drive.get(0x1016, 1))
+            if len(data) == 1 and cob == HEARTBEAT_BASE + watched:
                 self._host_heard = now
                 self._consumer_tripped = False
         elif cob - SDO_RX_BASE in {n.id for n in self._nodes()} and cob >= SDO_RX_BASE:

@@ -48,6 +48,7 @@ from rwp_twin.can.canopen.dictionary import (
     object_dictionary,
     state_name,
 )
+from rwp_twin.can.canopen.heartbeat import consumer_heartbeat
 from rwp_twin.can.canopen.layout import (
     Entry,
     Pdo,
@@ -326,9 +327,9 @@ class CanopenProtocol:
 
     def _consumer_setting(self) -> int:
         """0x1016:01: the twin's node id and the drive's timeout [ms] (0 = no consumer)."""
-        if self.rig.canopen.host_heartbeat_period <= 0 or self.rig.wheel.watchdog_timeout <= 0:
-            return 0
-        return self.host_node << 16 | _ms(self.rig.wheel.watchdog_timeout)
+        if self.rig.canopen.host_heartbeat_period <= 0:
+            return 0  # the rig file refuses a watchdog time without the twin's heartbeat
+        return consumer_heartbeat(self.host_node, self.rig.wheel.watchdog_timeout)
 
     # --- SDO and NMT ----------------------------------------------------------------
 
