@@ -146,3 +146,49 @@ def test_can_check_on_a_bus_that_cannot_open_is_one_line(
     if status != 2:
         pytest.skip("this machine has SocketCAN and a can0")
     assert "cannot open CAN bus socketcan" in err and "\n" not in err
+
+
+def _unwatched_rig(tmp_path: Path) -> Path:
+    """The authors' EPOS2 rig (no drive-side watchdog, by design) on a virtual bus nobody
+    serves: the loop gives up waiting for feedback after its 0.2 s start-up timeout."""
+    shipped = Path(__file__).resolve().parents[1] / "hardware" / "authors-rig-epos2.toml"
+    text = shipped.read_text(encoding="utf-8")
+    for old, new in (
+        ('interface = "socketcan"', 'interface = "virtual"'),
+        ('channel = "can0"', 'channel = "rwp-test-unwatched"'),
+        ("startup_timeout = 1.0", "startup_timeout = 0.2"),
+    ):
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / "authors-virtual.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["run", "--backend", "can", "--rig", "{rig}", "--arm", "--duration", "0.2"],
+        ["experiment", "steps", "--backend", "can", "--rig", "{rig}", "--arm", "--duration", "0.2"],
+    ],
+)
+def test_arming_a_rig_with_no_drive_side_watchdog_says_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str]
+) -> None:
+    """K2: with watchdog_timeout = 0 a killed loop leaves the last current on the drive."""
+    path = _unwatched_rig(tmp_path)
+    main([a.replace("{rig}", str(path)) for a in argv])
+    lines = capsys.readouterr().err.splitlines()
+    warned = [line for line in lines if "no drive-side watchdog" in line]
+    assert len(warned) == 1, lines
+    assert str(path) in warned[0] and "keeps the last current" in warned[0]
+    assert warned[0].endswith("(arming now)")
+
+
+def test_a_rig_with_its_watchdog_arms_without_the_warning(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = _rig_file(tmp_path)
+    main(["run", "--backend", "can", "--rig", str(path), "--arm", "--duration", "0.1"])
+    assert "drive-side watchdog" not in capsys.readouterr().err
+

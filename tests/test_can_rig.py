@@ -276,6 +276,22 @@ def test_times_out_of_their_physical_range_are_refused_in_one_line(
     assert str(caught.value).startswith(str(path)) and "\n" not in str(caught.value)
 
 
+@pytest.mark.parametrize(
+    ("name", "off"),
+    [("authors-rig-epos2", True), ("emulated-epos2", False), ("emulated-epos4", False),
+     ("emulated-odrive", False), ("authors-rig-odrive", False)],
+)  # fmt: skip
+def test_drive_watchdog_off_names_the_rigs_nothing_on_the_drive_side_stops(
+    name: str, off: bool
+) -> None:
+    loaded = load_rig(HARDWARE_DIR / f"{name}.toml")
+    assert loaded.drive_watchdog_off is off
+    warning = loaded.drive_watchdog_warning
+    assert (warning is not None) is off
+    if warning is not None:
+        assert "no drive-side watchdog" in warning and "last current" in warning
+
+
 def test_the_edges_of_the_watchdog_range_load(tmp_path: Path) -> None:
     for watchdog, host in (("1.0", "0.01"), ("0.002", "0.001")):
         path = _edited(

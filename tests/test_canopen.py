@@ -434,3 +434,22 @@ def test_the_emulated_drive_watches_the_node_its_consumer_entry_names() -> None:
     emulator.drive_node.store(0x1016, 1, consumer_heartbeat(127, 0.05))
     emulator.handle(beat, 0.02)
     assert emulator._consumer_deadline() == pytest.approx(0.07, abs=1e-12)
+
+
+def test_arming_a_rig_with_no_drive_side_watchdog_is_in_the_backends_record() -> None:
+    """K2: the summary's events say it too, not only the CLI's warning before the loop."""
+    base = _rig(EPOS2)
+    rig = dataclasses.replace(
+        base,
+        wheel=dataclasses.replace(base.wheel, watchdog_timeout=0.0),
+        canopen=dataclasses.replace(base.canopen, host_heartbeat_period=0.0),
+    )
+    assert rig.drive_watchdog_off
+    stepped = Stepped(rig)
+    try:
+        stepped.enable()
+    finally:
+        stepped.close()
+    said = [what for _, what in stepped.backend.events if "no drive-side watchdog" in what]
+    assert said == ["armed with no drive-side watchdog: a killed loop leaves the last current"]
+    assert stepped.emulator.drive_node.get(0x1016, 1) == 0  # and the drive was told none

@@ -276,6 +276,8 @@ class CanBackend:
         self._startup_pending = True
         self._arm_time = math.inf
         self._log("arming requested")
+        if self.rig.drive_watchdog_off:  # the CLI said so before the loop; the record says so too
+            self._log("armed with no drive-side watchdog: a killed loop leaves the last current")
 
     def _send_startup(self) -> None:
         wheel = self.rig.wheel

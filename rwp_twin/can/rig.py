@@ -180,6 +180,28 @@ class Rig:
     params_file: Path | None = None
     """Parameter file, if the rig names one (resolved against the rig's folder)."""
 
+    @property
+    def drive_watchdog_off(self) -> bool:
+        """True if nothing on the drive side stops the motor when the twin dies: a CANopen
+        rig with no consumer heartbeat (``watchdog_timeout`` or ``host_heartbeat_period`` 0;
+        the authors' EPOS2 set-up). A killed loop then leaves the last current on the drive.
+        An ODrive rig always has its watchdog (the rig file refuses 0)."""
+        if family(self.protocol) != "canopen":
+            return self.wheel.watchdog_timeout <= 0
+        return self.wheel.watchdog_timeout <= 0 or self.canopen.host_heartbeat_period <= 0
+
+    @property
+    def drive_watchdog_warning(self) -> str | None:
+        """The one-line warning for arming this rig, or None if the drive has a watchdog."""
+        if not self.drive_watchdog_off:
+            return None
+        return (
+            f"warning: {self.path} has no drive-side watchdog ([wheel] watchdog_timeout = "
+            f"{self.wheel.watchdog_timeout:g}, [canopen] host_heartbeat_period = "
+            f"{self.canopen.host_heartbeat_period:g}): if the loop is killed, the drive keeps "
+            "the last current; only the host's stale check watches this rig"
+        )
+
 
 class _Table:
     """One TOML table being validated; unknown keys are refused before anything is read."""

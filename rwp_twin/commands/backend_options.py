@@ -12,6 +12,7 @@ same parameters is accepted.
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -85,4 +86,18 @@ def loop_plant(args: argparse.Namespace) -> LoopPlant:
             f"{explicit}: the rig file {rig.path} runs with {own}; leave out --preset and "
             "--params to use it, or name the parameters you want in the rig file's [rig] table"
         )
+    _warn_unwatched(rig, armed=bool(getattr(args, "arm", False)))
     return LoopPlant(rig.params, f"{own} (the rig file's)", rig)
+
+
+def _warn_unwatched(rig: Rig, *, armed: bool) -> None:
+    """Say on stderr, before the loop starts, that nothing on the drive stops the motor.
+
+    Printed for every loop on such a rig, not only with ``--arm``: an experiment arms
+    on an emulated bus without it, and a client may arm a ``run`` later.
+    """
+    warning = rig.drive_watchdog_warning
+    if warning is None:
+        return
+    when = "arming now" if armed else "the loop may be armed"
+    print(f"rwp-twin: {warning} ({when})", file=sys.stderr, flush=True)
