@@ -195,7 +195,8 @@ def test_a_bad_parameter_file_named_by_the_rig_is_reported_through_the_rig(
 
 
 def test_optional_sections_and_zero_periods(tmp_path: Path) -> None:
-    text = MINIMAL.replace('interface = "virtual"', 'interface = "udp_multicast"') + (
+    udp = 'interface = "udp_multicast"\nchannel = "239.74.163.2"'
+    text = MINIMAL.replace('interface = "virtual"\nchannel = "x"', udp) + (
         "[messages]\nencoder_period = 0.002\ntorques_period = 0\n"
         "[safety]\nshutdown = 'estop'\nstale_limit = 0.02\n"
         "[bus.options]\nport = 40000\n"
@@ -265,6 +266,11 @@ def _edited(tmp_path: Path, source: Path, *edits: tuple[str, str]) -> Path:
          r"\[safety\] heartbeat_timeout: 1e\+30 s is outside \[0.001, 5\] s$"),
         (EMULATED, [("stale_limit = 0.02", "stale_limit = 100")],
          r"\[safety\] stale_limit: 100 s is outside \[0.001, 1\] s$"),
+        # K4: python-can would fail resolving it as a host name, deep in the socket set-up
+        (EMULATED, [('channel = "239.74.163.2"', 'channel = "../../etc"')],
+         r"\[bus\] channel: '../../etc' is not an IP address"),
+        (EMULATED, [('channel = "239.74.163.2"', 'channel = "10.0.0.1"')],
+         r"\[bus\] channel: 10.0.0.1 is not a multicast address"),
     ],
 )  # fmt: skip
 def test_times_out_of_their_physical_range_are_refused_in_one_line(

@@ -166,3 +166,25 @@ def test_ten_thousand_malformed_frames_are_each_counted_under_their_reason() -> 
     assert set(expected) >= {"wrong_dlc", "unknown_command", "non_finite", "unknown_node"}
     assert "extended_id" in expected and len(GARBAGE_KINDS) == 6
     close_bus(tx), close_bus(rx)
+
+
+def test_a_bus_that_fails_to_open_leaves_no_stray_shutdown_warning(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """K4: the half-built bus python-can's constructor left behind logged "UdpMulticastBus
+    was not properly shut down" when it died, a second line after the one-line error."""
+    import gc
+    import logging
+
+    def fail() -> str:
+        try:
+            open_bus(BusConfig("udp_multicast", "../../etc", options={"port": 43999}))
+        except CanBusError as exc:
+            return str(exc)
+        raise AssertionError("the bus opened")
+
+    with caplog.at_level(logging.WARNING, logger="can"):
+        message = fail()
+        gc.collect()
+    assert message.startswith("cannot open CAN bus udp_multicast ../../etc") and "\n" not in message
+    assert not [r for r in caplog.records if "not properly shut down" in r.getMessage()]

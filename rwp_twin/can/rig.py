@@ -28,6 +28,7 @@ reason on one line.
 
 from __future__ import annotations
 
+import ipaddress
 import math
 from dataclasses import dataclass, field
 from importlib.resources import as_file
@@ -336,6 +337,8 @@ def _bus(table: _Table) -> BusConfig:
     interface = table.string("interface", _REQUIRED)
     assert interface is not None
     channel = table.string("channel")
+    if interface == "udp_multicast" and channel is not None:
+        _multicast_group(table, channel)
     bitrate = None
     if "bitrate" in table.data:
         bitrate = table.integer("bitrate", low=10_000, high=1_000_000)
@@ -352,6 +355,20 @@ def _bus(table: _Table) -> BusConfig:
             f"{', '.join(sorted(known or ()))})",
         )
     return BusConfig(interface, channel, bitrate, timestamps, dict(options))
+
+
+def _multicast_group(table: _Table, channel: str) -> None:
+    """A udp_multicast channel is the group's IP address (python-can would try to resolve
+    anything else as a host name and fail deep inside the socket set-up)."""
+    try:
+        group = ipaddress.ip_address(channel)
+    except ValueError:
+        raise table.fail(
+            "channel", f"{channel!r} is not an IP address (udp_multicast needs a multicast "
+            "group such as 239.74.163.2)"
+        ) from None
+    if not group.is_multicast:
+        raise table.fail("channel", f"{channel} is not a multicast address (224.0.0.0/4, ff00::/8)")
 
 
 def _bus_keywords(interface: str) -> set[str] | None:

@@ -8,7 +8,10 @@ string: :class:`ReceivePump` never raises into the control loop.
 
 from __future__ import annotations
 
+import gc
+import logging
 import time
+import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -91,9 +94,27 @@ def open_bus(config: BusConfig) -> can.BusABC:
         return can.Bus(interface=config.interface, **kwargs)
     except Exception as exc:  # drivers raise anything from OSError to NameError
         reason = _one_line(exc)
-        raise CanBusError(
-            f"cannot open CAN bus {config.describe()}: {reason}{_hint(reason)}"
-        ) from None
+        _discard_half_open(exc)
+    raise CanBusError(f"cannot open CAN bus {config.describe()}: {reason}{_hint(reason)}")
+
+
+def _discard_half_open(exc: BaseException) -> None:
+    """Free the bus object a failed constructor left in ``exc``'s frames, quietly.
+
+    A bus class that fails inside its ``__init__`` is never shut down, and python-can's
+    ``__del__`` then logs "... was not properly shut down" whenever the object dies (at
+    exit, after our one-line error). Clearing the frames lets it die here, with that
+    logger held quiet for the moment.
+    """
+    logger = logging.getLogger("can.bus")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        traceback.clear_frames(exc.__traceback__)
+        exc.__traceback__ = None
+        gc.collect()
+    finally:
+        logger.setLevel(level)
 
 
 def send_frame(bus: can.BusABC, message: can.Message) -> None:
