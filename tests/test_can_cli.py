@@ -192,3 +192,37 @@ def test_a_rig_with_its_watchdog_arms_without_the_warning(
     main(["run", "--backend", "can", "--rig", str(path), "--arm", "--duration", "0.1"])
     assert "drive-side watchdog" not in capsys.readouterr().err
 
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        (["--latency", "1e9"], "--latency: 1e+09 s is outside [0, 1] s"),
+        (["--garbage-rate", "1e9"], "--garbage-rate: 1e+09 1/s is outside [0, 10000] 1/s"),
+        (["--error-bits", "99999999999999999999"],
+         "--error-bits: 99999999999999999999 is outside [1, 4294967295]"),
+        (["--error-bits", "0"], "--error-bits: 0 is outside [1, 4294967295]"),
+        (["--kick-impulse", "1e300"], "--kick-impulse: 1e+300 N·m·s is outside"),
+        (["--kick-impulse", "-1e300"], "--kick-impulse: -1e+300 N·m·s is outside"),
+        (["--bitrate", "-5"], "--bitrate: -5 is outside [10000, 1000000]"),
+        (["--seed", "-1"], "--seed: -1 is outside [0, 4294967295]"),
+        (["--seed", str(2**32)], "--seed: 4294967296 is outside [0, 4294967295]"),
+    ],
+)  # fmt: skip
+def test_emulate_refuses_what_is_not_physical_in_one_line(
+    capsys: pytest.CaptureFixture[str], option: list[str], message: str
+) -> None:
+    """K6: each was accepted (a kick of 1e300 spun the emulated wheel to 3.8e301 rad/s)."""
+    assert main(["emulate", *option, "--duration", "0.1", "--interface", "virtual"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err and err.startswith("rwp-twin emulate: error:")
+
+
+def test_the_kick_bound_is_four_root_a1_of_pendulum_speed() -> None:
+    from rwp_twin.commands.emulate import MAX_KICK_SPEED_FACTOR, _check_kick
+    from rwp_twin.errors import UserError
+
+    params = rig()
+    high = MAX_KICK_SPEED_FACTOR * params.a1**0.5 * params.J
+    _check_kick(high, params)
+    _check_kick(-high, params)
+    with pytest.raises(UserError, match="--kick-impulse"):
+        _check_kick(high * (1 + 1e-9), params)

@@ -166,6 +166,18 @@ def _bus(args: argparse.Namespace, base: BusConfig) -> BusConfig:
 
 MIN_PERIOD, MAX_PERIOD = 1e-4, 10.0
 """Cyclic message periods accepted [s] besides 0 (off): up to 10 kHz, down to one in 10 s."""
+MAX_LATENCY = 1.0
+"""Longest injected delay of every frame [s]: longer than any watchdog or stale cut-off a rig
+file takes (1 s), it is the same as silence (``--silent-after``)."""
+MAX_GARBAGE_RATE = 10_000.0
+"""Most malformed frames per second [1/s]: a 1 Mbit/s bus carries at most ~8 000 frames/s."""
+MAX_KICK_SPEED_FACTOR = 4.0
+"""A tap may change the pendulum's speed by at most this many √a1 [rad/s]: twice the speed
+the free pendulum reaches falling from the top (2√a1), a hard knock but still a tap."""
+MAX_SEED = 2**32 - 1
+"""Random seeds as numpy's generators take them everywhere in the project (0..2³²−1)."""
+BITRATES = (10_000, 1_000_000)
+"""Classic CAN bit rates [bit/s], as a rig file's ``[bus] bitrate``."""
 
 
 def _check(args: argparse.Namespace) -> None:
@@ -183,6 +195,24 @@ def _check(args: argparse.Namespace) -> None:
             checks.in_range("--theta0", args.theta0, -math.pi, math.pi, "rad")
         if args.port is not None:
             checks.whole_number("--port", args.port, 1, 65535)
+        if args.latency is not None:
+            checks.non_negative("--latency", args.latency, MAX_LATENCY, "s")
+        if args.garbage_rate is not None:
+            checks.non_negative("--garbage-rate", args.garbage_rate, MAX_GARBAGE_RATE, "1/s")
+        if args.error_bits is not None:  # ODrive's axis error is a u32; 0 would raise nothing
+            checks.whole_number("--error-bits", args.error_bits, 1, 0xFFFF_FFFF)
+        if args.bitrate is not None:
+            checks.whole_number("--bitrate", args.bitrate, *BITRATES)
+        if args.seed is not None:
+            checks.whole_number("--seed", args.seed, 0, MAX_SEED)
+
+
+def _check_kick(impulse: float, params: Params) -> None:
+    """The tap's impulse [N·m·s] against the plant it hits: at most
+    :data:`MAX_KICK_SPEED_FACTOR`·√a1 of pendulum speed (J·Δθ̇ = impulse)."""
+    high = MAX_KICK_SPEED_FACTOR * math.sqrt(params.a1) * params.J
+    with checks.as_error(UserError):
+        checks.in_range("--kick-impulse", impulse, -high, high, "N·m·s")
 
 
 def _setup(
@@ -206,6 +236,7 @@ def _setup(
         params, bus = preset("rig"), _bus(args, DEFAULT_BUS)
     if args.preset or args.params:
         params = resolve(args.preset, args.params)
+    _check_kick(args.kick_impulse, params)
     faults = {
         name: getattr(args, name) for name in _FAULT_OPTIONS if getattr(args, name) is not None
     }
