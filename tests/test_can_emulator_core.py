@@ -6,6 +6,7 @@ import time
 from typing import Any
 
 import can
+import pytest
 
 from rwp_twin.can.emulator_core import EmulatorStats, run_emulator
 
@@ -66,3 +67,31 @@ def test_frames_waiting_on_the_bus_are_all_handled_at_their_arrival_before_time_
     for stamp, sent in zip(handled, recorder.sent_at, strict=True):
         assert abs(stamp - sent) < 5e-3, f"handled at {stamp - sent:+.4f} s from its arrival"
     assert handled == sorted(handled) and handled[-1] <= next_update
+
+
+def test_both_families_take_the_shared_rig_settings_and_faults_from_one_place() -> None:
+    """Issue 20 item 5: twelve shared fields, one from_rig, one fault timeline."""
+    from dataclasses import fields
+    from pathlib import Path
+
+    from rwp_twin.can.canopen.emulator import CanopenEmulator, CanopenEmulatorConfig
+    from rwp_twin.can.emulator import EmulatorConfig, OdriveEmulator
+    from rwp_twin.can.emulator_core import EmulatedRig
+    from rwp_twin.can.rig import load_rig
+
+    shared = [f.name for f in fields(EmulatedRig)]
+    assert len(shared) == 12
+    hardware = Path(__file__).resolve().parents[1] / "hardware"
+    for config, emulator, rig_name in (
+        (EmulatorConfig, OdriveEmulator, "emulated-odrive"),
+        (CanopenEmulatorConfig, CanopenEmulator, "emulated-epos2"),
+    ):
+        assert issubclass(config, EmulatedRig) and "from_rig" not in vars(config)
+        assert "apply_faults" not in vars(emulator) and "_apply_faults" not in vars(emulator)
+        loaded = load_rig(hardware / f"{rig_name}.toml")
+        made = config.from_rig(loaded, theta0=0.1)
+        assert (made.wheel_node, made.pendulum_offset, made.theta0) == (
+            loaded.wheel.node, loaded.pendulum.offset, 0.1
+        )
+        with pytest.raises(ValueError, match=f"bogus: not an option of the {config.family} "):
+            config.from_rig(loaded, bogus=1)

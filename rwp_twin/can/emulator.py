@@ -22,7 +22,7 @@ from typing import Any
 
 import can
 
-from rwp_twin.can.emulator_core import Cyclic, EmulatorCore, FaultPlan
+from rwp_twin.can.emulator_core import Cyclic, EmulatedRig, EmulatorCore, FaultPlan
 from rwp_twin.can.errors import MalformedFrame
 from rwp_twin.can.garbage import GarbageGenerator
 from rwp_twin.can.odrive import DRIVE, TAU, OdriveCodec, OdriveFrame
@@ -36,52 +36,22 @@ DEFAULT_BUS = BusConfig("udp_multicast", "239.74.163.2", options={"port": 43113}
 
 
 @dataclass(frozen=True)
-class EmulatorConfig:
-    """How the emulated drives are set up; the defaults are hardware/emulated-odrive.toml."""
+class EmulatorConfig(EmulatedRig):
+    """How the emulated ODrive axes are set up; the defaults are hardware/emulated-odrive.toml.
 
-    wheel_node: int = 0
-    pendulum_node: int = 1
-    wheel_sign: int = -1
-    """Drive direction relative to the twin's θ_r (raw = sign·θ_r + offset)."""
-    wheel_offset: float = 0.0
-    """[rad]"""
-    pendulum_sign: int = -1
-    """Encoder direction relative to the twin's θ (raw = sign·θ + offset)."""
-    pendulum_offset: float = 0.5
-    """Raw pendulum reading when upright [rad]."""
-    torque_constant: float = 0.0369
-    """Drive's configured torque constant [N·m/A]."""
-    watchdog_timeout: float = 0.05
-    """[s]; 0 disables it."""
-    encoder_period: float = 0.001
-    heartbeat_period: float = 0.1
+    The shared fields are :class:`~rwp_twin.can.emulator_core.EmulatedRig`'s (for the
+    wheel's axis "powered" = CLOSED_LOOP_CONTROL); ODrive's own are the cyclic
+    ``Get_Torques`` and ``Get_Error``.
+    """
+
     torques_period: float = 0.001
     errors_period: float = 0.0
     """Cyclic message periods [s]; 0 = not sent (torques on: the host's round-trip figure)."""
-    theta0: float = 0.02
-    """Where the operator holds the pendulum before arming [rad]."""
-    hold_when_idle: bool = True
-    """Hold the pendulum at theta0 whenever the wheel's axis is not in closed loop."""
 
     @classmethod
-    def from_rig(cls, rig: Rig, **overrides: Any) -> EmulatorConfig:
-        """The configuration that serves ``rig`` as its file describes it."""
-        values: dict[str, Any] = {
-            "wheel_node": rig.wheel.node,
-            "pendulum_node": rig.pendulum.node,
-            "wheel_sign": rig.wheel.sign,
-            "wheel_offset": rig.wheel.offset,
-            "pendulum_sign": rig.pendulum.sign,
-            "pendulum_offset": rig.pendulum.offset,
-            "torque_constant": rig.wheel.torque_constant,
-            "watchdog_timeout": rig.wheel.watchdog_timeout,
-            "encoder_period": rig.messages.encoder,
-            "heartbeat_period": rig.messages.heartbeat,
-            "torques_period": rig.messages.torques,
-            "errors_period": rig.messages.errors,
-        }
-        values.update(overrides)
-        return cls(**values)
+    def own_values(cls, rig: Rig) -> dict[str, Any]:
+        """The torques and errors periods of ``rig``'s ``[messages]``."""
+        return {"torques_period": rig.messages.torques, "errors_period": rig.messages.errors}
 
 
 class OdriveEmulator(EmulatorCore):
@@ -118,8 +88,6 @@ class OdriveEmulator(EmulatorCore):
         self._heartbeat = Cyclic(cfg.heartbeat_period)
         self._torques = Cyclic(cfg.torques_period)
         self._errors = Cyclic(cfg.errors_period)
-        self._frozen: dict[int, dict[str, float]] | None = None
-        self._error_raised = False
 
     # --- time ---------------------------------------------------------------------
 
@@ -199,7 +167,7 @@ class OdriveEmulator(EmulatorCore):
         if self.wheel.check_watchdog(now):
             self.stats.watchdog_trips += 1
             self.stats.watchdog_overshoot.append(now - fed - self.wheel.watchdog_timeout)
-        self._apply_faults(now)
+        self.apply_faults(now)
         if self._encoder.fire(now):
             for axis in self.axes.values():
                 self.queue(self._encoder_frame(axis), "Get_Encoder_Estimates", now)
@@ -213,16 +181,13 @@ class OdriveEmulator(EmulatorCore):
                 self.queue(self._error_frame(axis), "Get_Error", now)
         self.send_garbage(now)
 
-    def _apply_faults(self, now: float) -> None:
-        elapsed = self.fault_time(now)
-        if elapsed is None:
-            return
-        plan = self.faults
-        if plan.error_after is not None and elapsed >= plan.error_after and not self._error_raised:
-            self._error_raised = True
-            self.wheel.raise_error(plan.error_bits)
-        if plan.freeze_after is not None and elapsed >= plan.freeze_after and self._frozen is None:
-            self._frozen = {n: self._encoder_values(a) for n, a in self.axes.items()}
+    def raise_error(self, now: float) -> None:
+        """``--error-after``: the wheel's axis raises ``error_bits`` and disarms."""
+        self.wheel.raise_error(self.faults.error_bits)
+
+    def encoder_snapshot(self) -> dict[int, dict[str, float]]:
+        """Each axis's encoder estimates now."""
+        return {n: self._encoder_values(a) for n, a in self.axes.items()}
 
     # --- payloads -----------------------------------------------------------------
 

@@ -19,8 +19,8 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any, Protocol
+from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self
 
 import can
 
@@ -29,6 +29,9 @@ from rwp_twin.can.protocol import FrameCounters
 from rwp_twin.can.transport import send_frame
 from rwp_twin.params import Params
 from rwp_twin.plant import SimulatedPlant
+
+if TYPE_CHECKING:  # a rig file only fills a configuration; the emulator never reads one
+    from rwp_twin.can.rig import Rig
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,70 @@ class FaultPlan:
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
         if self.garbage_count < 0:
             raise ValueError(f"garbage_count must be >= 0, got {self.garbage_count!r}")
+
+
+@dataclass(frozen=True)
+class EmulatedRig:
+    """What every emulated family is set up with; a family's configuration adds its own.
+
+    The defaults are hardware/emulated-odrive.toml's (a family may give its own).
+    """
+
+    family: ClassVar[str] = "ODrive"
+    """How the family is named in messages."""
+
+    wheel_node: int = 0
+    pendulum_node: int = 1
+    wheel_sign: int = -1
+    """Drive direction relative to the twin's θ_r (raw = sign·θ_r + offset)."""
+    wheel_offset: float = 0.0
+    """[rad]"""
+    pendulum_sign: int = -1
+    """Encoder direction relative to the twin's θ (raw = sign·θ + offset)."""
+    pendulum_offset: float = 0.5
+    """Raw pendulum reading when upright [rad]."""
+    torque_constant: float = 0.0369
+    """The drive's configured torque constant [N·m/A]."""
+    watchdog_timeout: float = 0.05
+    """Drive watchdog [s]; 0 disables it."""
+    encoder_period: float = 0.001
+    """Period of the encoder feedback [s] (0 = not sent)."""
+    heartbeat_period: float = 0.1
+    """Period of the drives' heartbeats [s] (0 = none)."""
+    theta0: float = 0.02
+    """Where the operator holds the pendulum before arming [rad]."""
+    hold_when_idle: bool = True
+    """Hold the pendulum at theta0 whenever the drive makes no torque."""
+
+    @classmethod
+    def from_rig(cls, rig: Rig, **overrides: Any) -> Self:
+        """The configuration that serves ``rig`` as its file describes it, with ``overrides``
+        (a field name the family does not have is a ValueError naming it)."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(overrides) - known)
+        if unknown:
+            raise ValueError(f"{unknown[0]}: not an option of the {cls.family} emulator")
+        w, p = rig.wheel, rig.pendulum
+        values: dict[str, Any] = {
+            "wheel_node": w.node,
+            "pendulum_node": p.node,
+            "wheel_sign": w.sign,
+            "wheel_offset": w.offset,
+            "pendulum_sign": p.sign,
+            "pendulum_offset": p.offset,
+            "torque_constant": w.torque_constant,
+            "watchdog_timeout": w.watchdog_timeout,
+            "encoder_period": rig.messages.encoder,
+            "heartbeat_period": rig.messages.heartbeat,
+        }
+        values.update(cls.own_values(rig))
+        values.update(overrides)
+        return cls(**values)
+
+    @classmethod
+    def own_values(cls, rig: Rig) -> dict[str, Any]:
+        """The family's own fields from ``rig`` (and any shared one it reads otherwise)."""
+        return {}
 
 
 @dataclass
@@ -159,8 +226,31 @@ class EmulatorCore:
         self._garbage_due = math.inf
         self.kicked_at: float | None = None
         """When the planned tap was given [s]."""
+        self._frozen: Any = None
+        """The family's encoder values as of ``freeze_after`` (None: not frozen)."""
+        self._error_raised = False
 
     # --- what a family says ---------------------------------------------------------
+
+    def raise_error(self, now: float) -> None:
+        """The drive's own reaction to ``error_after`` at ``now`` [s]: it disarms."""
+        raise NotImplementedError
+
+    def encoder_snapshot(self) -> Any:
+        """The encoder values the frames carry now, to repeat from ``freeze_after`` on."""
+        raise NotImplementedError
+
+    def apply_faults(self, now: float) -> None:
+        """Raise the planned drive error and freeze the encoders when their time has come."""
+        elapsed = self.fault_time(now)
+        if elapsed is None:
+            return
+        plan = self.faults
+        if plan.error_after is not None and elapsed >= plan.error_after and not self._error_raised:
+            self._error_raised = True
+            self.raise_error(now)
+        if plan.freeze_after is not None and elapsed >= plan.freeze_after and self._frozen is None:
+            self._frozen = self.encoder_snapshot()
 
     def start(self, now: float) -> None:
         """Begin at ``now`` [s] (a family also puts its first frames due)."""

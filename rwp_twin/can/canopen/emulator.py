@@ -26,8 +26,8 @@ latency, silence) like the emulator's own.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import can
 import canopen
@@ -50,7 +50,7 @@ from rwp_twin.can.canopen.drive402 import Cia402Drive
 from rwp_twin.can.canopen.garbage import CanopenGarbage
 from rwp_twin.can.canopen.heartbeat import consumer_fields, consumer_heartbeat
 from rwp_twin.can.canopen.layout import DUMMY_UNSIGNED16, EVENT_DRIVEN, Entry, variable
-from rwp_twin.can.emulator_core import Cyclic, EmulatorCore, FaultPlan
+from rwp_twin.can.emulator_core import Cyclic, EmulatedRig, EmulatorCore, FaultPlan
 from rwp_twin.can.rig import Rig
 from rwp_twin.params import Params
 
@@ -63,64 +63,44 @@ _OPERATIONAL = 5
 
 
 @dataclass(frozen=True)
-class CanopenEmulatorConfig:
-    """How the emulated nodes are set up; :meth:`from_rig` fills it from a rig file."""
+class CanopenEmulatorConfig(EmulatedRig):
+    """How the emulated nodes are set up; :meth:`from_rig` fills it from a rig file.
 
-    protocol: str = "cia402"
+    The shared fields are :class:`~rwp_twin.can.emulator_core.EmulatedRig`'s, with
+    CANopen's defaults for the nodes; ``watchdog_timeout`` is the consumer heartbeat
+    time on the host [s] the drive starts with (0 = off; the host may rewrite
+    0x1016:01), ``encoder_period`` the event timer of event-driven TPDOs,
+    ``heartbeat_period`` the producer heartbeat 0x1017 the nodes start with.
+    """
+
+    family: ClassVar[str] = "CANopen"
+
     wheel_node: int = 1
     pendulum_node: int = 2
+    protocol: str = "cia402"
     pendulum_source: str = "cia406"
     auxiliary_object: int = 0x2500
-    wheel_sign: int = -1
-    wheel_offset: float = 0.0
     wheel_counts: int = 4096
-    pendulum_sign: int = -1
-    pendulum_offset: float = 0.5
     pendulum_counts: int = 10000
-    torque_constant: float = 0.0369
-    """The drive's motor constant [N·m/A]: its torque set-point becomes current with it."""
     rated_current: float = 5.0
     """0x6075 [A]."""
     host_node: int = 127
-    watchdog_timeout: float = 0.05
-    """Consumer heartbeat time on the host [s] the drive starts with (0 = off); the host may
-    rewrite 0x1016:01."""
-    encoder_period: float = 0.001
-    """Event timer of event-driven TPDOs [s]."""
-    heartbeat_period: float = 0.1
-    """Producer heartbeat 0x1017 the nodes start with [s] (0 = none)."""
-    theta0: float = 0.02
-    hold_when_idle: bool = True
 
     @classmethod
-    def from_rig(cls, rig: Rig, **overrides: Any) -> CanopenEmulatorConfig:
-        """The configuration that serves ``rig`` as its file describes it."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(overrides) - known)
-        if unknown:
-            raise ValueError(f"{unknown[0]}: not an option of the CANopen emulator")
+    def own_values(cls, rig: Rig) -> dict[str, Any]:
+        """Protocol, pendulum source, counts, rated current, host node; no consumer
+        heartbeat without the twin's heartbeat."""
         w, p = rig.wheel, rig.pendulum
-        values: dict[str, Any] = {
+        return {
             "protocol": rig.protocol,
-            "wheel_node": w.node,
-            "pendulum_node": p.node,
             "pendulum_source": p.source,
             "auxiliary_object": p.object,
-            "wheel_sign": w.sign,
-            "wheel_offset": w.offset,
             "wheel_counts": w.counts_per_rev,
-            "pendulum_sign": p.sign,
-            "pendulum_offset": p.offset,
             "pendulum_counts": p.counts_per_rev,
-            "torque_constant": w.torque_constant,
             "rated_current": w.current_limit,
             "host_node": rig.canopen.host_node,
             "watchdog_timeout": w.watchdog_timeout if rig.canopen.host_heartbeat_period else 0,
-            "encoder_period": rig.messages.encoder,
-            "heartbeat_period": rig.messages.heartbeat,
         }
-        values.update(overrides)
-        return cls(**values)
 
 
 class _NoTask:
@@ -273,9 +253,7 @@ class CanopenEmulator(EmulatorCore):
         self.drive = Cia402Drive(frozenset(modes))
         self._configure()
         self._garbage = CanopenGarbage(cfg, seed=rng_seed)
-        self._frozen: dict[str, int] | None = None
         self._reading: tuple[float, dict[str, int]] | None = None
-        self._error_raised = False
         self._latched_setpoint = 0
         self._host_heard: float | None = None
         self._consumer_tripped = False
@@ -521,7 +499,7 @@ class CanopenEmulator(EmulatorCore):
         self._now = now
         self.advance_plant(now)
         self._check_consumer(now)
-        self._apply_faults(now)
+        self.apply_faults(now)
         for node in self._nodes():
             if node.heartbeat.period > 0 and node.heartbeat.fire(now):
                 state = node.local.nmt._state
@@ -565,15 +543,13 @@ class CanopenEmulator(EmulatorCore):
             node.emergencies.append(emcy_name(code))
             node.local.emcy.send(code, node.get(0x1001))
 
-    def _apply_faults(self, now: float) -> None:
-        if self.armed_at is None:
-            return
-        elapsed, plan = now - self.armed_at, self.faults
-        if plan.error_after is not None and elapsed >= plan.error_after and not self._error_raised:
-            self._error_raised = True
-            self._fault(INJECTED_FAULT_EMCY, now)
-        if plan.freeze_after is not None and elapsed >= plan.freeze_after and self._frozen is None:
-            self._frozen = self._encoder_values()
+    def raise_error(self, now: float) -> None:
+        """``--error-after``: the drive faults with a device-specific EMCY."""
+        self._fault(INJECTED_FAULT_EMCY, now)
+
+    def encoder_snapshot(self) -> dict[str, int]:
+        """The wheel's and the pendulum's counts and the wheel's speed now."""
+        return self._encoder_values()
 
     def _encoder_values(self) -> dict[str, int]:
         cfg, x = self.config, self.plant.state
