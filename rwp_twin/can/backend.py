@@ -23,45 +23,40 @@ latches the reason in :attr:`CanBackend.fault` and raises
 from that one call; the loop records it and stops. Staleness of the encoder
 feedback is the supervisor's check, on ``Measurement.timestamp`` = the older
 of the two encoders' frame times.
+
+The backend is the bus and the Backend interface; the two jobs behind it are
+modules of their own: :mod:`rwp_twin.can.feedback` (:class:`FeedbackIntake`,
+what the drives reported) and :mod:`rwp_twin.can.arming` (:class:`ArmingWatch`,
+the set-up and start-up steps and the watch over the armed drive, which reads
+the intake through the narrow ``DriveReports`` and acts through ``Link``: this
+backend's send, fail and log).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import can
 
+from rwp_twin.can.arming import ARMING, DISARMED, ENABLED, ArmingWatch
 from rwp_twin.can.errors import CanBusError
-from rwp_twin.can.protocol import (
-    CurrentEstimate,
-    DriveEmergency,
-    DriveErrors,
-    DriveProtocol,
-    DriveStatus,
-    EncoderEstimate,
-    FeedbackEvent,
-    NodeHeartbeat,
-)
+from rwp_twin.can.feedback import ROUND_TRIP_MATCH, FeedbackIntake
+from rwp_twin.can.protocol import DriveEmergency, DriveProtocol, FeedbackEvent
 from rwp_twin.can.registry import protocol_for
 from rwp_twin.can.rig import Rig, load_rig
-from rwp_twin.can.startup import StartupFailure, StartupSequence
 from rwp_twin.can.transport import ReceivePump, close_bus, open_bus, send_frame
 from rwp_twin.params import Params
 from rwp_twin.runtime.backend import Measurement
 from rwp_twin.runtime.stats import LogHistogram
 
-DISARMED, ARMING, ENABLED = "disarmed", "arming", "enabled"
-"""Backend states: drive idle, waiting for closed loop, current flowing."""
-
-ROUND_TRIP_MATCH = 1e-5
-"""Relative tolerance matching a reported torque target to a command sent (float32 rounding)."""
-
-
+__all__ = [
+    "ARMING", "DISARMED", "ENABLED", "RESYNC_AFTER", "RESYNC_WAIT", "ROUND_TRIP_MATCH",
+    "CanBackend", "DriveFaultError", "can_backend",
+]  # fmt: skip
 RESYNC_AFTER = 0.01
 """After a pause of the loop this long [s] (no cycle frames sent), the next poll first
 waits for a reading newer than the pause (see :meth:`CanBackend._resync`)."""
@@ -100,34 +95,18 @@ class CanBackend:
             clock=clock,
             wall_clock=wall_clock,
         )
-        self.state = DISARMED
         self.fault: str | None = None
         """The reason of the last fault, one line; None if none happened."""
         self.events: list[tuple[float, str]] = []
         """(time [s], what happened) for arming, enabling, faults and exits."""
-        # The wheel's role wins where the pendulum is on the drive's auxiliary input.
-        self._roles = {rig.wheel.node: "wheel"}
-        self._roles.setdefault(rig.pendulum.node, "pendulum")
-        self._status: dict[int, DriveStatus] = {}
-        self._heard: dict[int, float] = {}
-        self._nmt: dict[int, str] = {}
-        self.emergencies: list[DriveEmergency] = []
-        """Every EMCY heard, oldest first."""
-        self._connect = StartupSequence(self.protocol.connect_steps(), rig.safety.startup_timeout)
-        self._sequence: StartupSequence | None = None
+        self.intake = FeedbackIntake(rig, self.protocol.describe_errors)
+        """What the drives reported (:mod:`rwp_twin.can.feedback`)."""
+        self.watch = ArmingWatch(rig, self.protocol, self.intake, self)
+        """Set-up, arming and the armed drive (:mod:`rwp_twin.can.arming`)."""
         self._last_cycle = math.inf
-        self._heard_any: set[int] = set()
-        self._drive_errors: dict[int, DriveErrors] = {}
-        self._wheel: EncoderEstimate | None = None
-        self._pendulum: EncoderEstimate | None = None
         self._latest: Measurement | None = None
         self._applied = 0.0
-        self._arm_time = math.inf
-        self._startup_pending = False
         self._bus_failed = False
-        self._sent: deque[tuple[float, float]] = deque(maxlen=64)
-        self.round_trip = LogHistogram()
-        """Command-to-feedback time [s]: torque sent → the drive reporting it as its target."""
         self.feedback_age = LogHistogram()
         """Age of the newest reading at each poll [s] (now − its frame time)."""
         self.late_polls = 0
@@ -136,6 +115,25 @@ class CanBackend:
         self._last_poll: float | None = None
         if wait:
             self.wait_for_feedback(rig.safety.startup_timeout)
+
+    @property
+    def state(self) -> str:
+        """``disarmed``, ``arming`` or ``enabled`` (the arming watch's)."""
+        return self.watch.state
+
+    @state.setter
+    def state(self, value: str) -> None:
+        self.watch.state = value
+
+    @property
+    def emergencies(self) -> list[DriveEmergency]:
+        """Every EMCY heard, oldest first."""
+        return self.intake.emergencies
+
+    @property
+    def round_trip(self) -> LogHistogram:
+        """Command-to-feedback time [s]: torque sent → the drive reporting it as its target."""
+        return self.intake.round_trip
 
     def wait_for_feedback(self, timeout: float) -> Measurement:
         """Block until both encoders have reported (before the loop starts); CanBusError if not.
@@ -149,18 +147,14 @@ class CanBackend:
                 self.poll(self.clock())
                 if self._latest is not None:
                     return self._latest
-                if self._connect.done:
+                if self.watch.connect.done:
                     self._send_cycle()
                 time.sleep(0.002)
         except CanBusError:
             if self._owns_bus:
                 close_bus(self.bus)
             raise
-        silent = [
-            f"{role} node {node}"
-            for node, role in self._roles.items()
-            if (self._wheel if role == "wheel" else self._pendulum) is None
-        ]
+        silent = self.intake.silent()
         if self._owns_bus:
             close_bus(self.bus)
         raise CanBusError(
@@ -190,9 +184,10 @@ class CanBackend:
             time.sleep(wait / 20)
             for event in self.pump.drain():
                 self._take(event)
-            if self._wheel is not None and self._pendulum is not None:
-                self._latest = self._measurement(self._wheel, self._pendulum)
-                if self._latest.timestamp >= start:
+            reading = self.intake.measurement(self._applied)
+            if reading is not None:
+                self._latest = reading
+                if reading.timestamp >= start:
                     return
 
     def safety_overrides(self) -> dict[str, float]:
@@ -215,15 +210,13 @@ class CanBackend:
         if self.pump.bus_error and not self._bus_failed:
             self._bus_failed = True
             self._fail(self.pump.bus_error)
-        self._step_connect(now)
-        wheel, pendulum = self._wheel, self._pendulum
-        if events and wheel is not None and pendulum is not None:
-            self._latest = self._measurement(wheel, pendulum)
+        if not self._bus_failed:
+            self.watch.step_connect(now)
+        reading = self.intake.measurement(self._applied) if events else None
+        if reading is not None:
+            self._latest = reading
         self._record_age(now)
-        if self.state == ARMING:
-            self._watch_arming(now)
-        elif self.state == ENABLED:
-            self._watch_enabled(now)
+        self.watch.watch(now)
 
     def latest(self) -> Measurement | None:
         """The newest reading (None until both encoders have reported)."""
@@ -239,12 +232,11 @@ class CanBackend:
             self._send_cycle()
             return
         if self.state == ARMING:
-            if self._startup_pending:
+            if self.watch.startup_pending:
                 self._send_startup()
                 self._send_cycle()
                 return
-            assert self._sequence is not None
-            for frame in self._sequence.frames(self.clock()):
+            for frame in self.watch.startup_frames(self.clock()):
                 self._send(frame)
             current = 0.0
         limit = self.rig.wheel.current_limit
@@ -254,7 +246,7 @@ class CanBackend:
         self._applied = current
         if current != 0.0:
             sent = self.rig.wheel.sign * self.protocol.as_sent(self.rig.wheel.sign * current)
-            self._sent.append((self.clock(), sent))
+            self.intake.sent(self.clock(), sent)
         self._send_cycle()
 
     def arm(self) -> None:
@@ -266,28 +258,20 @@ class CanBackend:
         """
         if self._bus_failed:
             raise CanBusError(f"cannot arm: {self.fault}")
-        if not self._connect.done:
+        connect = self.watch.connect
+        if not connect.done:
             raise CanBusError(
                 f"cannot arm: the drives are still being set up "
-                f"({self._connect.current.name if self._connect.current else 'connecting'})"
+                f"({connect.current.name if connect.current else 'connecting'})"
             )
-        self.state = ARMING
+        self.watch.arm()
         self.fault = None
-        self._startup_pending = True
-        self._arm_time = math.inf
         self._log("arming requested")
         if self.rig.drive_watchdog_off:  # the CLI said so before the loop; the record says so too
             self._log("armed with no drive-side watchdog: a killed loop leaves the last current")
 
     def _send_startup(self) -> None:
-        wheel = self.rig.wheel
-        self._startup_pending = False
-        self._arm_time = self.clock()
-        self._sequence = StartupSequence(
-            self.protocol.startup_steps(wheel.node, wheel.current_limit, wheel.speed_limit),
-            self.rig.safety.startup_timeout,
-        )
-        for frame in self._sequence.frames(self._arm_time):
+        for frame in self.watch.start_up(self.clock()):
             self._send(frame)
         self._applied = 0.0
         self._log("arming: start-up frames sent")
@@ -318,14 +302,14 @@ class CanBackend:
             "rig_file": str(self.rig.path),
             "protocol": self.protocol.name,
             "bus": self.rig.bus.describe(),
-            "nodes": {str(n): role for n, role in self._roles.items()},
+            "nodes": {str(n): role for n, role in self.intake.roles.items()},
             "state": self.state,
             "fault": self.fault,
             "frames": self.pump.counters.as_dict(),
             "round_trip_us": {"samples": self.round_trip.count, **self.round_trip.summary_us()},
             "feedback_age_us": {"polls": self.feedback_age.count, **self.feedback_age.summary_us()},
             "late_polls": self.late_polls,
-            "drives": {str(n): self._drive_dict(n) for n in self._roles},
+            "drives": {str(n): self.intake.drive_dict(n) for n in self.intake.roles},
             "emergencies": [
                 {"node": e.node, "time": e.timestamp, "code": e.code, "name": e.name}
                 for e in self.emergencies
@@ -336,32 +320,10 @@ class CanBackend:
     # --- internals ------------------------------------------------------------------
 
     def _take(self, event: FeedbackEvent) -> None:
-        node = event.node
-        self._heard_any.add(node)
-        if not self._connect.done:
-            self._connect.take(event)
-        elif self._sequence is not None and self.state == ARMING:
-            self._sequence.take(event)
-        if isinstance(event, DriveStatus | NodeHeartbeat):
-            self._heard[node] = max(self._heard.get(node, -math.inf), event.timestamp)
-        if isinstance(event, NodeHeartbeat):
-            self._nmt[node] = event.state
-        elif isinstance(event, DriveEmergency):
-            self.emergencies.append(event)
-            self._log(f"EMCY from node {node}: {event.name}")
-        if isinstance(event, EncoderEstimate):
-            pendulum = self.rig.pendulum
-            on_auxiliary = pendulum.source == "auxiliary"
-            if node == pendulum.node and event.auxiliary == on_auxiliary:
-                self._pendulum = event
-            elif node == self.rig.wheel.node and not event.auxiliary:
-                self._wheel = event
-        elif isinstance(event, DriveStatus):
-            self._status[node] = event
-        elif isinstance(event, DriveErrors):
-            self._drive_errors[node] = event
-        elif isinstance(event, CurrentEstimate) and node == self.rig.wheel.node:
-            self._match_round_trip(event)
+        self.watch.take(event)
+        self.intake.take(event)
+        if isinstance(event, DriveEmergency):
+            self._log(f"EMCY from node {event.node}: {event.name}")
 
     def _record_age(self, now: float) -> None:
         last, self._last_poll = self._last_poll, now
@@ -372,116 +334,21 @@ class CanBackend:
         if age > self.rig.messages.encoder + (now - last):
             self.late_polls += 1
 
-    def _measurement(self, wheel: EncoderEstimate, pendulum: EncoderEstimate) -> Measurement:
-        w, p = self.rig.wheel, self.rig.pendulum
-        return Measurement(
-            timestamp=min(wheel.timestamp, pendulum.timestamp),
-            theta=p.sign * (pendulum.position - p.offset),
-            wheel_angle=w.sign * (wheel.position - w.offset),
-            current=self._applied,
-            wheel_speed=w.sign * wheel.velocity,
-        )
+    # --- the arming watch's Link --------------------------------------------------
 
-    def _match_round_trip(self, event: CurrentEstimate) -> None:
-        target = self.rig.wheel.sign * event.target
-        for index, (sent_at, current) in enumerate(self._sent):
-            if abs(target - current) <= ROUND_TRIP_MATCH * abs(current):
-                self.round_trip.add(max(event.timestamp - sent_at, 0.0))
-                for _ in range(index + 1):
-                    self._sent.popleft()
-                return
+    def send(self, frame: can.Message) -> None:
+        """Send ``frame``; a failing bus is a fault (see :meth:`_send`)."""
+        self._send(frame)
 
-    def _heard_since_arming(self, node: int) -> DriveStatus | None:
-        status = self._status.get(node)
-        return status if status is not None and status.timestamp >= self._arm_time else None
+    def fail(self, reason: str) -> NoReturn:
+        """Zero torque and the controlled disable at once, then DriveFaultError."""
+        self._fail(reason)
 
-    def _step_connect(self, now: float) -> None:
-        if self._connect.done:
-            return
-        if self._bus_failed:
-            return
-        for frame in self._connect.frames(now):
-            self._send(frame)
-        failure = self._connect.expire(now)
-        if failure is not None and failure.timed_out and self._connect_may_retry():
-            self._connect.retry(counted=self.rig.wheel.node in self._heard_any)
-            for frame in self._connect.frames(now):
-                self._send(frame)
-        elif failure is not None:
-            self._fail(self._failure_text("setting up", failure))
-        elif self._connect.done:
-            steps = self._connect.completed
-            self._log(f"connected: {len(steps)} set-up steps answered" if steps else "connected")
+    def log(self, what: str) -> None:
+        """Add to :attr:`events`."""
+        self._log(what)
 
-    def _connect_may_retry(self) -> bool:
-        """Before a drive has said anything it may still be booting (or ``rwp-twin emulate``
-        starting): the set-up waits for it, bounded by :meth:`wait_for_feedback`'s timeout.
-        After that, one lost answer per step is tolerated (SDO writes repeat harmlessly)."""
-        if self.rig.wheel.node not in self._heard_any:
-            return True
-        return self._connect.retries < len(self._connect.completed) + 1
-
-    def _failure_text(self, phase: str, failure: StartupFailure) -> str:
-        node = self.rig.wheel.node
-        if failure.timed_out:
-            return (
-                f"wheel drive (node {node}) did not {failure.step.waiting_for} within "
-                f"{self.rig.safety.startup_timeout:g} s ({self._status_text(node)})"
-            )
-        step = failure.step.name
-        return f"{phase} the wheel drive (node {node}): step '{step}': {failure.answer}"
-
-    def _watch_arming(self, now: float) -> None:
-        node = self.rig.wheel.node
-        sequence = self._sequence
-        if self._startup_pending or sequence is None:
-            return
-        self._fail_on_emergency(self._arm_time)
-        status = self._heard_since_arming(node)
-        # Errors in a heartbeat sent before the start-up cleared them are old news: wait on.
-        if sequence.done and status is not None and status.enabled and not status.errors:
-            self.state = ENABLED
-            self._log(f"enabled: node {node} reports {status.state_name}")
-            return
-        failure = sequence.expire(now)
-        if failure is not None:
-            self._fail(self._failure_text("arming", failure))
-
-    def _fail_on_emergency(self, since: float) -> None:
-        for emcy in reversed(self.emergencies):
-            if emcy.timestamp < since:
-                break
-            if emcy.code != 0 and emcy.node in self._roles:
-                role = self._roles[emcy.node]
-                self._fail(f"{role} node {emcy.node} sent an emergency: {emcy.name}")
-
-    def _watch_enabled(self, now: float) -> None:
-        self._fail_on_emergency(self._arm_time)
-        for node, role in self._roles.items():
-            heard = self._heard.get(node)
-            status = self._status.get(node)
-            if self.rig.messages.heartbeat <= 0:
-                pass  # a rig without heartbeats: the supervisor's stale check watches it
-            elif heard is None:
-                self._fail(f"no heartbeat from the {role} node {node} at all")
-            elif now - heard > self.rig.safety.heartbeat_timeout:
-                age = 1e3 * (now - heard)
-                self._fail(f"no heartbeat from the {role} node {node} for {age:.0f} ms")
-            if status is not None and status.errors:
-                self._fail(f"{role} node {node} reports {self._status_text(node)}")
-        wheel = self._status.get(self.rig.wheel.node)
-        if wheel is not None and not wheel.enabled:
-            self._fail(f"wheel drive (node {wheel.node}) left closed loop: now {wheel.state_name}")
-
-    def _status_text(self, node: int) -> str:
-        status = self._status.get(node)
-        if status is None:
-            nmt = self._nmt.get(node)
-            return f"NMT {nmt}, no status heard" if nmt else "no heartbeat heard"
-        errors = self.protocol.describe_errors(status.errors) or "no errors"
-        return f"state {status.state_name}, {errors}"
-
-    def _fail(self, reason: str) -> None:
+    def _fail(self, reason: str) -> NoReturn:
         self.fault = reason
         self.state = DISARMED
         self._applied = 0.0
@@ -490,7 +357,7 @@ class CanBackend:
         raise DriveFaultError(reason)
 
     def _send_cycle(self) -> None:
-        if self._bus_failed or not self._connect.done:
+        if self._bus_failed or not self.watch.connect.done:
             return
         self._last_cycle = self.clock()
         for frame in self.protocol.cycle_frames(self.clock()):
@@ -517,17 +384,6 @@ class CanBackend:
 
     def _log(self, what: str) -> None:
         self.events.append((self.clock(), what))
-
-    def _drive_dict(self, node: int) -> dict[str, Any]:
-        status = self._status.get(node)
-        errors = self._drive_errors.get(node)
-        return {
-            "nmt": self._nmt.get(node),
-            "state": status.state_name if status else None,
-            "errors": self.protocol.describe_errors(status.errors) if status else None,
-            "active_errors": errors.active_errors if errors else None,
-            "disarm_reason": errors.disarm_reason if errors else None,
-        }
 
 
 def can_backend(
