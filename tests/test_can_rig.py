@@ -308,3 +308,15 @@ def test_the_edges_of_the_watchdog_range_load(tmp_path: Path) -> None:
         assert (loaded.wheel.watchdog_timeout, loaded.canopen.host_heartbeat_period) == (
             float(watchdog), float(host)
         )
+
+
+def test_rig_and_registry_form_no_import_cycle() -> None:
+    """Issue 20: the registry read Rig through a type-only import back into rig.py."""
+    import ast
+
+    import rwp_twin.can.registry as registry
+
+    tree = ast.parse(Path(registry.__file__).read_text(encoding="utf-8"))
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert "rwp_twin.can.rig" not in imported

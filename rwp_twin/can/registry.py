@@ -10,12 +10,18 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Iterable
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from rwp_twin.can.protocol import DriveProtocol
 
-if TYPE_CHECKING:
-    from rwp_twin.can.rig import Rig
+
+class NamedRig(Protocol):
+    """What the registry reads of a rig (:class:`rwp_twin.can.rig.Rig`): its protocol's
+    name. Narrow on purpose: the rig module imports this one for its tables, and a
+    type-only import back would be a cycle."""
+
+    @property
+    def protocol(self) -> str: ...
 
 PROTOCOL_MODULES = {
     "odrive": "rwp_twin.can.odrive",
@@ -35,14 +41,14 @@ NODE_IDS = {
 """Node ids each protocol can address (CAN Simple: 6 bits; CANopen: 1..127)."""
 
 
-def protocol_for(rig: Rig, nodes: Iterable[int] | None = None) -> DriveProtocol:
+def protocol_for(rig: NamedRig, nodes: Iterable[int] | None = None) -> DriveProtocol:
     """The host-side protocol of ``rig``, decoding ``nodes`` (default: wheel and pendulum)."""
     module = importlib.import_module(PROTOCOL_MODULES[rig.protocol])
     return module.protocol_for_rig(rig, nodes)
 
 
 def emulator_for(
-    rig: Rig, faults: Any = None, rng_seed: int | None = None, **overrides: Any
+    rig: NamedRig, faults: Any = None, rng_seed: int | None = None, **overrides: Any
 ) -> Any:
     """The emulated drives of ``rig`` (an object :func:`~rwp_twin.can.emulator.run_emulator`
     serves), with fault plan ``faults`` and the emulator's configuration ``overrides``."""
