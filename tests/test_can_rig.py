@@ -310,13 +310,22 @@ def test_the_edges_of_the_watchdog_range_load(tmp_path: Path) -> None:
         )
 
 
-def test_rig_and_registry_form_no_import_cycle() -> None:
-    """Issue 20: the registry read Rig through a type-only import back into rig.py."""
+def _imports(module: str) -> set[str]:
+    """Every module ``module``'s source imports, type-only imports included."""
     import ast
+    import importlib
 
-    import rwp_twin.can.registry as registry
+    source = Path(importlib.import_module(module).__file__ or "").read_text(encoding="utf-8")
+    tree = ast.parse(source)
+    imported = {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    return imported | {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
 
-    tree = ast.parse(Path(registry.__file__).read_text(encoding="utf-8"))
-    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
-    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    assert "rwp_twin.can.rig" not in imported
+
+@pytest.mark.parametrize(
+    ("module", "back"),
+    [("rwp_twin.can.registry", "rwp_twin.can.rig"),  # rig.py imports the registry's tables
+     ("rwp_twin.can.protocol", "rwp_twin.can.startup")],  # startup.py walks the protocol's steps
+)  # fmt: skip
+def test_the_can_modules_form_no_type_only_import_cycle(module: str, back: str) -> None:
+    """Issue 20: both went back through a type-only import."""
+    assert module in _imports(back) and back not in _imports(module)

@@ -15,13 +15,11 @@ N·m-per-A conversions. Timestamps are the frames' own receive times
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import can
-
-if TYPE_CHECKING:
-    from rwp_twin.can.startup import StartupStep
 
 
 @dataclass(frozen=True, slots=True)
@@ -183,6 +181,24 @@ class FrameCounters:
             "malformed": dict(self.malformed),
             "malformed_total": sum(self.malformed.values()),
         }
+
+
+StepCheck = Callable[[FeedbackEvent], bool | str | None]
+"""True: the step is done; a string: the drive refused (its answer, in words); None: not yet."""
+
+
+@dataclass(frozen=True)
+class StartupStep:
+    """One request to a drive and how to recognise its answer."""
+
+    name: str
+    """What the step does, for messages (``enable operation``)."""
+    frames: tuple[can.Message, ...]
+    """Frames sent, in order, when the step begins."""
+    check: StepCheck | None = None
+    """Recognises the answer; None: nothing to wait for, done once sent."""
+    waiting_for: str = "answer"
+    """What a timeout failed to see, as in "did not <waiting_for>" (``reach closed loop``)."""
 
 
 class DriveProtocol(Protocol):

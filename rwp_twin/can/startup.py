@@ -15,29 +15,16 @@ no answer within ``timeout`` fails as "did not <waiting_for>".
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import can
 
-from rwp_twin.can.protocol import FeedbackEvent
+# The step is the protocols' vocabulary (what DriveProtocol returns), so it lives with them;
+# it is named here too, where the sequence walks it.
+from rwp_twin.can.protocol import FeedbackEvent, StartupStep, StepCheck
 
-StepCheck = Callable[[FeedbackEvent], bool | str | None]
-"""True: the step is done; a string: the drive refused (its answer, in words); None: not yet."""
-
-
-@dataclass(frozen=True)
-class StartupStep:
-    """One request to a drive and how to recognise its answer."""
-
-    name: str
-    """What the step does, for messages (``enable operation``)."""
-    frames: tuple[can.Message, ...]
-    """Frames sent, in order, when the step begins."""
-    check: StepCheck | None = None
-    """Recognises the answer; None: nothing to wait for, done once sent."""
-    waiting_for: str = "answer"
-    """What a timeout failed to see, as in "did not <waiting_for>" (``reach closed loop``)."""
+__all__ = ["StartupFailure", "StartupSequence", "StartupStep", "StepCheck"]
 
 
 @dataclass(frozen=True)
