@@ -146,3 +146,83 @@ def test_can_check_on_a_bus_that_cannot_open_is_one_line(
     if status != 2:
         pytest.skip("this machine has SocketCAN and a can0")
     assert "cannot open CAN bus socketcan" in err and "\n" not in err
+
+
+def _unwatched_rig(tmp_path: Path) -> Path:
+    """The authors' EPOS2 rig (no drive-side watchdog, by design) on a virtual bus nobody
+    serves: the loop gives up waiting for feedback after its 0.2 s start-up timeout."""
+    shipped = Path(__file__).resolve().parents[1] / "hardware" / "authors-rig-epos2.toml"
+    text = shipped.read_text(encoding="utf-8")
+    for old, new in (
+        ('interface = "socketcan"', 'interface = "virtual"'),
+        ('channel = "can0"', 'channel = "rwp-test-unwatched"'),
+        ("startup_timeout = 1.0", "startup_timeout = 0.2"),
+    ):
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / "authors-virtual.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["run", "--backend", "can", "--rig", "{rig}", "--arm", "--duration", "0.2"],
+        ["experiment", "steps", "--backend", "can", "--rig", "{rig}", "--arm", "--duration", "0.2"],
+    ],
+)
+def test_arming_a_rig_with_no_drive_side_watchdog_says_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str]
+) -> None:
+    """K2: with watchdog_timeout = 0 a killed loop leaves the last current on the drive."""
+    path = _unwatched_rig(tmp_path)
+    main([a.replace("{rig}", str(path)) for a in argv])
+    lines = capsys.readouterr().err.splitlines()
+    warned = [line for line in lines if "no drive-side watchdog" in line]
+    assert len(warned) == 1, lines
+    assert str(path) in warned[0] and "keeps the last current" in warned[0]
+    assert warned[0].endswith("(arming now)")
+
+
+def test_a_rig_with_its_watchdog_arms_without_the_warning(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = _rig_file(tmp_path)
+    main(["run", "--backend", "can", "--rig", str(path), "--arm", "--duration", "0.1"])
+    assert "drive-side watchdog" not in capsys.readouterr().err
+
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        (["--latency", "1e9"], "--latency: 1e+09 s is outside [0, 1] s"),
+        (["--garbage-rate", "1e9"], "--garbage-rate: 1e+09 1/s is outside [0, 10000] 1/s"),
+        (["--error-bits", "99999999999999999999"],
+         "--error-bits: 99999999999999999999 is outside [1, 4294967295]"),
+        (["--error-bits", "0"], "--error-bits: 0 is outside [1, 4294967295]"),
+        (["--kick-impulse", "1e300"], "--kick-impulse: 1e+300 N·m·s is outside"),
+        (["--kick-impulse", "-1e300"], "--kick-impulse: -1e+300 N·m·s is outside"),
+        (["--bitrate", "-5"], "--bitrate: -5 is outside [10000, 1000000]"),
+        (["--seed", "-1"], "--seed: -1 is outside [0, 4294967295]"),
+        (["--seed", str(2**32)], "--seed: 4294967296 is outside [0, 4294967295]"),
+    ],
+)  # fmt: skip
+def test_emulate_refuses_what_is_not_physical_in_one_line(
+    capsys: pytest.CaptureFixture[str], option: list[str], message: str
+) -> None:
+    """K6: each was accepted (a kick of 1e300 spun the emulated wheel to 3.8e301 rad/s)."""
+    assert main(["emulate", *option, "--duration", "0.1", "--interface", "virtual"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err and err.startswith("rwp-twin emulate: error:")
+
+
+def test_the_kick_bound_is_four_root_a1_of_pendulum_speed() -> None:
+    from rwp_twin.commands.emulate import MAX_KICK_SPEED_FACTOR, _check_kick
+    from rwp_twin.errors import UserError
+
+    params = rig()
+    high = MAX_KICK_SPEED_FACTOR * params.a1**0.5 * params.J
+    _check_kick(high, params)
+    _check_kick(-high, params)
+    with pytest.raises(UserError, match="--kick-impulse"):
+        _check_kick(high * (1 + 1e-9), params)
