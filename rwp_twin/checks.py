@@ -23,8 +23,10 @@ callers keep catching what they caught.
 from __future__ import annotations
 
 import contextlib
+import errno
 import math
 import os
+import stat
 import tomllib
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -286,16 +288,94 @@ def _writable_folder(where: str, target: Path) -> None:
         raise InvalidValue(f"{where}: {folder} is not writable")
 
 
-def read_toml(path: Path, error: type[UserError], kind: str) -> dict[str, Any]:
-    """A TOML file's tables; an unreadable, non-UTF-8 or too deeply nested file is ``error``."""
+MAX_TOML_BYTES = 1 << 20
+"""Largest parameter or rig file read [bytes] (1 MiB): the shipped ones are a few kB."""
+KERNEL_FOLDERS = (Path("/proc"), Path("/sys"), Path("/dev"))
+"""Folders whose files are kernel interfaces, not data: their reported size is no promise
+(/proc/self/environ says 0 bytes and has the environment; a read of /proc/kmsg waits for
+the kernel's next message for good), so nothing under them is read."""
+
+
+def _size(count: int) -> str:
+    """A byte count as the messages show it: ``2.1 GB (2147483648 bytes)``."""
+    for unit, scale in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if count >= scale:
+            return f"{count / scale:.3g} {unit} ({count} bytes)"
+    return f"{count} bytes"
+
+
+def _kind_of(mode: int) -> str | None:
+    """What a file that is not a regular file is, in words; None for a regular file."""
+    if stat.S_ISREG(mode):
+        return None
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    return "not a regular file"
+
+
+def read_user_file(path: str | os.PathLike[str], error: type[UserError], kind: str,
+                   budget: int) -> bytes:
+    """The bytes of the user's regular file ``path``, at most ``budget`` bytes.
+
+    Every reader of a file the user names goes through here. Refused with ``error`` and one
+    line naming the file and what is wrong with it, before anything is read: a path under
+    :data:`KERNEL_FOLDERS` (also through a symbolic link), a directory, FIFO, socket or
+    device, a file larger than ``budget``. The file is opened non-blocking and checked
+    again on the open descriptor, so a FIFO swapped in after the check cannot block the
+    caller either. No message quotes the file's content.
+    """
+    given = Path(path)
     try:
-        raw = path.read_bytes()
+        real = given.resolve()
+    except (OSError, RuntimeError):  # a symbolic-link loop
+        raise error(f"{given}: cannot resolve the path (a symbolic-link loop?)") from None
+    for folder in KERNEL_FOLDERS:
+        if real == folder or folder in real.parents:
+            raise error(f"{given}: is under {folder}, a kernel interface, not a {kind} file")
+    try:
+        info = os.stat(real)
     except FileNotFoundError:
-        raise error(f"{path}: no such {kind} file") from None
-    except IsADirectoryError:
-        raise error(f"{path}: is a directory, expected a {kind} file") from None
+        raise error(f"{given}: no such {kind} file") from None
     except OSError as exc:
-        raise error(f"{path}: cannot read: {exc.strerror}") from None
+        raise error(f"{given}: cannot read: {exc.strerror}") from None
+    what = _kind_of(info.st_mode)
+    if what is not None:
+        raise error(f"{given}: is {what}, expected a {kind} file")
+    if info.st_size > budget:
+        raise error(f"{given}: {_size(info.st_size)} is more than the {_size(budget)} a "
+                    f"{kind} file may have")
+    try:
+        fd = os.open(real, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
+    except OSError as exc:
+        raise error(f"{given}: cannot read: {exc.strerror}") from None
+    try:
+        opened = os.fstat(fd)
+        what = _kind_of(opened.st_mode)
+        if what is not None or (opened.st_dev, opened.st_ino) != (info.st_dev, info.st_ino):
+            raise error(f"{given}: changed while it was opened (now {what or 'another file'})")
+        with os.fdopen(fd, "rb", closefd=False) as handle:
+            raw = handle.read(budget + 1)  # a file that grew past the stat is still bounded
+    except OSError as exc:
+        if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
+            raise error(f"{given}: would block on reading, not a {kind} file") from None
+        raise error(f"{given}: cannot read: {exc.strerror}") from None
+    finally:
+        os.close(fd)
+    if len(raw) > budget:
+        raise error(f"{given}: more than the {_size(budget)} a {kind} file may have")
+    return raw
+
+
+def read_toml(path: Path, error: type[UserError], kind: str) -> dict[str, Any]:
+    """A TOML file's tables; an unreadable, non-UTF-8 or too deeply nested file is ``error``
+    (read by :func:`read_user_file` within :data:`MAX_TOML_BYTES`)."""
+    raw = read_user_file(path, error, kind, MAX_TOML_BYTES)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

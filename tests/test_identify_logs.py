@@ -90,7 +90,8 @@ def _write(tmp_path: Path, text: str) -> Path:
          "time is not increasing at sample 2"),
         (HEADER + "0,0,0,0,-3.14\n0.002,0,nan,0,-3.14\n", "current: not a finite number"),
         (HEADER + "0,0,0,0,-3.14\n0.002,0,0\n", "line 3: 3 fields"),
-        (HEADER + "0,0,0,0,-3.14\n0.002,0,zero,0,-3.14\n", "line 3: not a number"),
+        (HEADER + "0,0,0,0,-3.14\n0.002,0,zero,0,-3.14\n",
+         r"line 3: column 3 of 5 \(current\(A\)\): expected a number"),
         ("t,i,angle\n0,0,0\n1,0,0\n", "unknown CSV layout"),
     ],
 )
@@ -113,7 +114,7 @@ def test_the_cli_gives_one_line_and_exit_2_for_a_bad_log(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and str(path) in err and "Traceback" not in err
     assert main(["identify", str(tmp_path / "absent.csv")]) == 2
-    assert "no such file" in capsys.readouterr().err
+    assert "no such log file" in capsys.readouterr().err
 
 
 def test_a_recording_is_read_with_the_command_when_the_current_is_unknown(tmp_path):

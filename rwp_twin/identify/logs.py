@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rwp_twin import checks
 from rwp_twin.errors import UserError
 
 AUTHORS_HEADER = (
@@ -56,6 +57,14 @@ _UNIT_KIND = {"s": "s", "ms": "s", "us": "s", "A": "A", "mA": "A", "rad": "rad",
 CLAMPED_SPAN = 2e-3
 """A pendulum whose angle spans less than this [rad] over the whole log is clamped
 (three counts of the authors' 10 000-count encoder: quantisation, not motion)."""
+MAX_LOG_BYTES = 64 << 20
+"""Largest CSV log read [bytes] (64 MiB). The authors' logs are 0.2–1.2 MB (10 s at
+1–3 kHz); 64 MiB holds about ten minutes at 3 kHz, and parsing it takes about 1 GB."""
+LIMITS = {"time": 1e10, "current": 1e3, "reference": 1e3, "wheel": 1e9, "pendulum": 1e9}
+"""Largest magnitude of each signal a log may hold (SI: s, A, rad): time stamps up to about
+300 years (Unix epoch times pass), currents up to 1 kA (far beyond any rig's driver),
+angles up to 1e9 rad (a wheel at 10⁴ rad/s for a day). Larger values are not a
+measurement, and overflow the fit's arithmetic (1e300 became inf, then a traceback)."""
 
 
 class LogError(UserError):
@@ -136,6 +145,12 @@ def _check(file: str, t: np.ndarray, arrays: dict[str, np.ndarray]) -> None:
         if bad.size:
             raise LogError(f"{file}: {name}: not a finite number at sample {bad[0]} "
                            f"(of {len(values)})")
+    for name, values in {"time": t, **arrays}.items():
+        limit = LIMITS[name]
+        bad = np.flatnonzero(np.abs(values) > limit)
+        if bad.size:
+            raise LogError(f"{file}: {name}: {values[bad[0]]:.3g} at sample {bad[0]} is not a "
+                           f"measurement (the limit is ±{limit:g} {_ROLE_KIND[name]})")
     steps = np.diff(t)
     bad = np.flatnonzero(steps <= 0)
     if bad.size:
@@ -160,50 +175,102 @@ def _build(file: str, columns: dict[str, np.ndarray]) -> Log:
     )
 
 
-def _read_table(file: str, text: str) -> tuple[list[str], np.ndarray]:
-    """Header names and a float table from CSV text; LogError for anything not numeric."""
+def _read_table(file: str, text: str, known: Iterable[str] = ()) -> tuple[list[str], np.ndarray]:
+    """Header names and a float table from CSV text; LogError for anything not numeric.
+
+    The messages say where (line, column) and what was expected, never the text found
+    there: the file may be anything the user (or a page's visitor) named. A column is
+    named only when its header is one of ``known`` (what the user typed, or the authors'
+    header), since a header is the file's first line.
+    """
+    shown = {name.lower() for name in known}
     reader = csv.reader(io.StringIO(text))
     try:
         header = next(reader)
     except StopIteration:
         raise LogError(f"{file}: empty file") from None
+    except csv.Error as exc:
+        raise LogError(f"{file}: line 1: not CSV ({_csv_problem(exc)})") from None
     header = [h.strip() for h in header]
+    width = len(header)
+    body = text.split("\n", 1)[1] if "\n" in text else ""
+    table = _fast_table(body, width)
+    if table is not None:
+        return header, table
     rows: list[list[float]] = []
-    for line_no, row in enumerate(reader, start=2):
-        if not row or all(not cell.strip() for cell in row):
-            continue
-        if len(row) != len(header):
-            raise LogError(f"{file}: line {line_no}: {len(row)} fields, the header has "
-                           f"{len(header)}")
-        try:
-            rows.append([float(cell) for cell in row])
-        except ValueError:
-            raise LogError(f"{file}: line {line_no}: not a number in {row!r}") from None
-    table = np.array(rows, dtype=float).reshape(len(rows), len(header))
-    return header, table
+    try:
+        for line_no, row in enumerate(reader, start=2):
+            if not row or all(not cell.strip() for cell in row):
+                continue
+            if len(row) != width:
+                raise LogError(f"{file}: line {line_no}: {len(row)} fields, the header has "
+                               f"{width}")
+            values = []
+            for column, cell in enumerate(row):
+                try:
+                    values.append(float(cell))
+                except ValueError:
+                    label = header[column]
+                    named = f" ({label})" if label.lower() in shown else ""
+                    raise LogError(f"{file}: line {line_no}: column {column + 1} of {width}"
+                                   f"{named}: expected a number") from None
+            rows.append(values)
+    except csv.Error as exc:
+        raise LogError(f"{file}: line {reader.line_num}: not CSV ({_csv_problem(exc)})") from None
+    return header, np.array(rows, dtype=float).reshape(len(rows), width)
+
+
+def _csv_problem(exc: csv.Error) -> str:
+    """The csv module's complaint without the text it quotes (a field limit names a size)."""
+    message = str(exc)
+    return message.split("(")[0].strip() if "field larger" in message else "malformed"
+
+
+def _fast_table(body: str, width: int) -> np.ndarray | None:
+    """The rows of ``body`` parsed by numpy's C reader (a few times faster and leaner than
+    csv + float), or None when a row is not ``width`` plain numbers (then the slow path
+    finds and words the first bad one)."""
+    if not body.strip():
+        return np.zeros((0, width))
+    try:
+        table = np.loadtxt(io.StringIO(body), delimiter=",", dtype=float, ndmin=2,
+                           comments=None, quotechar='"')
+    except ValueError:
+        return None
+    return table if table.shape[1] == width else None
 
 
 def _column_index(file: str, header: list[str], name: str, role: str) -> int:
     if name in header:
         return header.index(name)
-    if name.isdigit() and int(name) < len(header):
-        return int(name)
-    raise LogError(f"{file}: no column {name!r} for {role} (columns: {', '.join(header)})")
+    # isdecimal, not isdigit: '²' is a digit to Python but no number int() reads.
+    if name.isascii() and name.isdecimal():
+        if int(name) < len(header):
+            return int(name)
+        raise LogError(f"{file}: --columns {role}: column index {name} is beyond the "
+                       f"{len(header)} columns (0-based)")
+    raise LogError(f"{file}: no column {name!r} for {role} in the header's {len(header)} "
+                   "columns (give the header text or a 0-based index)")
 
 
 def read_csv(path: str | Path, columns: dict[str, tuple[str, float]] | None = None) -> Log:
-    """A CSV log: the authors' five columns (recognised by the header) or a ``columns`` mapping."""
+    """A CSV log: the authors' five columns (recognised by the header) or a ``columns`` mapping.
+
+    Read by :func:`rwp_twin.checks.read_user_file` within :data:`MAX_LOG_BYTES`.
+    """
     file = str(path)
+    raw = checks.read_user_file(path, LogError, "log", MAX_LOG_BYTES)
     try:
-        text = Path(path).read_text(encoding="utf-8-sig")  # a spreadsheet's BOM is no header
-    except FileNotFoundError:
-        raise LogError(f"{file}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LogError(f"{file}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
-    header, table = _read_table(file, text)
+        text = raw.decode("utf-8-sig")  # a spreadsheet's BOM is no header
+    except UnicodeDecodeError as exc:
+        raise LogError(f"{file}: not UTF-8 text (byte {exc.start} of {len(raw)}); "
+                       "a CSV log is UTF-8 or ASCII") from None
+    typed = [name for name, _ in columns.values()] if columns else []
+    header, table = _read_table(file, text, [*AUTHORS_HEADER, *typed])
     if columns is None:
         if tuple(h.lower() for h in header) != tuple(h.lower() for h in AUTHORS_HEADER):
-            raise LogError(f"{file}: unknown CSV layout (header {','.join(header)!r}); "
+            raise LogError(f"{file}: unknown CSV layout (a header of {len(header)} columns that "
+                           f"is not the authors' {','.join(AUTHORS_HEADER)}); "
                            "give --columns time=...,current=...,wheel=...,pendulum=...")
         columns = {role: (str(i), 1.0)
                    for i, role in enumerate(("time", "reference", "current", "wheel", "pendulum"))}
