@@ -271,6 +271,59 @@ def output_file(where: str, path: str | os.PathLike[str]) -> Path:
     return target
 
 
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether ``a`` and ``b`` name one file: one resolved path (symbolic links followed),
+    or one inode (a hard link)."""
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist (yet): not the same file
+        return False
+
+
+def outputs_apart(outputs: Mapping[str, str | os.PathLike[str] | None],
+                  inputs: Sequence[str | os.PathLike[str]]) -> dict[str, Path]:
+    """The given ``outputs`` (option → path; None: not asked for) as :func:`output_file`
+    checks them, none of them one of the ``inputs`` nor inside an input folder (a
+    recording), nor two of them the same file; else :class:`InvalidValue` naming the
+    option. Called before any work, so that nothing the user has is written over.
+    """
+    checked: dict[str, Path] = {}
+    for where, given in outputs.items():
+        if given is None:
+            continue
+        target = output_file(where, given)
+        real = target.resolve()
+        for source in inputs:
+            src = Path(source)
+            inside = src.is_dir() and src.resolve() in real.parents
+            if inside or _same_file(target, src):
+                what = "inside the input" if inside else "the input"
+                raise InvalidValue(f"{where}: {target} is {what} {src}; writing there would "
+                                   "destroy it (choose another path)")
+        for other, path in checked.items():
+            if _same_file(target, path):
+                raise InvalidValue(f"{where}: {target} is the same file as {other}")
+        checked[where] = target
+    return checked
+
+
+def image_file(where: str, path: str | os.PathLike[str]) -> Path:
+    """A figure the command will write (:func:`output_file`) whose suffix names a format
+    matplotlib writes (png, pdf, svg, ...): checked before the work, not after it."""
+    target = output_file(where, path)
+    from matplotlib.backend_bases import FigureCanvasBase  # only when a figure is asked for
+
+    formats = sorted(FigureCanvasBase.get_supported_filetypes())
+    suffix = target.suffix.lower().lstrip(".")
+    if suffix not in formats:
+        got = f"'.{suffix}'" if suffix else "no suffix"
+        raise InvalidValue(f"{where}: {target}: {got} is not an image format that can be "
+                           f"written (one of {', '.join('.' + f for f in formats)})")
+    return target
+
+
 def new_directory(where: str, path: str | os.PathLike[str]) -> Path:
     """A directory the command will create: it does not exist and its parent is writable."""
     target = Path(path)

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from rwp_twin.runtime.recorder import recording_meta
 from rwp_twin.runtime.telemetry import COLUMN_NAMES, TELEMETRY_COLUMNS
@@ -31,3 +32,15 @@ def write_recording(path: Path, t: np.ndarray, current: np.ndarray, wheel: np.nd
                comments="")
     (path / "events.jsonl").write_text('{"kind": "recording", "what": "end"}\n')
     return path
+
+
+@pytest.fixture
+def no_fit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The fit and the estimators fail the test when reached: checks come before work."""
+    from rwp_twin.identify import fit as fit_module
+
+    def reached(*_args: object, **_kwargs: object) -> None:
+        raise AssertionError("the work started before the outputs were checked")
+
+    monkeypatch.setattr(fit_module, "fit", reached)
+    monkeypatch.setattr("rwp_twin.identify.offline.run_estimator", reached)

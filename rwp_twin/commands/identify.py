@@ -7,9 +7,10 @@ import math
 from pathlib import Path
 from typing import Any
 
+from rwp_twin import checks
 from rwp_twin.commands.common import add_params_options, write_json
 from rwp_twin.errors import UserError
-from rwp_twin.identify.logs import parse_columns, read_logs
+from rwp_twin.identify.logs import expand_paths, parse_columns, read_logs
 from rwp_twin.identify.model import LUMPED_NAMES, LUMPED_UNITS
 from rwp_twin.params import Params, params_to_toml, resolve
 
@@ -64,6 +65,18 @@ def parse_fix(items: list[str]) -> tuple[dict[str, float], float | None]:
     return fixed, torque_constant
 
 
+def check_outputs(args: argparse.Namespace, inputs: list[str]) -> None:
+    """``--out``, ``--json`` and ``--plot`` writable, none of them an input (a log, a file in
+    a recording, the ``--params`` file) nor each other, the figure's suffix one matplotlib
+    writes: UserError before any work (the old order fitted first and then overwrote the
+    measured log, or failed on a directory or a '.csv' figure after the fit)."""
+    sources = [*inputs, *([args.params] if getattr(args, "params", None) else [])]
+    outputs = {"--out": getattr(args, "out", None), "--json": args.json, "--plot": args.plot}
+    checks.outputs_apart(outputs, sources)
+    if args.plot:
+        checks.image_file("--plot", args.plot)
+
+
 def _base_params(args: argparse.Namespace, torque_constant: float | None) -> Params:
     # The authors' rig is the natural base for measured logs: its weighed masses are kept.
     base = resolve(args.preset or ("rig" if args.params is None else None), args.params)
@@ -105,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
     fixed, torque_constant = parse_fix(args.fix)
     base = _base_params(args, torque_constant)
     columns = parse_columns(args.columns) if args.columns else None
+    check_outputs(args, expand_paths([*args.logs, *args.validate]))
     logs = read_logs(args.logs, columns)
     held_out = read_logs(args.validate, columns) if args.validate else []
     result = fit(logs, lumped_of(base), fixed)
