@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from rwp_twin.cli import main
-from rwp_twin.identify.logs import CLAMPED_SPAN, read_log
+from rwp_twin.identify.logs import CLAMPED_SPREAD, read_log, robust_spread
 from rwp_twin.params import load_params, rig
 from rwp_twin.runtime.recorder import load_recording
 from tests.rig_files import with_slack
@@ -164,7 +164,7 @@ def test_identify_takes_the_kind_an_experiment_recorded_not_the_look_of_its_trac
                           "--rate", "500", "--record", str(recording)) == 0  # fmt: skip
     capsys.readouterr()
     log = read_log(recording)
-    assert np.ptp(log.theta) < CLAMPED_SPAN
+    assert robust_spread(log.theta) < CLAMPED_SPREAD
     assert (log.kind, log.experiment) == ("free-swing", "free-swing")
     # What a rig's run with --clamped records (the simulated plant has no clamp).
     meta_path = recording / "meta.json"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -133,6 +134,11 @@ def run(args: argparse.Namespace) -> int:
     stderr["current_lag"] = result.current_lag_stderr
     print(f"rwp-twin identify: {len(logs)} log(s), "
           + ", ".join(f"{Path(log.file).name} ({log.kind})" for log in logs))
+    for log in logs:
+        print(f"  {Path(log.file).name}: {log.kind} ({log.kind_reason()})")
+        note = log.kind_warning()
+        if note is not None:
+            print(f"warning: {note}", file=sys.stderr)
     for name in LUMPED_NAMES:
         if name in result.not_identifiable:
             note = "not identifiable from these logs" + (

@@ -54,9 +54,14 @@ _ROLE_KIND = {"time": "s", "current": "A", "reference": "A", "wheel": "rad", "pe
 _UNIT_KIND = {"s": "s", "ms": "s", "us": "s", "A": "A", "mA": "A", "rad": "rad", "deg": "rad",
               "rev": "rad"}
 
-CLAMPED_SPAN = 2e-3
-"""A pendulum whose angle spans less than this [rad] over the whole log is clamped
-(three counts of the authors' 10 000-count encoder: quantisation, not motion)."""
+CLAMPED_SPREAD = 5e-3
+"""A pendulum whose robust spread of angle (:func:`robust_spread`) is below this [rad] did
+not swing: it is clamped. Eight counts of the authors' 10 000-count encoder, so that
+quantisation and a noisy encoder's flicker of a count or two (which the peak-to-peak span
+counts in full) are not taken for motion, while the chirps' 0.2 rad swing is far above."""
+CLAMPED_SWING = 0.05
+"""A log declared clamped whose pendulum's robust spread exceeds this [rad] (about 3°) swung:
+it is fitted as declared, with a warning that the declaration looks wrong."""
 MAX_LOG_BYTES = 64 << 20
 """Largest CSV log read [bytes] (64 MiB). The authors' logs are 0.2–1.2 MB (10 s at
 1–3 kHz); 64 MiB holds about ten minutes at 3 kHz, and parsing it takes about 1 GB."""
@@ -65,6 +70,13 @@ LIMITS = {"time": 1e10, "current": 1e3, "reference": 1e3, "wheel": 1e9, "pendulu
 300 years (Unix epoch times pass), currents up to 1 kA (far beyond any rig's driver),
 angles up to 1e9 rad (a wheel at 10⁴ rad/s for a day). Larger values are not a
 measurement, and overflow the fit's arithmetic (1e300 became inf, then a traceback)."""
+
+
+def robust_spread(values: np.ndarray) -> float:
+    """The spread of ``values`` that a few outlying samples do not set: the range of the
+    middle 90 % (5th to 95th percentile) [same unit]."""
+    low, high = np.percentile(values, [5.0, 95.0])
+    return float(high - low)
 
 
 class LogError(UserError):
@@ -99,7 +111,36 @@ class Log:
         pendulum did not move (θ constant)."""
         if self.declared_kind is not None:
             return self.declared_kind
-        return "clamped" if float(np.ptp(self.theta)) < CLAMPED_SPAN else "free-swing"
+        return "clamped" if robust_spread(self.theta) < CLAMPED_SPREAD else "free-swing"
+
+    def kind_warning(self) -> str | None:
+        """A line saying why the kind looks wrong, or None: a log declared clamped whose
+        pendulum swung more than :data:`CLAMPED_SWING`, or a judged-clamped log whose
+        peak-to-peak span (only a few samples) exceeds the robust spread by far."""
+        spread = robust_spread(self.theta)
+        if self.declared_kind == "clamped" and spread > CLAMPED_SWING:
+            return (f"{self.file}: declared clamped, but the pendulum angle spreads "
+                    f"{spread:.3g} rad (5th to 95th percentile, more than {CLAMPED_SWING:g}): "
+                    "it swung; fitted as clamped, so θ is not fitted: check the recording")
+        if self.declared_kind is None and self.kind == "clamped" \
+                and float(np.ptp(self.theta)) > 2 * CLAMPED_SPREAD:
+            return (f"{self.file}: judged clamped (the pendulum angle spreads {spread:.3g} rad, "
+                    f"5th to 95th percentile, less than {CLAMPED_SPREAD:g}) although it spans "
+                    f"{float(np.ptp(self.theta)):.3g} rad peak to peak: outlying samples or a "
+                    "noisy encoder, not a swing")
+        return None
+
+    def kind_reason(self) -> str:
+        """Why the log is taken for its kind, in words."""
+        if self.declared_kind is not None:
+            return "as the recording declares"
+        return (f"judged: the pendulum angle spreads {robust_spread(self.theta):.3g} rad, 5th to "
+                f"95th percentile; below {CLAMPED_SPREAD:g} rad is clamped")
+
+    @property
+    def median_step(self) -> float:
+        """Median sample interval [s]."""
+        return float(np.median(np.diff(self.t)))
 
     @property
     def duration(self) -> float:
