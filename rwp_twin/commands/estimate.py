@@ -10,7 +10,7 @@ from rwp_twin.commands.common import add_params_options, write_json
 from rwp_twin.commands.run import _estimator_options
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
-from rwp_twin.identify.logs import expand_paths, parse_columns, read_logs
+from rwp_twin.identify.logs import expand_paths, parse_columns, read_logs, usable_pieces
 from rwp_twin.params import resolve
 
 DEFAULT_SETTLE = 1.0
@@ -50,10 +50,12 @@ def run(args: argparse.Namespace) -> int:
     params = resolve(args.preset or ("rig" if args.params is None else None), args.params)
     options = _estimator_options(args.estimator_option)
     columns = parse_columns(args.columns) if args.columns else None
-    from rwp_twin.commands.identify import check_outputs
+    from rwp_twin.commands.identify import _warn, check_outputs
 
     check_outputs(args, expand_paths(args.logs))
-    logs = read_logs(args.logs, columns)
+    # Cut at gaps, too short refused: one late row asked the references' grid for terabytes.
+    logs, warnings = usable_pieces(read_logs(args.logs, columns))
+    _warn(warnings)
     results = []
     print(f"rwp-twin estimate: {args.estimator} on {len(logs)} log(s), RMS after "
           f"{args.settle:g} s against smoothed finite differences")

@@ -11,8 +11,8 @@ from typing import Any
 from rwp_twin import checks
 from rwp_twin.commands.common import add_params_options, write_json
 from rwp_twin.errors import UserError
-from rwp_twin.identify.logs import expand_paths, parse_columns, read_logs
-from rwp_twin.identify.model import LUMPED_NAMES, LUMPED_UNITS
+from rwp_twin.identify.logs import expand_paths, parse_columns, read_logs, time_unit_hint
+from rwp_twin.identify.model import LUMPED_NAMES, LUMPED_UNITS, check_fixed
 from rwp_twin.params import Params, params_to_toml, resolve
 
 TORQUE_CONSTANT_NAMES = ("k", "torque_constant")
@@ -57,13 +57,19 @@ def parse_fix(items: list[str]) -> tuple[dict[str, float], float | None]:
         if name in TORQUE_CONSTANT_NAMES:
             if value <= 0:
                 raise UserError(f"--fix {item!r}: the torque constant must be positive")
-            torque_constant = value
+            torque_constant = checks.positive(f"--fix {name}", value, MAX_TORQUE_CONSTANT,
+                                              "N·m/A")
         elif name in LUMPED_NAMES:
             fixed[name] = value
         else:
             raise UserError(f"--fix {name!r}: unknown constant (expected k or one of "
                             f"{', '.join(LUMPED_NAMES)})")
-    return fixed, torque_constant
+    return check_fixed(fixed), torque_constant
+
+
+MAX_TORQUE_CONSTANT = 10.0
+"""Largest torque constant ``--fix k`` accepts [N·m/A]: the rig's motor has 0.037, large
+servo motors about 1."""
 
 
 def check_outputs(args: argparse.Namespace, inputs: list[str]) -> None:
@@ -76,6 +82,11 @@ def check_outputs(args: argparse.Namespace, inputs: list[str]) -> None:
     checks.outputs_apart(outputs, sources)
     if args.plot:
         checks.image_file("--plot", args.plot)
+
+
+def _warn(lines: list[str]) -> None:
+    for line in lines:
+        print(f"warning: {line}", file=sys.stderr)
 
 
 def _base_params(args: argparse.Namespace, torque_constant: float | None) -> Params:
@@ -123,7 +134,14 @@ def run(args: argparse.Namespace) -> int:
     logs = read_logs(args.logs, columns)
     held_out = read_logs(args.validate, columns) if args.validate else []
     result = fit(logs, lumped_of(base), fixed)
-    params = params_of(result.lumped, base)
+    _warn(result.warnings)
+    try:
+        params = params_of(result.lumped, base)
+    except UserError as exc:
+        hints = [h for h in (time_unit_hint(log) for log in logs) if h]
+        if not hints:
+            raise
+        raise UserError(f"{exc} (the time unit? {hints[0]})") from None
     coulomb = coulomb_torques(result.lumped, params.motor.torque_constant)
     fit_rows = result.rms()
     validation = [predict(log, result.lumped) for log in held_out]
@@ -136,9 +154,8 @@ def run(args: argparse.Namespace) -> int:
           + ", ".join(f"{Path(log.file).name} ({log.kind})" for log in logs))
     for log in logs:
         print(f"  {Path(log.file).name}: {log.kind} ({log.kind_reason()})")
-        note = log.kind_warning()
-        if note is not None:
-            print(f"warning: {note}", file=sys.stderr)
+    if len(result.logs) != len(logs):
+        print(f"  fitted as {len(result.logs)} pieces (cut at gaps, see the warnings)")
     for name in LUMPED_NAMES:
         if name in result.not_identifiable:
             note = "not identifiable from these logs" + (

@@ -17,6 +17,9 @@ from scipy.signal import savgol_filter
 DEFAULT_WINDOW = 0.06
 """Savitzky–Golay window [s]."""
 POLY_ORDER = 3
+GRID_FACTOR = 4
+"""Most points of the uniform grid per sample of the log: an even log needs one, the vise
+logs' 0.28–0.76 ms steps about 1.5."""
 """Order of the local polynomial: exact for cubics, so θ̈ of a smooth swing is unbiased."""
 
 
@@ -25,6 +28,9 @@ def smoothed_derivatives(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(y, ẏ, ÿ) smoothed, on the times ``t`` [s]; ``window`` [s] of the local fit."""
     step = float(np.median(np.diff(t)))
+    # The grid at the median step over a log with a long gap asked for terabytes (one row
+    # 1e8 s late); no grid is finer than needed for GRID_FACTOR points per sample.
+    step = max(step, float(t[-1] - t[0]) / (GRID_FACTOR * len(t)))
     grid = np.arange(t[0], t[-1] + 0.5 * step, step)
     resampled = np.interp(grid, t, y)
     longest = len(grid) if len(grid) % 2 else len(grid) - 1

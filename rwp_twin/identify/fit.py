@@ -28,8 +28,8 @@ from scipy.optimize import least_squares, minimize_scalar
 from rwp_twin.errors import UserError
 from rwp_twin.identify import model
 from rwp_twin.identify.derivatives import smoothed_derivatives
-from rwp_twin.identify.logs import Log
-from rwp_twin.identify.model import LUMPED_NAMES, Lumped
+from rwp_twin.identify.logs import Log, usable_pieces
+from rwp_twin.identify.model import LUMPED_NAMES, PHYSICAL, Lumped, check_fixed
 
 THETA_SCALE = 0.01
 """Residual scale of θ [rad]: the misfit weighs θ errors 100× more than wheel errors of
@@ -42,10 +42,8 @@ DIVERGED = 1e3
 NOT_IDENTIFIABLE = 1e-7
 """A direction of the scaled Jacobian whose singular value is below this fraction of the
 largest does not change the misfit: the files do not determine it."""
-LOWER = {"a1": 0.0, "b1": -math.inf, "b2": 1e-6, "pendulum_viscous": 0.0,
-         "pendulum_coulomb": 0.0, "wheel_viscous": 0.0, "wheel_coulomb": 0.0}
-UPPER = {"a1": math.inf, "b1": -1e-6, "b2": math.inf, "pendulum_viscous": math.inf,
-         "pendulum_coulomb": math.inf, "wheel_viscous": math.inf, "wheel_coulomb": math.inf}
+LOWER = {n: low for n, (low, _) in PHYSICAL.items()}
+UPPER = {n: high for n, (_, high) in PHYSICAL.items()}
 
 
 FIT_STEP = 1e-3
@@ -102,8 +100,8 @@ class Prepared:
 
     def simulate(self, p: np.ndarray) -> np.ndarray:
         """Rows (θ, θ̇, θ_r, θ̇_r) of the open-loop response with constants ``p``."""
-        return model.simulate(p, self.kind, self.log.t, self.log.current, self.x0,
-                              model.substeps_for(p, self.max_step))
+        return model.simulate(p, self.kind, self.log.t, self.log.current, self.x0, 1,
+                              model.stable_step(p))
 
 
 @dataclass
@@ -121,7 +119,10 @@ class FitResult:
     """First-order lag reference → measured current [s], when the logs have a reference."""
     current_lag_stderr: float | None
     logs: list[Log] = field(repr=False)
+    """The logs fitted: the given ones, cut at gaps (:func:`usable_pieces`)."""
     evaluations: int = 0
+    warnings: list[str] = field(default_factory=list)
+    """Lines to show the user: gaps cut, samples left out, doubtful kinds and time units."""
 
     def rms(self) -> list[dict[str, float | str]]:
         """Per log: kind, θ RMS and wheel-angle RMS of the open-loop fit [rad], every sample."""
@@ -276,6 +277,10 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
     if unknown:
         raise UserError(f"--fix {unknown[0]}: not a lumped constant "
                         f"(one of {', '.join(LUMPED_NAMES)})")
+    check_fixed(fixed)
+    # A gap in a log is no interval to integrate across (one late row cost minutes), and a
+    # few samples identify nothing: cut and drop here, for every caller of the fit.
+    logs, warnings = usable_pieces(logs)
     not_identifiable: list[str] = []
     if not any(log.kind == "free-swing" for log in logs):
         # Clamped runs only: the pendulum never moves, so gravity and the pivot are invisible,
@@ -298,6 +303,7 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
         p[index] = q
         return p
 
+    # The prior's own constants (a --params file) may lie outside: the start is clipped in.
     q0 = np.clip(base[index], lower, upper)
     evaluations = 0
     if free_names:
@@ -329,4 +335,5 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
         current_lag_stderr=tau_err,
         logs=logs,
         evaluations=evaluations,
+        warnings=warnings,
     )

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
@@ -70,6 +71,14 @@ LIMITS = {"time": 1e10, "current": 1e3, "reference": 1e3, "wheel": 1e9, "pendulu
 300 years (Unix epoch times pass), currents up to 1 kA (far beyond any rig's driver),
 angles up to 1e9 rad (a wheel at 10⁴ rad/s for a day). Larger values are not a
 measurement, and overflow the fit's arithmetic (1e300 became inf, then a traceback)."""
+GAP_FACTOR = 50.0
+"""A sample interval longer than this many median steps is a gap in the recording: the fit
+and the estimators cut the log there rather than integrate across it."""
+MIN_SAMPLES = 50
+"""Fewest samples a log (or a piece of it between gaps) needs to be fitted or estimated on:
+the smoothed derivatives fit a cubic over a window; three samples 'identified' nonsense."""
+MIN_DURATION = 0.3
+"""Shortest log (or piece) fitted or estimated on [s]: five 60 ms smoothing windows."""
 
 
 def robust_spread(values: np.ndarray) -> float:
@@ -394,3 +403,83 @@ def read_logs(paths: Iterable[str], columns: dict[str, tuple[str, float]] | None
               ) -> list[Log]:
     """Every log named by ``paths`` (see :func:`expand_paths`)."""
     return [read_log(p, columns) for p in expand_paths(paths)]
+
+
+def split_at_gaps(log: Log) -> tuple[list[Log], list[str]]:
+    """``log`` cut at every interval longer than :data:`GAP_FACTOR` median steps, and one
+    warning line per cut saying where it is (sample index and time)."""
+    steps = np.diff(log.t)
+    median = float(np.median(steps))
+    gaps = np.flatnonzero(steps > GAP_FACTOR * median)
+    if not gaps.size:
+        return [log], []
+    warnings = [
+        f"{log.file}: a gap of {steps[i]:.6g} s ({steps[i] / median:.3g} median steps) after "
+        f"sample {i} (t = {log.t[i]:.6g} s, next {log.t[i + 1]:.6g} s); the log is cut there"
+        for i in gaps[:5]
+    ]
+    if gaps.size > 5:
+        warnings.append(f"{log.file}: {gaps.size - 5} more gaps like these; cut at each")
+    bounds = [0, *(int(i) + 1 for i in gaps), len(log.t)]
+    pieces = [_piece(log, lo, hi) for lo, hi in itertools.pairwise(bounds)]
+    return pieces, warnings
+
+
+def _piece(log: Log, lo: int, hi: int) -> Log:
+    part = slice(lo, hi)
+    return replace(log, t=log.t[part], current=log.current[part], wheel=log.wheel[part],
+                   theta=log.theta[part],
+                   reference=None if log.reference is None else log.reference[part])
+
+
+def _long_enough(log: Log) -> bool:
+    return len(log.t) >= MIN_SAMPLES and log.duration >= MIN_DURATION
+
+
+def usable_pieces(logs: Iterable[Log]) -> tuple[list[Log], list[str]]:
+    """The logs cut at gaps (:func:`split_at_gaps`), pieces too short to use dropped, and the
+    warning lines to show (gaps, dropped pieces, doubtful kinds and time units).
+
+    LogError naming the file when a log has no piece of :data:`MIN_SAMPLES` samples over
+    :data:`MIN_DURATION` seconds.
+    """
+    out: list[Log] = []
+    warnings: list[str] = []
+    for log in logs:
+        pieces, notes = split_at_gaps(log)
+        kept = [p for p in pieces if _long_enough(p)]
+        if not kept:
+            longest = max(pieces, key=lambda p: len(p.t))
+            where = " between its gaps" if len(pieces) > 1 else ""
+            raise LogError(f"{log.file}: {len(longest.t)} samples over {longest.duration:.3g} s"
+                           f"{where}; a fit or estimate needs at least {MIN_SAMPLES} samples "
+                           f"over {MIN_DURATION:g} s")
+        warnings += notes
+        dropped = sum(len(p.t) for p in pieces if not _long_enough(p))
+        if dropped:
+            warnings.append(f"{log.file}: {dropped} sample(s) in pieces shorter than "
+                            f"{MIN_SAMPLES} samples or {MIN_DURATION:g} s are left out")
+        for piece in kept:
+            note = piece.kind_warning()
+            if note is not None and note not in warnings:
+                warnings.append(note)
+        hint = time_unit_hint(log)
+        if hint is not None:
+            warnings.append(hint)
+        out += kept
+    return out, warnings
+
+
+SLOW_STEP = 0.05
+"""A median sample step above this [s] (slower than 20 Hz) is no rig log in seconds: the
+authors' logs step 0.3–2 ms, so it is most likely a time column in milliseconds."""
+
+
+def time_unit_hint(log: Log) -> str | None:
+    """A line suggesting the time unit when the median step is implausible, else None."""
+    step = log.median_step
+    if step > SLOW_STEP:
+        return (f"{log.file}: the median time step is {step:.6g} s (slower than "
+                f"{1 / SLOW_STEP:g} Hz): if the time column is in milliseconds, map it as "
+                "--columns time=NAME:ms")
+    return None

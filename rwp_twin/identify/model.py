@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from rwp_twin import checks
+
 LUMPED_NAMES = (
     "a1",
     "b1",
@@ -42,6 +44,33 @@ LUMPED_UNITS = {
     "wheel_viscous": "1/s",
     "wheel_coulomb": "rad/s^2",
 }
+
+PHYSICAL = {
+    "a1": (0.0, 1e4),
+    "b1": (-1e4, -1e-6),
+    "b2": (1e-6, 1e5),
+    "pendulum_viscous": (0.0, 100.0),
+    "pendulum_coulomb": (0.0, 1e3),
+    "wheel_viscous": (0.0, 100.0),
+    "wheel_coulomb": (0.0, 1e4),
+}
+"""Range of each lumped constant that a rig can have (units as LUMPED_UNITS); the fit's
+bounds and what ``--fix`` accepts. The authors' rig: a1 = 49, b1 = −1.5, b2 = 31,
+viscous 0.04 and 0.02, Coulomb 0 and 2.2. a1 = g/l of a point pendulum is 1e4 at l = 1 mm;
+|b1| = k/J and b2 reach 1e4–1e5 only for a pendulum of a few grams; a viscous rate of
+100/s stops a joint in 10 ms; Coulomb decelerations of 1e3 (pivot, 20× the rig's gravity
+term) and 1e4 rad/s² (bearing) hold any rig still. They also bound a simulation's cost:
+the friction slopes set the RK4 sub-steps (:func:`stable_step`), ≤ 200 per 1 ms sample."""
+
+
+def check_fixed(fixed: dict[str, float], where: str = "--fix") -> dict[str, float]:
+    """``fixed`` with every value inside its :data:`PHYSICAL` range, else a UserError
+    (``where`` names the option or field for the user)."""
+    for name, value in fixed.items():
+        low, high = PHYSICAL[name]
+        checks.in_range(f"{where} {name}", value, low, high, LUMPED_UNITS[name])
+    return fixed
+
 
 PENDULUM_COULOMB_SPEED = 0.01
 """v_p: velocity scale of the pivot's tanh friction law [rad/s]; the pendulum encoder
@@ -82,13 +111,29 @@ class Lumped:
         return {n: getattr(self, n) for n in LUMPED_NAMES}
 
 
-def substeps_for(p: np.ndarray, dt_max: float) -> int:
-    """RK4 sub-steps per sample interval of at most ``dt_max`` [s] for the friction slopes."""
+MAX_SUBSTEPS = 1000
+"""Most RK4 sub-steps one sample interval takes: a bound on the cost of one simulation
+(with the fit's friction bounds and the logs cut at gaps, no real interval needs it; an
+interval that would is integrated with this many and may diverge, which the fit reads as a
+miss, rather than run for hours)."""
+
+
+def stable_step(p: np.ndarray) -> float:
+    """Longest RK4 sub-step [s] the friction slopes of ``p`` allow (STIFFNESS_STEP_FACTOR
+    over the largest slope of the friction laws)."""
     slope_p = abs(p[4]) / PENDULUM_COULOMB_SPEED + abs(p[3])
     # The bearing's friction reaches the wheel through (b1 + b2)/b2 ≤ 1 when clamped, 1 free.
     slope_w = abs(p[6]) / WHEEL_COULOMB_SPEED + abs(p[5])
     slope = max(slope_p, slope_w, 1e-12)
-    return max(1, math.ceil(dt_max * slope / STIFFNESS_STEP_FACTOR))
+    return STIFFNESS_STEP_FACTOR / slope
+
+
+def substeps_for(p: np.ndarray, dt_max: float) -> int:
+    """RK4 sub-steps for one sample interval of ``dt_max`` [s] with the friction slopes of
+    ``p``, at most :data:`MAX_SUBSTEPS`."""
+    ratio = dt_max / stable_step(p)
+    return int(max(1, min(MAX_SUBSTEPS, math.ceil(ratio)))) if math.isfinite(ratio) \
+        else MAX_SUBSTEPS
 
 
 @njit(cache=True)
@@ -107,24 +152,33 @@ def _accel(p: np.ndarray, kind: int, theta: float, theta_dot: float, wheel_speed
 
 @njit(cache=True)
 def simulate(p: np.ndarray, kind: int, t: np.ndarray, current: np.ndarray, x0: np.ndarray,
-             substeps: int) -> np.ndarray:
+             substeps: int, max_step: float = math.inf) -> np.ndarray:
     """Open-loop response on the log's own time stamps; rows (θ, θ̇, θ_r, θ̇_r).
 
     The current is linear between its samples (the drive reports it at the
-    sample times); each interval takes ``substeps`` RK4 steps. A state that
-    leaves the finite numbers stays NaN (the optimiser reads that as a miss).
+    sample times). Each interval takes at least ``substeps`` RK4 steps, and as many
+    more as keep each step within ``max_step`` [s] (:func:`stable_step`), sized to
+    that interval alone: one long interval no longer multiplies the cost of all the
+    others. At most :data:`MAX_SUBSTEPS` per interval. A state that leaves the finite
+    numbers stays NaN (the optimiser reads that as a miss).
     """
     n = t.shape[0]
     out = np.empty((n, 4))
     th, thd, wh, whd = x0[0], x0[1], x0[2], x0[3]
     out[0, 0], out[0, 1], out[0, 2], out[0, 3] = th, thd, wh, whd
     for i in range(n - 1):
-        h = (t[i + 1] - t[i]) / substeps
+        dt = t[i + 1] - t[i]
+        need = float(substeps)
+        if dt / max_step > need:  # a float: an enormous ratio cannot overflow an int
+            need = dt / max_step
+        interval_steps = MAX_SUBSTEPS if need >= MAX_SUBSTEPS else max(1, math.ceil(need))
+        h = dt / interval_steps
+        substeps_here = interval_steps
         i0, i1 = current[i], current[i + 1]
-        for s in range(substeps):
-            f0 = s / substeps
-            fm = (s + 0.5) / substeps
-            f1 = (s + 1.0) / substeps
+        for s in range(substeps_here):
+            f0 = s / substeps_here
+            fm = (s + 0.5) / substeps_here
+            f1 = (s + 1.0) / substeps_here
             c0 = i0 + (i1 - i0) * f0
             cm = i0 + (i1 - i0) * fm
             c1 = i0 + (i1 - i0) * f1
