@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rwp_twin import checks
 from rwp_twin.errors import UserError
 
 AUTHORS_HEADER = (
@@ -53,9 +55,37 @@ _ROLE_KIND = {"time": "s", "current": "A", "reference": "A", "wheel": "rad", "pe
 _UNIT_KIND = {"s": "s", "ms": "s", "us": "s", "A": "A", "mA": "A", "rad": "rad", "deg": "rad",
               "rev": "rad"}
 
-CLAMPED_SPAN = 2e-3
-"""A pendulum whose angle spans less than this [rad] over the whole log is clamped
-(three counts of the authors' 10 000-count encoder: quantisation, not motion)."""
+CLAMPED_SPREAD = 5e-3
+"""A pendulum whose robust spread of angle (:func:`robust_spread`) is below this [rad] did
+not swing: it is clamped. Eight counts of the authors' 10 000-count encoder, so that
+quantisation and a noisy encoder's flicker of a count or two (which the peak-to-peak span
+counts in full) are not taken for motion, while the chirps' 0.2 rad swing is far above."""
+CLAMPED_SWING = 0.05
+"""A log declared clamped whose pendulum's robust spread exceeds this [rad] (about 3°) swung:
+it is fitted as declared, with a warning that the declaration looks wrong."""
+MAX_LOG_BYTES = 64 << 20
+"""Largest CSV log read [bytes] (64 MiB). The authors' logs are 0.2–1.2 MB (10 s at
+1–3 kHz); 64 MiB holds about ten minutes at 3 kHz, and parsing it takes about 1 GB."""
+LIMITS = {"time": 1e10, "current": 1e3, "reference": 1e3, "wheel": 1e9, "pendulum": 1e9}
+"""Largest magnitude of each signal a log may hold (SI: s, A, rad): time stamps up to about
+300 years (Unix epoch times pass), currents up to 1 kA (far beyond any rig's driver),
+angles up to 1e9 rad (a wheel at 10⁴ rad/s for a day). Larger values are not a
+measurement, and overflow the fit's arithmetic (1e300 became inf, then a traceback)."""
+GAP_FACTOR = 50.0
+"""A sample interval longer than this many median steps is a gap in the recording: the fit
+and the estimators cut the log there rather than integrate across it."""
+MIN_SAMPLES = 50
+"""Fewest samples a log (or a piece of it between gaps) needs to be fitted or estimated on:
+the smoothed derivatives fit a cubic over a window; three samples 'identified' nonsense."""
+MIN_DURATION = 0.3
+"""Shortest log (or piece) fitted or estimated on [s]: five 60 ms smoothing windows."""
+
+
+def robust_spread(values: np.ndarray) -> float:
+    """The spread of ``values`` that a few outlying samples do not set: the range of the
+    middle 90 % (5th to 95th percentile) [same unit]."""
+    low, high = np.percentile(values, [5.0, 95.0])
+    return float(high - low)
 
 
 class LogError(UserError):
@@ -90,7 +120,36 @@ class Log:
         pendulum did not move (θ constant)."""
         if self.declared_kind is not None:
             return self.declared_kind
-        return "clamped" if float(np.ptp(self.theta)) < CLAMPED_SPAN else "free-swing"
+        return "clamped" if robust_spread(self.theta) < CLAMPED_SPREAD else "free-swing"
+
+    def kind_warning(self) -> str | None:
+        """A line saying why the kind looks wrong, or None: a log declared clamped whose
+        pendulum swung more than :data:`CLAMPED_SWING`, or a judged-clamped log whose
+        peak-to-peak span (only a few samples) exceeds the robust spread by far."""
+        spread = robust_spread(self.theta)
+        if self.declared_kind == "clamped" and spread > CLAMPED_SWING:
+            return (f"{self.file}: declared clamped, but the pendulum angle spreads "
+                    f"{spread:.3g} rad (5th to 95th percentile, more than {CLAMPED_SWING:g}): "
+                    "it swung; fitted as clamped, so θ is not fitted: check the recording")
+        if self.declared_kind is None and self.kind == "clamped" \
+                and float(np.ptp(self.theta)) > 2 * CLAMPED_SPREAD:
+            return (f"{self.file}: judged clamped (the pendulum angle spreads {spread:.3g} rad, "
+                    f"5th to 95th percentile, less than {CLAMPED_SPREAD:g}) although it spans "
+                    f"{float(np.ptp(self.theta)):.3g} rad peak to peak: outlying samples or a "
+                    "noisy encoder, not a swing")
+        return None
+
+    def kind_reason(self) -> str:
+        """Why the log is taken for its kind, in words."""
+        if self.declared_kind is not None:
+            return "as the recording declares"
+        return (f"judged: the pendulum angle spreads {robust_spread(self.theta):.3g} rad, 5th to "
+                f"95th percentile; below {CLAMPED_SPREAD:g} rad is clamped")
+
+    @property
+    def median_step(self) -> float:
+        """Median sample interval [s]."""
+        return float(np.median(np.diff(self.t)))
 
     @property
     def duration(self) -> float:
@@ -136,6 +195,12 @@ def _check(file: str, t: np.ndarray, arrays: dict[str, np.ndarray]) -> None:
         if bad.size:
             raise LogError(f"{file}: {name}: not a finite number at sample {bad[0]} "
                            f"(of {len(values)})")
+    for name, values in {"time": t, **arrays}.items():
+        limit = LIMITS[name]
+        bad = np.flatnonzero(np.abs(values) > limit)
+        if bad.size:
+            raise LogError(f"{file}: {name}: {values[bad[0]]:.3g} at sample {bad[0]} is not a "
+                           f"measurement (the limit is ±{limit:g} {_ROLE_KIND[name]})")
     steps = np.diff(t)
     bad = np.flatnonzero(steps <= 0)
     if bad.size:
@@ -160,50 +225,102 @@ def _build(file: str, columns: dict[str, np.ndarray]) -> Log:
     )
 
 
-def _read_table(file: str, text: str) -> tuple[list[str], np.ndarray]:
-    """Header names and a float table from CSV text; LogError for anything not numeric."""
+def _read_table(file: str, text: str, known: Iterable[str] = ()) -> tuple[list[str], np.ndarray]:
+    """Header names and a float table from CSV text; LogError for anything not numeric.
+
+    The messages say where (line, column) and what was expected, never the text found
+    there: the file may be anything the user (or a page's visitor) named. A column is
+    named only when its header is one of ``known`` (what the user typed, or the authors'
+    header), since a header is the file's first line.
+    """
+    shown = {name.lower() for name in known}
     reader = csv.reader(io.StringIO(text))
     try:
         header = next(reader)
     except StopIteration:
         raise LogError(f"{file}: empty file") from None
+    except csv.Error as exc:
+        raise LogError(f"{file}: line 1: not CSV ({_csv_problem(exc)})") from None
     header = [h.strip() for h in header]
+    width = len(header)
+    body = text.split("\n", 1)[1] if "\n" in text else ""
+    table = _fast_table(body, width)
+    if table is not None:
+        return header, table
     rows: list[list[float]] = []
-    for line_no, row in enumerate(reader, start=2):
-        if not row or all(not cell.strip() for cell in row):
-            continue
-        if len(row) != len(header):
-            raise LogError(f"{file}: line {line_no}: {len(row)} fields, the header has "
-                           f"{len(header)}")
-        try:
-            rows.append([float(cell) for cell in row])
-        except ValueError:
-            raise LogError(f"{file}: line {line_no}: not a number in {row!r}") from None
-    table = np.array(rows, dtype=float).reshape(len(rows), len(header))
-    return header, table
+    try:
+        for line_no, row in enumerate(reader, start=2):
+            if not row or all(not cell.strip() for cell in row):
+                continue
+            if len(row) != width:
+                raise LogError(f"{file}: line {line_no}: {len(row)} fields, the header has "
+                               f"{width}")
+            values = []
+            for column, cell in enumerate(row):
+                try:
+                    values.append(float(cell))
+                except ValueError:
+                    label = header[column]
+                    named = f" ({label})" if label.lower() in shown else ""
+                    raise LogError(f"{file}: line {line_no}: column {column + 1} of {width}"
+                                   f"{named}: expected a number") from None
+            rows.append(values)
+    except csv.Error as exc:
+        raise LogError(f"{file}: line {reader.line_num}: not CSV ({_csv_problem(exc)})") from None
+    return header, np.array(rows, dtype=float).reshape(len(rows), width)
+
+
+def _csv_problem(exc: csv.Error) -> str:
+    """The csv module's complaint without the text it quotes (a field limit names a size)."""
+    message = str(exc)
+    return message.split("(")[0].strip() if "field larger" in message else "malformed"
+
+
+def _fast_table(body: str, width: int) -> np.ndarray | None:
+    """The rows of ``body`` parsed by numpy's C reader (a few times faster and leaner than
+    csv + float), or None when a row is not ``width`` plain numbers (then the slow path
+    finds and words the first bad one)."""
+    if not body.strip():
+        return np.zeros((0, width))
+    try:
+        table = np.loadtxt(io.StringIO(body), delimiter=",", dtype=float, ndmin=2,
+                           comments=None, quotechar='"')
+    except ValueError:
+        return None
+    return table if table.shape[1] == width else None
 
 
 def _column_index(file: str, header: list[str], name: str, role: str) -> int:
     if name in header:
         return header.index(name)
-    if name.isdigit() and int(name) < len(header):
-        return int(name)
-    raise LogError(f"{file}: no column {name!r} for {role} (columns: {', '.join(header)})")
+    # isdecimal, not isdigit: '²' is a digit to Python but no number int() reads.
+    if name.isascii() and name.isdecimal():
+        if int(name) < len(header):
+            return int(name)
+        raise LogError(f"{file}: --columns {role}: column index {name} is beyond the "
+                       f"{len(header)} columns (0-based)")
+    raise LogError(f"{file}: no column {name!r} for {role} in the header's {len(header)} "
+                   "columns (give the header text or a 0-based index)")
 
 
 def read_csv(path: str | Path, columns: dict[str, tuple[str, float]] | None = None) -> Log:
-    """A CSV log: the authors' five columns (recognised by the header) or a ``columns`` mapping."""
+    """A CSV log: the authors' five columns (recognised by the header) or a ``columns`` mapping.
+
+    Read by :func:`rwp_twin.checks.read_user_file` within :data:`MAX_LOG_BYTES`.
+    """
     file = str(path)
+    raw = checks.read_user_file(path, LogError, "log", MAX_LOG_BYTES)
     try:
-        text = Path(path).read_text(encoding="utf-8-sig")  # a spreadsheet's BOM is no header
-    except FileNotFoundError:
-        raise LogError(f"{file}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LogError(f"{file}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
-    header, table = _read_table(file, text)
+        text = raw.decode("utf-8-sig")  # a spreadsheet's BOM is no header
+    except UnicodeDecodeError as exc:
+        raise LogError(f"{file}: not UTF-8 text (byte {exc.start} of {len(raw)}); "
+                       "a CSV log is UTF-8 or ASCII") from None
+    typed = [name for name, _ in columns.values()] if columns else []
+    header, table = _read_table(file, text, [*AUTHORS_HEADER, *typed])
     if columns is None:
         if tuple(h.lower() for h in header) != tuple(h.lower() for h in AUTHORS_HEADER):
-            raise LogError(f"{file}: unknown CSV layout (header {','.join(header)!r}); "
+            raise LogError(f"{file}: unknown CSV layout (a header of {len(header)} columns that "
+                           f"is not the authors' {','.join(AUTHORS_HEADER)}); "
                            "give --columns time=...,current=...,wheel=...,pendulum=...")
         columns = {role: (str(i), 1.0)
                    for i, role in enumerate(("time", "reference", "current", "wheel", "pendulum"))}
@@ -286,3 +403,83 @@ def read_logs(paths: Iterable[str], columns: dict[str, tuple[str, float]] | None
               ) -> list[Log]:
     """Every log named by ``paths`` (see :func:`expand_paths`)."""
     return [read_log(p, columns) for p in expand_paths(paths)]
+
+
+def split_at_gaps(log: Log) -> tuple[list[Log], list[str]]:
+    """``log`` cut at every interval longer than :data:`GAP_FACTOR` median steps, and one
+    warning line per cut saying where it is (sample index and time)."""
+    steps = np.diff(log.t)
+    median = float(np.median(steps))
+    gaps = np.flatnonzero(steps > GAP_FACTOR * median)
+    if not gaps.size:
+        return [log], []
+    warnings = [
+        f"{log.file}: a gap of {steps[i]:.6g} s ({steps[i] / median:.3g} median steps) after "
+        f"sample {i} (t = {log.t[i]:.6g} s, next {log.t[i + 1]:.6g} s); the log is cut there"
+        for i in gaps[:5]
+    ]
+    if gaps.size > 5:
+        warnings.append(f"{log.file}: {gaps.size - 5} more gaps like these; cut at each")
+    bounds = [0, *(int(i) + 1 for i in gaps), len(log.t)]
+    pieces = [_piece(log, lo, hi) for lo, hi in itertools.pairwise(bounds)]
+    return pieces, warnings
+
+
+def _piece(log: Log, lo: int, hi: int) -> Log:
+    part = slice(lo, hi)
+    return replace(log, t=log.t[part], current=log.current[part], wheel=log.wheel[part],
+                   theta=log.theta[part],
+                   reference=None if log.reference is None else log.reference[part])
+
+
+def _long_enough(log: Log) -> bool:
+    return len(log.t) >= MIN_SAMPLES and log.duration >= MIN_DURATION
+
+
+def usable_pieces(logs: Iterable[Log]) -> tuple[list[Log], list[str]]:
+    """The logs cut at gaps (:func:`split_at_gaps`), pieces too short to use dropped, and the
+    warning lines to show (gaps, dropped pieces, doubtful kinds and time units).
+
+    LogError naming the file when a log has no piece of :data:`MIN_SAMPLES` samples over
+    :data:`MIN_DURATION` seconds.
+    """
+    out: list[Log] = []
+    warnings: list[str] = []
+    for log in logs:
+        pieces, notes = split_at_gaps(log)
+        kept = [p for p in pieces if _long_enough(p)]
+        if not kept:
+            longest = max(pieces, key=lambda p: len(p.t))
+            where = " between its gaps" if len(pieces) > 1 else ""
+            raise LogError(f"{log.file}: {len(longest.t)} samples over {longest.duration:.3g} s"
+                           f"{where}; a fit or estimate needs at least {MIN_SAMPLES} samples "
+                           f"over {MIN_DURATION:g} s")
+        warnings += notes
+        dropped = sum(len(p.t) for p in pieces if not _long_enough(p))
+        if dropped:
+            warnings.append(f"{log.file}: {dropped} sample(s) in pieces shorter than "
+                            f"{MIN_SAMPLES} samples or {MIN_DURATION:g} s are left out")
+        for piece in kept:
+            note = piece.kind_warning()
+            if note is not None and note not in warnings:
+                warnings.append(note)
+        hint = time_unit_hint(log)
+        if hint is not None:
+            warnings.append(hint)
+        out += kept
+    return out, warnings
+
+
+SLOW_STEP = 0.05
+"""A median sample step above this [s] (slower than 20 Hz) is no rig log in seconds: the
+authors' logs step 0.3–2 ms, so it is most likely a time column in milliseconds."""
+
+
+def time_unit_hint(log: Log) -> str | None:
+    """A line suggesting the time unit when the median step is implausible, else None."""
+    step = log.median_step
+    if step > SLOW_STEP:
+        return (f"{log.file}: the median time step is {step:.6g} s (slower than "
+                f"{1 / SLOW_STEP:g} Hz): if the time column is in milliseconds, map it as "
+                "--columns time=NAME:ms")
+    return None
