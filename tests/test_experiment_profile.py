@@ -133,7 +133,7 @@ def test_the_fade_always_ends_below_the_supervisors_trip():
         ({"seed": 1.5}, "seed must be a whole number"),
         ({"wheel_soft": 200.0, "wheel_limit": 100.0}, "wheel_limit (100 rad/s) must exceed"),
         ({"band_half_width": 4.0}, "band_half_width must be in (0, π] rad"),
-        ({"band_centre": math.inf}, "band_centre must be finite"),
+        ({"band_centre": math.inf}, "band_centre must be an angle within"),
         ({"clamped": 1}, "clamped must be true or false"),
     ],
 )

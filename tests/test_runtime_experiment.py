@@ -13,7 +13,7 @@ from rwp_twin.params import rig
 from rwp_twin.runtime.backend import SimBackend
 from rwp_twin.runtime.config import LoopConfig
 from rwp_twin.runtime.engine import LoopEngine
-from rwp_twin.runtime.experiment import FLOWING_READINGS
+from rwp_twin.runtime.experiment import ARM_RATE_LIMIT, FLOWING_READINGS, RATE_BASELINE
 from rwp_twin.runtime.faults import FaultInjector
 from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.telemetry import COLUMN_INDEX, TelemetryReader
@@ -53,7 +53,10 @@ def test_the_profile_replaces_the_controller_on_measured_time_and_ends_with_zero
     spec = ExperimentSpec(kind="chirp", amplitude=1.0, duration=2.0, f0=0.5, f1=3.0)
     engine, backend = make_engine(spec)
     summary = run(engine, 3.0)
-    assert summary["stop_reason"] == "experiment complete: 2.000 s of chirp"
+    # The end is the first reading at least 2 s after the start (the sum of the periods may
+    # fall an ulp short of 2 s at the tick that would be exactly 2 s: one period more).
+    assert summary["stop_reason"] in ("experiment complete: 2.000 s of chirp",
+                                      "experiment complete: 2.002 s of chirp")
     assert not summary["faulted"]
     assert summary["final"]["current"] == 0.0
     assert [e["what"] for e in summary["safety_events"]] == ["zero current on exit"]
@@ -93,6 +96,57 @@ def test_starting_outside_the_band_refuses_to_arm_and_never_sends_current():
     assert "outside the tilt band (experiment: +3.142 ± 1 rad)" in reason
     assert [e["what"] for e in summary["safety_events"]] == ["arm refused", "zero current on exit"]
     assert {v for call, v in backend.commands if call == "apply_current"} == {0.0}
+
+
+def test_a_pendulum_falling_through_the_band_is_not_armed_on():
+    """Probe E6: from 0.1 rad off upright the pendulum falls through the band around hanging at
+    ≈ 10 rad/s; the experiment used to arm as it passed and trip 0.16 s later. Arming needs it
+    still (|θ̇| ≤ ARM_RATE_LIMIT) for FLOWING_READINGS readings, so no current ever flows."""
+    spec = ExperimentSpec(kind="steps", amplitude=5.0, duration=2.0)
+    engine, backend = make_engine(spec, theta0=0.1)
+    summary = run(engine, 2.0)
+    reason = summary["stop_reason"]
+    assert reason.startswith("experiment not started: arming refused for 1 s"), reason
+    assert f"arming needs |θ̇| ≤ {ARM_RATE_LIMIT:g} rad/s" in reason
+    assert not [e for e in engine._status.events if e["what"] == "armed"]
+    assert {v for call, v in backend.commands if call == "apply_current"} == {0.0}
+
+
+def test_a_pendulum_at_rest_arms_after_readings_spanning_the_rate_baseline():
+    spec = ExperimentSpec(kind="chirp", amplitude=1.0, duration=0.5)
+    engine, _ = make_engine(spec)
+    run(engine, 1.0)
+    armed = [e for e in engine._status.events if e["what"] == "armed"]
+    assert len(armed) == 1
+    # The first reading's θ̇ needs a partner RATE_BASELINE earlier; then FLOWING_READINGS more.
+    assert armed[0]["t"] == pytest.approx(RATE_BASELINE + FLOWING_READINGS * PERIOD,
+                                          abs=2 * PERIOD)
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"band_centre": 1e300}, "band_centre must be an angle within ±2π rad"),
+        ({"duration": 1e300}, "experiment duration: 1e+300 s is above 600 s"),
+        ({"amplitude": 1e300}, "experiment amplitude: 1e+300 A is above"),
+        ({"f0": 1e-300, "f1": 1.0}, "experiment f0: 1e-300 Hz is below 0.001 Hz"),
+    ],
+)
+def test_an_experiment_spec_beyond_what_is_physical_is_refused(changes, message):
+    with pytest.raises(ValueError, match=message.replace("+", r"\+")):
+        ExperimentSpec(**changes)
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"kind": "chirp", "f1": 300.0}, "f1: 300 Hz is above the loop's Nyquist frequency 250 Hz"),
+        ({"kind": "steps", "step_time": 1e-300}, "step_time: 1e-300 s is shorter than the loop"),
+    ],
+)
+def test_the_loop_refuses_an_experiment_its_sampling_cannot_play(changes, message):
+    with pytest.raises(ValueError, match=message):
+        LoopConfig(rate=RATE, experiment=ExperimentSpec(**changes))
 
 
 def test_a_swing_beyond_the_band_trips_the_supervisor_and_aborts_with_zero_current():

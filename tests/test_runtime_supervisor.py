@@ -175,3 +175,17 @@ def test_limits_reject_non_positive_values():
     with pytest.raises(ValueError, match="stale_limit"):
         SafetyLimits(stale_limit=0.0)
     assert SafetyLimits.for_params(rig()).max_current == rig().motor.max_current
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "bound"),
+    [("max_current", 1e300, "1e+300 A is above the 10000 A"),
+     ("tilt_limit", 4.0, "4 rad is above the 3.14159 rad"),
+     ("wheel_speed_limit", 1e300, "1e+300 rad/s is above the 2000 rad/s"),
+     ("stale_limit", 1e300, "1e+300 s is above the 0.25 s"),
+     ("speed_window", 10.0, "10 s is above the 0.25 s")],
+)
+def test_a_limit_beyond_what_is_physical_for_it_is_refused(name, value, bound):
+    """Probe E5: 1e300 for a trip is a trip that never fires."""
+    with pytest.raises(ValueError, match=f"safety limit {name}: {bound}".replace("+", r"\+")):
+        SafetyLimits(**{name: value})

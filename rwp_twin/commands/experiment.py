@@ -20,15 +20,23 @@ from typing import Any
 from rwp_twin import checks
 from rwp_twin.commands.backend_options import LoopPlant, add_backend_options, loop_plant
 from rwp_twin.commands.common import check_loop_options, write_json
-from rwp_twin.commands.run import _EXIT_BY_SIGNAL, format_summary
+from rwp_twin.commands.run import _EXIT_BY_SIGNAL, MAX_CURRENT_LAG, format_summary
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES
-from rwp_twin.experiments.profile import EXPERIMENT_KINDS, MAX_SEED, SWEEPS, ExperimentSpec
-from rwp_twin.params import PRESETS, Params
+from rwp_twin.experiments.profile import (
+    EXPERIMENT_KINDS,
+    MAX_BAND_CENTRE,
+    MAX_DURATION,
+    MAX_SEED,
+    MIN_FREQUENCY,
+    SWEEPS,
+    ExperimentSpec,
+)
+from rwp_twin.params import MAX_CURRENT, PRESETS, Params
 from rwp_twin.runtime.config import LoopConfig
 from rwp_twin.runtime.faults import FAULTS, parse_injection
 from rwp_twin.runtime.process import LoopSpec, open_loop
-from rwp_twin.runtime.supervisor import SafetyLimits
+from rwp_twin.runtime.supervisor import MAX_STALE_LIMIT, MAX_WHEEL_SPEED_LIMIT, SafetyLimits
 from rwp_twin.runtime.tunables import Tunables, TunablesError
 
 DEFAULT_PRESET = "rig"
@@ -113,24 +121,44 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _check(args: argparse.Namespace) -> None:
     check_loop_options(args)
+    # Every safety quantity has the bound that is physical for it (docs/identification.md,
+    # "Running an experiment"): a value of 1e300 must not quietly switch a check off.
+    period, nyquist = 1.0 / args.rate, args.rate / 2.0
     positive = {
-        "--amplitude": args.amplitude, "--duration": args.duration, "--f0": args.f0,
-        "--f1": args.f1, "--step-time": args.step_time, "--push-time": args.push_time,
-        "--band-half-width": args.band_half_width, "--wheel-speed-limit": args.wheel_speed_limit,
-        "--wheel-soft": args.wheel_soft, "--wheel-limit": args.wheel_limit,
-        "--stale-limit": args.stale_limit, "--current-lag": args.current_lag,
+        "--amplitude": (args.amplitude, MAX_CURRENT, "A"),
+        "--duration": (args.duration, MAX_DURATION, "s"),
+        "--f0": (args.f0, math.inf, "Hz"), "--f1": (args.f1, math.inf, "Hz"),
+        "--step-time": (args.step_time, MAX_DURATION, "s"),
+        "--push-time": (args.push_time, MAX_DURATION, "s"),
+        "--band-half-width": (args.band_half_width, math.pi, "rad"),
+        "--wheel-speed-limit": (args.wheel_speed_limit, MAX_WHEEL_SPEED_LIMIT, "rad/s"),
+        "--wheel-soft": (args.wheel_soft, MAX_WHEEL_SPEED_LIMIT, "rad/s"),
+        "--wheel-limit": (args.wheel_limit, MAX_WHEEL_SPEED_LIMIT, "rad/s"),
+        "--stale-limit": (args.stale_limit, MAX_STALE_LIMIT, "s"),
+        "--current-lag": (args.current_lag, MAX_CURRENT_LAG, "s"),
     }  # fmt: skip
     with checks.as_error(UserError):
-        for option, value in positive.items():
+        for option, (value, high, unit) in positive.items():
             if value is not None:
-                checks.positive(option, value)
+                checks.positive(option, value, high, unit)
         checks.whole_number("--seed", args.seed, 0, MAX_SEED)
+        checks.in_range("--band-centre", args.band_centre, -MAX_BAND_CENTRE, MAX_BAND_CENTRE,
+                        "rad")
     if not args.f1 >= args.f0:
         raise UserError(f"--f1: {args.f1:g} Hz is below --f0 {args.f0:g} Hz")
-    if not args.band_half_width <= math.pi:
-        raise UserError(f"--band-half-width: at most π rad, got {args.band_half_width!r}")
-    if not math.isfinite(args.band_centre):
-        raise UserError(f"--band-centre: must be a finite angle, got {args.band_centre!r}")
+    if args.f1 > nyquist:
+        raise UserError(
+            f"--f1: {args.f1:.6g} Hz is above the loop's Nyquist frequency {nyquist:g} Hz "
+            f"(--rate {args.rate:g} Hz)"
+        )
+    if args.f0 < MIN_FREQUENCY:
+        raise UserError(f"--f0: {args.f0:.6g} Hz is below {MIN_FREQUENCY:g} Hz")
+    for option, value in (("--step-time", args.step_time), ("--push-time", args.push_time)):
+        if value is not None and value < period:
+            raise UserError(
+                f"{option}: {value:.6g} s is shorter than the loop period {period:g} s "
+                f"(--rate {args.rate:g} Hz)"
+            )
     if args.wheel_soft is not None and args.wheel_limit is not None and not (
         args.wheel_limit > args.wheel_soft
     ):

@@ -28,11 +28,15 @@ from rwp_twin.commands.common import (
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
 from rwp_twin.params import MAX_LENGTH
-from rwp_twin.runtime.config import CLIENT_POLICIES, LoopConfig
+from rwp_twin.runtime.config import CLIENT_POLICIES, MAX_CLIENT_TIMEOUT, LoopConfig
 from rwp_twin.runtime.faults import FAULTS, parse_injection
 from rwp_twin.runtime.process import LoopSpec, open_loop
-from rwp_twin.runtime.supervisor import SafetyLimits
+from rwp_twin.runtime.supervisor import MAX_STALE_LIMIT, MAX_WHEEL_SPEED_LIMIT, SafetyLimits
 from rwp_twin.runtime.tunables import Tunables, TunablesError
+
+MAX_CURRENT_LAG = 0.05
+"""Slowest simulated current loop accepted [s]: a drive's current loop settles in
+milliseconds (L/R); 50 ms is already slower than the pendulum's own motion allows."""
 
 _EXIT_BY_SIGNAL = {"stopped by SIGINT": 130, "interrupted (SIGINT)": 130, "stopped by SIGTERM": 143}
 
@@ -197,15 +201,21 @@ def _check(args: argparse.Namespace) -> None:
         with checks.as_error(UserError):
             checks.non_negative("--diameter", args.diameter, MAX_LENGTH, "m")
     positive = {
-        "--duration": args.duration,
-        "--tilt-limit": args.tilt_limit,
-        "--stale-limit": args.stale_limit,
-        "--wheel-speed-limit": args.wheel_speed_limit,
-        "--client-timeout": args.client_timeout,
+        "--duration": (args.duration, math.inf, "s"),
+        "--tilt-limit": (args.tilt_limit, math.pi, "rad"),
+        "--stale-limit": (args.stale_limit, MAX_STALE_LIMIT, "s"),
+        "--wheel-speed-limit": (args.wheel_speed_limit, MAX_WHEEL_SPEED_LIMIT, "rad/s"),
+        "--client-timeout": (args.client_timeout, MAX_CLIENT_TIMEOUT, "s"),
     }
-    for option, value in positive.items():
+    for option, (value, high, unit) in positive.items():
         if value is not None and not (math.isfinite(value) and value > 0):
             raise UserError(f"{option}: must be a positive number, got {value!r}")
+        if value is not None:
+            with checks.as_error(UserError):
+                checks.positive(option, value, high, unit)
+    if args.current_lag is not None:
+        with checks.as_error(UserError):
+            checks.non_negative("--current-lag", args.current_lag, MAX_CURRENT_LAG, "s")
     cpus = sorted(os.sched_getaffinity(0))
     if args.cpu is not None and args.cpu not in cpus:
         raise UserError(f"--cpu: CPU {args.cpu} is not available (this process may use {cpus})")

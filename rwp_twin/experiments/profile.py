@@ -34,6 +34,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from rwp_twin.params import MAX_CURRENT
+
 EXPERIMENT_KINDS = ("chirp", "steps", "free-swing")
 """Profile kinds, in the order of the KIND_* codes."""
 KIND_CHIRP, KIND_STEPS, KIND_FREE_SWING = range(3)
@@ -55,6 +57,14 @@ FADE_MAX_FRACTION = 0.9
 """A ``wheel_limit`` is never above this fraction of the supervisor's limit: the fade must
 finish before the trip, with room for the wheel's speed to overshoot one tick's worth."""
 MAX_SEED = 2**31 - 1
+MAX_DURATION = 600.0
+"""Longest experiment accepted [s] (and longest step or push time): ten minutes, far beyond
+what an identification needs (the default chirp is 10 s) and what a recording holds well."""
+MIN_FREQUENCY = 1e-3
+"""Lowest chirp frequency accepted [Hz]: one cycle in 17 minutes, longer than any experiment."""
+MAX_BAND_CENTRE = 2.0 * math.pi
+"""Largest |band_centre| accepted [rad]: one turn either way of upright (the band wraps it
+into (−π, π]); a centre beyond is not an angle anyone means."""
 
 
 @dataclass(frozen=True)
@@ -105,6 +115,17 @@ class ExperimentSpec:
             value = getattr(self, name)
             if not (_is_number(value) and math.isfinite(value) and value > 0):
                 raise ValueError(f"experiment {name} must be a positive number, got {value!r}")
+        bounds = {"amplitude": (MAX_CURRENT, "A"), "duration": (MAX_DURATION, "s"),
+                  "step_time": (MAX_DURATION, "s"), "push_time": (MAX_DURATION, "s")}
+        for name, (high, unit) in bounds.items():
+            if getattr(self, name) > high:
+                raise ValueError(
+                    f"experiment {name}: {getattr(self, name):.6g} {unit} is above {high:g} {unit}"
+                )
+        if self.f0 < MIN_FREQUENCY:
+            raise ValueError(
+                f"experiment f0: {self.f0:.6g} Hz is below {MIN_FREQUENCY:g} Hz"
+            )
         if not self.f1 >= self.f0:
             raise ValueError(
                 f"chirp f1 ({self.f1:g} Hz) must not be below f0 ({self.f0:g} Hz)"
@@ -129,8 +150,11 @@ class ExperimentSpec:
             raise ValueError(f"experiment seed must be a whole number 0…{MAX_SEED}, got {seed!r}")
         if not isinstance(self.clamped, bool):
             raise ValueError(f"experiment clamped must be true or false, got {self.clamped!r}")
-        if not math.isfinite(self.band_centre):
-            raise ValueError(f"experiment band_centre must be finite, got {self.band_centre!r}")
+        centre = self.band_centre
+        if not (_is_number(centre) and math.isfinite(centre) and abs(centre) <= MAX_BAND_CENTRE):
+            raise ValueError(
+                f"experiment band_centre must be an angle within ±2π rad, got {centre!r}"
+            )
         width = self.band_half_width
         if not (_is_number(width) and math.isfinite(width) and 0 < width <= math.pi):
             raise ValueError(f"experiment band_half_width must be in (0, π] rad, got {width!r}")

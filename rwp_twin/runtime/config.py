@@ -12,6 +12,28 @@ from rwp_twin.runtime.supervisor import SafetyLimits
 
 CLIENT_POLICIES = ("keep-balancing", "disarm", "shutdown")
 """What a loop does once every client that attached has gone."""
+MAX_RING_SECONDS = 600.0
+"""Most telemetry a loop keeps in shared memory [s] (at 2 kHz, 1.2 M rows)."""
+MAX_CLIENT_TIMEOUT = 3600.0
+"""Longest grace a loop gives its departed clients [s]."""
+
+
+def check_experiment_timing(spec: ExperimentSpec, rate: float) -> None:
+    """ValueError unless the loop at ``rate`` [Hz] can play ``spec``: a chirp's end frequency
+    at most the Nyquist frequency rate/2, a step or push at least one period long (a
+    shorter one is skipped by the sampling and the profile is not the one asked for)."""
+    nyquist, period = rate / 2.0, 1.0 / rate
+    if spec.kind == "chirp" and spec.f1 > nyquist:
+        raise ValueError(
+            f"experiment f1: {spec.f1:.6g} Hz is above the loop's Nyquist frequency "
+            f"{nyquist:g} Hz (rate {rate:g} Hz)"
+        )
+    for name in ("step_time", "push_time"):
+        if getattr(spec, name) < period:
+            raise ValueError(
+                f"experiment {name}: {getattr(spec, name):.6g} s is shorter than the loop "
+                f"period {period:g} s (rate {rate:g} Hz)"
+            )
 
 
 @dataclass(frozen=True)
@@ -71,6 +93,12 @@ class LoopConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be positive, got {value!r}")
+        for name, high in (("spin", self.period), ("ring_seconds", MAX_RING_SECONDS),
+                           ("client_timeout", MAX_CLIENT_TIMEOUT)):
+            if getattr(self, name) > high:
+                raise ValueError(f"{name}: {getattr(self, name):.6g} s is above {high:g} s")
+        if self.experiment is not None:
+            check_experiment_timing(self.experiment, self.rate)
 
     @property
     def period(self) -> float:

@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from rwp_twin.params import Params
+from rwp_twin.params import MAX_CURRENT, Params
 from rwp_twin.runtime.backend import Backend, Measurement
 from rwp_twin.runtime.tilt_band import TiltBand
 
@@ -38,6 +38,25 @@ MODE_NAMES = ("disarmed", "armed", "e-stop", "faulted")
 
 EventSink = Callable[..., None]
 """``emit(kind, what, reason, **details)``: records one event at the current tick."""
+
+
+MAX_WHEEL_SPEED_LIMIT = 2000.0
+"""Highest wheel-speed trip accepted [rad/s] (≈ 19 000 rpm, above the no-load speed of any
+motor a rig of this size carries): a trip beyond it is a trip that never fires."""
+MAX_STALE_LIMIT = 0.25
+"""Oldest measurement a loop may be told to act on [s]: the upright pendulum's time constant
+1/√a1 is ≈ 0.1 s, so a reading older than this says nothing of where it is now."""
+MAX_SPEED_WINDOW = 0.25
+"""Longest baseline of the encoder-difference wheel speed [s] (a trip judged on a longer
+average comes too late)."""
+LIMIT_BOUNDS: dict[str, tuple[float, str]] = {
+    "max_current": (MAX_CURRENT, "A"),
+    "tilt_limit": (math.pi, "rad"),
+    "wheel_speed_limit": (MAX_WHEEL_SPEED_LIMIT, "rad/s"),
+    "stale_limit": (MAX_STALE_LIMIT, "s"),
+    "speed_window": (MAX_SPEED_WINDOW, "s"),
+}
+"""Upper bound and unit of each safety limit: what is physical for it."""
 
 
 @dataclass(frozen=True)
@@ -59,6 +78,12 @@ class SafetyLimits:
         for name, value in asdict(self).items():
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"safety limit {name} must be a positive number, got {value!r}")
+            high, unit = LIMIT_BOUNDS[name]
+            if value > high:
+                raise ValueError(
+                    f"safety limit {name}: {value:.6g} {unit} is above the {high:g} {unit} "
+                    "that is physical for it"
+                )
 
     @classmethod
     def for_params(cls, params: Params, **overrides: float) -> SafetyLimits:
