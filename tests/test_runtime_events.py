@@ -135,3 +135,14 @@ def test_the_printed_summary_names_the_window_and_the_dropped_events() -> None:
     assert dropped > 0
     assert f"safety events: {summary['safety_events_total']} ({dropped} in the middle" in text
     assert "(the whole run; a client's timing reset began a window at t" in text
+
+
+def test_the_printed_true_state_says_it_is_from_before_the_exit_zero() -> None:
+    """Probe E9: "current +0.000 A" beside "true: … I −3.750 A" read as current still flowing;
+    the true state is the last reading's, taken before the exit's zero, and says so."""
+    from rwp_twin.commands.run import format_summary
+
+    engine = _falling_engine()
+    text = format_summary(engine.run_headless(5))
+    line = next(x for x in text.splitlines() if "θ̇r" in x and "I " in x and "true" in x)
+    assert line.startswith("  true at the last reading (before the exit's zero current): θ ")

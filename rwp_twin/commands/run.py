@@ -343,8 +343,11 @@ def format_summary(summary: dict[str, Any]) -> str:
     )
     truth = final["true_state"]
     if truth is not None:
+        # The plant's state as the last reading saw it: the zero current the loop sent on
+        # its way out came after that reading, so its I is the current flowing then.
         lines.append(
-            f"  true:  θ {truth['theta']:+.5f} rad, θ̇ {truth['theta_dot']:+.4f} rad/s, "
+            f"  true at the last reading (before the exit's zero current): θ "
+            f"{truth['theta']:+.5f} rad, θ̇ {truth['theta_dot']:+.4f} rad/s, "
             f"θ̇r {truth['wheel_speed']:+.3f} rad/s, I {truth['current']:+.3f} A"
         )
     if summary.get("recording"):
