@@ -8,7 +8,14 @@ import pytest
 from rwp_twin.controller import design_lqr
 from rwp_twin.estimators import make_estimator
 from rwp_twin.params import design_study, rig
-from rwp_twin.runtime.tunables import Tunables, TunablesError, from_wire, prepare
+from rwp_twin.runtime.tunables import (
+    LQR_TOLERANCE,
+    Tunables,
+    TunablesError,
+    from_wire,
+    lqr_deviation,
+    prepare,
+)
 
 DT = 1e-3
 
@@ -97,3 +104,51 @@ def test_changing_the_estimator_drops_the_old_ones_options():
     )
     assert tunables.replace(estimator="homd").estimator_options == ()
     assert Tunables.from_dict(tunables.to_dict()) == tunables
+
+
+@pytest.mark.parametrize("factor", [1.05, 3.0])
+def test_a_k_that_is_not_the_lqr_is_refused_when_the_snapshot_says_lqr(factor):
+    """Probe C2: K None means "the LQR of Q, R"; a stable K of 1.05× or 3× that design was
+    accepted and status then read K None while the loop ran the other K."""
+    params = rig()
+    wire = prepare(Tunables.defaults(params), params, DT).to_wire()
+    assert wire["tunables"]["K"] is None
+    with pytest.raises(TunablesError, match="is not the LQR design of Q, R at this loop's rate"):
+        from_wire({**wire, "K": [factor * k for k in wire["K"]]}, params, DT)
+    # The same K sent as the user's own is what it is, and accepted.
+    own = prepare(Tunables.defaults(params, K=[factor * k for k in wire["K"]]), params, DT)
+    assert from_wire(own.to_wire(), params, DT).gains() == {
+        "K": [factor * k for k in wire["K"]], "source": "user"}
+
+
+@pytest.mark.parametrize("rate", [100.0, 500.0, 1000.0, 2000.0])
+@pytest.mark.parametrize(
+    ("q", "r"),
+    [((0.9, 0.6, 0.6), 1.0), ((1e6, 1e6, 1e6), 1e-6), ((1e-3, 0.0, 1e-6), 1e6),
+     ((1e6, 0.0, 1e-6), 1e6), ((1.0, 1.0, 1e-6), 1e-6)],
+)
+def test_every_lqr_design_passes_the_loops_lqr_check(rate, q, r):
+    """The loop's check must not refuse what prepare designs, at any rate and extreme weights."""
+    params = rig()
+    prepared = prepare(Tunables.defaults(params, Q=q, R=r), params, 1.0 / rate)
+    assert lqr_deviation(params, q, r, prepared.controller.K, 1.0 / rate) <= LQR_TOLERANCE / 10
+    assert from_wire(prepared.to_wire(), params, 1.0 / rate) == prepared
+
+
+def test_status_reports_the_k_that_runs_and_where_it_came_from():
+    from rwp_twin.runtime.config import LoopConfig
+    from rwp_twin.runtime.engine import LoopEngine
+    from tests.runtime_fakes import ScriptedBackend
+
+    params = rig()
+    prepared = prepare(Tunables.defaults(params), params, DT)
+    engine = LoopEngine(params, ScriptedBackend(), prepared, LoopConfig(rate=1.0 / DT, arm=False))
+    engine.step_headless()
+    lqr = list(prepared.controller.K)
+    assert engine.status()["gains"] == {"K": lqr, "source": "lqr"}
+    own = [1.05 * k for k in lqr]
+    engine.handle("set_tunables", prepare(Tunables.defaults(params, K=own), params, DT).to_wire())
+    engine.step_headless()
+    status = engine.status()
+    assert status["gains"] == {"K": own, "source": "user"} and status["tunables"]["K"] == own
+    assert engine.summary()["gains"] == {"K": own, "source": "user"}

@@ -533,6 +533,7 @@ class LoopEngine:
             "estimate": self.step.estimate.tolist(),
             "measurement": None if m is None else [m.timestamp, m.theta, m.wheel_angle],
             "tunables": self.prepared.tunables.to_dict(),
+            "gains": self.prepared.gains(),
             "tunables_version": self.version,
             "clients": 0 if self.server is None else self.server.clients,
             "overruns": self.scheduler.overruns,
@@ -600,6 +601,7 @@ class LoopEngine:
             "safety_events_dropped": self._status.events.safety_dropped,
             "final": self._final_state(),
             "tunables": self.prepared.tunables.to_dict(),
+            "gains": self.prepared.gains(),
             "tunables_version": self.version,
         }
 

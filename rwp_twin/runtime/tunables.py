@@ -291,6 +291,12 @@ class PreparedTunables:
     estimator: PackedEstimator
     controller: ControllerConfig
 
+    def gains(self) -> dict[str, Any]:
+        """The state feedback that runs: ``K`` [A/rad, A·s/rad, A·s/rad] and its ``source``,
+        "lqr" (designed from the tunables' Q and R) or "user" (the tunables' own K)."""
+        source = "lqr" if self.tunables.K is None else "user"
+        return {"K": [float(k) for k in self.controller.K], "source": source}
+
     def to_wire(self) -> dict[str, Any]:
         """Plain data for the command channel."""
         return {
@@ -352,6 +358,38 @@ def stable_gains(params: Params, gains: Any, dt: float) -> tuple[float, float, f
         return checks.stable_gains("tunable K", gains, params.a1, params.b1, params.b2, 1.0 / dt)
 
 
+LQR_TOLERANCE = 1e-4
+"""Largest deviation, relative to max |K|, of a K from the LQR optimality condition that
+still counts as the LQR design of Q and R. A design of the project deviates by ≤ 3e-6 over
+weights 1e-6…1e6 and rates 100–2000 Hz; 1.05 × the design by ≈ 0.05."""
+
+
+def lqr_deviation(
+    params: Params, q: tuple[float, float, float], r: float, gains: tuple[float, float, float],
+    dt: float,
+) -> float:
+    """How far a stable ``gains`` is from being the discrete LQR of diag(``q``), ``r`` at the
+    sample time ``dt`` [s] under zero-order hold: max |K* − K| / max |K|, where K* is the
+    gain that is optimal for the cost-to-go P of K itself (P = Q + KᵀRK + AclᵀP·Acl, a 9×9
+    linear solve, well under a millisecond, no Riccati iteration). K* = K exactly when K is
+    the LQR gain (policy iteration's fixed point); a K not optimal moves."""
+    phi, gamma = checks.zoh_current_model(params.a1, params.b1, params.b2, dt)
+    k = np.asarray(gains, dtype=float)
+    closed = phi - np.outer(gamma, k)
+    cost = np.diag(q) + r * np.outer(k, k)
+    lyapunov = np.eye(9) - np.kron(closed.T, closed.T)
+    try:
+        p = np.linalg.solve(lyapunov, cost.reshape(-1)).reshape(3, 3)
+    except np.linalg.LinAlgError:
+        return math.inf
+    p = 0.5 * (p + p.T)
+    optimal = (gamma @ p @ phi) / (r + gamma @ p @ gamma)
+    scale = float(np.max(np.abs(k)))
+    if not (math.isfinite(scale) and scale > 0.0):
+        return math.inf
+    return float(np.max(np.abs(optimal - k)) / scale)
+
+
 def _estimator_values(data: Any, params: Params) -> tuple[float, ...]:
     """A client's estimator array: bounded, and built on the loop's own model constants."""
     values = _vector("estimator_params", data, PARAM_SIZE, MAX_ESTIMATOR_PARAM)
@@ -387,6 +425,16 @@ def from_wire(data: Any, base: Params, dt: float) -> PreparedTunables:
     gains = stable_gains(params, data["K"], dt)
     if tunables.K is not None and gains != tunables.K:
         raise TunablesError(f"prepared snapshot: K {list(gains)} differs from tunable K")
+    if tunables.K is None:
+        # K None says "the LQR of Q and R": hold the client to it, or status would show a
+        # design that is not the one running (probe C2).
+        deviation = lqr_deviation(params, tunables.Q, tunables.R, gains, dt)
+        if not deviation <= LQR_TOLERANCE:
+            raise TunablesError(
+                f"prepared snapshot: K ({', '.join(checks.fmt(k) for k in gains)}) is not the "
+                f"LQR design of Q, R at this loop's rate (off by {deviation:.3g} of |K|); a K "
+                "of your own goes in tunable K"
+            )
     controller = controller_config(tunables, params, gains)
     packed = PackedEstimator(tunables.estimator, kind, values)
     return PreparedTunables(tunables, params, packed, controller)
