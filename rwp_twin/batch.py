@@ -18,7 +18,8 @@ final window (``Tolerances.steady_window``) and the state is finite.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -95,34 +96,66 @@ class Schedule(NamedTuple):
     """Samples of the final window."""
 
 
+(C_APPLIED, C_LAST_TIME, C_MAX_THETA, C_LAST_OUTSIDE, C_SETTLED_AT, C_WHEEL_SUM, C_SQUARE_SUM,
+ C_MAX_WHEEL, C_VERDICT, C_DWELL, C_RAN, C_NEXT) = range(12)  # fmt: skip
+"""Columns of a scenario's carry: what its loop holds from one chunk of samples to the next
+(the current applied, the last sample time, the running figures, the stop rule's verdict
+and dwell, the samples run and the next sample's index). Whole numbers are held exactly
+(all are below 2⁵³)."""
+CARRY_SIZE = 12
+
+
 @njit(cache=True)
-def run_scenario(
+def start_scenario(
+    plant: PlantBlock, est: EstimatorBlock, ctrl: ControllerBlock, estimate: np.ndarray,
+    schedule: Schedule, carry: np.ndarray,
+) -> None:
+    """Reset one scenario (sensors, estimator, controller) and its carry, before sample 0."""
+    restart_sensors(plant)
+    y_theta, y_wheel, last_time = read_sensors(plant)
+    control_reset(est, ctrl, y_theta, y_wheel, estimate)
+    carry[:] = 0.0
+    carry[C_APPLIED] = plant.state[X_CURRENT]
+    carry[C_LAST_TIME] = last_time
+    carry[C_LAST_OUTSIDE] = -1.0
+    carry[C_VERDICT] = UNDECIDED
+    carry[C_RAN] = schedule.steps
+
+
+@njit(cache=True)
+def advance_scenario(
     plant: PlantBlock,
     est: EstimatorBlock,
     ctrl: ControllerBlock,
     estimate: np.ndarray,
     timing_rng: np.ndarray,
     schedule: Schedule,
-    figures: np.ndarray,
+    carry: np.ndarray,
     stop_rule: np.ndarray,
+    until: int,
 ) -> None:
-    """Reset and run one scenario in place; its figures (F_* columns) into ``figures``.
+    """Run one started scenario from its next sample up to (not including) sample ``until``,
+    or to the end or its stop rule's verdict; the carry holds where it got to.
 
     A non-empty ``stop_rule`` (:func:`rwp_twin.region_rule.design_stop_rule`) ends the
     scenario at the first sample whose outcome it proves; the running figures then cover
-    the samples simulated so far.
+    the samples simulated so far. Run in one call or in many, the result is the same to
+    the last bit: every value the loop keeps between samples is in ``carry`` or the blocks.
     """
-    restart_sensors(plant)
-    y_theta, y_wheel, last_time = read_sensors(plant)
-    control_reset(est, ctrl, y_theta, y_wheel, estimate)
-    x = plant.state
-    applied = x[X_CURRENT]
     steps, window = schedule.steps, schedule.window_steps
-    max_theta, last_outside, settled_at, wheel_sum, square_sum = 0.0, -1, 0.0, 0.0, 0.0
-    max_wheel = 0.0
+    first = int(carry[C_NEXT])
+    last = min(until, steps)
+    if first >= last or carry[C_VERDICT] != UNDECIDED:
+        return
+    x = plant.state
+    applied, last_time = carry[C_APPLIED], carry[C_LAST_TIME]
+    max_theta, last_outside = carry[C_MAX_THETA], int(carry[C_LAST_OUTSIDE])
+    settled_at, wheel_sum, square_sum = carry[C_SETTLED_AT], carry[C_WHEEL_SUM], carry[C_SQUARE_SUM]
+    max_wheel, dwell = carry[C_MAX_WHEEL], int(carry[C_DWELL])
     stopping = stop_rule.shape[0] > 0
-    verdict, dwell, ran = UNDECIDED, 0, steps
-    for k in range(steps):
+    verdict, ran = UNDECIDED, steps
+    k = first
+    while k < last:
         magnitude = abs(x[X_THETA])
         if not abs(wrapped(x[X_THETA])) <= schedule.settle_band:
             last_outside = k
@@ -152,25 +185,49 @@ def run_scenario(
             interval *= 1.0 + schedule.jitter * (2.0 * uniform_open(timing_rng) - 1.0)
         applied = advance_and_sense(plant, command, interval)
         square_sum += applied * applied
-    figures[F_MAX_THETA] = max_theta
-    figures[F_SETTLED_AT] = settled_at
-    figures[F_WHEEL_MEAN] = wheel_sum / window
-    figures[F_RMS_CURRENT] = math.sqrt(square_sum / max(ran, 1))
-    figures[F_VERDICT] = verdict
+        k += 1
+    carry[C_APPLIED], carry[C_LAST_TIME] = applied, last_time
+    carry[C_MAX_THETA], carry[C_LAST_OUTSIDE] = max_theta, last_outside
+    carry[C_SETTLED_AT], carry[C_WHEEL_SUM], carry[C_SQUARE_SUM] = settled_at, wheel_sum, square_sum
+    carry[C_MAX_WHEEL], carry[C_DWELL] = max_wheel, dwell
+    carry[C_VERDICT], carry[C_RAN], carry[C_NEXT] = verdict, ran, k
+
+
+@njit(cache=True)
+def finish_scenario(
+    plant: PlantBlock, ctrl: ControllerBlock, schedule: Schedule, carry: np.ndarray,
+    figures: np.ndarray,
+) -> None:
+    """A scenario's figures (F_* columns) from its carry, once it has run."""
+    x = plant.state
+    ran = int(carry[C_RAN])
+    max_wheel = carry[C_MAX_WHEEL]
+    figures[F_MAX_THETA] = carry[C_MAX_THETA]
+    figures[F_SETTLED_AT] = carry[C_SETTLED_AT]
+    figures[F_WHEEL_MEAN] = carry[C_WHEEL_SUM] / schedule.window_steps
+    figures[F_RMS_CURRENT] = math.sqrt(carry[C_SQUARE_SUM] / max(ran, 1))
+    figures[F_VERDICT] = carry[C_VERDICT]
     figures[F_STEPS_RUN] = ran
-    figures[F_LAST_OUTSIDE] = last_outside
+    figures[F_LAST_OUTSIDE] = carry[C_LAST_OUTSIDE]
     wheel = abs(x[X_WHEEL_SPEED])
     figures[F_MAX_WHEEL] = wheel if wheel > max_wheel or math.isnan(wheel) else max_wheel
     figures[F_BALANCE_START] = ctrl.state[CS_BALANCE_START]
     figures[F_MODE] = ctrl.state[CS_MODE]
 
 
+PHASE_START, PHASE_ADVANCE, PHASE_FINISH = range(3)
+"""What one call of :func:`run_scenarios` does to every scenario."""
+
+
 # nogil: a dashboard computing a map in a worker thread keeps its other threads running.
 @njit(cache=True, parallel=True, nogil=True)
 def run_scenarios(
-    batch: Scenarios, schedule: Schedule, figures: np.ndarray, stop_rule: np.ndarray
+    batch: Scenarios, schedule: Schedule, figures: np.ndarray, stop_rule: np.ndarray,
+    carry: np.ndarray, phase: int, until: int, low: int, high: int,
 ) -> None:
-    """:func:`run_scenario` for every row i of ``batch``; figures[i] = its result."""
+    """For every row i of ``batch`` from ``low`` to ``high`` (excluded): start it (``phase``
+    PHASE_START), run it up to sample ``until`` (PHASE_ADVANCE), or write its figures[i]
+    (PHASE_FINISH)."""
     # numba's parallel loop takes arrays and scalars, not tuples of them: unpack
     # here and build each scenario's bundles inside the loop.
     p, s, x, rng, ring, head, clock = batch.plant
@@ -180,17 +237,65 @@ def run_scenarios(
     estimate, timing_rng = batch.estimate, batch.timing_rng
     kind, dt, jitter = schedule.kind, schedule.dt, schedule.jitter
     steps, band, window = schedule.steps, schedule.settle_band, schedule.window_steps
-    for i in prange(x.shape[0]):
-        run_scenario(
-            PlantBlock(p[i], s[i], x[i], rng[i], ring[i], head[i], clock[i]),
-            EstimatorBlock(kind, est_state[i], est_params[i]),
-            ControllerBlock(ctrl_params[i], ctrl_state[i]),
-            estimate[i],
-            timing_rng[i],
-            Schedule(kind, dt, jitter, steps, band, window),
-            figures[i],
-            stop_rule,
-        )
+    for j in prange(high - low):
+        i = low + j
+        plant = PlantBlock(p[i], s[i], x[i], rng[i], ring[i], head[i], clock[i])
+        est = EstimatorBlock(kind, est_state[i], est_params[i])
+        ctrl = ControllerBlock(ctrl_params[i], ctrl_state[i])
+        sched = Schedule(kind, dt, jitter, steps, band, window)
+        if phase == PHASE_START:
+            start_scenario(plant, est, ctrl, estimate[i], sched, carry[i])
+        elif phase == PHASE_ADVANCE:
+            advance_scenario(plant, est, ctrl, estimate[i], timing_rng[i], sched, carry[i],
+                             stop_rule, until)
+        else:
+            finish_scenario(plant, ctrl, sched, carry[i], figures[i])
+
+
+CHUNK_SECONDS = 0.2
+"""Wall time one compiled call of a batch aims at [s]: between calls the interpreter runs,
+so Ctrl-C (SIGINT) stops a batch within about this, and progress can be reported."""
+BLOCK_ROWS = 4096
+"""Scenarios run together, from start to end, before the next ones start: their states
+(a few hundred bytes each) stay in the caches over the block's many calls."""
+FIRST_CHUNK_SAMPLES = 20_000
+"""Closed-loop samples of a block's first call, before its speed is known (≈ 5 ms at the
+≈ 4·10⁶ samples/s of two loaded cores)."""
+
+Progress = Callable[[float], None]
+"""Called between chunks with the fraction of the batch's samples done (0…1)."""
+
+
+def _run_in_chunks(
+    batch: Scenarios, schedule: Schedule, figures: np.ndarray, rule: np.ndarray,
+    progress: Progress | None, chunk_seconds: float,
+) -> None:
+    """Start, advance and finish every scenario, BLOCK_ROWS at a time, the advance in calls
+    sized to take about ``chunk_seconds`` each (measured as it goes); ``progress`` after
+    each call."""
+    n, steps = batch.est_state.shape[0], schedule.steps
+    carry = np.zeros((n, CARRY_SIZE))
+    for low in range(0, n, BLOCK_ROWS):
+        high = min(n, low + BLOCK_ROWS)
+        run_scenarios(batch, schedule, figures, rule, carry, PHASE_START, 0, low, high)
+        done, chunk = 0, max(1, FIRST_CHUNK_SAMPLES // (high - low))
+        while done < steps:
+            until = min(steps, done + chunk)
+            began = time.perf_counter()
+            run_scenarios(batch, schedule, figures, rule, carry, PHASE_ADVANCE, until, low, high)
+            took = time.perf_counter() - began
+            # Aim the next call at chunk_seconds, growing at most 4× a call (the scenarios a
+            # stop rule decided cost nothing, so the speed changes as the block goes).
+            scale = 4.0 if took <= 0.0 else min(4.0, chunk_seconds / took)
+            chunk = max(1, int((until - done) * scale))
+            done = until
+            if progress is not None:
+                progress((low + (high - low) * done / steps) / n)
+            if (carry[low:high, C_VERDICT] != UNDECIDED).all():
+                break  # every scenario of the block decided: the rest of its calls do nothing
+        run_scenarios(batch, schedule, figures, rule, carry, PHASE_FINISH, steps, low, high)
+        if progress is not None:
+            progress(high / n)
 
 
 @dataclass(frozen=True)
@@ -266,6 +371,8 @@ def run_batch(
     jitter: float = 0.0,
     noise_seeds: Any = None,
     stop_rule: np.ndarray | None = None,
+    progress: Progress | None = None,
+    chunk_seconds: float = CHUNK_SECONDS,
     **plant_options: Any,
 ) -> BatchResult:
     """Run N closed loops; N is the common length of the per-scenario arguments.
@@ -287,6 +394,10 @@ def run_batch(
     ``stop_rule`` (:func:`rwp_twin.region_rule.design_stop_rule`'s vector) stops each
     scenario once its outcome is proved (``verdict``); it is valid only for the plant it
     was derived for, without measurement delay, current lag or Coulomb friction.
+    The scenarios run in compiled calls of about ``chunk_seconds`` [s] each, all of them a
+    stretch of samples at a time (the result does not depend on it): Ctrl-C stops the
+    batch between two calls (KeyboardInterrupt), and ``progress`` is called after each
+    with the fraction done.
     """
     if not (math.isfinite(rate) and rate > 0):
         raise ValueError(f"rate must be finite and > 0, got {rate!r}")
@@ -345,7 +456,7 @@ def run_batch(
     )
     figures = np.zeros((n, FIGURE_SIZE))
     schedule = Schedule(kind, dt, float(jitter), steps, tol.settle_theta, window)
-    run_scenarios(batch, schedule, figures, rule)
+    _run_in_chunks(batch, schedule, figures, rule, progress, chunk_seconds)
     last_outside = figures[:, F_LAST_OUTSIDE].astype(np.int64)
     verdict = figures[:, F_VERDICT].astype(np.int64)
     return BatchResult(

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from rwp_twin.batch import run_batch
+from rwp_twin.batch import Progress, run_batch
 from rwp_twin.catching_bound import CatchingBound, current_catching_bound
 from rwp_twin.controller import ControllerConfig
 from rwp_twin.estimators import ESTIMATOR_NAMES
@@ -105,12 +105,15 @@ def catching_map(
     controller: ControllerConfig | None = None,
     early: bool = True,
     tolerances: Tolerances | None = None,
+    progress: Progress | None = None,
 ) -> RegionMap:
     """The catching region of ``params``' loop over the grid ``theta`` × ``theta_dot``.
 
     ``controller`` defaults to the LQR designed for ``rate`` [Hz]; ``horizon`` [s] is the
     simulated time per cell (it must exceed the settling window, 1 s by default);
-    ``estimator`` a name (default options) or an estimator object (the options in force).
+    ``estimator`` a name (default options) or an estimator object (the options in force);
+    ``progress`` is called with the fraction done as the batch goes (Ctrl-C stops it between
+    two of its chunks: :func:`rwp_twin.batch.run_batch`).
     """
     if isinstance(estimator, str):
         if estimator not in ESTIMATOR_NAMES:
@@ -136,7 +139,10 @@ def catching_map(
     theta = np.asarray(theta, dtype=np.float64)
     theta_dot = np.asarray(theta_dot, dtype=np.float64)
     grid_theta, grid_rate = np.meshgrid(theta, theta_dot)
-    rule = design_stop_rule(params, config, dt, kind, tol.settle_theta)
+    # At very slow rates a bound of the rule is infinite on the way (np.where computes both
+    # branches); the rule then certifies nothing, which it says itself (why_no_certificate).
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        rule = design_stop_rule(params, config, dt, kind, tol.settle_theta)
     result = run_batch(
         params,
         theta0=grid_theta.ravel(),
@@ -148,6 +154,7 @@ def catching_map(
         duration=horizon,
         tolerances=tol,
         stop_rule=rule.vector if early else None,
+        progress=progress,
     )
     # A lost verdict already fails the batch's success; a caught one never passed the cut-off.
     caught = result.success & (result.max_abs_theta <= config.tilt_limit)

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from rwp_twin.batch import run_batch
+from rwp_twin.batch import Progress, run_batch
 from rwp_twin.controller import ControllerConfig
 from rwp_twin.estimators import make_estimator
 from rwp_twin.metrics import Tolerances
@@ -152,12 +152,15 @@ def swing_up_monte_carlo(
     hold: float = 5.0,
     band: float = 0.02,
     seed: int = 0,
+    progress: Progress | None = None,
 ) -> MonteCarloResult:
     """``runs`` swing-ups from hanging at rest with plants off the model by ±``spread``.
 
     ``controller`` and the estimator ``estimator`` are designed on ``params`` (the model);
     each plant is :func:`perturbed` from it, with ``noise`` σ [rad] on the encoders and
     ``delay_samples`` of measurement delay. Each run lasts ``within + hold`` seconds.
+    ``progress`` is called with the fraction done as the batch goes (Ctrl-C stops it between
+    two of its chunks: :func:`rwp_twin.batch.run_batch`).
     """
     if not (isinstance(runs, int) and runs >= 1):
         raise ValueError(f"runs must be a whole number >= 1, got {runs!r}")
@@ -178,6 +181,7 @@ def swing_up_monte_carlo(
         seed=seed,
         tolerances=Tolerances(settle_theta=band, steady_window=hold),
         delay_samples=delay_samples,
+        progress=progress,
     )
     balanced_at = np.where(result.success, result.settling_time, math.nan)
     success = result.success & (balanced_at <= within)

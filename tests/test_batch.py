@@ -133,3 +133,39 @@ def test_per_scenario_estimators_and_controllers_are_used_as_given():
     assert not np.array_equal(mixed.final_state[0], mixed.final_state[1])
     with pytest.raises(ValueError, match=r"different lengths: \[2, 3\]"):
         run_batch(plant, theta0=[0.0, 0.1, 0.2], controller=ctrl, duration=0.1)
+
+
+def _figures(result) -> dict:
+    return {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
+
+
+@pytest.mark.parametrize("stop", [False, True])
+def test_a_batch_in_chunks_of_one_sample_is_the_batch_in_one_call_to_the_last_bit(
+    monkeypatch, stop
+):
+    """Chunked to stop on Ctrl-C within a second (probe R1, R2): the carry holds everything
+    the loop keeps between samples, so how the samples are cut changes no bit of the result,
+    with and without a stop rule, across blocks of scenarios."""
+    import rwp_twin.batch as batch
+    from rwp_twin.region_rule import design_stop_rule
+
+    params = noisy_rig()
+    theta = np.linspace(-0.25, 0.25, 7)
+    options = dict(theta0=theta, theta_dot0=-2.0 * theta, rate=100.0, duration=1.5, seed=5)
+    if stop:
+        config = ControllerConfig.from_params(params, dt=1 / 100.0)
+        kind = int(make_estimator("homd-bias", params, 1 / 100.0).kind)
+        options["stop_rule"] = design_stop_rule(params, config, 1 / 100.0, kind, 0.02).vector
+        options["controller"] = config
+    else:
+        options["jitter"] = 0.3
+    whole = run_batch(params, chunk_seconds=1e9, **options)
+    monkeypatch.setattr(batch, "BLOCK_ROWS", 3)  # blocks of 3, 3 and 1 scenarios
+    monkeypatch.setattr(batch, "FIRST_CHUNK_SAMPLES", 1)  # and one sample per call
+    seen: list[float] = []
+    cut = run_batch(params, chunk_seconds=1e-12, progress=seen.append, **options)
+    for name, value in _figures(whole).items():
+        np.testing.assert_array_equal(getattr(cut, name), value, err_msg=name)
+    assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0)
+    if not stop:
+        assert len(seen) == 151 * 3, "one call per sample per block (chunks of one sample)"

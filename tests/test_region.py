@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -170,6 +171,11 @@ def test_cli_writes_the_documented_json_and_a_plot(tmp_path, capsys):
         (["--horizon", "0.5"], "--horizon"),
         (["--horizon", "nan"], "--horizon"),
         (["--rate", "0"], "--rate"),
+        # Probe R4: a 1 Hz loop leaked numpy's RuntimeWarning lines; such a loop is no loop.
+        (["--rate", "1"], "--rate: 1 Hz is outside [10, 100000] Hz"),
+        # Probe R1: ≈ 3 h of work, refused up front unless asked for.
+        (["--horizon", "60", "--theta", "-0.3:0.3:1000", "--theta-dot", "-2:2:1000"],
+         "1000000 cells × 60 s × 1000 Hz is 6e+10 closed-loop samples, more than the 1e+09"),
     ],
 )
 def test_bad_options_give_one_line_errors(capsys, options, message):
@@ -195,3 +201,12 @@ def test_the_map_is_the_balance_controllers_even_when_the_loop_swings_up():
     a = catching_map(params, theta, theta_dot, estimator="true", controller=swing, horizon=2.0)
     b = catching_map(params, theta, theta_dot, estimator="true", controller=config, horizon=2.0)
     np.testing.assert_array_equal(a.caught, b.caught)
+
+
+def test_a_slow_rate_map_prints_no_warning(capsys):
+    """Probe R4's other half: at the slowest rate accepted nothing of numpy's leaks out."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert main(["region", "--preset", "rig", "--rate", "10", "--theta", "-0.3:0.3:3",
+                     "--theta-dot", "-2:2:3"]) == 0
+    assert "Warning" not in capsys.readouterr().err

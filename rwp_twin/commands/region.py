@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 
 import numpy as np
@@ -20,6 +21,75 @@ MAX_HORIZON = 60.0
 """Longest horizon accepted [s]."""
 MAX_CELLS = 1_000_000
 """Most grid cells one map may ask for."""
+MIN_RATE = 10.0
+"""Slowest loop rate accepted [Hz]: the upright pendulum's time constant is ≈ 0.1 s
+(1/√a1), and a loop sampling it less than once per ~10 of them is no balance loop."""
+MAX_WORK = 1e9
+"""Most closed-loop samples (cells × horizon × rate, or draws × (within + hold) × rate) a
+command runs without ``--allow-long``: a few minutes on two cores (≈ 4·10⁶ samples/s on this
+project's 2-core machine under load). Counted before any cell is decided early."""
+
+
+def check_work(samples: float, what: str, allow_long: bool) -> None:
+    """UserError naming ``what`` when ``samples`` exceed MAX_WORK and the user did not pass
+    --allow-long."""
+    if samples > MAX_WORK and not allow_long:
+        raise UserError(
+            f"{what} is {samples:.3g} closed-loop samples, more than the {MAX_WORK:.0e} "
+            "(a few minutes) run without --allow-long; pass it to run this anyway (with "
+            "progress on stderr; Ctrl-C stops it)"
+        )
+
+
+def add_long_work_options(parser: argparse.ArgumentParser) -> None:
+    """``--allow-long`` and ``--progress``."""
+    parser.add_argument(
+        "--allow-long", action="store_true",
+        help=f"run work beyond {MAX_WORK:.0e} closed-loop samples (cells × horizon × rate)",
+    )
+    parser.add_argument(
+        "--progress", action="store_true",
+        help="report progress on stderr even when it is not a terminal (it is on a terminal)",
+    )
+
+
+class ProgressLine:
+    """A carriage-return progress line on stderr (only on a terminal or when asked): what
+    runs, the percentage done, the time so far and the time left at this pace."""
+
+    def __init__(self, what: str, enabled: bool) -> None:
+        self.what = what
+        self.enabled = enabled
+        self.start = time.perf_counter()
+        self._shown = -1.0
+        self._first: tuple[float, float] | None = None
+
+    @classmethod
+    def for_args(cls, what: str, args: argparse.Namespace) -> ProgressLine:
+        """On when stderr is a terminal or ``--progress`` was given."""
+        return cls(what, bool(args.progress) or sys.stderr.isatty())
+
+    def __call__(self, fraction: float) -> None:
+        """Show ``fraction`` done (0…1), at most every 0.5 s."""
+        now = time.perf_counter() - self.start
+        if self._first is None:
+            self._first = (now, fraction)  # the pace is judged from here (after set-up)
+        if not self.enabled or (now - self._shown < 0.5 and fraction < 1.0):
+            return
+        self._shown = now
+        since, then = now - self._first[0], fraction - self._first[1]
+        left = f"~{since * (1.0 - fraction) / then:.0f} s left" if then > 0 else "timing"
+        sys.stderr.write(
+            f"\r{self.what}: {100 * fraction:5.1f} % in {now:.0f} s, {left} "
+            "(Ctrl-C stops it)   "
+        )
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        """End the line (when one was shown)."""
+        if self.enabled and self._shown >= 0:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -49,6 +119,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="simulated time per cell (default 5; over the 1 s settling window)")
     add("--json", metavar="PATH", help="write the map as JSON")
     add("--plot", metavar="PATH.png", help="draw the map and the catching slab as a PNG")
+    add_long_work_options(parser)
     parser.set_defaults(func=run)
 
 
@@ -81,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     params = params_from_args(args)
     window = Tolerances().steady_window
     with checks.as_error(UserError):
-        checks.positive("--rate", args.rate, MAX_RATE, "Hz")
+        checks.in_range("--rate", args.rate, MIN_RATE, MAX_RATE, "Hz")
         checks.in_range("--wheel-speed", args.wheel_speed, -MAX_SPEED, MAX_SPEED, "rad/s")
         checks.in_range("--horizon", args.horizon, window, MAX_HORIZON, "s", low_open=True)
     theta = grid("--theta", args.theta)
@@ -91,13 +162,20 @@ def run(args: argparse.Namespace) -> int:
                         f"more than {MAX_CELLS}")
     if args.horizon * args.rate < 2:
         raise UserError(f"--horizon: {args.horizon:g} s at {args.rate:g} Hz is under 2 samples")
+    cells = theta.size * theta_dot.size
+    check_work(cells * args.horizon * args.rate,
+               f"--theta × --theta-dot × --horizon × --rate: {cells} cells × {args.horizon:g} s "
+               f"× {args.rate:g} Hz", args.allow_long)
     start = time.perf_counter()
-    result = catching_map(
-        params, theta, theta_dot, wheel_speed=args.wheel_speed, estimator=args.estimator,
-        rate=args.rate, horizon=args.horizon,
-    )
+    progress = ProgressLine.for_args("region", args)
+    try:
+        result = catching_map(
+            params, theta, theta_dot, wheel_speed=args.wheel_speed, estimator=args.estimator,
+            rate=args.rate, horizon=args.horizon, progress=progress,
+        )
+    finally:
+        progress.close()
     elapsed = time.perf_counter() - start
-    cells = result.caught.size
     print(f"catching region: {theta.size} x {theta_dot.size} cells (theta x theta_dot), "
           f"wheel at {args.wheel_speed:g} rad/s, {args.estimator} at {args.rate:g} Hz, "
           f"horizon {args.horizon:g} s")

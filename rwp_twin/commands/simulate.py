@@ -18,6 +18,7 @@ from rwp_twin.commands.common import (
     params_from_args,
     write_json,
 )
+from rwp_twin.commands.region import ProgressLine, add_long_work_options, check_work
 from rwp_twin.controller import ControllerConfig
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
@@ -26,7 +27,7 @@ from rwp_twin.params import MAX_CPR, Params
 from rwp_twin.runner import Trajectory, simulate
 from rwp_twin.runtime.commands import MAX_KICK
 from rwp_twin.swing_up_law import SwingUpLaw
-from rwp_twin.swing_up_trials import balanced_from, swing_up_monte_carlo
+from rwp_twin.swing_up_trials import MonteCarloResult, balanced_from, swing_up_monte_carlo
 
 _ESTIMATE_SERIES = ("theta_hat", "theta_dot_hat", "wheel_speed_hat", "bias_hat")
 
@@ -92,6 +93,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="Monte Carlo: balanced by this time counts (default 15)")
     add("--hold", type=float, default=5.0, metavar="S",
         help="balanced: |θ| < 0.02 rad for this long (default 5)")
+    add_long_work_options(modes)
     parser.set_defaults(func=run)
 
 
@@ -138,6 +140,10 @@ def _check(args: argparse.Namespace) -> None:
         checks.positive("--hold", args.hold, 3600.0, "s")
         checks.non_negative("--coulomb-pendulum", args.coulomb_pendulum, 100.0, "N·m")
         checks.non_negative("--coulomb-wheel", args.coulomb_wheel, 100.0, "N·m")
+    if args.monte_carlo is not None:
+        check_work(args.monte_carlo * (args.within + args.hold) * args.rate,
+                   f"--monte-carlo × (--within + --hold) × --rate: {args.monte_carlo} runs × "
+                   f"{args.within + args.hold:g} s × {args.rate:g} Hz", args.allow_long)
 
 
 def _kicks(texts: list[str], duration: float) -> list[tuple[float, float]]:
@@ -296,19 +302,11 @@ def _monte_carlo(args: argparse.Namespace, params: Params, controller: Controlle
     """``--monte-carlo N``: swing-ups from hanging on perturbed plants; summary and JSON."""
     noise = 1e-4 if args.noise is None else args.noise
     delay = 1 if args.delay is None else args.delay
-    result = swing_up_monte_carlo(
-        params,
-        controller,
-        runs=args.monte_carlo,
-        spread=args.spread,
-        estimator=args.estimator,
-        rate=args.rate,
-        noise=noise,
-        delay_samples=delay,
-        within=args.within,
-        hold=args.hold,
-        seed=args.seed,
-    )
+    progress = ProgressLine.for_args("Monte Carlo", args)
+    try:
+        result = _monte_carlo_runs(args, params, controller, noise, delay, progress)
+    finally:
+        progress.close()
     times = result.swing_up_times()
     print(f"Monte Carlo        {args.monte_carlo} swing-ups from hanging, plant ±{args.spread:g} "
           f"off the model, noise σ {noise:g} rad, delay {delay} sample(s), {args.estimator} at "
@@ -324,6 +322,27 @@ def _monte_carlo(args: argparse.Namespace, params: Params, controller: Controlle
                                "estimator": args.estimator, "rate": args.rate,
                                "seed": args.seed, **result.to_dict()})
     return 0
+
+
+def _monte_carlo_runs(
+    args: argparse.Namespace, params: Params, controller: ControllerConfig, noise: float,
+    delay: int, progress: ProgressLine,
+) -> MonteCarloResult:
+    """The swing-ups the options describe, reporting to ``progress``."""
+    return swing_up_monte_carlo(
+        params,
+        controller,
+        runs=args.monte_carlo,
+        spread=args.spread,
+        estimator=args.estimator,
+        rate=args.rate,
+        noise=noise,
+        delay_samples=delay,
+        within=args.within,
+        hold=args.hold,
+        seed=args.seed,
+        progress=progress,
+    )
 
 
 def _fmt(value: float | None, unit: str) -> str:
