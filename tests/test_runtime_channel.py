@@ -250,3 +250,44 @@ def test_an_estop_is_answered_before_a_flood_from_other_clients(tmp_path):
         for raw in clients:
             raw.close()
         server.close()
+
+
+class RecordingPoll:
+    """``select.poll()`` that records each timeout [ms] and reports nothing ready."""
+
+    def __init__(self) -> None:
+        self.timeouts: list[float] = []
+
+    def register(self, fd: int, eventmask: int, /) -> None:
+        pass
+
+    def unregister(self, fd: int, /) -> None:
+        pass
+
+    def poll(self, timeout: float, /) -> list[tuple[int, int]]:
+        self.timeouts.append(timeout)
+        return []
+
+
+@pytest.mark.parametrize(
+    ("timeout", "milliseconds"),
+    [(-1.0, 0), (0.0, 0), (300e-6, 0), (999e-6, 0), (1e-3, 1), (1.7e-3, 1), (9e-3, 9),
+     (13.5e-3, 13), (float("nan"), 0)],
+)
+def test_the_server_waits_whole_milliseconds_rounded_down(tmp_path, timeout, milliseconds):
+    """poll(2) counts whole ms and CPython rounds a timeout up: only a wait of whole ms, rounded
+    down, cannot end after the time given (selectors made 0.3 ms into 1 ms, and 9 ms into 10)."""
+    polls: list[RecordingPoll] = []
+
+    def poller() -> RecordingPoll:
+        polls.append(RecordingPoll())
+        return polls[-1]
+
+    server = CommandServer(tmp_path / "loop.sock", poller=poller)
+    try:
+        assert server.serve(handler, timeout) == 0
+    finally:
+        server.close()
+    (asked,) = polls[0].timeouts
+    assert type(asked) is int and asked == milliseconds, (
+        f"serve({timeout!r}) asked poll for {asked!r} ms, not {milliseconds} (an int)")

@@ -69,6 +69,34 @@ def test_an_overrun_skips_missed_deadlines_instead_of_queueing_them():
     assert scheduler.deadline(8) == origin + 8 * PERIOD
 
 
+def test_an_idle_that_is_done_leaves_the_rest_to_the_schedulers_own_fine_sleep():
+    """Idle returns True: called again; False: the scheduler sleeps exactly to the spin point
+    (a coarse call such as poll(2) never has to wait a sub-millisecond remainder)."""
+    clock = FakeClock()
+    sleeps: list[tuple[float, float]] = []  # (asked to end at, spin point)
+
+    def sleep(seconds: float) -> None:
+        sleeps.append((clock.now + seconds, wake_point))
+        clock.now += seconds
+
+    scheduler = Scheduler(PERIOD, spin=150e-6, clock=clock, sleep=sleep)
+    budgets: list[float] = []
+
+    def idle(budget: float) -> bool:
+        budgets.append(budget)
+        clock.now += 100e-6  # some work
+        return len(budgets) < 3  # twice "more may come", then done
+
+    origin = scheduler.start()
+    wake_point = origin - 150e-6
+    index, wake = scheduler.wait(idle)
+    assert index == 0 and 0.0 <= wake - origin < 1e-6
+    assert len(budgets) == 3, "an idle that returned False was called again"
+    assert budgets[0] > budgets[1] > budgets[2] > 0.0
+    (end, point), = sleeps
+    assert end == pytest.approx(point, abs=1e-12), "the remainder did not end at the spin point"
+
+
 def test_histogram_percentiles_match_numpy_within_one_bin():
     rng = np.random.default_rng(3)
     samples = rng.lognormal(mean=np.log(20e-6), sigma=1.0, size=20_000)

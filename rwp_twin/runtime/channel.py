@@ -6,14 +6,18 @@ oriented (one ``send`` is one command, no framing needed). The socket file is
 created with mode 0600 inside a 0700 directory, so only the same user can
 connect; that is the authentication. At most :data:`MAX_CLIENTS` clients are
 connected at once; one more is sent a refusal with the reason and closed. The
-loop waits with ``selectors`` (epoll/poll), not ``select()``, so a process with
-more than 1 024 open files cannot make it fault.
+loop waits with ``poll(2)``, not ``select()``, so a process with more than
+1 024 open files cannot make it fault.
 
 A request is ``{"id": n, "command": name, "args": {...}}``; every request gets
 exactly one reply, ``{"id": n, "ok": true, "result": ...}`` or
-``{"id": n, "ok": false, "error": reason}``. The loop side never blocks: it
-polls with a timeout that ends before the next tick, and a client that does
-not read its replies is dropped.
+``{"id": n, "ok": false, "error": reason}``. The loop side never blocks past
+the time it is given: ``poll(2)`` counts whole milliseconds, so a wait is
+rounded *down* to them (below 1 ms the server only looks, with timeout 0),
+and a client that does not read its replies is dropped. ``selectors`` is not
+used: it rounds up, and its epoll path rounds twice (asked for 9 ms, it waits
+10), so a sub-millisecond budget became a whole millisecond and the tick woke
+late.
 """
 
 from __future__ import annotations
@@ -22,13 +26,13 @@ import contextlib
 import itertools
 import json
 import os
-import selectors
+import select
 import socket
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from rwp_twin.errors import UserError
 
@@ -37,8 +41,31 @@ MAX_MESSAGE = 1 << 16
 MAX_CLIENTS = 64
 """Clients connected at once; more are refused (each costs the loop a socket and a wake-up)."""
 
+POLL_RESOLUTION = 1e-3
+"""The step of ``poll(2)``'s timeout [s]: a wait shorter than this is a look (timeout 0)."""
+_READABLE = select.POLLIN | select.POLLPRI
+"""Events the server waits for (hang-ups and errors are always reported, and read as such)."""
+
 Handler = Callable[[str, dict[str, Any]], Any]
 """``handler(command, args) -> result``; raises :class:`CommandRejectedError` to refuse."""
+
+
+class Poller(Protocol):
+    """What the server needs of ``select.poll()`` (a test passes a fake)."""
+
+    def register(self, fd: int, eventmask: int, /) -> None: ...
+    def unregister(self, fd: int, /) -> None: ...
+    def poll(self, timeout: int, /) -> list[tuple[int, int]]: ...
+
+
+def poll_milliseconds(timeout: float) -> int:
+    """The ``poll(2)`` timeout [ms] that never ends after ``timeout`` [s]: rounded down, ≥ 0.
+
+    An int, so that no float rounding of CPython's (which rounds a timeout up) can add to it.
+    """
+    if not timeout >= POLL_RESOLUTION:  # NaN too
+        return 0
+    return int(timeout / POLL_RESOLUTION)
 
 
 class CommandRejectedError(UserError):
@@ -52,7 +79,8 @@ class LoopUnavailableError(UserError):
 class CommandServer:
     """The loop's end: accepts clients and answers their commands without blocking."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, *, poller: Callable[[], Poller] = select.poll) -> None:
+        """Listen on ``path``; ``poller`` makes the ``poll(2)`` object waited on (tests: a fake)."""
         self.path = Path(path)
         if self.path.exists():
             if _answers(self.path):
@@ -66,8 +94,9 @@ class CommandServer:
             os.umask(old_umask)
         self._listener.listen(16)
         self._listener.setblocking(False)
-        self._selector = selectors.DefaultSelector()
-        self._selector.register(self._listener, selectors.EVENT_READ)
+        self._poll = poller()
+        self._poll.register(self._listener.fileno(), _READABLE)
+        self._by_fd: dict[int, socket.socket] = {self._listener.fileno(): self._listener}
         self._clients: list[socket.socket] = []
         self.connections = 0
         """Clients that have connected since the start."""
@@ -80,16 +109,21 @@ class CommandServer:
         return len(self._clients)
 
     def serve(self, handler: Handler, timeout: float) -> int:
-        """Wait up to ``timeout`` [s] for traffic; accept and answer what arrived.
+        """Wait at most ``timeout`` [s] for traffic; accept and answer what arrived.
 
-        One message is read from every client with one waiting, then an ``estop``
-        among them is answered first: a flood from other clients delays it by no
-        request. Returns the number of commands handled (0 on a plain timeout).
+        The wait is ``timeout`` rounded down to whole milliseconds
+        (:func:`poll_milliseconds`); below 1 ms it only looks. Answering what
+        arrived takes as long as the handler does, on top. One message is read
+        from every client with one waiting, then an ``estop`` among them is
+        answered first: a flood from other clients delays it by no request.
+        Returns the number of commands handled (0 on a plain timeout).
         """
         arrived: list[tuple[socket.socket, bytes]] = []
-        for key, _ in self._selector.select(max(timeout, 0.0)):
-            sock = key.fileobj
-            assert isinstance(sock, socket.socket)
+        # Sockets looked up before any is handled: a drop below frees its fd for an accept.
+        ready = [self._by_fd.get(fd) for fd, _ in self._poll.poll(poll_milliseconds(timeout))]
+        for sock in ready:
+            if sock is None:
+                continue
             if sock is self._listener:
                 self._accept()
             elif sock.fileno() >= 0:  # not dropped earlier in this round
@@ -103,10 +137,10 @@ class CommandServer:
 
     def close(self) -> None:
         """Disconnect every client and remove the socket file."""
-        self._selector.close()
         for sock in [*self._clients, self._listener]:
             sock.close()
         self._clients.clear()
+        self._by_fd.clear()
         with contextlib.suppress(FileNotFoundError):
             self.path.unlink()
 
@@ -117,7 +151,8 @@ class CommandServer:
             if len(self._clients) >= MAX_CLIENTS:
                 self._refuse(sock)
                 return
-            self._selector.register(sock, selectors.EVENT_READ)
+            self._poll.register(sock.fileno(), _READABLE)
+            self._by_fd[sock.fileno()] = sock
             self._clients.append(sock)
             self.connections += 1
 
@@ -160,7 +195,9 @@ class CommandServer:
             self._drop(sock)
 
     def _drop(self, sock: socket.socket) -> None:
-        self._selector.unregister(sock)
+        fd = sock.fileno()
+        self._poll.unregister(fd)
+        del self._by_fd[fd]
         self._clients.remove(sock)
         sock.close()
 

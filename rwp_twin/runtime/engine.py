@@ -31,7 +31,7 @@ from rwp_twin.controller_layout import MODE_BALANCE, MODE_CATCH, MODE_IDLE, MODE
 from rwp_twin.loop import ControlStep
 from rwp_twin.params import Params
 from rwp_twin.runtime.backend import Backend, Measurement, SimulationControls
-from rwp_twin.runtime.channel import CommandServer
+from rwp_twin.runtime.channel import POLL_RESOLUTION, CommandServer
 from rwp_twin.runtime.commands import CommandHandler
 from rwp_twin.runtime.config import LoopConfig
 from rwp_twin.runtime.events import EventLog
@@ -360,7 +360,7 @@ class LoopEngine:
             self._start()
             try:
                 while self._status.stop_reason is None:
-                    index, wake = scheduler.wait(self._idle)
+                    index, wake = scheduler.wait(self.idle_work)
                     lateness = wake - scheduler.deadline(index)
                     self._guarded(self.tick, index, wake, wake - origin, lateness)
                     if last is not None and index >= last:
@@ -370,7 +370,7 @@ class LoopEngine:
             except Exception as exc:  # idle work failed: as unsafe as a failed tick
                 self._fault(exc)
             finally:
-                self._t = time.monotonic() - origin
+                self._t = scheduler.clock() - origin
                 self.stop("interrupted")
         return self.summary()
 
@@ -421,23 +421,34 @@ class LoopEngine:
 
     # --- idle work ----------------------------------------------------------------
 
-    def _idle(self, budget: float) -> None:
-        """Between ticks: at most one piece of idle work, else wait for commands or sleep."""
-        if budget > IDLE_WORK_BUDGET:
-            now = time.monotonic()
-            if self._collector is not None and self._collector.maybe_collect(now, budget):
-                return
-            if self._status_stream is not None and now >= self._next_status:
-                self._print_status()
-                self._next_status = now + (self.config.status_interval or 1.0)
-                return
-            self._check_clients(now)
-            if self.parent_watch is not None:
-                self.parent_watch.check(now, self)
-            if self.server is not None:
-                self.server.serve(self.handle, budget - IDLE_WORK_BUDGET)
-                return
-        time.sleep(budget)
+    def idle_work(self, budget: float) -> bool:
+        """Between ticks (the scheduler's ``idle``): one piece of idle work, or a wait for
+        commands. True to be called again; False lets the scheduler sleep the rest.
+
+        Work is done only while more than :data:`IDLE_WORK_BUDGET` remains of ``budget``
+        [s]. The wait for commands is what is left beyond that, in whole milliseconds
+        (``poll(2)``'s step, rounded down): with less than a millisecond to spare the
+        channel is only looked at and the scheduler's fine sleep takes the rest, so no wait
+        ends after the spin point, and the loop does not spin on an empty channel.
+        """
+        if budget <= IDLE_WORK_BUDGET:
+            return False
+        now = self.scheduler.clock()
+        if self._collector is not None and self._collector.maybe_collect(now, budget):
+            return True
+        if self._status_stream is not None and now >= self._next_status:
+            self._print_status()
+            self._next_status = now + (self.config.status_interval or 1.0)
+            return True
+        self._check_clients(now)
+        if self.parent_watch is not None:
+            self.parent_watch.check(now, self)
+        if self.server is None:
+            return False
+        allowed = budget - IDLE_WORK_BUDGET
+        handled = self.server.serve(self.handle, allowed)
+        # After a wait of whole milliseconds, look again; after a mere look, sleep.
+        return handled > 0 or allowed >= POLL_RESOLUTION
 
     def _check_clients(self, now: float) -> None:
         """Apply ``on_clients_gone`` once every client that ever attached has gone."""

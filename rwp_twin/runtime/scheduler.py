@@ -6,6 +6,11 @@ the schedule cannot drift however late single ticks are. Each wait sleeps until
 loaded machine), then busy-waits on the clock to the deadline itself. A tick
 that starts a whole period or more late skips the deadlines it missed instead
 of queueing them: they are counted as overruns.
+
+The sleep is ``time.sleep`` (``clock_nanosleep``, to the ns): the only wait
+fine enough to end at the spin point. Idle work between ticks (commands,
+garbage collection) may wait on coarser calls only for whole parts of its
+budget; the remainder it hands back to the scheduler (see :meth:`Scheduler.wait`).
 """
 
 from __future__ import annotations
@@ -32,18 +37,29 @@ GRANT_HINT = (
 )
 
 Clock = Callable[[], float]
-Idle = Callable[[float], None]
+Sleep = Callable[[float], None]
+Idle = Callable[[float], bool]
+"""``idle(budget) -> again``: see :meth:`Scheduler.wait`."""
 
 
 class Scheduler:
     """Deadlines every ``period`` seconds on ``clock`` (monotonic seconds)."""
 
-    def __init__(self, period: float, *, spin: float = DEFAULT_SPIN, clock: Clock = time.monotonic):
+    def __init__(
+        self,
+        period: float,
+        *,
+        spin: float = DEFAULT_SPIN,
+        clock: Clock = time.monotonic,
+        sleep: Sleep = time.sleep,
+    ) -> None:
+        """``sleep(seconds)`` must wait on ``clock`` (tests pass a fake pair)."""
         if not period > 0:
             raise ValueError(f"period must be positive, got {period!r}")
         self.period = period
         self.spin = spin
         self.clock = clock
+        self.sleep = sleep
         self.stats = TimingStats(period)
         """Timing since the start or the last :meth:`reset_stats`."""
         self.overruns = 0
@@ -66,19 +82,23 @@ class Scheduler:
         """Wait for the next deadline; returns (tick index, wake-up time [s]).
 
         ``idle(budget)`` is called instead of sleeping while more than ``spin``
-        remains; it must return within ``budget`` seconds (it may return early,
-        e.g. after handling a command, and is then called again).
+        remains; it must return within ``budget`` seconds. It returns True to be
+        called again (it did some work, or waited part of its budget, and more
+        may come), False when it has nothing more to do before this deadline: the
+        scheduler then sleeps the rest itself. So an idle that waits on a coarse
+        call (``poll(2)``: whole ms) waits only whole parts of its budget and
+        leaves the remainder to this fine sleep, and never spins.
         """
         index = self._next
         deadline = self.origin + index * self.period
         wake_at = deadline - self.spin
-        clock = self.clock
+        clock, sleep = self.clock, self.sleep
         now = clock()
         while now < wake_at:
             if idle is None:
-                time.sleep(wake_at - now)
-            else:
-                idle(wake_at - now)
+                sleep(wake_at - now)
+            elif not idle(wake_at - now):
+                idle = None  # nothing more before this deadline: the fine sleep takes the rest
             now = clock()
         while now < deadline:
             now = clock()
