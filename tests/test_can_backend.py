@@ -341,7 +341,7 @@ def test_the_loop_engine_balances_the_emulated_rig_through_the_backend() -> None
         thetas.append(stepped.emulator.plant.state[1])
     engine.stop("test done")
     stepped.step(1 / rate)
-    summary = engine.summary()
+    summary = engine.report.summary()
     stepped.close()
     assert not summary["faulted"], summary["error"]
     assert [e["what"] for e in summary["safety_events"]] == ["zero current on exit"]

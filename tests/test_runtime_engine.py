@@ -69,7 +69,7 @@ def test_frozen_measurement_gives_zero_current_within_the_stale_limit():
     engine, backend = make_engine(faults=True)
     for _ in range(500):
         engine.step_headless()
-    frozen_at = engine.summary()["ticks"]
+    frozen_at = engine.report.summary()["ticks"]
     backend.freeze()
     for _ in range(100):
         engine.step_headless()
@@ -84,7 +84,7 @@ def test_frozen_measurement_gives_zero_current_within_the_stale_limit():
     assert age[first_zero] > limit and age[first_zero - 1] <= limit + 1e-12
     assert np.all(current[first_zero:] == 0.0)
     assert engine.supervisor.mode == 0
-    (stale,) = [e for e in engine.safety_events() if e["what"] == "stale measurement"]
+    (stale,) = [e for e in engine.report.safety_events() if e["what"] == "stale measurement"]
     assert stale["tick"] == frozen_at + first_zero
 
 
@@ -128,7 +128,7 @@ def test_a_backend_error_takes_the_same_fault_path():
         engine.step_headless()
     backend.fail()
     engine.step_headless()
-    assert engine.faulted and "injected backend error" in engine.stop_reason
+    assert engine.report.faulted and "injected backend error" in engine.report.stop_reason
     assert engine.supervisor.current == 0.0
 
 
@@ -149,7 +149,7 @@ def test_a_tunables_change_is_in_force_at_the_next_tick():
     estimate = after[[COLUMN_INDEX[n] for n in ("theta_hat", "theta_dot_hat", "wheel_speed_hat")]]
     expected = -float(np.dot(gains, estimate))
     assert after[COLUMN_INDEX["current_request"]] == pytest.approx(expected, rel=1e-12)
-    (applied,) = [e for e in engine._status.events if e["kind"] == "tunables"]
+    (applied,) = [e for e in engine.report.events if e["kind"] == "tunables"]
     assert applied["changes"]["K"] == [None, list(gains)] and applied["tick"] == 1000
 
 
@@ -184,7 +184,7 @@ def test_estop_reset_arm_and_kick_commands():
         engine.step_headless()
     engine.handle("estop", {})
     engine.step_headless()
-    assert engine.status()["mode"] == "e-stop" and engine.supervisor.current == 0.0
+    assert engine.report.status()["mode"] == "e-stop" and engine.supervisor.current == 0.0
     with pytest.raises(CommandRejectedError, match="e-stop is latched"):
         engine.handle("arm", {})
     engine.handle("reset", {"theta0": 0.45})
@@ -194,17 +194,17 @@ def test_estop_reset_arm_and_kick_commands():
     engine.handle("reset", {"theta0": 0.02})
     engine.step_headless()
     assert engine.handle("arm", {}) == {"mode": "armed"}
-    theta_dot = engine.summary()["final"]["true_state"]["theta_dot"]
+    theta_dot = engine.report.summary()["final"]["true_state"]["theta_dot"]
     engine.handle("kick", {"impulse": 0.01})
     engine.step_headless()
-    kicked = engine.summary()["final"]["true_state"]["theta_dot"]
+    kicked = engine.report.summary()["final"]["true_state"]["theta_dot"]
     assert kicked - theta_dot == pytest.approx(0.01 / rig().J, rel=0.05)
     with pytest.raises(CommandRejectedError, match=r"impulse: 3 N·m·s is outside \[-0\.5, 0\.5\]"):
         engine.handle("kick", {"impulse": 3.0})
     with pytest.raises(CommandRejectedError, match="unknown command 'dance'"):
         engine.handle("dance", {})
     engine.handle("shutdown", {})
-    assert engine.stop_reason == "shutdown requested by a client"
+    assert engine.report.stop_reason == "shutdown requested by a client"
 
 
 @pytest.mark.parametrize(
@@ -222,7 +222,7 @@ def test_command_arguments_must_be_numbers_in_range(command, args, reason):
     engine.step_headless()
     with pytest.raises(CommandRejectedError, match=reason):
         engine.handle(command, args)
-    assert engine.stop_reason is None
+    assert engine.report.stop_reason is None
 
 
 def test_an_arm_pipelined_behind_a_reset_is_judged_on_the_new_state():
@@ -238,7 +238,7 @@ def test_an_arm_pipelined_behind_a_reset_is_judged_on_the_new_state():
     with pytest.raises(CommandRejectedError,
                        match=r"measured tilt \+1\.0\d\d rad outside the tilt band"):
         engine.handle("arm", {})
-    assert engine.status()["mode"] == "disarmed"
+    assert engine.report.status()["mode"] == "disarmed"
 
 
 def _tampered(engine, **changes):
@@ -281,11 +281,11 @@ def test_a_diverged_estimate_trips_the_supervisor_with_a_reason():
     engine, _ = make_engine(theta0=0.0)
     for _ in range(50):
         engine.step_headless()
-    assert engine.status()["mode"] == "armed"
+    assert engine.report.status()["mode"] == "armed"
     engine.step.est_state[:] = math.nan  # what an overflowing differentiator leaves behind
     engine.step_headless()
-    assert engine.status()["mode"] == "disarmed"
-    trips = [e for e in engine._status.events if e["what"] == "estimator diverged"]
+    assert engine.report.status()["mode"] == "disarmed"
+    trips = [e for e in engine.report.events if e["what"] == "estimator diverged"]
     assert trips and "not finite" in trips[0]["reason"]
 
 

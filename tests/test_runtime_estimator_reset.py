@@ -80,7 +80,7 @@ def test_reset_estimator_restarts_the_bias_estimate_and_nothing_else():
     assert after[COLUMN_INDEX["bias_injected"]] == BIAS
     assert after[COLUMN_INDEX["tunables_version"]] == before[COLUMN_INDEX["tunables_version"]]
     assert abs(after[COLUMN_INDEX["theta"]] - before[COLUMN_INDEX["theta"]]) < 1e-4
-    (event,) = [e for e in engine._status.events if e["kind"] == "command"
+    (event,) = [e for e in engine.report.events if e["kind"] == "command"
                 and e["what"] == "reset_estimator"]
     assert event["reason"] == "accepted" and event["tick"] == SETTLE_TICKS - 1
 

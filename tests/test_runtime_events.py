@@ -30,9 +30,9 @@ def _falling_engine() -> LoopEngine:
 def _run_until_cut_off(engine: LoopEngine, limit: int = 3000) -> None:
     for _ in range(limit):
         engine.step_headless()
-        if any(e["what"] == "tilt cut-off" for e in engine.safety_events()):
+        if any(e["what"] == "tilt cut-off" for e in engine.report.safety_events()):
             return
-    raise AssertionError(f"no tilt cut-off in {limit} ticks: {engine.safety_events()}")
+    raise AssertionError(f"no tilt cut-off in {limit} ticks: {engine.report.safety_events()}")
 
 
 def test_a_flood_of_disarm_commands_keeps_the_tilt_cut_off_in_status_and_summary() -> None:
@@ -42,9 +42,9 @@ def test_a_flood_of_disarm_commands_keeps_the_tilt_cut_off_in_status_and_summary
         engine.handle("disarm", {})
         if n % 50 == 0:
             engine.step_headless()
-    assert sum(e["kind"] == "command" for e in engine._status.events) == 1000
-    cut_offs = [e for e in engine.status()["safety_events"] if e["what"] == "tilt cut-off"]
-    assert len(cut_offs) == 1, engine.status()["safety_events"]
+    assert sum(e["kind"] == "command" for e in engine.report.events) == 1000
+    cut_offs = [e for e in engine.report.status()["safety_events"] if e["what"] == "tilt cut-off"]
+    assert len(cut_offs) == 1, engine.report.status()["safety_events"]
     summary = engine.run_headless(1)
     assert [e["what"] for e in summary["safety_events"]] == ["tilt cut-off",
                                                              "zero current on exit"]
@@ -86,7 +86,7 @@ def test_a_timing_reset_mid_run_leaves_the_whole_run_in_the_summary() -> None:
     for k in range(100, 150):  # then 50 ticks 2 ms late, one of them skipping a deadline
         stats_now = engine.scheduler.stats
         stats_now.record_wake(k * PERIOD + 2e-3, 2e-3, 1 if k == 120 else 0)
-    summary = engine.summary()
+    summary = engine.report.summary()
     whole, window = summary["timing"], summary["timing_window"]
     assert whole["ticks"] == 150 and window["ticks"] == 50
     assert whole["overruns"] == window["overruns"] == 1

@@ -45,7 +45,7 @@ def run(engine: LoopEngine, seconds: float) -> dict:
 def sent_after_end(backend: FaultInjector, engine: LoopEngine) -> list[float]:
     """Currents the supervisor sent from the tick the experiment ended on."""
     currents = [v for call, v in backend.commands if call == "apply_current"]
-    ended = [e for e in engine._status.events if e["kind"] == "experiment"][-1]["tick"]
+    ended = [e for e in engine.report.events if e["kind"] == "experiment"][-1]["tick"]
     return currents[ended:]
 
 
@@ -147,7 +147,7 @@ def test_a_client_disarm_aborts_the_experiment():
         engine.step_headless()
     engine.supervisor.disarm("a client said so")
     engine.step_headless()
-    assert engine.stop_reason == "experiment aborted: disarmed: a client said so"
+    assert engine.report.stop_reason == "experiment aborted: disarmed: a client said so"
     engine.stop("test over")
     assert engine.supervisor.current == 0.0
 
@@ -164,14 +164,14 @@ def test_a_stale_first_reading_is_retried_until_the_supervisor_accepts_one():
     backend.set(-0.5, theta=math.pi)  # half a second old at tick 0
     for _ in range(10):
         engine.step_headless()
-    assert not engine.supervisor.armed and engine.stop_reason is None
+    assert not engine.supervisor.armed and engine.report.stop_reason is None
     for _ in range(140):
-        if engine.stop_reason is not None:
+        if engine.report.stop_reason is not None:
             break
         backend.set(engine.now + PERIOD, theta=math.pi)  # fresh from now on
         engine.step_headless()
     engine.stop("test over")
-    assert engine.stop_reason == "experiment complete: 0.200 s of free-swing"
+    assert engine.report.stop_reason == "experiment complete: 0.200 s of free-swing"
     commands = backend.commands()
     first = next(i for i, c in enumerate(commands) if c != 0.0)
     # Tick 10 brings the first fresh reading; three more in a row show that readings flow.

@@ -79,14 +79,13 @@ def test_no_wait_between_ticks_ends_after_the_spin_point(tmp_path, rate):
     prepared = prepare(Tunables.defaults(params), params, config.period)
     backend = SimBackend(params, fixed_step=config.period, rng_seed=1)
     server = CommandServer(tmp_path / "idle.sock", poller=lambda: FakePoll(fake))
-    engine = LoopEngine(params, backend, prepared, config, server=server)
     scheduler = Scheduler(config.period, spin=config.spin, clock=fake.clock, sleep=fake.sleep)
-    engine.scheduler = scheduler
+    engine = LoopEngine(params, backend, prepared, config, server=server, scheduler=scheduler)
     calls: list[int] = []
 
     def idle(budget: float) -> bool:
         calls[-1] += 1
-        return engine.idle_work(budget)
+        return engine.idle(budget)
 
     work = random.Random(7)
     try:

@@ -188,15 +188,14 @@ def test_keep_loop_leaves_the_loop_running_after_the_dashboard_dies():
 
 
 class _Engine:
-    """What ParentWatch uses of a LoopEngine."""
+    """What ParentWatch uses of a loop (lifetime.WatchedLoop)."""
 
     def __init__(self, clients: int, simulated: bool) -> None:
-        self.server = type("S", (), {"clients": clients})()
-        self.sim = object() if simulated else None
+        self.clients = clients
+        self.simulated = simulated
         self.stopped: str | None = None
         self.disarmed: str | None = None
         self.events: list[str] = []
-        self.supervisor = self
 
     def disarm(self, reason: str) -> None:
         self.disarmed = reason
@@ -224,7 +223,7 @@ def test_the_rule_on_a_virtual_clock():
     for t in (0.0, 1.0, 5.0):
         grace.check(t, engine)
     assert engine.stopped is None, "ended with a client attached"
-    engine.server.clients = 0
+    engine.clients = 0
     grace.check(6.0, engine)
     grace.check(7.9, engine)
     assert engine.stopped is None, "ended before the grace ran out"

@@ -46,19 +46,19 @@ def test_status_and_summary_report_the_supervisors_limits():
     engine = _engine(ScriptedBackend(), limits=SafetyLimits(tilt_limit=0.25, stale_limit=0.05))
     engine.step_headless()
     expected = asdict(SafetyLimits(tilt_limit=0.25, stale_limit=0.05))
-    assert engine.status()["limits"] == expected
-    assert engine.summary()["limits"] == expected
+    assert engine.report.status()["limits"] == expected
+    assert engine.report.summary()["limits"] == expected
 
 
 def test_a_rigs_tighter_limits_are_reported_and_narrow_the_controller_at_start():
     engine = _engine(TightRig())
-    limits = engine.status()["limits"]
+    limits = engine.report.status()["limits"]
     assert (limits["max_current"], limits["wheel_speed_limit"]) == (3.0, 200.0)
     # Tunables.defaults gave the motor's 5 A; the loop starts the controller at 3 A.
     assert engine.prepared.tunables.max_current == 3.0
     assert engine.step.controller.max_current == 3.0
-    assert engine.status()["tunables"]["max_current"] == 3.0
-    (narrowed,) = [e for e in engine._status.events if e["what"] == "narrowed"]
+    assert engine.report.status()["tunables"]["max_current"] == 3.0
+    (narrowed,) = [e for e in engine.report.events if e["what"] == "narrowed"]
     assert narrowed["reason"] == "max_current 5 → 3, the supervisor's"
     assert engine.prepared.tunables.tilt_limit == 0.3  # within the supervisor's: untouched
 
@@ -84,4 +84,4 @@ def test_limits_within_the_supervisors_start_unchanged():
     engine = _engine(ScriptedBackend(), max_current=2.0, tilt_limit=0.1)
     assert (engine.prepared.tunables.max_current, engine.prepared.tunables.tilt_limit) == (
         2.0, 0.1)
-    assert not [e for e in engine._status.events if e["what"] == "narrowed"]
+    assert not [e for e in engine.report.events if e["what"] == "narrowed"]

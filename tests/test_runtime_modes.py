@@ -46,12 +46,12 @@ def test_the_loop_swings_up_from_hanging_and_balances_armed_throughout():
     for _ in range(9000):
         engine.step_headless()
     rows = table(engine)
-    assert engine.supervisor.armed, engine.safety_events()
+    assert engine.supervisor.armed, engine.report.safety_events()
     modes = rows[:, COLUMN_INDEX["controller_mode"]]
     assert modes[-1] == MODE_BALANCE and (modes == MODE_SWING_UP).any()
     assert abs(wrapped(rows[-1, COLUMN_INDEX["theta"]])) < 0.02
     assert engine.supervisor.band.half_width == engine.supervisor.limits.tilt_limit
-    status = engine.status()
+    status = engine.report.status()
     assert status["mode"] == "armed" and status["controller_mode"] == "balance"
     assert 0.0 < status["balance_start"] < 9.0
     assert rows[-1, COLUMN_INDEX["balance_start"]] == pytest.approx(status["balance_start"])
@@ -73,14 +73,14 @@ def _balanced_then_tilted(policy):
 def test_after_a_fall_with_swing_up_the_controller_leaves_balance_before_the_supervisor_cuts():
     engine = _balanced_then_tilted("swing-up")
     assert engine.step.mode_name == "swing-up"
-    assert engine.supervisor.armed, engine.safety_events()
+    assert engine.supervisor.armed, engine.report.safety_events()
     assert engine.supervisor.band.half_width is None
 
 
 def test_after_a_fall_with_stay_the_supervisor_cuts_as_before():
     engine = _balanced_then_tilted("stay")
     assert not engine.supervisor.armed
-    assert engine.safety_events()[-1]["what"] == "tilt cut-off"
+    assert engine.report.safety_events()[-1]["what"] == "tilt cut-off"
     assert engine.step.mode_name == "balance"
 
 

@@ -89,7 +89,7 @@ def test_a_new_resolution_applies_from_the_plants_next_reading():
     assert not on_grid(wheel[new], 48).all()
     params = backend.plant.sensor_params
     assert (params[SP_PENDULUM_CPR], params[SP_WHEEL_CPR]) == (4096, 0)
-    (applied,) = [e for e in engine._status.events if e["kind"] == "tunables"]
+    (applied,) = [e for e in engine.report.events if e["kind"] == "tunables"]
     assert applied["changes"] == {"pendulum_cpr": [10000, 4096], "wheel_cpr": [48, 0]}
 
 

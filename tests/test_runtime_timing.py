@@ -47,7 +47,7 @@ class VirtualClock:
         self.engine.tick(self.index, self.now, self.now, lateness)
 
     def events(self) -> str:
-        return "; ".join(f"{e['what']}: {e['reason']}" for e in self.engine.safety_events())
+        return "; ".join(f"{e['what']}: {e['reason']}" for e in self.engine.report.safety_events())
 
 
 def design_study_engine(config: LoopConfig | None = None, faults: bool = False):
@@ -93,7 +93,7 @@ def test_a_gap_of_max_missed_periods_disarms_with_the_reason_and_restarts_the_es
     clock.run(100)
     clock.tick_after(9 * PERIOD)  # 8 missed: the limit
     assert engine.supervisor.mode != MODE_ARMED
-    (trip,) = [e for e in engine.safety_events() if e["what"] == "missed ticks"]
+    (trip,) = [e for e in engine.report.safety_events() if e["what"] == "missed ticks"]
     assert trip["reason"] == "9.0 ms since the last sample: 8 periods of 1 ms missed (limit 8)"
     assert trip["tick"] == clock.index
     assert backend.plant is not None and engine.supervisor.current == 0.0

@@ -7,6 +7,8 @@ Modules (user documentation: docs/runtime.md):
 - :mod:`~rwp_twin.runtime.scheduler`: absolute schedule, SCHED_FIFO, gc; :mod:`~.stats`;
 - :mod:`~rwp_twin.runtime.tunables`: the run-time snapshot, validated and prepared;
 - :mod:`~rwp_twin.runtime.engine`: the tick (ControlStep inside), real time or headless;
+  its parts :mod:`~.mode_band` (tilt band by controller mode), :mod:`~.report` (events,
+  status, summary), :mod:`~.idle` (work between ticks) and :mod:`~.commands`;
 - :mod:`~rwp_twin.runtime.telemetry`: the shared-memory ring and event log;
 - :mod:`~rwp_twin.runtime.channel`, :mod:`~.discovery`: commands and finding a loop by name;
 - :mod:`~rwp_twin.runtime.recorder`: recordings on disk and their loader;

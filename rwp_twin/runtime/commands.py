@@ -10,15 +10,22 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from rwp_twin import checks
+from rwp_twin.params import Params
+from rwp_twin.runtime.backend import Backend, Measurement, SimulationControls
 from rwp_twin.runtime.channel import CommandRejectedError
-from rwp_twin.runtime.supervisor import MODE_NAMES
-from rwp_twin.runtime.tunables import SIMULATION_FIELDS, beyond_limits, from_wire
-
-if TYPE_CHECKING:
-    from rwp_twin.runtime.engine import LoopEngine
+from rwp_twin.runtime.mode_band import ModeBand
+from rwp_twin.runtime.report import LoopReport
+from rwp_twin.runtime.scheduler import Scheduler
+from rwp_twin.runtime.supervisor import MODE_NAMES, Supervisor
+from rwp_twin.runtime.tunables import (
+    SIMULATION_FIELDS,
+    PreparedTunables,
+    beyond_limits,
+    from_wire,
+)
 
 MAX_KICK = 0.5
 """Largest kick accepted [N·m·s]: far beyond anything the rig's wheel can catch."""
@@ -26,13 +33,45 @@ _UNRECORDED = ("status", "timing")
 _LIMIT_UNITS = {"max_current": "A", "tilt_limit": "rad"}
 
 
-class CommandHandler:
-    """The commands of one :class:`~rwp_twin.runtime.engine.LoopEngine`."""
+class CommandedLoop(Protocol):
+    """What the commands need of a loop (:class:`~rwp_twin.runtime.engine.LoopEngine` is one)."""
 
-    def __init__(self, engine: LoopEngine) -> None:
+    @property
+    def params(self) -> Params: ...
+    @property
+    def period(self) -> float: ...
+    @property
+    def backend(self) -> Backend: ...
+    @property
+    def sim(self) -> SimulationControls | None: ...
+    @property
+    def supervisor(self) -> Supervisor: ...
+    @property
+    def prepared(self) -> PreparedTunables: ...
+    @property
+    def scheduler(self) -> Scheduler: ...
+    @property
+    def report(self) -> LoopReport: ...
+    @property
+    def mode_band(self) -> ModeBand: ...
+    @property
+    def now(self) -> float: ...
+    @property
+    def measurement(self) -> Measurement | None: ...
+    @property
+    def next_tick(self) -> int: ...
+    def emit(self, kind: str, what: str, reason: str, **details: Any) -> None: ...
+    def queue_tunables(self, prepared: PreparedTunables) -> int: ...
+    def restart_estimation(self, *, encoder_moved: bool = True) -> None: ...
+
+
+class CommandHandler:
+    """The commands of one loop."""
+
+    def __init__(self, engine: CommandedLoop) -> None:
         self.engine = engine
         self._actions: dict[str, Callable[[dict[str, Any]], Any]] = {
-            "status": lambda args: engine.status(),
+            "status": lambda args: engine.report.status(),
             "timing": self._timing,
             "arm": self._arm,
             "disarm": lambda args: engine.supervisor.disarm("disarm requested by a client"),
@@ -128,8 +167,8 @@ class CommandHandler:
         name = args.get("mode")
         if not isinstance(name, str):
             raise CommandRejectedError(f"controller_mode: mode must be a name, got {name!r}")
-        self.engine.set_controller_mode(name)
-        return {"controller_mode": self.engine.step.mode_name}
+        self.engine.mode_band.set_mode(name)
+        return {"controller_mode": self.engine.mode_band.mode_name}
 
     def _timing(self, args: dict[str, Any]) -> dict[str, Any]:
         """Timing figures of the current window; ``reset: true`` then starts a new window
@@ -137,11 +176,11 @@ class CommandHandler:
         engine = self.engine
         summary = engine.scheduler.stats.summary()
         if args.get("reset"):
-            engine.reset_timing()
+            engine.report.reset_timing()
         return summary
 
     def _shutdown(self, args: dict[str, Any]) -> dict[str, Any]:
-        self.engine.request_stop("shutdown requested by a client")
+        self.engine.report.request_stop("shutdown requested by a client")
         return {"stopping": True}
 
 

@@ -28,10 +28,7 @@ import signal
 import sys
 import threading
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from rwp_twin.runtime.engine import LoopEngine
+from typing import Protocol
 
 PARENT_EXIT_POLICIES = ("stop", "grace", "keep")
 """See the module docstring."""
@@ -92,6 +89,20 @@ def bind_to_parent() -> bool:
     return parent is None or os.getppid() == parent
 
 
+class WatchedLoop(Protocol):
+    """What the parent watch needs of the loop (its idle work is one)."""
+
+    @property
+    def clients(self) -> int:
+        """Clients connected now."""
+    @property
+    def simulated(self) -> bool:
+        """Whether the plant is simulated (a rig is disarmed before the loop ends)."""
+    def emit(self, kind: str, what: str, reason: str) -> None: ...
+    def disarm(self, reason: str) -> None: ...
+    def request_stop(self, reason: str) -> None: ...
+
+
 @dataclass
 class ParentWatch:
     """Applies the ``on_parent_exit`` policy from the loop's idle work (cheap: one
@@ -117,7 +128,7 @@ class ParentWatch:
         """Whether the parent is still this process's parent (an orphan is re-parented)."""
         return os.getppid() == self.parent_pid
 
-    def check(self, now: float, engine: LoopEngine) -> None:
+    def check(self, now: float, loop: WatchedLoop) -> None:
         """Look at the parent (at most every PARENT_CHECK_INTERVAL) and act on the policy."""
         if self.gone_since is None:
             if now < self._next_check:
@@ -126,18 +137,17 @@ class ParentWatch:
             if self.parent_alive():
                 return
             self.gone_since = now
-            engine.emit("status", "parent gone",
+            loop.emit("status", "parent gone",
                         f"process {self.parent_pid} that started this loop exited; "
                         f"policy {self.policy}")
         reason = f"the process that started this loop ({self.parent_pid}) exited"
         if self.policy == "stop":
-            engine.request_stop(reason)
+            loop.request_stop(reason)
         elif self.policy == "grace":
-            self._after_grace(now, engine, reason)
+            self._after_grace(now, loop, reason)
 
-    def _after_grace(self, now: float, engine: LoopEngine, reason: str) -> None:
-        clients = 0 if engine.server is None else engine.server.clients
-        if clients > 0:
+    def _after_grace(self, now: float, loop: WatchedLoop, reason: str) -> None:
+        if loop.clients > 0:
             self.alone_since = None
             return
         if self.alone_since is None:
@@ -145,6 +155,6 @@ class ParentWatch:
         if now - self.alone_since < self.grace:
             return
         why = f"{reason} and no client attached for {self.grace:g} s"
-        if engine.sim is None:
-            engine.supervisor.disarm(why)
-        engine.request_stop(why)
+        if not loop.simulated:
+            loop.disarm(why)
+        loop.request_stop(why)

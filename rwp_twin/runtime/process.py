@@ -318,7 +318,9 @@ def _child_main() -> int:
         with open_loop(spec, realtime=True) as engine:
             parent = expected_parent()
             if parent is not None:
-                engine.parent_watch = ParentWatch(parent, spec.on_parent_exit, spec.parent_grace)
+                engine.idle.parent_watch = ParentWatch(
+                    parent, spec.on_parent_exit, spec.parent_grace
+                )
             announcement = read_announcement(spec.name)
             print(json.dumps(announcement), flush=True)
             devnull = os.open(os.devnull, os.O_WRONLY)
