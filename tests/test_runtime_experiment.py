@@ -108,7 +108,7 @@ def test_a_pendulum_falling_through_the_band_is_not_armed_on():
     reason = summary["stop_reason"]
     assert reason.startswith("experiment not started: arming refused for 1 s"), reason
     assert f"arming needs |θ̇| ≤ {ARM_RATE_LIMIT:g} rad/s" in reason
-    assert not [e for e in engine._status.events if e["what"] == "armed"]
+    assert not [e for e in engine.report.events if e["what"] == "armed"]
     assert {v for call, v in backend.commands if call == "apply_current"} == {0.0}
 
 
@@ -116,7 +116,7 @@ def test_a_pendulum_at_rest_arms_after_readings_spanning_the_rate_baseline():
     spec = ExperimentSpec(kind="chirp", amplitude=1.0, duration=0.5)
     engine, _ = make_engine(spec)
     run(engine, 1.0)
-    armed = [e for e in engine._status.events if e["what"] == "armed"]
+    armed = [e for e in engine.report.events if e["what"] == "armed"]
     assert len(armed) == 1
     # The first reading's θ̇ needs a partner RATE_BASELINE earlier; then FLOWING_READINGS more.
     assert armed[0]["t"] == pytest.approx(RATE_BASELINE + FLOWING_READINGS * PERIOD,

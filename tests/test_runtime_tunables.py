@@ -145,10 +145,10 @@ def test_status_reports_the_k_that_runs_and_where_it_came_from():
     engine = LoopEngine(params, ScriptedBackend(), prepared, LoopConfig(rate=1.0 / DT, arm=False))
     engine.step_headless()
     lqr = list(prepared.controller.K)
-    assert engine.status()["gains"] == {"K": lqr, "source": "lqr"}
+    assert engine.report.status()["gains"] == {"K": lqr, "source": "lqr"}
     own = [1.05 * k for k in lqr]
     engine.handle("set_tunables", prepare(Tunables.defaults(params, K=own), params, DT).to_wire())
     engine.step_headless()
-    status = engine.status()
+    status = engine.report.status()
     assert status["gains"] == {"K": own, "source": "user"} and status["tunables"]["K"] == own
-    assert engine.summary()["gains"] == {"K": own, "source": "user"}
+    assert engine.report.summary()["gains"] == {"K": own, "source": "user"}
