@@ -14,7 +14,13 @@ import math
 import numpy as np
 import pytest
 
-from rwp_twin.dashboard.fit_monitor import HORIZON, FitMonitor, predict_segment
+from rwp_twin.dashboard.fit_monitor import (
+    HORIZON,
+    MAX_STEPS,
+    FitMonitor,
+    TooStiffError,
+    predict_segment,
+)
 from rwp_twin.dashboard.telemetry import TelemetryWindow
 from rwp_twin.identify.physical import lumped_of
 from rwp_twin.loop import ControlStep
@@ -127,3 +133,19 @@ def test_the_measured_current_is_used_where_the_backend_reports_one():
     believed.update(dead)
     commanded.update(window)
     assert believed.rms() > 10 * commanded.rms()
+
+
+def test_a_model_too_stiff_to_run_live_pauses_the_monitor_instead_of_holding_it():
+    """The monitor runs in the serve process (about 1 ms per segment, measured): a model
+    whose friction needs millions of sub-steps (``--fix wheel_coulomb=1e6``) must not hold
+    the interpreter lock, and E-STOP with it, for seconds per segment."""
+    stiff = dataclasses.replace(lumped_of(rig()), wheel_coulomb=1e6)
+    t = np.arange(501) * 1e-3
+    with pytest.raises(TooStiffError, match=f"more than the {MAX_STEPS}"):
+        predict_segment(stiff, t, np.zeros(501), np.zeros(4), hold=True)
+    monitor = FitMonitor(stiff)
+    window = _window(1.0)
+    assert monitor.update(window) == 0 and not monitor.segments
+    assert "RK4 steps" in monitor.paused
+    monitor.set_model(lumped_of(rig()))
+    assert monitor.paused == "" and monitor.update(window) > 0

@@ -10,7 +10,6 @@ re-running with every gain change and refusing bad gains.
 from __future__ import annotations
 
 import os
-import threading
 import time
 
 import numpy as np
@@ -105,20 +104,20 @@ def test_the_folder_fits_off_the_callback_thread_and_uses_the_result(server):
                           or f"restarting on {label}")
     assert "a1 = 49.864" in panel.twin.content and panel.use_button.disabled
     panel.paths.value = f"{CHIRP_A}; {VISE}"
-    caller = threading.current_thread()
-    fitted_on = []
-    import rwp_twin.identify.fit as module  # the panel imports it when it fits
-    real = module.fit
-    module.fit = lambda *a, **k: fitted_on.append(threading.current_thread()) or real(*a, **k)
     try:
         report = panel.start_fit()
         assert report.startswith("fitting chirp-a.csv, vise-constant-0.5a.csv")
-        with pytest.raises(UserError, match="a fit is running"):
-            panel.start_fit()
+        assert not panel.cancel_button.disabled
+        # A second Fit supersedes the first (whose outcome, if it comes, is dropped).
+        assert panel.start_fit().endswith("(the fit before it was cancelled)")
         _wait(lambda: state.found is not None and not state.running, 120, "the fit")
+        # The fit ran in a worker process, not in this one (whose E-STOP it would delay).
+        assert state.worker.jobs_started >= 1 and state.worker.pid not in (None, os.getpid())
+        assert panel.cancel_button.disabled
+        with pytest.raises(UserError, match="no fit is running"):
+            panel.cancel_fit()
     finally:
-        module.fit = real
-    assert fitted_on and fitted_on[0] is not caller
+        state.worker.close()
     text = panel.constants.content
     assert "| a1 | 48." in text and "± " in text and "current lag" in text
     assert panel.file.options == ("chirp-a.csv", "vise-constant-0.5a.csv")

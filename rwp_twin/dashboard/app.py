@@ -80,6 +80,7 @@ class Dashboard:
         self._switch_preset = switch_preset
         self._opening_tilt = opening_tilt
         self.server.on_client_connect(lambda _client: self._open_with_a_catch())
+        self.server.on_client_disconnect(lambda _client: self._cancel_if_unwatched())
         self._recordings = recordings
         self._load_recording = load_recording
         self._lock = threading.RLock()
@@ -140,7 +141,7 @@ class Dashboard:
         model = self._monitor_model()
         if model != self.monitor.lumped:  # e.g. a flywheel edit changed b2
             self.monitor.set_model(model)
-        if self.monitor.update(window):
+        if self.monitor.update(window) or self.monitor.paused:
             self.monitor_plot.update(float(window.t[-1]))
 
     def _replayed_path(self) -> str | None:
@@ -177,6 +178,18 @@ class Dashboard:
         except UserError as exc:  # e.g. the tilt is beyond a tightened cut-off: say so, go on
             self.panels.guards["plant"].status.reject(f"opening catch from {tilt:g} rad: {exc}")
 
+    def _cancel_if_unwatched(self) -> None:
+        """The last page closed: kill the fit and the estimator run nobody will see."""
+        if self.server.get_clients():
+            return
+        if self.identify_state.worker.cancel():
+            self.identify.cancel_button.disabled = True
+            with self.identify_state.lock:
+                self.identify_state.generation += 1
+                self.identify_state.running = False
+            self.identify.guard.status.reject("identify: fit cancelled (the last page closed)")
+        self.replay_estimator.cancel()
+
     def _feed(self) -> Feed:
         return self.replay if self.replay.active else self.link
 
@@ -190,6 +203,7 @@ class Dashboard:
             if self.publisher is not None:
                 self.publisher.stop()
             self.region_map.stop()
+            self.replay_estimator.close()
             self.server.gui.reset()
             self.server.scene.reset()
             self._build(link)
@@ -212,7 +226,10 @@ class Dashboard:
         return self.access.websocket_url
 
     def stop(self) -> None:
-        """Stop publishing and serving; the loop is left running and untouched."""
+        """Stop publishing and serving, kill the worker processes; the loop is left running
+        and untouched."""
+        self.identify_state.worker.close()
+        self.replay_estimator.close()
         if self.publisher is not None:
             self.publisher.stop()
         self.region_map.stop()

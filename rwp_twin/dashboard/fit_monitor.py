@@ -13,8 +13,15 @@ pendulum's instability (e^(√a1·0.5) ≈ 34 on the `rig` preset); a wrong mode
 drifts off within each segment.
 
 It runs in the dashboard process on the telemetry windows the publisher
-already reads at 30 Hz, never in the loop's tick; one segment (500 samples at
-1 kHz) costs tens of microseconds of compiled simulation.
+already reads at 30 Hz, never in the loop's tick, and unlike the dashboard's
+other heavy work (:mod:`rwp_twin.dashboard.worker`) it stays there: one
+segment (500 samples at 1 kHz, 1000 held intervals) took 0.7–1.2 ms of
+compiled simulation on a loaded 2-core machine, with the rig preset or a model
+identified from chirp-a and vise-constant-0.5a (one RK4 step per interval),
+i.e. the interpreter lock is held for about a millisecond twice a second. What
+a stiff model (a large Coulomb friction) would cost is bounded: a segment that
+needs more than :data:`MAX_STEPS` RK4 steps is not predicted, and the tab says
+why.
 """
 
 from __future__ import annotations
@@ -38,6 +45,13 @@ HISTORY = 10.0
 """Loop time over which predictions are kept, plotted and the running RMS is taken [s]."""
 MAX_POINTS = 500
 """Most samples sent per plotted series."""
+MAX_STEPS = 10_000
+"""Most RK4 steps one segment may take in the serve process (about 10 ms under load: ten
+sub-steps per held interval at 1 kHz, ten times what the identified rig needs)."""
+
+
+class TooStiffError(ValueError):
+    """The model needs more sub-steps than the live monitor may take."""
 
 
 @dataclass(frozen=True)
@@ -85,6 +99,10 @@ def predict_segment(lumped: Lumped, t: np.ndarray, current: np.ndarray, x0: np.n
         return np.array([x0[0]])
     times, amps = _held(t, current) if hold else (t, current)
     substeps = model.substeps_for(p, float(np.max(np.diff(times))))
+    steps = substeps * (len(times) - 1)
+    if steps > MAX_STEPS:
+        raise TooStiffError(f"this model needs {steps} RK4 steps per {t[-1] - t[0]:.2g} s "
+                            f"segment, more than the {MAX_STEPS} the live monitor takes")
     x = model.simulate(p, model.FREE, times, amps, x0.astype(float), substeps)
     return x[::2, 0] if hold else x[:, 0]
 
@@ -121,6 +139,8 @@ class FitMonitor:
         self.history = history
         self.segments: deque[Segment] = deque()
         self._next_start: float | None = None
+        self.paused = ""
+        """Why the monitor predicts nothing ('' while it does): a model too stiff to run live."""
 
     @property
     def lumped(self) -> Lumped:
@@ -133,6 +153,7 @@ class FitMonitor:
             self._lumped = lumped
             self.segments.clear()
             self._next_start = None
+            self.paused = ""
 
     def update(self, window: TelemetryWindow) -> int:
         """Predict every segment ``window`` now holds completely; the number added."""
@@ -148,9 +169,12 @@ class FitMonitor:
             while self._next_start + self.horizon <= t[-1]:
                 start = int(np.searchsorted(t, self._next_start, side="left"))
                 stop = int(np.searchsorted(t, self._next_start + self.horizon, side="right"))
-                if stop - start >= 2:
-                    self.segments.append(segment_of(window, self._lumped, start, stop))
-                    added += 1
+                if stop - start >= 2 and not self.paused:
+                    try:
+                        self.segments.append(segment_of(window, self._lumped, start, stop))
+                        added += 1
+                    except TooStiffError as exc:
+                        self.paused = str(exc)
                 self._next_start += self.horizon
             while self.segments and self.segments[0].t[-1] < t[-1] - self.history:
                 self.segments.popleft()
@@ -205,6 +229,9 @@ class FitMonitorPlot:
 
     def update(self, now: float) -> None:
         """Redraw up to loop time ``now`` [s]."""
+        if self._monitor.paused:
+            self.rms_text.content = f"**monitor paused:** {self._monitor.paused}"
+            return
         t, measured, predicted = self._monitor.series()
         rms, last = self._monitor.rms(), self._monitor.last_rms()
         if len(t) < 2:

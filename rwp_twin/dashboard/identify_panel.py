@@ -2,8 +2,11 @@
 
 The user picks logs (the shipped authors' logs, the project's recordings
 directory, or any paths typed, ``;``-separated), *Fit* runs the same fit as
-``rwp-twin identify`` (:func:`rwp_twin.identify.fit.fit`) on a thread of its
-own, never on viser's pool of callback threads nor in the loop, and the folder
+``rwp-twin identify`` (:func:`rwp_twin.identify.fit.fit`) in a worker process
+(:mod:`rwp_twin.dashboard.worker`), never in the serve process, whose E-STOP
+the fit's compiled simulator would otherwise hold up, nor in the loop. A new
+*Fit*, *Cancel fit* or the last page closing kills a fit in progress; a fit
+has a time and a memory budget. The folder
 shows the constants with their standard errors ("not identifiable" where the
 fit says so) and measured against predicted θ and wheel angle per file.
 *Use for the twin* restarts the simulated loop on the identified parameter set
@@ -33,6 +36,7 @@ from rwp_twin.dashboard.axes import PADDING_PX, format_tick, layout_for, nice_st
 from rwp_twin.dashboard.inputs import Guard, StatusLine
 from rwp_twin.dashboard.session import Session
 from rwp_twin.dashboard.telemetry import decimation_indices
+from rwp_twin.dashboard.worker import GIB, Budget, CancelledError, Worker
 from rwp_twin.errors import UserError
 from rwp_twin.identify.logs import expand_paths, read_logs
 from rwp_twin.identify.model import LUMPED_NAMES, LUMPED_UNITS, Lumped
@@ -48,6 +52,9 @@ TWIN_BASE = "the twin's parameters"
 """Base-parameters choice: the parameters the loop runs now."""
 MAX_POINTS = 600
 """Most samples sent per plotted series."""
+FIT_BUDGET = Budget(seconds=600.0, memory=3 * GIB)
+"""What one fit may use: the five shipped logs (96 000 rows) fit in about 12 s on a loaded
+2-core machine; 3 GiB of address space holds a fit of them (about 0.65 GB) several times."""
 
 UseParams = Callable[[Params, dict[str, float], str], str]
 """Restart the simulated loop on (parameters, plant options, what they are); a report."""
@@ -200,7 +207,11 @@ class IdentifyState:
     used: Identified | None = None
     """The fit the twin was last restarted on."""
     running: bool = False
+    generation: int = 0
+    """Serial number of the newest fit asked for (an older one's outcome is dropped)."""
     lock: threading.Lock = field(default_factory=threading.Lock)
+    worker: Worker = field(default_factory=lambda: Worker("identify", FIT_BUDGET))
+    """The process fits run in (kept across the folder's rebuilds)."""
     panel: IdentifyPanel | None = None
     """The folder shown now (the dashboard rebuilds it after a loop restart)."""
 
@@ -242,6 +253,8 @@ class IdentifyPanel:
             self.base = gui.add_dropdown("base (masses kept)", names,
                                          initial_value="rig" if "rig" in PRESETS else names[0])
             self.fit_button = gui.add_button("Fit", icon=viser.Icon.CHART_DOTS)
+            self.cancel_button = gui.add_button("Cancel fit", icon=viser.Icon.X,
+                                                disabled=not state.running)
             self.use_button = gui.add_button("Use for the twin", icon=viser.Icon.CHECK,
                                              disabled=True)
             self.constants = gui.add_markdown("")
@@ -250,6 +263,7 @@ class IdentifyPanel:
             self.wheel_plot = self._plot("wheel angle measured vs predicted [rad]")
             self.guard = Guard(StatusLine(gui, order=1000.0), lock)
         self.guard.bind_button(self.fit_button, self.start_fit)
+        self.guard.bind_button(self.cancel_button, self.cancel_fit)
         self.guard.bind_button(self.use_button, self.use_for_twin)
         self.guard.bind(self.file, self._show_file)
         state.panel = self
@@ -284,34 +298,60 @@ class IdentifyPanel:
         return preset(name)
 
     def start_fit(self) -> str:
-        """Fit the chosen logs on a thread of its own; the outcome appears in the folder."""
+        """Fit the chosen logs in the worker process; the outcome appears in the folder.
+
+        A fit still running is killed first: the newest request is the one wanted."""
         paths, base = self._chosen_paths(), self._base()
         state = self._state
         with state.lock:
-            if state.running:
-                raise UserError("identify: a fit is running; wait for it to end")
+            superseded = state.running
+            state.generation += 1
+            generation = state.generation
             state.running = True
-        threading.Thread(target=self._fit, args=(paths, base), daemon=True,
+        if superseded:
+            state.worker.supersede()
+        self.cancel_button.disabled = False
+        threading.Thread(target=self._fit, args=(paths, base, generation), daemon=True,
                          name="identify-fit").start()
-        return f"fitting {', '.join(Path(p).name or p for p in paths)}…"
+        names = ", ".join(Path(p).name or p for p in paths)
+        return f"fitting {names}…" + (" (the fit before it was cancelled)" if superseded else "")
 
-    def _fit(self, paths: list[str], base: Params) -> None:
+    def cancel_fit(self) -> str:
+        """Kill the fit in progress."""
+        state = self._state
+        with state.lock:
+            if not state.running:
+                raise UserError("cancel fit: no fit is running")
+            state.generation += 1
+            state.running = False
+        state.worker.cancel()
+        self.cancel_button.disabled = True
+        return "identify: fit cancelled"
+
+    def _fit(self, paths: list[str], base: Params, generation: int) -> None:
         state = self._state
         try:
-            found = identify_logs(paths, base)
+            found = state.worker.run(identify_logs, paths, base)
             with state.lock:
+                if generation != state.generation:
+                    return  # cancelled or superseded while its outcome came back
                 state.found, state.base = found, base
             (state.panel or self).show()  # the folder may have been rebuilt meanwhile
             self._report(f"fitted {len(found.files)} log(s): a1 = {_fmt(found.lumped.a1)}, "
                          f"b1 = {_fmt(found.lumped.b1)}, b2 = {_fmt(found.lumped.b2)}")
+        except CancelledError:
+            return  # whoever cancelled it said so
         except UserError as exc:
-            self._report(str(exc), rejected=True)
+            if generation == state.generation:
+                self._report(str(exc), rejected=True)
         except Exception as exc:  # a bug must not vanish with the thread
             self._report(f"identify: failed ({type(exc).__name__}: {exc})", rejected=True)
         finally:
             # Only now: whoever waits for the fit to end finds the folder redrawn.
             with state.lock:
-                state.running = False
+                if generation == state.generation:
+                    state.running = False
+                    (state.panel or self).cancel_button.disabled = True
 
     def _report(self, message: str, rejected: bool = False) -> None:
         status = (self._state.panel or self).guard.status

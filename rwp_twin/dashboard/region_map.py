@@ -6,12 +6,12 @@ force, its K, clamp, cut-off, rate, sensors and estimator with its options), the
 semi-analytic slab's edges in red, and the current estimate (θ̂, θ̇̂) as a dot, so a
 kick that throws the state out of the region shows before the pendulum falls.
 
-Its own worker thread does everything: every :data:`POLL` seconds it compares the
-configuration in force with the one drawn, and on a change computes a
-:data:`DRAFT` × DRAFT map first, then a :data:`FINE` × FINE one (abandoned if the
-configuration moves again); in between it redraws the dot from the newest telemetry.
-Nothing runs on the loop's tick (another process) or on viser's event threads, and
-the batch releases the GIL while it computes.
+Its own thread drives it: every :data:`POLL` seconds it compares the
+configuration in force with the one drawn, and on a change has a worker process
+(:mod:`rwp_twin.dashboard.worker`) compute a :data:`DRAFT` × DRAFT map first,
+then a :data:`FINE` × FINE one (killed if the configuration moves again); in
+between it redraws the dot from the newest telemetry. Nothing heavy runs in the
+serve process, beside its E-STOP, nor on the loop's tick (another process).
 
 The map is drawn for the wheel at its steady speed ω* (−δ·k1/k3 with an estimator
 that does not estimate the bias δ, else 0). When the steady state leaves the region
@@ -31,6 +31,8 @@ from typing import Any
 import numpy as np
 import viser
 
+from rwp_twin.dashboard.worker import GIB, Budget, CancelledError, Worker
+from rwp_twin.errors import UserError
 from rwp_twin.estimators.layout import BIAS_KINDS
 from rwp_twin.params import Params
 from rwp_twin.region import RegionMap, catching_map
@@ -51,6 +53,9 @@ LOST = np.array([226, 226, 226], dtype=np.uint8)
 SLAB = np.array([210, 30, 30], dtype=np.uint8)
 AXES = np.array([120, 120, 120], dtype=np.uint8)
 DOT = np.array([25, 80, 220], dtype=np.uint8)
+MAP_BUDGET = Budget(seconds=600.0, memory=3 * GIB)
+"""What one map may use: the 40 × 40 map takes about 0.3 s, but a worker's first map on a
+cold numba cache compiles the batch (48–100 s measured on a loaded 2-core machine)."""
 Notify = Callable[[str, str], None]
 """Tell every browser (title, body)."""
 
@@ -181,12 +186,15 @@ class RegionMapPanel:
         self._dot: tuple[int, int] | None = None
         self._drawn: MapRequest | None = None
         self._stop = threading.Event()
+        self.worker = Worker("catching region", MAP_BUDGET)
+        """The process the maps are computed in."""
         self._thread = threading.Thread(target=self._run, name="region-map", daemon=True)
         self._thread.start()
 
     def stop(self) -> None:
-        """End the worker (it finishes the cell batch it is in)."""
+        """End the thread and kill the map in progress."""
         self._stop.set()
+        self.worker.close()
         if threading.current_thread() is not self._thread:
             self._thread.join(timeout=5.0)
 
@@ -194,6 +202,8 @@ class RegionMapPanel:
         while not self._stop.is_set():
             try:
                 self._step()
+            except CancelledError:
+                pass  # stopping, or the configuration moved: the next step starts over
             except Exception as exc:  # a map must never take the dashboard down
                 self.text.content = f"catching region unavailable: {exc}"
                 self._drawn = None
@@ -205,7 +215,8 @@ class RegionMapPanel:
         if request != self._drawn:
             for cells in (DRAFT, FINE):
                 start = time.perf_counter()
-                result = request.compute(cells)
+                result = self.worker.run(request.compute, cells,
+                                         keep_going=lambda: self._still_wanted(request))
                 elapsed = time.perf_counter() - start
                 if self._stop.is_set():
                     return
@@ -214,6 +225,15 @@ class RegionMapPanel:
                     return  # changed meanwhile: start over at the draft
             self._drawn = request
         self._move_dot()
+
+    def _still_wanted(self, request: MapRequest) -> bool:
+        """Whether the map of ``request`` is still the one to draw."""
+        if self._stop.is_set():
+            return False
+        try:
+            return request_of(self._session) == request
+        except (UserError, ValueError):
+            return True  # a session between two states: let the map finish
 
     def _show(self, request: MapRequest, result: RegionMap, elapsed: float) -> None:
         self.result, self._base = result, render(result)

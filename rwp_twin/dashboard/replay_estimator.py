@@ -9,8 +9,10 @@ finite differences (:func:`rwp_twin.identify.offline.compare`). Its model part
 uses the parameters the twin runs now (identified ones after the Identify
 folder's *Use for the twin*). Every gain change is checked at once (an
 unstable differentiator is refused with the estimator's reason and the input
-reverted) and re-runs the estimator on a worker thread of its own; changes
-arriving while it runs are folded into one re-run with the newest gains.
+reverted) and re-runs the estimator in a worker process
+(:mod:`rwp_twin.dashboard.worker`: nothing heavy runs beside the serve
+process's E-STOP), driven by a thread of its own; a change arriving while it
+runs kills that run and starts one with the newest gains.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from rwp_twin.dashboard.axes import PADDING_PX, format_tick, layout_for, nice_st
 from rwp_twin.dashboard.identify_panel import SHIPPED_LOGS
 from rwp_twin.dashboard.inputs import Guard, StatusLine
 from rwp_twin.dashboard.telemetry import decimation_indices
+from rwp_twin.dashboard.worker import GIB, Budget, CancelledError, Worker
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_CLASSES, ESTIMATOR_NAMES, make_estimator
 from rwp_twin.identify.logs import Log, read_log
@@ -55,6 +58,8 @@ TUNABLE_OPTIONS = {
 """Estimator options offered as inputs, with their labels (numbers or 2/3-vectors)."""
 MAX_POINTS = 600
 """Most samples sent per plotted series."""
+RUN_BUDGET = Budget(seconds=300.0, memory=3 * GIB)
+"""What reading a log and one estimator run over it may use (chirp-b: well under a second)."""
 
 
 def option_defaults(name: str) -> dict[str, Any]:
@@ -81,6 +86,17 @@ def estimate_log(log: Log, params: Params, name: str, options: dict[str, Any],
     dt = float(np.median(np.diff(log.t)))
     estimator = make_estimator(name, params, dt, **options)
     return compare(log, run_estimator(log, estimator), settle)
+
+
+def read_and_estimate(path: str | None, log: Log | None, params: Params, name: str,
+                      options: dict[str, Any]) -> tuple[Log, dict[str, Any]]:
+    """The log (``log`` unless ``path`` names another, then read) and
+    :func:`estimate_log` on it: one job of the replay estimator's worker process."""
+    if log is None or (path is not None and log.file != path):
+        if path is None:
+            raise UserError("replay estimator: load a recording or type the path of a log")
+        log = read_log(path)
+    return log, estimate_log(log, params, name, options)
 
 
 def _x_axis(end: float) -> dict[str, Any]:
@@ -113,6 +129,8 @@ class ReplayEstimator:
         """The log asked for last (read by the worker into :attr:`log`)."""
         self._wanted: tuple[str | None, str, dict[str, Any]] | None = None
         self._worker: threading.Thread | None = None
+        self.process = Worker("replay estimator", RUN_BUDGET)
+        """Where the runs happen (:meth:`close` ends it)."""
         self._options: dict[str, Any] = {}
         self._build()
 
@@ -226,6 +244,8 @@ class ReplayEstimator:
             if path is not None:
                 self._path = path
             self._wanted = (self._path, self.name.value, dict(self._options))
+            if self.process.busy:
+                self.process.supersede()  # the run in progress is of gains no longer wanted
             if self._worker is None or not self._worker.is_alive():
                 self._worker = threading.Thread(target=self._work, daemon=True,
                                                 name="replay-estimator")
@@ -240,13 +260,11 @@ class ReplayEstimator:
                     return
             path, name, options = wanted
             try:
-                log = self.log
-                if log is None or (path is not None and log.file != path):
-                    log = read_log(path) if path is not None else None
-                if log is None:
-                    continue
+                log, result = self.process.run(read_and_estimate, path, self.log,
+                                               self._params(), name, options)
                 self.log = log
-                result = estimate_log(log, self._params(), name, options)
+            except CancelledError:
+                continue  # a newer request is queued, or the page closed
             except UserError as exc:
                 self.guard.status.reject(str(exc))
                 continue
@@ -260,6 +278,18 @@ class ReplayEstimator:
                 self.runs += 1
             self.guard.status.accepted(f"{name} on {Path(log.file).name} ({len(log.t)} samples, "
                                        f"{log.kind})")
+
+    def cancel(self) -> bool:
+        """Kill the run in progress (the page closed); True if one ran."""
+        with self._lock:
+            self._wanted = None
+        return self.process.cancel()
+
+    def close(self) -> None:
+        """End the worker process (the dashboard stops or rebuilds)."""
+        with self._lock:
+            self._wanted = None
+        self.process.close()
 
     def _draw(self, result: dict[str, Any], name: str) -> None:
         t = result["t"] - result["t"][0]

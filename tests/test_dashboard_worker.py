@@ -1,0 +1,215 @@
+"""Nothing heavy runs beside E-STOP (probe part 2, D1): the page's fits, estimator runs and
+maps run in worker processes that can be cancelled and live under a time and a memory
+budget, and E-STOP reaches the loop within 50 ms while a long fit runs."""
+
+from __future__ import annotations
+
+import os
+import statistics
+import threading
+import time
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+import viser
+from websockets.sync.client import connect
+
+from rwp_twin.dashboard.app import Dashboard
+from rwp_twin.dashboard.identify_panel import SHIPPED_LOGS
+from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
+from rwp_twin.dashboard.probe import _camera_message
+from rwp_twin.dashboard.worker import GIB, Budget, CancelledError, Worker
+from rwp_twin.errors import UserError
+from rwp_twin.params import rig
+from rwp_twin.runtime.telemetry import COLUMN_INDEX
+
+ESTOP_BOUND = 0.050
+"""E-STOP's promise: from the click's arrival to the loop's latch [s]."""
+RATE = 200.0
+"""Rate of the test's loop [Hz]: the loop answers a command in the slack after a tick, so a
+latch is logged with the time of the tick before it (see _latency)."""
+CLICKS = 5
+"""E-STOPs measured during one fit; their median is held to ESTOP_BOUND. A loaded 2-core
+machine can stall any one process for tens of ms now and then (the worker runs at nice
+10, so it is not the cause); three of five stalled would be the machine, not the page.
+Today's tree holds each click behind a compiled call of seconds."""
+
+
+def long_log(folder: Path, copies: int = 8, gap: float = 100.0) -> Path:
+    """chirp-a ``copies`` times over (times continuing) with its last row ``gap`` s late
+    (probe: chirp_gapN): a fit of a minute or more, each simulator call on it seconds long
+    (the gap sets the sub-steps of every interval; the length makes a fit long even once
+    sub-steps are sized per interval)."""
+    lines = (SHIPPED_LOGS / "chirp-a.csv").read_text().splitlines()
+    header, rows = lines[0], [line.split(",") for line in lines[1:]]
+    span = float(rows[-1][0]) + 0.002
+    out = [header]
+    for k in range(copies):
+        out += [",".join([f"{float(r[0]) + k * span:.5f}", *r[1:]]) for r in rows]
+    last = out[-1].split(",")
+    out[-1] = ",".join([f"{float(last[0]) + gap:.5f}", *last[1:]])
+    path = folder / "chirp_long_gap.csv"
+    path.write_text("\n".join(out) + "\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def link():
+    link = start(LoopRequest(name=f"test-worker-{os.getpid()}", params=rig(), rate=RATE), "sim")
+    yield link
+    stop_owned(link)
+
+
+def _wait(condition, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def _loop_origin(link) -> float:
+    """The loop's time origin on this machine's monotonic clock [s]: a row's heartbeat is
+    the tick's wake-up (monotonic), its ``t`` that wake-up minus the origin."""
+    reader = link.client.telemetry
+    for _ in range(1000):
+        beat = reader.heartbeat
+        row = reader.latest(1)
+        if len(row) and reader.heartbeat == beat:  # no tick was written in between
+            return beat - float(row[0][COLUMN_INDEX["t"]])
+    raise AssertionError("the loop's telemetry never held still for one read")
+
+
+def _latency(link, clicked: float, since: int, origin: float) -> float:
+    """When the loop logged the E-STOP after ``clicked`` (monotonic), minus ``clicked`` [s].
+
+    An event carries the time of the tick before the command was read, so one period is
+    added: the figure is an upper bound of the true delay."""
+    deadline = clicked + 10.0
+    while time.monotonic() < deadline:
+        events, _, _ = link.client.telemetry.events_since(since)
+        for event in events:
+            if event.get("what") == "e-stop":
+                return float(event["t"]) + origin + 1.0 / RATE - clicked
+        time.sleep(0.005)
+    raise AssertionError("E-STOP did not reach the loop within 10 s of the click while the "
+                         "fit ran (the fit held the serve process's interpreter lock)")
+
+
+def test_estop_reaches_the_loop_within_50_ms_while_a_long_fit_runs(link, tmp_path):
+    board = Dashboard(link, port=0)
+    try:
+        origin = _loop_origin(link)
+        board.identify.paths.value = str(long_log(tmp_path))
+        board.identify.start_fit()
+        # Well inside the fit: in the serve process, today's tree held the interpreter lock
+        # for 1.4 s at 15 s into this fit and for over a minute from 17 s (loaded machine).
+        time.sleep(25.0)
+        assert board.identify_state.running, ("the fit ended before the E-STOPs: lengthen it "
+                                              f"({board.identify.guard.status.text})")
+        delays = []
+        with connect(board.websocket_url, subprotocols=[f"viser-v{viser.__version__}"],
+                     max_size=None, open_timeout=10) as socket:
+            socket.send(_camera_message())
+            time.sleep(0.5)  # the server counts the client once the camera message is in
+            button = board.panels.inputs["button_estop"]._impl.uuid
+            for _ in range(CLICKS):
+                link.command("reset")  # releases the latch of the click before
+                since = link.client.telemetry.events_since(0)[1]
+                clicked = time.monotonic()
+                socket.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": button,
+                                                    "updates": {"value": True}}))
+                delays.append(_latency(link, clicked, since, origin))
+                time.sleep(0.3)
+        still_fitting = board.identify_state.running
+        median = statistics.median(delays)
+        assert median < ESTOP_BOUND, (
+            f"E-STOP took {', '.join(f'{d * 1e3:.0f}' for d in delays)} ms while the fit ran "
+            f"(median {median * 1e3:.0f} ms, bound {ESTOP_BOUND * 1e3:.0f} ms)")
+        assert still_fitting, ("the fit ended during the E-STOPs: the figures prove nothing "
+                               f"({board.identify.guard.status.text})")
+        # The fit runs in a process of its own, and Cancel fit kills it at once.
+        worker = board.identify_state.worker
+        assert worker.pid not in (None, os.getpid())
+        pid = worker.pid
+        assert board.identify.cancel_fit() == "identify: fit cancelled"
+        _wait(lambda: not _alive(pid), 5.0, "the fit's process to die after Cancel fit")
+        assert not board.identify_state.running and board.identify.cancel_button.disabled
+    finally:
+        board.stop()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    stat = Path(f"/proc/{pid}/stat")
+    return not (stat.exists() and stat.read_text().rpartition(")")[2].split()[0] == "Z")
+
+
+def _spin(seconds: float) -> int:
+    """Busy for ``seconds`` of wall-clock time; the worker's pid."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        pass
+    return os.getpid()
+
+
+def _allocate(gib: float) -> int:
+    return int(np.ones(int(gib * GIB / 8)).size)
+
+
+def _refuse(message: str) -> None:
+    raise UserError(message)
+
+
+def test_a_worker_runs_cancels_and_keeps_its_budgets():
+    worker = Worker("job", Budget(seconds=3.0, memory=2 * GIB))
+    try:
+        pid = worker.run(_spin, 0.0)
+        assert pid != os.getpid() and worker.run(_spin, 0.0) == pid  # one process, kept
+        with pytest.raises(UserError, match=r"^job: needs more than the 2 GiB of memory"):
+            worker.run(_allocate, 4.0)
+        with pytest.raises(UserError, match=r"^no such thing$"):
+            worker.run(_refuse, "no such thing")
+        started = time.monotonic()
+        with pytest.raises(UserError, match=r"^job: stopped after 3 s \(the dashboard's time"):
+            worker.run(_spin, 60.0)
+        assert time.monotonic() - started < 10.0
+        # Cancel from another thread: the job's process is killed, the next job gets another.
+        result: list[BaseException] = []
+
+        def run() -> None:
+            try:
+                worker.run(_spin, 60.0)
+            except BaseException as exc:
+                result.append(exc)
+
+        thread = threading.Thread(target=run)
+        thread.start()
+        _wait(lambda: worker.pid is not None and worker.busy, 30.0, "the job to start")
+        running = worker.pid
+        assert worker.cancel()
+        thread.join(5.0)
+        assert not thread.is_alive() and isinstance(result[0], CancelledError)
+        assert not _alive(running) and worker.run(_spin, 0.0) != running
+    finally:
+        worker.close()
+
+
+def test_a_worker_ignores_ctrl_c_and_runs_at_a_lower_priority():
+    worker = Worker("job", Budget(seconds=30.0, memory=2 * GIB))
+    try:
+        pid = worker.run(_spin, 0.0)
+        os.kill(pid, 2)  # SIGINT, as Ctrl-C sends it to the terminal's whole process group
+        assert worker.run(_spin, 0.0) == pid
+        assert os.getpriority(os.PRIO_PROCESS, pid) >= os.getpriority(os.PRIO_PROCESS, 0) + 10 \
+            or os.getpriority(os.PRIO_PROCESS, pid) == 19
+        assert Path(f"/proc/{pid}/comm").read_text().strip() == "rwp-worker"
+    finally:
+        worker.close()
