@@ -126,3 +126,51 @@ def test_the_same_estop_with_the_token_reaches_the_loop(dashboard):
     mode = dashboard.link.status().mode
     dashboard.link.command("reset")
     assert mode == "e-stop", f"E-STOP with the token did not reach the loop in 20 s ({mode})"
+
+
+class _Access:
+    """What announce reads of a dashboard, for hosts this machine may not have."""
+
+    def __init__(self, dashboard, host: str) -> None:
+        from rwp_twin.dashboard.access import WILDCARD_HOSTS, DashboardAccess
+
+        self.access = DashboardAccess(dashboard.access.token, WILDCARD_HOSTS.get(host, host),
+                                      dashboard.port)
+        self.port, self.link = dashboard.port, dashboard.link
+        self.url = self.access.url
+
+
+def _announced(dashboard, host: str) -> tuple[str, str]:
+    from contextlib import redirect_stderr
+
+    out, err = io.StringIO(), io.StringIO()
+    with redirect_stdout(out), redirect_stderr(err):
+        announce(_Access(dashboard, host), host, dashboard.port)
+    return out.getvalue(), err.getvalue()
+
+
+def test_an_ipv6_address_is_printed_in_brackets(dashboard):
+    """Probe part 2, D5: ``http://::1:8194/`` cannot be opened; ``http://[::1]:8194/`` can."""
+    out, _ = _announced(dashboard, "::1")
+    address = out.split()[2]
+    assert address.startswith(f"http://[::1]:{dashboard.port}/?websocket=ws://[::1]:")
+    page = urllib.parse.urlsplit(address)
+    assert (page.hostname, page.port) == ("::1", dashboard.port)
+    websocket = urllib.parse.urlsplit(urllib.parse.parse_qs(page.query)["websocket"][0])
+    assert (websocket.hostname, websocket.port) == ("::1", dashboard.port)
+
+
+def test_every_interface_prints_the_address_another_machine_uses(dashboard):
+    """Probe part 2, D6: on 0.0.0.0 the printed address said 127.0.0.1, useless from the
+    remote host the warning is about."""
+    import socket
+
+    machine = socket.getfqdn() or socket.gethostname()
+    out, err = _announced(dashboard, "0.0.0.0")
+    first, second = out.splitlines()
+    page = urllib.parse.urlsplit(first.split()[2])
+    assert page.hostname == machine.lower() and page.port == dashboard.port
+    assert second == f"rwp-twin dashboard: on this machine: {dashboard.url}"
+    assert f"listening on all interfaces (0.0.0.0) of {machine} (not loopback)" in err
+    out, _ = _announced(dashboard, "::")
+    assert "on this machine: http://[::1]:" in out

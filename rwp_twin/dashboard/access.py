@@ -56,6 +56,15 @@ def token_from_path(path: str) -> str | None:
     return values[0] if values else None
 
 
+WILDCARD_HOSTS = {"0.0.0.0": "127.0.0.1", "::": "::1", "": "127.0.0.1"}
+"""Hosts that mean every interface, and the loopback address this machine reaches them by."""
+
+
+def url_host(host: str) -> str:
+    """``host`` as it stands in a URL: an IPv6 literal in brackets (RFC 3986)."""
+    return f"[{host}]" if ":" in host and not host.startswith("[") else host
+
+
 @dataclass
 class DashboardAccess:
     """The dashboard's token and the addresses that carry it."""
@@ -67,15 +76,23 @@ class DashboardAccess:
     """Websocket connections refused so far."""
     _last_report: float = -float("inf")
 
+    def websocket_url_for(self, host: str) -> str:
+        """Where a scripted client reaching this machine as ``host`` connects."""
+        return f"ws://{url_host(host)}:{self.port}/?token={self.token}"
+
+    def url_for(self, host: str) -> str:
+        """What a browser reaching this machine as ``host`` opens."""
+        return f"http://{url_host(host)}:{self.port}/?websocket={self.websocket_url_for(host)}"
+
     @property
     def websocket_url(self) -> str:
-        """Where a scripted client connects (the token in the query)."""
-        return f"ws://{self.host}:{self.port}/?token={self.token}"
+        """Where a scripted client on this machine connects (the token in the query)."""
+        return self.websocket_url_for(self.host)
 
     @property
     def url(self) -> str:
-        """What a browser opens (see the module docstring for the shape)."""
-        return f"http://{self.host}:{self.port}/?websocket={self.websocket_url}"
+        """What a browser on this machine opens (see the module docstring for the shape)."""
+        return self.url_for(self.host)
 
     def allows(self, path: str) -> bool:
         """Whether a websocket handshake for ``path`` carries this dashboard's token."""
@@ -100,7 +117,7 @@ def guard(server: viser.ViserServer, token: str, host: str) -> DashboardAccess:
     dropped. Connections that arrived before the guard was in place are closed
     (browsers reconnect, through the guard).
     """
-    shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+    shown = WILDCARD_HOSTS.get(host, host)
     access = DashboardAccess(token=token, host=shown, port=server.get_port())
     websock = server._websock_server
     admitted: set[int] = set()

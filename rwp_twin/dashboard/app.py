@@ -13,6 +13,7 @@ import contextlib
 import dataclasses
 import io
 import math
+import socket
 import sys
 import threading
 from collections.abc import Callable
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import viser
 
-from rwp_twin.dashboard.access import DashboardAccess, guard, new_token
+from rwp_twin.dashboard.access import WILDCARD_HOSTS, DashboardAccess, guard, new_token
 from rwp_twin.dashboard.fit_monitor import FitMonitor, FitMonitorPlot
 from rwp_twin.dashboard.identify_panel import IdentifyPanel, IdentifyState, UseParams
 from rwp_twin.dashboard.launch import LoopRequest, connect, loop_spec, start, stop_owned
@@ -357,10 +358,19 @@ def serve(request: LoopRequest, *, host: str = "127.0.0.1", port: int = 8080,
 
 
 def announce(dashboard: Dashboard, host: str, port: int) -> None:
-    """Print the address, and the warnings a user must see."""
+    """Print the address, and the warnings a user must see.
+
+    On every interface (``0.0.0.0``, ``::``) the address printed is the one another
+    machine would use: this machine's name; the loopback address follows for this one.
+    """
     bound = dashboard.port
-    print(f"rwp-twin dashboard: {dashboard.url}  "
+    wildcard = host in WILDCARD_HOSTS
+    machine = socket.getfqdn() or socket.gethostname()
+    shown = dashboard.access.url_for(machine) if wildcard else dashboard.url
+    print(f"rwp-twin dashboard: {shown}  "
           f"({BACKEND_LABELS[dashboard.link.backend]}; Ctrl-C to stop)", flush=True)
+    if wildcard:
+        print(f"rwp-twin dashboard: on this machine: {dashboard.url}", flush=True)
     if bound != port and port != 0:
         print(f"rwp-twin serve: warning: port {port} is busy, using {bound}", file=sys.stderr)
     if not is_loopback(host):
@@ -368,7 +378,9 @@ def announce(dashboard: Dashboard, host: str, port: int) -> None:
         what = ("a CAN rig is attached: anyone who can reach this address and learns the "
                 "token can drive it (the token travels unencrypted)") if rig \
             else "the token travels unencrypted over the network"
-        print(f"rwp-twin serve: warning: listening on {host} (not loopback); {what}",
+        where = (f"on all interfaces ({host or '0.0.0.0'}) of {machine}" if wildcard
+                 else f"on {host}")
+        print(f"rwp-twin serve: warning: listening {where} (not loopback); {what}",
               file=sys.stderr, flush=True)
 
 
