@@ -402,3 +402,36 @@ def test_the_first_browser_sees_the_pendulum_caught_from_the_opening_tilt():
         assert link.commands == [("reset", OPENING_TILT), ("arm", 0.0)]
     finally:
         board.stop()
+
+
+def _click(handle) -> None:
+    """Run a button's click callbacks as viser does for a browser's click."""
+    for callback in handle._impl.update_cb:
+        callback(viser.GuiEvent(client=None, client_id=None, target=handle))
+
+
+@pytest.mark.parametrize("rig_file, key", [
+    ("hardware/authors-rig-epos2.toml", "watchdog_timeout = 0"),
+    (None, None),
+    ("hardware/emulated-odrive.toml", None),
+])
+def test_arming_a_rig_without_a_drive_side_watchdog_says_so_loudly(server, rig_file, key):
+    """Issue 23, K2: the shipped EPOS2 rig has no drive-side watchdog (by design); a loop
+    killed while armed leaves the last current on the drive, so the page says so at arm
+    time (status line and toast) and for as long as the Plant folder shows that rig."""
+    from pathlib import Path
+
+    link = FakeLink(design_study(), backend="can")
+    root = Path(__file__).resolve().parents[1]
+    link.rig_file = None if rig_file is None else str(root / rig_file)
+    panels = Panels(server.gui, Session(link), lambda name: f"now {name}")
+    _click(panels.inputs["button_arm"])
+    status = panels.guards["plant"].status
+    assert ("arm", 0.0) in link.commands and not status.rejected
+    if key is None:
+        assert status.warning == "" and panels.watchdog_warning == ""
+        return
+    assert "No drive-side watchdog" in status.warning and key in status.warning
+    assert "keeps the last current" in status.warning
+    panels.show_status(LoopStatus(connected=True, backend="can", mode="armed"))
+    assert "**⚠ no drive-side watchdog" in panels.connection.content

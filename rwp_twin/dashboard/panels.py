@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,7 +24,7 @@ from rwp_twin.dashboard.flywheel import DIAMETER_RANGE, MATERIALS, THICKNESS_RAN
 from rwp_twin.dashboard.inputs import Guard, StatusLine
 from rwp_twin.dashboard.link import LoopStatus
 from rwp_twin.dashboard.session import GAIN_MODES, MAX_BIAS, MAX_KICK, MAX_NOISE, Session
-from rwp_twin.errors import UserError
+from rwp_twin.errors import UserError, Warned
 from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
 from rwp_twin.params import PRESETS, Params
 from rwp_twin.runtime.tunables import (
@@ -48,6 +49,33 @@ CUSTOM_PARAMS = "(from a parameter file)"
 def preset_name(params: Params) -> str:
     """The preset whose parameters are ``params``, else :data:`CUSTOM_PARAMS`."""
     return next((name for name, make in PRESETS.items() if make() == params), CUSTOM_PARAMS)
+
+
+def drive_watchdog_warning(rig_file: str | None) -> str:
+    """Why the drive of the rig in ``rig_file`` (a path or a shipped rig's name) keeps its
+    last current when the twin dies ('' when a drive-side watchdog stops it, or no rig).
+
+    The supervisor's cut-offs live in the loop process: a drive with no watchdog of its
+    own (ODrive ``watchdog_timeout = 0``; a CANopen drive whose consumer heartbeat is off,
+    ``watchdog_timeout = 0`` or no host heartbeat) keeps driving after a crash or kill -9.
+    """
+    if not rig_file:
+        return ""
+    from rwp_twin.can.rig import family, load_rig  # the CAN stack loads only for a rig
+
+    try:
+        rig = load_rig(rig_file)
+    except Exception as exc:  # the loop runs it, so it loaded once: say what failed now
+        return f"cannot read the rig file {rig_file} to check the drive's watchdog ({exc})"
+    name = Path(rig.path).name
+    consequence = ("if the twin dies (a crash, kill -9, a hung machine) the drive keeps the "
+                   "last current: keep the power switch within reach")
+    if rig.wheel.watchdog_timeout <= 0:
+        return f"no drive-side watchdog ({name}: [wheel] watchdog_timeout = 0); {consequence}"
+    if family(rig.protocol) == "canopen" and rig.canopen.host_heartbeat_period <= 0:
+        return (f"no drive-side watchdog ({name}: [canopen] host_heartbeat_period = 0, so "
+                f"the drive's consumer heartbeat is off); {consequence}")
+    return ""
 
 
 def _no_preset_switch(name: str) -> str:
@@ -94,6 +122,8 @@ class Panels:
         self._lock = threading.RLock()
         self.inputs: dict[str, Any] = {}
         """Input handles by a stable key (tests and the browser test use these)."""
+        self.watchdog_warning = drive_watchdog_warning(getattr(session.link, "rig_file", None))
+        """What a rig without a drive-side watchdog means ('' otherwise): said at every arm."""
         self._build_plant()
         self._build_flywheel()
         self._build_controller()
@@ -184,7 +214,10 @@ class Panels:
                 value = self.inputs["reset_tilt"].value
             elif name == "kick":
                 value = self.inputs["kick_impulse"].value
-            return self.session.command(name, value)
+            report = self.session.command(name, value)
+            if name == "arm" and self.watchdog_warning:
+                return Warned(report, self.watchdog_warning.upper()[:1] + self.watchdog_warning[1:])
+            return report
         return run
 
     # --- Flywheel ---------------------------------------------------------------------------
@@ -423,6 +456,7 @@ class Panels:
         """Connection, loop and drive state in the Plant folder."""
         link = "connected" if status.connected else "**not connected**"
         fault = f" — **{status.fault}**" if status.fault else ""
+        watchdog = f"  \n**⚠ {self.watchdog_warning}.**" if self.watchdog_warning else ""
         self.connection.content = (
             f"{BACKEND_LABELS.get(status.backend, status.backend)} · loop {link}, "
-            f"{status.state} · supervisor **{status.mode}**{fault}  \n{status.detail}")
+            f"{status.state} · supervisor **{status.mode}**{fault}  \n{status.detail}{watchdog}")

@@ -61,6 +61,13 @@ class RuntimeLink:
         return self._backend
 
     @property
+    def rig_file(self) -> str | None:
+        """The rig file (or shipped rig's name) a CAN loop announced it runs; else None."""
+        options = self.client.announcement.get("backend_options") or {}
+        rig = options.get("rig") if self._backend == "can" else None
+        return str(rig) if rig else None
+
+    @property
     def tunables(self) -> PreparedTunables:
         """The snapshot in force as this link knows it."""
         return self._prepared
