@@ -37,7 +37,7 @@ machine can stall any one process for tens of ms now and then (the worker runs a
 Today's tree holds each click behind a compiled call of seconds."""
 
 
-def long_log(folder: Path, copies: int = 8, gap: float = 100.0) -> Path:
+def long_log(folder: Path, copies: int = 16, gap: float = 100.0) -> Path:
     """chirp-a ``copies`` times over (times continuing) with its last row ``gap`` s late
     (probe: chirp_gapN): a fit of a minute or more, each simulator call on it seconds long
     (the gap sets the sub-steps of every interval; the length makes a fit long even once
@@ -106,9 +106,12 @@ def test_estop_reaches_the_loop_within_50_ms_while_a_long_fit_runs(link, tmp_pat
         origin = _loop_origin(link)
         board.identify.paths.value = str(long_log(tmp_path))
         board.identify.start_fit()
-        # Well inside the fit: in the serve process, today's tree held the interpreter lock
-        # for 1.4 s at 15 s into this fit and for over a minute from 17 s (loaded machine).
-        time.sleep(25.0)
+        # Well inside the fit: run in the serve process, today's tree held the interpreter
+        # lock for 1.4 s after about 15 s of the fit's CPU time, then for over a minute.
+        _wait(lambda: _fit_cpu(board) >= FIT_CPU, 900.0, f"{FIT_CPU:g} s of the fit's CPU time")
+        worker = board.identify_state.worker
+        pid = worker.pid  # the fit runs in a process of its own
+        assert pid not in (None, os.getpid())
         assert board.identify_state.running, ("the fit ended before the E-STOPs: lengthen it "
                                               f"({board.identify.guard.status.text})")
         delays = []
@@ -132,15 +135,33 @@ def test_estop_reaches_the_loop_within_50_ms_while_a_long_fit_runs(link, tmp_pat
             f"(median {median * 1e3:.0f} ms, bound {ESTOP_BOUND * 1e3:.0f} ms)")
         assert still_fitting, ("the fit ended during the E-STOPs: the figures prove nothing "
                                f"({board.identify.guard.status.text})")
-        # The fit runs in a process of its own, and Cancel fit kills it at once.
-        worker = board.identify_state.worker
-        assert worker.pid not in (None, os.getpid())
-        pid = worker.pid
+        # Cancel fit kills the fit's process at once.
         assert board.identify.cancel_fit() == "identify: fit cancelled"
         _wait(lambda: not _alive(pid), 5.0, "the fit's process to die after Cancel fit")
         assert not board.identify_state.running and board.identify.cancel_button.disabled
     finally:
         board.stop()
+
+
+FIT_CPU = 20.0
+"""CPU seconds of the fit before the E-STOPs: past its log reading and smoothing."""
+
+
+def _cpu(stat: Path) -> float:
+    fields = stat.read_text().rpartition(")")[2].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _fit_cpu(board) -> float:
+    """CPU time [s] the fit has used, wherever it runs: its worker process, or (today's
+    tree) the dashboard's identify-fit thread."""
+    worker = getattr(board.identify_state, "worker", None)
+    if worker is not None and worker.pid is not None:
+        return _cpu(Path(f"/proc/{worker.pid}/stat"))
+    for thread in threading.enumerate():
+        if thread.name == "identify-fit" and thread.native_id is not None:
+            return _cpu(Path(f"/proc/self/task/{thread.native_id}/stat"))
+    return 0.0
 
 
 def _alive(pid: int) -> bool:

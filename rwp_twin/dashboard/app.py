@@ -81,7 +81,6 @@ class Dashboard:
         self._switch_preset = switch_preset
         self._opening_tilt = opening_tilt
         self.server.on_client_connect(lambda _client: self._open_with_a_catch())
-        self.server.on_client_disconnect(lambda _client: self._cancel_if_unwatched())
         self._recordings = recordings
         self._load_recording = load_recording
         self._lock = threading.RLock()
@@ -178,18 +177,6 @@ class Dashboard:
             self.session.command("arm")
         except UserError as exc:  # e.g. the tilt is beyond a tightened cut-off: say so, go on
             self.panels.guards["plant"].status.reject(f"opening catch from {tilt:g} rad: {exc}")
-
-    def _cancel_if_unwatched(self) -> None:
-        """The last page closed: kill the fit and the estimator run nobody will see."""
-        if self.server.get_clients():
-            return
-        if self.identify_state.worker.cancel():
-            self.identify.cancel_button.disabled = True
-            with self.identify_state.lock:
-                self.identify_state.generation += 1
-                self.identify_state.running = False
-            self.identify.guard.status.reject("identify: fit cancelled (the last page closed)")
-        self.replay_estimator.cancel()
 
     def _feed(self) -> Feed:
         return self.replay if self.replay.active else self.link

@@ -5,7 +5,7 @@ directory, or any paths typed, ``;``-separated), *Fit* runs the same fit as
 ``rwp-twin identify`` (:func:`rwp_twin.identify.fit.fit`) in a worker process
 (:mod:`rwp_twin.dashboard.worker`), never in the serve process, whose E-STOP
 the fit's compiled simulator would otherwise hold up, nor in the loop. A new
-*Fit*, *Cancel fit* or the last page closing kills a fit in progress; a fit
+*Fit* or *Cancel fit* kills a fit in progress; a fit
 has a time and a memory budget. The folder
 shows the constants with their standard errors ("not identifiable" where the
 fit says so) and measured against predicted θ and wheel angle per file.
