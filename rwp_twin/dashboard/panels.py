@@ -61,21 +61,21 @@ def drive_watchdog_warning(rig_file: str | None) -> str:
     """
     if not rig_file:
         return ""
-    from rwp_twin.can.rig import family, load_rig  # the CAN stack loads only for a rig
+    from rwp_twin.can.rig import load_rig  # the CAN stack loads only for a rig
 
     try:
         rig = load_rig(rig_file)
     except Exception as exc:  # the loop runs it, so it loaded once: say what failed now
         return f"cannot read the rig file {rig_file} to check the drive's watchdog ({exc})"
+    if not rig.drive_watchdog_off:  # the rig's own rule, the same one the CLI warns by
+        return ""
     name = Path(rig.path).name
     consequence = ("if the twin dies (a crash, kill -9, a hung machine) the drive keeps the "
                    "last current: keep the power switch within reach")
     if rig.wheel.watchdog_timeout <= 0:
         return f"no drive-side watchdog ({name}: [wheel] watchdog_timeout = 0); {consequence}"
-    if family(rig.protocol) == "canopen" and rig.canopen.host_heartbeat_period <= 0:
-        return (f"no drive-side watchdog ({name}: [canopen] host_heartbeat_period = 0, so "
-                f"the drive's consumer heartbeat is off); {consequence}")
-    return ""
+    return (f"no drive-side watchdog ({name}: [canopen] host_heartbeat_period = 0, so "
+            f"the drive's consumer heartbeat is off); {consequence}")
 
 
 def _no_preset_switch(name: str) -> str:
