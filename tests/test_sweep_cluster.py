@@ -1,5 +1,6 @@
 """Studies on real Dask clusters: a LocalCluster of two workers, and a scheduler plus two workers
-started as separate ``dask scheduler`` / ``dask worker`` processes on 127.0.0.1 over tcp.
+started as separate ``dask scheduler`` / ``dask worker`` processes on 127.0.0.1 over TLS (with
+credentials made for the test, as a shared cluster's operator would hand them out).
 
 Every run is compared, scenario by scenario, with the same scenarios run in this process by the
 batch kernel directly; kills of a worker or of the client must not change the final table.
@@ -145,7 +146,8 @@ def test_local_cluster_of_two_workers_gives_the_direct_results_for_any_chunking(
     spec = load_spec(spec_path)
     address = local_client.scheduler.address
     text = spec_path.read_text(encoding="utf-8")
-    run = run_study(spec, text, tmp_path / "a", scheduler=address, workers=2, progress=False)
+    run = run_study(spec, text, tmp_path / "a", scheduler=address, workers=2,
+                    security=local_client.security, progress=False)
     assert (run.scenarios, run.chunks, run.chunks_run) == (240, CHUNKS, CHUNKS)
     assert_equals_reference(tmp_path / "a", reference)
     info = json.loads((tmp_path / "a" / "study.json").read_text())
@@ -201,12 +203,30 @@ def _scheduler_address(path: Path) -> str | None:
         return None
 
 
+def _credentials(folder: Path) -> list[str]:
+    """A key and a self-signed certificate (also the CA) for one cluster, as PEM files only
+    this user can read; the TLS options of ``dask scheduler``, ``dask worker`` and
+    ``rwp-twin sweep`` that use them."""
+    from distributed.security import Security
+
+    made = Security.temporary()
+    files = {"ca.pem": made.tls_ca_file, "key.pem": made.tls_client_key}
+    for name, text in files.items():
+        path = folder / name
+        path.touch(mode=0o600)
+        path.write_text(text, encoding="utf-8")
+    ca, key = str(folder / "ca.pem"), str(folder / "key.pem")
+    return ["--tls-ca-file", ca, "--tls-cert", ca, "--tls-key", key]
+
+
 @pytest.fixture(scope="module")
-def tcp_cluster(tmp_path_factory) -> Iterator[tuple[str, list[subprocess.Popen]]]:
-    """``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1, as on a cluster."""
+def tls_cluster(tmp_path_factory) -> Iterator[tuple[str, list[subprocess.Popen], list[str]]]:
+    """``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1 over TLS, as on a
+    cluster; the scheduler's address and the client's TLS options."""
     folder = tmp_path_factory.mktemp("cluster")
     scheduler_file = folder / "scheduler.json"
     dask = str(Path(sys.executable).with_name("dask"))
+    tls = _credentials(folder)
     processes = [
         _start(
             [
@@ -216,6 +236,9 @@ def tcp_cluster(tmp_path_factory) -> Iterator[tuple[str, list[subprocess.Popen]]
                 "127.0.0.1",
                 "--port",
                 "0",
+                "--protocol",
+                "tls",
+                *tls,
                 "--no-dashboard",
                 "--scheduler-file",
                 str(scheduler_file),
@@ -243,11 +266,13 @@ def tcp_cluster(tmp_path_factory) -> Iterator[tuple[str, list[subprocess.Popen]]
                         "127.0.0.1",
                         "--name",
                         f"w{k}",
+                        *tls,
                     ],
                     folder / f"worker{k}.log",
                 )
             )
-        yield address, processes
+        assert address.startswith("tls://"), address
+        yield address, processes, tls
     finally:
         for process in reversed(processes):
             _stop(process)
@@ -265,12 +290,12 @@ def _written(out: Path) -> int:
 
 
 def test_killed_client_then_resume_equals_an_uninterrupted_run(
-    kill_spec_path, reference, tcp_cluster, tmp_path
+    kill_spec_path, reference, tls_cluster, tmp_path
 ):
-    address, _ = tcp_cluster
+    address, _, tls = tls_cluster
     out = tmp_path / "out"
     client = _sweep(
-        str(kill_spec_path), "--scheduler", address, "--workers", "2", "--out", str(out)
+        str(kill_spec_path), "--scheduler", address, *tls, "--workers", "2", "--out", str(out)
     )
     try:
         wait_for(
@@ -292,18 +317,20 @@ def test_killed_client_then_resume_equals_an_uninterrupted_run(
     assert not list((out / "chunks").glob(".*tmp")), "a partial chunk file was left behind"
     # The same cluster: a fresh LocalCluster would cost its workers' kernel load again (the
     # LocalCluster path itself is the test above).
-    resumed = _sweep(str(kill_spec_path), "--scheduler", address, "--out", str(out), "--resume")
+    resumed = _sweep(
+        str(kill_spec_path), "--scheduler", address, *tls, "--out", str(out), "--resume"
+    )
     stdout, stderr = resumed.communicate(timeout=CLUSTER_TIMEOUT)
     assert resumed.returncode == 0, stderr
     assert f"{KILL_CHUNKS} chunks ({written} already written)" in stdout
     assert_equals_reference(out, reference)
 
 
-def test_killed_worker_loses_nothing(kill_spec_path, reference, tcp_cluster, tmp_path):
-    address, processes = tcp_cluster
+def test_killed_worker_loses_nothing(kill_spec_path, reference, tls_cluster, tmp_path):
+    address, processes, tls = tls_cluster
     out = tmp_path / "out"
     client = _sweep(
-        str(kill_spec_path), "--scheduler", address, "--workers", "2", "--out", str(out)
+        str(kill_spec_path), "--scheduler", address, *tls, "--workers", "2", "--out", str(out)
     )
     try:
         wait_for(
@@ -346,10 +373,18 @@ class _CancellingClient:
 
 @pytest.fixture(scope="module")
 def threads_client():
+    import dask
     from distributed import Client, LocalCluster
 
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
-                      dashboard_address=":0") as cluster, Client(cluster) as client:  # fmt: skip
+    from rwp_twin.studies.dask_run import NO_HTTP_ROUTES
+
+    # Threads in this process, reached in-process only (inproc://); its HTTP server, which
+    # would listen on every interface, serves no page.
+    with dask.config.set(NO_HTTP_ROUTES):
+        cluster = LocalCluster(
+            n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None
+        )
+    with cluster, Client(cluster) as client:
         yield client
 
 

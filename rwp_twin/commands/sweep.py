@@ -1,6 +1,7 @@
 """``rwp-twin sweep``: run a design or robustness study on Dask, or redraw its report.
 
-    rwp-twin sweep SPEC.toml [--scheduler ADDRESS] [--workers N] [--out DIR] [--resume]
+    rwp-twin sweep SPEC.toml [--scheduler tls://HOST:PORT --tls-ca-file CA --tls-cert CERT
+                   [--tls-key KEY]] [--workers N] [--out DIR] [--resume]
     rwp-twin sweep --report DIR
 
 A bad spec prints one line per mistake and exits 2 (docs/sweeps.md).
@@ -28,8 +29,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--scheduler",
         metavar="ADDRESS",
-        help="address of a running Dask scheduler, e.g. tcp://host:8786 (default: start a "
-        "local cluster)",
+        help="address of a running Dask scheduler, e.g. tls://host:8786 (default: start a "
+        "local cluster, TLS with credentials of its own)",
+    )
+    for option, what in (
+        ("--tls-ca-file", "the certificate authority of the scheduler's cluster"),
+        ("--tls-cert", "this client's certificate"),
+        ("--tls-key", "this client's private key (if not in --tls-cert)"),
+    ):
+        parser.add_argument(
+            option, metavar="PEM", help=f"with a tls:// --scheduler: {what} (default: the "
+            "Dask configuration's distributed.comm.tls)"
+        )
+    parser.add_argument(
+        "--insecure",
+        action="store_true",
+        help="accept a plain tcp:// --scheduler (no authentication: only on a network and "
+        "machines that are yours alone)",
     )
     parser.add_argument(
         "--workers",
@@ -69,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("give a SPEC.toml to run, or --report DIR")
     if args.workers is not None and args.workers < 1:
         raise UserError(f"--workers must be at least 1, got {args.workers}")
+    if args.scheduler is None and (args.tls_ca_file or args.tls_cert or args.tls_key):
+        raise UserError("--tls-ca-file/--tls-cert/--tls-key go with --scheduler tls://...")
     try:
         return _run(args)
     except SpecError as exc:
@@ -85,10 +103,15 @@ def _report(out: Path) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from rwp_twin.studies.dask_run import run_study
+    from rwp_twin.studies.dask_run import run_study, scheduler_security
     from rwp_twin.studies.report import draw_report
     from rwp_twin.studies.spec import load_spec
 
+    security = None
+    if args.scheduler is not None:
+        security = scheduler_security(
+            args.scheduler, args.tls_ca_file, args.tls_cert, args.tls_key, args.insecure
+        )
     spec = load_spec(args.spec)
     out = Path(args.out) if args.out else Path("sweeps") / spec.name
     text = Path(args.spec).read_text(encoding="utf-8")
@@ -98,6 +121,7 @@ def _run(args: argparse.Namespace) -> int:
         out,
         scheduler=args.scheduler,
         workers=args.workers,
+        security=security,
         resume=args.resume,
         progress=not args.quiet,
     )

@@ -11,7 +11,6 @@ killing the client costs only the chunks in flight (``--resume`` runs them).
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import logging
 import os
 import sys
@@ -37,6 +36,13 @@ WORKER_ENV = {
 CONNECT_TIMEOUT = 20.0
 """Seconds to reach a scheduler, or to see the requested number of workers join it."""
 RESUBMITS = 3
+NO_HTTP_ROUTES: dict[str, list[str]] = {
+    "distributed.scheduler.http.routes": [],
+    "distributed.worker.http.routes": [],
+}
+"""Dask configuration of the local cluster's HTTP servers: no page at all. By default they
+serve, without any authentication, the scheduler's worker and task pages (/info, /json),
+Prometheus metrics and health checks of the study to every local account."""
 """Times one chunk is submitted again after the cluster cancelled it unasked."""
 
 _log = logging.getLogger(__name__)
@@ -79,21 +85,95 @@ def chunk_input(scenarios: Scenarios, chunk: Chunk) -> ChunkInput:
     )
 
 
-def _has_bokeh() -> bool:
-    return importlib.util.find_spec("bokeh") is not None
+def scheduler_security(
+    scheduler: str,
+    ca_file: str | None = None,
+    cert: str | None = None,
+    key: str | None = None,
+    insecure: bool = False,
+) -> Any:
+    """The ``distributed.Security`` to reach ``scheduler`` with, or None for plain tcp.
+
+    A ``tls://`` scheduler takes the client credentials given (PEM files, as
+    ``dask scheduler --tls-ca-file/--tls-cert/--tls-key`` spell them) or, when none are,
+    those of the Dask configuration (``distributed.comm.tls.ca-file``,
+    ``distributed.comm.tls.client.cert`` / ``.key``). A plain ``tcp://`` scheduler
+    authenticates nobody: any account that reaches its port runs code on its workers and,
+    through the results, in this client; it is refused unless ``insecure``.
+    """
+    from distributed.security import Security
+
+    scheme = scheduler.split("://", 1)[0] if "://" in scheduler else "tcp"
+    given = {"--tls-ca-file": ca_file, "--tls-cert": cert, "--tls-key": key}
+    if scheme != "tls":
+        if any(given.values()):
+            raise UserError(f"--scheduler {scheduler}: TLS credentials need a tls:// address")
+        if scheme in ("tcp", "ws") and not insecure:
+            raise UserError(
+                f"--scheduler {scheduler}: plain {scheme} authenticates nobody (any account "
+                "that reaches the port runs code as the workers' user); use a tls:// scheduler "
+                "with --tls-ca-file/--tls-cert/--tls-key (docs/sweeps.md), or pass --insecure "
+                "on a network and machines that are yours alone"
+            )
+        return None
+    for option, path in given.items():
+        if path is not None and not Path(path).is_file():
+            raise UserError(f"{option} {path}: no such file")
+    if ca_file is None and cert is None:
+        security = Security(require_encryption=True)  # from the Dask configuration
+        tls = security.get_tls_config_for_role("client")
+        if not tls.get("ca_file") or not tls.get("cert"):
+            raise UserError(
+                f"--scheduler {scheduler}: give --tls-ca-file and --tls-cert (and --tls-key), "
+                "or set distributed.comm.tls in the Dask configuration"
+            )
+        return security
+    if ca_file is None or cert is None:
+        raise UserError(f"--scheduler {scheduler}: give both --tls-ca-file and --tls-cert")
+    return Security(
+        tls_ca_file=ca_file, tls_client_cert=cert, tls_client_key=key, require_encryption=True
+    )
+
+
+def local_workers(workers: int | None) -> int:
+    """Worker processes of a local cluster: ``workers``, at most one per core (more only
+    share the cores and each loads the compiled kernels again); a warning says so."""
+    cores = os.cpu_count() or 1
+    if workers is None:
+        return cores
+    if workers > cores:
+        _warn(f"--workers {workers} is more than the {cores} cores here; starting {cores}")
+        return cores
+    return workers
+
+
+def _warn(message: str) -> None:
+    print(f"rwp-twin sweep: warning: {message}", file=sys.stderr)
 
 
 @contextlib.contextmanager
-def dask_client(scheduler: str | None = None, workers: int | None = None) -> Iterator[Any]:
-    """A ``distributed.Client``: to ``scheduler`` (waiting for ``workers`` to join, if given)
-    or to a new ``LocalCluster`` of ``workers`` processes (default: one per core)."""
+def dask_client(
+    scheduler: str | None = None, workers: int | None = None, security: Any = None
+) -> Iterator[Any]:
+    """A ``distributed.Client``: to ``scheduler`` with ``security`` (waiting for
+    ``workers`` to join, if given) or to a new ``LocalCluster`` of ``workers`` processes.
+
+    The local cluster's scheduler, nannies and workers speak TLS only, with a key and a
+    self-signed certificate made for this cluster and kept in memory
+    (``LocalCluster(security=True)``): a connection without them, or with another
+    cluster's, is refused, so no other account on this machine can run code through
+    it. Its diagnostics dashboard (Bokeh) is not started, and the plain-HTTP server that
+    distributed starts on every scheduler and worker all the same serves no page
+    (:data:`NO_HTTP_ROUTES`).
+    """
+    import dask
     from distributed import Client, LocalCluster
 
     logging.getLogger("distributed").setLevel(logging.ERROR)
     if scheduler is not None:
         try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
-        except (OSError, TimeoutError, ValueError) as exc:
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT, security=security)
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
             raise UserError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
         with client:
             if workers:
@@ -106,15 +186,20 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
                     ) from None
             yield client
         return
-    count = workers or os.cpu_count() or 1
-    cluster = LocalCluster(
-        n_workers=count,
-        threads_per_worker=1,
-        processes=True,
-        env=WORKER_ENV,
-        dashboard_address="127.0.0.1:0" if _has_bokeh() else None,
-        silence_logs=logging.CRITICAL,
-    )
+    count = local_workers(workers)
+    # The nannies copy the configuration at their start, so a worker restarted later
+    # (after a crash) serves no page either.
+    with dask.config.set(NO_HTTP_ROUTES):
+        cluster = LocalCluster(
+            n_workers=count,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            security=True,
+            env=WORKER_ENV,
+            dashboard_address=None,
+            silence_logs=logging.CRITICAL,
+        )
     with cluster, Client(cluster) as client:
         yield client
 
@@ -142,6 +227,7 @@ def run_study(
     *,
     scheduler: str | None = None,
     workers: int | None = None,
+    security: Any = None,
     resume: bool = False,
     progress: bool = True,
 ) -> StudyRun:
@@ -156,7 +242,7 @@ def run_study(
     dashboard = None
     start = time.perf_counter()
     if todo:
-        with dask_client(scheduler, workers) as client:
+        with dask_client(scheduler, workers, security) as client:
             dashboard = dashboard_link(client)
             if dashboard and progress:
                 print(f"Dask dashboard: {dashboard}", file=sys.stderr)
