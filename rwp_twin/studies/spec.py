@@ -20,16 +20,27 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import tomllib
+import os
+import re
+import stat
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rwp_twin import checks
 from rwp_twin._numba_cache import source_digest
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
 from rwp_twin.estimators.factory import estimator_options
-from rwp_twin.params import ALUMINIUM_DENSITY, PRESETS, Params, load_params, preset
+from rwp_twin.params import (
+    _LIMITS,
+    ALUMINIUM_DENSITY,
+    PRESETS,
+    Params,
+    params_from_toml,
+    preset,
+)
 
 MATERIALS: dict[str, float] = {
     "aluminium": ALUMINIUM_DENSITY,
@@ -59,6 +70,53 @@ _NON_NEGATIVE = {
 _ANY_SIGN = {"sensors": ("pendulum_bias",)}
 _WHOLE = {"sensors.pendulum_cpr", "sensors.wheel_cpr", "delay_samples"}
 
+MAX_FILE_BYTES = 1 << 20
+"""Largest spec or parameter file read [bytes] (the shipped examples are about 1 kB)."""
+MAX_DURATION = 3600.0
+"""Longest horizon [s]."""
+MIN_RATE, MAX_RATE = 10.0, 100_000.0
+"""Loop rates accepted [Hz]: below 10 Hz a sample period is several times the pendulum's
+fall time constant (about 0.05 s for the rig); above 100 kHz is finer than any rig's loop."""
+MAX_STEPS = 100_000_000
+"""Most samples one scenario may simulate (duration × rate): some 40 s of one core."""
+MAX_DELAY = 1.0
+"""Longest sensor delay [s] (a delay line costs 24 bytes per sample per scenario)."""
+MAX_SPEED = 1e4
+"""Largest initial angular speed [rad/s] (about 95 000 rpm), as simulate's."""
+MAX_ERROR = 10.0
+"""Largest relative model error: the plant's value at most 11 times the model's."""
+MAX_WEIGHT = 1e12
+"""Largest LQR weight (only their ratios matter; beyond this the design is round-off)."""
+MAX_GRID_POINTS = 1_000_000
+"""Most points of one linspace."""
+MAX_SCENARIOS = 50_000_000
+"""Most scenarios of one study (grid points × draws)."""
+MAX_EXPANSION_BYTES = 4 << 30
+"""Client memory the expansion of the scenarios may take [bytes] (:func:`expansion_bytes`)."""
+MAX_CHUNK_BYTES = 1 << 30
+"""Memory of one chunk's sensor-delay lines [bytes] (chunk_size × delay samples × 24 B)."""
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+"""A study name: one plain folder name, never a path."""
+
+# The upper bound [unit] of the factors that are not parameter-file keys; the sign rule is
+# LOOP_FACTORS' / CONTROLLER_FACTORS' ("any" = the bound either way).
+_BOUNDS: dict[str, tuple[float, str]] = {
+    "rate": (MAX_RATE, "Hz"),
+    "delay": (MAX_DELAY, "s"),
+    "delay_samples": (MAX_DELAY * MAX_RATE, ""),
+    "current_lag": (1.0, "s"),
+    "coulomb_pendulum": (100.0, "N·m"),
+    "coulomb_wheel": (100.0, "N·m"),
+    "theta0": (math.pi, "rad"),
+    "theta_dot0": (MAX_SPEED, "rad/s"),
+    "wheel_speed0": (MAX_SPEED, "rad/s"),
+    "lqr.q_theta": (MAX_WEIGHT, ""),
+    "lqr.q_theta_dot": (MAX_WEIGHT, ""),
+    "lqr.q_wheel_speed": (MAX_WEIGHT, ""),
+    "lqr.r": (MAX_WEIGHT, ""),
+    "controller.tilt_limit": (math.pi, "rad"),
+}
+
 LOOP_FACTORS: dict[str, str] = {
     "rate": "positive",
     "delay_samples": "non-negative",
@@ -84,6 +142,7 @@ DEFAULT_LQR = {"lqr.q_theta": 0.9, "lqr.q_theta_dot": 0.6, "lqr.q_wheel_speed": 
 SWEEP_KINDS = ("grid", "linspace", "uniform", "normal", "loguniform")
 """How a factor varies: grid points (the Cartesian product) or per-scenario draws."""
 _STUDY_KEYS = ("name", "preset", "params", "seed", "draws", "duration", "chunk_size")
+MAX_SEED = 2**63 - 1
 _SUCCESS_KEYS = (
     "settle_band",
     "steady_window",
@@ -155,6 +214,8 @@ class StudySpec:
     factors: tuple[Factor, ...]
     source: str = ""
     """Canonical JSON of the spec, the base parameters and the package sources' digest."""
+    inputs: tuple[Path, ...] = ()
+    """The files the study reads (the spec, its parameter file): never written over."""
 
     @property
     def digest(self) -> str:
@@ -232,11 +293,42 @@ def _check_value(name: str, value: Any) -> str | None:
         return f"must be positive, got {value!r}"
     if rule == "non-negative" and value < 0:
         return f"must not be negative, got {value!r}"
-    if rule == "error" and value <= -1:
-        return (
-            f"a relative error must be > -1 (the plant value is model·(1 + error)), got {value!r}"
-        )
+    if rule == "error":
+        if value <= -1:
+            return (
+                "a relative error must be > -1 (the plant value is model·(1 + error)), "
+                f"got {value!r}"
+            )
+        if value > MAX_ERROR:
+            return f"a relative error must be at most {MAX_ERROR:g}, got {value!r}"
+        return None
+    high, unit = _upper_bound(name)
+    if name == "rate" and value < MIN_RATE:
+        return f"{checks.fmt(value)} Hz is below {MIN_RATE:g} Hz (no loop balances that slowly)"
+    if abs(value) > high:
+        shown = str(value) if isinstance(value, int) else checks.fmt(value)
+        unit = f" {unit}" if unit else ""
+        span = f"[{_bound(-high)}, {_bound(high)}]" if rule == "any" else f"at most {_bound(high)}"
+        return f"{shown}{unit} is out of range ({span}{unit})"
     return None
+
+
+def _bound(value: float) -> str:
+    """A bound as the messages show it: whole numbers with every digit."""
+    return str(int(value)) if float(value).is_integer() and abs(value) < 1e15 else f"{value:.6g}"
+
+
+def _upper_bound(name: str) -> tuple[float, str]:
+    """Largest magnitude of factor ``name`` and its unit: the parameter files' limit for a
+    parameter key (params._LIMITS), else :data:`_BOUNDS`."""
+    if name in _BOUNDS:
+        return _BOUNDS[name]
+    section, _, key = name.rpartition(".")
+    limits = _LIMITS.get(section if section else "", {})
+    if key in limits:
+        _, high, unit = limits[key]
+        return high, unit
+    return math.inf, ""
 
 
 def _parse_factor(name: str, entry: Any, errors: list[str], where: str) -> Factor | None:
@@ -301,6 +393,12 @@ def _parse_numeric_sweep(
         if not float(count).is_integer() or count < 2:
             errors.append(f"{at}: linspace count must be a whole number >= 2, got {count!r}")
             return None
+        if count > MAX_GRID_POINTS:
+            errors.append(
+                f"{at}: linspace count {count:g} is more than the {MAX_GRID_POINTS} points one "
+                "factor may have"
+            )
+            return None
         count = int(count)
         values = [start + (stop - start) * i / (count - 1) for i in range(count)]
         if name in _WHOLE:
@@ -348,6 +446,8 @@ def _number(
     whole: bool = False,
     positive: bool = True,
     default: Any = None,
+    high: float = math.inf,
+    unit: str = "",
 ) -> Any:
     if key not in table:
         return default
@@ -364,15 +464,61 @@ def _number(
     if not positive and value < 0:
         errors.append(f"{at} {key}: must not be negative, got {value!r}")
         return default
+    if value > high:
+        shown = str(value) if isinstance(value, int) else checks.fmt(value)
+        unit = f" {unit}" if unit else ""
+        errors.append(f"{at} {key}: {shown}{unit} is more than the {_bound(high)}{unit} allowed")
+        return default
     return int(value) if whole else float(value)
+
+
+def read_text_file(path: Path, kind: str, error: type[UserError] = UserError) -> str:
+    """The UTF-8 text of a small regular file, else ``error`` with one line naming it.
+
+    Opened without blocking and checked before any read: a FIFO (whose read would wait for
+    a writer for good), a device such as /dev/zero (endless) or a directory is refused, and
+    so is a file larger than :data:`MAX_FILE_BYTES`.
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise error(f"{path}: no such {kind}") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read: {exc.strerror}") from None
+    with os.fdopen(fd, "rb") as handle:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise error(f"{path}: not a regular file (a directory, FIFO or device); a {kind} "
+                        "is a TOML file")
+        too_big = f"{path}: larger than {MAX_FILE_BYTES >> 10} kB; a {kind} is a small TOML file"
+        if info.st_size > MAX_FILE_BYTES:
+            raise error(too_big)
+        try:
+            raw = handle.read(MAX_FILE_BYTES + 1)
+        except OSError as exc:
+            raise error(f"{path}: cannot read: {exc.strerror}") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise error(too_big)
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(
+            f"{path}: not UTF-8 text (byte {exc.start} is {raw[exc.start]:#04x}); TOML files "
+            "are UTF-8"
+        ) from None
+
+
+def _params_path(study: dict[str, Any], folder: Path) -> Path | None:
+    return folder / str(study["params"]) if "params" in study else None
 
 
 def _base_params(study: dict[str, Any], folder: Path, where: str, errors: list[str]) -> Params:
     if "preset" in study and "params" in study:
         errors.append(f"{where}: [study]: give preset or params, not both")
-    if "params" in study:
+    path = _params_path(study, folder)
+    if path is not None:
         try:
-            return load_params(folder / str(study["params"]))
+            return params_from_toml(read_text_file(path, "parameter file"), str(path))
         except UserError as exc:
             errors.append(f"{where}: [study] params: {exc}")
             return preset("rig")
@@ -439,12 +585,16 @@ def parse_spec(data: dict[str, Any], where: str, folder: Path) -> StudySpec:
             )
     base = _base_params(study, folder, where, errors)
     at = f"{where}: [study]"
-    seed = _number(study, "seed", at, errors, whole=True, positive=False, default=0)
-    draws = _number(study, "draws", at, errors, whole=True, default=1)
-    duration = _number(study, "duration", at, errors, default=None)
+    name = _study_name(study, where, errors)
+    seed = _number(study, "seed", at, errors, whole=True, positive=False, default=0,
+                   high=MAX_SEED)
+    draws = _number(study, "draws", at, errors, whole=True, default=1, high=MAX_SCENARIOS)
+    duration = _number(study, "duration", at, errors, default=None, high=MAX_DURATION,
+                       unit="s")
     if "duration" not in study:
         errors.append(f"{at} duration: missing key (the horizon of every scenario, in s)")
-    chunk_size = _number(study, "chunk_size", at, errors, whole=True, default=None)
+    chunk_size = _number(study, "chunk_size", at, errors, whole=True, default=None,
+                         high=MAX_SCENARIOS)
     at = f"{where}: [success]"
     success = Success(
         settle_band=_number(success_table, "settle_band", at, errors, default=0.01),
@@ -465,7 +615,13 @@ def parse_spec(data: dict[str, Any], where: str, folder: Path) -> StudySpec:
             factors.append(factor)
     _check_cross_rules(factors, base, where, errors)
     if not errors:
-        _check_estimator_options(factors, base, where, errors)
+        _check_size(factors, int(draws), float(duration), chunk_size, where, errors)
+    if not errors:
+        # A bad option can make scipy warn before the estimator refuses it: the refusal is
+        # the message, the warning lines only noise in front of it.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            _check_estimator_options(factors, base, where, errors)
     if errors:
         raise SpecError("\n".join(errors))
     # The package's sources are part of the study's identity: --resume must not
@@ -473,9 +629,10 @@ def parse_spec(data: dict[str, Any], where: str, folder: Path) -> StudySpec:
     source = json.dumps(
         {"spec": data, "base": base.to_dict(), "code": source_digest()}, sort_keys=True, default=str
     )
+    params_path = _params_path(study, folder)
     return StudySpec(
         path=where,
-        name=str(study.get("name", Path(where).stem)),
+        name=name,
         base=base,
         seed=int(seed),
         draws=int(draws),
@@ -484,7 +641,90 @@ def parse_spec(data: dict[str, Any], where: str, folder: Path) -> StudySpec:
         success=success,
         factors=tuple(factors),
         source=source,
+        inputs=tuple(p for p in (Path(where), params_path) if p is not None),
     )
+
+
+def _study_name(study: dict[str, Any], where: str, errors: list[str]) -> str:
+    """The spec's ``name`` (checked: one plain folder name, the default output folder is
+    ``sweeps/<name>``), or the file's stem made into one."""
+    if "name" not in study:
+        stem = re.sub(r"[^A-Za-z0-9._-]", "-", Path(where).stem)[:64]
+        return stem if _NAME.fullmatch(stem) else f"study-{stem}"[:64].rstrip(".")
+    value = study["name"]
+    if not isinstance(value, str) or not _NAME.fullmatch(value):
+        errors.append(
+            f"{where}: [study] name: must be a plain name (letters, digits, '.', '_', '-', "
+            f"starting with a letter or digit, at most 64), not a path; got {value!r}"
+        )
+        return "invalid"
+    return value
+
+
+def expansion_bytes(scenarios: int, varying: int) -> int:
+    """Client memory of expanding ``scenarios`` with ``varying`` factor columns [bytes]: the
+    four index columns, one column per factor, and the chunking's sort keys, all 8 bytes,
+    about twice over for temporaries."""
+    return 2 * 8 * scenarios * (4 + varying + 3)
+
+
+def _size(count: float) -> str:
+    for unit, scale in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20)):
+        if count >= scale:
+            return f"{count / scale:.3g} {unit}"
+    return f"{count:.0f} B"
+
+
+def _check_size(
+    factors: list[Factor],
+    draws: int,
+    duration: float,
+    chunk_size: int | None,
+    where: str,
+    errors: list[str],
+) -> None:
+    """Refuse a study whose expansion, scenario length or delay lines would not fit, before
+    anything is allocated."""
+    grid = [f for f in factors if f.is_grid and len(f.values) > 1]
+    points = math.prod(len(f.values) for f in grid)
+    count = points * draws
+    varying = sum(1 for f in factors if f.varies)
+    need = expansion_bytes(count, varying)
+    keys = " × ".join([*(f'"{f.name}" ({len(f.values)})' for f in grid), f"draws ({draws})"])
+    if count > MAX_SCENARIOS or need > MAX_EXPANSION_BYTES:
+        errors.append(
+            f"{where}: [study] draws × [factors] grid: {keys} = {count:.4g} scenarios, about "
+            f"{_size(need)} to expand; at most {MAX_SCENARIOS:.3g} scenarios and "
+            f"{_size(MAX_EXPANSION_BYTES)}"
+        )
+        return
+    rates = _values(factors, "rate", 1000.0)
+    steps = duration * max(rates)
+    if steps > MAX_STEPS:
+        errors.append(
+            f"{where}: [study] duration: {duration:g} s at {max(rates):g} Hz is {steps:.3g} "
+            f"samples per scenario, more than {MAX_STEPS:.3g}"
+        )
+    delays = [math.ceil(d * r) for d in _values(factors, "delay", 0.0) for r in rates]
+    samples = _values(factors, "delay_samples", 0)
+    for d in samples:
+        if d > MAX_DELAY * min(rates):
+            errors.append(
+                f'{where}: [factors] "delay_samples": {int(d)} samples is more than '
+                f"{MAX_DELAY:g} s at {min(rates):g} Hz"
+            )
+            return
+    longest = max([*delays, *(int(d) for d in samples)])
+    if chunk_size is not None and chunk_size * (longest + 1) * 24 > MAX_CHUNK_BYTES:
+        errors.append(
+            f"{where}: [study] chunk_size: {chunk_size} scenarios × a {longest}-sample delay line "
+            f"take {_size(chunk_size * (longest + 1) * 24)}; at most {_size(MAX_CHUNK_BYTES)}"
+        )
+
+
+def _values(factors: list[Factor], name: str, default: float) -> list[float]:
+    factor = next((f for f in factors if f.name == name), None)
+    return [float(v) for v in factor.values] if factor is not None else [default]
 
 
 def _check_cross_rules(factors: list[Factor], base: Params, where: str, errors: list[str]) -> None:
@@ -527,14 +767,9 @@ def _check_cross_rules(factors: list[Factor], base: Params, where: str, errors: 
 def load_spec(path: str | Path) -> StudySpec:
     """Read and validate a study spec; a bad file raises :class:`SpecError`."""
     path = Path(path)
+    text = read_text_file(path, "study spec", SpecError)
+    data = checks.parse_toml(text, SpecError, str(path))
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SpecError(f"{path}: no such study spec") from None
-    except OSError as exc:
-        raise SpecError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"{path}: not valid TOML: {exc}") from None
-    return parse_spec(data, str(path), path.parent)
+        return parse_spec(data, str(path), path.parent)
+    except RecursionError:
+        raise SpecError(f"{path}: values nested too deeply") from None
