@@ -206,7 +206,7 @@ def test_an_output_folder_is_reused_only_by_resume_of_the_same_study(tmp_path):
     out = tmp_path / "out"
     store.prepare(out, spec, GOOD, info, resume=False)
     assert json.loads((out / "study.json").read_text())["digest"] == spec.digest
-    with pytest.raises(UserError, match="already holds a study; pass --resume"):
+    with pytest.raises(UserError, match="already holds this study; pass --resume"):
         store.prepare(out, spec, GOOD, info, resume=False)
     store.prepare(out, spec, GOOD, info, resume=True)  # the same study: accepted
     other = load_spec(write(tmp_path, GOOD.replace("seed = 4", "seed = 5"), "other.toml"))

@@ -144,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
                 start = time.perf_counter()
                 run_chunks(client, spec, scenarios, plan, out, progress=False)
                 dask_times.append(time.perf_counter() - start)
-                table = merge(out, len(plan))
+                table = merge(out, plan, spec.digest)
                 for name in ("success", "max_abs_theta", "rms_current"):
                     identical &= bool(np.array_equal(table.column(name).to_numpy(),
                                                      expected[name]))

@@ -235,21 +235,34 @@ def run_study(
     ``summary.csv`` (the plots: :func:`rwp_twin.studies.report.draw_report`)."""
     scenarios = expand(spec)
     plan = chunks(spec, scenarios)
-    store.prepare(out, spec, spec_text, store.manifest(spec, scenarios, len(plan)), resume)
-    done = store.finished_chunks(out, len(plan))
+    info = store.manifest(spec, scenarios, len(plan))
+    resumed = store.prepare(out, spec, spec_text, info, resume, spec.inputs)
+    done: set[int] = set()
+    if resumed:
+        # Every chunk file is checked before anything runs: a file that is not whole, not
+        # this study's or not this chunk's is named and its chunk run again.
+        done, problems = store.verified_chunks(out, plan, spec.digest)
+        for problem in problems:
+            _warn(problem)
+        if progress:
+            print(
+                f"{out}: resuming this study ({len(done)} of {len(plan)} chunks written)",
+                file=sys.stderr,
+            )
     todo = [c for c in plan if c.index not in done]
     steps = steps_per_scenario(spec, scenarios)
     dashboard = None
     start = time.perf_counter()
     if todo:
         with dask_client(scheduler, workers, security) as client:
-            dashboard = dashboard_link(client)
+            # The local cluster serves no dashboard (dask_client); a shared one may.
+            dashboard = dashboard_link(client) if scheduler is not None else None
             if dashboard and progress:
                 print(f"Dask dashboard: {dashboard}", file=sys.stderr)
             start = time.perf_counter()
             run_chunks(client, spec, scenarios, todo, out, progress)
     seconds = time.perf_counter() - start
-    store.merge(out, len(plan))
+    store.merge(out, plan, spec.digest)
     columns, info = store.read_results(out)
     store.write_summary(out, store.summarise(columns, info))
     return StudyRun(
@@ -319,7 +332,7 @@ def run_chunks(
                     kept[chunk.index] = figures
                 else:
                     store.write_chunk(
-                        out, chunk.index, store.chunk_table(scenarios, chunk, figures)
+                        out, chunk.index, store.chunk_table(scenarios, chunk, figures, spec.digest)
                     )
                 future.release()
                 bar.update(len(chunk.rows))
