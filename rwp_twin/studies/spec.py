@@ -485,18 +485,26 @@ def read_text_file(path: Path, kind: str, error: type[UserError] = UserError) ->
         raise error(f"{path}: no such {kind}") from None
     except OSError as exc:
         raise error(f"{path}: cannot read: {exc.strerror}") from None
-    with os.fdopen(fd, "rb") as handle:
+    too_big = f"{path}: larger than {MAX_FILE_BYTES >> 10} kB; a {kind} is a small TOML file"
+    try:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
             raise error(f"{path}: not a regular file (a directory, FIFO or device); a {kind} "
                         "is a TOML file")
-        too_big = f"{path}: larger than {MAX_FILE_BYTES >> 10} kB; a {kind} is a small TOML file"
         if info.st_size > MAX_FILE_BYTES:
             raise error(too_big)
-        try:
-            raw = handle.read(MAX_FILE_BYTES + 1)
-        except OSError as exc:
-            raise error(f"{path}: cannot read: {exc.strerror}") from None
+        chunks, size = [], 0
+        while size <= MAX_FILE_BYTES:  # a regular file that grows while read stops here
+            part = os.read(fd, MAX_FILE_BYTES + 1 - size)
+            if not part:
+                break
+            chunks.append(part)
+            size += len(part)
+        raw = b"".join(chunks)
+    except OSError as exc:
+        raise error(f"{path}: cannot read: {exc.strerror}") from None
+    finally:
+        os.close(fd)
     if len(raw) > MAX_FILE_BYTES:
         raise error(too_big)
     try:
