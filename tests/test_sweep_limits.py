@@ -108,7 +108,7 @@ def test_unreadable_spec_files_are_one_line(tmp_path, capsys):
     ):
         assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
         err = capsys.readouterr().err.strip().splitlines()
-        assert err == [f"rwp-twin sweep: error: {path}: {err[0].split(': ', 2)[2]}"], err
+        assert len(err) == 1 and err[0].startswith(f"rwp-twin sweep: error: {path}: "), err
         assert wanted in err[0], err
 
 

@@ -145,6 +145,18 @@ def finished(tmp_path_factory, threads_address) -> tuple[Path, Path, pa.Table]:
     return spec_path, out, pq.read_table(out / "results.parquet")
 
 
+def same(a: pa.Table, b: pa.Table) -> bool:
+    """Equal tables, NaN equal to NaN (a settling time that never happened)."""
+    if a.column_names != b.column_names or a.num_rows != b.num_rows:
+        return False
+    for name in a.column_names:
+        x = a.column(name).to_numpy(zero_copy_only=False)
+        y = b.column(name).to_numpy(zero_copy_only=False)
+        if not np.array_equal(x, y, equal_nan=x.dtype.kind == "f"):
+            return False
+    return True
+
+
 def _copy(out: Path, folder: Path) -> Path:
     copy = folder / "copy"
     shutil.copytree(out, copy)
@@ -179,7 +191,7 @@ def test_bad_chunks_are_named_and_run_again_before_the_merge(finished, tmp_path,
     assert all(line.endswith("again") for line in warnings)
     merged = pq.read_table(copy / "results.parquet")
     assert np.array_equal(merged.column("scenario").to_numpy(), np.arange(24))
-    assert merged.equals(expected)
+    assert same(merged, expected)
 
 
 def test_a_chunk_changed_after_writing_or_without_identity_is_run_again(
@@ -198,7 +210,7 @@ def test_a_chunk_changed_after_writing_or_without_identity_is_run_again(
     assert run.chunks_run == 2, warnings
     assert "content does not match its digest" in warnings[0]
     assert "carries no chunk identity" in warnings[1]
-    assert pq.read_table(copy / "results.parquet").equals(expected)
+    assert same(pq.read_table(copy / "results.parquet"), expected)
 
 
 def test_a_finished_study_resumed_runs_nothing_and_says_so(finished, tmp_path, capsys,
@@ -208,7 +220,7 @@ def test_a_finished_study_resumed_runs_nothing_and_says_so(finished, tmp_path, c
     capsys.readouterr()
     run = _resume(spec_path, copy, threads_address)
     assert run.chunks_run == 0
-    assert pq.read_table(copy / "results.parquet").equals(expected)
+    assert same(pq.read_table(copy / "results.parquet"), expected)
     # Without --resume the study's own folder is refused too, with the way out named.
     assert main(["sweep", str(spec_path), "--out", str(copy)]) == 2
     assert "already holds this study; pass --resume" in one_error(capsys)
