@@ -173,8 +173,12 @@ steady_window = 0.5
 theta0 = { uniform = [-0.05, 0.05] }
 """
 STOP_DEADLINE = 10.0
-"""Seconds from SIGINT to the command's exit: it cancels its tasks and closes the local
-cluster (measured 0.6–1.6 s at load 2–20 on 2 cores; the bound allows for a worse load)."""
+"""Seconds from SIGINT to the command's exit: it kills the local cluster's workers and
+closes the cluster (measured 3.3 s at load 9 on 2 cores; the bound allows for a worse load)."""
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _children(pid: int) -> list[int]:
@@ -196,8 +200,10 @@ def test_ctrl_c_stops_a_running_study_and_its_workers(tmp_path):
     out = tmp_path / "out"
     command = [sys.executable, "-m", "rwp_twin", "sweep", str(path), "--out", str(out),
                "--workers", "1"]
+    # SIGINT as a terminal's Ctrl-C delivers it; a child of a background job would
+    # otherwise inherit "ignored" and never see it.
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)
+                               text=True, preexec_fn=_default_sigint)
     try:
         wait_for(
             lambda: any((out / "chunks").glob("chunk-*.parquet")) or process.poll() is not None,

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import signal
 import sys
 import time
 from collections.abc import Iterator
@@ -201,7 +202,22 @@ def dask_client(
             silence_logs=logging.CRITICAL,
         )
     with cluster, Client(cluster) as client:
-        yield client
+        try:
+            yield client
+        except KeyboardInterrupt:
+            _kill_workers(cluster)
+            raise
+
+
+def _kill_workers(cluster: Any) -> None:
+    """SIGKILL the local cluster's worker processes (Ctrl-C): a closing nanny waits for its
+    worker to finish the chunk it computes, seconds under load; nothing of theirs is kept."""
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        nanny.auto_restart = False
+        pid = getattr(getattr(getattr(nanny, "process", None), "process", None), "pid", None)
+        if pid:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
 
 
 def load_kernels(client: Any, spec: StudySpec, scenarios: Scenarios) -> None:
@@ -336,6 +352,10 @@ def run_chunks(
                     )
                 future.release()
                 bar.update(len(chunk.rows))
+        except KeyboardInterrupt:
+            # No cancel message per future (thousands of them took over a minute): closing
+            # the client releases them all, and a local cluster is stopped as a whole.
+            raise
         except BaseException:
             client.cancel(futures)
             raise
