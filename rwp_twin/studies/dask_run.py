@@ -205,6 +205,11 @@ def dask_client(
         try:
             yield client
         except KeyboardInterrupt:
+            # The scheduler then reports the killed workers' keys to a closing client and
+            # logs the closed connection as CRITICAL with a traceback: not news to the user.
+            for name in list(logging.root.manager.loggerDict):
+                if name.startswith("distributed"):
+                    logging.getLogger(name).setLevel(logging.CRITICAL + 1)
             _kill_workers(cluster)
             raise
 
