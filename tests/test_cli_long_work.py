@@ -19,6 +19,9 @@ import pytest
 
 from rwp_twin.cli import main
 
+# SIGINT to long runs, with deadlines on the exit (docs/testing.md)
+pytestmark = pytest.mark.serial
+
 STARTUP_DEADLINE = 600.0
 """Seconds allowed for the command to start its batch (imports and compiled kernels load
 slowly on a loaded two-core machine)."""

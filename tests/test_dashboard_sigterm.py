@@ -14,10 +14,13 @@ import time
 import urllib.parse
 from pathlib import Path
 
+import pytest
 from test_dashboard_worker import long_log
 
 from rwp_twin.dashboard.probe import Probe
 from tests.runtime_helpers import children_of, process_gone, unique_name
+
+pytestmark = pytest.mark.serial  # times serve's exit after SIGTERM (docs/testing.md)
 
 EXIT_BOUND = 10.0
 """Seconds serve may take to exit after SIGTERM: measured about 1–2 s (stopping the

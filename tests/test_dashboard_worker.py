@@ -25,6 +25,9 @@ from rwp_twin.errors import UserError
 from rwp_twin.params import rig
 from rwp_twin.runtime.telemetry import COLUMN_INDEX
 
+# times the E-STOP beside a fit, and the workers' time budgets (docs/testing.md)
+pytestmark = pytest.mark.serial
+
 ESTOP_BOUND = 0.050
 """E-STOP's promise: from the click's arrival to the loop's latch [s]."""
 RATE = 200.0

@@ -194,6 +194,7 @@ def _children(pid: int) -> list[int]:
     return found
 
 
+@pytest.mark.serial  # SIGINT and a deadline on the exit (docs/testing.md)
 def test_ctrl_c_stops_a_running_study_and_its_workers(tmp_path):
     path = tmp_path / "long.toml"
     path.write_text(LONG, encoding="utf-8")
