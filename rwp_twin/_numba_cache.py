@@ -1,7 +1,7 @@
 """Key numba's on-disk cache by the package's own sources.
 
 numba checks a cached function only against the source file it is defined in,
-so after an edit of ``model.py`` a caller in ``sizing/`` or ``loop.py`` could
+so after an edit of ``model.py`` a caller in ``sizing/`` or ``control/`` could
 keep running machine code compiled against the old ``accelerations``. Pointing
 ``NUMBA_CACHE_DIR`` at a directory named after a digest of every source file
 of the package makes any edit start a fresh cache, and leaves unchanged

@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 
 from rwp_twin.bench.chatter import Motion
-from rwp_twin.controller import control_current
+from rwp_twin.control.lqr import control_current
 from rwp_twin.model import PlantConstants, accelerations, plant_constants
 from rwp_twin.params import Params
 

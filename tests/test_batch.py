@@ -8,14 +8,14 @@ import numba
 import numpy as np
 import pytest
 
-from rwp_twin.batch import catching_region, run_batch
-from rwp_twin.controller import ControllerConfig
+from rwp_twin.control.lqr import ControllerConfig
+from rwp_twin.control.step import ControlStep
 from rwp_twin.estimators import make_estimator
-from rwp_twin.loop import ControlStep
-from rwp_twin.metrics import loop_metrics
 from rwp_twin.params import Params, rig
-from rwp_twin.plant import SimulatedPlant
-from rwp_twin.runner import ClosedLoop
+from rwp_twin.plant.simulated import SimulatedPlant
+from rwp_twin.sim.batch import run_batch
+from rwp_twin.sim.metrics import loop_metrics
+from rwp_twin.sim.runner import ClosedLoop
 
 
 def noisy_rig(**changes: float) -> Params:
@@ -77,21 +77,6 @@ def test_results_do_not_depend_on_the_thread_count():
     assert np.array_equal(one.final_state, many.final_state)
 
 
-def test_catching_region_is_point_symmetric_and_contains_upright():
-    # Exact encoders, no bias: the loop is odd in (θ, θ̇), so is the region.
-    sensors = dataclasses.replace(rig().sensors, pendulum_cpr=0, wheel_cpr=0)
-    params = dataclasses.replace(rig(), sensors=sensors)
-    grid = np.linspace(-0.3, 0.3, 13)
-    region = catching_region(
-        params, grid, np.linspace(-2.0, 2.0, 9), estimator="true", duration=3.0
-    )
-    assert region.success.shape == (9, 13)
-    assert np.array_equal(region.success, region.success[::-1, ::-1])
-    assert region.success[4, 6]  # upright at rest
-    assert not region.success.all()
-    assert np.isnan(region.settling_time[~region.success]).any()
-
-
 def test_bad_batch_arguments():
     with pytest.raises(ValueError, match="different lengths"):
         run_batch(rig(), theta0=[0.0, 0.1], theta_dot0=[0.0, 0.1, 0.2])
@@ -146,8 +131,8 @@ def test_a_batch_in_chunks_of_one_sample_is_the_batch_in_one_call_to_the_last_bi
     """Chunked to stop on Ctrl-C within a second (probe R1, R2): the carry holds everything
     the loop keeps between samples, so how the samples are cut changes no bit of the result,
     with and without a stop rule, across blocks of scenarios."""
-    import rwp_twin.batch as batch
-    from rwp_twin.region_rule import design_stop_rule
+    import rwp_twin.sim.batch as batch
+    from rwp_twin.sim.stop_rule import design_stop_rule
 
     params = noisy_rig()
     theta = np.linspace(-0.25, 0.25, 7)

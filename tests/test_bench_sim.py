@@ -8,10 +8,10 @@ import numpy as np
 
 from rwp_twin.bench.sim_baseline import scipy_closed_loop
 from rwp_twin.cli import main
-from rwp_twin.controller import ControllerConfig
+from rwp_twin.control.lqr import ControllerConfig
 from rwp_twin.estimators import make_estimator
 from rwp_twin.params import rig
-from rwp_twin.runner import simulate
+from rwp_twin.sim.runner import simulate
 
 
 def test_scipy_baseline_is_the_same_closed_loop():

@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 
 from rwp_twin.can.backend import ARMING, DISARMED, ENABLED, CanBackend, DriveFaultError
-from rwp_twin.can.emulator import EmulatorConfig, OdriveEmulator
 from rwp_twin.can.emulator_core import FaultPlan
 from rwp_twin.can.errors import CanBusError
-from rwp_twin.can.odrive import WATCHDOG_TIMER_EXPIRED, AxisState, OdriveCodec
+from rwp_twin.can.odrive.emulator import EmulatorConfig, OdriveEmulator
+from rwp_twin.can.odrive.protocol import WATCHDOG_TIMER_EXPIRED, AxisState, OdriveCodec
 from rwp_twin.can.rig import Rig, load_rig
 from rwp_twin.can.transport import BusConfig
 from rwp_twin.runtime.supervisor import SafetyLimits, Supervisor

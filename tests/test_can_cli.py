@@ -10,8 +10,8 @@ from pathlib import Path
 import can
 import pytest
 
-from rwp_twin.can.emulator import EmulatorConfig, OdriveEmulator
 from rwp_twin.can.emulator_core import FaultPlan, run_emulator
+from rwp_twin.can.odrive.emulator import EmulatorConfig, OdriveEmulator
 from rwp_twin.cli import main
 from rwp_twin.params import rig
 

@@ -18,8 +18,8 @@ import can
 import pytest
 
 from rwp_twin.bench.can_loop import kill_detection
-from rwp_twin.can.emulator import EmulatorConfig, OdriveEmulator
 from rwp_twin.can.emulator_core import FaultPlan, run_emulator
+from rwp_twin.can.odrive.emulator import EmulatorConfig, OdriveEmulator
 from rwp_twin.can.rig import load_rig
 from rwp_twin.cli import main
 from rwp_twin.commands.backend_options import loop_plant

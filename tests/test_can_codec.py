@@ -21,9 +21,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rwp_twin.can.dbc import ODRIVE_DBC, load_dbc
 from rwp_twin.can.errors import CanConfigError, MalformedFrame
-from rwp_twin.can.odrive import (
+from rwp_twin.can.odrive.dbc import ODRIVE_DBC, load_dbc
+from rwp_twin.can.odrive.protocol import (
     COMMAND_IDS,
     ESTOP_REQUESTED,
     WATCHDOG_TIMER_EXPIRED,

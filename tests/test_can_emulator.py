@@ -15,10 +15,11 @@ from collections import Counter
 import can
 import pytest
 
-from rwp_twin.can.emulator import EmulatorConfig, OdriveEmulator
 from rwp_twin.can.emulator_core import FaultPlan, run_emulator
 from rwp_twin.can.errors import MalformedFrame
-from rwp_twin.can.odrive import (
+from rwp_twin.can.odrive.axis import OdriveAxis
+from rwp_twin.can.odrive.emulator import EmulatorConfig, OdriveEmulator
+from rwp_twin.can.odrive.protocol import (
     ESTOP_REQUESTED,
     TAU,
     WATCHDOG_TIMER_EXPIRED,
@@ -27,7 +28,6 @@ from rwp_twin.can.odrive import (
     OdriveCodec,
     OdriveProtocol,
 )
-from rwp_twin.can.odrive_axis import OdriveAxis
 from rwp_twin.can.protocol import DriveStatus, EncoderEstimate
 from rwp_twin.params import rig
 

@@ -78,8 +78,8 @@ def test_both_families_take_the_shared_rig_settings_and_faults_from_one_place() 
     from pathlib import Path
 
     from rwp_twin.can.canopen.emulator import CanopenEmulator, CanopenEmulatorConfig
-    from rwp_twin.can.emulator import EmulatorConfig, OdriveEmulator
     from rwp_twin.can.emulator_core import EmulatedRig
+    from rwp_twin.can.odrive.emulator import EmulatorConfig, OdriveEmulator
     from rwp_twin.can.rig import load_rig
 
     shared = [f.name for f in fields(EmulatedRig)]

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from rwp_twin.can.emulator import DEFAULT_BUS, EmulatorConfig
 from rwp_twin.can.errors import CanConfigError
+from rwp_twin.can.odrive.emulator import DEFAULT_BUS, EmulatorConfig
 from rwp_twin.can.rig import load_rig
 from rwp_twin.params import load_params, rig
 

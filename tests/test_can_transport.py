@@ -10,8 +10,8 @@ import can
 import pytest
 
 from rwp_twin.can.errors import CanBusError
-from rwp_twin.can.garbage import GARBAGE_KINDS, GarbageGenerator
-from rwp_twin.can.odrive import OdriveCodec, OdriveProtocol
+from rwp_twin.can.odrive.garbage import GARBAGE_KINDS, GarbageGenerator
+from rwp_twin.can.odrive.protocol import OdriveCodec, OdriveProtocol
 from rwp_twin.can.protocol import EncoderEstimate
 from rwp_twin.can.transport import BusConfig, ReceivePump, close_bus, open_bus, send_frame
 

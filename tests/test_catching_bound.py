@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from rwp_twin.catching_bound import current_catching_bound, voltage_catching_bound
+from rwp_twin.control.catching_bound import current_catching_bound, voltage_catching_bound
 from rwp_twin.model import linearize_current, linearize_voltage
 from rwp_twin.params import design_study, rig
 from rwp_twin.sizing.linear import linear_max_tilt

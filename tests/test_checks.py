@@ -10,7 +10,7 @@ import scipy.linalg
 
 from rwp_twin import checks
 from rwp_twin.cli import build_parser, glue_negative_values
-from rwp_twin.controller import design_lqr
+from rwp_twin.control.lqr import design_lqr
 from rwp_twin.errors import UserError
 from rwp_twin.params import ParameterError, design_study, rig
 

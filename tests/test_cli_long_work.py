@@ -1,7 +1,7 @@
 """Long batch work from the CLI (probe R1, R2): refused beyond the budget unless asked for,
 progress on stderr, and Ctrl-C (SIGINT) stops it with the one-line 'interrupted' exit.
 
-The compiled batch runs in chunks of about 0.2 s (rwp_twin.batch.CHUNK_SECONDS) and the
+The compiled batch runs in chunks of about 0.2 s (rwp_twin.sim.batch.CHUNK_SECONDS) and the
 interpreter sees the signal between two; before, one compiled call ran for hours and the
 signal waited for it.
 """

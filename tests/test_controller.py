@@ -1,4 +1,4 @@
-"""LQR design, the controller config and the compiled current law (rwp_twin.controller)."""
+"""LQR design, the controller config and the compiled current law (rwp_twin.control.lqr)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from plant_harness import simulate
 
-from rwp_twin.controller import (
+from rwp_twin.control.lqr import (
     DEFAULT_Q,
     DEFAULT_R,
     ControllerConfig,

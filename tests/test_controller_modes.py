@@ -9,14 +9,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from rwp_twin.catching_bound import current_catching_bound
-from rwp_twin.controller import (
-    ControllerConfig,
-    control_current,
-    controller_block,
-    controller_step,
-)
-from rwp_twin.controller_layout import (
+from rwp_twin.control.catching_bound import current_catching_bound
+from rwp_twin.control.layout import (
     CS_BALANCE_START,
     CS_FALLS,
     CS_MODE,
@@ -28,10 +22,16 @@ from rwp_twin.controller_layout import (
     MODE_NAMES,
     MODE_SWING_UP,
 )
+from rwp_twin.control.lqr import (
+    ControllerConfig,
+    control_current,
+    controller_block,
+    controller_step,
+)
+from rwp_twin.control.step import ControlStep
 from rwp_twin.errors import UserError
-from rwp_twin.loop import ControlStep
 from rwp_twin.params import rig
-from rwp_twin.runner import simulate
+from rwp_twin.sim.runner import simulate
 
 DT = 1e-3
 SUPERVISOR_WHEEL_LIMIT = 500.0  # SafetyLimits' default [rad/s]

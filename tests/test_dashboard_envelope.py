@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from rwp_twin.controller import design_lqr
+from rwp_twin.control.lqr import design_lqr
 from rwp_twin.dashboard.envelope import envelope, holdable_tilt, survives
 from rwp_twin.dashboard.session import MAX_BIAS, MAX_KICK
 from rwp_twin.params import design_study, rig
-from rwp_twin.runner import simulate
+from rwp_twin.sim.runner import simulate
 
 LIMITS = dict(max_current=5.0, tilt_limit=0.3, wheel_speed_limit=500.0)
 PRESETS = {"rig": rig, "design-study": design_study}

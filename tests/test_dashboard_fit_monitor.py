@@ -1,6 +1,6 @@
 """The live model-fit monitor: exact on its own model, and it tells a wrong model from a right one.
 
-The closed loop is the project's own (rwp_twin.runner: plant, quantised encoders, the
+The closed loop is the project's own (rwp_twin.sim.runner: plant, quantised encoders, the
 HOMD with bias estimation, the LQR at 1 kHz), run headless so that the test does not
 depend on the machine's load. The twin's model is the `rig` preset; the plant is either
 the same or one whose gravity, hence a1 = ml·g/J, is 20 % larger (b1, b2 unchanged).
@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 
+from rwp_twin.control.step import ControlStep
 from rwp_twin.dashboard.fit_monitor import (
     HORIZON,
     MAX_STEPS,
@@ -23,10 +24,9 @@ from rwp_twin.dashboard.fit_monitor import (
 )
 from rwp_twin.dashboard.telemetry import TelemetryWindow
 from rwp_twin.identify.physical import lumped_of
-from rwp_twin.loop import ControlStep
 from rwp_twin.params import rig
-from rwp_twin.plant import SimulatedPlant
-from rwp_twin.runner import ClosedLoop
+from rwp_twin.plant.simulated import SimulatedPlant
+from rwp_twin.sim.runner import ClosedLoop
 
 TILTS = (0.05, -0.05, 0.03, -0.03, 0.04)
 """Reset tilts [rad] (the Plant folder's Reset), 2 s each: near upright and at rest a

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import viser
 
-from rwp_twin.controller import design_lqr
+from rwp_twin.control.lqr import design_lqr
 from rwp_twin.dashboard.inputs import Guard, StatusLine
 from rwp_twin.dashboard.link import LoopStatus
 from rwp_twin.dashboard.panels import Panels

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from rwp_twin.controller import ControllerConfig
+from rwp_twin.control.lqr import ControllerConfig
 from rwp_twin.dashboard.region_map import (
     CAUGHT,
     DOT,
@@ -23,7 +23,7 @@ from rwp_twin.dashboard.region_map import (
     with_dot,
 )
 from rwp_twin.params import rig
-from rwp_twin.region import catching_map
+from rwp_twin.region.map import catching_map
 from tests.runtime_helpers import rig_dashboard
 
 MAP_TIMEOUT = 120.0

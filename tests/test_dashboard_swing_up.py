@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import viser
 
-from rwp_twin.controller_layout import MODE_BALANCE, MODE_SWING_UP
+from rwp_twin.control.layout import MODE_BALANCE, MODE_SWING_UP
 from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
 from rwp_twin.dashboard.panels import Panels
 from rwp_twin.dashboard.plots import charts

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from browser import drag_slider
 
-from rwp_twin.controller_layout import MODE_BALANCE
+from rwp_twin.control.layout import MODE_BALANCE
 from tests.runtime_helpers import rig_dashboard
 from tests.runtime_helpers import wait_for as _wait
 

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from plant_harness import settling_time, simulate
 
 from rwp_twin.bench.chatter import prescribed_motion, run_estimator
-from rwp_twin.controller import ControllerConfig
+from rwp_twin.control.lqr import ControllerConfig
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import (
     CanonicalBiasObserver,

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from plant_harness import settling_time, simulate
 
 from rwp_twin.bench.chatter import error_figures, prescribed_motion, run_estimator
-from rwp_twin.controller import ControllerConfig
+from rwp_twin.control.lqr import ControllerConfig
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import HomdEstimator, HomogeneousDifferentiator
 from rwp_twin.estimators.homd_kernels import homd2_step, implicit_error, implicit_error_2

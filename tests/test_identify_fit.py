@@ -18,8 +18,8 @@ from rwp_twin.identify.physical import coulomb_torques, lumped_of, params_of
 from rwp_twin.identify.validate import predict
 from rwp_twin.model import derivative_current
 from rwp_twin.params import rig
-from rwp_twin.plant import plant_params
-from rwp_twin.plant_kernels import constants_of, mechanics_derivative
+from rwp_twin.plant.kernels import constants_of, mechanics_derivative
+from rwp_twin.plant.simulated import plant_params
 
 DATA = Path(__file__).parent / "data" / "rig-2018"
 TRUE = Lumped(a1=48.9, b1=-1.49, b2=30.6, pendulum_viscous=0.044, pendulum_coulomb=0.05,

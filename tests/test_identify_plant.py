@@ -11,7 +11,7 @@ import pytest
 
 from rwp_twin.cli import main
 from rwp_twin.params import load_params, params_to_toml, rig
-from rwp_twin.plant import SimulatedPlant
+from rwp_twin.plant.simulated import SimulatedPlant
 from tests.identify_helpers import write_recording
 
 

@@ -7,13 +7,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rwp_twin.controller import ControllerConfig
+from rwp_twin.control.lqr import ControllerConfig
+from rwp_twin.control.step import ControlStep
 from rwp_twin.estimators import KIND_HOMD, make_estimator
-from rwp_twin.loop import ControlStep
-from rwp_twin.metrics import time_within
 from rwp_twin.params import Params, rig
-from rwp_twin.plant import SimulatedPlant
-from rwp_twin.runner import ClosedLoop, simulate
+from rwp_twin.plant.simulated import SimulatedPlant
+from rwp_twin.sim.metrics import time_within
+from rwp_twin.sim.runner import ClosedLoop, simulate
 
 RATE = 1000.0
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from rwp_twin.estimators import KIND_HOMD, KIND_HOMD_BIAS, KIND_TRUE
-from rwp_twin.metrics import Tolerances, loop_metrics, time_within
-from rwp_twin.runner import Trajectory
+from rwp_twin.sim.metrics import Tolerances, loop_metrics, time_within
+from rwp_twin.sim.runner import Trajectory
 
 
 def test_time_within_is_the_sample_after_the_last_excursion():

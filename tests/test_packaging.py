@@ -30,8 +30,8 @@ from pathlib import Path
 
 import pytest
 
-from rwp_twin.can.dbc import load_dbc
 from rwp_twin.can.errors import CanConfigError
+from rwp_twin.can.odrive.dbc import load_dbc
 from rwp_twin.can.rig import load_rig
 from rwp_twin.params import PRESETS, load_params, preset
 from rwp_twin.shipped import DATA_PACKAGE, preset_names, rig_names

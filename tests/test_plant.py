@@ -12,9 +12,9 @@ from scipy.integrate import quad, solve_ivp
 
 from rwp_twin.model import energy, linearize_current
 from rwp_twin.params import Params, rig
-from rwp_twin.plant import SimulatedPlant, plant_params
-from rwp_twin.plant_kernels import FRICTION_STEP_FACTOR, P_SUBSTEP, mean_current
-from rwp_twin.sensors import SP_BIAS
+from rwp_twin.plant.kernels import FRICTION_STEP_FACTOR, P_SUBSTEP, mean_current
+from rwp_twin.plant.sensors import SP_BIAS
+from rwp_twin.plant.simulated import SimulatedPlant, plant_params
 
 
 def ideal_sensors(params: Params, **changes: float) -> Params:

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from rwp_twin.batch import run_batch
 from rwp_twin.cli import main
-from rwp_twin.controller import ControllerConfig
+from rwp_twin.control.lqr import ControllerConfig
 from rwp_twin.estimators import KIND_TRUE
 from rwp_twin.params import Params, design_study, rig
-from rwp_twin.region import catching_map
-from rwp_twin.region_rule import CAUGHT, LOST, design_stop_rule
+from rwp_twin.region.map import catching_map
+from rwp_twin.sim.batch import run_batch
+from rwp_twin.sim.stop_rule import CAUGHT, LOST, design_stop_rule
 
 THETA = np.linspace(-0.3, 0.3, 16)
 THETA_DOT = np.linspace(-2.0, 2.0, 16)
@@ -210,3 +210,20 @@ def test_a_slow_rate_map_prints_no_warning(capsys):
         assert main(["region", "--preset", "rig", "--rate", "10", "--theta", "-0.3:0.3:3",
                      "--theta-dot", "-2:2:3"]) == 0
     assert "Warning" not in capsys.readouterr().err
+
+
+def test_map_is_point_symmetric_and_contains_upright():
+    # Exact encoders, no bias: the loop is odd in (θ, θ̇), so is the map; over the whole
+    # horizon (early=False) no stop rule enters. Moved here from test_batch.py with the
+    # batch's copy of this map (catching_region), which is gone.
+    sensors = dataclasses.replace(rig().sensors, pendulum_cpr=0, wheel_cpr=0)
+    params = dataclasses.replace(rig(), sensors=sensors)
+    grid = np.linspace(-0.3, 0.3, 13)
+    region = catching_map(
+        params, grid, np.linspace(-2.0, 2.0, 9), estimator="true", horizon=3.0, early=False
+    )
+    assert region.caught.shape == (9, 13)
+    assert np.array_equal(region.caught, region.caught[::-1, ::-1])
+    assert region.caught[4, 6]  # upright at rest
+    assert not region.caught.all()
+    assert np.isnan(region.settle_time[~region.caught]).all()

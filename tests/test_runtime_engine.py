@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from rwp_twin.params import rig
-from rwp_twin.runner import simulate
+from rwp_twin.plant.sensors import SP_NOISE_STD
 from rwp_twin.runtime.backend import SimBackend
 from rwp_twin.runtime.channel import CommandClient, CommandRejectedError, CommandServer
 from rwp_twin.runtime.config import LoopConfig
@@ -18,7 +18,7 @@ from rwp_twin.runtime.engine import LoopEngine
 from rwp_twin.runtime.faults import FaultInjector
 from rwp_twin.runtime.telemetry import COLUMN_INDEX, TelemetryReader
 from rwp_twin.runtime.tunables import Tunables, prepare
-from rwp_twin.sensors import SP_NOISE_STD
+from rwp_twin.sim.runner import simulate
 from tests.runtime_fakes import ScriptedBackend
 
 RATE = 1000.0
@@ -334,7 +334,7 @@ def test_shutdown_policy_stops_the_loop_once_its_clients_are_gone(tmp_path):
 WARM_UP_PROBE = """
 import json
 from rwp_twin.params import rig
-from rwp_twin.plant_kernels import plant_kick
+from rwp_twin.plant.kernels import plant_kick
 from rwp_twin.runtime.backend import SimBackend
 
 backend = SimBackend(rig())

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rwp_twin.loop import ControlStep
+from rwp_twin.control.step import ControlStep
 from rwp_twin.params import design_study
 from rwp_twin.runtime.backend import SimBackend
 from rwp_twin.runtime.config import LoopConfig

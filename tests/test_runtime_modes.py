@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from rwp_twin.can.emulator import EmulatorConfig, OdriveEmulator
-from rwp_twin.can.odrive import OdriveCodec, OdriveProtocol
+from rwp_twin.can.odrive.emulator import EmulatorConfig, OdriveEmulator
+from rwp_twin.can.odrive.protocol import OdriveCodec, OdriveProtocol
 from rwp_twin.can.protocol import EncoderEstimate
-from rwp_twin.controller_layout import MODE_BALANCE, MODE_SWING_UP
+from rwp_twin.control.layout import MODE_BALANCE, MODE_SWING_UP
 from rwp_twin.params import rig
 from rwp_twin.runtime.backend import SimBackend
 from rwp_twin.runtime.channel import CommandRejectedError

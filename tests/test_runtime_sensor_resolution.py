@@ -2,7 +2,7 @@
 reading, refused on a rig.
 
 The check is the quantiser's defining property: with no noise, a reading y of an encoder
-with c counts per revolution is a whole number of steps 2π/c (sensors.py), and an ideal
+with c counts per revolution is a whole number of steps 2π/c (plant/sensors.py), and an ideal
 encoder (c = 0) reads the true angle exactly.
 """
 
@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 
 from rwp_twin.params import rig
+from rwp_twin.plant.sensors import SP_PENDULUM_CPR, SP_WHEEL_CPR
 from rwp_twin.runtime.backend import SimBackend
 from rwp_twin.runtime.channel import CommandRejectedError
 from rwp_twin.runtime.config import LoopConfig
 from rwp_twin.runtime.engine import LoopEngine
 from rwp_twin.runtime.telemetry import COLUMN_INDEX, TelemetryReader
 from rwp_twin.runtime.tunables import MAX_CPR, Tunables, TunablesError, prepare
-from rwp_twin.sensors import SP_PENDULUM_CPR, SP_WHEEL_CPR
 from tests.runtime_fakes import ScriptedBackend
 
 PERIOD = 1e-3

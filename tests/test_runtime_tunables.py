@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rwp_twin.controller import design_lqr
+from rwp_twin.control.lqr import design_lqr
 from rwp_twin.estimators import make_estimator
 from rwp_twin.params import design_study, rig
 from rwp_twin.runtime.tunables import (

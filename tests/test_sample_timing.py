@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rwp_twin.batch import run_batch
-from rwp_twin.loop import ControlStep
+from rwp_twin.control.step import ControlStep
 from rwp_twin.params import Params, rig
-from rwp_twin.plant import SimulatedPlant
-from rwp_twin.runner import ClosedLoop, sample_intervals, simulate
+from rwp_twin.plant.simulated import SimulatedPlant
+from rwp_twin.sim.batch import run_batch
+from rwp_twin.sim.runner import ClosedLoop, sample_intervals, simulate
 
 RATE = 1000.0
 DT = 1.0 / RATE

@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from rwp_twin.noise import new_rng_state, next_uint64, standard_normal_pair
 from rwp_twin.params import Params, rig
-from rwp_twin.plant import SimulatedPlant
-from rwp_twin.sensors import quantize
+from rwp_twin.plant.noise import new_rng_state, next_uint64, standard_normal_pair
+from rwp_twin.plant.sensors import quantize
+from rwp_twin.plant.simulated import SimulatedPlant
 
 
 def sensors(params: Params, **changes: float) -> Params:

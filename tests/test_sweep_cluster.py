@@ -21,12 +21,12 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from rwp_twin.batch import run_batch
 from rwp_twin.cli import main
-from rwp_twin.controller import ControllerConfig
+from rwp_twin.control.lqr import ControllerConfig
 from rwp_twin.estimators import make_estimator
-from rwp_twin.metrics import Tolerances
 from rwp_twin.params import rig
+from rwp_twin.sim.batch import run_batch
+from rwp_twin.sim.metrics import Tolerances
 from rwp_twin.studies.chunk import RESULT_COLUMNS, run_chunk
 from rwp_twin.studies.dask_run import WORKER_ENV, chunk_input, core_of, dask_client, run_study
 from rwp_twin.studies.expand import Chunk, expand

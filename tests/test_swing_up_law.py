@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from rwp_twin import model as M
-from rwp_twin.params import Params, design_study, rig
-from rwp_twin.swing_up_law import (
+from rwp_twin.control.swing_up import (
     SwingUpLaw,
     current_window,
     pendulum_energy,
     swing_up_current,
 )
+from rwp_twin.params import Params, design_study, rig
 
 
 @pytest.mark.parametrize("make", [design_study, rig])

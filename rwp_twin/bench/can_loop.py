@@ -60,8 +60,8 @@ from rwp_twin.can.emulator_core import FaultPlan, run_emulator
 from rwp_twin.can.registry import emulator_for
 from rwp_twin.can.rig import Rig
 from rwp_twin.can.transport import SIMULATED_INTERFACES, close_bus, open_bus
+from rwp_twin.control.step import ControlStep
 from rwp_twin.errors import UserError
-from rwp_twin.loop import ControlStep
 from rwp_twin.runtime.engine import LoopConfig, LoopEngine
 from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.tunables import Tunables, prepare

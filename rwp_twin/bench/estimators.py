@@ -19,7 +19,7 @@ from numba import njit
 from rwp_twin.bench.chatter import error_figures, prescribed_motion, quantise, run_estimator
 from rwp_twin.bench.timing import median, time_repeats
 from rwp_twin.commands.common import add_params_options, params_from_args
-from rwp_twin.controller import ControllerConfig, control_current
+from rwp_twin.control.lqr import ControllerConfig, control_current
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import (
     ESTIMATE_SIZE,

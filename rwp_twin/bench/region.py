@@ -21,7 +21,7 @@ from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES
 
 if TYPE_CHECKING:
-    from rwp_twin.region import RegionMap
+    from rwp_twin.region.map import RegionMap
 
 GRIDS = (64, 16)
 """Cells per side of the two maps timed: the full map and the dashboard's draft."""
@@ -64,8 +64,8 @@ def run(args: argparse.Namespace) -> int:
 def measure(args: argparse.Namespace) -> dict:
     """Medians [s], the ratios to the baseline, and whether the maps agree cell by cell."""
     # The batch and the controller design only when the bench runs, not at every CLI start.
-    from rwp_twin.controller import ControllerConfig
-    from rwp_twin.region import catching_map
+    from rwp_twin.control.lqr import ControllerConfig
+    from rwp_twin.region.map import catching_map
 
     params = params_from_args(args)
     config = ControllerConfig.from_params(params, dt=1.0 / args.rate)

@@ -2,14 +2,14 @@
 
 Measured in one run, medians over repeats:
 
-1. the fused runner (:meth:`rwp_twin.runner.ClosedLoop.run`): plant with RK4
+1. the fused runner (:meth:`rwp_twin.sim.runner.ClosedLoop.run`): plant with RK4
    sub-steps, encoder model, the chosen estimator (default ``homd-bias``: two
    differentiators and the bias observer), clamped LQR — per sample;
 2. the same loop through the Python-level API a real-time loop calls once per
    tick (``measure`` → ``ControlStep.tick`` → ``advance``);
 3. the scipy baseline of :mod:`rwp_twin.bench.sim_baseline` (``solve_ivp``
    between samples, estimator and LQR in plain Python);
-4. :func:`rwp_twin.batch.run_batch` at N scenarios: scenario-steps per second,
+4. :func:`rwp_twin.sim.batch.run_batch` at N scenarios: scenario-steps per second,
    on all numba threads and on one.
 """
 
@@ -21,17 +21,17 @@ import math
 import numba
 import numpy as np
 
-from rwp_twin.batch import run_batch
 from rwp_twin.bench.sim_baseline import scipy_closed_loop
 from rwp_twin.bench.timing import median, time_repeats
 from rwp_twin.commands.common import add_params_options, params_from_args
-from rwp_twin.controller import ControllerConfig
+from rwp_twin.control.lqr import ControllerConfig
+from rwp_twin.control.step import ControlStep
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, Estimator, make_estimator
-from rwp_twin.loop import ControlStep
 from rwp_twin.params import Params
-from rwp_twin.plant import SimulatedPlant
-from rwp_twin.runner import ClosedLoop
+from rwp_twin.plant.simulated import SimulatedPlant
+from rwp_twin.sim.batch import run_batch
+from rwp_twin.sim.runner import ClosedLoop
 
 THETA0 = 0.02
 """Initial tilt of every benchmark run [rad]: inside the catching region of both presets."""

@@ -7,7 +7,7 @@ homd-bias, LQR designed on the nominal model). Measured in one process,
 that changes during the run weighs on both halves alike; the medians and their
 ratio are reported:
 
-1. the bare batch kernel: one :func:`rwp_twin.batch.run_batch` call over all
+1. the bare batch kernel: one :func:`rwp_twin.sim.batch.run_batch` call over all
    scenarios on ``--workers`` numba threads (the per-scenario parameter sets,
    estimators and controllers are built before the clock starts);
 2. the same scenarios as a study: chunks as Dask tasks on a ``LocalCluster``
@@ -78,7 +78,7 @@ def bench_spec_data(scenarios: int, duration: float, rate: float, chunk: int | N
 
 def run(args: argparse.Namespace) -> int:
     """Measure and print; exit status 0."""
-    from rwp_twin.batch import run_batch
+    from rwp_twin.sim.batch import run_batch
     from rwp_twin.studies.chunk import batch_arguments, judge
     from rwp_twin.studies.dask_run import (
         chunk_input,

@@ -1,7 +1,7 @@
 """What every emulated drive family shares: the plant behind it, the held pendulum, the
 outbox with fault injection, the garbage pacing and the real-time serving loop.
 
-A family (ODrive CAN Simple in :mod:`rwp_twin.can.emulator`, CANopen in
+A family (ODrive CAN Simple in :mod:`rwp_twin.can.odrive.emulator`, CANopen in
 :mod:`rwp_twin.can.canopen.emulator`) subclasses :class:`EmulatorCore` and says
 only what is its own: how frames are decoded and answered, when the drive makes
 torque (:meth:`EmulatorCore.powered`) and which current it makes
@@ -28,7 +28,7 @@ from rwp_twin.can.errors import CanBusError
 from rwp_twin.can.protocol import FrameCounters
 from rwp_twin.can.transport import send_frame
 from rwp_twin.params import Params
-from rwp_twin.plant import SimulatedPlant
+from rwp_twin.plant.simulated import SimulatedPlant
 
 if TYPE_CHECKING:  # a rig file only fills a configuration; the emulator never reads one
     from rwp_twin.can.rig import Rig

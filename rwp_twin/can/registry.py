@@ -24,12 +24,12 @@ class NamedRig(Protocol):
     def protocol(self) -> str: ...
 
 PROTOCOL_MODULES = {
-    "odrive": "rwp_twin.can.odrive",
+    "odrive": "rwp_twin.can.odrive.protocol",
     "cia402": "rwp_twin.can.canopen.protocol",
     "epos2-current": "rwp_twin.can.canopen.protocol",
 }
 EMULATOR_MODULES = {
-    "odrive": "rwp_twin.can.emulator",
+    "odrive": "rwp_twin.can.odrive.emulator",
     "cia402": "rwp_twin.can.canopen.emulator",
     "epos2-current": "rwp_twin.can.canopen.emulator",
 }
@@ -50,7 +50,7 @@ def protocol_for(rig: NamedRig, nodes: Iterable[int] | None = None) -> DriveProt
 def emulator_for(
     rig: NamedRig, faults: Any = None, rng_seed: int | None = None, **overrides: Any
 ) -> Any:
-    """The emulated drives of ``rig`` (an object :func:`~rwp_twin.can.emulator.run_emulator`
+    """The emulated drives of ``rig`` (an object :func:`~rwp_twin.can.odrive.emulator.run_emulator`
     serves), with fault plan ``faults`` and the emulator's configuration ``overrides``."""
     module = importlib.import_module(EMULATOR_MODULES[rig.protocol])
     return module.emulator_for_rig(rig, faults, rng_seed, **overrides)

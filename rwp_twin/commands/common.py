@@ -46,7 +46,7 @@ def add_mode_options(
 ) -> None:
     """The controller-mode and swing-up options of ``simulate`` and ``run`` (``add`` is an
     ``add_argument``); None defaults leave the value to the loop's tunables."""
-    from rwp_twin.controller_layout import AFTER_FALL_NAMES, MODE_NAMES
+    from rwp_twin.control.layout import AFTER_FALL_NAMES, MODE_NAMES
 
     add("--mode", choices=[m for m in MODE_NAMES if m != "catch"], default="balance",
         help="controller mode at the start: balance (the static LQR), swing-up or idle")

@@ -19,8 +19,8 @@ import threading
 from typing import Any
 
 from rwp_twin import checks
-from rwp_twin.can.emulator import DEFAULT_BUS, EmulatorConfig, OdriveEmulator
 from rwp_twin.can.emulator_core import FaultPlan, run_emulator
+from rwp_twin.can.odrive.emulator import DEFAULT_BUS, EmulatorConfig, OdriveEmulator
 from rwp_twin.can.registry import emulator_for
 from rwp_twin.can.rig import Rig, load_rig
 from rwp_twin.can.transport import BusConfig, close_bus, open_bus

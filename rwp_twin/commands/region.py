@@ -13,7 +13,7 @@ from rwp_twin import checks
 from rwp_twin.commands.common import MAX_SPEED, add_params_options, params_from_args, write_json
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES
-from rwp_twin.metrics import Tolerances
+from rwp_twin.sim.metrics import Tolerances
 
 MAX_RATE = 100_000.0
 """Fastest loop rate accepted [Hz]."""
@@ -147,7 +147,7 @@ def grid(option: str, text: str) -> np.ndarray:
 
 def run(args: argparse.Namespace) -> int:
     """Compute, print a summary, write the JSON and the plot."""
-    from rwp_twin.region import catching_map  # numba kernels only when the command runs
+    from rwp_twin.region.map import catching_map  # numba kernels only when the command runs
 
     params = params_from_args(args)
     window = Tolerances().steady_window
@@ -189,7 +189,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         write_json(args.json, result.to_json())
     if args.plot:
-        from rwp_twin.region_plot import save_region_plot
+        from rwp_twin.region.plot import save_region_plot
 
         save_region_plot(result, args.plot)
     return 0

@@ -19,15 +19,15 @@ from rwp_twin.commands.common import (
     write_json,
 )
 from rwp_twin.commands.region import ProgressLine, add_long_work_options, check_work
-from rwp_twin.controller import ControllerConfig
+from rwp_twin.control.lqr import ControllerConfig
+from rwp_twin.control.swing_up import SwingUpLaw
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
-from rwp_twin.metrics import LoopMetrics, Tolerances, estimation_errors, loop_metrics
 from rwp_twin.params import MAX_CPR, Params
-from rwp_twin.runner import Trajectory, simulate
-from rwp_twin.runtime.commands import MAX_KICK
-from rwp_twin.swing_up_law import SwingUpLaw
-from rwp_twin.swing_up_trials import MonteCarloResult, balanced_from, swing_up_monte_carlo
+from rwp_twin.runtime.command_handler import MAX_KICK
+from rwp_twin.sim.metrics import LoopMetrics, Tolerances, estimation_errors, loop_metrics
+from rwp_twin.sim.runner import Trajectory, simulate
+from rwp_twin.sim.trials import MonteCarloResult, balanced_from, swing_up_monte_carlo
 
 _ESTIMATE_SERIES = ("theta_hat", "theta_dot_hat", "wheel_speed_hat", "bias_hat")
 

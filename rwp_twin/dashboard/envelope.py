@@ -14,7 +14,7 @@ under the clamped state feedback I = sat(−K·(θ + δ, θ̇, θ̇_r)) for
 :data:`HORIZON` seconds from each candidate disturbance, all candidates at once.
 The loop itself runs an estimator, quantised encoders and a sampled controller,
 so each bound is the largest survivable candidate times a margin: measured with
-the project's own closed loop (``rwp_twin.runner.simulate``, homd-bias estimator,
+the project's own closed loop (``rwp_twin.sim.runner.simulate``, homd-bias estimator,
 10000/48 counts/rev), the loop survives about 0.6 of the ideal-state bias bound
 and 0.7–1 of the tilt and kick bounds on both presets (tests/test_dashboard_envelope.py
 checks the offered bounds against it).

@@ -20,7 +20,7 @@ from typing import Protocol
 
 import viser
 
-from rwp_twin.controller_layout import MODE_NAMES
+from rwp_twin.control.layout import MODE_NAMES
 from rwp_twin.dashboard.link import LoopStatus
 from rwp_twin.dashboard.plots import WINDOW_SECONDS, LivePlots
 from rwp_twin.dashboard.scene import TwinGeometry, TwinScene

@@ -1,7 +1,7 @@
 """The catching region as a live map in the dashboard, with the estimate as a moving dot.
 
 A folder with one image: the cells of (θ0, θ̇0) the loop in force catches
-(:func:`rwp_twin.region.catching_map`: this loop's parameters with the flywheel in
+(:func:`rwp_twin.region.map.catching_map`: this loop's parameters with the flywheel in
 force, its K, clamp, cut-off, rate, sensors and estimator with its options), the
 semi-analytic slab's edges in red, and the current estimate (θ̂, θ̇̂) as a dot, so a
 kick that throws the state out of the region shows before the pendulum falls.
@@ -35,7 +35,7 @@ from rwp_twin.dashboard.worker import GIB, Budget, CancelledError, Worker
 from rwp_twin.errors import UserError
 from rwp_twin.estimators.layout import BIAS_KINDS
 from rwp_twin.params import Params
-from rwp_twin.region import RegionMap, catching_map
+from rwp_twin.region.map import RegionMap, catching_map
 
 DRAFT = 16
 """Cells per side of the first map after a change."""
@@ -95,7 +95,7 @@ def request_of(session: Any) -> MapRequest:
     k1, _, k3 = controller.K
     biased = prepared.estimator.kind not in BIAS_KINDS
     wheel = -float(tun.sensor_bias) * k1 / k3 if biased and k3 != 0 else 0.0
-    from rwp_twin.catching_bound import current_catching_bound
+    from rwp_twin.control.catching_bound import current_catching_bound
 
     bound = current_catching_bound(params, controller.max_current)
     span = max(0.5, 2.0 * bound.reach / abs(bound.row[1])) if bound.row[1] else 2.0

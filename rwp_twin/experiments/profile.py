@@ -16,7 +16,7 @@ Three kinds, each of amplitude A [A] and length ``duration`` [s]:
 
 Whatever the kind, a current that would spin the wheel further out is scaled down
 linearly from ``wheel_soft`` to zero at ``wheel_limit`` [rad/s] (as
-:mod:`rwp_twin.swing_up_law` does), so the supervisor's wheel-speed trip is not
+:mod:`rwp_twin.control.swing_up` does), so the supervisor's wheel-speed trip is not
 reached by the experiment; braking the wheel is never scaled. The current is 0
 before the start, from ``duration`` on, and for any non-finite input.
 

@@ -11,7 +11,7 @@ with viscous and Coulomb friction at both joints reads, free to swing,
 
 and, the pendulum clamped (θ̇ = 0), θ̈_r = (b1 + b2)·(I − f_r), since
 b1 + b2 = k/J_r. σ = tanh smooths the sign. This is exactly the simulated
-plant's physics (rwp_twin.plant_kernels) rewritten in lumped constants:
+plant's physics (rwp_twin.plant.kernels) rewritten in lumped constants:
 c_p = C_p/J, F_p = τ_p/J, c_w = C_r·b2/k, F_w = τ_r·b2/k.
 """
 

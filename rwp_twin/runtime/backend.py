@@ -27,8 +27,8 @@ import numpy as np
 
 from rwp_twin.errors import UserError
 from rwp_twin.params import Params
-from rwp_twin.plant import SimulatedPlant
-from rwp_twin.sensors import SP_BIAS
+from rwp_twin.plant.sensors import SP_BIAS
+from rwp_twin.plant.simulated import SimulatedPlant
 
 
 class Measurement(NamedTuple):
@@ -102,14 +102,14 @@ class SimulationControls(Protocol):
 
 
 class SimBackend:
-    """A :class:`~rwp_twin.plant.SimulatedPlant` behind the :class:`Backend` interface.
+    """A :class:`~rwp_twin.plant.simulated.SimulatedPlant` behind the :class:`Backend` interface.
 
     Each :meth:`poll` holds the last commanded current over the time since the
     previous poll, then takes a reading stamped ``now``. In real time that time
     is what the wall clock says elapsed (a late tick lets the plant run
     longer, as a real rig would); with ``fixed_step`` [s] (headless runs) every
     poll advances exactly ``fixed_step``. ``plant_options`` go to
-    :class:`~rwp_twin.plant.SimulatedPlant` (rng_seed, current_lag, delay, …).
+    :class:`~rwp_twin.plant.simulated.SimulatedPlant` (rng_seed, current_lag, delay, …).
     """
 
     name = "sim"

@@ -21,7 +21,7 @@ The engine wires the parts, runs the tick and the runs; the rest is its parts':
 follows the controller's mode), :class:`~rwp_twin.runtime.report.LoopReport`
 (events, stop reason, status, summary) and ``IdleWork``. Each sees the engine
 through a narrow protocol of its own, as the commands do
-(:class:`~rwp_twin.runtime.commands.CommandedLoop`).
+(:class:`~rwp_twin.runtime.command_handler.CommandedLoop`).
 """
 
 from __future__ import annotations
@@ -35,11 +35,12 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from rwp_twin.loop import ControlStep
+from rwp_twin.control.step import ControlStep
+from rwp_twin.control.swing_up import pendulum_energy
 from rwp_twin.params import Params
 from rwp_twin.runtime.backend import Backend, Measurement, SimulationControls
 from rwp_twin.runtime.channel import CommandServer
-from rwp_twin.runtime.commands import CommandHandler
+from rwp_twin.runtime.command_handler import CommandHandler
 from rwp_twin.runtime.config import LoopConfig
 from rwp_twin.runtime.experiment import ExperimentRun
 from rwp_twin.runtime.idle import IdleWork
@@ -61,7 +62,6 @@ from rwp_twin.runtime.telemetry import (
     TelemetryWriter,
 )
 from rwp_twin.runtime.tunables import PreparedTunables, Tunables, beyond_limits, tightened_to
-from rwp_twin.swing_up_law import pendulum_energy
 
 
 class LoopEngine:

@@ -10,8 +10,8 @@ so that with ``after_fall = swing-up`` the loop pumps again instead of tripping
 
 from __future__ import annotations
 
-from rwp_twin.controller_layout import MODE_BALANCE, MODE_CATCH, MODE_IDLE, MODE_SWING_UP
-from rwp_twin.loop import ControlStep
+from rwp_twin.control.layout import MODE_BALANCE, MODE_CATCH, MODE_IDLE, MODE_SWING_UP
+from rwp_twin.control.step import ControlStep
 from rwp_twin.runtime.backend import Measurement
 from rwp_twin.runtime.supervisor import EventSink, Supervisor
 from rwp_twin.runtime.tilt_band import TiltBand

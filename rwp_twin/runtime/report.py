@@ -12,7 +12,7 @@ import math
 from dataclasses import asdict
 from typing import Any, Protocol
 
-from rwp_twin.loop import ControlStep
+from rwp_twin.control.step import ControlStep
 from rwp_twin.runtime.backend import Backend, Measurement
 from rwp_twin.runtime.channel import CommandServer
 from rwp_twin.runtime.config import LoopConfig

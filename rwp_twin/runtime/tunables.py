@@ -24,20 +24,20 @@ from typing import Any
 import numpy as np
 
 from rwp_twin import checks
-from rwp_twin.controller import (
+from rwp_twin.control.layout import AFTER_FALL_NAMES, MODE_NAMES
+from rwp_twin.control.lqr import (
     DEFAULT_Q,
     DEFAULT_R,
     ControllerConfig,
     ControllerModel,
     design_lqr,
 )
-from rwp_twin.controller_layout import AFTER_FALL_NAMES, MODE_NAMES
-from rwp_twin.controller_modes import deadbeat_gain
+from rwp_twin.control.modes import deadbeat_gain
+from rwp_twin.control.swing_up import SwingUpLaw
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, PARAM_SIZE, estimator_options, make_estimator
 from rwp_twin.estimators.layout import P_A1, P_B1, P_B2
 from rwp_twin.params import MAX_CPR, MAX_CURRENT, Flywheel, ParameterError, Params
-from rwp_twin.swing_up_law import SwingUpLaw
 
 FLYWHEEL_KEYS = tuple(f.name for f in dataclasses.fields(Flywheel))
 SIMULATION_FIELDS = ("sensor_bias", "noise_std", "pendulum_cpr", "wheel_cpr")

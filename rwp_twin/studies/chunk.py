@@ -20,12 +20,12 @@ from typing import Any
 import numba
 import numpy as np
 
-from rwp_twin.batch import run_batch
-from rwp_twin.controller import ControllerConfig
+from rwp_twin.control.lqr import ControllerConfig
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import make_estimator
-from rwp_twin.metrics import Tolerances
 from rwp_twin.params import Params, validate
+from rwp_twin.sim.batch import run_batch
+from rwp_twin.sim.metrics import Tolerances
 from rwp_twin.studies.spec import DEFAULT_LQR, MATERIALS, STATE_FACTORS, Success
 
 DEFAULT_TILT_LIMIT = 0.3
@@ -149,7 +149,7 @@ def _delay_samples(core: StudyCore, task: ChunkInput, rate: float) -> int:
 
 
 def batch_arguments(core: StudyCore, task: ChunkInput) -> dict[str, Any]:
-    """The keyword arguments of the one :func:`~rwp_twin.batch.run_batch` call of ``task``.
+    """The keyword arguments of the one :func:`~rwp_twin.sim.batch.run_batch` call of ``task``.
 
     ``params`` is the list of plant parameter sets. A parameter combination
     that is not a rig, or a weight without a stabilising LQR, is a UserError
@@ -256,7 +256,7 @@ def run_chunk(core: StudyCore, task: ChunkInput, threads: int | None = 1) -> dic
 
 
 def judge(result: Any, success: Success) -> dict[str, np.ndarray]:
-    """The result columns of a :class:`~rwp_twin.batch.BatchResult` under ``success``."""
+    """The result columns of a :class:`~rwp_twin.sim.batch.BatchResult` under ``success``."""
     ok = result.success.copy()
     if success.max_settling_time is not None:
         ok &= np.nan_to_num(result.settling_time, nan=math.inf) <= success.max_settling_time

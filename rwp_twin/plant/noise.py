@@ -42,7 +42,7 @@ def next_uint64(state: np.ndarray) -> np.uint64:
     z = state[0]
     z = (z ^ (z >> _S30)) * _MIX_1
     z = (z ^ (z >> _S27)) * _MIX_2
-    return z ^ (z >> _S31)
+    return np.uint64(z ^ (z >> _S31))
 
 
 @njit(cache=True)

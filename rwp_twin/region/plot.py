@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from rwp_twin.errors import UserError
-from rwp_twin.region import RegionMap
+from rwp_twin.region.map import RegionMap
 
 
 def save_region_plot(result: RegionMap, path: str | Path) -> None:

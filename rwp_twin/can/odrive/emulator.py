@@ -24,9 +24,9 @@ import can
 
 from rwp_twin.can.emulator_core import Cyclic, EmulatedRig, EmulatorCore, FaultPlan
 from rwp_twin.can.errors import MalformedFrame
-from rwp_twin.can.garbage import GarbageGenerator
-from rwp_twin.can.odrive import DRIVE, TAU, OdriveCodec, OdriveFrame
-from rwp_twin.can.odrive_axis import OdriveAxis
+from rwp_twin.can.odrive.axis import OdriveAxis
+from rwp_twin.can.odrive.garbage import GarbageGenerator
+from rwp_twin.can.odrive.protocol import DRIVE, TAU, OdriveCodec, OdriveFrame
 from rwp_twin.can.rig import Rig
 from rwp_twin.can.transport import BusConfig
 from rwp_twin.params import Params

@@ -136,7 +136,7 @@ def current_for_excess(
     """The law for a given energy excess E − E* [rad²/s²] (however the energy was judged).
 
     :func:`swing_up_current` judges it on the present state; a caller may hold a value
-    judged where the model's error does not enter it (see rwp_twin.controller_modes).
+    judged where the model's error does not enter it (see rwp_twin.control.modes).
     """
     if abs(theta_dot) < law[LAW_START_SPEED] and excess < 0.0:
         # From rest the law gives nothing: push against the velocity (or forward at rest).

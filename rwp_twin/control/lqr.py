@@ -9,10 +9,10 @@ clamp and the tilt cut-off, and packs them for the compiled
 The closed loop sees the controller as a block (:class:`ControllerBlock`):
 a parameter vector and a state vector, stepped by :func:`controller_step` with
 the estimate and the *measured* time since the previous sample. Its state is
-the last command (what a repeated sample holds, see :mod:`rwp_twin.loop`) and
-the mode machine of :mod:`rwp_twin.controller_modes` (idle, swing-up, catch,
+the last command (what a repeated sample holds, see :mod:`rwp_twin.control.step`) and
+the mode machine of :mod:`rwp_twin.control.modes` (idle, swing-up, catch,
 balance), whose timers advance by that measured time; the slots of both vectors
-are named in :mod:`rwp_twin.controller_layout`. The defaults (start in balance,
+are named in :mod:`rwp_twin.control.layout`. The defaults (start in balance,
 stay there after a fall) are the static LQR with its cut-off.
 """
 
@@ -27,8 +27,8 @@ import numpy as np
 from numba import njit
 
 from rwp_twin import checks
-from rwp_twin.catching_bound import current_catching_bound
-from rwp_twin.controller_layout import (
+from rwp_twin.control.catching_bound import current_catching_bound
+from rwp_twin.control.layout import (
     AFTER_FALL_NAMES,
     AFTER_FALL_STAY,
     CONTROLLER_SIZE,
@@ -58,11 +58,11 @@ from rwp_twin.controller_layout import (
     LQR_SIZE,
     MODE_NAMES,
 )
-from rwp_twin.controller_modes import deadbeat_gain, mode_step, modes_reset
+from rwp_twin.control.modes import deadbeat_gain, mode_step, modes_reset
+from rwp_twin.control.swing_up import LAW_SIZE, SwingUpLaw
 from rwp_twin.errors import UserError
 from rwp_twin.model import linearize_current
 from rwp_twin.params import Params
-from rwp_twin.swing_up_law import LAW_SIZE, SwingUpLaw
 
 __all__ = [
     "CONTROLLER_SIZE",
@@ -250,7 +250,7 @@ class ControllerConfig:
     again inside), ``swing-up`` (pump again) or ``disarm`` (idle, 0 A)."""
     swing_up: SwingUpLaw | None = None
     """The energy-pumping law's tunables; None: the defaults with the gain
-    :func:`~rwp_twin.controller_modes.deadbeat_gain` of the model."""
+    :func:`~rwp_twin.control.modes.deadbeat_gain` of the model."""
     catch_margin: float = 0.3
     """Fraction of the catching slab's reach kept as margin: swing-up hands over to catch
     once |w·X| < (1 − margin)·reach."""

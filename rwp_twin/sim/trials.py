@@ -7,7 +7,7 @@ a time ≤ ``within`` on and stayed balanced to the end (stricter than the
 target, which a later fall would still meet).
 
 The Monte Carlo (:func:`swing_up_monte_carlo`) runs the batch simulator
-(:func:`rwp_twin.batch.run_batch`, the very kernels of the real-time loop) from
+(:func:`rwp_twin.sim.batch.run_batch`, the very kernels of the real-time loop) from
 hanging at rest: each scenario's plant has every physical parameter off the
 nominal one by a factor drawn uniformly in [1 − spread, 1 + spread] (pendulum
 mass, centre-of-mass distance and inertia; flywheel distance, mass and inertia
@@ -25,11 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from rwp_twin.batch import Progress, run_batch
-from rwp_twin.controller import ControllerConfig
+from rwp_twin.control.lqr import ControllerConfig
 from rwp_twin.estimators import make_estimator
-from rwp_twin.metrics import Tolerances
 from rwp_twin.params import Params
+from rwp_twin.sim.batch import Progress, run_batch
+from rwp_twin.sim.metrics import Tolerances
 
 HANGING = math.pi - 1e-9
 """Hanging at rest [rad], just inside (−π, π] where every option accepts it."""
@@ -160,7 +160,7 @@ def swing_up_monte_carlo(
     each plant is :func:`perturbed` from it, with ``noise`` σ [rad] on the encoders and
     ``delay_samples`` of measurement delay. Each run lasts ``within + hold`` seconds.
     ``progress`` is called with the fraction done as the batch goes (Ctrl-C stops it between
-    two of its chunks: :func:`rwp_twin.batch.run_batch`).
+    two of its chunks: :func:`rwp_twin.sim.batch.run_batch`).
     """
     if not (isinstance(runs, int) and runs >= 1):
         raise ValueError(f"runs must be a whole number >= 1, got {runs!r}")

@@ -3,7 +3,7 @@
 Each scenario has its own plant parameters, sensor settings, noise seed,
 initial state, estimator parameters and controller. A compiled loop over the
 scenarios runs each one with the very kernels of the single-run loop
-(:func:`rwp_twin.loop.control_tick`, :func:`rwp_twin.plant.advance_and_sense`)
+(:func:`rwp_twin.control.step.control_tick`, :func:`rwp_twin.plant.simulated.advance_and_sense`)
 and keeps running figures instead of time series, so memory stays O(N):
 largest |θ|, the last sample with |θ| above the settling band, the mean wheel
 speed over the final window, the RMS current and the largest |θ̇_r|. The
@@ -26,24 +26,30 @@ from typing import Any, NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from rwp_twin.controller import CONTROLLER_STATE_SIZE, ControllerBlock, ControllerConfig
-from rwp_twin.controller_layout import CS_BALANCE_START, CS_MODE
-from rwp_twin.controller_modes import wrapped
+from rwp_twin.control.layout import CS_BALANCE_START, CS_MODE
+from rwp_twin.control.lqr import CONTROLLER_STATE_SIZE, ControllerBlock, ControllerConfig
+from rwp_twin.control.modes import wrapped
+from rwp_twin.control.step import (
+    EstimatorLike,
+    Sample,
+    control_reset,
+    control_tick,
+    resolve_estimator,
+)
 from rwp_twin.estimators import ESTIMATE_SIZE, STATE_SIZE, EstimatorBlock
-from rwp_twin.loop import EstimatorLike, Sample, control_reset, control_tick, resolve_estimator
-from rwp_twin.metrics import Tolerances
-from rwp_twin.noise import uniform_open
 from rwp_twin.params import Params
-from rwp_twin.plant import (
+from rwp_twin.plant.kernels import PLANT_STATE_SIZE, X_CURRENT, X_THETA, X_WHEEL_SPEED
+from rwp_twin.plant.noise import uniform_open
+from rwp_twin.plant.sensors import new_delay_ring, sensor_params
+from rwp_twin.plant.simulated import (
     PlantBlock,
     advance_and_sense,
     plant_params,
     read_sensors,
     restart_sensors,
 )
-from rwp_twin.plant_kernels import PLANT_STATE_SIZE, X_CURRENT, X_THETA, X_WHEEL_SPEED
-from rwp_twin.region_rule import LOST, UNDECIDED, stop_verdict
-from rwp_twin.sensors import new_delay_ring, sensor_params
+from rwp_twin.sim.metrics import Tolerances
+from rwp_twin.sim.stop_rule import LOST, UNDECIDED, stop_verdict
 
 F_MAX_THETA, F_SETTLED_AT, F_WHEEL_MEAN, F_RMS_CURRENT, F_LAST_OUTSIDE, F_MAX_WHEEL = range(6)
 """Columns of the per-scenario figures: max |θ| [rad], time after the last sample with
@@ -52,7 +58,7 @@ current [A], index of that last sample (−1: none), max |θ̇_r| over the run, 
 included [rad/s]. The band is judged on θ wrapped into (−π, π] (a pendulum swung up
 over the top and balanced is upright); max |θ| is of θ as it is."""
 F_VERDICT, F_STEPS_RUN = 6, 7
-"""With a stop rule: its verdict (:mod:`rwp_twin.region_rule` CAUGHT, LOST or UNDECIDED)
+"""With a stop rule: its verdict (:mod:`rwp_twin.sim.stop_rule` CAUGHT, LOST or UNDECIDED)
 and the samples simulated before it (all of them when undecided)."""
 F_BALANCE_START, F_MODE = 8, 9
 """The controller's balance start (its own clock, from the reset; NaN: never) [s], and its
@@ -137,7 +143,7 @@ def advance_scenario(
     """Run one started scenario from its next sample up to (not including) sample ``until``,
     or to the end or its stop rule's verdict; the carry holds where it got to.
 
-    A non-empty ``stop_rule`` (:func:`rwp_twin.region_rule.design_stop_rule`) ends the
+    A non-empty ``stop_rule`` (:func:`rwp_twin.sim.stop_rule.design_stop_rule`) ends the
     scenario at the first sample whose outcome it proves; the running figures then cover
     the samples simulated so far. Run in one call or in many, the result is the same to
     the last bit: every value the loop keeps between samples is in ``carry`` or the blocks.
@@ -322,7 +328,7 @@ class BatchResult:
     """When the controller last entered balance, on its clock from the reset [s] (NaN:
     never; 0 when it started in balance)."""
     final_mode: np.ndarray
-    """The controller's mode at the end (``rwp_twin.controller_layout`` MODE_*, int)."""
+    """The controller's mode at the end (``rwp_twin.control.layout`` MODE_*, int)."""
     steps: int
     """Samples per scenario."""
     verdict: np.ndarray
@@ -390,8 +396,8 @@ def run_batch(
     batch it runs in (its timing stream, for ``jitter``, likewise). ``jitter``
     spaces each scenario's samples unevenly, dt·(1 + jitter·u) with u uniform
     in [−1, 1] from a timing stream of its own; the estimators integrate the
-    actual spacing. ``plant_options`` go to :func:`rwp_twin.plant.plant_params`.
-    ``stop_rule`` (:func:`rwp_twin.region_rule.design_stop_rule`'s vector) stops each
+    actual spacing. ``plant_options`` go to :func:`rwp_twin.plant.simulated.plant_params`.
+    ``stop_rule`` (:func:`rwp_twin.sim.stop_rule.design_stop_rule`'s vector) stops each
     scenario once its outcome is proved (``verdict``); it is valid only for the plant it
     was derived for, without measurement delay, current lag or Coulomb friction.
     The scenarios run in compiled calls of about ``chunk_seconds`` [s] each, all of them a
@@ -533,39 +539,3 @@ def _scenario_arrays(
     rows = [designed[key] for key in keys]
     p, s, est_params, ctrl = (np.stack([row[i] for row in rows]) for i in range(4))
     return p, s, est_params, ctrl, kinds.pop()
-
-
-@dataclass(frozen=True)
-class CatchingRegion:
-    """Success over a grid of initial conditions (θ0, θ̇0), wheel at rest."""
-
-    theta0: np.ndarray
-    """Grid of initial angles [rad] (columns)."""
-    theta_dot0: np.ndarray
-    """Grid of initial angular velocities [rad/s] (rows)."""
-    success: np.ndarray
-    """Shape (len(theta_dot0), len(theta0)): the loop caught the pendulum."""
-    settling_time: np.ndarray
-    """Same shape [s]; NaN where not settled."""
-
-
-def catching_region(
-    params: Params,
-    theta0: Sequence[float] | np.ndarray,
-    theta_dot0: Sequence[float] | np.ndarray,
-    **options: Any,
-) -> CatchingRegion:
-    """Map which initial (θ0, θ̇0) the closed loop catches; ``options`` as :func:`run_batch`."""
-    theta0 = np.asarray(theta0, dtype=np.float64)
-    theta_dot0 = np.asarray(theta_dot0, dtype=np.float64)
-    grid_theta, grid_theta_dot = np.meshgrid(theta0, theta_dot0)
-    result = run_batch(
-        params, theta0=grid_theta.ravel(), theta_dot0=grid_theta_dot.ravel(), **options
-    )
-    shape = grid_theta.shape
-    return CatchingRegion(
-        theta0=theta0,
-        theta_dot0=theta_dot0,
-        success=result.success.reshape(shape),
-        settling_time=result.settling_time.reshape(shape),
-    )

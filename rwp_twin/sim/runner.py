@@ -1,10 +1,10 @@
 """Headless closed loop: plant, sensors, estimator and controller fused into one kernel.
 
 :func:`run_steps` runs N samples of exactly what a real-time loop does per tick
-(read the encoders, :func:`rwp_twin.loop.control_tick`, hold the command over
+(read the encoders, :func:`rwp_twin.control.step.control_tick`, hold the command over
 the sample) without leaving compiled code, and records every sample.
-:class:`ClosedLoop` binds a :class:`~rwp_twin.plant.SimulatedPlant` and a
-:class:`~rwp_twin.loop.ControlStep`; it runs on their own arrays, so a run can
+:class:`ClosedLoop` binds a :class:`~rwp_twin.plant.simulated.SimulatedPlant` and a
+:class:`~rwp_twin.control.step.ControlStep`; it runs on their own arrays, so a run can
 be continued tick by tick (or the other way round).
 
 Sample k covers [t_k, t_k + dt): the recorded state is the plant at t_k, the
@@ -23,14 +23,14 @@ from typing import Any, NamedTuple
 import numpy as np
 from numba import njit
 
-from rwp_twin.controller import ControllerBlock, ControllerConfig
-from rwp_twin.controller_layout import CS_BALANCE_START, CS_MODE, CS_TIME, MODE_NAMES
+from rwp_twin.control.layout import CS_BALANCE_START, CS_MODE, CS_TIME, MODE_NAMES
+from rwp_twin.control.lqr import ControllerBlock, ControllerConfig
+from rwp_twin.control.step import ControlStep, EstimatorLike, Sample, control_tick
 from rwp_twin.estimators import EstimatorBlock
-from rwp_twin.loop import ControlStep, EstimatorLike, Sample, control_tick
 from rwp_twin.params import Params
-from rwp_twin.plant import PlantBlock, SimulatedPlant, advance_and_sense, read_sensors
-from rwp_twin.plant_kernels import plant_kick
-from rwp_twin.sensors import SP_BIAS
+from rwp_twin.plant.kernels import plant_kick
+from rwp_twin.plant.sensors import SP_BIAS
+from rwp_twin.plant.simulated import PlantBlock, SimulatedPlant, advance_and_sense, read_sensors
 
 
 class Kicks(NamedTuple):
@@ -144,7 +144,7 @@ class Trajectory:
     estimator_kind: int
     """Kind of the estimator (``rwp_twin.estimators`` KIND_*)."""
     mode: np.ndarray | None = None
-    """Controller mode after each sample (``rwp_twin.controller_layout`` MODE_*, int)."""
+    """Controller mode after each sample (``rwp_twin.control.layout`` MODE_*, int)."""
     balance_start: float = math.nan
     """Time [s] of the reading on which the controller last entered balance, on the run's
     clock (NaN: never; the reset's reading if it started there)."""

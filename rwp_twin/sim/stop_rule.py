@@ -1,6 +1,6 @@
 """A proved early decision for one closed-loop scenario: caught for good, or lost for good.
 
-The batch (:mod:`rwp_twin.batch`) can stop a scenario as soon as its outcome is
+The batch (:mod:`rwp_twin.sim.batch`) can stop a scenario as soon as its outcome is
 certain. :func:`design_stop_rule` derives the two tests for one design
 (parameters, controller, rate, estimator kind, sensors) and packs them into a
 flat vector; :func:`stop_verdict` evaluates them inside the compiled loop, once
@@ -49,12 +49,12 @@ import numpy as np
 import scipy.linalg
 from numba import njit
 
-from rwp_twin.controller import ControllerConfig
+from rwp_twin.control.lqr import ControllerConfig
 from rwp_twin.estimators import KIND_TRUE
 from rwp_twin.estimators.layout import BIAS_KINDS
 from rwp_twin.model import linearize_current
 from rwp_twin.params import Params
-from rwp_twin.plant_kernels import X_THETA, X_THETA_DOT, X_WHEEL_SPEED
+from rwp_twin.plant.kernels import X_THETA, X_THETA_DOT, X_WHEEL_SPEED
 
 R_ENABLED, R_CAUGHT_ON, R_CENTRE_THETA, R_CENTRE_WHEEL, R_OFFSET = range(5)
 """Rule on; caught test on; X* = (θ*, 0, ω*) [rad, rad/s]; e_c, the estimate's constant

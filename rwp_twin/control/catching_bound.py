@@ -49,7 +49,7 @@ class CatchingBound:
             + self.row[1] * np.asarray(theta_dot, dtype=float)
             + self.row[2] * np.asarray(wheel_speed, dtype=float)
         )
-        return self.reach - np.abs(z)
+        return np.asarray(self.reach - np.abs(z), dtype=float)
 
     def theta_limits(
         self, theta_dot: object, wheel_speed: object = 0.0

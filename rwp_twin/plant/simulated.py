@@ -5,7 +5,7 @@ sample, the loop calls :meth:`~SimulatedPlant.measure` (what the encoders
 read), computes a current command, then :meth:`~SimulatedPlant.advance` (hold
 that command for ``dt``). Each call is one compiled kernel on preallocated
 arrays. The physics and the sensor model are documented in
-:mod:`rwp_twin.plant_kernels` and :mod:`rwp_twin.sensors`.
+:mod:`rwp_twin.plant.kernels` and :mod:`rwp_twin.plant.sensors`.
 """
 
 from __future__ import annotations
@@ -17,9 +17,8 @@ import numpy as np
 from numba import njit
 
 from rwp_twin.model import energy, plant_constants
-from rwp_twin.noise import new_rng_state
 from rwp_twin.params import Params
-from rwp_twin.plant_kernels import (
+from rwp_twin.plant.kernels import (
     P_COULOMB_PENDULUM,
     P_COULOMB_SPEED,
     P_COULOMB_WHEEL,
@@ -32,7 +31,8 @@ from rwp_twin.plant_kernels import (
     plant_kick,
     substep_limit,
 )
-from rwp_twin.sensors import (
+from rwp_twin.plant.noise import new_rng_state
+from rwp_twin.plant.sensors import (
     SP_BIAS,
     SP_NOISE_STD,
     SP_PENDULUM_CPR,
@@ -68,7 +68,7 @@ def plant_params(
     max_current: float | None = None,
     max_substep: float = DEFAULT_MAX_SUBSTEP,
 ) -> np.ndarray:
-    """The plant parameter vector of :mod:`rwp_twin.plant_kernels` (SI units).
+    """The plant parameter vector of :mod:`rwp_twin.plant.kernels` (SI units).
 
     ``max_current`` defaults to ``params.motor.max_current``; viscous friction
     comes from ``params``. Raises ValueError naming a bad argument.
@@ -98,13 +98,13 @@ class PlantBlock(NamedTuple):
     """The simulated plant as compiled kernels take it: every array it owns, by role."""
 
     params: np.ndarray
-    """Physics, float64 of PLANT_PARAM_SIZE (:mod:`rwp_twin.plant_kernels` P_*)."""
+    """Physics, float64 of PLANT_PARAM_SIZE (:mod:`rwp_twin.plant.kernels` P_*)."""
     sensors: np.ndarray
-    """Encoder model, float64 of SENSOR_PARAM_SIZE (:mod:`rwp_twin.sensors` S_*)."""
+    """Encoder model, float64 of SENSOR_PARAM_SIZE (:mod:`rwp_twin.plant.sensors` S_*)."""
     state: np.ndarray
     """x = (θ_r, θ, θ̇_r, θ̇, I), float64 of PLANT_STATE_SIZE."""
     rng: np.ndarray
-    """Noise generator state, one uint64 (:mod:`rwp_twin.noise`)."""
+    """Noise generator state, one uint64 (:mod:`rwp_twin.plant.noise`)."""
     ring: np.ndarray
     """Delay line of readings, shape (delay + 1, 2)."""
     head: np.ndarray
@@ -137,7 +137,7 @@ def read_sensors(plant: PlantBlock) -> tuple[float, float, float]:
     return ring_oldest(plant.ring, plant.head)
 
 
-# Python callers enter through flat signatures (see rwp_twin.loop.tick_from_python).
+# Python callers enter through flat signatures (see rwp_twin.control.step.tick_from_python).
 
 
 @njit(cache=True)

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from rwp_twin.can.odrive import (
+from rwp_twin.can.odrive.protocol import (
     ESTOP_REQUESTED,
     WATCHDOG_TIMER_EXPIRED,
     AxisState,

@@ -24,7 +24,7 @@ import math
 import numpy as np
 from numba import njit
 
-from rwp_twin.noise import standard_normal_pair
+from rwp_twin.plant.noise import standard_normal_pair
 
 SP_BIAS, SP_NOISE_STD, SP_PENDULUM_CPR, SP_WHEEL_CPR = range(4)
 """Indices of the sensor parameter vector: δ [rad], σ [rad], counts per revolution."""

@@ -1,14 +1,14 @@
 """The controller's mode machine: idle → swing-up → catch → balance, and after a fall.
 
 One compiled step per sample (:func:`mode_step`), on the block's flat vectors
-(slots in :mod:`rwp_twin.controller_layout`); every timer advances by the
+(slots in :mod:`rwp_twin.control.layout`); every timer advances by the
 *measured* interval of the sample. With X = (θ, θ̇, θ̇_r), θ wrapped into
 (−π, π] (an encoder that counts whole turns after the pendulum went over the
 top), and z = w·X the unstable modal coordinate of the catching slab
-|z| < reach (:mod:`rwp_twin.catching_bound`, at the controller's clamp):
+|z| < reach (:mod:`rwp_twin.control.catching_bound`, at the controller's clamp):
 
 - **idle**: 0 A.
-- **swing-up**: the energy-pumping law (:mod:`rwp_twin.swing_up_law`) inside the
+- **swing-up**: the energy-pumping law (:mod:`rwp_twin.control.swing_up`) inside the
   drive's back-EMF window, on the energy judged where the model's error does not
   bias it: at turning points (θ̇ = 0, E = a1·(cos θ − 1): zero exactly when the
   turn is at upright, whatever the true a1) and at upright crossings
@@ -41,7 +41,7 @@ import math
 import numpy as np
 from numba import njit
 
-from rwp_twin.controller_layout import (
+from rwp_twin.control.layout import (
     AFTER_FALL_DISARM,
     AFTER_FALL_SWING_UP,
     CP_A1,
@@ -78,7 +78,7 @@ from rwp_twin.controller_layout import (
     MODE_IDLE,
     MODE_SWING_UP,
 )
-from rwp_twin.swing_up_law import (
+from rwp_twin.control.swing_up import (
     LAW_SIZE,
     LAW_TARGET,
     current_for_excess,
@@ -125,7 +125,7 @@ def bias_estimation_allowed(state: np.ndarray) -> bool:
 @njit(cache=True)
 def slab_coordinate(p: np.ndarray, theta: float, theta_dot: float, wheel_speed: float) -> float:
     """z = w·X [rad] of the catching slab (θ already wrapped)."""
-    return (
+    return float(
         p[CP_SLAB_ROW] * theta
         + p[CP_SLAB_ROW + 1] * theta_dot
         + p[CP_SLAB_ROW + 2] * wheel_speed
@@ -171,7 +171,7 @@ def held_energy(p: np.ndarray, state: np.ndarray, theta: float, theta_dot: float
     state[CS_ENERGY_HELD] = held
     state[CS_PREVIOUS_RATE] = theta_dot
     state[CS_PREVIOUS_THETA] = theta
-    return held
+    return float(held)
 
 
 @njit(cache=True)

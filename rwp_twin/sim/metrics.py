@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from rwp_twin.estimators import KIND_TRUE
-from rwp_twin.runner import Trajectory
+from rwp_twin.sim.runner import Trajectory
 
 ESTIMATED_QUANTITIES = ("theta", "theta_dot", "wheel_speed", "bias")
 """Names of the estimate columns, in the order of the estimate vector."""

@@ -3,7 +3,7 @@
 :class:`ControlStep` is the piece the real-time runtime, the CAN backend and
 the dashboard share with the headless simulator. Its :meth:`~ControlStep.tick`
 is a single call into :func:`control_tick`, which the fused runner
-(:mod:`rwp_twin.runner`) and the batch (:mod:`rwp_twin.batch`) call too, so
+(:mod:`rwp_twin.sim.runner`) and the batch (:mod:`rwp_twin.sim.batch`) call too, so
 there is one copy of the loop logic.
 
 Time is what was measured: every sample carries the time since the previous
@@ -28,15 +28,7 @@ from typing import NamedTuple, Protocol, runtime_checkable
 import numpy as np
 from numba import njit
 
-from rwp_twin.controller import (
-    ControllerBlock,
-    ControllerConfig,
-    controller_block,
-    controller_hold,
-    controller_reset,
-    controller_step,
-)
-from rwp_twin.controller_layout import (
+from rwp_twin.control.layout import (
     CS_BALANCE_START,
     CS_FALLS,
     CS_MODE,
@@ -44,7 +36,15 @@ from rwp_twin.controller_layout import (
     MODE_NAMES,
     MODE_SWING_UP,
 )
-from rwp_twin.controller_modes import bias_estimation_allowed, enter_mode
+from rwp_twin.control.lqr import (
+    ControllerBlock,
+    ControllerConfig,
+    controller_block,
+    controller_hold,
+    controller_reset,
+    controller_step,
+)
+from rwp_twin.control.modes import bias_estimation_allowed, enter_mode
 from rwp_twin.estimators import (
     ESTIMATE_SIZE,
     KIND_TRUE,
@@ -62,7 +62,7 @@ from rwp_twin.estimators.layout import (
     P_BIAS_FROZEN,
 )
 from rwp_twin.params import Params
-from rwp_twin.plant_kernels import PLANT_STATE_SIZE, X_THETA_DOT, X_WHEEL_SPEED
+from rwp_twin.plant.kernels import PLANT_STATE_SIZE, X_THETA_DOT, X_WHEEL_SPEED
 
 
 class Sample(NamedTuple):
@@ -219,7 +219,7 @@ class ControlStep:
 
     ``estimator`` is a name of :data:`rwp_twin.estimators.ESTIMATOR_NAMES` or an
     object from :func:`rwp_twin.estimators.make_estimator`; ``controller`` a
-    :class:`~rwp_twin.controller.ControllerConfig` (default: the LQR of
+    :class:`~rwp_twin.control.lqr.ControllerConfig` (default: the LQR of
     ``params`` for the nominal period ``dt`` [s]). Each :meth:`tick` integrates
     the time since the previous sample, from the timestamps it is given (or
     ``dt`` for callers that sample evenly and give none). All arrays are
@@ -265,7 +265,7 @@ class ControlStep:
 
     @property
     def mode(self) -> int:
-        """The controller's mode (``rwp_twin.controller_layout`` MODE_*)."""
+        """The controller's mode (``rwp_twin.control.layout`` MODE_*)."""
         return int(self.control.state[CS_MODE])
 
     @property

@@ -19,8 +19,8 @@ from typing import TYPE_CHECKING
 import can
 from cantools.database.can import Database
 
-from rwp_twin.can.dbc import cached_dbc
 from rwp_twin.can.errors import CanConfigError, MalformedFrame
+from rwp_twin.can.odrive.dbc import cached_dbc
 from rwp_twin.can.protocol import (
     CurrentEstimate,
     DriveErrors,

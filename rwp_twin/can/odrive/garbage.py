@@ -2,7 +2,7 @@
 
 Every frame made here is one the host (and the emulator) must count and drop:
 the label is the reason the host's decoder gives, checked against
-:class:`~rwp_twin.can.odrive.OdriveProtocol` when the frame is made. Frames
+:class:`~rwp_twin.can.odrive.protocol.OdriveProtocol` when the frame is made. Frames
 are only ever injected into emulated buses: some carry command ids a real
 ODrive would act on (0x0C Set_Input_Pos, 0x16 Reboot, …).
 """
@@ -17,7 +17,13 @@ from collections.abc import Iterable
 import can
 
 from rwp_twin.can.errors import MalformedFrame
-from rwp_twin.can.odrive import COMMAND_IDS, MAX_NODE, NODE_SHIFT, OdriveCodec, OdriveProtocol
+from rwp_twin.can.odrive.protocol import (
+    COMMAND_IDS,
+    MAX_NODE,
+    NODE_SHIFT,
+    OdriveCodec,
+    OdriveProtocol,
+)
 
 GARBAGE_KINDS = (
     "wrong_dlc",

@@ -1,16 +1,16 @@
 """Slots of the controller block's parameter and state vectors, and the mode codes.
 
 The compiled loop sees the controller as two flat float64 vectors
-(:class:`rwp_twin.controller.ControllerBlock`); these module-level integers name
+(:class:`rwp_twin.control.lqr.ControllerBlock`); these module-level integers name
 their entries, and numba freezes them into the kernels. The first five
 parameter slots are the LQR's (``ControllerConfig.as_array()``, what
-:func:`rwp_twin.controller.control_current` takes); the rest carry the mode
-machine of :mod:`rwp_twin.controller_modes`.
+:func:`rwp_twin.control.lqr.control_current` takes); the rest carry the mode
+machine of :mod:`rwp_twin.control.modes`.
 """
 
 from __future__ import annotations
 
-from rwp_twin.swing_up_law import LAW_SIZE
+from rwp_twin.control.swing_up import LAW_SIZE
 
 # --- parameter vector -----------------------------------------------------------
 CP_K1, CP_K2, CP_K3 = 0, 1, 2
@@ -40,7 +40,7 @@ CP_RESISTANCE = CP_A1 + 4
 CP_TORQUE_CONSTANT = CP_A1 + 5
 """Torque constant k [N·m/A]."""
 CP_SLAB_ROW = CP_A1 + 6
-"""First of three: w of the catching slab |w·X| < reach (``rwp_twin.catching_bound``)."""
+"""First of three: w of the catching slab |w·X| < reach (``rwp_twin.control.catching_bound``)."""
 CP_SLAB_REACH = CP_SLAB_ROW + 3
 """The slab's reach [rad] at the part of the clamp left to the pendulum (the clamp less
 the wheel term's share, see CP_WHEEL_TERM_LIMIT)."""
@@ -55,7 +55,7 @@ CP_SETTLE_TIME = CP_SLAB_REACH + 4
 CP_WHEEL_TERM_LIMIT = CP_SETTLE_TIME + 1
 """Bound [A] on the LQR's wheel-speed term k3·θ̇_r in catch and balance (inf: none)."""
 CONTROLLER_SIZE = CP_WHEEL_TERM_LIMIT + 1
-"""Length of a :class:`~rwp_twin.controller.ControllerBlock`'s parameter vector."""
+"""Length of a :class:`~rwp_twin.control.lqr.ControllerBlock`'s parameter vector."""
 
 # --- state vector ---------------------------------------------------------------
 CS_COMMAND = 0
@@ -80,7 +80,7 @@ CS_PREVIOUS_RATE = 8
 CS_PREVIOUS_THETA = 9
 """Swing-up: wrapped θ of the previous sample [rad] (upright crossings)."""
 CONTROLLER_STATE_SIZE = 10
-"""Length of a :class:`~rwp_twin.controller.ControllerBlock`'s state vector."""
+"""Length of a :class:`~rwp_twin.control.lqr.ControllerBlock`'s state vector."""
 
 # --- codes ----------------------------------------------------------------------
 MODE_IDLE, MODE_SWING_UP, MODE_CATCH, MODE_BALANCE = 0, 1, 2, 3

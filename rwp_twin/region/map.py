@@ -1,6 +1,6 @@
 """The catching region: from which (θ0, θ̇0), wheel at W, the running balance loop catches.
 
-Every cell of a grid is one closed-loop scenario of the batch (:mod:`rwp_twin.batch`):
+Every cell of a grid is one closed-loop scenario of the batch (:mod:`rwp_twin.sim.batch`):
 the nonlinear plant with the LQR, its clamp, rate, encoder quantisation and the
 chosen estimator. A cell is **caught** when the pendulum is inside the settling
 band over the final window of the horizon (the batch's success) and its tilt never
@@ -8,10 +8,10 @@ passed the cut-off on the way (the supervisor trips there and stays disarmed; th
 batch, which has no supervisor, would let it swing round and try again).
 
 With ``early=True`` (the default) each scenario stops as soon as the proved rule of
-:mod:`rwp_twin.region_rule` decides it; ``early=False`` runs every scenario over the
+:mod:`rwp_twin.sim.stop_rule` decides it; ``early=False`` runs every scenario over the
 full horizon and decides it the same way at the end, which is what the tests
 compare the early map with, cell by cell. The semi-analytic slab of
-:mod:`rwp_twin.catching_bound` (current input) is the outer bound drawn over it.
+:mod:`rwp_twin.control.catching_bound` (current input) is the outer bound drawn over it.
 
 Layout: ``caught[i][j]`` is the cell at ``theta_dot[i]``, ``theta[j]`` (rows θ̇0,
 columns θ0), in the arrays and in the JSON.
@@ -26,14 +26,14 @@ from typing import Any
 
 import numpy as np
 
-from rwp_twin.batch import Progress, run_batch
-from rwp_twin.catching_bound import CatchingBound, current_catching_bound
-from rwp_twin.controller import ControllerConfig
+from rwp_twin.control.catching_bound import CatchingBound, current_catching_bound
+from rwp_twin.control.lqr import ControllerConfig
+from rwp_twin.control.step import EstimatorLike
 from rwp_twin.estimators import ESTIMATOR_NAMES
-from rwp_twin.loop import EstimatorLike
-from rwp_twin.metrics import Tolerances
 from rwp_twin.params import Params
-from rwp_twin.region_rule import StopRule, design_stop_rule
+from rwp_twin.sim.batch import Progress, run_batch
+from rwp_twin.sim.metrics import Tolerances
+from rwp_twin.sim.stop_rule import StopRule, design_stop_rule
 
 LAYOUT = "caught[i][j] is theta_dot[i], theta[j]"
 """The grid layout, said in the JSON too."""
@@ -113,7 +113,7 @@ def catching_map(
     simulated time per cell (it must exceed the settling window, 1 s by default);
     ``estimator`` a name (default options) or an estimator object (the options in force);
     ``progress`` is called with the fraction done as the batch goes (Ctrl-C stops it between
-    two of its chunks: :func:`rwp_twin.batch.run_batch`).
+    two of its chunks: :func:`rwp_twin.sim.batch.run_batch`).
     """
     if isinstance(estimator, str):
         if estimator not in ESTIMATOR_NAMES:
