@@ -40,16 +40,6 @@ LAYERS: list[tuple[str, ...]] = [
 """Lowest first. A module may import its own layer and the ones below, never one above;
 modules of one layer may import each other as long as no cycle forms."""
 
-KNOWN_TYPE_ONLY_CYCLES = {
-    frozenset({"rwp_twin.can.protocol", "rwp_twin.can.startup"}),
-    frozenset({"rwp_twin.can.registry", "rwp_twin.can.rig"}),
-    frozenset({"rwp_twin.runtime.command_handler", "rwp_twin.runtime.engine",
-               "rwp_twin.runtime.lifetime"}),
-}
-"""Cycles through ``TYPE_CHECKING`` imports only (harmless at run time, but a sign of two
-modules that know each other): issue 20 item 3 breaks them with narrow Protocols. The set
-may only shrink; remove an entry when its cycle is gone."""
-
 FACES = ("rwp_twin.plant", "rwp_twin.control", "rwp_twin.sim", "rwp_twin.region",
          "rwp_twin.can.odrive")
 """The lazy package faces (PEP 562): re-exported names load their module on first use."""
@@ -188,15 +178,13 @@ def test_no_cycle_at_import_time():
     assert not cycles, f"import-time cycles: {[sorted(c) for c in cycles]}"
 
 
-def test_type_only_cycles_only_shrink():
+def test_no_cycle_even_through_type_only_imports():
+    """Two modules that know each other only for types are still two modules that know each
+    other: the cycles the regrouping found (can/protocol-startup, can/registry-rig,
+    runtime/command_handler-engine-lifetime) now go through narrow Protocols."""
     edges = {name: found["runtime"] | found["typing"] for name, found in IMPORTS.items()}
-    cycles = set(_cycles(edges))
-    assert cycles <= KNOWN_TYPE_ONLY_CYCLES, (
-        f"new cycles through TYPE_CHECKING imports: "
-        f"{[sorted(c) for c in cycles - KNOWN_TYPE_ONLY_CYCLES]}"
-    )
-    gone = KNOWN_TYPE_ONLY_CYCLES - cycles
-    assert not gone, f"cycles no longer there, remove them from the list: {gone}"
+    cycles = _cycles(edges)
+    assert not cycles, f"cycles through TYPE_CHECKING imports: {[sorted(c) for c in cycles]}"
 
 
 @pytest.mark.parametrize(
