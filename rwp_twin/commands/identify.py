@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
 from rwp_twin import checks
 from rwp_twin.commands.common import add_params_options, write_json
 from rwp_twin.errors import UserError
+from rwp_twin.identify.crossval import GROUPS
 from rwp_twin.identify.logs import expand_paths, parse_columns, read_logs, time_unit_hint
 from rwp_twin.identify.model import LUMPED_NAMES, LUMPED_UNITS, check_fixed
 from rwp_twin.params import Params, params_to_toml, resolve
@@ -38,6 +40,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--plot", metavar="PATH.png", help="measured against predicted traces")
     parser.add_argument("--validate", nargs="+", default=[], metavar="FILE|DIR",
                         help="held-out logs to predict open loop with the fitted model")
+    parser.add_argument("--cross-validate", action="store_true",
+                        help="also refit without each log (or kind, --group) and predict it "
+                             "open loop: a table per held-out log")
+    parser.add_argument("--group", choices=GROUPS, default="log",
+                        help="what --cross-validate holds out at once: one log (default) or "
+                             "every log of one kind (free-swing, clamped)")
     parser.set_defaults(func=run)
 
 
@@ -121,12 +129,57 @@ def parameter_file_text(params: Params, result: Any, coulomb: tuple[float, float
     return "\n".join(lines) + params_to_toml(params)
 
 
+CONSTANT_LABELS = {"a1": "a1", "b1": "b1", "b2": "b2", "pendulum_viscous": "c_p",
+                   "pendulum_coulomb": "F_p", "wheel_viscous": "c_w", "wheel_coulomb": "F_w"}
+"""Short column headers of the cross-validation table (the model's symbols)."""
+
+
+def _rms_text(value: float | None, digits: int) -> str:
+    return f"{value:.{digits}f}" if value is not None else "—"
+
+
+class CrossValidationTable:
+    """Prints the cross-validation table a row at a time (the refits take seconds each)."""
+
+    def __init__(self, logs: list[Any], group: str) -> None:
+        self.width = max(len("held_out"), *(len(Path(log.file).name) for log in logs))
+        self.notes: list[str] = []
+        how = "one log" if group == "log" else "one kind of log"
+        print(f"  cross-validation (leave {how} out, refit on the rest with the same options, "
+              "predict it open loop with its measured current):")
+        print(f"    {'held_out':<{self.width}} {'kind':<10} {'status':<12} "
+              f"{'θ RMS [rad]':>11} {'wheel RMS [rad]':>15} "
+              + " ".join(f"{CONSTANT_LABELS[n]:>9}" for n in LUMPED_NAMES), flush=True)
+
+    def row(self, row: dict[str, Any]) -> None:
+        """Print one row of :func:`rwp_twin.identify.crossval.cross_validate`."""
+        lumped = row["lumped"] or {}
+        values = " ".join(f"{lumped[n]:9.4g}" if n in lumped else f"{'—':>9}"
+                          for n in LUMPED_NAMES)
+        print(f"    {Path(row['held_out']).name:<{self.width}} {row['kind']:<10} "
+              f"{row['status']:<12} {_rms_text(row['theta_rms'], 4):>11} "
+              f"{_rms_text(row['wheel_rms'], 3):>15} {values}", flush=True)
+        if row["reason"]:
+            self.notes.append(f"    {Path(row['held_out']).name}: {row['status']}: "
+                              f"{row['reason']}")
+
+    def end(self, seconds: float, refits: int) -> None:
+        """The notes of rows not predicted, the legend and the time taken."""
+        for note in self.notes:
+            print(note)
+        print("    (constants of each refit; c_p, F_p: pendulum_viscous, pendulum_coulomb; "
+              "c_w, F_w: wheel_viscous, wheel_coulomb; units as above)")
+        print(f"    {refits} refit(s) in {seconds:.1f} s")
+
+
 def run(args: argparse.Namespace) -> int:
     """Read, fit, report; returns the exit status."""
     from rwp_twin.identify.fit import fit
     from rwp_twin.identify.physical import coulomb_torques, lumped_of, params_of
     from rwp_twin.identify.validate import predict
 
+    if args.group != "log" and not args.cross_validate:
+        raise UserError(f"--group {args.group}: only with --cross-validate")
     fixed, torque_constant = parse_fix(args.fix)
     base = _base_params(args, torque_constant)
     columns = parse_columns(args.columns) if args.columns else None
@@ -178,6 +231,16 @@ def run(args: argparse.Namespace) -> int:
     for row in validation:
         print(f"  validation {row['file']}: θ RMS {row['theta_rms']:.4f} rad, "
               f"wheel RMS {row['wheel_rms']:.3f} rad")
+    cross_validation = None
+    if args.cross_validate:
+        from rwp_twin.identify.crossval import cross_validate, folds
+
+        table = CrossValidationTable(logs, args.group)
+        start = time.perf_counter()
+        cross_validation = cross_validate(logs, lumped_of(base), fixed, args.group,
+                                          full=result.lumped, on_row=table.row)
+        table.end(time.perf_counter() - start,
+                  sum(1 for fold in folds(logs, args.group) if len(fold) < len(logs)))
     if args.out:
         text = parameter_file_text(params, result, coulomb, [log.file for log in logs])
         try:
@@ -197,6 +260,7 @@ def run(args: argparse.Namespace) -> int:
             "params": params.to_dict(),
             "fit": fit_rows,
             "validation": validation,
+            **({"cross_validation": cross_validation} if cross_validation is not None else {}),
         })
     if args.plot:
         from rwp_twin.identify.plot import plot_fit
