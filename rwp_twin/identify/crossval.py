@@ -15,7 +15,11 @@ A held-out log is not predicted silently wrong. Each row has a ``status``:
   constant the held-out log's motion depends on (:data:`NEEDS`; the fit's
   ``not_identifiable``): clamped runs say nothing of gravity or the pivot,
   so a chirp held out of them has no prediction worth the name;
-- ``diverged``: the prediction left the finite numbers (the row says where).
+- ``diverged``: the prediction left the finite numbers, or an interval of the
+  log is so long that the simulator's RK4 step (at most
+  :data:`~rwp_twin.identify.model.MAX_SUBSTEPS` per interval) is beyond RK4's
+  stability for the model's fastest rate (a gap in the log; the prediction
+  then grows without meaning, 3·10⁴ rad RMS across a 1000 s gap, though finite).
 
 The RMS fields are None unless the status is ``ok``, and ``reason`` says why.
 User documentation: docs/identification.md, "Cross-validation".
@@ -31,7 +35,13 @@ import numpy as np
 
 from rwp_twin.errors import UserError
 from rwp_twin.identify.logs import Log
-from rwp_twin.identify.model import LUMPED_NAMES, Lumped
+from rwp_twin.identify.model import (
+    LUMPED_NAMES,
+    MAX_SUBSTEPS,
+    STIFFNESS_STEP_FACTOR,
+    Lumped,
+    stable_step,
+)
 
 if TYPE_CHECKING:
     # The fit imports scipy's optimiser (seconds on a loaded machine): not at every start of
@@ -51,6 +61,10 @@ NEEDS: dict[str, tuple[str, ...]] = {
 
 Row = dict[str, Any]
 
+RK4_STABILITY = 2.78
+"""|h·λ| beyond which RK4 amplifies a mode: 2.785 on the negative real axis (friction),
+2.83 on the imaginary axis (the pendulum's swing); the smaller, rounded down."""
+
 
 def folds(logs: list[Log], group: str) -> list[list[int]]:
     """Indices of ``logs`` held out together, one list per fold, in the logs' order."""
@@ -66,6 +80,24 @@ def folds(logs: list[Log], group: str) -> list[list[int]]:
 
 def _undetermined(log: Log, refit: FitResult) -> list[str]:
     return [n for n in NEEDS[log.kind] if n in refit.not_identifiable]
+
+
+def _unstable_interval(log: Log, p: np.ndarray) -> tuple[int, float, float] | None:
+    """(first interval, its length [s], h·rate) where the simulator's RK4 step is beyond
+    :data:`RK4_STABILITY`, or None. The step per interval is the one
+    :func:`rwp_twin.identify.model.simulate` takes (as many sub-steps as
+    :func:`stable_step` asks, at most MAX_SUBSTEPS); the rate is the steepest friction
+    slope or the swing's √a1 [1/s], whichever is larger."""
+    max_step = stable_step(p)
+    rate = max(STIFFNESS_STEP_FACTOR / max_step, float(np.sqrt(abs(p[0]))))
+    dt = np.diff(log.t)
+    steps = np.minimum(np.maximum(np.ceil(dt / max_step), 1.0), MAX_SUBSTEPS)
+    product = dt / steps * rate
+    bad = np.flatnonzero(product > RK4_STABILITY)
+    if not bad.size:
+        return None
+    i = int(bad[0])
+    return i, float(dt[i]), float(product[i])
 
 
 def _first_nonfinite(log: Log, row: dict[str, Any]) -> int | None:
@@ -106,6 +138,15 @@ def _row(number: int, log: Log, refit: FitResult | None, full: Lumped | None,
         return row
     from rwp_twin.identify.validate import predict
 
+    unstable = _unstable_interval(log, refit.lumped.vector())
+    if unstable is not None:
+        i, length, product = unstable
+        row.update(status="diverged",
+                   reason=f"the open-loop prediction is unstable: the {length:.6g} s interval "
+                          f"after sample {i} (t = {log.t[i]:.6g} s) takes RK4 steps of h·rate "
+                          f"= {product:.3g}, beyond RK4's stability ({RK4_STABILITY}); a gap "
+                          "in the log?")
+        return row
     predicted = predict(log, refit.lumped)
     bad = _first_nonfinite(log, predicted)
     if bad is not None:
