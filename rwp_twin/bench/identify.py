@@ -10,7 +10,10 @@ write), the current interpolated linearly; median of
 ``--baseline-simulations``). The baseline fit would need the same number of
 simulations as the compiled one, so its time is that count times its measured
 cost; ``--baseline-full`` runs the baseline fit to the end instead (minutes),
-with the same model, residuals, start and optimiser. Figures only.
+with the same model, residuals, start and optimiser. ``--cross-validate`` also
+times the leave-one-log-out refits and predictions of ``identify --cross-validate``
+(:func:`rwp_twin.identify.crossval.cross_validate`, once) and reports them with the
+median full fit: what the command spends beyond reading. Figures only.
 """
 
 from __future__ import annotations
@@ -45,6 +48,8 @@ def register(targets: argparse._SubParsersAction) -> None:
                         help="solve_ivp simulations of the whole set to time (3)")
     parser.add_argument("--baseline-full", action="store_true",
                         help="also run the whole solve_ivp fit (minutes)")
+    parser.add_argument("--cross-validate", action="store_true",
+                        help="also time identify --cross-validate's refits (one per log)")
     parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     parser.set_defaults(func=run)
 
@@ -124,6 +129,17 @@ def run(args: argparse.Namespace) -> int:
           f"{agreement:.1e} rad)")
     print(f"  solve_ivp fit of {result.evaluations} simulations: "
           f"{figures['baseline_fit_projected_s']:.0f} s, {figures['ratio']:.0f}× the full fit")
+    if args.cross_validate:
+        from rwp_twin.identify.crossval import cross_validate
+
+        start = time.perf_counter()
+        rows = cross_validate(logs, prior, full=result.lumped)
+        figures["cross_validation_s"] = time.perf_counter() - start
+        figures["cross_validation_status"] = [row["status"] for row in rows]
+        figures["identify_cross_validate_s"] = median(full) + figures["cross_validation_s"]
+        print(f"  cross-validation: {len(rows)} refits and predictions "
+              f"{figures['cross_validation_s']:.2f} s; with the full fit "
+              f"{figures['identify_cross_validate_s']:.2f} s (reading excluded)")
     if args.baseline_full:
         start = time.perf_counter()
         slow = fit(logs, prior, simulator=solve_ivp_simulator)
