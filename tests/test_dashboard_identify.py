@@ -226,3 +226,33 @@ def test_the_model_fit_tab_follows_a_live_loop():
     finally:
         board.stop()
         stop_owned(link)
+
+
+def test_the_folder_shows_the_cross_validation_table(server):
+    # Two logs held out of each other (chirp-a and a vise run): the table of
+    # `identify --cross-validate`, computed in the worker with the same function.
+    from rwp_twin.identify.crossval import cross_validate
+
+    link = FakeLink(rig())
+    state = IdentifyState()
+    panel = IdentifyPanel(server.gui, Session(link), state, None, None)
+    panel.paths.value = f"{CHIRP_A}; {VISE}"
+    panel.cross_validate.value = True
+    try:
+        panel.start_fit()
+        _wait(lambda: state.found is not None and not state.running, 300, "the fit")
+    finally:
+        state.worker.close()
+    rows = state.found.cross_validation
+    logs = read_logs([CHIRP_A, VISE])
+    expected = cross_validate(logs, lumped_of(rig()), full=state.found.lumped)
+    assert [row["held_out"] for row in rows] == [CHIRP_A, VISE]
+    # chirp-a held out of a clamped run: undetermined; the vise run predicted by chirp-a.
+    assert [row["status"] for row in rows] == ["undetermined", "ok"]
+    assert rows[1]["wheel_rms"] == pytest.approx(expected[1]["wheel_rms"], rel=1e-12)
+    text = panel.constants.content
+    assert "**Cross-validation**" in text and "| held out | kind | status |" in text
+    assert "| chirp-a.csv | free-swing | undetermined | — | — |" in text
+    assert f"| vise-constant-0.5a.csv | clamped | ok | 0.0000 | {rows[1]['wheel_rms']:.3f} |" \
+        in text
+    assert "cannot determine a1" in text

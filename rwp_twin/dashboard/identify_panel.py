@@ -8,7 +8,11 @@ the fit's compiled simulator would otherwise hold up, nor in the loop. A new
 *Fit* or *Cancel fit* kills a fit in progress; a fit
 has a time and a memory budget. The folder
 shows the constants with their standard errors ("not identifiable" where the
-fit says so) and measured against predicted θ and wheel angle per file.
+fit says so) and measured against predicted θ and wheel angle per file. With
+*cross-validate* ticked, the worker also runs ``identify --cross-validate``'s
+leave-one-log-out refits (:func:`rwp_twin.identify.crossval.cross_validate`) and
+the folder shows the same table (one refit per log: the fit takes that many times
+longer).
 *Use for the twin* restarts the simulated loop on the identified parameter set
 (:func:`rwp_twin.identify.physical.params_of`) with the Coulomb friction and
 current lag the file format cannot hold as plant options: the same path as the
@@ -88,6 +92,8 @@ class Identified:
     """(pivot, bearing) Coulomb friction torques [N·m]."""
     files: tuple[FileFit, ...]
     sources: tuple[str, ...]
+    cross_validation: tuple[dict[str, Any], ...] = ()
+    """Rows of :func:`rwp_twin.identify.crossval.cross_validate`, when asked for."""
 
     @property
     def lumped(self) -> Lumped:
@@ -125,8 +131,9 @@ def _check_readable(paths: list[str]) -> list[str]:
     return out
 
 
-def identify_logs(paths: list[str], base: Params) -> Identified:
-    """Fit the logs at ``paths`` jointly from ``base`` (as ``rwp-twin identify`` does).
+def identify_logs(paths: list[str], base: Params, cross_validate: bool = False) -> Identified:
+    """Fit the logs at ``paths`` jointly from ``base`` (as ``rwp-twin identify`` does), and
+    with ``cross_validate`` refit without each log and predict it (``--cross-validate``).
 
     ``base`` supplies the prior of what the logs do not determine and the weighed
     masses the written parameter set keeps. UserError when a log cannot serve or
@@ -149,7 +156,13 @@ def identify_logs(paths: list[str], base: Params) -> Identified:
         files.append(FileFit(log.file, log.kind, log.t - log.t[0], log.theta, row["theta"],
                              log.wheel - log.wheel[0], row["wheel_angle"],
                              row["theta_rms"], row["wheel_rms"]))
-    return Identified(result, params, coulomb, tuple(files), tuple(log.file for log in logs))
+    rows: tuple[dict[str, Any], ...] = ()
+    if cross_validate:
+        from rwp_twin.identify.crossval import cross_validate as run_folds
+
+        rows = tuple(run_folds(logs, lumped_of(base), full=result.lumped))
+    return Identified(result, params, coulomb, tuple(files), tuple(log.file for log in logs),
+                      rows)
 
 
 def _fmt(value: float | None) -> str:
@@ -185,7 +198,30 @@ def constants_markdown(found: Identified, base: Params) -> str:
     return ("\n".join(rows) + f"\n\nJ = {p.J:.5g} kg·m², J_r = {p.rotor_inertia:.5g} kg·m², "
             f"ml = {p.ml:.5g} kg·m (k = {p.motor.torque_constant:g} N·m/A); Coulomb torques "
             f"pivot {found.coulomb[0]:.3g} N·m, bearing {found.coulomb[1]:.3g} N·m.  \n"
-            f"Open-loop fit: {fits}")
+            f"Open-loop fit: {fits}"
+            + (f"\n\n{cross_validation_markdown(found.cross_validation)}"
+               if found.cross_validation else ""))
+
+
+def cross_validation_markdown(rows: tuple[dict[str, Any], ...]) -> str:
+    """The rows of ``identify --cross-validate`` as a markdown table ('' without rows)."""
+    if not rows:
+        return ""
+    lines = ["**Cross-validation** (each log held out, the rest refitted, the log predicted "
+             "open loop):", "",
+             "| held out | kind | status | θ RMS [rad] | wheel RMS [rad] | a1 | b1 | b2 |",
+             "|---|---|---|---|---|---|---|---|"]
+    notes = []
+    for row in rows:
+        lumped = row["lumped"] or {}
+        theta = "—" if row["theta_rms"] is None else f"{row['theta_rms']:.4f}"
+        wheel = "—" if row["wheel_rms"] is None else f"{row['wheel_rms']:.3f}"
+        lines.append(f"| {Path(row['held_out']).name} | {row['kind']} | {row['status']} | "
+                     f"{theta} | {wheel} | {_fmt(lumped.get('a1'))} | {_fmt(lumped.get('b1'))}"
+                     f" | {_fmt(lumped.get('b2'))} |")
+        if row["reason"]:
+            notes.append(f"{Path(row['held_out']).name}: {row['reason']}")
+    return "\n".join(lines) + ("\n\n" + "  \n".join(notes) if notes else "")
 
 
 def twin_line(params: Params, identified: Identified | None) -> str:
@@ -252,6 +288,7 @@ class IdentifyPanel:
             names = (*PRESETS, TWIN_BASE)
             self.base = gui.add_dropdown("base (masses kept)", names,
                                          initial_value="rig" if "rig" in PRESETS else names[0])
+            self.cross_validate = gui.add_checkbox("cross-validate (a refit per log)", False)
             self.fit_button = gui.add_button("Fit", icon=viser.Icon.CHART_DOTS)
             self.cancel_button = gui.add_button("Cancel fit", icon=viser.Icon.X,
                                                 disabled=not state.running)
@@ -302,6 +339,7 @@ class IdentifyPanel:
 
         A fit still running is killed first: the newest request is the one wanted."""
         paths, base = self._chosen_paths(), self._base()
+        folds = bool(self.cross_validate.value)
         state = self._state
         with state.lock:
             superseded = state.running
@@ -311,7 +349,7 @@ class IdentifyPanel:
         if superseded:
             state.worker.supersede()
         self.cancel_button.disabled = False
-        threading.Thread(target=self._fit, args=(paths, base, generation), daemon=True,
+        threading.Thread(target=self._fit, args=(paths, base, generation, folds), daemon=True,
                          name="identify-fit").start()
         names = ", ".join(Path(p).name or p for p in paths)
         return f"fitting {names}…" + (" (the fit before it was cancelled)" if superseded else "")
@@ -328,10 +366,11 @@ class IdentifyPanel:
         self.cancel_button.disabled = True
         return "identify: fit cancelled"
 
-    def _fit(self, paths: list[str], base: Params, generation: int) -> None:
+    def _fit(self, paths: list[str], base: Params, generation: int,
+             cross_validate: bool = False) -> None:
         state = self._state
         try:
-            found = state.worker.run(identify_logs, paths, base)
+            found = state.worker.run(identify_logs, paths, base, cross_validate)
             with state.lock:
                 if generation != state.generation:
                     return  # cancelled or superseded while its outcome came back
