@@ -87,9 +87,11 @@ def _unstable_interval(log: Log, p: np.ndarray) -> tuple[int, float, float] | No
     :data:`RK4_STABILITY`, or None. The step per interval is the one
     :func:`rwp_twin.identify.model.simulate` takes (as many sub-steps as
     :func:`stable_step` asks, at most MAX_SUBSTEPS); the rate is the steepest friction
-    slope or the swing's √a1 [1/s], whichever is larger."""
+    slope or, free to swing, √a1 [1/s], whichever is larger."""
     max_step = stable_step(p)
-    rate = max(STIFFNESS_STEP_FACTOR / max_step, float(np.sqrt(abs(p[0]))))
+    # Clamped, the pendulum does not swing: gravity sets no rate there.
+    swing = float(np.sqrt(abs(p[0]))) if log.kind == "free-swing" else 0.0
+    rate = max(STIFFNESS_STEP_FACTOR / max_step, swing)
     dt = np.diff(log.t)
     steps = np.minimum(np.maximum(np.ceil(dt / max_step), 1.0), MAX_SUBSTEPS)
     product = dt / steps * rate
