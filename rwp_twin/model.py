@@ -1,4 +1,4 @@
-"""Equations of motion of the reaction-wheel pendulum (seed §1–2, DESIGN.md §2).
+"""Equations of motion of the reaction-wheel pendulum (seed §1–2, docs/design.md §2).
 
 Coordinates q = (θ_r, θ): θ_r is the rotor angle relative to the pendulum, θ the
 pendulum angle from upright. The full nonlinear state is

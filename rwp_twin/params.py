@@ -1,7 +1,7 @@
 """Physical parameters of a reaction-wheel pendulum: dataclasses, presets, TOML files.
 
 Every quantity is SI (m, kg, s, rad, A, V, N·m). The file format is the one of
-DESIGN.md §6: four sections ``[pendulum]``, ``[flywheel]``, ``[motor]`` and
+docs/design.md §6: four sections ``[pendulum]``, ``[flywheel]``, ``[motor]`` and
 ``[sensors]``. A bad file raises :class:`ParameterError` whose message is one
 line naming the file, the key and the reason.
 """
@@ -359,7 +359,7 @@ def validate(params: Params, where: str = "<parameters>") -> None:
 
 
 def load_params(path: str | Path) -> Params:
-    """Read a TOML parameter file (DESIGN.md §6) and validate it."""
+    """Read a TOML parameter file (docs/design.md §6) and validate it."""
     path = Path(path)
     return params_from_dict(checks.read_toml(path, ParameterError, "parameter"), str(path))
 
@@ -390,14 +390,14 @@ ALUMINIUM_DENSITY = 2698.9
 
 
 def design_study() -> Params:
-    """The note's sizing study (seed §2, DESIGN.md §3): a 20 mm aluminium disk of any diameter."""
+    """The note's sizing study (seed §2, docs/design.md §3): a 20 mm aluminium disk."""
     return preset("design-study")
 
 
 RIG_ROTOR_MASS = 0.35
-"""m_r identified on the authors' rig [kg] (DESIGN.md §4)."""
+"""m_r identified on the authors' rig [kg] (docs/design.md §4)."""
 RIG_ROTOR_INERTIA = 0.001248
-"""J_r identified on the authors' rig [kg·m²] (DESIGN.md §4)."""
+"""J_r identified on the authors' rig [kg·m²] (docs/design.md §4)."""
 
 
 def equivalent_disk(mass: float, inertia: float, density: float) -> tuple[float, float]:
@@ -408,7 +408,7 @@ def equivalent_disk(mass: float, inertia: float, density: float) -> tuple[float,
 
 
 def rig() -> Params:
-    """The authors' identified hardware (DESIGN.md §4): Maxon EC 45 flat class motor.
+    """The authors' identified hardware (docs/design.md §4): Maxon EC 45 flat class motor.
 
     The identified m_r and J_r drive the dynamics; the shipped file also describes the wheel
     as the aluminium disk with that mass and inertia (:func:`equivalent_disk`: D ≈ 0.169 m,

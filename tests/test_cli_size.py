@@ -40,7 +40,8 @@ def test_json_shape_for_both_methods(tmp_path: Path, capsys: pytest.CaptureFixtu
     optimum = data["optimum"]
     assert set(optimum) == {"method", "diameter", "theta"}
     assert optimum["method"] == "nonlinear"
-    # DESIGN.md §3's published optimum: 0.112–0.114 m, θ0 ≈ 0.24 rad (two digits: [0.235, 0.245)).
+    # The published optimum (docs/design.md §3): 0.112–0.114 m, θ0 ≈ 0.24 rad
+    # (two digits: [0.235, 0.245)).
     for best in (optimum, data["optimum_linear"]):
         assert 0.112 - 1e-12 <= best["diameter"] <= 0.114 + 1e-12
         assert 0.235 <= best["theta"] < 0.245

@@ -3,7 +3,7 @@
 The page loads, every folder is there, and the bias slider is dragged with the mouse the
 way a user would. With the dashboard's own estimator (the HOMD with bias estimation) the
 bias chart in the page shows d̂ converging to δ while the wheel, after spinning up, stops
-again (DESIGN.md §4); a screenshot then goes to test-artifacts/dashboard.png (and, with
+again (docs/design.md §4); a screenshot then goes to test-artifacts/dashboard.png (and, with
 DASHBOARD_SCREENSHOT=PATH, to PATH too: that is how docs/dashboard.png is made). With the
 ideal-velocity estimator the wheel-speed chart follows the loop to −δ·k1/k3 exactly
 (seed §3.3), and the time from the drag to the server and on to the first loop tick running
@@ -38,7 +38,7 @@ WHEEL_CHART = "wheel speed θ̇r [rad/s]"
 BIAS_CHART = "bias: d̂ vs δ [rad]"
 BIAS = 0.01
 CONVERGED = 0.05
-"""|d̂ − δ| / δ at which the bias estimate counts as converged (about 5 s, DESIGN.md §4)."""
+"""|d̂ − δ| / δ at which the bias estimate counts as converged (about 5 s, docs/design.md §4)."""
 
 # The chart's data as the page holds it (viser registers each uPlot instance for tests).
 _CHART_DATA = """title => {

@@ -173,7 +173,7 @@ def real_fit():
 
 def test_the_real_logs_give_the_constants_design_md_reports(real_fit):
     lumped = real_fit.lumped
-    # DESIGN.md §8: equation error on smoothed derivatives gives a1 48.5–48.8,
+    # docs/design.md §8: equation error on smoothed derivatives gives a1 48.5–48.8,
     # b1 −1.48 … −1.57, b2 30.8–31.4; output error lands at the edge of those ranges.
     assert 48.4 < lumped.a1 < 49.2
     assert -1.57 < lumped.b1 < -1.45

@@ -78,7 +78,7 @@ def test_the_profile_replaces_the_controller_on_measured_time_and_ends_with_zero
 
 
 def test_the_estimator_runs_but_a_diverged_estimate_does_not_stop_an_open_loop_experiment():
-    # homd-bias is unstable hanging (DESIGN.md §8); the profile does not act on it.
+    # homd-bias is unstable hanging (docs/design.md §8); the profile does not act on it.
     spec = ExperimentSpec(kind="steps", amplitude=1.0, duration=1.5)
     engine, _ = make_engine(spec, estimator="homd-bias")
     summary = run(engine, 2.0)

@@ -116,9 +116,9 @@ def test_sweep_rejects_bad_diameters(bad: list) -> None:
 
 
 PUBLISHED_DIAMETERS = (0.112, 0.114)
-"""DESIGN.md §3 (the authors' sweep): the best diameter is 0.112–0.114 m [m]."""
+"""docs/design.md §3 (the authors' sweep): the best diameter is 0.112–0.114 m [m]."""
 PUBLISHED_THETA = (0.235, 0.245)
-"""DESIGN.md §3: the best diameter allows θ0 ≈ 0.24 rad. Published with two significant
+"""docs/design.md §3: the best diameter allows θ0 ≈ 0.24 rad. Published with two significant
 digits, 0.24 stands for any value that rounds to it, [0.235, 0.245) rad: that is the
 tolerance (the methods' own accuracy is checked against math by the tests below)."""
 

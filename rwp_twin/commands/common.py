@@ -82,7 +82,7 @@ def add_params_options(parser: argparse.ArgumentParser, default: str = "design-s
         help=f"built-in parameter set (default: {default})",
     )
     group.add_argument(
-        "--params", metavar="FILE", help="parameter file in TOML (DESIGN.md §6 format)"
+        "--params", metavar="FILE", help="parameter file in TOML (docs/design.md §6 format)"
     )
 
 

@@ -1,4 +1,4 @@
-"""LQR balancing controller on the current-input model (seed §3, DESIGN.md §4).
+"""LQR balancing controller on the current-input model (seed §3, docs/design.md §4).
 
 ``design_lqr`` computes the state-feedback gains K of I = −K·X for
 X = (θ, θ̇, θ̇_r) with python-control, continuous or, for a sample time, on the
@@ -86,7 +86,7 @@ __all__ = [
 ]
 
 DEFAULT_Q = 0.3 * np.diag([3.0, 2.0, 2.0])
-"""The authors' state weight on (θ, θ̇, θ̇_r) (DESIGN.md §4)."""
+"""The authors' state weight on (θ, θ̇, θ̇_r) (docs/design.md §4)."""
 DEFAULT_R = 1.0
 """The authors' weight on the current [1/A²]."""
 

@@ -26,7 +26,7 @@ top), and z = w·X the unstable modal coordinate of the catching slab
   settle band for the settle time.
 - **balance**: the same bounded LQR (while |k3·θ̇_r| is within the bound, the LQR
   itself: the wheel is slowed at that current and then held); the only mode in
-  which the bias estimator integrates (DESIGN.md §4: its injection is stable near
+  which the bias estimator integrates (docs/design.md §4: its injection is stable near
   upright only).
 - A **fall** (catch or balance with |θ| beyond the tilt cut-off) follows the
   after-fall policy: ``stay`` keeps the mode (the LQR's 0 A beyond the cut-off,

@@ -103,7 +103,7 @@ def true_estimate(y_theta: float, true_state: np.ndarray, out: np.ndarray) -> No
 
 @njit(cache=True)
 def gate_bias_estimation(est: EstimatorBlock, ctrl: ControllerBlock) -> None:
-    """Let the estimator learn the bias only while the controller balances (DESIGN.md §4)."""
+    """Let the estimator learn the bias only while the controller balances (docs/design.md §4)."""
     if est.params.shape[0] > P_BIAS_FROZEN:
         est.params[P_BIAS_FROZEN] = 0.0 if bias_estimation_allowed(ctrl.state) else 1.0
 

@@ -1,4 +1,4 @@
-"""Energy pumping for a torque-limited reaction wheel: the swing-up law (DESIGN.md §8).
+"""Energy pumping for a torque-limited reaction wheel: the swing-up law (docs/design.md §8).
 
 Per unit of J, the pendulum's energy with 0 on the orbit through upright is
 

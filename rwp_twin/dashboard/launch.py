@@ -30,7 +30,7 @@ from rwp_twin.runtime.tunables import Tunables
 
 DASHBOARD_ESTIMATOR = "homd-bias"
 """Estimator of a loop the dashboard starts: the authors' final design (HOMD with bias
-estimation, DESIGN.md §4), so that the bias plot shows d̂ converging to an injected δ."""
+estimation, docs/design.md §4), so that the bias plot shows d̂ converging to an injected δ."""
 CLIENT_TIMEOUT = 5.0
 """How long a command waits for the loop's reply [s]: the loop answers only in the slack
 between ticks, which a machine under heavy load can leave short for a while."""

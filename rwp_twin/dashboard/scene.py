@@ -3,7 +3,7 @@
 World frame: viser's default, z up. The pivot axis is the world y axis and a
 positive θ tilts the pendulum toward +x, so the pendulum's orientation is the
 rotation R_y(θ). The flywheel turns about the same axis by θ_r relative to the
-pendulum (DESIGN.md §1), so it is a child node of the pendulum rotated by
+pendulum (docs/design.md §1), so it is a child node of the pendulum rotated by
 R_y(θ_r). All lengths are metres.
 """
 

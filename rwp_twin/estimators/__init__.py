@@ -1,4 +1,4 @@
-"""Velocity and bias estimators of the reaction-wheel pendulum (seed §4–5, DESIGN.md §4).
+"""Velocity and bias estimators of the reaction-wheel pendulum (seed §4–5, docs/design.md §4).
 
 Compiled kernels for the closed loop (``estimator_reset``, ``estimator_step``
 over flat float64 arrays whose layout is in :mod:`rwp_twin.estimators.layout`)

@@ -1,4 +1,4 @@
-"""Kind ``homd-bias``: the HOMD with bias estimation, the authors' final design (DESIGN.md §4).
+"""Kind ``homd-bias``: the HOMD with bias estimation, the authors' final design (docs/design.md §4).
 
     e_p = x̂1 + d̂ − y,
     x̂1' = x̂2 − k1·⌈e_p⌋^α,

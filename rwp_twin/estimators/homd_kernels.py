@@ -1,4 +1,4 @@
-"""Compiled one-sample steps of the homogeneous differentiator (seed §4.1, DESIGN.md §4).
+"""Compiled one-sample steps of the homogeneous differentiator (seed §4.1, docs/design.md §4).
 
 For a chain ẋ_i = x_{i+1} + f_i(y, u), ẋ_n = f_n(y, u), y = x_1, the
 differentiator is

@@ -110,7 +110,7 @@ P_PENDULUM_CUTOFF, P_WHEEL_CUTOFF = 11, 12
 """``finite-difference``: low-pass cut-offs ω_c [rad/s]."""
 P_BIAS_FROZEN = 15
 """Set by the loop, not by a kind: nonzero holds the bias estimate d̂ (its injection is
-stable only near upright, DESIGN.md §4), so the controller's mode decides when it learns.
+stable only near upright, docs/design.md §4), so the controller's mode decides when it learns.
 The position and velocity estimates run on as ever."""
 
 SCHEME_EULER = 0.0

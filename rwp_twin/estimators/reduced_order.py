@@ -1,4 +1,4 @@
-"""Kind ``reduced``: reduced-order bias observer on top of the pendulum HOMD (DESIGN.md §4).
+"""Kind ``reduced``: reduced-order bias observer on top of the pendulum HOMD (docs/design.md §4).
 
 With the velocity x_2 taken from the HOMD, the bias estimate is
 

@@ -1,7 +1,7 @@
 """Readers for measured logs: the project's recordings, the authors' CSV, any mapped CSV.
 
 Every reader returns a :class:`Log` in SI units with the project's signs
-(DESIGN.md §1): θ from upright, the wheel angle relative to the pendulum, the
+(docs/design.md §1): θ from upright, the wheel angle relative to the pendulum, the
 measured current as the model's input. A file that cannot serve raises
 :class:`LogError`, one line naming the file and the problem.
 

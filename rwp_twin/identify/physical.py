@@ -1,4 +1,4 @@
-"""From lumped constants to a parameter set of DESIGN.md §6 and back.
+"""From lumped constants to a parameter set of docs/design.md §6 and back.
 
 With the torque constant k known (the datasheet's, or ``--fix k=...``), the
 lumped constants give the three quantities the dynamics depend on:

@@ -1,4 +1,4 @@
-"""Flywheel sizing (seed §2, DESIGN.md §3): the largest recoverable tilt versus wheel diameter.
+"""Flywheel sizing (seed §2, docs/design.md §3): the largest recoverable tilt versus wheel diameter.
 
 The pendulum rests at θ = −θ0 with the wheel at rest; the motor gets full
 voltage U = −U_max (back-EMF kept, inductance neglected). For each diameter the

@@ -53,7 +53,7 @@ MATERIALS: dict[str, float] = {
 }
 """Flywheel materials for the ``flywheel.material`` factor → density [kg/m³]."""
 
-# Parameter-file keys a factor may set (DESIGN.md §6): section → positive keys,
+# Parameter-file keys a factor may set (docs/design.md §6): section → positive keys,
 # non-negative keys. Errors ("error.<section>.<key>") apply to the first three.
 _POSITIVE = {
     "pendulum": ("mass", "com_distance", "inertia"),
@@ -137,7 +137,7 @@ CONTROLLER_FACTORS: dict[str, str] = {
 }
 """LQR weights (diagonal Q on (θ, θ̇, θ̇_r), R) and the tilt cut-off [rad]."""
 DEFAULT_LQR = {"lqr.q_theta": 0.9, "lqr.q_theta_dot": 0.6, "lqr.q_wheel_speed": 0.6, "lqr.r": 1.0}
-"""The authors' weights Q = 0.3·diag(3, 2, 2), R = 1 (DESIGN.md §4)."""
+"""The authors' weights Q = 0.3·diag(3, 2, 2), R = 1 (docs/design.md §4)."""
 
 SWEEP_KINDS = ("grid", "linspace", "uniform", "normal", "loguniform")
 """How a factor varies: grid points (the Cartesian product) or per-scenario draws."""
