@@ -1,11 +1,18 @@
 """The viser dashboard: a live 3D twin, tuning panels, live plots and replay (docs/dashboard.md).
 
-Modules: :mod:`.scene` (the 3D twin), :mod:`.panels` with :mod:`.inputs`,
-:mod:`.validation` and :mod:`.session` (GUI folders, their checks and how a
-change reaches the loop), :mod:`.flywheel` (disk parameters and the sizing
-curve), :mod:`.plots` with :mod:`.telemetry` (live uPlot charts),
-:mod:`.publisher` (the 30 Hz publishing thread), :mod:`.replay`, :mod:`.link`
-and :mod:`.runtime_link` (the loop as the dashboard sees it), :mod:`.launch`
-(finding or starting the loop process), :mod:`.app` (the page and ``rwp-twin
-serve``) and :mod:`.probe` (a scripted websocket client for tests and benchmarks).
+Modules: :mod:`.scene` (the 3D twin), :mod:`.panels` with :mod:`.inputs` and
+:mod:`.session` (GUI folders, their checks and how a change reaches the loop),
+:mod:`.envelope` (the disturbances the configuration in force survives),
+:mod:`.flywheel` (disk parameters and the sizing curve), :mod:`.plots` with
+:mod:`.telemetry` and :mod:`.axes` (live uPlot charts and their axes),
+:mod:`.publisher` (the 30 Hz publishing thread), :mod:`.region_map` (the live
+catching region), :mod:`.fit_monitor` (the Model fit tab's shadow model),
+:mod:`.identify_panel` (the Identify folder), :mod:`.replay` with
+:mod:`.replay_estimator` (the Replay tab), :mod:`.worker` (heavy work in a process
+of its own), :mod:`.estop` (E-STOP apart from every other input), :mod:`.link` and
+:mod:`.runtime_link` (the loop as the dashboard sees it), :mod:`.launch` (finding or
+starting the loop process), :mod:`.access` (the per-launch secret in the address)
+and :mod:`.address` (whether ``--host`` can be listened on), :mod:`.app` (the page
+and ``rwp-twin serve``) and :mod:`.probe` (a scripted websocket client for tests
+and benchmarks).
 """

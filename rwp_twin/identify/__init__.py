@@ -4,9 +4,10 @@
 - :mod:`~rwp_twin.identify.model`: the lumped model and its compiled open-loop simulator;
 - :mod:`~rwp_twin.identify.derivatives`: smoothed derivatives on uneven time stamps;
 - :mod:`~rwp_twin.identify.fit`: equation-error start, output-error fit, standard errors;
-- :mod:`~rwp_twin.identify.physical`: lumped constants ↔ a DESIGN.md §6 parameter set;
+- :mod:`~rwp_twin.identify.physical`: lumped constants ↔ a docs/design.md §6 parameter set;
 - :mod:`~rwp_twin.identify.validate`: open-loop prediction of held-out logs;
-- :mod:`~rwp_twin.identify.plot`: measured against predicted traces.
+- :mod:`~rwp_twin.identify.plot`: measured against predicted traces;
+- :mod:`~rwp_twin.identify.offline`: estimators run offline over a log (``rwp-twin estimate``).
 
 User documentation: docs/identification.md.
 """

@@ -4,15 +4,22 @@ Modules (user documentation: docs/runtime.md):
 
 - :mod:`~rwp_twin.runtime.backend`: the Backend protocol, Measurement, SimBackend;
 - :mod:`~rwp_twin.runtime.supervisor`: safety limits and the only path to the backend;
+  :mod:`~.tilt_band`, the pendulum envelope in which current may flow;
 - :mod:`~rwp_twin.runtime.scheduler`: absolute schedule, SCHED_FIFO, gc; :mod:`~.stats`;
+- :mod:`~rwp_twin.runtime.config`: how a loop runs (rate, duration, limits, client policy);
 - :mod:`~rwp_twin.runtime.tunables`: the run-time snapshot, validated and prepared;
 - :mod:`~rwp_twin.runtime.engine`: the tick (ControlStep inside), real time or headless;
   its parts :mod:`~.mode_band` (tilt band by controller mode), :mod:`~.report` (events,
-  status, summary), :mod:`~.idle` (work between ticks) and :mod:`~.commands`;
-- :mod:`~rwp_twin.runtime.telemetry`: the shared-memory ring and event log;
+  status, summary), :mod:`~.idle` (work between ticks), :mod:`~.command_handler` (what
+  clients may ask, carried out between ticks) and :mod:`~.experiment` (an identification
+  profile in place of the controller);
+- :mod:`~rwp_twin.runtime.telemetry`: the shared-memory ring over :mod:`~.shm` (segments,
+  the directory where loops announce themselves); :mod:`~.events`, the event history;
 - :mod:`~rwp_twin.runtime.channel`, :mod:`~.discovery`: commands and finding a loop by name;
 - :mod:`~rwp_twin.runtime.recorder`: recordings on disk and their loader;
 - :mod:`~rwp_twin.runtime.process`: LoopSpec, open_loop, start_loop_process, LoopClient;
+  :mod:`~.lifetime` (what a loop does when its starter dies) and :mod:`~.signals`
+  (SIGTERM and SIGINT as a stop at the next tick);
 - :mod:`~rwp_twin.runtime.faults`: fault injection through the backend interface.
 
 The names below are imported on first use, so that a light client (a recorder
