@@ -49,6 +49,11 @@ def rig_names() -> list[str]:
     return _names(files(DATA_PACKAGE))
 
 
+def rig_names_text() -> str:
+    """The shipped rigs' names for the help of ``--rig``: ``authors-rig-epos2, …``."""
+    return ", ".join(rig_names())
+
+
 def preset_names() -> list[str]:
     """Names of the shipped parameter presets (``--preset NAME``), without ``.toml``."""
     return _names(data_file(PARAMS_FOLDER))

@@ -20,6 +20,7 @@ from rwp_twin.commands.common import params_from_args
 from rwp_twin.errors import UserError
 from rwp_twin.params import Params
 from rwp_twin.runtime.backend import BACKENDS
+from rwp_twin.shipped import rig_names_text
 
 if TYPE_CHECKING:  # the CAN stack is imported only when a rig is used
     from rwp_twin.can.rig import Rig
@@ -34,7 +35,7 @@ def add_backend_options(parser: argparse.ArgumentParser) -> None:
         "--rig",
         metavar="FILE|NAME",
         help="rig file of --backend can (hardware/*.toml), or a shipped rig by name "
-        "(emulated-odrive, authors-rig-odrive); the loop then runs with the "
+        f"({rig_names_text()}); the loop then runs with the "
         "rig file's preset or params, and --preset/--params may only repeat them",
     )
 

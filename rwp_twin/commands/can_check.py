@@ -18,6 +18,7 @@ from rwp_twin.can.rig import Rig, load_rig
 from rwp_twin.can.transport import close_bus, open_bus
 from rwp_twin.commands.common import write_json
 from rwp_twin.errors import UserError
+from rwp_twin.shipped import rig_names_text
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -26,7 +27,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "can-check", help="list the nodes on a rig's CAN bus without moving anything"
     )
     parser.add_argument("--rig", metavar="FILE|NAME", required=True,
-                        help="rig file (hardware/*.toml) or a shipped rig's name")
+                        help="rig file (hardware/*.toml) or a shipped rig's name "
+                        f"({rig_names_text()})")
     parser.add_argument(
         "--duration", type=float, default=1.0, metavar="S", help="how long to listen (default 1)"
     )

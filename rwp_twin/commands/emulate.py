@@ -28,6 +28,7 @@ from rwp_twin.commands.common import write_json
 from rwp_twin.errors import UserError
 from rwp_twin.params import PRESETS, Params, preset, resolve
 from rwp_twin.runtime.scheduler import gc_paused, request_realtime
+from rwp_twin.shipped import rig_names_text
 
 DEFAULT_RT_PRIORITY = 40
 """SCHED_FIFO priority the emulator asks for: below the loop's own default (50)."""
@@ -69,7 +70,8 @@ def _hex_int(text: str) -> int:
 def _add_bus_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("bus (default: hardware/emulated-odrive.toml's)")
     group.add_argument("--rig", metavar="FILE|NAME",
-                       help="serve this rig file's (or shipped rig's) nodes, signs and rates")
+                       help="serve this rig file's (or shipped rig's) nodes, signs and rates; "
+                       f"shipped: {rig_names_text()}")
     group.add_argument(
         "--interface", help=f"python-can interface (default {DEFAULT_BUS.interface})"
     )

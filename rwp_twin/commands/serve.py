@@ -11,6 +11,7 @@ from rwp_twin.commands.common import add_params_options, check_loop_name, params
 from rwp_twin.errors import UserError
 from rwp_twin.runtime.lifetime import PARENT_GRACE
 from rwp_twin.runtime.scheduler import validate_rate
+from rwp_twin.shipped import rig_names_text
 
 DEFAULT_PRESET = "rig"
 """Parameter set of a simulated loop the dashboard starts when none is named."""
@@ -31,8 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--backend", choices=("sim", "can"),
         help="plant to start: sim (default) or can; with a loop already running, must match it")
     add("--rig", metavar="FILE|NAME", type=Path,
-        help="rig file for the CAN backend (hardware/*.toml) or a shipped rig's name; "
-        "alone it selects --backend can")
+        help="rig file for the CAN backend (hardware/*.toml) or a shipped rig's name "
+        f"({rig_names_text()}); alone it selects --backend can")
     # The rig that exists: its 5 A clamp holds about 0.14 rad of tilt, the design study's
     # only 0.048 rad (a bias of a fifth of the slider's range topples that one).
     add_params_options(parser, default=DEFAULT_PRESET)
