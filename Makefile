@@ -6,7 +6,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: serve test lint bench clean
+.PHONY: serve test lint bench clean cli-reference
 
 $(BIN)/rwp-twin: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,12 @@ test: $(BIN)/rwp-twin
 lint: $(BIN)/rwp-twin
 	$(BIN)/ruff check rwp_twin tests
 	$(BIN)/mypy
+
+# docs/cli.md from the parser (tests/test_cli_reference.py fails when they disagree); written
+# to a temporary file first, so that a failing build leaves the page as it was.
+cli-reference: $(BIN)/rwp-twin
+	$(BIN)/rwp-twin --cli-reference > docs/cli.md.new
+	mv docs/cli.md.new docs/cli.md
 
 bench: $(BIN)/rwp-twin
 	$(BIN)/rwp-twin bench size

@@ -72,6 +72,22 @@ COMMANDS: dict[str, Command] = {
 }
 
 
+class _PrintReference(argparse.Action):
+    """``--cli-reference``: print docs/cli.md, every command's options from the full parser,
+    and exit (like ``--version``, before a sub-command is required)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 default: object = argparse.SUPPRESS, help: str | None = None) -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> None:
+        from rwp_twin.commands.reference import render  # only here: it imports every command
+
+        sys.stdout.write(render(build_parser()))
+        parser.exit()
+
+
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     """The argument parser for ``argv`` (the arguments after ``rwp-twin``).
 
@@ -83,6 +99,8 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
         description="Digital twin of a reaction-wheel inverted pendulum.",
     )
     parser.add_argument("--version", action="version", version=f"rwp-twin {__version__}")
+    # Hidden: it writes docs/cli.md, a page for the repository, not an everyday option.
+    parser.add_argument("--cli-reference", action=_PrintReference, help=argparse.SUPPRESS)
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     add_commands(subparsers, COMMANDS, argv)
     return parser
