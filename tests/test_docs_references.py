@@ -73,6 +73,21 @@ def test_every_cited_docs_file_exists():
     assert not missing, f"cited docs files that do not exist: {missing}"
 
 
+_TEST_PATH = re.compile(r"\btests/(?:[a-z0-9_]+/)*[a-z0-9_]+\.py\b")  # not tests/FILE.py
+
+
+def test_every_cited_test_file_exists():
+    # The docs say which test keeps a rule true; a renamed test file leaves them pointing
+    # at nothing.
+    missing = sorted(
+        f"{_rel(path)}: {cited}"
+        for path in SOURCES
+        for cited in set(_TEST_PATH.findall(path.read_text(encoding="utf-8")))
+        if not (REPO / cited).is_file()
+    )
+    assert not missing, f"cited test files that do not exist: {missing}"
+
+
 def _design_sections() -> set[int]:
     headings = re.findall(r"^## (\d+)\. ", DESIGN.read_text(encoding="utf-8"), re.MULTILINE)
     return {int(n) for n in headings}
