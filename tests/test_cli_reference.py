@@ -128,4 +128,4 @@ def test_every_rig_option_that_takes_a_name_lists_the_shipped_rigs(parser):
                 checked.append(path)
                 assert all(name in (action.help or "") for name in rigs), (path, action.help)
     assert {"rwp-twin run", "rwp-twin serve", "rwp-twin can-check", "rwp-twin emulate",
-            "rwp-twin bench loop"} <= set(checked)
+            "rwp-twin bench loop", "rwp-twin bench dashboard"} <= set(checked)

@@ -34,6 +34,7 @@ from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
 from rwp_twin.dashboard.probe import Probe
 from rwp_twin.dashboard.runtime_link import RuntimeLink
 from rwp_twin.errors import UserError
+from rwp_twin.shipped import rig_names_text
 
 BIAS = 0.01
 """Encoder bias during the benchmark [rad]: the wheel settles at −δ·k1/k3, never still."""
@@ -51,8 +52,9 @@ def register(targets: argparse._SubParsersAction) -> None:
     add = parser.add_argument
     add("--duration", type=float, default=10.0, metavar="S", help="seconds per phase (10)")
     add("--browser", action="store_true", help="add a phase with headless Chromium attached")
-    add("--rig", metavar="FILE", type=Path,
-        help="run on this CAN rig instead of the simulated plant (armed, no bias injected)")
+    add("--rig", metavar="FILE|NAME", type=Path,
+        help="run on this CAN rig file, or shipped rig by name "
+        f"({rig_names_text()}), instead of the simulated plant (armed, no bias injected)")
     add("--json", metavar="PATH", help="also write the figures as JSON")
     parser.set_defaults(func=run)
 
