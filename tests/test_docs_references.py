@@ -202,3 +202,15 @@ def test_the_shipped_files_list_names_every_shipped_file():
     section = page.split("## Shipped files", 1)[1].split("\n## ", 1)[0]
     missing = [name for name in shipped if f"`{name}`" not in section]
     assert not missing, f"docs/architecture.md, Shipped files, does not name {missing}"
+
+
+def test_the_readme_is_an_entry_point_that_maps_every_docs_page():
+    # Issue 20: at most 200 lines, one row per docs page, so that a new page is findable
+    # from the front door and the reference stays in docs/.
+    readme = (REPO / "README.md").read_text(encoding="utf-8")
+    assert len(readme.splitlines()) <= 200
+    unmapped = [p.name for p in sorted(DOCS.glob("*.md")) if f"](docs/{p.name})" not in readme]
+    assert not unmapped, f"README.md's map of docs/ lacks {unmapped}"
+    packages = sorted(p.parent.name for p in PACKAGE.glob("*/__init__.py"))
+    unlisted = [name for name in packages if f"rwp_twin/{name}/" not in readme]
+    assert not unlisted, f"README.md's map of the code lacks {unlisted}"
