@@ -6,6 +6,7 @@
 - :mod:`~rwp_twin.identify.fit`: equation-error start, output-error fit, standard errors;
 - :mod:`~rwp_twin.identify.physical`: lumped constants ↔ a docs/design.md §6 parameter set;
 - :mod:`~rwp_twin.identify.validate`: open-loop prediction of held-out logs;
+- :mod:`~rwp_twin.identify.crossval`: refits without each log (or kind) and their predictions;
 - :mod:`~rwp_twin.identify.plot`: measured against predicted traces;
 - :mod:`~rwp_twin.identify.offline`: estimators run offline over a log (``rwp-twin estimate``).
 
