@@ -210,7 +210,7 @@ def physical_rig(tmp_path: Path) -> Path:
         (["chirp", "--wheel-speed-limit", "1e300"],
          "--wheel-speed-limit: 1e+300 rad/s is outside (0, 2000] rad/s"),
         (["chirp", "--wheel-soft", "1e300"], "--wheel-soft: 1e+300 rad/s is outside"),
-        (["chirp", "--stale-limit", "1e300"], "--stale-limit: 1e+300 s is outside (0, 0.25] s"),
+        (["chirp", "--stale-limit", "1e300"], "--stale-limit: 1e+300 s is outside (0, 1] s"),
         (["chirp", "--current-lag", "1e300"], "--current-lag: 1e+300 s is outside (0, 0.05] s"),
         (["steps", "--seed", "-3"], "--seed"),
         (["chirp", "--arm"], "--arm: only with --backend can"),

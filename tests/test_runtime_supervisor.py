@@ -182,7 +182,7 @@ def test_limits_reject_non_positive_values():
     [("max_current", 1e300, "1e+300 A is above the 10000 A"),
      ("tilt_limit", 4.0, "4 rad is above the 3.14159 rad"),
      ("wheel_speed_limit", 1e300, "1e+300 rad/s is above the 2000 rad/s"),
-     ("stale_limit", 1e300, "1e+300 s is above the 0.25 s"),
+     ("stale_limit", 1e300, "1e+300 s is above the 1 s"),
      ("speed_window", 10.0, "10 s is above the 0.25 s")],
 )
 def test_a_limit_beyond_what_is_physical_for_it_is_refused(name, value, bound):

@@ -43,6 +43,7 @@ from rwp_twin.can.registry import NODE_IDS, PROTOCOL_MODULES
 from rwp_twin.can.transport import TIMESTAMP_SOURCES, BusConfig
 from rwp_twin.errors import UserError
 from rwp_twin.params import PRESETS, Params, load_params, preset
+from rwp_twin.runtime.safety_bounds import MAX_STALE_LIMIT
 from rwp_twin.shipped import rig_file, rig_names
 
 PROTOCOLS = tuple(PROTOCOL_MODULES)
@@ -62,8 +63,6 @@ MAX_WATCHDOG = 1.0
 died. The rig preset's pendulum falls with a time constant of 1/√a1 ≈ 0.14 s, so after 1 s
 (seven of them) an unbalanced pendulum is over; a longer watchdog guards nothing, and 65.536 s
 or more does not even fit CANopen's 0x1016 (it wrapped to "off")."""
-MAX_STALE_LIMIT = 1.0
-"""Longest stale cut-off [s]: a reading older than the watchdog is no reading to balance on."""
 MAX_HEARTBEAT_TIMEOUT = 5.0
 """Longest wait for a silent drive's heartbeat while armed [s] (loaded test machines use 2 s)."""
 MAX_STARTUP_TIMEOUT = 60.0

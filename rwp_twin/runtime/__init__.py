@@ -4,7 +4,8 @@ Modules (user documentation: docs/runtime.md):
 
 - :mod:`~rwp_twin.runtime.backend`: the Backend protocol, Measurement, SimBackend;
 - :mod:`~rwp_twin.runtime.supervisor`: safety limits and the only path to the backend;
-  :mod:`~.tilt_band`, the pendulum envelope in which current may flow;
+  :mod:`~.tilt_band`, the pendulum envelope in which current may flow; :mod:`~.safety_bounds`,
+  the largest limits a loop may be given;
 - :mod:`~rwp_twin.runtime.scheduler`: absolute schedule, SCHED_FIFO, gc; :mod:`~.stats`;
 - :mod:`~rwp_twin.runtime.config`: how a loop runs (rate, duration, limits, client policy);
 - :mod:`~rwp_twin.runtime.tunables`: the run-time snapshot, validated and prepared;

@@ -31,6 +31,7 @@ import numpy as np
 
 from rwp_twin.params import MAX_CURRENT, Params
 from rwp_twin.runtime.backend import Backend, Measurement
+from rwp_twin.runtime.safety_bounds import MAX_STALE_LIMIT, MAX_WHEEL_SPEED_LIMIT
 from rwp_twin.runtime.tilt_band import TiltBand
 
 MODE_DISARMED, MODE_ARMED, MODE_ESTOP, MODE_FAULTED = range(4)
@@ -40,12 +41,6 @@ EventSink = Callable[..., None]
 """``emit(kind, what, reason, **details)``: records one event at the current tick."""
 
 
-MAX_WHEEL_SPEED_LIMIT = 2000.0
-"""Highest wheel-speed trip accepted [rad/s] (≈ 19 000 rpm, above the no-load speed of any
-motor a rig of this size carries): a trip beyond it is a trip that never fires."""
-MAX_STALE_LIMIT = 0.25
-"""Oldest measurement a loop may be told to act on [s]: the upright pendulum's time constant
-1/√a1 is ≈ 0.1 s, so a reading older than this says nothing of where it is now."""
 MAX_SPEED_WINDOW = 0.25
 """Longest baseline of the encoder-difference wheel speed [s] (a trip judged on a longer
 average comes too late)."""
