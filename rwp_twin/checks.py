@@ -38,6 +38,13 @@ from rwp_twin.errors import UserError
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 """Largest finite float32 (≈ 3.4e38): what a value sent in a float32 CAN field can be."""
+SIMULATED_RATE = (10.0, 100_000.0)
+"""The rate range [Hz] of a control loop on simulated time (``simulate``, ``region``, a
+study's spec, benchmarks): below 10 Hz a sample period is several times the pendulum's
+fall time constant (about 0.05 s for the rig); above 100 kHz is finer than any rig's
+loop. The real-time loop has its own, narrower range (the scheduler's ``MIN_RATE`` to
+``MAX_RATE``): it has a wall clock to keep."""
+
 MAX_GAIN = 1e6
 """Largest magnitude of any gain accepted (state feedback K [A/rad, A·s/rad], estimator gains).
 At 1e6 A/rad a one-microradian reading already saturates any driver the twin models; larger

@@ -127,6 +127,14 @@ def glue_negative_values(parser: argparse.ArgumentParser, argv: Sequence[str]) -
     return out
 
 
+def check_shared_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """The checks of the shared options (rwp_twin/commands/options.py) of the chosen
+    sub-command, each declared once there, before the command runs."""
+    from rwp_twin.commands.options import check_declared  # the chosen command imported it
+
+    check_declared(parser, args)
+
+
 def check_output_paths(args: argparse.Namespace) -> None:
     """Every sub-command's output paths, before it runs (a long run must not end in "cannot
     write"): ``--json``/``--csv``/``--plot`` files go into an existing, writable folder, a
@@ -148,6 +156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser(raw)
     args = parser.parse_args(glue_negative_values(parser, raw))
     try:
+        check_shared_options(parser, args)
         check_output_paths(args)
         status = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe must show up here, not in the interpreter's exit

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from rwp_twin.bench.loop import RATIO_FLOOR_US
+from rwp_twin.commands import options
 from rwp_twin.commands.common import add_params_options, params_from_args, write_json
 from rwp_twin.dashboard.app import Dashboard
 from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
@@ -49,11 +50,11 @@ def register(targets: argparse._SubParsersAction) -> None:
     parser = targets.add_parser("dashboard", help="dashboard update rates, CPU and loop timing")
     add_params_options(parser)
     add = parser.add_argument
-    add("--duration", type=float, default=10.0, metavar="S", help="seconds per phase (10)")
+    options.add_duration(parser, default=10.0, help="seconds per phase, at least 1 (10)")
     add("--browser", action="store_true", help="add a phase with headless Chromium attached")
-    add("--rig", metavar="FILE", type=Path,
-        help="run on this CAN rig instead of the simulated plant (armed, no bias injected)")
-    add("--json", metavar="PATH", help="also write the figures as JSON")
+    options.add_rig(parser, "run on this CAN rig instead of the simulated plant (armed, no bias "
+                    "injected)")
+    options.add_json(parser, help="also write the figures as JSON")
     parser.set_defaults(func=run)
 
 
@@ -176,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.duration >= 1.0:
         raise UserError(f"--duration: at least 1 s, got {args.duration!r}")
     request = LoopRequest(name=f"bench-dashboard-{os.getpid()}", params=params_from_args(args),
-                          rig=args.rig)
+                          rig=None if args.rig is None else Path(args.rig))
     link = start(request, "sim" if args.rig is None else "can")
     try:
         if args.rig is None:

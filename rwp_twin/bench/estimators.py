@@ -18,6 +18,7 @@ from numba import njit
 
 from rwp_twin.bench.chatter import error_figures, prescribed_motion, quantise, run_estimator
 from rwp_twin.bench.timing import median, time_repeats
+from rwp_twin.commands import options
 from rwp_twin.commands.common import add_params_options, params_from_args
 from rwp_twin.control.lqr import ControllerConfig, control_current
 from rwp_twin.errors import UserError
@@ -144,19 +145,17 @@ def register(targets: argparse._SubParsersAction) -> None:
         "estimators", help="cost of an estimator+controller tick; HOMD chatter figures"
     )
     add_params_options(parser)
-    parser.add_argument("--rate", type=float, default=1000.0, help="sample rate [Hz] (1000)")
+    options.add_simulated_rate(parser, help="sample rate [Hz], 10–100000 (1000)")
     parser.add_argument("--ticks", type=int, default=200_000, help="ticks per timing (200000)")
-    parser.add_argument("--repeats", type=int, default=7, help="timings per figure (7)")
+    options.add_repeats(parser, 7, "timings per figure (7)")
     parser.add_argument("--no-chatter", action="store_true", help="skip the chatter table")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Print the tick costs and, unless --no-chatter, the chatter table."""
-    if not (math.isfinite(args.rate) and args.rate > 0):
-        raise UserError(f"--rate must be positive, got {args.rate!r}")
-    if args.ticks < 100 or args.repeats < 1:
-        raise UserError("--ticks must be >= 100 and --repeats >= 1")
+    if args.ticks < 100:
+        raise UserError(f"--ticks: must be >= 100, got {args.ticks!r}")
     params = params_from_args(args)
     costs = tick_costs(params, 1.0 / args.rate, args.ticks, args.repeats)
     baseline = costs["python baseline (homd euler)"]

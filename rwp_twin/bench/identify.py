@@ -23,8 +23,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rwp_twin.bench.timing import median, time_repeats
+from rwp_twin.commands import options
 from rwp_twin.commands.common import write_json
-from rwp_twin.errors import UserError
 
 if TYPE_CHECKING:
     from rwp_twin.identify.fit import FitResult, Prepared, Simulator
@@ -40,12 +40,12 @@ def register(targets: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--data", nargs="+", default=[str(DEFAULT_DATA)], metavar="FILE|DIR",
                         help="logs to identify jointly (default: the authors' five logs)")
-    parser.add_argument("--repeats", type=int, default=3, help="repeats of the full fit (3)")
+    options.add_repeats(parser, 3, "repeats of the full fit (3)")
     parser.add_argument("--baseline-simulations", type=int, default=3, metavar="N",
                         help="solve_ivp simulations of the whole set to time (3)")
     parser.add_argument("--baseline-full", action="store_true",
                         help="also run the whole solve_ivp fit (minutes)")
-    parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    options.add_json(parser, help="also write the figures as JSON")
     parser.set_defaults(func=run)
 
 
@@ -80,10 +80,7 @@ def run(args: argparse.Namespace) -> int:
     from rwp_twin.identify.physical import lumped_of
     from rwp_twin.params import rig
 
-    if args.repeats < 1:
-        raise UserError("--repeats: must be at least 1")
-    if args.baseline_simulations < 1:
-        raise UserError("--baseline-simulations: must be at least 1")
+    options.check_counts(args, "baseline_simulations")
     logs = read_logs(args.data)
     prior = lumped_of(rig())
     start = time.perf_counter()

@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from rwp_twin.commands import options
 from rwp_twin.commands.backend_options import LoopPlant, add_backend_options, loop_plant
 from rwp_twin.commands.common import add_params_options, write_json
 from rwp_twin.errors import UserError
@@ -40,7 +41,6 @@ from rwp_twin.params import Params
 from rwp_twin.runtime.config import LoopConfig
 from rwp_twin.runtime.lifetime import child_environment
 from rwp_twin.runtime.process import LoopSpec, start_loop_process
-from rwp_twin.runtime.scheduler import validate_rate
 from rwp_twin.runtime.tunables import Tunables
 
 CASES = {
@@ -69,13 +69,13 @@ def register(targets: argparse._SubParsersAction) -> None:
     add_params_options(parser)
     add_backend_options(parser)
     add = parser.add_argument
-    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate (default 1000)")
-    add("--duration", type=float, default=10.0, metavar="S", help="seconds per run (default 10)")
-    add("--repeats", type=int, default=3, help="runs of each case (default 3)")
+    options.add_loop_rate(parser)
+    options.add_duration(parser, default=10.0, help="seconds per run, at least 1 (default 10)")
+    options.add_repeats(parser, 3, "runs of each case (default 3)")
     add("--cases", help="comma-separated; sim: bare,alone,with_reader (default all); "
         "can: bare,alone (default), garbage, kill, freeze")  # fmt: skip
-    add("--rt-priority", type=int, default=50, metavar="N", help="SCHED_FIFO priority; 0: none")
-    add("--json", metavar="PATH", help="also write the figures as JSON")
+    options.add_rt_priority(parser)
+    options.add_json(parser, help="also write the figures as JSON")
     can = parser.add_argument_group("--backend can")
     can.add_argument("--attach", action="store_true",
                      help="use what already serves the rig's bus instead of starting an emulator")
@@ -89,16 +89,8 @@ def register(targets: argparse._SubParsersAction) -> None:
 
 
 def _check(args: argparse.Namespace) -> list[str]:
-    try:
-        validate_rate(args.rate)
-    except ValueError as exc:
-        raise UserError(f"--rate: {exc}") from None
     if not (args.duration >= 1.0):
         raise UserError(f"--duration: at least 1 s, got {args.duration!r}")
-    if args.repeats < 1:
-        raise UserError(f"--repeats: must be >= 1, got {args.repeats!r}")
-    if not (0 <= args.rt_priority <= 99):
-        raise UserError(f"--rt-priority: must be 0–99, got {args.rt_priority!r}")
     _check_can_options(args)
     offered = CASES[args.backend]
     if args.cases is None:

@@ -16,9 +16,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from rwp_twin.bench.timing import median, time_repeats
+from rwp_twin.commands import options
 from rwp_twin.commands.common import add_params_options, params_from_args, write_json
 from rwp_twin.errors import UserError
-from rwp_twin.estimators import ESTIMATOR_NAMES
 
 if TYPE_CHECKING:
     from rwp_twin.region.map import RegionMap
@@ -34,24 +34,20 @@ def register(targets: argparse._SubParsersAction) -> None:
     )
     add_params_options(parser, default="rig")
     add = parser.add_argument
-    add("--estimator", choices=list(ESTIMATOR_NAMES), default="homd-bias",
-        help="estimator of the loop (default homd-bias)")
-    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate (default 1000)")
+    options.add_estimator(parser, default="homd-bias",
+                          help="estimator of the loop (default homd-bias)")
+    options.add_simulated_rate(parser)
     add("--horizon", type=float, default=5.0, metavar="S", help="horizon per cell (default 5)")
-    add("--repeats", type=int, default=5, help="repeats of each early map (default 5)")
+    options.add_repeats(parser, 5, "repeats of each early map (default 5)")
     add("--baseline-repeats", type=int, default=2,
         help="repeats of each full-horizon baseline (default 2)")
-    add("--json", metavar="PATH", help="also write the figures as JSON")
+    options.add_json(parser, help="also write the figures as JSON")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark and print its figures."""
-    for name in ("repeats", "baseline_repeats"):
-        if getattr(args, name) < 1:
-            raise UserError(f"--{name.replace('_', '-')}: must be at least 1")
-    if not (1.0 <= args.rate <= 100_000.0):
-        raise UserError(f"--rate: {args.rate:g} Hz is outside [1, 100000] Hz")
+    options.check_counts(args, "baseline_repeats")
     if not (1.0 < args.horizon <= 60.0):
         raise UserError(f"--horizon: {args.horizon:g} s is outside (1, 60] s")
     figures = measure(args)
@@ -69,10 +65,10 @@ def measure(args: argparse.Namespace) -> dict:
 
     params = params_from_args(args)
     config = ControllerConfig.from_params(params, dt=1.0 / args.rate)
-    options = {"estimator": args.estimator, "rate": args.rate, "horizon": args.horizon,
+    map_options = {"estimator": args.estimator, "rate": args.rate, "horizon": args.horizon,
                "controller": config}
     start = time.perf_counter()
-    catching_map(params, [-0.1, 0.1], [-0.5, 0.5], **options)
+    catching_map(params, [-0.1, 0.1], [-0.5, 0.5], **map_options)
     figures: dict = {"source": args.params or f"preset {args.preset or 'rig'}",
                      "estimator": args.estimator, "rate_hz": args.rate,
                      "horizon_s": args.horizon, "first_call_s": time.perf_counter() - start}
@@ -81,14 +77,14 @@ def measure(args: argparse.Namespace) -> dict:
         theta_dot = np.linspace(-2.0, 2.0, n)
 
         def early(theta: np.ndarray = theta, theta_dot: np.ndarray = theta_dot) -> RegionMap:
-            return catching_map(params, theta, theta_dot, **options)
+            return catching_map(params, theta, theta_dot, **map_options)
 
         def full(theta: np.ndarray = theta, theta_dot: np.ndarray = theta_dot) -> RegionMap:
-            return catching_map(params, theta, theta_dot, early=False, **options)
+            return catching_map(params, theta, theta_dot, early=False, **map_options)
 
         fast = time_repeats(early, args.repeats)
         slow = time_repeats(full, args.baseline_repeats)
-        a, b = catching_map(params, theta, theta_dot, **options), full()
+        a, b = catching_map(params, theta, theta_dot, **map_options), full()
         figures[f"map_{n}x{n}"] = {
             "early_median_s": median(fast),
             "full_horizon_median_s": median(slow),

@@ -16,18 +16,17 @@ Measured in one run, medians over repeats:
 from __future__ import annotations
 
 import argparse
-import math
 
 import numba
 import numpy as np
 
 from rwp_twin.bench.sim_baseline import scipy_closed_loop
 from rwp_twin.bench.timing import median, time_repeats
+from rwp_twin.commands import options
 from rwp_twin.commands.common import add_params_options, params_from_args
 from rwp_twin.control.lqr import ControllerConfig
 from rwp_twin.control.step import ControlStep
-from rwp_twin.errors import UserError
-from rwp_twin.estimators import ESTIMATOR_NAMES, Estimator, make_estimator
+from rwp_twin.estimators import Estimator, make_estimator
 from rwp_twin.params import Params
 from rwp_twin.plant.simulated import SimulatedPlant
 from rwp_twin.sim.batch import run_batch
@@ -42,24 +41,19 @@ def register(targets: argparse._SubParsersAction) -> None:
     parser = targets.add_parser("sim", help="closed-loop step cost and batch throughput")
     add_params_options(parser)
     add = parser.add_argument
-    add("--estimator", choices=list(ESTIMATOR_NAMES), default="homd-bias")
+    options.add_estimator(parser, default="homd-bias")
     add("--discretization", choices=("implicit", "euler"), help="differentiator scheme")
-    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate (default 1000)")
+    options.add_simulated_rate(parser)
     add("--steps", type=int, default=10_000, help="samples per fused run (default 10000)")
     add("--baseline-steps", type=int, default=1000, help="samples per scipy run (default 1000)")
     add("--batch-size", type=int, default=1000, help="scenarios per batch (default 1000)")
     add("--batch-steps", type=int, default=1000, help="samples per scenario (default 1000)")
-    add("--repeats", type=int, default=5, help="timed repeats of each figure (default 5)")
+    options.add_repeats(parser, 5, "timed repeats of each figure (default 5)")
     parser.set_defaults(func=run)
 
 
 def _check(args: argparse.Namespace) -> None:
-    if not (math.isfinite(args.rate) and args.rate > 0):
-        raise UserError(f"--rate: must be a positive number, got {args.rate!r}")
-    for option in ("steps", "baseline_steps", "batch_size", "batch_steps", "repeats"):
-        if getattr(args, option) < 1:
-            name = option.replace("_", "-")
-            raise UserError(f"--{name}: must be >= 1, got {getattr(args, option)!r}")
+    options.check_counts(args, "steps", "baseline_steps", "batch_size", "batch_steps")
 
 
 def _loop(params: Params, estimator: Estimator, dt: float) -> ClosedLoop:

@@ -15,9 +15,9 @@ import time
 import numpy as np
 
 from rwp_twin.bench.timing import median, time_repeats
+from rwp_twin.commands import options
 from rwp_twin.commands.common import add_params_options, params_from_args, write_json
 from rwp_twin.commands.size import DEFAULT_DIAMETERS, parse_diameters
-from rwp_twin.errors import UserError
 from rwp_twin.params import Params
 from rwp_twin.sizing import flywheel_sweep, linear_max_tilt, nonlinear_max_tilt
 from rwp_twin.sizing.reference import reference_max_tilt
@@ -35,7 +35,7 @@ def register(targets: argparse._SubParsersAction) -> None:
         default=DEFAULT_DIAMETERS,
         help=f"the sweep to time (default {DEFAULT_DIAMETERS})",
     )
-    parser.add_argument("--repeats", type=int, default=7, help="repeats of each sweep (default 7)")
+    options.add_repeats(parser, 7, "repeats of each sweep (default 7)")
     parser.add_argument(
         "--baseline-points",
         type=int,
@@ -45,15 +45,13 @@ def register(targets: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--baseline-repeats", type=int, default=3, help="repeats of the baseline (default 3)"
     )
-    parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    options.add_json(parser, help="also write the figures as JSON")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark and print its figures."""
-    for name in ("repeats", "baseline_points", "baseline_repeats"):
-        if getattr(args, name) < 1:
-            raise UserError(f"--{name.replace('_', '-')}: must be at least 1")
+    options.check_counts(args, "baseline_points", "baseline_repeats")
     params = params_from_args(args)
     source = args.params if args.params is not None else f"preset {args.preset or 'design-study'}"
     diameters = parse_diameters(args.diameters)

@@ -32,8 +32,8 @@ from typing import Any
 import numba
 import numpy as np
 
+from rwp_twin.commands import options
 from rwp_twin.commands.common import write_json
-from rwp_twin.errors import UserError
 
 
 def register(targets: argparse._SubParsersAction) -> None:
@@ -41,12 +41,12 @@ def register(targets: argparse._SubParsersAction) -> None:
     parser = targets.add_parser("sweep", help="Dask study throughput vs the bare batch kernel")
     add = parser.add_argument
     add("--scenarios", type=int, default=20_000, help="Monte Carlo draws (default 20000)")
-    add("--duration", type=float, default=2.0, metavar="S", help="horizon (default 2 s)")
-    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate (default 1000)")
+    options.add_duration(parser, default=2.0, help="horizon (default 2 s)")
+    options.add_simulated_rate(parser)
     add("--workers", type=int, default=2, help="Dask workers and batch threads (default 2)")
     add("--chunk-size", type=int, help="scenarios per task (default: about 10^6 steps)")
-    add("--repeats", type=int, default=3, help="alternating runs of each half (default 3)")
-    add("--json", metavar="PATH", help="write the figures as JSON")
+    options.add_repeats(parser, 3, "alternating runs of each half (default 3)")
+    options.add_json(parser, help="write the figures as JSON")
     parser.set_defaults(func=run)
 
 
@@ -91,9 +91,7 @@ def run(args: argparse.Namespace) -> int:
     from rwp_twin.studies.spec import parse_spec
     from rwp_twin.studies.store import merge
 
-    for name in ("scenarios", "workers", "repeats"):
-        if getattr(args, name) < 1:
-            raise UserError(f"--{name}: must be >= 1, got {getattr(args, name)}")
+    options.check_counts(args, "scenarios", "workers")
     data = bench_spec_data(args.scenarios, args.duration, args.rate, args.chunk_size)
     spec = parse_spec(data, "<bench sweep>", Path.cwd())
     scenarios = expand(spec)

@@ -23,6 +23,7 @@ import can
 # The step is the protocols' vocabulary (what DriveProtocol returns), so it lives with them;
 # it is named here too, where the sequence walks it.
 from rwp_twin.can.protocol import FeedbackEvent, StartupStep, StepCheck
+from rwp_twin.errors import UserError
 
 __all__ = ["StartupFailure", "StartupSequence", "StartupStep", "StepCheck"]
 
@@ -42,7 +43,7 @@ class StartupSequence:
 
     def __init__(self, steps: Sequence[StartupStep], timeout: float) -> None:
         if not (math.isfinite(timeout) and timeout > 0):
-            raise ValueError(f"step timeout must be positive, got {timeout!r}")
+            raise UserError(f"step timeout must be positive, got {timeout!r}")
         self.steps = tuple(steps)
         self.timeout = timeout
         self.index = 0

@@ -16,10 +16,10 @@ import sys
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from rwp_twin.commands import options
 from rwp_twin.commands.common import params_from_args
 from rwp_twin.errors import UserError
 from rwp_twin.params import Params
-from rwp_twin.runtime.backend import BACKENDS
 
 if TYPE_CHECKING:  # the CAN stack is imported only when a rig is used
     from rwp_twin.can.rig import Rig
@@ -27,13 +27,10 @@ if TYPE_CHECKING:  # the CAN stack is imported only when a rig is used
 
 def add_backend_options(parser: argparse.ArgumentParser) -> None:
     """``--backend sim|can`` (default sim) and ``--rig FILE``."""
-    parser.add_argument(
-        "--backend", choices=sorted(BACKENDS), default="sim", help="plant to run (default sim)"
-    )
-    parser.add_argument(
-        "--rig",
-        metavar="FILE|NAME",
-        help="rig file of --backend can (hardware/*.toml), or a shipped rig by name "
+    options.add_backend(parser)
+    options.add_rig(
+        parser,
+        "rig file of --backend can (hardware/*.toml), or a shipped rig by name "
         "(emulated-odrive, authors-rig-odrive); the loop then runs with the "
         "rig file's preset or params, and --preset/--params may only repeat them",
     )

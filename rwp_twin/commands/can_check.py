@@ -10,14 +10,16 @@ from __future__ import annotations
 
 import argparse
 
-from rwp_twin import checks
 from rwp_twin.can.canopen.dictionary import state_name
 from rwp_twin.can.inventory import Inventory, check_rig
 from rwp_twin.can.registry import protocol_for
 from rwp_twin.can.rig import Rig, load_rig
 from rwp_twin.can.transport import close_bus, open_bus
+from rwp_twin.commands import options
 from rwp_twin.commands.common import write_json
-from rwp_twin.errors import UserError
+
+MAX_LISTEN = 3600.0
+"""Longest --duration a check listens for [s]."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,12 +27,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "can-check", help="list the nodes on a rig's CAN bus without moving anything"
     )
-    parser.add_argument("--rig", metavar="FILE|NAME", required=True,
-                        help="rig file (hardware/*.toml) or a shipped rig's name")
-    parser.add_argument(
-        "--duration", type=float, default=1.0, metavar="S", help="how long to listen (default 1)"
-    )
-    parser.add_argument("--json", metavar="PATH", help="also write the listing as JSON")
+    options.add_rig(parser, "rig file (hardware/*.toml) or a shipped rig's name", required=True)
+    options.add_duration(parser, default=1.0, help="how long to listen (default 1)",
+                         high=MAX_LISTEN)
+    options.add_json(parser, help="also write the listing as JSON")
     parser.set_defaults(func=run)
 
 
@@ -96,14 +96,10 @@ def _print(rig: Rig, inventory: Inventory) -> None:
         print("ok: every node of the rig file is there, error-free, at its configured rates")
 
 
-MAX_LISTEN = 3600.0
-"""Longest --duration a check listens for [s]."""
 
 
 def run(args: argparse.Namespace) -> int:
     """Listen, print, and return 0 if the rig looks ready, 1 otherwise."""
-    with checks.as_error(UserError):
-        checks.positive("--duration", args.duration, MAX_LISTEN, "s")
     rig = load_rig(args.rig)
     bus = open_bus(rig.bus)
     try:

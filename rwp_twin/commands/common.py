@@ -30,17 +30,6 @@ def check_delay(option: str, samples: int | None, rate: float) -> int:
         raise UserError(f"{exc} samples (at most {MAX_DELAY:g} s at {rate:g} Hz)") from None
 
 
-def check_loop_name(option: str, name: str) -> str:
-    """A loop name that makes valid file and socket names here, else a UserError."""
-    from rwp_twin.runtime.discovery import socket_path  # the runtime only when a loop is used
-
-    try:
-        socket_path(name)
-    except ValueError as exc:
-        raise UserError(f"{option}: {exc}") from None
-    return name
-
-
 def add_mode_options(
     add: Any, *, target_default: float | None = None, margin_default: float | None = None
 ) -> None:
@@ -59,17 +48,6 @@ def add_mode_options(
         help="swing-up target energy factor η, 1 = the orbit through upright (default 1)")
     add("--catch-margin", type=float, default=margin_default, metavar="FRACTION",
         help="fraction of the catching slab kept as margin at the hand-over (default 0.3)")
-
-
-def check_loop_options(args: argparse.Namespace) -> None:
-    """``--rate`` within the runtime's range and ``--name`` a valid loop name, or a UserError."""
-    from rwp_twin.runtime.scheduler import validate_rate
-
-    try:
-        validate_rate(args.rate)
-    except ValueError as exc:
-        raise UserError(f"--rate: {exc}") from None
-    check_loop_name("--name", args.name)
 
 
 def add_params_options(parser: argparse.ArgumentParser, default: str = "design-study") -> None:

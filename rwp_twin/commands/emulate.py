@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import signal
 import sys
@@ -24,7 +23,8 @@ from rwp_twin.can.odrive.emulator import DEFAULT_BUS, EmulatorConfig, OdriveEmul
 from rwp_twin.can.registry import emulator_for
 from rwp_twin.can.rig import Rig, load_rig
 from rwp_twin.can.transport import BusConfig, close_bus, open_bus
-from rwp_twin.commands.common import write_json
+from rwp_twin.commands import options
+from rwp_twin.commands.common import dumps_json, write_json
 from rwp_twin.errors import UserError
 from rwp_twin.params import PRESETS, Params, preset, resolve
 from rwp_twin.runtime.scheduler import gc_paused, request_realtime
@@ -68,8 +68,7 @@ def _hex_int(text: str) -> int:
 
 def _add_bus_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("bus (default: hardware/emulated-odrive.toml's)")
-    group.add_argument("--rig", metavar="FILE|NAME",
-                       help="serve this rig file's (or shipped rig's) nodes, signs and rates")
+    options.add_rig(group, "serve this rig file's (or shipped rig's) nodes, signs and rates")
     group.add_argument(
         "--interface", help=f"python-can interface (default {DEFAULT_BUS.interface})"
     )
@@ -95,7 +94,8 @@ def _add_drive_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--let-fall", action="store_true", help="let the pendulum fall when the axis disarms"
     )
-    group.add_argument("--seed", type=int, help="random seed (sensor noise, drops, garbage)")
+    options.add_seed(group, default=None, help="random seed (sensor noise, drops, garbage)",
+                     high=options.MAX_SEED)
 
 
 def _add_fault_options(parser: argparse.ArgumentParser) -> None:
@@ -139,15 +139,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_bus_options(parser)
     _add_drive_options(parser)
     _add_fault_options(parser)
-    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    parser.add_argument(
-        "--rt-priority",
-        type=int,
-        default=DEFAULT_RT_PRIORITY,
-        metavar="P",
-        help=f"SCHED_FIFO priority to ask for, 0 = normal (default {DEFAULT_RT_PRIORITY})",
-    )
-    parser.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    options.add_duration(parser, default=None, help="stop after S seconds")
+    options.add_rt_priority(parser, default=DEFAULT_RT_PRIORITY)
+    options.add_json(parser, help="write the summary as JSON")
     parser.set_defaults(func=run)
 
 
@@ -174,8 +168,6 @@ MAX_GARBAGE_RATE = 10_000.0
 MAX_KICK_SPEED_FACTOR = 4.0
 """A tap may change the pendulum's speed by at most this many √a1 [rad/s]: twice the speed
 the free pendulum reaches falling from the top (2√a1), a hard knock but still a tap."""
-MAX_SEED = 2**32 - 1
-"""Random seeds as numpy's generators take them everywhere in the project (0..2³²−1)."""
 BITRATES = (10_000, 1_000_000)
 """Classic CAN bit rates [bit/s], as a rig file's ``[bus] bitrate``."""
 
@@ -189,8 +181,6 @@ def _check(args: argparse.Namespace) -> None:
                 checks.in_range(f"--{name}-period", value, MIN_PERIOD, MAX_PERIOD, "s")
         if args.watchdog is not None:
             checks.non_negative("--watchdog", args.watchdog, MAX_PERIOD, "s")
-        if args.duration is not None:
-            checks.positive("--duration", args.duration)
         if args.theta0 is not None:
             checks.in_range("--theta0", args.theta0, -math.pi, math.pi, "rad")
         if args.port is not None:
@@ -203,8 +193,6 @@ def _check(args: argparse.Namespace) -> None:
             checks.whole_number("--error-bits", args.error_bits, 1, 0xFFFF_FFFF)
         if args.bitrate is not None:
             checks.whole_number("--bitrate", args.bitrate, *BITRATES)
-        if args.seed is not None:
-            checks.whole_number("--seed", args.seed, 0, MAX_SEED)
 
 
 def _check_kick(impulse: float, params: Params) -> None:
@@ -285,5 +273,5 @@ def run(args: argparse.Namespace) -> int:
     summary["realtime"] = realtime.message
     if args.json:
         write_json(args.json, summary)
-    print(json.dumps(summary, indent=2))
+    print(dumps_json(summary))
     return 0

@@ -6,10 +6,11 @@ import argparse
 
 import numpy as np
 
+from rwp_twin.commands import options
 from rwp_twin.commands.common import add_params_options, write_json
 from rwp_twin.commands.run import _estimator_options
 from rwp_twin.errors import UserError
-from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
+from rwp_twin.estimators import make_estimator
 from rwp_twin.identify.logs import expand_paths, parse_columns, read_logs, usable_pieces
 from rwp_twin.params import resolve
 
@@ -24,14 +25,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "estimate", help="run an estimator over measured logs against smoothed references"
     )
     parser.add_argument("logs", nargs="+", metavar="FILE|DIR", help="logs (CSV or recordings)")
-    parser.add_argument("--estimator", required=True, choices=list(ESTIMATOR_NAMES))
+    options.add_estimator(parser, required=True)
     parser.add_argument("--estimator-option", action="append", default=[], metavar="KEY=VALUE",
                         help="an estimator constructor option, e.g. gains=7,12 or bias_gain=-0.03")
     add_params_options(parser)
     parser.add_argument("--columns", metavar="MAP", help="column mapping for foreign CSV files")
     parser.add_argument("--settle", type=float, default=DEFAULT_SETTLE, metavar="S",
                         help=f"seconds left out of the RMS at the start ({DEFAULT_SETTLE:g})")
-    parser.add_argument("--json", metavar="PATH", help="write estimates and references as JSON")
+    options.add_json(parser, help="write estimates and references as JSON")
     parser.add_argument("--plot", metavar="PATH.png", help="estimates against the references")
     parser.set_defaults(func=run)
 

@@ -13,16 +13,15 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 from typing import Any
 
 from rwp_twin import checks
+from rwp_twin.commands import options
 from rwp_twin.commands.backend_options import LoopPlant, add_backend_options, loop_plant
-from rwp_twin.commands.common import check_loop_options, write_json
+from rwp_twin.commands.common import write_json
 from rwp_twin.commands.run import _EXIT_BY_SIGNAL, MAX_CURRENT_LAG, format_summary
 from rwp_twin.errors import UserError
-from rwp_twin.estimators import ESTIMATOR_NAMES
 from rwp_twin.experiments.profile import (
     EXPERIMENT_KINDS,
     MAX_BAND_CENTRE,
@@ -64,8 +63,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add = parser.add_argument
     add("--amplitude", type=float, default=_DEFAULTS.amplitude, metavar="A",
         help=f"largest current [A] (default {_DEFAULTS.amplitude:g})")
-    add("--duration", type=float, default=_DEFAULTS.duration, metavar="S",
-        help=f"length from the first armed reading [s] (default {_DEFAULTS.duration:g})")
+    options.add_duration(
+        parser, default=_DEFAULTS.duration, high=MAX_DURATION,
+        help=f"length from the first armed reading [s] (default {_DEFAULTS.duration:g})",
+    )
     add("--f0", type=float, default=_DEFAULTS.f0, metavar="HZ",
         help=f"chirp start frequency (default {_DEFAULTS.f0:g})")
     add("--f1", type=float, default=_DEFAULTS.f1, metavar="HZ",
@@ -76,13 +77,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--push-time", type=float, metavar="S",
         help="free-swing: each half of the doublet push (default: half the hanging "
         "pendulum's period, π/√a1)")
-    add("--seed", type=int, default=0,
-        help="steps: the level sequence; on the simulated plant also its noise (default 0)")
+    options.add_seed(
+        parser, default=0, high=MAX_SEED,
+        help="steps: the level sequence; on the simulated plant also its noise (default 0)",
+    )
     add("--record", metavar="DIR", help="record the run into DIR (must not exist)")
-    add("--json", metavar="PATH", help="write the end-of-run summary as JSON")
-    add("--name", default="experiment", help="name clients attach by (default 'experiment')")
-    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate, 100–2000 (1000)")
-    add("--estimator", choices=list(ESTIMATOR_NAMES), default="homd",
+    options.add_json(parser, help="write the end-of-run summary as JSON")
+    options.add_loop_name(parser, "experiment", "name clients attach by (default 'experiment')")
+    options.add_loop_rate(parser)
+    options.add_estimator(parser, default="homd",
         help="estimator run for telemetry (default homd: the bias observers are stable only "
         "near upright)")
     envelope = parser.add_argument_group("envelope (fixed for the run)")
@@ -110,9 +113,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="initial tilt (default π: hanging at rest)")
     sim.add_argument("--current-lag", type=float, metavar="S", help="current-loop time constant")
     loop = parser.add_argument_group("scheduling")
-    loop.add_argument("--rt-priority", type=int, default=50, metavar="N",
-                      help="SCHED_FIFO priority to ask for, 1–99; 0 = do not ask (default 50)")
-    loop.add_argument("--cpu", type=int, metavar="N", help="pin the loop to CPU N")
+    options.add_rt_priority(loop)
+    options.add_cpu(loop)
     loop.add_argument("--no-status", action="store_true", help="no live status line")
     loop.add_argument("--inject", action="append", default=[], metavar="FAULT@S",
                       help=f"inject a backend fault at loop time S: {', '.join(FAULTS)}")
@@ -120,13 +122,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
-    check_loop_options(args)
     # Every safety quantity has the bound that is physical for it (docs/identification.md,
     # "Running an experiment"): a value of 1e300 must not quietly switch a check off.
     period, nyquist = 1.0 / args.rate, args.rate / 2.0
     positive = {
         "--amplitude": (args.amplitude, MAX_CURRENT, "A"),
-        "--duration": (args.duration, MAX_DURATION, "s"),
         "--f0": (args.f0, math.inf, "Hz"), "--f1": (args.f1, math.inf, "Hz"),
         "--step-time": (args.step_time, MAX_DURATION, "s"),
         "--push-time": (args.push_time, MAX_DURATION, "s"),
@@ -141,7 +141,6 @@ def _check(args: argparse.Namespace) -> None:
         for option, (value, high, unit) in positive.items():
             if value is not None:
                 checks.positive(option, value, high, unit)
-        checks.whole_number("--seed", args.seed, 0, MAX_SEED)
         checks.in_range("--band-centre", args.band_centre, -MAX_BAND_CENTRE, MAX_BAND_CENTRE,
                         "rad")
     if not args.f1 >= args.f0:
@@ -166,11 +165,6 @@ def _check(args: argparse.Namespace) -> None:
             f"--wheel-limit: {args.wheel_limit:g} rad/s must exceed --wheel-soft "
             f"{args.wheel_soft:g} rad/s"
         )
-    cpus = sorted(os.sched_getaffinity(0))
-    if args.cpu is not None and args.cpu not in cpus:
-        raise UserError(f"--cpu: CPU {args.cpu} is not available (this process may use {cpus})")
-    if not (0 <= args.rt_priority <= 99):
-        raise UserError(f"--rt-priority: must be 0–99, got {args.rt_priority!r}")
     if args.theta0 is not None and not (math.isfinite(args.theta0)
                                         and abs(args.theta0) <= math.pi):
         raise UserError(f"--theta0: must be a finite angle within ±π rad, got {args.theta0!r}")

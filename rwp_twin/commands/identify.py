@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from rwp_twin import checks
+from rwp_twin.commands import options
 from rwp_twin.commands.common import add_params_options, write_json
 from rwp_twin.errors import UserError
 from rwp_twin.identify.logs import expand_paths, parse_columns, read_logs, time_unit_hint
@@ -34,7 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="column mapping for foreign CSV files: time=NAME[:UNIT],"
                              "current=...,wheel=...,pendulum=...[,reference=...]")
     parser.add_argument("--out", metavar="PARAMS.toml", help="write the identified parameter file")
-    parser.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    options.add_json(parser, help="write the results as JSON")
     parser.add_argument("--plot", metavar="PATH.png", help="measured against predicted traces")
     parser.add_argument("--validate", nargs="+", default=[], metavar="FILE|DIR",
                         help="held-out logs to predict open loop with the fitted model")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from rwp_twin.commands import options
 from rwp_twin.commands.common import add_params_options, dumps_json, params_from_args
 
 _UNITS = {
@@ -21,7 +22,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``params`` sub-command."""
     parser = subparsers.add_parser("params", help="print resolved and derived parameters")
     add_params_options(parser)
-    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    options.add_json_switch(parser, help="print JSON instead of a table")
     parser.set_defaults(func=run)
 
 

@@ -10,20 +10,15 @@ import time
 import numpy as np
 
 from rwp_twin import checks
+from rwp_twin.commands import options
 from rwp_twin.commands.common import MAX_SPEED, add_params_options, params_from_args, write_json
 from rwp_twin.errors import UserError
-from rwp_twin.estimators import ESTIMATOR_NAMES
 from rwp_twin.sim.metrics import Tolerances
 
-MAX_RATE = 100_000.0
-"""Fastest loop rate accepted [Hz]."""
 MAX_HORIZON = 60.0
 """Longest horizon accepted [s]."""
 MAX_CELLS = 1_000_000
 """Most grid cells one map may ask for."""
-MIN_RATE = 10.0
-"""Slowest loop rate accepted [Hz]: the upright pendulum's time constant is ≈ 0.1 s
-(1/√a1), and a loop sampling it less than once per ~10 of them is no balance loop."""
 MAX_WORK = 1e9
 """Most closed-loop samples (cells × horizon × rate, or draws × (within + hold) × rate) a
 command runs without ``--allow-long``: a few minutes on two cores (≈ 4·10⁶ samples/s on this
@@ -106,9 +101,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_params_options(parser)
     add = parser.add_argument
-    add("--estimator", choices=list(ESTIMATOR_NAMES), default="homd-bias",
-        help="velocity/bias estimator (default: homd-bias)")
-    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate (default 1000)")
+    options.add_estimator(
+        parser, default="homd-bias", help="velocity/bias estimator (default: homd-bias)"
+    )
+    options.add_simulated_rate(parser)
     add("--theta", default="-0.3:0.3:64", metavar="A:B:N",
         help="initial tilts: N values from A to B [rad] (default -0.3:0.3:64)")
     add("--theta-dot", default="-2:2:64", metavar="A:B:N",
@@ -117,7 +113,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="initial wheel speed of every cell (default 0)")
     add("--horizon", type=float, default=5.0, metavar="S",
         help="simulated time per cell (default 5; over the 1 s settling window)")
-    add("--json", metavar="PATH", help="write the map as JSON")
+    options.add_json(parser, help="write the map as JSON")
     add("--plot", metavar="PATH.png", help="draw the map and the catching slab as a PNG")
     add_long_work_options(parser)
     parser.set_defaults(func=run)
@@ -152,7 +148,6 @@ def run(args: argparse.Namespace) -> int:
     params = params_from_args(args)
     window = Tolerances().steady_window
     with checks.as_error(UserError):
-        checks.in_range("--rate", args.rate, MIN_RATE, MAX_RATE, "Hz")
         checks.in_range("--wheel-speed", args.wheel_speed, -MAX_SPEED, MAX_SPEED, "rad/s")
         checks.in_range("--horizon", args.horizon, window, MAX_HORIZON, "s", low_open=True)
     theta = grid("--theta", args.theta)

@@ -12,21 +12,20 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from typing import Any
 
 from rwp_twin import checks
+from rwp_twin.commands import options
 from rwp_twin.commands.backend_options import LoopPlant, add_backend_options, loop_plant
 from rwp_twin.commands.common import (
     add_mode_options,
     add_params_options,
     check_delay,
-    check_loop_options,
     write_json,
 )
 from rwp_twin.errors import UserError
-from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
+from rwp_twin.estimators import estimator_options
 from rwp_twin.params import MAX_LENGTH
 from rwp_twin.runtime.config import CLIENT_POLICIES, MAX_CLIENT_TIMEOUT, LoopConfig
 from rwp_twin.runtime.faults import FAULTS, parse_injection
@@ -51,14 +50,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_params_options(parser)
     add_backend_options(parser)
     add = parser.add_argument
-    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate, 100–2000 (1000)")
-    add("--duration", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
+    options.add_loop_rate(parser)
+    options.add_duration(parser, default=None, help="stop after S seconds (default: Ctrl-C)")
     add("--record", metavar="PATH", help="record the run into directory PATH (must not exist)")
-    add("--json", metavar="PATH", help="write the end-of-run summary as JSON")
-    add("--name", default="default", help="name clients attach by (default 'default')")
+    options.add_json(parser, help="write the end-of-run summary as JSON")
+    options.add_loop_name(parser, "default", "name clients attach by (default 'default')")
     tunables = parser.add_argument_group("tunables (clients may change them while it runs)")
     add = tunables.add_argument
-    add("--estimator", choices=list(ESTIMATOR_NAMES), default="homd-bias", help="(homd-bias)")
+    options.add_estimator(tunables, default="homd-bias", help="(homd-bias)")
     add("--estimator-option", action="append", default=[], metavar="KEY=VALUE",
         help="estimator option, e.g. bias_gain=-0.033 or gains=7,12; repeatable")
     add("--gains", metavar="K1,K2,K3", help="state-feedback gains instead of the LQR design")
@@ -73,7 +72,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_mode_options(add)
     sim = parser.add_argument_group("simulated plant (--backend sim only)")
     sim.add_argument("--theta0", type=float, metavar="RAD", help="initial tilt (0)")
-    sim.add_argument("--seed", type=int, help="noise seed (default: random)")
+    options.add_seed(sim, default=None, help="noise seed (default: random)",
+                     high=options.MAX_SEED)
     sim.add_argument("--current-lag", type=float, metavar="S", help="current-loop time constant")
     sim.add_argument("--delay", type=int, metavar="SAMPLES", help="measurement delay")
     safety = parser.add_argument_group("safety and scheduling (fixed for the run)")
@@ -91,9 +91,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     arming.add_argument(
         "--no-arm", action="store_true", help="start the simulated plant disarmed (a client arms)"
     )
-    add("--rt-priority", type=int, default=50, metavar="N",
-        help="SCHED_FIFO priority to ask for, 1–99; 0 = do not ask (default 50)")
-    add("--cpu", type=int, metavar="N", help="pin the loop to CPU N")
+    options.add_rt_priority(safety)
+    options.add_cpu(safety)
     add("--on-clients-gone", choices=CLIENT_POLICIES, default="keep-balancing",
         help="once every client that attached has been gone for --client-timeout")
     add("--client-timeout", type=float, default=2.0, metavar="S", help="(default 2)")
@@ -195,13 +194,11 @@ def _refuse_sim_only(args: argparse.Namespace) -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
-    check_loop_options(args)
     check_delay("--delay", args.delay, args.rate)
     if args.diameter is not None:
         with checks.as_error(UserError):
             checks.non_negative("--diameter", args.diameter, MAX_LENGTH, "m")
     positive = {
-        "--duration": (args.duration, math.inf, "s"),
         "--tilt-limit": (args.tilt_limit, math.pi, "rad"),
         "--stale-limit": (args.stale_limit, MAX_STALE_LIMIT, "s"),
         "--wheel-speed-limit": (args.wheel_speed_limit, MAX_WHEEL_SPEED_LIMIT, "rad/s"),
@@ -216,11 +213,6 @@ def _check(args: argparse.Namespace) -> None:
     if args.current_lag is not None:
         with checks.as_error(UserError):
             checks.non_negative("--current-lag", args.current_lag, MAX_CURRENT_LAG, "s")
-    cpus = sorted(os.sched_getaffinity(0))
-    if args.cpu is not None and args.cpu not in cpus:
-        raise UserError(f"--cpu: CPU {args.cpu} is not available (this process may use {cpus})")
-    if not (0 <= args.rt_priority <= 99):
-        raise UserError(f"--rt-priority: must be 0–99, got {args.rt_priority!r}")
     if args.theta0 is not None and not (math.isfinite(args.theta0) and abs(args.theta0) < math.pi):
         raise UserError(f"--theta0: must be a finite angle within ±π rad, got {args.theta0!r}")
     if args.backend != "sim":

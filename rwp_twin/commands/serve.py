@@ -7,10 +7,10 @@ import signal
 import threading
 from pathlib import Path
 
-from rwp_twin.commands.common import add_params_options, check_loop_name, params_from_args
+from rwp_twin.commands import options
+from rwp_twin.commands.common import add_params_options, params_from_args
 from rwp_twin.errors import UserError
 from rwp_twin.runtime.lifetime import PARENT_GRACE
-from rwp_twin.runtime.scheduler import validate_rate
 
 DEFAULT_PRESET = "rig"
 """Parameter set of a simulated loop the dashboard starts when none is named."""
@@ -28,19 +28,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "disarmed first) once no client has attached for --loop-grace seconds.",
     )
     add = parser.add_argument
-    add("--backend", choices=("sim", "can"),
-        help="plant to start: sim (default) or can; with a loop already running, must match it")
-    add("--rig", metavar="FILE|NAME", type=Path,
-        help="rig file for the CAN backend (hardware/*.toml) or a shipped rig's name; "
-        "alone it selects --backend can")
+    options.add_backend(parser, default=None,
+                        help="plant to start: sim (default) or can; with a loop already "
+                        "running, must match it")
+    options.add_rig(parser, "rig file for the CAN backend (hardware/*.toml) or a shipped rig's "
+                    "name; alone it selects --backend can")
     # The rig that exists: its 5 A clamp holds about 0.14 rad of tilt, the design study's
     # only 0.048 rad (a bias of a fifth of the slider's range topples that one).
     add_params_options(parser, default=DEFAULT_PRESET)
     add("--host", default="127.0.0.1",
         help="address to listen on (default 127.0.0.1: this machine only)")
     add("--port", type=int, default=8080, help="port (default 8080; the next free one if busy)")
-    add("--name", default="default", help="loop name to attach to or start (default 'default')")
-    add("--rate", type=float, default=1000.0, metavar="HZ", help="rate of a loop it starts")
+    options.add_loop_name(parser, "default", "loop name to attach to or start (default 'default')")
+    options.add_loop_rate(parser, help="rate of a loop it starts, 100–2000 Hz (default 1000)")
     add("--record", metavar="PATH", type=Path, help="record a loop it starts into PATH")
     add("--recordings", metavar="DIR", type=Path, default=Path("recordings"),
         help="folder whose recordings the Replay tab lists (default ./recordings)")
@@ -62,18 +62,14 @@ def run(args: argparse.Namespace) -> int:
 
     if not 0 <= args.port <= 65535:
         raise UserError(f"--port: must be 0–65535, got {args.port}")
-    try:
-        validate_rate(args.rate)
-    except ValueError as exc:
-        raise UserError(f"--rate: {exc}") from None
-    check_loop_name("--name", args.name)
     if not 0.0 <= args.loop_grace <= 86400.0:
         raise UserError(f"--loop-grace: must be 0–86400 s, got {args.loop_grace!r}")
     # A rig file alone means the rig; with --backend sim it is what the Plant folder's
     # backend switch will drive.
     backend = "can" if args.rig is not None and args.backend is None else args.backend
     request = LoopRequest(name=args.name, backend=backend, params=params_from_args(args),
-                          rig=args.rig, record=args.record, rate=args.rate,
+                          rig=None if args.rig is None else Path(args.rig),
+                          record=args.record, rate=args.rate,
                           keep_loop=args.keep_loop, loop_grace=args.loop_grace)
     stop = threading.Event()
     serving = threading.Event()

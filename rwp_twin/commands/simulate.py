@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from rwp_twin import checks
+from rwp_twin.commands import options
 from rwp_twin.commands.common import (
     MAX_SPEED,
     add_mode_options,
@@ -22,7 +23,7 @@ from rwp_twin.commands.region import ProgressLine, add_long_work_options, check_
 from rwp_twin.control.lqr import ControllerConfig
 from rwp_twin.control.swing_up import SwingUpLaw
 from rwp_twin.errors import UserError
-from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
+from rwp_twin.estimators import make_estimator
 from rwp_twin.params import MAX_CPR, Params
 from rwp_twin.runtime.command_handler import MAX_KICK
 from rwp_twin.sim.metrics import LoopMetrics, Tolerances, estimation_errors, loop_metrics
@@ -41,11 +42,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_params_options(parser)
     add = parser.add_argument
-    add(
-        "--estimator",
-        choices=list(ESTIMATOR_NAMES),
-        default="homd-bias",
-        help="velocity/bias estimator (default: homd-bias)",
+    options.add_estimator(
+        parser, default="homd-bias", help="velocity/bias estimator (default: homd-bias)"
     )
     add(
         "--discretization",
@@ -59,9 +57,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--noise", type=float, metavar="STD", help="encoder noise σ [rad] (default: params)")
     add("--pendulum-cpr", type=int, metavar="N", help="pendulum encoder counts/rev (0 = ideal)")
     add("--wheel-cpr", type=int, metavar="N", help="motor encoder counts/rev (0 = ideal)")
-    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate (default 1000)")
-    add("--duration", type=float, default=10.0, metavar="S", help="run length (default 10)")
-    add("--seed", type=int, default=0, help="noise seed (default 0)")
+    options.add_simulated_rate(parser)
+    options.add_duration(parser, default=10.0, help="run length (default 10)")
+    options.add_seed(parser, default=0, help="noise seed (default 0)", high=options.MAX_SEED)
     add(
         "--kick",
         action="append",
@@ -80,7 +78,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--coulomb-pendulum", type=float, default=0.0, metavar="NM", help="pivot Coulomb friction")
     add("--coulomb-wheel", type=float, default=0.0, metavar="NM", help="bearing Coulomb friction")
     add("--gains", metavar="K1,K2,K3", help="state-feedback gains instead of the LQR design")
-    add("--json", metavar="PATH", help="write gains, metrics and time series as JSON")
+    options.add_json(parser, help="write gains, metrics and time series as JSON")
     modes = parser.add_argument_group("controller modes and swing-up (docs/swing-up.md)")
     add = modes.add_argument
     add_mode_options(add, target_default=1.0, margin_default=0.3)
@@ -97,16 +95,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-MAX_RATE = 100_000.0
-"""Fastest headless rate accepted [Hz]: 10 µs samples, far finer than any rig's loop."""
 MAX_SAMPLES = 2_000_000
 """Most samples one run may ask for: its time series then take about 0.5 GB."""
 
 
 def _check(args: argparse.Namespace) -> None:
     with checks.as_error(UserError):
-        checks.positive("--rate", args.rate, MAX_RATE, "Hz")
-        checks.positive("--duration", args.duration)
         samples = args.duration * args.rate
         if samples < 2:
             raise UserError(f"--duration: {args.duration} s at {args.rate} Hz is under 2 samples")

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rwp_twin.commands import options
 from rwp_twin.commands.common import add_params_options, params_from_args, write_json
 from rwp_twin.errors import UserError
 from rwp_twin.params import MAX_LENGTH, Params
@@ -48,7 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="both",
         help="linear (semi-analytic), nonlinear (simulation) or both (default)",
     )
-    parser.add_argument("--json", metavar="PATH", help="write rows and optimum as JSON")
+    options.add_json(parser, help="write rows and optimum as JSON")
     parser.add_argument("--csv", metavar="PATH", help="write the rows as CSV with a header")
     parser.add_argument("--plot", metavar="PATH.png", help="draw the curves as a PNG")
     parser.set_defaults(func=run)

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from rwp_twin.errors import UserError
 from rwp_twin.params import MAX_CURRENT
 
 EXPERIMENT_KINDS = ("chirp", "steps", "free-swing")
@@ -105,29 +106,29 @@ class ExperimentSpec:
 
     def __post_init__(self) -> None:
         if self.kind not in EXPERIMENT_KINDS:
-            raise ValueError(
+            raise UserError(
                 f"experiment kind must be one of {', '.join(EXPERIMENT_KINDS)}, got {self.kind!r}"
             )
         if self.sweep not in SWEEPS:
-            raise ValueError(f"chirp sweep must be log or linear, got {self.sweep!r}")
+            raise UserError(f"chirp sweep must be log or linear, got {self.sweep!r}")
         positive = ("amplitude", "duration", "f0", "f1", "step_time", "push_time")
         for name in positive:
             value = getattr(self, name)
             if not (_is_number(value) and math.isfinite(value) and value > 0):
-                raise ValueError(f"experiment {name} must be a positive number, got {value!r}")
+                raise UserError(f"experiment {name} must be a positive number, got {value!r}")
         bounds = {"amplitude": (MAX_CURRENT, "A"), "duration": (MAX_DURATION, "s"),
                   "step_time": (MAX_DURATION, "s"), "push_time": (MAX_DURATION, "s")}
         for name, (high, unit) in bounds.items():
             if getattr(self, name) > high:
-                raise ValueError(
+                raise UserError(
                     f"experiment {name}: {getattr(self, name):.6g} {unit} is above {high:g} {unit}"
                 )
         if self.f0 < MIN_FREQUENCY:
-            raise ValueError(
+            raise UserError(
                 f"experiment f0: {self.f0:.6g} Hz is below {MIN_FREQUENCY:g} Hz"
             )
         if not self.f1 >= self.f0:
-            raise ValueError(
+            raise UserError(
                 f"chirp f1 ({self.f1:g} Hz) must not be below f0 ({self.f0:g} Hz)"
             )
         for name in ("wheel_soft", "wheel_limit"):
@@ -135,29 +136,29 @@ class ExperimentSpec:
             if value is not None and not (
                 _is_number(value) and math.isfinite(value) and value > 0
             ):
-                raise ValueError(f"experiment {name} must be a positive number, got {value!r}")
+                raise UserError(f"experiment {name} must be a positive number, got {value!r}")
         if (
             self.wheel_soft is not None
             and self.wheel_limit is not None
             and not self.wheel_limit > self.wheel_soft
         ):
-            raise ValueError(
+            raise UserError(
                 f"experiment wheel_limit ({self.wheel_limit:g} rad/s) must exceed wheel_soft "
                 f"({self.wheel_soft:g} rad/s)"
             )
         seed = self.seed
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
-            raise ValueError(f"experiment seed must be a whole number 0…{MAX_SEED}, got {seed!r}")
+            raise UserError(f"experiment seed must be a whole number 0…{MAX_SEED}, got {seed!r}")
         if not isinstance(self.clamped, bool):
-            raise ValueError(f"experiment clamped must be true or false, got {self.clamped!r}")
+            raise UserError(f"experiment clamped must be true or false, got {self.clamped!r}")
         centre = self.band_centre
         if not (_is_number(centre) and math.isfinite(centre) and abs(centre) <= MAX_BAND_CENTRE):
-            raise ValueError(
+            raise UserError(
                 f"experiment band_centre must be an angle within ±2π rad, got {centre!r}"
             )
         width = self.band_half_width
         if not (_is_number(width) and math.isfinite(width) and 0 < width <= math.pi):
-            raise ValueError(f"experiment band_half_width must be in (0, π] rad, got {width!r}")
+            raise UserError(f"experiment band_half_width must be in (0, π] rad, got {width!r}")
 
     def fade(self, wheel_speed_limit: float) -> tuple[float, float]:
         """(wheel_soft, wheel_limit) [rad/s] in force under a supervisor whose wheel-speed
@@ -200,7 +201,7 @@ class ExperimentSpec:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ValueError(f"experiment: unknown key {unknown[0]!r}")
+            raise UserError(f"experiment: unknown key {unknown[0]!r}")
         return cls(**data)
 
 

@@ -6,6 +6,7 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from rwp_twin.errors import UserError
 from rwp_twin.experiments.profile import ExperimentSpec
 from rwp_twin.runtime.scheduler import DEFAULT_SPIN, validate_rate
 from rwp_twin.runtime.supervisor import SafetyLimits
@@ -24,13 +25,13 @@ def check_experiment_timing(spec: ExperimentSpec, rate: float) -> None:
     shorter one is skipped by the sampling and the profile is not the one asked for)."""
     nyquist, period = rate / 2.0, 1.0 / rate
     if spec.kind == "chirp" and spec.f1 > nyquist:
-        raise ValueError(
+        raise UserError(
             f"experiment f1: {spec.f1:.6g} Hz is above the loop's Nyquist frequency "
             f"{nyquist:g} Hz (rate {rate:g} Hz)"
         )
     for name in ("step_time", "push_time"):
         if getattr(spec, name) < period:
-            raise ValueError(
+            raise UserError(
                 f"experiment {name}: {getattr(spec, name):.6g} s is shorter than the loop "
                 f"period {period:g} s (rate {rate:g} Hz)"
             )
@@ -76,27 +77,27 @@ class LoopConfig:
         try:
             validate_rate(self.rate)
         except ValueError as exc:
-            raise ValueError(f"rate: {exc}") from None
+            raise UserError(f"rate: {exc}") from None
         if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(f"duration must be positive, got {self.duration!r}")
+            raise UserError(f"duration must be positive, got {self.duration!r}")
         if not (0 <= self.rt_priority <= 99):
-            raise ValueError(f"rt_priority must be 0–99, got {self.rt_priority!r}")
+            raise UserError(f"rt_priority must be 0–99, got {self.rt_priority!r}")
         if self.on_clients_gone not in CLIENT_POLICIES:
-            raise ValueError(
+            raise UserError(
                 f"on_clients_gone must be one of {', '.join(CLIENT_POLICIES)}, "
                 f"got {self.on_clients_gone!r}"
             )
         missed = self.max_missed_periods
         if isinstance(missed, bool) or not isinstance(missed, int) or missed < 1:
-            raise ValueError(f"max_missed_periods must be a whole number >= 1, got {missed!r}")
+            raise UserError(f"max_missed_periods must be a whole number >= 1, got {missed!r}")
         for name in ("spin", "ring_seconds", "client_timeout"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be positive, got {value!r}")
+                raise UserError(f"{name} must be positive, got {value!r}")
         for name, high in (("spin", self.period), ("ring_seconds", MAX_RING_SECONDS),
                            ("client_timeout", MAX_CLIENT_TIMEOUT)):
             if getattr(self, name) > high:
-                raise ValueError(f"{name}: {getattr(self, name):.6g} s is above {high:g} s")
+                raise UserError(f"{name}: {getattr(self, name):.6g} s is above {high:g} s")
         if self.experiment is not None:
             check_experiment_timing(self.experiment, self.rate)
 

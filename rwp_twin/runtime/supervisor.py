@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from rwp_twin.errors import UserError
 from rwp_twin.params import MAX_CURRENT, Params
 from rwp_twin.runtime.backend import Backend, Measurement
 from rwp_twin.runtime.tilt_band import TiltBand
@@ -77,10 +78,10 @@ class SafetyLimits:
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"safety limit {name} must be a positive number, got {value!r}")
+                raise UserError(f"safety limit {name} must be a positive number, got {value!r}")
             high, unit = LIMIT_BOUNDS[name]
             if value > high:
-                raise ValueError(
+                raise UserError(
                     f"safety limit {name}: {value:.6g} {unit} is above the {high:g} {unit} "
                     "that is physical for it"
                 )

@@ -74,7 +74,7 @@ MAX_FILE_BYTES = 1 << 20
 """Largest spec or parameter file read [bytes] (the shipped examples are about 1 kB)."""
 MAX_DURATION = 3600.0
 """Longest horizon [s]."""
-MIN_RATE, MAX_RATE = 10.0, 100_000.0
+MIN_RATE, MAX_RATE = checks.SIMULATED_RATE
 """Loop rates accepted [Hz]: below 10 Hz a sample period is several times the pendulum's
 fall time constant (about 0.05 s for the rig); above 100 kHz is finer than any rig's loop."""
 MAX_STEPS = 100_000_000
