@@ -117,7 +117,7 @@ def test_parameter_file_and_direct_gains(tmp_path, capsys):
         (["--gains", "1,2"], "--gains"),
         (["--params", "/nonexistent.toml"], "no such parameter file"),
         # The probe's findings: MemoryError, int64 overflow, blame on the wrong field.
-        (["--rate", "1e9"], "--rate: 1e+09 Hz is outside (0, 100000] Hz"),
+        (["--rate", "1e9"], "--rate: 1e+09 Hz is outside [10, 100000] Hz"),
         (["--duration", "1e7"], "more than the 2000000 one run may hold"),
         (["--delay", "1000000000"], "--delay: 1000000000 is outside [0, 1000] samples"),
         (["--wheel-cpr", str(2**63)], f"--wheel-cpr: {2**63} is outside [0, 16777216]"),

@@ -143,7 +143,7 @@ def test_a_fault_in_the_tick_is_reported_once_and_exits_1(tmp_path):
     [
         (["--rate", "50"], "--rate: loop rate 50.0 Hz is outside 100–2000 Hz"),
         (["--rate", "2500"], "outside 100–2000 Hz"),
-        (["--duration", "-1"], "--duration: must be a positive number"),
+        (["--duration", "-1"], "--duration: must be positive"),
         (["--inject", "melt@1"], "--inject: expected FAULT@SECONDS"),
         (["--gains", "1,2"], "--gains: expected 3 comma-separated numbers"),
         (["--estimator-option", "bias_gain"], "--estimator-option: expected KEY=VALUE"),

@@ -97,8 +97,6 @@ def check_simulated_rate(option: str, value: float) -> float:
 
 def _positive_seconds(high: float) -> Check:
     def check(option: str, value: float) -> float:
-        if not (math.isfinite(value) and value > 0):
-            raise UserError(f"{option}: must be a positive number, got {value!r}")
         with checks.as_error(UserError):
             return checks.positive(option, value, high, "s")
 
