@@ -88,9 +88,7 @@ def _add_drive_options(parser: argparse.ArgumentParser) -> None:
         group.add_argument(
             f"--{name}-period", type=float, metavar="S", help=f"{name} message period, 0 = off"
         )
-    group.add_argument(
-        "--theta0", type=float, metavar="RAD", help="where the pendulum is held before arming"
-    )
+    options.add_theta0(group, default=None, help="where the pendulum is held before arming")
     group.add_argument(
         "--let-fall", action="store_true", help="let the pendulum fall when the axis disarms"
     )
@@ -181,8 +179,6 @@ def _check(args: argparse.Namespace) -> None:
                 checks.in_range(f"--{name}-period", value, MIN_PERIOD, MAX_PERIOD, "s")
         if args.watchdog is not None:
             checks.non_negative("--watchdog", args.watchdog, MAX_PERIOD, "s")
-        if args.theta0 is not None:
-            checks.in_range("--theta0", args.theta0, -math.pi, math.pi, "rad")
         if args.port is not None:
             checks.whole_number("--port", args.port, 1, 65535)
         if args.latency is not None:

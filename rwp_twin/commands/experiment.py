@@ -20,7 +20,7 @@ from rwp_twin import checks
 from rwp_twin.commands import options
 from rwp_twin.commands.backend_options import LoopPlant, add_backend_options, loop_plant
 from rwp_twin.commands.common import write_json
-from rwp_twin.commands.run import _EXIT_BY_SIGNAL, MAX_CURRENT_LAG, format_summary
+from rwp_twin.commands.run import _EXIT_BY_SIGNAL, format_summary
 from rwp_twin.errors import UserError
 from rwp_twin.experiments.profile import (
     EXPERIMENT_KINDS,
@@ -35,7 +35,7 @@ from rwp_twin.params import MAX_CURRENT, PRESETS, Params
 from rwp_twin.runtime.config import LoopConfig
 from rwp_twin.runtime.faults import FAULTS, parse_injection
 from rwp_twin.runtime.process import LoopSpec, open_loop
-from rwp_twin.runtime.supervisor import MAX_STALE_LIMIT, MAX_WHEEL_SPEED_LIMIT, SafetyLimits
+from rwp_twin.runtime.supervisor import MAX_WHEEL_SPEED_LIMIT, SafetyLimits
 from rwp_twin.runtime.tunables import Tunables, TunablesError
 
 DEFAULT_PRESET = "rig"
@@ -98,26 +98,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--clamped", action="store_true",
         help="the pendulum is clamped (a vise) at --band-centre: the recording is a clamped "
         "run for identify (a rig only: the simulated and emulated plants cannot be clamped)")
-    add("--wheel-speed-limit", type=float, default=500.0, metavar="RAD/S",
-        help="wheel speed that trips the supervisor (default 500; a rig file may lower it)")
     add("--wheel-soft", type=float, metavar="RAD/S",
         help="wheel speed from which the current is faded (default ¾ of --wheel-limit)")
     add("--wheel-limit", type=float, metavar="RAD/S",
         help="wheel speed where the faded current reaches 0 (default 0.8 of the trip)")
-    add("--stale-limit", type=float, default=0.02, metavar="S",
-        help="oldest measurement acted on (default 0.02)")
+    options.add_loop_safety(
+        envelope, "wheel speed that trips the supervisor (default 500; a rig file may lower it)"
+    )
     add("--arm", action="store_true",
         help="arm a rig on a physical CAN bus: hardware moves only on this explicit choice")
     sim = parser.add_argument_group("simulated plant (--backend sim only)")
-    sim.add_argument("--theta0", type=float, metavar="RAD",
-                     help="initial tilt (default π: hanging at rest)")
-    sim.add_argument("--current-lag", type=float, metavar="S", help="current-loop time constant")
+    options.add_theta0(sim, default=None, help="initial tilt (default π: hanging at rest)")
+    options.add_current_lag(sim, default=None, help="current-loop time constant")
     loop = parser.add_argument_group("scheduling")
     options.add_rt_priority(loop)
     options.add_cpu(loop)
-    loop.add_argument("--no-status", action="store_true", help="no live status line")
-    loop.add_argument("--inject", action="append", default=[], metavar="FAULT@S",
-                      help=f"inject a backend fault at loop time S: {', '.join(FAULTS)}")
+    options.add_loop_process(loop, f"inject a backend fault at loop time S: {', '.join(FAULTS)}")
     parser.set_defaults(func=run)
 
 
@@ -131,11 +127,8 @@ def _check(args: argparse.Namespace) -> None:
         "--step-time": (args.step_time, MAX_DURATION, "s"),
         "--push-time": (args.push_time, MAX_DURATION, "s"),
         "--band-half-width": (args.band_half_width, math.pi, "rad"),
-        "--wheel-speed-limit": (args.wheel_speed_limit, MAX_WHEEL_SPEED_LIMIT, "rad/s"),
         "--wheel-soft": (args.wheel_soft, MAX_WHEEL_SPEED_LIMIT, "rad/s"),
         "--wheel-limit": (args.wheel_limit, MAX_WHEEL_SPEED_LIMIT, "rad/s"),
-        "--stale-limit": (args.stale_limit, MAX_STALE_LIMIT, "s"),
-        "--current-lag": (args.current_lag, MAX_CURRENT_LAG, "s"),
     }  # fmt: skip
     with checks.as_error(UserError):
         for option, (value, high, unit) in positive.items():
@@ -165,9 +158,6 @@ def _check(args: argparse.Namespace) -> None:
             f"--wheel-limit: {args.wheel_limit:g} rad/s must exceed --wheel-soft "
             f"{args.wheel_soft:g} rad/s"
         )
-    if args.theta0 is not None and not (math.isfinite(args.theta0)
-                                        and abs(args.theta0) <= math.pi):
-        raise UserError(f"--theta0: must be a finite angle within ±π rad, got {args.theta0!r}")
     if args.clamped and (args.backend == "sim" or _emulated_bus(args)):
         raise UserError(
             "--clamped: the simulated and emulated plants have no clamp; it is for a rig "

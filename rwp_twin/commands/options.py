@@ -47,6 +47,8 @@ _CHECK = "rwp_twin_check"
 SHARED: frozenset[str] = frozenset({
     "--rate", "--duration", "--rt-priority", "--cpu", "--name", "--backend", "--rig",
     "--json", "--seed", "--repeats", "--estimator",
+    "--stale-limit", "--wheel-speed-limit", "--theta0", "--current-lag", "--no-status",
+    "--inject",
 })  # fmt: skip
 """The option strings only this module may declare."""
 
@@ -60,6 +62,9 @@ loads the control stack (numba, scipy), too slow for ``serve --help`` (a test ke
 the same)."""
 MAX_SEED = 2**32 - 1
 """Largest random seed of a simulated plant or emulator (numpy's seed range, 0..2³²−1)."""
+MAX_CURRENT_LAG = 0.05
+"""Slowest simulated current loop accepted [s]: a drive's current loop settles in
+milliseconds (L/R); 50 ms is already slower than the pendulum's own motion allows."""
 MAX_REPEATS = 1000
 """Most repeats a benchmark accepts (each repeat is a full timed run)."""
 
@@ -135,6 +140,32 @@ def check_repeats(option: str, value: int) -> int:
         raise UserError(f"{option}: must be >= 1, got {value!r}")
     with checks.as_error(UserError):
         return checks.whole_number(option, value, 1, MAX_REPEATS)
+
+
+def _supervisor_limit(name: str, unit: str) -> Check:
+    def check(option: str, value: float) -> float:
+        from rwp_twin.runtime import supervisor  # numpy: only once a loop command runs
+
+        with checks.as_error(UserError):
+            return checks.positive(option, value, getattr(supervisor, name), unit)
+
+    return check
+
+
+def check_theta0(option: str, value: float) -> float:
+    """A simulated or emulated pendulum's initial tilt: a finite angle in [−π, π] rad."""
+    with checks.as_error(UserError):
+        return checks.in_range(option, value, -math.pi, math.pi, "rad")
+
+
+def _current_lag(high: float, zero: bool) -> Check:
+    def check(option: str, value: float) -> float:
+        with checks.as_error(UserError):
+            if zero:
+                return checks.non_negative(option, value, high, "s")
+            return checks.positive(option, value, high, "s")
+
+    return check
 
 
 def check_counts(args: argparse.Namespace, *dests: str) -> None:
@@ -236,6 +267,40 @@ def add_backend(container: Any, default: str | None = "sim", help: str | None = 
 def add_rig(container: Any, help: str, required: bool = False) -> None:
     """``--rig FILE|NAME``: a rig file (hardware/*.toml) or a shipped rig's name."""
     _declare(container, "--rig", None, metavar="FILE|NAME", required=required, help=help)
+
+
+def add_loop_safety(container: Any, wheel_help: str | None = None) -> None:
+    """``--stale-limit S`` and ``--wheel-speed-limit RAD/S`` of a real-time loop's
+    supervisor, each at most its physical bound (``runtime/supervisor.py``)."""
+    _declare(container, "--stale-limit", _supervisor_limit("MAX_STALE_LIMIT", "s"),
+             type=float, default=0.02, metavar="S",
+             help="oldest measurement acted on (default 0.02)")
+    _declare(container, "--wheel-speed-limit",
+             _supervisor_limit("MAX_WHEEL_SPEED_LIMIT", "rad/s"), type=float, default=500.0,
+             metavar="RAD/S",
+             help=wheel_help or "wheel speed that trips the supervisor (default 500)")
+
+
+def add_theta0(container: Any, *, default: float | None, help: str) -> None:
+    """``--theta0 RAD``: the simulated (or emulated) pendulum's initial tilt, within ±π."""
+    _declare(container, "--theta0", check_theta0, type=float, default=default, metavar="RAD",
+             help=help)
+
+
+def add_current_lag(
+    container: Any, *, default: float | None, help: str, high: float = MAX_CURRENT_LAG
+) -> None:
+    """``--current-lag S``: the simulated current loop's time constant, at most ``high``;
+    0 (ideal) only as a given default (a loop's plant: absent is ideal)."""
+    _declare(container, "--current-lag", _current_lag(high, zero=default == 0.0), type=float,
+             default=default, metavar="S", help=help)
+
+
+def add_loop_process(container: Any, inject_help: str) -> None:
+    """``--no-status`` and ``--inject FAULT@S`` of a loop this process runs."""
+    _declare(container, "--no-status", None, action="store_true", help="no live status line")
+    _declare(container, "--inject", None, action="append", default=[], metavar="FAULT@S",
+             help=inject_help)
 
 
 # --- after parsing ---------------------------------------------------------------------

@@ -30,12 +30,8 @@ from rwp_twin.params import MAX_LENGTH
 from rwp_twin.runtime.config import CLIENT_POLICIES, MAX_CLIENT_TIMEOUT, LoopConfig
 from rwp_twin.runtime.faults import FAULTS, parse_injection
 from rwp_twin.runtime.process import LoopSpec, open_loop
-from rwp_twin.runtime.supervisor import MAX_STALE_LIMIT, MAX_WHEEL_SPEED_LIMIT, SafetyLimits
+from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.tunables import Tunables, TunablesError
-
-MAX_CURRENT_LAG = 0.05
-"""Slowest simulated current loop accepted [s]: a drive's current loop settles in
-milliseconds (L/R); 50 ms is already slower than the pendulum's own motion allows."""
 
 _EXIT_BY_SIGNAL = {"stopped by SIGINT": 130, "interrupted (SIGINT)": 130, "stopped by SIGTERM": 143}
 
@@ -71,17 +67,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--diameter", type=float, metavar="M", help="flywheel disk diameter (geometry presets)")
     add_mode_options(add)
     sim = parser.add_argument_group("simulated plant (--backend sim only)")
-    sim.add_argument("--theta0", type=float, metavar="RAD", help="initial tilt (0)")
+    options.add_theta0(sim, default=None, help="initial tilt (0)")
+    options.add_current_lag(sim, default=None, help="current-loop time constant")
     options.add_seed(sim, default=None, help="noise seed (default: random)",
                      high=options.MAX_SEED)
-    sim.add_argument("--current-lag", type=float, metavar="S", help="current-loop time constant")
     sim.add_argument("--delay", type=int, metavar="SAMPLES", help="measurement delay")
     safety = parser.add_argument_group("safety and scheduling (fixed for the run)")
     add = safety.add_argument
-    add("--stale-limit", type=float, default=0.02, metavar="S",
-        help="oldest measurement acted on (default 0.02)")
-    add("--wheel-speed-limit", type=float, default=500.0, metavar="RAD/S",
-        help="wheel speed that trips the supervisor (default 500)")
+    options.add_loop_safety(safety)
     arming = safety.add_mutually_exclusive_group()
     arming.add_argument(
         "--arm", action="store_true",
@@ -96,9 +89,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--on-clients-gone", choices=CLIENT_POLICIES, default="keep-balancing",
         help="once every client that attached has been gone for --client-timeout")
     add("--client-timeout", type=float, default=2.0, metavar="S", help="(default 2)")
-    add("--no-status", action="store_true", help="no live status line")
-    add("--inject", action="append", default=[], metavar="FAULT@S",
-        help=f"inject a backend fault at loop time S: {', '.join(FAULTS)}; repeatable")
+    options.add_loop_process(
+        safety, f"inject a backend fault at loop time S: {', '.join(FAULTS)}; repeatable"
+    )
     parser.set_defaults(func=run)
 
 
@@ -200,21 +193,11 @@ def _check(args: argparse.Namespace) -> None:
             checks.non_negative("--diameter", args.diameter, MAX_LENGTH, "m")
     positive = {
         "--tilt-limit": (args.tilt_limit, math.pi, "rad"),
-        "--stale-limit": (args.stale_limit, MAX_STALE_LIMIT, "s"),
-        "--wheel-speed-limit": (args.wheel_speed_limit, MAX_WHEEL_SPEED_LIMIT, "rad/s"),
         "--client-timeout": (args.client_timeout, MAX_CLIENT_TIMEOUT, "s"),
     }
-    for option, (value, high, unit) in positive.items():
-        if value is not None and not (math.isfinite(value) and value > 0):
-            raise UserError(f"{option}: must be a positive number, got {value!r}")
-        if value is not None:
-            with checks.as_error(UserError):
-                checks.positive(option, value, high, unit)
-    if args.current_lag is not None:
-        with checks.as_error(UserError):
-            checks.non_negative("--current-lag", args.current_lag, MAX_CURRENT_LAG, "s")
-    if args.theta0 is not None and not (math.isfinite(args.theta0) and abs(args.theta0) < math.pi):
-        raise UserError(f"--theta0: must be a finite angle within ±π rad, got {args.theta0!r}")
+    with checks.as_error(UserError):
+        for option, (value, high, unit) in positive.items():
+            checks.positive(option, value, high, unit)
     if args.backend != "sim":
         _refuse_sim_only(args)
 

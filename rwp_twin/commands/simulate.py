@@ -50,7 +50,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=("implicit", "euler"),
         help="differentiator scheme of the HOMD-based estimators (default: theirs)",
     )
-    add("--theta0", type=float, default=0.02, metavar="RAD", help="initial tilt (default 0.02)")
+    options.add_theta0(parser, default=0.02, help="initial tilt (default 0.02)")
     add("--theta-dot0", type=float, default=0.0, metavar="RAD/S", help="initial tilt rate")
     add("--wheel-speed0", type=float, default=0.0, metavar="RAD/S", help="initial wheel speed")
     add("--bias", type=float, metavar="RAD", help="pendulum encoder bias δ (default: params)")
@@ -67,13 +67,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="T:IMPULSE",
         help="angular impulse [N·m·s] on the pendulum at time T [s]; repeatable",
     )
-    add(
-        "--current-lag",
-        type=float,
-        default=0.0,
-        metavar="S",
-        help="current-loop time constant (default 0 = ideal)",
-    )
+    options.add_current_lag(parser, default=0.0, high=MAX_SIMULATED_LAG,
+                            help="current-loop time constant (default 0 = ideal)")
     add("--delay", type=int, metavar="SAMPLES", help="measurement delay (default 0)")
     add("--coulomb-pendulum", type=float, default=0.0, metavar="NM", help="pivot Coulomb friction")
     add("--coulomb-wheel", type=float, default=0.0, metavar="NM", help="bearing Coulomb friction")
@@ -95,6 +90,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+MAX_SIMULATED_LAG = 1.0
+"""Slowest current loop ``simulate`` takes [s]: a headless study may go past a real drive's
+(the loop's limit, options.MAX_CURRENT_LAG, is 0.05 s)."""
 MAX_SAMPLES = 2_000_000
 """Most samples one run may ask for: its time series then take about 0.5 GB."""
 
@@ -109,8 +107,6 @@ def _check(args: argparse.Namespace) -> None:
                 f"--duration: {args.duration:g} s at {args.rate:g} Hz is {samples:.3g} samples, "
                 f"more than the {MAX_SAMPLES} one run may hold"
             )
-        checks.in_range("--theta0", args.theta0, -math.pi, math.pi, "rad",
-                        low_open=True, high_open=True)
         checks.in_range("--theta-dot0", args.theta_dot0, -MAX_SPEED, MAX_SPEED, "rad/s")
         checks.in_range("--wheel-speed0", args.wheel_speed0, -MAX_SPEED, MAX_SPEED, "rad/s")
         if args.bias is not None:
@@ -121,7 +117,6 @@ def _check(args: argparse.Namespace) -> None:
                               ("--wheel-cpr", args.wheel_cpr)):
             if value is not None:
                 checks.whole_number(option, value, 0, MAX_CPR)
-        checks.non_negative("--current-lag", args.current_lag, 1.0, "s")
         check_delay("--delay", args.delay, args.rate)
         if args.swing_gain is not None:
             checks.non_negative("--swing-gain", args.swing_gain, 10.0, "A·s³/rad³")
