@@ -102,3 +102,20 @@ def test_the_backend_names_are_the_runtimes():
     from rwp_twin.runtime.backend import BACKENDS
 
     assert options.BACKEND_NAMES == tuple(sorted(BACKENDS))
+
+
+def test_the_cli_prints_and_writes_json_through_the_one_writer():
+    # emulate printed its summary with a bare json.dumps: a NaN became the invalid token NaN.
+    # bench/loop_workers.py's line is its pipe to the parent process, not user output.
+    from pathlib import Path
+
+    root = Path(options.__file__).parents[1]
+    bare = [
+        f"{path.relative_to(root)}:{number}"
+        for package in ("commands", "bench")
+        for path in sorted((root / package).glob("*.py"))
+        if path.name not in ("common.py", "loop_workers.py")
+        for number, line in enumerate(path.read_text().splitlines(), 1)
+        if "json.dumps(" in line
+    ]
+    assert not bare, f"JSON output not through commands/common.py's writer: {bare}"
