@@ -35,6 +35,7 @@ from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
 from rwp_twin.dashboard.probe import Probe
 from rwp_twin.dashboard.runtime_link import RuntimeLink
 from rwp_twin.errors import UserError
+from rwp_twin.shipped import rig_names_text
 
 BIAS = 0.01
 """Encoder bias during the benchmark [rad]: the wheel settles at −δ·k1/k3, never still."""
@@ -52,7 +53,8 @@ def register(targets: argparse._SubParsersAction) -> None:
     add = parser.add_argument
     options.add_duration(parser, default=10.0, help="seconds per phase, at least 1 (10)")
     add("--browser", action="store_true", help="add a phase with headless Chromium attached")
-    options.add_rig(parser, "run on this CAN rig instead of the simulated plant (armed, no bias "
+    options.add_rig(parser, "run on this CAN rig file, or shipped rig by name "
+                    f"({rig_names_text()}), instead of the simulated plant (armed, no bias "
                     "injected)")
     options.add_json(parser, help="also write the figures as JSON")
     parser.set_defaults(func=run)

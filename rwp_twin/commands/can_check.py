@@ -17,6 +17,7 @@ from rwp_twin.can.rig import Rig, load_rig
 from rwp_twin.can.transport import close_bus, open_bus
 from rwp_twin.commands import options
 from rwp_twin.commands.common import write_json
+from rwp_twin.shipped import rig_names_text
 
 MAX_LISTEN = 3600.0
 """Longest --duration a check listens for [s]."""
@@ -27,7 +28,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "can-check", help="list the nodes on a rig's CAN bus without moving anything"
     )
-    options.add_rig(parser, "rig file (hardware/*.toml) or a shipped rig's name", required=True)
+    options.add_rig(parser, "rig file (hardware/*.toml) or a shipped rig's name "
+                    f"({rig_names_text()})", required=True)
     options.add_duration(parser, default=1.0, help="how long to listen (default 1)",
                          high=MAX_LISTEN)
     options.add_json(parser, help="also write the listing as JSON")

@@ -11,6 +11,7 @@ from rwp_twin.commands import options
 from rwp_twin.commands.common import add_params_options, params_from_args
 from rwp_twin.errors import UserError
 from rwp_twin.runtime.lifetime import PARENT_GRACE
+from rwp_twin.shipped import rig_names_text
 
 DEFAULT_PRESET = "rig"
 """Parameter set of a simulated loop the dashboard starts when none is named."""
@@ -32,7 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="plant to start: sim (default) or can; with a loop already "
                         "running, must match it")
     options.add_rig(parser, "rig file for the CAN backend (hardware/*.toml) or a shipped rig's "
-                    "name; alone it selects --backend can")
+                    f"name ({rig_names_text()}); alone it selects --backend can")
     # The rig that exists: its 5 A clamp holds about 0.14 rad of tilt, the design study's
     # only 0.048 rad (a bias of a fifth of the slider's range topples that one).
     add_params_options(parser, default=DEFAULT_PRESET)
