@@ -13,16 +13,15 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 from typing import Any
 
 from rwp_twin import checks
+from rwp_twin.commands import options
 from rwp_twin.commands.backend_options import LoopPlant, add_backend_options, loop_plant
-from rwp_twin.commands.common import check_loop_options, write_json
-from rwp_twin.commands.run import _EXIT_BY_SIGNAL, MAX_CURRENT_LAG, format_summary
+from rwp_twin.commands.common import write_json
+from rwp_twin.commands.run import _EXIT_BY_SIGNAL, format_summary
 from rwp_twin.errors import UserError
-from rwp_twin.estimators import ESTIMATOR_NAMES
 from rwp_twin.experiments.profile import (
     EXPERIMENT_KINDS,
     MAX_BAND_CENTRE,
@@ -36,7 +35,7 @@ from rwp_twin.params import MAX_CURRENT, PRESETS, Params
 from rwp_twin.runtime.config import LoopConfig
 from rwp_twin.runtime.faults import FAULTS, parse_injection
 from rwp_twin.runtime.process import LoopSpec, open_loop
-from rwp_twin.runtime.supervisor import MAX_STALE_LIMIT, MAX_WHEEL_SPEED_LIMIT, SafetyLimits
+from rwp_twin.runtime.supervisor import MAX_WHEEL_SPEED_LIMIT, SafetyLimits
 from rwp_twin.runtime.tunables import Tunables, TunablesError
 
 DEFAULT_PRESET = "rig"
@@ -64,8 +63,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add = parser.add_argument
     add("--amplitude", type=float, default=_DEFAULTS.amplitude, metavar="A",
         help=f"largest current [A] (default {_DEFAULTS.amplitude:g})")
-    add("--duration", type=float, default=_DEFAULTS.duration, metavar="S",
-        help=f"length from the first armed reading [s] (default {_DEFAULTS.duration:g})")
+    options.add_duration(
+        parser, default=_DEFAULTS.duration, high=MAX_DURATION,
+        help=f"length from the first armed reading [s] (default {_DEFAULTS.duration:g})",
+    )
     add("--f0", type=float, default=_DEFAULTS.f0, metavar="HZ",
         help=f"chirp start frequency (default {_DEFAULTS.f0:g})")
     add("--f1", type=float, default=_DEFAULTS.f1, metavar="HZ",
@@ -76,13 +77,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--push-time", type=float, metavar="S",
         help="free-swing: each half of the doublet push (default: half the hanging "
         "pendulum's period, π/√a1)")
-    add("--seed", type=int, default=0,
-        help="steps: the level sequence; on the simulated plant also its noise (default 0)")
+    options.add_seed(
+        parser, default=0, high=MAX_SEED,
+        help="steps: the level sequence; on the simulated plant also its noise (default 0)",
+    )
     add("--record", metavar="DIR", help="record the run into DIR (must not exist)")
-    add("--json", metavar="PATH", help="write the end-of-run summary as JSON")
-    add("--name", default="experiment", help="name clients attach by (default 'experiment')")
-    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate, 100–2000 (1000)")
-    add("--estimator", choices=list(ESTIMATOR_NAMES), default="homd",
+    options.add_json(parser, help="write the end-of-run summary as JSON")
+    options.add_loop_name(parser, "experiment", "name clients attach by (default 'experiment')")
+    options.add_loop_rate(parser)
+    options.add_estimator(parser, default="homd",
         help="estimator run for telemetry (default homd: the bias observers are stable only "
         "near upright)")
     envelope = parser.add_argument_group("envelope (fixed for the run)")
@@ -95,53 +98,42 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--clamped", action="store_true",
         help="the pendulum is clamped (a vise) at --band-centre: the recording is a clamped "
         "run for identify (a rig only: the simulated and emulated plants cannot be clamped)")
-    add("--wheel-speed-limit", type=float, default=500.0, metavar="RAD/S",
-        help="wheel speed that trips the supervisor (default 500; a rig file may lower it)")
     add("--wheel-soft", type=float, metavar="RAD/S",
         help="wheel speed from which the current is faded (default ¾ of --wheel-limit)")
     add("--wheel-limit", type=float, metavar="RAD/S",
         help="wheel speed where the faded current reaches 0 (default 0.8 of the trip)")
-    add("--stale-limit", type=float, default=0.02, metavar="S",
-        help="oldest measurement acted on (default 0.02)")
+    options.add_loop_safety(
+        envelope, "wheel speed that trips the supervisor (default 500; a rig file may lower it)"
+    )
     add("--arm", action="store_true",
         help="arm a rig on a physical CAN bus: hardware moves only on this explicit choice")
     sim = parser.add_argument_group("simulated plant (--backend sim only)")
-    sim.add_argument("--theta0", type=float, metavar="RAD",
-                     help="initial tilt (default π: hanging at rest)")
-    sim.add_argument("--current-lag", type=float, metavar="S", help="current-loop time constant")
+    options.add_theta0(sim, default=None, help="initial tilt (default π: hanging at rest)")
+    options.add_current_lag(sim, default=None, help="current-loop time constant")
     loop = parser.add_argument_group("scheduling")
-    loop.add_argument("--rt-priority", type=int, default=50, metavar="N",
-                      help="SCHED_FIFO priority to ask for, 1–99; 0 = do not ask (default 50)")
-    loop.add_argument("--cpu", type=int, metavar="N", help="pin the loop to CPU N")
-    loop.add_argument("--no-status", action="store_true", help="no live status line")
-    loop.add_argument("--inject", action="append", default=[], metavar="FAULT@S",
-                      help=f"inject a backend fault at loop time S: {', '.join(FAULTS)}")
+    options.add_rt_priority(loop)
+    options.add_cpu(loop)
+    options.add_loop_process(loop, f"inject a backend fault at loop time S: {', '.join(FAULTS)}")
     parser.set_defaults(func=run)
 
 
 def _check(args: argparse.Namespace) -> None:
-    check_loop_options(args)
     # Every safety quantity has the bound that is physical for it (docs/identification.md,
     # "Running an experiment"): a value of 1e300 must not quietly switch a check off.
     period, nyquist = 1.0 / args.rate, args.rate / 2.0
     positive = {
         "--amplitude": (args.amplitude, MAX_CURRENT, "A"),
-        "--duration": (args.duration, MAX_DURATION, "s"),
         "--f0": (args.f0, math.inf, "Hz"), "--f1": (args.f1, math.inf, "Hz"),
         "--step-time": (args.step_time, MAX_DURATION, "s"),
         "--push-time": (args.push_time, MAX_DURATION, "s"),
         "--band-half-width": (args.band_half_width, math.pi, "rad"),
-        "--wheel-speed-limit": (args.wheel_speed_limit, MAX_WHEEL_SPEED_LIMIT, "rad/s"),
         "--wheel-soft": (args.wheel_soft, MAX_WHEEL_SPEED_LIMIT, "rad/s"),
         "--wheel-limit": (args.wheel_limit, MAX_WHEEL_SPEED_LIMIT, "rad/s"),
-        "--stale-limit": (args.stale_limit, MAX_STALE_LIMIT, "s"),
-        "--current-lag": (args.current_lag, MAX_CURRENT_LAG, "s"),
     }  # fmt: skip
     with checks.as_error(UserError):
         for option, (value, high, unit) in positive.items():
             if value is not None:
                 checks.positive(option, value, high, unit)
-        checks.whole_number("--seed", args.seed, 0, MAX_SEED)
         checks.in_range("--band-centre", args.band_centre, -MAX_BAND_CENTRE, MAX_BAND_CENTRE,
                         "rad")
     if not args.f1 >= args.f0:
@@ -166,14 +158,6 @@ def _check(args: argparse.Namespace) -> None:
             f"--wheel-limit: {args.wheel_limit:g} rad/s must exceed --wheel-soft "
             f"{args.wheel_soft:g} rad/s"
         )
-    cpus = sorted(os.sched_getaffinity(0))
-    if args.cpu is not None and args.cpu not in cpus:
-        raise UserError(f"--cpu: CPU {args.cpu} is not available (this process may use {cpus})")
-    if not (0 <= args.rt_priority <= 99):
-        raise UserError(f"--rt-priority: must be 0–99, got {args.rt_priority!r}")
-    if args.theta0 is not None and not (math.isfinite(args.theta0)
-                                        and abs(args.theta0) <= math.pi):
-        raise UserError(f"--theta0: must be a finite angle within ±π rad, got {args.theta0!r}")
     if args.clamped and (args.backend == "sim" or _emulated_bus(args)):
         raise UserError(
             "--clamped: the simulated and emulated plants have no clamp; it is for a rig "

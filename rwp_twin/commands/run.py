@@ -12,31 +12,26 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from typing import Any
 
 from rwp_twin import checks
+from rwp_twin.commands import options
 from rwp_twin.commands.backend_options import LoopPlant, add_backend_options, loop_plant
 from rwp_twin.commands.common import (
     add_mode_options,
     add_params_options,
     check_delay,
-    check_loop_options,
     write_json,
 )
 from rwp_twin.errors import UserError
-from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
+from rwp_twin.estimators import estimator_options
 from rwp_twin.params import MAX_LENGTH
 from rwp_twin.runtime.config import CLIENT_POLICIES, MAX_CLIENT_TIMEOUT, LoopConfig
 from rwp_twin.runtime.faults import FAULTS, parse_injection
 from rwp_twin.runtime.process import LoopSpec, open_loop
-from rwp_twin.runtime.supervisor import MAX_STALE_LIMIT, MAX_WHEEL_SPEED_LIMIT, SafetyLimits
+from rwp_twin.runtime.supervisor import SafetyLimits
 from rwp_twin.runtime.tunables import Tunables, TunablesError
-
-MAX_CURRENT_LAG = 0.05
-"""Slowest simulated current loop accepted [s]: a drive's current loop settles in
-milliseconds (L/R); 50 ms is already slower than the pendulum's own motion allows."""
 
 _EXIT_BY_SIGNAL = {"stopped by SIGINT": 130, "interrupted (SIGINT)": 130, "stopped by SIGTERM": 143}
 
@@ -51,14 +46,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_params_options(parser)
     add_backend_options(parser)
     add = parser.add_argument
-    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate, 100–2000 (1000)")
-    add("--duration", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
+    options.add_loop_rate(parser)
+    options.add_duration(parser, default=None, help="stop after S seconds (default: Ctrl-C)")
     add("--record", metavar="PATH", help="record the run into directory PATH (must not exist)")
-    add("--json", metavar="PATH", help="write the end-of-run summary as JSON")
-    add("--name", default="default", help="name clients attach by (default 'default')")
+    options.add_json(parser, help="write the end-of-run summary as JSON")
+    options.add_loop_name(parser, "default", "name clients attach by (default 'default')")
     tunables = parser.add_argument_group("tunables (clients may change them while it runs)")
     add = tunables.add_argument
-    add("--estimator", choices=list(ESTIMATOR_NAMES), default="homd-bias", help="(homd-bias)")
+    options.add_estimator(tunables, default="homd-bias", help="(homd-bias)")
     add("--estimator-option", action="append", default=[], metavar="KEY=VALUE",
         help="estimator option, e.g. bias_gain=-0.033 or gains=7,12; repeatable")
     add("--gains", metavar="K1,K2,K3", help="state-feedback gains instead of the LQR design")
@@ -72,16 +67,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--diameter", type=float, metavar="M", help="flywheel disk diameter (geometry presets)")
     add_mode_options(add)
     sim = parser.add_argument_group("simulated plant (--backend sim only)")
-    sim.add_argument("--theta0", type=float, metavar="RAD", help="initial tilt (0)")
-    sim.add_argument("--seed", type=int, help="noise seed (default: random)")
-    sim.add_argument("--current-lag", type=float, metavar="S", help="current-loop time constant")
+    options.add_theta0(sim, default=None, help="initial tilt (0)")
+    options.add_current_lag(sim, default=None, help="current-loop time constant")
+    options.add_seed(sim, default=None, help="noise seed (default: random)",
+                     high=options.MAX_SEED)
     sim.add_argument("--delay", type=int, metavar="SAMPLES", help="measurement delay")
     safety = parser.add_argument_group("safety and scheduling (fixed for the run)")
     add = safety.add_argument
-    add("--stale-limit", type=float, default=0.02, metavar="S",
-        help="oldest measurement acted on (default 0.02)")
-    add("--wheel-speed-limit", type=float, default=500.0, metavar="RAD/S",
-        help="wheel speed that trips the supervisor (default 500)")
+    options.add_loop_safety(safety)
     arming = safety.add_mutually_exclusive_group()
     arming.add_argument(
         "--arm", action="store_true",
@@ -91,15 +84,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     arming.add_argument(
         "--no-arm", action="store_true", help="start the simulated plant disarmed (a client arms)"
     )
-    add("--rt-priority", type=int, default=50, metavar="N",
-        help="SCHED_FIFO priority to ask for, 1–99; 0 = do not ask (default 50)")
-    add("--cpu", type=int, metavar="N", help="pin the loop to CPU N")
+    options.add_rt_priority(safety)
+    options.add_cpu(safety)
     add("--on-clients-gone", choices=CLIENT_POLICIES, default="keep-balancing",
         help="once every client that attached has been gone for --client-timeout")
     add("--client-timeout", type=float, default=2.0, metavar="S", help="(default 2)")
-    add("--no-status", action="store_true", help="no live status line")
-    add("--inject", action="append", default=[], metavar="FAULT@S",
-        help=f"inject a backend fault at loop time S: {', '.join(FAULTS)}; repeatable")
+    options.add_loop_process(
+        safety, f"inject a backend fault at loop time S: {', '.join(FAULTS)}; repeatable"
+    )
     parser.set_defaults(func=run)
 
 
@@ -195,34 +187,17 @@ def _refuse_sim_only(args: argparse.Namespace) -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
-    check_loop_options(args)
     check_delay("--delay", args.delay, args.rate)
     if args.diameter is not None:
         with checks.as_error(UserError):
             checks.non_negative("--diameter", args.diameter, MAX_LENGTH, "m")
     positive = {
-        "--duration": (args.duration, math.inf, "s"),
         "--tilt-limit": (args.tilt_limit, math.pi, "rad"),
-        "--stale-limit": (args.stale_limit, MAX_STALE_LIMIT, "s"),
-        "--wheel-speed-limit": (args.wheel_speed_limit, MAX_WHEEL_SPEED_LIMIT, "rad/s"),
         "--client-timeout": (args.client_timeout, MAX_CLIENT_TIMEOUT, "s"),
     }
-    for option, (value, high, unit) in positive.items():
-        if value is not None and not (math.isfinite(value) and value > 0):
-            raise UserError(f"{option}: must be a positive number, got {value!r}")
-        if value is not None:
-            with checks.as_error(UserError):
-                checks.positive(option, value, high, unit)
-    if args.current_lag is not None:
-        with checks.as_error(UserError):
-            checks.non_negative("--current-lag", args.current_lag, MAX_CURRENT_LAG, "s")
-    cpus = sorted(os.sched_getaffinity(0))
-    if args.cpu is not None and args.cpu not in cpus:
-        raise UserError(f"--cpu: CPU {args.cpu} is not available (this process may use {cpus})")
-    if not (0 <= args.rt_priority <= 99):
-        raise UserError(f"--rt-priority: must be 0–99, got {args.rt_priority!r}")
-    if args.theta0 is not None and not (math.isfinite(args.theta0) and abs(args.theta0) < math.pi):
-        raise UserError(f"--theta0: must be a finite angle within ±π rad, got {args.theta0!r}")
+    with checks.as_error(UserError):
+        for option, (value, high, unit) in positive.items():
+            checks.positive(option, value, high, unit)
     if args.backend != "sim":
         _refuse_sim_only(args)
 

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from rwp_twin import checks
+from rwp_twin.commands import options
 from rwp_twin.commands.common import (
     MAX_SPEED,
     add_mode_options,
@@ -22,7 +23,7 @@ from rwp_twin.commands.region import ProgressLine, add_long_work_options, check_
 from rwp_twin.control.lqr import ControllerConfig
 from rwp_twin.control.swing_up import SwingUpLaw
 from rwp_twin.errors import UserError
-from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
+from rwp_twin.estimators import make_estimator
 from rwp_twin.params import MAX_CPR, Params
 from rwp_twin.runtime.command_handler import MAX_KICK
 from rwp_twin.sim.metrics import LoopMetrics, Tolerances, estimation_errors, loop_metrics
@@ -41,27 +42,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_params_options(parser)
     add = parser.add_argument
-    add(
-        "--estimator",
-        choices=list(ESTIMATOR_NAMES),
-        default="homd-bias",
-        help="velocity/bias estimator (default: homd-bias)",
+    options.add_estimator(
+        parser, default="homd-bias", help="velocity/bias estimator (default: homd-bias)"
     )
     add(
         "--discretization",
         choices=("implicit", "euler"),
         help="differentiator scheme of the HOMD-based estimators (default: theirs)",
     )
-    add("--theta0", type=float, default=0.02, metavar="RAD", help="initial tilt (default 0.02)")
+    options.add_theta0(parser, default=0.02, help="initial tilt (default 0.02)")
     add("--theta-dot0", type=float, default=0.0, metavar="RAD/S", help="initial tilt rate")
     add("--wheel-speed0", type=float, default=0.0, metavar="RAD/S", help="initial wheel speed")
     add("--bias", type=float, metavar="RAD", help="pendulum encoder bias δ (default: params)")
     add("--noise", type=float, metavar="STD", help="encoder noise σ [rad] (default: params)")
     add("--pendulum-cpr", type=int, metavar="N", help="pendulum encoder counts/rev (0 = ideal)")
     add("--wheel-cpr", type=int, metavar="N", help="motor encoder counts/rev (0 = ideal)")
-    add("--rate", type=float, default=1000.0, metavar="HZ", help="loop rate (default 1000)")
-    add("--duration", type=float, default=10.0, metavar="S", help="run length (default 10)")
-    add("--seed", type=int, default=0, help="noise seed (default 0)")
+    options.add_simulated_rate(parser)
+    options.add_duration(parser, default=10.0, help="run length (default 10)")
+    options.add_seed(parser, default=0, help="noise seed (default 0)", high=options.MAX_SEED)
     add(
         "--kick",
         action="append",
@@ -69,18 +67,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="T:IMPULSE",
         help="angular impulse [N·m·s] on the pendulum at time T [s]; repeatable",
     )
-    add(
-        "--current-lag",
-        type=float,
-        default=0.0,
-        metavar="S",
-        help="current-loop time constant (default 0 = ideal)",
-    )
+    options.add_current_lag(parser, default=0.0, high=MAX_SIMULATED_LAG,
+                            help="current-loop time constant (default 0 = ideal)")
     add("--delay", type=int, metavar="SAMPLES", help="measurement delay (default 0)")
     add("--coulomb-pendulum", type=float, default=0.0, metavar="NM", help="pivot Coulomb friction")
     add("--coulomb-wheel", type=float, default=0.0, metavar="NM", help="bearing Coulomb friction")
     add("--gains", metavar="K1,K2,K3", help="state-feedback gains instead of the LQR design")
-    add("--json", metavar="PATH", help="write gains, metrics and time series as JSON")
+    options.add_json(parser, help="write gains, metrics and time series as JSON")
     modes = parser.add_argument_group("controller modes and swing-up (docs/swing-up.md)")
     add = modes.add_argument
     add_mode_options(add, target_default=1.0, margin_default=0.3)
@@ -97,16 +90,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-MAX_RATE = 100_000.0
-"""Fastest headless rate accepted [Hz]: 10 µs samples, far finer than any rig's loop."""
+MAX_SIMULATED_LAG = 1.0
+"""Slowest current loop ``simulate`` takes [s]: a headless study may go past a real drive's
+(the loop's limit, options.MAX_CURRENT_LAG, is 0.05 s)."""
 MAX_SAMPLES = 2_000_000
 """Most samples one run may ask for: its time series then take about 0.5 GB."""
 
 
 def _check(args: argparse.Namespace) -> None:
     with checks.as_error(UserError):
-        checks.positive("--rate", args.rate, MAX_RATE, "Hz")
-        checks.positive("--duration", args.duration)
         samples = args.duration * args.rate
         if samples < 2:
             raise UserError(f"--duration: {args.duration} s at {args.rate} Hz is under 2 samples")
@@ -115,8 +107,6 @@ def _check(args: argparse.Namespace) -> None:
                 f"--duration: {args.duration:g} s at {args.rate:g} Hz is {samples:.3g} samples, "
                 f"more than the {MAX_SAMPLES} one run may hold"
             )
-        checks.in_range("--theta0", args.theta0, -math.pi, math.pi, "rad",
-                        low_open=True, high_open=True)
         checks.in_range("--theta-dot0", args.theta_dot0, -MAX_SPEED, MAX_SPEED, "rad/s")
         checks.in_range("--wheel-speed0", args.wheel_speed0, -MAX_SPEED, MAX_SPEED, "rad/s")
         if args.bias is not None:
@@ -127,7 +117,6 @@ def _check(args: argparse.Namespace) -> None:
                               ("--wheel-cpr", args.wheel_cpr)):
             if value is not None:
                 checks.whole_number(option, value, 0, MAX_CPR)
-        checks.non_negative("--current-lag", args.current_lag, 1.0, "s")
         check_delay("--delay", args.delay, args.rate)
         if args.swing_gain is not None:
             checks.non_negative("--swing-gain", args.swing_gain, 10.0, "A·s³/rad³")
