@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import os
 import statistics
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -237,3 +239,30 @@ def test_a_worker_ignores_ctrl_c_and_runs_at_a_lower_priority():
         assert Path(f"/proc/{pid}/comm").read_text().strip() == "rwp-worker"
     finally:
         worker.close()
+
+
+_FRESH_FORK_SERVER = """
+import os, signal, sys
+from multiprocessing import forkserver
+from rwp_twin.dashboard.worker import GIB, Budget, Worker, ensure_fork_server
+ensure_fork_server()
+server = forkserver._forkserver._forkserver_pid
+os.kill(server, signal.SIGINT)  # as Ctrl-C does, while the server still imports PRELOAD
+worker = Worker("job", Budget(seconds=60.0, memory=2 * GIB))
+worker.run(os.getpid)
+print(forkserver._forkserver._forkserver_pid == server)
+worker.close()
+"""
+
+
+def test_ctrl_c_while_the_fork_server_imports_prints_no_traceback_and_keeps_it():
+    # A fresh interpreter, so that the fork server is started here and not by an earlier test.
+    # The SIGINT is sent right after the server is spawned, while its preload imports (seconds)
+    # run: before the fix the server died of it (or, once past interpreter start-up, printed a
+    # KeyboardInterrupt traceback: seen on `timeout -s INT 20 rwp-twin serve` in the probe
+    # re-run) and the job then ran in a new server.
+    done = subprocess.run([sys.executable, "-c", _FRESH_FORK_SERVER], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "KeyboardInterrupt" not in done.stderr, done.stderr
+    assert done.stdout.strip() == "True", "the job did not run in the fork server that got SIGINT"

@@ -35,6 +35,7 @@ from rwp_twin.dashboard.replay_estimator import ReplayEstimator
 from rwp_twin.dashboard.scene import TwinGeometry, TwinScene, place_camera
 from rwp_twin.dashboard.session import Session
 from rwp_twin.dashboard.telemetry import TelemetryWindow
+from rwp_twin.dashboard.worker import ensure_fork_server
 from rwp_twin.errors import UserError
 from rwp_twin.identify.model import Lumped
 from rwp_twin.identify.physical import lumped_of
@@ -312,6 +313,7 @@ def serve(request: LoopRequest, *, host: str = "127.0.0.1", port: int = 8080,
     On the way out the dashboard stops; a loop it started is stopped too unless
     ``keep_loop`` (a later ``serve`` then re-attaches to it).
     """
+    ensure_fork_server()  # here, in the main thread: see its docstring
     link = connect(request)
     switcher = BackendSwitcher(request)
     try:

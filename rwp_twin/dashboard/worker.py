@@ -80,6 +80,31 @@ def _context() -> Any:
     return context
 
 
+def ensure_fork_server() -> None:
+    """Start the fork server if it is not running; from the main thread, immune to Ctrl-C.
+
+    The server ignores SIGINT only once its preload imports are done (seconds on
+    a busy machine), and a Ctrl-C in the terminal reaches the whole process
+    group: one pressed meanwhile killed the server (or printed a
+    ``KeyboardInterrupt`` traceback from it). A blocked signal mask is not
+    inherited by it (multiprocessing spawns it through ``_posixsubprocess``,
+    which resets the mask), an ignored signal is: so SIGINT is ignored here for
+    the few milliseconds of the spawn. Only the main thread may change a
+    handler; :func:`rwp_twin.dashboard.app.serve` calls this first thing.
+    """
+    from multiprocessing import forkserver
+
+    _context()
+    if threading.current_thread() is not threading.main_thread():
+        forkserver.ensure_running()
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _become_worker(memory: int) -> None:
     """Process-wide settings of a fresh worker (runs first in the child)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -237,6 +262,7 @@ class Worker:
             if self._process is not None and self._process.is_alive():
                 return self._connection, self._process
             context = _context()
+            ensure_fork_server()
             ours, theirs = context.Pipe()
             process = context.Process(target=_worker_main, args=(theirs, self.budget.memory),
                                       name=f"rwp-twin {self.name}", daemon=True)
