@@ -205,6 +205,10 @@ def test_a_rig_with_its_watchdog_arms_without_the_warning(
         (["--bitrate", "-5"], "--bitrate: -5 is outside [10000, 1000000]"),
         (["--seed", "-1"], "--seed: -1 is outside [0, 4294967295]"),
         (["--seed", str(2**32)], "--seed: 4294967296 is outside [0, 4294967295]"),
+        # probe part 2 re-run (K5): the emulator's own check said "drop must be in 0..1"
+        (["--drop", "2"], "--drop: 2 is outside [0, 1]"),
+        (["--drop", "-0.5"], "--drop: -0.5 is outside [0, 1]"),
+        (["--drop", "nan"], "--drop:"),
     ],
 )  # fmt: skip
 def test_emulate_refuses_what_is_not_physical_in_one_line(

@@ -195,6 +195,8 @@ def _check(args: argparse.Namespace) -> None:
             checks.in_range("--theta0", args.theta0, -math.pi, math.pi, "rad")
         if args.port is not None:
             checks.whole_number("--port", args.port, 1, 65535)
+        if args.drop is not None:  # a fraction of the frames
+            checks.in_range("--drop", args.drop, 0.0, 1.0)
         if args.latency is not None:
             checks.non_negative("--latency", args.latency, MAX_LATENCY, "s")
         if args.garbage_rate is not None:
