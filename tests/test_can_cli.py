@@ -111,7 +111,7 @@ def test_can_check_reports_drive_errors(
          "--json: /nonexistent is not an existing directory"),
         (["bench", "size", "--json", "/nonexistent/x.json"], "--json: /nonexistent is not an"),
         (["emulate", "--interface", "sockcan", "--duration", "0.1"], "unknown CAN interface"),
-        (["emulate", "--drop", "1.5", "--duration", "0.1"], "drop must be in 0..1"),
+        (["emulate", "--drop", "1.5", "--duration", "0.1"], "--drop: 1.5 is outside [0, 1]"),
         (["emulate", "--node", "3", "--pendulum-node", "3"], "different node ids"),
         (["emulate", "--rig", "/nonexistent.toml"], "no such rig file"),
         # Probe: nan sent 16 000 heartbeats/s; negatives and --duration -1 passed silently.
