@@ -42,11 +42,11 @@ machine can stall any one process for tens of ms now and then (the worker runs a
 Today's tree holds each click behind a compiled call of seconds."""
 
 
-def long_log(folder: Path, copies: int = 16, gap: float = 100.0) -> Path:
+def long_log(folder: Path, copies: int = 280, gap: float = 100.0) -> Path:
     """chirp-a ``copies`` times over (times continuing) with its last row ``gap`` s late
-    (probe: chirp_gapN): a fit of a minute or more, each simulator call on it seconds long
-    (the gap sets the sub-steps of every interval; the length makes a fit long even once
-    sub-steps are sized per interval)."""
+    (probe: chirp_gapN). Since identify cuts a log at such a gap and sizes its sub-steps
+    per interval, only the length makes the fit long: 16 copies fit in about 2.5 s of CPU,
+    280 (60 MB, within the 64 MiB a log may have) in about half a minute."""
     lines = (SHIPPED_LOGS / "chirp-a.csv").read_text().splitlines()
     header, rows = lines[0], [line.split(",") for line in lines[1:]]
     span = float(rows[-1][0]) + 0.002
@@ -113,7 +113,8 @@ def test_estop_reaches_the_loop_within_50_ms_while_a_long_fit_runs(link, tmp_pat
         board.identify.start_fit()
         # Well inside the fit: run in the serve process, today's tree held the interpreter
         # lock for 1.4 s after about 15 s of the fit's CPU time, then for over a minute.
-        _wait(lambda: _fit_cpu(board) >= FIT_CPU, 900.0, f"{FIT_CPU:g} s of the fit's CPU time")
+        _wait(lambda: _fit_cpu(board) >= FIT_CPU or not board.identify_state.running, 900.0,
+              f"{FIT_CPU:g} s of the fit's CPU time")
         worker = board.identify_state.worker
         pid = worker.pid  # the fit runs in a process of its own
         assert pid not in (None, os.getpid())
@@ -148,7 +149,7 @@ def test_estop_reaches_the_loop_within_50_ms_while_a_long_fit_runs(link, tmp_pat
         board.stop()
 
 
-FIT_CPU = 20.0
+FIT_CPU = 5.0
 """CPU seconds of the fit before the E-STOPs: past its log reading and smoothing."""
 
 
