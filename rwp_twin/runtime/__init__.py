@@ -9,10 +9,11 @@ Modules (user documentation: docs/runtime.md):
 - :mod:`~rwp_twin.runtime.scheduler`: absolute schedule, SCHED_FIFO, gc; :mod:`~.stats`;
 - :mod:`~rwp_twin.runtime.config`: how a loop runs (rate, duration, limits, client policy);
 - :mod:`~rwp_twin.runtime.tunables`: the run-time snapshot, validated and prepared;
-- :mod:`~rwp_twin.runtime.engine`: the tick (ControlStep inside), real time or headless;
-  its parts :mod:`~.mode_band` (tilt band by controller mode), :mod:`~.report` (events,
-  status, summary), :mod:`~.idle` (work between ticks), :mod:`~.command_handler` (what
-  clients may ask, carried out between ticks) and :mod:`~.experiment` (an identification
+- :mod:`~rwp_twin.runtime.engine`: the wiring and the tick (ControlStep inside);
+  its parts :mod:`~.runs` (the life cycle, run in real time or headless),
+  :mod:`~.mode_band` (tilt band by controller mode), :mod:`~.report` (events, status,
+  summary), :mod:`~.idle` (work between ticks), :mod:`~.command_handler` (what clients may
+  ask, carried out between ticks) and :mod:`~.experiment` (an identification
   profile in place of the controller);
 - :mod:`~rwp_twin.runtime.telemetry`: the shared-memory ring over :mod:`~.shm` (segments,
   the directory where loops announce themselves); :mod:`~.events`, the event history;

@@ -12,11 +12,10 @@ runs only when enough slack remains. A command's effect lands at a tick
 boundary, so a tunables snapshot swapped in by one command is in force from
 the very next tick.
 
-Real time (:meth:`LoopEngine.run_realtime`) waits on the :class:`Scheduler`;
-headless (:meth:`LoopEngine.run_headless`, :meth:`LoopEngine.step_headless`)
-steps the same :meth:`LoopEngine.tick` on a virtual clock with no waiting.
-
-The engine wires the parts, runs the tick and the runs; the rest is its parts':
+The engine wires the parts and runs the tick; the rest is its parts':
+:class:`~rwp_twin.runtime.runs.LoopRuns` (the life cycle; real time waits on the
+:class:`Scheduler`, headless steps the same :meth:`LoopEngine.tick` on a virtual
+clock with no waiting),
 :class:`~rwp_twin.runtime.mode_band.ModeBand` (the supervisor's tilt band
 follows the controller's mode), :class:`~rwp_twin.runtime.report.LoopReport`
 (events, stop reason, status, summary) and ``IdleWork``. Each sees the engine
@@ -27,13 +26,9 @@ through a narrow protocol of its own, as the commands do
 from __future__ import annotations
 
 import math
-import sys
 import time
-from collections.abc import Callable
 from dataclasses import asdict, replace
 from typing import Any, TextIO
-
-import numpy as np
 
 from rwp_twin.control.step import ControlStep
 from rwp_twin.control.swing_up import pendulum_energy
@@ -46,21 +41,10 @@ from rwp_twin.runtime.experiment import ExperimentRun
 from rwp_twin.runtime.idle import IdleWork
 from rwp_twin.runtime.mode_band import ModeBand
 from rwp_twin.runtime.report import LoopReport
-from rwp_twin.runtime.scheduler import (
-    RealtimeStatus,
-    Scheduler,
-    gc_paused,
-    pin_to_cpu,
-    request_realtime,
-)
-from rwp_twin.runtime.signals import stop_signals
+from rwp_twin.runtime.runs import LoopRuns
+from rwp_twin.runtime.scheduler import RealtimeStatus, Scheduler
 from rwp_twin.runtime.supervisor import MODE_ARMED, SafetyLimits, Supervisor
-from rwp_twin.runtime.telemetry import (
-    STATE_FAULTED,
-    STATE_RUNNING,
-    STATE_STOPPED,
-    TelemetryWriter,
-)
+from rwp_twin.runtime.telemetry import TelemetryWriter
 from rwp_twin.runtime.tunables import PreparedTunables, Tunables, beyond_limits, tightened_to
 
 
@@ -108,12 +92,9 @@ class LoopEngine:
             backend if isinstance(backend, SimulationControls) else None
         )
         """The backend's simulation controls, when it is a simulated plant."""
-        self.realtime_status = RealtimeStatus(0, False, "headless: no real-time scheduling")
         self._pending: PreparedTunables | None = None
         self._arm_next_tick = config.arm
         self._primed = False
-        self._stopped = False
-        self._realtime = False
         self._index = -1
         self._ticks = 0
         self._t = 0.0
@@ -150,6 +131,18 @@ class LoopEngine:
             status_stream=status_stream,
         )  # fmt: skip
         """The work between ticks: the scheduler's ``idle``."""
+        self.runs = LoopRuns(self)
+        """The life cycle and the two runs (real time, headless)."""
+        self.run_realtime = self.runs.run_realtime
+        """Run on the wall clock until the duration, a shutdown, a signal or a fault."""
+        self.run_headless = self.runs.run_headless
+        """``run_headless(ticks)``: ticks on the virtual clock as fast as the CPU allows."""
+        self.step_headless = self.runs.step_headless
+        """One headless tick on the virtual clock."""
+        self.warm_up = self.runs.warm_up
+        """Load the compiled code before the first real tick."""
+        self.stop = self.runs.stop
+        """``stop(reason)``: zero current, disarm, close the backend; idempotent."""
 
     # --- the tick -----------------------------------------------------------------
 
@@ -259,108 +252,12 @@ class LoopEngine:
         changed = {k: [before_d[k], v] for k, v in after_d.items() if before_d[k] != v}
         self.emit("tunables", "applied", f"snapshot {self.version}", changes=changed)
 
-    # --- runs -----------------------------------------------------------------------
-
-    def step_headless(self) -> None:
-        """One headless tick on the virtual clock (one period after the last); faults stop
-        the loop."""
-        if self.report.stop_reason is not None:
-            raise RuntimeError(f"the loop has stopped: {self.report.stop_reason}")
-        index = self._index + 1
-        # Summed period by period, as the simulated plant sums its clock: the sample
-        # intervals the estimator sees are then the runner's to the last bit.
-        now = 0.0 if index == 0 else self._now + self.period
-        if index == 0:
-            self._start()
-        self._guarded(self.tick, index, now, now, 0.0)
-
-    def run_headless(self, ticks: int) -> dict[str, Any]:
-        """``ticks`` headless ticks as fast as the CPU allows (or until a stop); the summary."""
-        try:
-            report = self.report
-            for _ in range(ticks):
-                if report.stop_reason is not None:
-                    break
-                self.step_headless()
-            self.request_stop("ticks done")
-        finally:
-            self.stop("interrupted")
-        return self.report.summary()
-
-    def run_realtime(self) -> dict[str, Any]:
-        """Run on the wall clock until the duration, a shutdown, a signal or a fault."""
-        config = self.config
-        self._realtime = True
-        self.realtime_status = request_realtime(config.rt_priority)
-        if config.rt_priority > 0 and not self.realtime_status.granted:
-            print(f"rwp-twin loop: {self.realtime_status.message}", file=sys.stderr)
-        if config.cpu is not None:
-            pin_to_cpu(config.cpu)
-        self.warm_up()
-        scheduler = self.scheduler
-        last = None if config.duration is None else round(config.duration * config.rate) - 1
-        report, idle = self.report, self.idle
-        with stop_signals(self.request_stop), gc_paused():
-            origin = scheduler.start()
-            idle.start(origin)
-            self._start()
-            try:
-                while report.stop_reason is None:
-                    index, wake = scheduler.wait(idle)
-                    lateness = wake - scheduler.deadline(index)
-                    self._guarded(self.tick, index, wake, wake - origin, lateness)
-                    if last is not None and index >= last:
-                        self.request_stop("duration reached")
-            except KeyboardInterrupt:
-                self.request_stop("interrupted (SIGINT)")
-            except Exception as exc:  # idle work failed: as unsafe as a failed tick
-                self._fault(exc)
-            finally:
-                self._t = scheduler.clock() - origin
-                self.stop("interrupted")
-        return self.report.summary()
-
-    def warm_up(self) -> None:
-        """Make the first real tick as fast as the others: numba loads compiled code on a
-        function's first call, which takes milliseconds (seconds when it compiles, on a
-        cold cache). :func:`~rwp_twin.runtime.process.open_loop` calls it before the loop
-        announces itself, so that a client that finds the loop gets answers; the run calls
-        it again just before its first tick (cheap by then), for the backend's sake."""
-        prepared = self.prepared
-        spare = ControlStep(prepared.params, prepared.estimator, prepared.controller, self.period)
-        spare.reset(0.0, 0.0)
-        spare.tick(0.0, 0.0, 0.0, np.zeros(5))
-        warm_up = getattr(self.backend, "warm_up", None)
-        if warm_up is not None:
-            warm_up(self.period)
-
-    def _start(self) -> None:
-        self.telemetry.set_state(STATE_RUNNING)
-        self.emit("status", "started", f"loop at {self.config.rate:g} Hz")
-
-    def _guarded(self, tick: Callable[[int, float, float, float], None], *args: Any) -> None:
-        try:
-            tick(*args)
-        except Exception as exc:
-            self._fault(exc)
-
-    def _fault(self, exc: Exception) -> None:
-        """Zero current, disarm, report once, and stop the loop."""
-        self.supervisor.fault(exc)
-        self.report.record_fault(exc)
-
-    def stop(self, reason: str) -> None:
-        """Zero current, disarm, close the backend, write the last row; idempotent."""
-        if self._stopped:
-            return
-        self._stopped = True
-        self.request_stop(reason)
-        self.supervisor.shutdown(self.report.stop_reason or reason)
+    def write_last_row(self, t: float | None) -> None:
+        """After the shutdown: one row at the next index with zero request, at loop time
+        ``t`` [s] (``None``: the index's own time on the virtual clock)."""
         self._index += 1
-        if not self._realtime:
-            self._t = self._index * self.period
+        self._t = self._index * self.period if t is None else t
         self._write_row(self._measurement, 0.0, self.supervisor.current, 0.0, 0.0)
-        self.telemetry.set_state(STATE_FAULTED if self.report.faulted else STATE_STOPPED)
 
     # --- what commands need ----------------------------------------------------------
 
@@ -404,6 +301,11 @@ class LoopEngine:
         record.update(details)
         self.report.events.add(record)
         self.telemetry.event(record)
+
+    @property
+    def realtime_status(self) -> RealtimeStatus:
+        """What the operating system granted of real-time scheduling."""
+        return self.runs.status
 
     # --- what the report reads ------------------------------------------------------
 
