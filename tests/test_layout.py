@@ -25,6 +25,7 @@ LAYERS: list[tuple[str, ...]] = [
     # infrastructure
     ("rwp_twin", "rwp_twin._numba_cache", "rwp_twin.errors", "rwp_twin.checks",
      "rwp_twin.shipped", "rwp_twin.params", "rwp_twin.model", "rwp_twin.options",
+     "rwp_twin.jsonio",
      "rwp_twin.data"),
     ("rwp_twin.plant", "rwp_twin.estimators", "rwp_twin.experiments"),
     ("rwp_twin.control",),

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 from typing import Any
 
 from rwp_twin import checks
 from rwp_twin.errors import UserError
+from rwp_twin.jsonio import dumps_json as dumps_json  # the CLI's callers import it here
+from rwp_twin.jsonio import json_safe
 from rwp_twin.params import PRESETS, Params, resolve
 
 MAX_DELAY = 1.0
@@ -69,26 +70,9 @@ def params_from_args(args: argparse.Namespace) -> Params:
     return resolve(args.preset, args.params)
 
 
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    if hasattr(value, "tolist"):
-        return _json_safe(value.tolist())
-    return value
-
-
 def write_json(path: str | Path, data: Any) -> None:
     """Write ``data`` as JSON (NaN and infinities become null); a bad path is a UserError."""
     try:
-        Path(path).write_text(json.dumps(_json_safe(data), indent=2) + "\n", encoding="utf-8")
+        Path(path).write_text(json.dumps(json_safe(data), indent=2) + "\n", encoding="utf-8")
     except OSError as exc:
         raise UserError(f"{path}: cannot write: {exc.strerror}") from None
-
-
-def dumps_json(data: Any) -> str:
-    """``data`` as indented JSON text with non-finite floats as null."""
-    return json.dumps(_json_safe(data), indent=2)

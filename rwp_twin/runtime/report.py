@@ -13,6 +13,7 @@ from dataclasses import asdict
 from typing import Any, Protocol
 
 from rwp_twin.control.step import ControlStep
+from rwp_twin.jsonio import json_safe
 from rwp_twin.runtime.backend import Backend, Measurement
 from rwp_twin.runtime.channel import CommandServer
 from rwp_twin.runtime.config import LoopConfig
@@ -110,7 +111,7 @@ class LoopReport:
         return {
             "mode": MODE_NAMES[sup.mode],
             "controller_mode": step.mode_name,
-            "balance_start": _json_number(step.balance_start),
+            "balance_start": json_safe(step.balance_start),
             "tick": loop.tick_index,
             "t": loop.t,
             "rate": loop.config.rate,
@@ -189,7 +190,7 @@ class LoopReport:
         return {
             "mode": MODE_NAMES[loop.supervisor.mode],
             "controller_mode": step.mode_name,
-            "balance_start": _json_number(step.balance_start),
+            "balance_start": json_safe(step.balance_start),
             "current": loop.supervisor.current,
             "estimate": estimate,
             "measured": None if m is None else {"theta": m.theta, "wheel_angle": m.wheel_angle},
@@ -197,8 +198,3 @@ class LoopReport:
                 zip(_STATE_NAMES, truth.tolist(), strict=True)
             ),
         }
-
-
-def _json_number(value: float) -> float | None:
-    """A float for JSON, None for NaN (JSON has no NaN)."""
-    return None if math.isnan(value) else value
