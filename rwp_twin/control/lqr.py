@@ -18,6 +18,7 @@ stay there after a fall) are the static LQR with its cut-off.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from types import ModuleType
@@ -213,18 +214,25 @@ class ControllerModel:
     @classmethod
     def from_params(cls, params: Params) -> ControllerModel:
         """The model of ``params`` and its current-input catching slab."""
-        bound = current_catching_bound(params, 1.0)
-        motor = params.motor
-        return cls(
-            a1=params.a1,
-            b1=params.b1,
-            b2=params.b2,
-            torque_constant=motor.torque_constant,
-            resistance=motor.resistance,
-            max_voltage=motor.max_voltage,
-            slab_row=tuple(float(v) for v in bound.row),  # type: ignore[arg-type]
-            slab_reach_per_amp=bound.reach,
-        )
+        return _controller_model(cls, params)
+
+
+@functools.lru_cache(maxsize=8)
+def _controller_model(cls: type[ControllerModel], params: Params) -> ControllerModel:
+    # Cached (params is frozen, so hashable): the slab's Riccati-free bound costs ~0.4 ms,
+    # and the loop process rebuilds the model on every tunables snapshot, between ticks.
+    bound = current_catching_bound(params, 1.0)
+    motor = params.motor
+    return cls(
+        a1=params.a1,
+        b1=params.b1,
+        b2=params.b2,
+        torque_constant=motor.torque_constant,
+        resistance=motor.resistance,
+        max_voltage=motor.max_voltage,
+        slab_row=tuple(float(v) for v in bound.row),  # type: ignore[arg-type]
+        slab_reach_per_amp=bound.reach,
+    )
 
 
 def _mode_code(name: str, names: tuple[str, ...], what: str) -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import inspect
 from typing import Any
 
@@ -33,8 +34,14 @@ ESTIMATOR_CLASSES: dict[str, type[Estimator]] = {
 
 def estimator_options(name: str) -> list[str]:
     """The keyword options ``make_estimator`` accepts for estimator ``name``."""
+    return list(_options(name))
+
+
+@functools.cache
+def _options(name: str) -> tuple[str, ...]:
+    # inspect.signature costs ~0.2 ms; the loop validates tunables between ticks.
     signature = inspect.signature(_estimator_class(name).__init__)
-    return [p for p in signature.parameters if p not in ("self", "params", "dt")]
+    return tuple(p for p in signature.parameters if p not in ("self", "params", "dt"))
 
 
 def make_estimator(name: str, params: Params, dt: float, **options: Any) -> Estimator:

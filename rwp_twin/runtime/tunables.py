@@ -208,12 +208,7 @@ class Tunables:
 
     def replace(self, **changes: Any) -> Tunables:
         """A validated copy with ``changes``; ``estimator_options``/``flywheel`` may be dicts."""
-        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
-        if unknown:
-            raise TunablesError(f"unknown tunable {unknown[0]!r}")
-        for key in ("estimator_options", "flywheel"):
-            if isinstance(changes.get(key), Mapping):
-                changes[key] = tuple(changes[key].items())
+        changes = _known(changes)
         if "estimator" in changes and "estimator_options" not in changes:
             if changes["estimator"] != self.estimator:
                 changes["estimator_options"] = ()
@@ -235,7 +230,23 @@ class Tunables:
         """Validated tunables from :meth:`to_dict` data; unknown keys are rejected."""
         if not isinstance(data, Mapping):
             raise TunablesError(f"tunables must be an object, got {data!r}")
-        return cls().replace(**dict(data))
+        # One validation, not two: cls().replace(...) would check the defaults first.
+        return cls(**_known(dict(data)))
+
+
+_FIELDS = frozenset(f.name for f in dataclasses.fields(Tunables))
+
+
+def _known(changes: dict[str, Any]) -> dict[str, Any]:
+    """``changes`` of tunables with mappings as the pairs the fields hold; an unknown name is
+    a TunablesError."""
+    unknown = sorted(set(changes) - _FIELDS)
+    if unknown:
+        raise TunablesError(f"unknown tunable {unknown[0]!r}")
+    for key in ("estimator_options", "flywheel"):
+        if isinstance(changes.get(key), Mapping):
+            changes[key] = tuple(changes[key].items())
+    return changes
 
 
 def _flywheel_overrides(value: Any) -> tuple[tuple[str, float | None], ...]:
@@ -377,7 +388,9 @@ def lqr_deviation(
     k = np.asarray(gains, dtype=float)
     closed = phi - np.outer(gamma, k)
     cost = np.diag(q) + r * np.outer(k, k)
-    lyapunov = np.eye(9) - np.kron(closed.T, closed.T)
+    at = closed.T
+    # kron(Aᵀ, Aᵀ) written out: np.kron's generic path costs more than the solve.
+    lyapunov = np.eye(9) - (at[:, None, :, None] * at[None, :, None, :]).reshape(9, 9)
     try:
         p = np.linalg.solve(lyapunov, cost.reshape(-1)).reshape(3, 3)
     except np.linalg.LinAlgError:
