@@ -146,3 +146,23 @@ def test_the_printed_true_state_says_it_is_from_before_the_exit_zero() -> None:
     text = format_summary(engine.run_headless(5))
     line = next(x for x in text.splitlines() if "θ̇r" in x and "I " in x and "true" in x)
     assert line.startswith("  true at the last reading (before the exit's zero current): θ ")
+
+
+@pytest.mark.parametrize(("estimator", "has_bias"), [("finite-difference", False),
+                                                     ("homd-bias", True)])
+def test_the_final_line_names_a_bias_only_for_an_estimator_that_has_one(
+    estimator: str, has_bias: bool
+) -> None:
+    """Review E7: the summary's final line read "bias nan rad" for an estimator without a
+    bias state; it says so instead, and prints the bias of one that has it."""
+    from rwp_twin.commands.run import format_summary
+
+    params = design_study()
+    backend = SimBackend(params, theta0=0.01, fixed_step=PERIOD, rng_seed=1)
+    prepared = prepare(Tunables.defaults(params, estimator=estimator), params, PERIOD)
+    engine = LoopEngine(params, backend, prepared, LoopConfig(rate=RATE))
+    text = format_summary(engine.run_headless(20))
+    final = next(x for x in text.splitlines() if x.startswith("  final:"))
+    assert "nan" not in final.lower(), final
+    assert (", bias " in final) is has_bias, final
+    assert ("no bias state" in final) is not has_bias, final

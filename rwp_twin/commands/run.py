@@ -314,7 +314,7 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"{_balance_note(final.get('balance_start'))}, current {final['current']:+.3f} A; "
         f"estimate θ "
         f"{est['theta']:+.5f} rad, θ̇ {est['theta_dot']:+.4f} rad/s, θ̇r "
-        f"{est['wheel_speed']:+.3f} rad/s, bias {est['bias']:+.5f} rad"
+        f"{est['wheel_speed']:+.3f} rad/s{_bias_note(est['bias'])}"
     )
     truth = final["true_state"]
     if truth is not None:
@@ -345,3 +345,11 @@ def _bus_lines(backend: dict[str, Any], ticks: int) -> list[str]:
         f"  round trip [µs]: p50 {rtt['p50']:.0f}  p99 {rtt['p99']:.0f}  ({rtt['samples']} "
         f"commands); feedback age [µs]: p50 {age['p50']:.0f}  p99 {age['p99']:.0f}",
     ]
+
+
+def _bias_note(bias: float | None) -> str:
+    """The estimate's bias for the summary; nothing for an estimator that has none (NaN, or
+    None once through JSON), so no line reads "bias nan"."""
+    if bias is None or math.isnan(bias):
+        return " (this estimator has no bias state)"
+    return f", bias {bias:+.5f} rad"
