@@ -214,16 +214,16 @@ class ControllerModel:
     @classmethod
     def from_params(cls, params: Params) -> ControllerModel:
         """The model of ``params`` and its current-input catching slab."""
-        return _controller_model(cls, params)
+        return _controller_model(params)
 
 
 @functools.lru_cache(maxsize=8)
-def _controller_model(cls: type[ControllerModel], params: Params) -> ControllerModel:
+def _controller_model(params: Params) -> ControllerModel:
     # Cached (params is frozen, so hashable): the slab's Riccati-free bound costs ~0.4 ms,
     # and the loop process rebuilds the model on every tunables snapshot, between ticks.
     bound = current_catching_bound(params, 1.0)
     motor = params.motor
-    return cls(
+    return ControllerModel(
         a1=params.a1,
         b1=params.b1,
         b2=params.b2,
