@@ -128,6 +128,42 @@ class Sensors:
     """Standard deviation of Gaussian noise on both measured angles [rad]."""
 
 
+UNCERTAINTY_NAMES = (
+    "a1",
+    "b1",
+    "b2",
+    "pendulum_viscous",
+    "pendulum_coulomb",
+    "wheel_viscous",
+    "wheel_coulomb",
+)
+"""The lumped constants an ``[uncertainty]`` table may name (rwp_twin.identify.model's
+LUMPED_NAMES; a test holds them equal, since this layer may not import identify)."""
+SYMMETRY_TOLERANCE = 1e-9
+"""|C_ij − C_ji| allowed, relative to √(C_ii·C_jj): a covariance written with 17 digits
+(repr) reads back exactly, and an edited one off by rounding only is still accepted."""
+PSD_TOLERANCE = 1e-9
+"""Smallest eigenvalue allowed, relative to the largest: round-off of a rank-deficient
+but valid covariance is about 1e-16 of it; anything more negative is no covariance."""
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """The fitted constants' covariance: the ``[uncertainty]`` table ``identify --out``
+    writes (docs/design.md §6). Tuples, so that a Params stays hashable and comparable."""
+
+    names: tuple[str, ...]
+    """Lumped constants, in the order of the rows (some of :data:`UNCERTAINTY_NAMES`)."""
+    values: tuple[float, ...]
+    """Their fitted values (units as the fit's: 1/s², rad/(s²·A), 1/s, rad/s²)."""
+    covariance: tuple[tuple[float, ...], ...]
+    """Covariance of the constants, row i and column j in the units of names i and j."""
+
+    def stderr(self) -> dict[str, float]:
+        """Standard error per constant (√ of the diagonal)."""
+        return {n: math.sqrt(self.covariance[i][i]) for i, n in enumerate(self.names)}
+
+
 @dataclass(frozen=True)
 class Params:
     """A complete rig description and the constants derived from it."""
@@ -138,6 +174,8 @@ class Params:
     sensors: Sensors = field(default_factory=Sensors)
     gravity: float = GRAVITY
     """g [m/s²]."""
+    uncertainty: Uncertainty | None = None
+    """The identified constants' covariance, when the file has an ``[uncertainty]`` table."""
 
     @property
     def rotor_inertia(self) -> float:
@@ -201,13 +239,20 @@ class Params:
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved parameters as nested plain data, sections as in a parameter file."""
-        return {
+        data: dict[str, Any] = {
             "pendulum": dataclasses.asdict(self.pendulum),
             "flywheel": dataclasses.asdict(self.flywheel),
             "motor": dataclasses.asdict(self.motor),
             "sensors": dataclasses.asdict(self.sensors),
             "gravity": self.gravity,
         }
+        if self.uncertainty is not None:
+            data["uncertainty"] = {
+                "names": list(self.uncertainty.names),
+                "values": list(self.uncertainty.values),
+                "covariance": [list(row) for row in self.uncertainty.covariance],
+            }
+        return data
 
 
 # --- file format --------------------------------------------------------------
@@ -301,11 +346,11 @@ def params_from_dict(data: dict[str, Any], where: str = "<parameters>") -> Param
     ``where`` names the source (a file path) in error messages. A top-level
     ``gravity`` key [m/s²] is accepted besides the four sections.
     """
-    unknown = sorted(set(data) - set(_SECTIONS) - {"gravity"})
+    unknown = sorted(set(data) - set(_SECTIONS) - {"gravity", "uncertainty"})
     if unknown:
         raise ParameterError(
             f"{where}: [{unknown[0]}]: unknown section (expected one of "
-            f"{', '.join(_SECTIONS)}, or the key gravity)"
+            f"{', '.join(_SECTIONS)}, uncertainty, or the key gravity)"
         )
     for section in _REQUIRED_SECTIONS:
         if section not in data:
@@ -327,9 +372,77 @@ def params_from_dict(data: dict[str, Any], where: str = "<parameters>") -> Param
         values = {key: check_value(where, section, key, value) for key, value in table.items()}
         built[section] = cls(**values)
     gravity = check_value(where, "", "gravity", data.get("gravity", GRAVITY))
-    params = Params(gravity=float(gravity), **built)
+    uncertainty = uncertainty_from_dict(data["uncertainty"], where) \
+        if "uncertainty" in data else None
+    params = Params(gravity=float(gravity), uncertainty=uncertainty, **built)
     validate(params, where)
     return params
+
+
+_UNCERTAINTY_KEYS = ("names", "values", "covariance")
+
+
+def uncertainty_from_dict(table: Any, where: str = "<parameters>") -> Uncertainty:
+    """The ``[uncertainty]`` table checked: known, distinct names; as many finite values;
+    a square, symmetric, positive semi-definite covariance of that size. ParameterError
+    names the file, the key and what is wrong, in one line."""
+    label = f"{where}: [uncertainty]"
+    if not isinstance(table, dict):
+        raise ParameterError(f"{label}: expected a table, got {table!r}")
+    for key in table:
+        if key not in _UNCERTAINTY_KEYS:
+            raise ParameterError(f"{label} {key}: unknown key (expected one of "
+                                 f"{', '.join(_UNCERTAINTY_KEYS)})")
+    for key in _UNCERTAINTY_KEYS:
+        if key not in table:
+            raise ParameterError(f"{label} {key}: missing key")
+    names = table["names"]
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise ParameterError(f"{label} names: expected a non-empty list of constant names")
+    for name in names:
+        if name not in UNCERTAINTY_NAMES:
+            raise ParameterError(f"{label} names: unknown constant {name!r} (expected some "
+                                 f"of {', '.join(UNCERTAINTY_NAMES)})")
+    if len(set(names)) != len(names):
+        twice = next(n for n in names if names.count(n) > 1)
+        raise ParameterError(f"{label} names: {twice!r} is named twice")
+    n = len(names)
+    values = _number_row(f"{label} values", table["values"], n)
+    rows = table["covariance"]
+    if not isinstance(rows, list) or len(rows) != n:
+        raise ParameterError(f"{label} covariance: expected {n} rows of {n} numbers (one per "
+                             "name)")
+    matrix = [_number_row(f"{label} covariance row {i + 1}", row, n)
+              for i, row in enumerate(rows)]
+    for i in range(n):
+        if matrix[i][i] < 0:
+            raise ParameterError(f"{label} covariance: the variance of {names[i]} is "
+                                 f"{matrix[i][i]!r}, negative")
+        for j in range(i):
+            scale = math.sqrt(matrix[i][i] * matrix[j][j])
+            if abs(matrix[i][j] - matrix[j][i]) > SYMMETRY_TOLERANCE * scale:
+                raise ParameterError(
+                    f"{label} covariance: not symmetric ({names[i]}, {names[j]}: "
+                    f"{matrix[i][j]!r} against {matrix[j][i]!r})")
+    import numpy as np  # only for a file with the table: the reader starts faster without
+
+    eigenvalues = np.linalg.eigvalsh(np.array(matrix))
+    if eigenvalues[0] < -PSD_TOLERANCE * max(float(eigenvalues[-1]), 0.0):
+        raise ParameterError(f"{label} covariance: not positive semi-definite (smallest "
+                             f"eigenvalue {eigenvalues[0]:.3g}, largest {eigenvalues[-1]:.3g})")
+    return Uncertainty(tuple(names), tuple(values), tuple(tuple(row) for row in matrix))
+
+
+def _number_row(label: str, row: Any, n: int) -> list[float]:
+    if not isinstance(row, list) or len(row) != n:
+        raise ParameterError(f"{label}: expected {n} numbers (one per name), got {row!r}")
+    out = []
+    for value in row:
+        if isinstance(value, bool) or not isinstance(value, int | float) \
+                or not math.isfinite(value):
+            raise ParameterError(f"{label}: expected finite numbers, got {value!r}")
+        out.append(float(value))
+    return out
 
 
 def validate(params: Params, where: str = "<parameters>") -> None:
@@ -380,7 +493,24 @@ def params_to_toml(params: Params) -> str:
             if value is not None:
                 lines.append(f"{key} = {value!r}")
         lines.append("")
+    if params.uncertainty is not None:
+        lines += _uncertainty_lines(params.uncertainty)
     return "\n".join(lines)
+
+
+def _uncertainty_lines(uncertainty: Uncertainty) -> list[str]:
+    """The ``[uncertainty]`` table, one covariance row a line (docs/design.md §6)."""
+    lines = [
+        "# Covariance of the identified lumped constants (rwp-twin identify; docs/design.md §6):",
+        "# row i, column j in the units of names i and j; simulate --monte-carlo and region",
+        "# --uncertainty draw plants from it.",
+        "[uncertainty]",
+        "names = [" + ", ".join(f'"{n}"' for n in uncertainty.names) + "]",
+        "values = [" + ", ".join(repr(v) for v in uncertainty.values) + "]",
+        "covariance = [",
+    ]
+    lines += ["    [" + ", ".join(repr(v) for v in row) + "]," for row in uncertainty.covariance]
+    return [*lines, "]", ""]
 
 
 # --- presets ------------------------------------------------------------------

@@ -123,6 +123,11 @@ class FitResult:
     evaluations: int = 0
     warnings: list[str] = field(default_factory=list)
     """Lines to show the user: gaps cut, samples left out, doubtful kinds and time units."""
+    covariance: np.ndarray | None = field(default=None, repr=False)
+    """Covariance of the constants in :attr:`covariance_names` (Jacobian at the optimum,
+    residual variance scaled; :func:`covariance_of`); None without a free constant."""
+    covariance_names: list[str] = field(default_factory=list)
+    """The constants of :attr:`covariance` in its row order: the free, identifiable ones."""
 
     def rms(self) -> list[dict[str, float | str]]:
         """Per log: kind, θ RMS and wheel-angle RMS of the open-loop fit [rad], every sample."""
@@ -252,14 +257,17 @@ def fit_current_lag(logs: list[Log]) -> tuple[float | None, float | None]:
     return tau, stderr
 
 
-def _stderr(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(standard errors, singular values relative to the largest) of the scaled Jacobian."""
+def covariance_of(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(covariance σ²·(JᵀJ)⁺, singular values relative to the largest) of the constants at
+    the optimum: ``jac`` the Jacobian of the residuals ``r`` there, σ² = rᵀr/(m − n) the
+    residual variance; the pseudo-inverse drops the directions no log determines
+    (:data:`NOT_IDENTIFIABLE`). Units: products of the constants' units."""
     dof = max(len(r) - jac.shape[1], 1)
     sigma2 = float(r @ r) / dof
     _, s, vt = np.linalg.svd(jac, full_matrices=False)
     keep = s > NOT_IDENTIFIABLE * s[0]
     inverse = (vt[keep].T / s[keep] ** 2) @ vt[keep]
-    return np.sqrt(np.maximum(np.diag(inverse) * sigma2, 0.0)), s / s[0]
+    return inverse * sigma2, s / s[0]
 
 
 def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
@@ -311,7 +319,8 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
                                  bounds=(lower, upper), x_scale="jac", method="trf")
         q, jac, r = solution.x, solution.jac, solution.fun
         evaluations = int(solution.nfev + (solution.njev or 0) * len(q))
-        errors, singular = _stderr(jac, r)
+        covariance, singular = covariance_of(jac, r)
+        errors = np.sqrt(np.maximum(np.diag(covariance), 0.0))
         at_bound = [n for n, active in zip(free_names, solution.active_mask, strict=True)
                     if active != 0]
         # The direction of the smallest singular value names the constants it mixes.
@@ -320,7 +329,9 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
             weak = np.abs(vt[-1]) > 0.3
             not_identifiable += [n for n, w in zip(free_names, weak, strict=True) if w]
     else:
-        q, errors, at_bound = q0, np.zeros(0), []
+        q, errors, at_bound, covariance = q0, np.zeros(0), [], np.zeros((0, 0))
+    # The covariance of what the logs determine: the free constants minus the undetermined.
+    kept = [i for i, n in enumerate(free_names) if n not in not_identifiable]
     stderr: dict[str, float | None] = {n: None for n in LUMPED_NAMES}
     for n, e in zip(free_names, errors, strict=True):
         stderr[n] = None if n in not_identifiable else float(e)
@@ -336,4 +347,6 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
         logs=logs,
         evaluations=evaluations,
         warnings=warnings,
+        covariance=covariance[np.ix_(kept, kept)] if kept else None,
+        covariance_names=[free_names[i] for i in kept],
     )
