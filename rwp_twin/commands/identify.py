@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from rwp_twin import checks
 from rwp_twin.commands import options
@@ -47,7 +50,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--group", choices=GROUPS, default="log",
                         help="what --cross-validate holds out at once: one log (default) or "
                              "every log of one kind (free-swing, clamped)")
+    parser.add_argument("--bootstrap", type=int, metavar="N",
+                        help="also refit on N resamples of the logs (drawn with replacement) "
+                             "and compare their spread with the Jacobian covariance")
     parser.set_defaults(func=run)
+
+
+MAX_BOOTSTRAP = 1000
+"""Most bootstrap refits ``--bootstrap`` takes (each costs a fit: seconds)."""
 
 
 def parse_fix(items: list[str]) -> tuple[dict[str, float], float | None]:
@@ -181,6 +191,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.group != "log" and not args.cross_validate:
         raise UserError(f"--group {args.group}: only with --cross-validate")
+    if args.bootstrap is not None:
+        with checks.as_error(UserError):
+            checks.whole_number("--bootstrap", args.bootstrap, 2, MAX_BOOTSTRAP)
     fixed, torque_constant = parse_fix(args.fix)
     base = _base_params(args, torque_constant)
     columns = parse_columns(args.columns) if args.columns else None
@@ -242,13 +255,26 @@ def run(args: argparse.Namespace) -> int:
                                           full=result.lumped, on_row=table.row)
         table.end(time.perf_counter() - start,
                   sum(1 for fold in folds(logs, args.group) if len(fold) < len(logs)))
+    from rwp_twin.identify.uncertainty import uncertainty_of
+
+    uncertainty = uncertainty_of(result)
+    _print_covariance(result)
+    bootstrap = _bootstrap(args, logs, base, fixed, result) if args.bootstrap else None
     if args.out:
-        text = parameter_file_text(params, result, coulomb, [log.file for log in logs])
+        text = parameter_file_text(dataclasses.replace(params, uncertainty=uncertainty),
+                                   result, coulomb, [log.file for log in logs])
         try:
             Path(args.out).write_text(text, encoding="utf-8")
         except OSError as exc:
             raise UserError(f"{args.out}: cannot write: {exc.strerror}") from None
         print(f"  parameters written to {args.out}")
+    diagnosed = None
+    if args.json or args.plot:
+        from rwp_twin.identify.diagnostics import diagnostics
+
+        # What was fitted (the logs cut at gaps): whiteness and friction of the fit itself.
+        diagnosed = diagnostics(result.logs, result.lumped.vector(),
+                                params.motor.torque_constant)
     if args.json:
         write_json(args.json, {
             "lumped": lumped,
@@ -262,10 +288,54 @@ def run(args: argparse.Namespace) -> int:
             "fit": fit_rows,
             "validation": validation,
             **({"cross_validation": cross_validation} if cross_validation is not None else {}),
+            "names": list(result.covariance_names),
+            "covariance": result.covariance if result.covariance is not None else [],
+            **({"bootstrap": bootstrap} if bootstrap is not None else {}),
+            "diagnostics": diagnosed,
         })
     if args.plot:
         from rwp_twin.identify.plot import plot_fit
 
         plot_fit(args.plot, [(log, "fit") for log in logs]
-                 + [(log, "validation") for log in held_out], result.lumped)
+                 + [(log, "validation") for log in held_out], result.lumped, diagnosed)
     return 0
+
+
+def _print_covariance(result: Any) -> None:
+    """The correlation matrix of the fitted constants (the covariance's shape; the standard
+    errors are in the table above)."""
+    names, cov = result.covariance_names, result.covariance
+    if cov is None or len(names) < 2:
+        return
+    scale = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+    corr = cov / np.outer(scale, scale)
+    labels = [CONSTANT_LABELS.get(n, n) for n in names]
+    print("  correlation of the fitted constants (covariance from the Jacobian, in --json and "
+          "--out):")
+    print("    " + " " * 5 + " ".join(f"{label:>6}" for label in labels))
+    for label, row in zip(labels, corr, strict=True):
+        print(f"    {label:<5}" + " ".join(f"{v:6.2f}" for v in row))
+
+
+def _bootstrap(args: argparse.Namespace, logs: list[Any], base: Params,
+               fixed: dict[str, float], result: Any) -> dict[str, Any]:
+    """``--bootstrap N``: refits on resampled logs; prints the standard errors side by side."""
+    from rwp_twin.identify.physical import lumped_of
+    from rwp_twin.identify.uncertainty import bootstrap
+
+    names = list(result.covariance_names)
+    start = time.perf_counter()
+    found = bootstrap(logs, lumped_of(base), names, args.bootstrap, fixed=fixed)
+    spread = found.stderr()
+    print(f"  bootstrap over logs: {args.bootstrap} refits on {len(logs)} logs drawn with "
+          f"replacement, {time.perf_counter() - start:.1f} s")
+    print(f"    {'constant':<17} {'Jacobian σ':>11} {'bootstrap σ':>11} {'ratio':>7}")
+    ratios: dict[str, float | None] = {}
+    for name in names:
+        jacobian = result.stderr.get(name)
+        ratio = spread[name] / jacobian if jacobian else None
+        ratios[name] = ratio
+        jacobian_text = "—" if jacobian is None else f"{jacobian:.3g}"
+        ratio_text = "—" if ratio is None else f"{ratio:.2f}"
+        print(f"    {name:<17} {jacobian_text:>11} {spread[name]:11.3g} {ratio_text:>7}")
+    return {**found.to_dict(), "ratio": ratios}

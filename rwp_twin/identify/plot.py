@@ -21,19 +21,21 @@ from rwp_twin.identify.model import Lumped
 
 
 @contextmanager
-def _rows(path: str | Path, count: int) -> Iterator[Any]:
-    """Axes of ``count`` rows of three panels; the figure is written to ``path`` on exit."""
+def _rows(path: str | Path, count: int, columns: int = 3) -> Iterator[Any]:
+    """Axes of ``count`` rows of ``columns`` panels; the figure is written to ``path`` on
+    exit. A panel without its own x label gets "t [s]"."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(count, 3, figsize=(15, 3.0 * count), squeeze=False)
+    fig, axes = plt.subplots(count, columns, figsize=(5 * columns, 3.0 * count), squeeze=False)
     try:
         yield axes
         for row in axes:
             for ax in row:
-                ax.set_xlabel("t [s]")
+                if not ax.get_xlabel():
+                    ax.set_xlabel("t [s]")
                 ax.grid(alpha=0.3)
         fig.tight_layout()
         fig.savefig(path, dpi=80)
@@ -43,14 +45,37 @@ def _rows(path: str | Path, count: int) -> Iterator[Any]:
         plt.close(fig)
 
 
-def plot_fit(path: str | Path, logs: list[tuple[Log, str]], lumped: Lumped) -> None:
+def plot_fit(path: str | Path, logs: list[tuple[Log, str]], lumped: Lumped,
+             diagnostics: dict[str, Any] | None = None) -> None:
     """Write a PNG: per log (``(log, role)`` with role "fit" or "validation") θ and θ_r.
 
-    Clamped logs show only the wheel; each panel names the file and its RMS.
+    Clamped logs show only the wheel; each panel names the file and its RMS. With
+    ``diagnostics`` (:func:`rwp_twin.identify.diagnostics.diagnostics` of the fitted
+    logs, which come first in ``logs``) each of their rows gains the residuals'
+    autocorrelation and cross-correlation with the current, and a last row draws the
+    friction laws with the clamped runs' points.
     """
-    with _rows(path, len(logs)) as axes:
-        for row, (log, role) in zip(axes, logs, strict=True):
+    columns = 3 if diagnostics is None else 5
+    with _rows(path, len(logs) + (diagnostics is not None), columns) as axes:
+        for row, (log, role) in zip(axes, logs, strict=False):
             _fit_row(row, log, role, lumped)
+        if diagnostics is not None:
+            from rwp_twin.identify.diagnostics import draw_friction, draw_whiteness
+
+            # The fit's items are per fitted piece; a row shows its file's first piece.
+            items: dict[str, Any] = {}
+            for item in diagnostics["whiteness"]:
+                items.setdefault(item["file"], item)
+            for row, (log, role) in zip(axes, logs, strict=False):
+                if role == "fit" and log.file in items:
+                    draw_whiteness(row[3], row[4], items[log.file])
+                else:
+                    row[3].axis("off")
+                    row[4].axis("off")
+            last = axes[len(logs)]
+            for ax in last[2:]:
+                ax.axis("off")
+            draw_friction(last[0], last[1], diagnostics["friction"])
 
 
 def _fit_row(row: Any, log: Log, role: str, lumped: Lumped) -> None:
