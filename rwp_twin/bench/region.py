@@ -21,6 +21,7 @@ from rwp_twin.commands.common import add_params_options, params_from_args, write
 from rwp_twin.errors import UserError
 
 if TYPE_CHECKING:
+    from rwp_twin.params import Params
     from rwp_twin.region.map import RegionMap
 
 GRIDS = (64, 16)
@@ -42,12 +43,27 @@ def register(targets: argparse._SubParsersAction) -> None:
     add("--baseline-repeats", type=int, default=2,
         help="repeats of each full-horizon baseline (default 2)")
     options.add_json(parser, help="also write the figures as JSON")
+    add("--uncertainty", metavar="FILE",
+        help="also time region --uncertainty FILE: a 12x12 map with --plants plants drawn "
+             "from FILE's [uncertainty] table (identify --out)")
+    add("--plants", type=int, default=32, metavar="M",
+        help="plants per cell with --uncertainty (default 32)")
     parser.set_defaults(func=run)
+
+
+UNCERTAIN_GRID = 12
+"""Cells per side of the probability map timed (issue 17's target: ≤ 10 s with 32 plants)."""
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark and print its figures."""
     options.check_counts(args, "baseline_repeats")
+    if args.uncertainty is not None:
+        from rwp_twin.commands.simulate import uncertainty_params
+
+        uncertainty_params(args)  # a bad file before any work
+        if not 1 <= args.plants <= 10_000:
+            raise UserError(f"--plants: {args.plants} is outside 1..10000")
     if not (1.0 < args.horizon <= 60.0):
         raise UserError(f"--horizon: {args.horizon:g} s is outside (1, 60] s")
     figures = measure(args)
@@ -93,7 +109,40 @@ def measure(args: argparse.Namespace) -> dict:
             "cells_agree": bool((a.caught == b.caught).all()),
             "samples_fraction": float(a.steps_run.sum() / b.steps_run.sum()),
         }
+    if args.uncertainty is not None:
+        figures["probability"] = measure_probability(args, params)
     return figures
+
+
+def measure_probability(args: argparse.Namespace, params: Params) -> dict:
+    """Wall time of the 12 × 12 probability map with ``--plants`` plants (one run after a
+    warm-up of one plant: the plants' draws, the stop rules and the batches are timed)."""
+    import dataclasses
+
+    from rwp_twin.commands.simulate import uncertainty_params
+    from rwp_twin.identify.uncertainty import draw_plants
+    from rwp_twin.region.map import catching_probability
+
+    drawn_from = uncertainty_params(args)
+    assert drawn_from is not None
+    # The bench's --preset defaults to rig, so only --params overrides the file's model.
+    model = params if args.params else \
+        dataclasses.replace(drawn_from, uncertainty=None)
+    n = UNCERTAIN_GRID
+    theta = np.linspace(-0.3, 0.3, n)
+    theta_dot = np.linspace(-2.0, 2.0, n)
+    catching_probability(model, draw_plants(drawn_from, 1)[0], [-0.1, 0.1], [-0.5, 0.5],
+                         estimator=args.estimator, rate=args.rate, horizon=args.horizon)
+    start = time.perf_counter()
+    plants, _ = draw_plants(drawn_from, args.plants)
+    plants = [dataclasses.replace(p, sensors=model.sensors) for p in plants]
+    result = catching_probability(model, plants, theta, theta_dot, estimator=args.estimator,
+                                  rate=args.rate, horizon=args.horizon)
+    seconds = time.perf_counter() - start
+    assert result.probability is not None
+    return {"grid": f"{n}x{n}", "plants": args.plants, "seconds": seconds,
+            "source": args.uncertainty, "mean_probability": float(result.probability.mean()),
+}
 
 
 def report(f: dict) -> None:
@@ -106,3 +155,8 @@ def report(f: dict) -> None:
               f"full horizon {m['full_horizon_median_s'] * 1e3:8.1f} ms   "
               f"ratio {m['ratio']:5.1f}   samples {m['samples_fraction']:.1%}   "
               f"caught {m['caught_cells']}   cells agree: {m['cells_agree']}")
+    if "probability" in f:
+        m = f["probability"]
+        print(f"  probability map {m['grid']} x {m['plants']} plants (region --uncertainty "
+              f"{m['source']}): {m['seconds']:.2f} s, mean probability "
+              f"{m['mean_probability']:.3f}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
@@ -115,8 +116,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="simulated time per cell (default 5; over the 1 s settling window)")
     options.add_json(parser, help="write the map as JSON")
     add("--plot", metavar="PATH.png", help="draw the map and the catching slab as a PNG")
+    add("--uncertainty", metavar="FILE",
+        help="also draw --plants rigs from the [uncertainty] table of FILE (identify --out) "
+             "and write per cell the probability that the loop catches it; the model is "
+             "FILE's parameters unless --params or --preset is given")
+    add("--plants", type=int, default=DEFAULT_PLANTS, metavar="M",
+        help=f"plants drawn per cell with --uncertainty (default {DEFAULT_PLANTS})")
+    options.add_seed(parser, default=0, high=options.MAX_SEED,
+                     help="seed of the plants drawn with --uncertainty (default 0)")
     add_long_work_options(parser)
     parser.set_defaults(func=run)
+
+
+DEFAULT_PLANTS = 32
+"""Plants ``--uncertainty`` draws per cell: a probability to ±0.09 (one standard error at
+p = 0.5) in about the time of 33 maps."""
+MAX_PLANTS = 10_000
+"""Most plants ``--plants`` takes."""
 
 
 def grid(option: str, text: str) -> np.ndarray:
@@ -143,9 +159,12 @@ def grid(option: str, text: str) -> np.ndarray:
 
 def run(args: argparse.Namespace) -> int:
     """Compute, print a summary, write the JSON and the plot."""
+    from rwp_twin.commands.simulate import uncertainty_params
     from rwp_twin.region.map import catching_map  # numba kernels only when the command runs
 
-    params = params_from_args(args)
+    drawn_from = uncertainty_params(args)
+    params = params_from_args(args) if drawn_from is None or args.params or args.preset \
+        else dataclasses.replace(drawn_from, uncertainty=None)
     window = Tolerances().steady_window
     with checks.as_error(UserError):
         checks.in_range("--wheel-speed", args.wheel_speed, -MAX_SPEED, MAX_SPEED, "rad/s")
@@ -158,16 +177,40 @@ def run(args: argparse.Namespace) -> int:
     if args.horizon * args.rate < 2:
         raise UserError(f"--horizon: {args.horizon:g} s at {args.rate:g} Hz is under 2 samples")
     cells = theta.size * theta_dot.size
-    check_work(cells * args.horizon * args.rate,
-               f"--theta × --theta-dot × --horizon × --rate: {cells} cells × {args.horizon:g} s "
-               f"× {args.rate:g} Hz", args.allow_long)
+    maps = 1
+    with checks.as_error(UserError):
+        checks.whole_number("--plants", args.plants, 1, MAX_PLANTS)
+    if drawn_from is None and args.plants != DEFAULT_PLANTS:
+        raise UserError("--plants: only with --uncertainty FILE")
+    if drawn_from is not None:
+        maps = args.plants + 1
+    check_work(maps * cells * args.horizon * args.rate,
+               f"--theta × --theta-dot × --horizon × --rate"
+               f"{' × (--plants + 1)' if maps > 1 else ''}: {cells} cells × {args.horizon:g} s "
+               f"× {args.rate:g} Hz{f' × {maps} maps' if maps > 1 else ''}", args.allow_long)
+    plants = None
+    if drawn_from is not None:
+        from rwp_twin.identify.uncertainty import draw_plants
+
+        plants, _ = draw_plants(drawn_from, args.plants, args.seed)
+        plants = [dataclasses.replace(plant, sensors=params.sensors) for plant in plants]
     start = time.perf_counter()
     progress = ProgressLine.for_args("region", args)
     try:
-        result = catching_map(
-            params, theta, theta_dot, wheel_speed=args.wheel_speed, estimator=args.estimator,
-            rate=args.rate, horizon=args.horizon, progress=progress,
-        )
+        if plants is None:
+            result = catching_map(
+                params, theta, theta_dot, wheel_speed=args.wheel_speed,
+                estimator=args.estimator, rate=args.rate, horizon=args.horizon,
+                progress=progress,
+            )
+        else:
+            from rwp_twin.region.map import catching_probability
+
+            result = catching_probability(
+                params, plants, theta, theta_dot, wheel_speed=args.wheel_speed,
+                estimator=args.estimator, rate=args.rate, horizon=args.horizon,
+                progress=progress,
+            )
     finally:
         progress.close()
     elapsed = time.perf_counter() - start
@@ -178,6 +221,11 @@ def run(args: argparse.Namespace) -> int:
           f"{int(result.decided_early.sum())}; {elapsed:.2f} s")
     print(f"catching slab (current input): |theta + {result.bound.row[1]:.4g}*theta_dot"
           f" + {result.bound.row[2]:.3g}*wheel_speed| < {result.bound.reach:.4g} rad")
+    if result.probability is not None:
+        p = result.probability
+        print(f"probability over {result.plants} plants drawn from {args.uncertainty}: "
+              f"certain (1) in {int((p == 1).sum())} cells, never (0) in {int((p == 0).sum())}, "
+              f"between in {int(((p > 0) & (p < 1)).sum())}; mean {float(p.mean()):.3f}")
     if not result.rule.caught_on:
         print(f"no caught certificate: {result.rule.why_no_certificate}; caught cells ran the "
               "full horizon")

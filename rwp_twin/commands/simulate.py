@@ -82,6 +82,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "±--spread (noise --noise, default 1e-4 rad; delay --delay, default 1 sample)")
     add("--spread", type=float, default=0.1, metavar="FRACTION",
         help="Monte Carlo parameter error between model and plant (default 0.1)")
+    add("--uncertainty", metavar="FILE",
+        help="Monte Carlo: draw the plants from the [uncertainty] table of FILE (identify "
+             "--out) instead of ±--spread; the model is FILE's parameters unless --params or "
+             "--preset is given")
     add("--within", type=float, default=15.0, metavar="S",
         help="Monte Carlo: balanced by this time counts (default 15)")
     add("--hold", type=float, default=5.0, metavar="S",
@@ -129,6 +133,8 @@ def _check(args: argparse.Namespace) -> None:
         checks.positive("--hold", args.hold, 3600.0, "s")
         checks.non_negative("--coulomb-pendulum", args.coulomb_pendulum, 100.0, "N·m")
         checks.non_negative("--coulomb-wheel", args.coulomb_wheel, 100.0, "N·m")
+    if args.uncertainty is not None and args.monte_carlo is None:
+        raise UserError("--uncertainty: only with --monte-carlo N")
     if args.monte_carlo is not None:
         check_work(args.monte_carlo * (args.within + args.hold) * args.rate,
                    f"--monte-carlo × (--within + --hold) × --rate: {args.monte_carlo} runs × "
@@ -210,12 +216,15 @@ def series(trajectory: Trajectory) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     """Simulate, print a summary, optionally write JSON."""
     _check(args)
-    params = _with_sensors(args, params_from_args(args))
+    drawn_from = uncertainty_params(args)
+    model = params_from_args(args) if drawn_from is None or args.params or args.preset \
+        else dataclasses.replace(drawn_from, uncertainty=None)
+    params = _with_sensors(args, model)
     kicks = _kicks(args.kick, args.duration)
     dt = 1.0 / args.rate
     controller = _controller(args, params, dt)
     if args.monte_carlo is not None:
-        return _monte_carlo(args, params, controller)
+        return _monte_carlo(args, params, controller, drawn_from)
     options = {} if args.discretization is None else {"discretization": args.discretization}
     estimator = make_estimator(args.estimator, params, dt, **options)
     trajectory = simulate(
@@ -287,18 +296,40 @@ def _print_modes(trajectory: Trajectory, balanced: float | None, hold: float) ->
     print(f"balanced           {_fmt(balanced, 's')}  (|θ| < 0.02 rad for {hold:g} s from then)")
 
 
-def _monte_carlo(args: argparse.Namespace, params: Params, controller: ControllerConfig) -> int:
+def uncertainty_params(args: argparse.Namespace) -> Params | None:
+    """The ``--uncertainty FILE`` parameters, which must carry an [uncertainty] table (None
+    without the option); a bad file is a one-line ParameterError naming it."""
+    if getattr(args, "uncertainty", None) is None:
+        return None
+    from rwp_twin.params import load_params
+
+    drawn_from = load_params(args.uncertainty)
+    if drawn_from.uncertainty is None:
+        raise UserError(f"--uncertainty {args.uncertainty}: no [uncertainty] table (write the "
+                        "file with rwp-twin identify --out)")
+    return drawn_from
+
+
+def _monte_carlo(args: argparse.Namespace, params: Params, controller: ControllerConfig,
+                 drawn_from: Params | None = None) -> int:
     """``--monte-carlo N``: swing-ups from hanging on perturbed plants; summary and JSON."""
     noise = 1e-4 if args.noise is None else args.noise
     delay = 1 if args.delay is None else args.delay
+    plants, draws = None, None
+    if drawn_from is not None:
+        from rwp_twin.identify.uncertainty import draw_plants
+
+        plants, draws = draw_plants(drawn_from, args.monte_carlo, args.seed)
     progress = ProgressLine.for_args("Monte Carlo", args)
     try:
-        result = _monte_carlo_runs(args, params, controller, noise, delay, progress)
+        result = _monte_carlo_runs(args, params, controller, noise, delay, progress, plants)
     finally:
         progress.close()
     times = result.swing_up_times()
-    print(f"Monte Carlo        {args.monte_carlo} swing-ups from hanging, plant ±{args.spread:g} "
-          f"off the model, noise σ {noise:g} rad, delay {delay} sample(s), {args.estimator} at "
+    spread = f"±{args.spread:g} off the model" if drawn_from is None else \
+        f"drawn from the covariance of {args.uncertainty}"
+    print(f"Monte Carlo        {args.monte_carlo} swing-ups from hanging, plant {spread}, "
+          f"noise σ {noise:g} rad, delay {delay} sample(s), {args.estimator} at "
           f"{args.rate:g} Hz")
     print(f"balanced by {args.within:g} s  {100 * result.success_rate:.1f} %  "
           f"(|θ| < 0.02 rad from then to the end, {args.within + args.hold:g} s)")
@@ -306,8 +337,13 @@ def _monte_carlo(args: argparse.Namespace, params: Params, controller: Controlle
         print("swing-up time [s]  " + "  ".join(f"{k} {v:.2f}" for k, v in times.items()))
     print(f"max wheel speed    {np.max(result.max_wheel_speed):.1f} rad/s")
     if args.json:
+        drawn = {} if drawn_from is None or drawn_from.uncertainty is None else {
+            "uncertainty": {"file": args.uncertainty, "names": drawn_from.uncertainty.names,
+                            "draws": draws}}
         write_json(args.json, {"params": params.to_dict(), "K": list(controller.K),
-                               "spread": args.spread, "noise": noise, "delay": delay,
+                               **drawn,
+                               "spread": None if drawn else args.spread,
+                               "noise": noise, "delay": delay,
                                "estimator": args.estimator, "rate": args.rate,
                                "seed": args.seed, **result.to_dict()})
     return 0
@@ -315,7 +351,7 @@ def _monte_carlo(args: argparse.Namespace, params: Params, controller: Controlle
 
 def _monte_carlo_runs(
     args: argparse.Namespace, params: Params, controller: ControllerConfig, noise: float,
-    delay: int, progress: ProgressLine,
+    delay: int, progress: ProgressLine, plants: list[Params] | None = None,
 ) -> MonteCarloResult:
     """The swing-ups the options describe, reporting to ``progress``."""
     return swing_up_monte_carlo(
@@ -331,6 +367,7 @@ def _monte_carlo_runs(
         hold=args.hold,
         seed=args.seed,
         progress=progress,
+        plants=plants,
     )
 
 

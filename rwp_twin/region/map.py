@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -67,6 +68,11 @@ class RegionMap:
     """Loop rate [Hz]."""
     estimator: str
     """Estimator name."""
+    probability: np.ndarray | None = None
+    """With plants drawn (:func:`catching_probability`): the fraction of them on which the
+    cell is caught, shape as ``caught``; None otherwise."""
+    plants: int = 0
+    """Plants drawn per cell for ``probability`` (0: none)."""
 
     def to_json(self) -> dict[str, Any]:
         """The JSON document of ``rwp-twin region --json`` (NaN becomes null on writing)."""
@@ -90,6 +96,8 @@ class RegionMap:
             "estimator": self.estimator,
             "caught_cells": int(self.caught.sum()),
             "samples": int(self.steps_run.sum()),
+            **({} if self.probability is None else {
+                "probability": self.probability.tolist(), "plants": self.plants}),
         }
 
 
@@ -106,6 +114,7 @@ def catching_map(
     early: bool = True,
     tolerances: Tolerances | None = None,
     progress: Progress | None = None,
+    plant: Params | None = None,
 ) -> RegionMap:
     """The catching region of ``params``' loop over the grid ``theta`` × ``theta_dot``.
 
@@ -113,8 +122,11 @@ def catching_map(
     simulated time per cell (it must exceed the settling window, 1 s by default);
     ``estimator`` a name (default options) or an estimator object (the options in force);
     ``progress`` is called with the fraction done as the batch goes (Ctrl-C stops it between
-    two of its chunks: :func:`rwp_twin.sim.batch.run_batch`).
+    two of its chunks: :func:`rwp_twin.sim.batch.run_batch`). ``plant`` is the rig the loop
+    runs on (default ``params``, the model the controller and the estimator are designed on);
+    the stop rule is derived for it.
     """
+    plant = params if plant is None else plant
     if isinstance(estimator, str):
         if estimator not in ESTIMATOR_NAMES:
             raise ValueError(
@@ -141,10 +153,15 @@ def catching_map(
     grid_theta, grid_rate = np.meshgrid(theta, theta_dot)
     # At very slow rates a bound of the rule is infinite on the way (np.where computes both
     # branches); the rule then certifies nothing, which it says itself (why_no_certificate).
+    if isinstance(estimator, str) and plant is not params:
+        # Designed on the model, not on the rig it runs on.
+        from rwp_twin.estimators import make_estimator
+
+        estimator = make_estimator(estimator, params, dt)
     with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
-        rule = design_stop_rule(params, config, dt, kind, tol.settle_theta)
+        rule = design_stop_rule(plant, config, dt, kind, tol.settle_theta)
     result = run_batch(
-        params,
+        plant,
         theta0=grid_theta.ravel(),
         theta_dot0=grid_rate.ravel(),
         wheel_speed0=float(wheel_speed),
@@ -174,3 +191,55 @@ def catching_map(
         rate=float(rate),
         estimator=name,
     )
+
+
+def catching_probability(
+    params: Params,
+    plants: Sequence[Params],
+    theta: np.ndarray | list[float],
+    theta_dot: np.ndarray | list[float],
+    *,
+    estimator: str | EstimatorLike = "homd-bias",
+    rate: float = 1000.0,
+    controller: ControllerConfig | None = None,
+    progress: Progress | None = None,
+    **options: Any,
+) -> RegionMap:
+    """:func:`catching_map` of the model ``params`` with, per cell, the fraction of
+    ``plants`` (rigs drawn from what the logs allow) on which the same loop catches it.
+
+    The controller and the estimator are designed once, on ``params``; each plant runs the
+    whole grid as one batch with the stop rule proved for that plant. ``caught`` and the
+    other fields are the model's own map; ``probability`` counts every plant equally.
+    ``options`` go to :func:`catching_map` (``wheel_speed``, ``horizon``, ``early``, …).
+    """
+    if not plants:
+        raise ValueError("catching_probability needs at least one plant")
+    dt = 1.0 / rate
+    config = controller or ControllerConfig.from_params(params, dt=dt)
+    if isinstance(estimator, str):
+        if estimator not in ESTIMATOR_NAMES:
+            raise ValueError(
+                f"unknown estimator {estimator!r}; one of {', '.join(ESTIMATOR_NAMES)}"
+            )
+        from rwp_twin.estimators import make_estimator
+
+        estimator_object: EstimatorLike = make_estimator(estimator, params, dt)
+    else:
+        estimator_object = estimator
+    total = len(plants) + 1
+
+    def part(index: int) -> Progress | None:
+        if progress is None:
+            return None
+        report = progress
+        return lambda fraction: report((index + fraction) / total)
+
+    nominal = catching_map(params, theta, theta_dot, estimator=estimator_object, rate=rate,
+                           controller=config, progress=part(0), **options)
+    count = np.zeros(nominal.caught.shape)
+    for i, plant in enumerate(plants, start=1):
+        drawn = catching_map(params, theta, theta_dot, estimator=estimator_object, rate=rate,
+                             controller=config, progress=part(i), plant=plant, **options)
+        count += drawn.caught
+    return dataclasses.replace(nominal, probability=count / len(plants), plants=len(plants))

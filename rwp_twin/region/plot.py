@@ -22,10 +22,16 @@ def save_region_plot(result: RegionMap, path: str | Path) -> None:
     extent = (theta[0] - dx, theta[-1] + dx, rate[0] - dy, rate[-1] + dy)
     ax.imshow(np.where(result.caught, 0.0, 1.0), origin="lower", extent=extent, aspect="auto",
               cmap="Greys", vmin=0.0, vmax=2.5, interpolation="nearest")
-    settle = np.ma.masked_invalid(result.settle_time)
-    image = ax.imshow(settle, origin="lower", extent=extent, aspect="auto", cmap="viridis",
-                      interpolation="nearest")
-    fig.colorbar(image, ax=ax, label="settling time [s] (caught cells)")
+    if result.probability is None:
+        settle = np.ma.masked_invalid(result.settle_time)
+        image = ax.imshow(settle, origin="lower", extent=extent, aspect="auto", cmap="viridis",
+                          interpolation="nearest")
+        fig.colorbar(image, ax=ax, label="settling time [s] (caught cells)")
+    else:
+        image = ax.imshow(result.probability, origin="lower", extent=extent, aspect="auto",
+                          cmap="RdYlGn", vmin=0.0, vmax=1.0, interpolation="nearest")
+        fig.colorbar(image, ax=ax, label=f"probability of catching ({result.plants} plants "
+                                         "drawn)")
     fine = np.linspace(rate[0], rate[-1], 200)
     low, high = result.bound.theta_limits(fine, result.wheel_speed)
     ax.plot(low, fine, "r--", lw=1.2, label="catching slab (clamped current, linearised)")

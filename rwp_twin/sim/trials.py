@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -96,7 +97,8 @@ class MonteCarloResult:
     max_wheel_speed: np.ndarray
     """Per run: the largest |θ̇_r| [rad/s]."""
     factors: np.ndarray
-    """Per run: the 7 parameter factors of the plant (:func:`perturbed`)."""
+    """Per run: the 7 parameter factors of the plant (:func:`perturbed`); (runs, 0) when
+    the plants were given."""
     within: float
     hold: float
     band: float
@@ -153,6 +155,7 @@ def swing_up_monte_carlo(
     band: float = 0.02,
     seed: int = 0,
     progress: Progress | None = None,
+    plants: Sequence[Params] | None = None,
 ) -> MonteCarloResult:
     """``runs`` swing-ups from hanging at rest with plants off the model by ±``spread``.
 
@@ -160,16 +163,24 @@ def swing_up_monte_carlo(
     each plant is :func:`perturbed` from it, with ``noise`` σ [rad] on the encoders and
     ``delay_samples`` of measurement delay. Each run lasts ``within + hold`` seconds.
     ``progress`` is called with the fraction done as the batch goes (Ctrl-C stops it between
-    two of its chunks: :func:`rwp_twin.sim.batch.run_batch`).
+    two of its chunks: :func:`rwp_twin.sim.batch.run_batch`). ``plants`` (``runs`` of them,
+    e.g. drawn from an identification's covariance) replace the perturbed ones; their
+    sensors are the model's with ``noise``, and ``factors`` is then empty, (runs, 0).
     """
     if not (isinstance(runs, int) and runs >= 1):
         raise ValueError(f"runs must be a whole number >= 1, got {runs!r}")
     if not (math.isfinite(spread) and 0.0 <= spread < 0.5):
         raise ValueError(f"spread must be a fraction in [0, 0.5), got {spread!r}")
-    rng = np.random.default_rng(seed)
-    factors = rng.uniform(1.0 - spread, 1.0 + spread, (runs, 7))
     sensors = dataclasses.replace(params.sensors, noise_std=noise)
-    plants = [dataclasses.replace(perturbed(params, f), sensors=sensors) for f in factors]
+    if plants is None:
+        rng = np.random.default_rng(seed)
+        factors = rng.uniform(1.0 - spread, 1.0 + spread, (runs, 7))
+        plants = [perturbed(params, f) for f in factors]
+    elif len(plants) != runs:
+        raise ValueError(f"plants: {len(plants)} given for {runs} runs")
+    else:
+        factors = np.zeros((runs, 0))
+    plants = [dataclasses.replace(plant, sensors=sensors) for plant in plants]
     dt = 1.0 / rate
     result = run_batch(
         plants,
