@@ -107,7 +107,8 @@ class Dashboard:
                                       self._use_params)
         self.monitor = FitMonitor(self._monitor_model())
         self.region_map = RegionMapPanel(gui, self.session, self._estimate,
-                                         notify=self._notify_warning)
+                                         notify=self._notify_warning,
+                                         identified=self._identified_uncertainty)
         plots_panel = gui.add_panel()
         with plots_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
             self.plots = LivePlots(gui)
@@ -128,6 +129,11 @@ class Dashboard:
             on_window=self._monitor_window,
         )
         self.publisher.start()
+
+    def _identified_uncertainty(self) -> Params | None:
+        """The Identify fit's parameters with its covariance table (None before a fit)."""
+        found = self.identify_state.found
+        return None if found is None else found.uncertain_params()
 
     def _monitor_model(self) -> Lumped:
         """The model the twin's controller and estimators use: the identified constants

@@ -26,6 +26,7 @@ shows it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from collections.abc import Callable
@@ -106,6 +107,13 @@ class Identified:
         if self.result.current_lag is not None:
             options["current_lag"] = self.result.current_lag
         return options
+
+    def uncertain_params(self) -> Params | None:
+        """``params`` with the fit's [uncertainty] table (None without a free constant)."""
+        from rwp_twin.identify.uncertainty import uncertainty_of
+
+        table = uncertainty_of(self.result)
+        return None if table is None else dataclasses.replace(self.params, uncertainty=table)
 
     def label(self) -> str:
         """What the twin runs once these are used, for status lines."""

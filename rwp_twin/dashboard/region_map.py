@@ -13,6 +13,12 @@ then a :data:`FINE` × FINE one (killed if the configuration moves again); in
 between it redraws the dot from the newest telemetry. Nothing heavy runs in the
 serve process, beside its E-STOP, nor on the loop's tick (another process).
 
+With *probability on identified rigs* ticked and an Identify fit made, each cell shows
+instead the fraction of :data:`PLANTS` rigs drawn from the fit's covariance
+(:func:`rwp_twin.identify.uncertainty.draw_plants`) on which the loop in force catches
+it (:func:`rwp_twin.region.map.catching_probability`), shaded from grey (never) to green
+(always), on a :data:`DRAFT` then :data:`PROBABILITY_FINE` grid.
+
 The map is drawn for the wheel at its steady speed ω* (−δ·k1/k3 with an estimator
 that does not estimate the bias δ, else 0). When the steady state leaves the region
 (ω* beyond the supervisor's wheel-speed limit, or upright at rest not caught) the
@@ -53,6 +59,11 @@ LOST = np.array([226, 226, 226], dtype=np.uint8)
 SLAB = np.array([210, 30, 30], dtype=np.uint8)
 AXES = np.array([120, 120, 120], dtype=np.uint8)
 DOT = np.array([25, 80, 220], dtype=np.uint8)
+PLANTS = 32
+"""Rigs drawn per cell for the probability map (as ``region --uncertainty``'s default)."""
+PROBABILITY_FINE = 24
+"""Cells per side of the probability map after its draft: 33 maps of 24 × 24 take about
+the time of three 40 × 40 ones."""
 MAP_BUDGET = Budget(seconds=600.0, memory=3 * GIB)
 """What one map may use: the 40 × 40 map takes about 0.3 s, but a worker's first map on a
 cold numba cache compiles the batch (48–100 s measured on a loaded 2-core machine)."""
@@ -72,17 +83,33 @@ class MapRequest:
     theta_span: float
     rate_span: float
     wheel_speed_limit: float
+    drawn_from: Params | None = None
+    """Parameters with an [uncertainty] table to draw :data:`PLANTS` rigs from (the
+    identified twin's), or None for the plain map."""
+
+    def grids(self) -> tuple[int, int]:
+        """Cells per side of the draft and of the map after it."""
+        return (DRAFT, FINE) if self.drawn_from is None else (DRAFT, PROBABILITY_FINE)
 
     def compute(self, cells: int) -> RegionMap:
-        """The map on a cells × cells grid."""
+        """The map on a cells × cells grid (with the probability when ``drawn_from``)."""
         theta = np.linspace(-self.theta_span, self.theta_span, cells)
         theta_dot = np.linspace(-self.rate_span, self.rate_span, cells)
-        return catching_map(self.params, theta, theta_dot, wheel_speed=self.wheel_speed,
-                            estimator=self.estimator, rate=self.rate, horizon=HORIZON,
-                            controller=self.controller)
+        if self.drawn_from is None:
+            return catching_map(self.params, theta, theta_dot, wheel_speed=self.wheel_speed,
+                                estimator=self.estimator, rate=self.rate, horizon=HORIZON,
+                                controller=self.controller)
+        from rwp_twin.identify.uncertainty import draw_plants
+        from rwp_twin.region.map import catching_probability
+
+        plants, _ = draw_plants(self.drawn_from, PLANTS)
+        plants = [dataclasses.replace(p, sensors=self.params.sensors) for p in plants]
+        return catching_probability(self.params, plants, theta, theta_dot,
+                                    wheel_speed=self.wheel_speed, estimator=self.estimator,
+                                    rate=self.rate, horizon=HORIZON, controller=self.controller)
 
 
-def request_of(session: Any) -> MapRequest:
+def request_of(session: Any, drawn_from: Params | None = None) -> MapRequest:
     """The map request of the configuration a :class:`~rwp_twin.dashboard.session.Session`
     has in force (the sensors are the tunables', the model the flywheel in force)."""
     prepared, link = session.prepared, session.link
@@ -100,7 +127,8 @@ def request_of(session: Any) -> MapRequest:
     bound = current_catching_bound(params, controller.max_current)
     span = max(0.5, 2.0 * bound.reach / abs(bound.row[1])) if bound.row[1] else 2.0
     return MapRequest(params, controller, prepared.estimator, 1.0 / link.dt, wheel,
-                      controller.tilt_limit, float(span), float(link.limits.wheel_speed_limit))
+                      controller.tilt_limit, float(span), float(link.limits.wheel_speed_limit),
+                      drawn_from)
 
 
 def render(result: RegionMap, pixels: int = PIXELS) -> np.ndarray:
@@ -108,7 +136,12 @@ def render(result: RegionMap, pixels: int = PIXELS) -> np.ndarray:
     n_rate, n_theta = result.caught.shape
     rows = (np.arange(pixels) * n_rate // pixels)[::-1]  # top row = largest θ̇0
     cols = np.arange(pixels) * n_theta // pixels
-    image = np.where(result.caught[np.ix_(rows, cols)][..., None], CAUGHT, LOST).astype(np.uint8)
+    if result.probability is None:
+        image = np.where(result.caught[np.ix_(rows, cols)][..., None], CAUGHT,
+                         LOST).astype(np.uint8)
+    else:  # from LOST (never caught) to CAUGHT (caught on every rig drawn)
+        p = result.probability[np.ix_(rows, cols)][..., None]
+        image = np.round(LOST + p * (CAUGHT.astype(float) - LOST)).astype(np.uint8)
     x_of, y_of = _axes(result, pixels)
     image[:, int(np.clip(x_of(0.0), 0, pixels - 1))] = AXES
     image[int(np.clip(y_of(0.0), 0, pixels - 1)), :] = AXES
@@ -170,14 +203,20 @@ class RegionMapPanel:
     """The folder and its worker thread; :meth:`stop` ends the thread."""
 
     def __init__(self, gui: viser.GuiApi, session: Any, estimate: Callable[[], tuple[float, float]],
-                 notify: Notify | None = None) -> None:
+                 notify: Notify | None = None,
+                 identified: Callable[[], Params | None] | None = None) -> None:
         self._session = session
         self._estimate = estimate
         self._notify = notify
+        self._identified = identified or (lambda: None)
         with gui.add_folder("Catching region", expand_by_default=True):
             self.image = gui.add_image(np.full((PIXELS, PIXELS, 3), 240, dtype=np.uint8),
                                        format="png")  # sharp cell edges and a small file
             self.text = gui.add_markdown("computing the catching region…")
+            self.probability = gui.add_checkbox(
+                "probability on identified rigs", initial_value=False,
+                hint=f"shade each cell by the fraction of {PLANTS} rigs drawn from the "
+                     "Identify fit's covariance that the loop in force catches")
         self.result: RegionMap | None = None
         self.warning = ""
         self.maps_drawn = 0
@@ -210,10 +249,15 @@ class RegionMapPanel:
                 self._stop.wait(1.0)
             self._stop.wait(POLL)
 
+    def _request(self) -> MapRequest:
+        """The map wanted now: the plain one, or the probability on the identified rigs."""
+        drawn_from = self._identified() if self.probability.value else None
+        return request_of(self._session, drawn_from)
+
     def _step(self) -> None:
-        request = request_of(self._session)
+        request = self._request()
         if request != self._drawn:
-            for cells in (DRAFT, FINE):
+            for cells in request.grids():
                 start = time.perf_counter()
                 result = self.worker.run(request.compute, cells,
                                          keep_going=lambda: self._still_wanted(request))
@@ -221,7 +265,7 @@ class RegionMapPanel:
                 if self._stop.is_set():
                     return
                 self._show(request, result, elapsed)
-                if request_of(self._session) != request:
+                if self._request() != request:
                     return  # changed meanwhile: start over at the draft
             self._drawn = request
         self._move_dot()
@@ -231,7 +275,7 @@ class RegionMapPanel:
         if self._stop.is_set():
             return False
         try:
-            return request_of(self._session) == request
+            return self._request() == request
         except (UserError, ValueError):
             return True  # a session between two states: let the map finish
 
@@ -246,6 +290,15 @@ class RegionMapPanel:
                 f"wheel at {request.wheel_speed:.3g} rad/s: {int(result.caught.sum())} of "
                 f"{result.caught.size} cells caught ({n}×{n}, {elapsed * 1e3:.0f} ms). Green: "
                 "caught; red: catching slab; dot: the estimate (θ̂, θ̇̂).")
+        if result.probability is not None:
+            text = (f"θ0 ±{request.theta_span:.3g} rad →, θ̇0 ±{request.rate_span:.3g} rad/s ↑: "
+                    f"probability of catching on {result.plants} rigs drawn from the Identify "
+                    f"fit's covariance, mean {float(result.probability.mean()):.2f}, certain in "
+                    f"{int((result.probability == 1).sum())} of {result.caught.size} cells "
+                    f"({n}×{n}, {elapsed:.1f} s). Grey: never; green: always; dot: the "
+                    "estimate.")
+        elif self.probability.value:
+            text += "  \n(probability: make an Identify fit first.)"
         if warning:
             text += f"  \n**Warning: {warning}.**"
         self.text.content = text

@@ -50,7 +50,8 @@ PROCESS_NAME = b"rwp-worker"
 """What ``ps`` and ``top`` call a worker process (at most 15 bytes: the kernel's comm)."""
 PRELOAD = ("rwp_twin.dashboard.identify_panel", "rwp_twin.dashboard.replay_estimator",
            "rwp_twin.dashboard.region_map", "rwp_twin.identify.fit", "rwp_twin.identify.offline",
-           "rwp_twin.identify.validate", "rwp_twin.region.map")
+           "rwp_twin.identify.validate", "rwp_twin.region.map",
+           "rwp_twin.identify.uncertainty")
 """Modules the fork server imports once, so that a restarted worker starts in milliseconds
 (imported only: calling a parallel compiled function there would start threads)."""
 CPU_MARGIN = 30.0
