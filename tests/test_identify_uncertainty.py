@@ -16,6 +16,7 @@ from rwp_twin.identify.logs import Log
 from rwp_twin.identify.model import LUMPED_NAMES, Lumped
 from rwp_twin.identify.physical import lumped_of, params_of
 from rwp_twin.identify.uncertainty import bootstrap, draw_plants, uncertainty_of
+from tests.identify_helpers import no_fit  # noqa: F401 - a fixture, used by name
 
 TRUE = Lumped(a1=48.9, b1=-1.49, b2=30.6, pendulum_viscous=0.044, pendulum_coulomb=0.05,
               wheel_viscous=0.012, wheel_coulomb=2.4)
@@ -186,3 +187,19 @@ def test_plants_are_drawn_from_the_table(identified):
 def test_a_file_without_a_table_draws_nothing():
     with pytest.raises(P.UserError, match=r"--uncertainty: the file has no \[uncertainty\]"):
         draw_plants(P.rig(), 3)
+
+
+@pytest.mark.usefixtures("no_fit")
+@pytest.mark.parametrize("extra, message", [
+    (["--bootstrap", "1"], "--bootstrap"),
+    (["--bootstrap", "5"], "--bootstrap: needs two logs or more"),
+])
+def test_identify_refuses_a_bootstrap_it_cannot_run_before_the_fit(capsys, extra, message):
+    from pathlib import Path
+
+    from rwp_twin.cli import main
+
+    log = Path(__file__).parent / "data" / "rig-2018" / "chirp-a.csv"
+    assert main(["identify", str(log), *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and err.count("\n") == 0

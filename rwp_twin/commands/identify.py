@@ -200,6 +200,9 @@ def run(args: argparse.Namespace) -> int:
     check_outputs(args, expand_paths([*args.logs, *args.validate]))
     logs = read_logs(args.logs, columns)
     held_out = read_logs(args.validate, columns) if args.validate else []
+    if args.bootstrap is not None and len(logs) < 2:
+        raise UserError("--bootstrap: needs two logs or more (it refits on logs drawn from "
+                        "them)")
     result = fit(logs, lumped_of(base), fixed)
     _warn(result.warnings)
     try:
