@@ -69,6 +69,10 @@ COMMANDS: dict[str, Command] = {
     "region": Command(
         "rwp_twin.commands.region", "map the initial states the balance loop catches"
     ),
+    "export": Command(
+        "rwp_twin.commands.export",
+        "export the controller as C for a microcontroller (or its gains alone)",
+    ),
 }
 
 

@@ -1,0 +1,84 @@
+"""The exported C against the twin's Python step, in lockstep on closed loops (issue 19).
+
+Double: max |Δ current| ≤ 1e-9 A over 10 s loops for every estimator kind the firmware
+can run, in balance and in swing-up (balance from a tilt, a kick, a bias, jittered sample
+times, a stale reading; swing-up from hanging, with jitter and bias, after a kick that
+knocks it over, with a stale reading). Float: the loops the C drives itself still
+balance and swing up. The lockstep is shown able to fail: a gain one ulp off is caught.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from rwp_twin.cli import main
+from rwp_twin.export.c import SOURCE, write_export
+from rwp_twin.export.spec import EXPORTABLE_ESTIMATORS, build_spec
+from rwp_twin.export.verify import DOUBLE_BOUND, verify
+from rwp_twin.params import rig
+
+pytestmark = pytest.mark.skipif(
+    shutil.which("gcc") is None, reason="no gcc on PATH: the export cannot be compiled"
+)
+
+
+def _runs(report, driver="python"):
+    return {r["scenario"]: r for r in report["runs"] if r["driver"] == driver}
+
+
+@pytest.mark.parametrize("mode", ["balance", "swing-up"])
+@pytest.mark.parametrize("estimator", EXPORTABLE_ESTIMATORS)
+def test_double_export_equals_the_python_step(estimator, mode):
+    report = verify(build_spec(rig(), estimator=estimator, mode=mode), duration=10.0)
+    runs = _runs(report)
+    assert report["max_abs_current_difference"] <= DOUBLE_BOUND, runs
+    assert report["ok"]
+    assert all(r["samples"] == 10_000 for r in runs.values())
+    # The scenarios do what they are named for: the stale reading trips the supervisor.
+    assert "stale measurement" in runs["stale"]["trips"]
+
+
+def test_the_loops_balance_and_swing_up_on_the_twin():
+    balance = _runs(verify(build_spec(rig(), mode="balance"), duration=10.0))
+    assert {name for name, r in balance.items() if r["balanced"]} == {
+        "tilt", "kick", "bias", "jitter", "stale"}
+    swing = _runs(verify(build_spec(rig(), mode="swing-up"), duration=10.0))
+    assert all(r["balanced"] for r in swing.values()), swing
+    assert swing["kick-over"]["falls"] >= 1
+
+
+@pytest.mark.parametrize("mode", ["balance", "swing-up"])
+def test_float_export_still_balances_and_swings_up(mode):
+    report = verify(build_spec(rig(), mode=mode, real="float"), duration=10.0)
+    driven = _runs(report, "c")
+    assert driven and all(r["balanced"] for r in driven.values()), driven
+    assert report["ok"] and report["bound"] is None
+
+
+def test_a_gain_one_ulp_off_is_caught(tmp_path):
+    spec = build_spec(rig(), mode="balance")
+    folder = tmp_path / "fw"
+    write_export(spec, folder)
+    k1 = spec.controller.K[0]
+    source = folder / SOURCE
+    text = source.read_text()
+    assert text.count(f"({k1!r})") == 1
+    source.write_text(text.replace(f"({k1!r})", f"({float(np.nextafter(k1, 0.0))!r})"))
+    report = verify(spec, folder, duration=2.0)
+    assert report["max_abs_current_difference"] > DOUBLE_BOUND
+    assert not report["ok"]
+
+
+def test_export_c_verify_writes_the_json(tmp_path, capsys):
+    out, path = tmp_path / "fw", tmp_path / "verify.json"
+    code = main(["export", "c", "--estimator", "homd", "--out", str(out), "--verify",
+                 "--duration", "2", "--json", str(path)])
+    assert code == 0
+    data = json.loads(path.read_text())
+    assert data["max_abs_current_difference"] <= DOUBLE_BOUND
+    assert data["estimator"] == "homd" and data["real"] == "double"
+    assert "verify homd balance double" in capsys.readouterr().out
