@@ -73,6 +73,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--coulomb-pendulum", type=float, default=0.0, metavar="NM", help="pivot Coulomb friction")
     add("--coulomb-wheel", type=float, default=0.0, metavar="NM", help="bearing Coulomb friction")
     add("--gains", metavar="K1,K2,K3", help="state-feedback gains instead of the LQR design")
+    add("--controller", metavar="c:DIR",
+        help="run an exported C controller (rwp-twin export c --out DIR) in place of the "
+        "Python step: its estimator, gains, modes and rate are the export's")
     options.add_json(parser, help="write gains, metrics and time series as JSON")
     modes = parser.add_argument_group("controller modes and swing-up (docs/swing-up.md)")
     add = modes.add_argument
@@ -213,27 +216,30 @@ def run(args: argparse.Namespace) -> int:
     params = _with_sensors(args, params_from_args(args))
     kicks = _kicks(args.kick, args.duration)
     dt = 1.0 / args.rate
-    controller = _controller(args, params, dt)
-    if args.monte_carlo is not None:
-        return _monte_carlo(args, params, controller)
-    options = {} if args.discretization is None else {"discretization": args.discretization}
-    estimator = make_estimator(args.estimator, params, dt, **options)
-    trajectory = simulate(
-        params,
-        estimator=estimator,
-        controller=controller,
-        rate=args.rate,
-        duration=args.duration,
-        theta0=args.theta0,
-        theta_dot0=args.theta_dot0,
-        wheel_speed0=args.wheel_speed0,
-        kicks=kicks,
-        rng_seed=args.seed,
-        current_lag=args.current_lag,
-        delay_samples=args.delay or 0,
-        coulomb_pendulum=args.coulomb_pendulum,
-        coulomb_wheel=args.coulomb_wheel,
-    )
+    if args.controller is not None:
+        trajectory, controller = _run_exported(args, params, kicks)
+    else:
+        controller = _controller(args, params, dt)
+        if args.monte_carlo is not None:
+            return _monte_carlo(args, params, controller)
+        options = {} if args.discretization is None else {"discretization": args.discretization}
+        estimator = make_estimator(args.estimator, params, dt, **options)
+        trajectory = simulate(
+            params,
+            estimator=estimator,
+            controller=controller,
+            rate=args.rate,
+            duration=args.duration,
+            theta0=args.theta0,
+            theta_dot0=args.theta_dot0,
+            wheel_speed0=args.wheel_speed0,
+            kicks=kicks,
+            rng_seed=args.seed,
+            current_lag=args.current_lag,
+            delay_samples=args.delay or 0,
+            coulomb_pendulum=args.coulomb_pendulum,
+            coulomb_wheel=args.coulomb_wheel,
+        )
     metrics = loop_metrics(trajectory)
     gains = np.asarray(controller.K, dtype=float)
     bias = params.sensors.pendulum_bias
@@ -241,7 +247,7 @@ def run(args: argparse.Namespace) -> int:
     _print_summary(args, params, gains, predicted, metrics)
     balanced = balanced_from(trajectory.t, trajectory.theta, hold=args.hold)
     _print_modes(trajectory, balanced, args.hold)
-    if args.mode == "balance" and metrics.max_abs_theta > controller.tilt_limit:
+    if controller.start_mode == "balance" and metrics.max_abs_theta > controller.tilt_limit:
         print(
             f"FELL               |θ| passed the {controller.tilt_limit:g} rad tilt limit, "
             "where the controller cuts the current"
@@ -251,6 +257,7 @@ def run(args: argparse.Namespace) -> int:
             args.json,
             {
                 "estimator": args.estimator,
+                "controller": args.controller or "python",
                 "rate": args.rate,
                 "duration": args.duration,
                 "theta0": args.theta0,
@@ -270,6 +277,29 @@ def run(args: argparse.Namespace) -> int:
             },
         )
     return 0
+
+
+def _run_exported(
+    args: argparse.Namespace, params: Params, kicks: list[tuple[float, float]]
+) -> tuple[Trajectory, ControllerConfig]:
+    """``--controller c:DIR``: the run with the exported C as the loop step, and the
+    controller the export holds (for the summary)."""
+    from rwp_twin.export.loop import controller_folder, simulate_c
+
+    if args.monte_carlo is not None:
+        raise UserError("--controller: runs one loop; drop --monte-carlo")
+    folder = controller_folder(args.controller)
+    trajectory, info = simulate_c(
+        folder, params, rate=args.rate, duration=args.duration, theta0=args.theta0,
+        theta_dot0=args.theta_dot0, wheel_speed0=args.wheel_speed0, kicks=kicks,
+        rng_seed=args.seed, current_lag=args.current_lag, delay_samples=args.delay or 0,
+        coulomb_pendulum=args.coulomb_pendulum, coulomb_wheel=args.coulomb_wheel,
+    )
+    args.estimator = info.estimator
+    controller = ControllerConfig.from_params(
+        params, K=np.array(info.K), start_mode=info.start_mode, after_fall=info.after_fall
+    )
+    return trajectory, controller
 
 
 def _print_modes(trajectory: Trajectory, balanced: float | None, hold: float) -> None:

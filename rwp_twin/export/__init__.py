@@ -9,6 +9,8 @@ Modules:
 - ``build``: compiling the export with the host's C compiler and calling it through ctypes;
 - ``reference``: the twin's loop step as the firmware runs it (control step, mode band,
   supervisor), in Python;
+- ``loop``: the simulated plant with the exported C as the whole loop step
+  (``simulate --controller c:DIR``);
 - ``verify``: the lockstep of the C and the Python step on closed loops of the twin.
 
 Docs: docs/firmware.md.

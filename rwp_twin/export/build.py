@@ -9,13 +9,16 @@ The object's undefined symbols are listed with ``nm``; anything but libm's is an
 from __future__ import annotations
 
 import ctypes
+import re
 import shutil
 import subprocess
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from rwp_twin.control.layout import AFTER_FALL_NAMES, MODE_NAMES
 from rwp_twin.errors import UserError
 from rwp_twin.export.c import HEADER, SOURCE
 
@@ -79,6 +82,39 @@ def build_host(folder: Path, work: Path) -> Path:
     _run([gcc, *HOST_FLAGS, "-fPIC", "-shared", "-I", str(folder), str(obj), str(shim),
           "-o", str(library), "-lm"], "gcc -shared")
     return library
+
+
+@dataclass(frozen=True)
+class ExportInfo:
+    """What an export's header says about the controller it holds."""
+
+    real: str
+    estimator: str
+    rate: float
+    """[Hz]."""
+    start_mode: str
+    after_fall: str
+    K: tuple[float, float, float]
+
+
+def export_info(folder: Path) -> ExportInfo:
+    """Read an export's header in ``folder``; a UserError if it is not one of rwp-twin's."""
+    path = folder / HEADER
+    if not path.is_file():
+        raise UserError(f"{folder}: no {HEADER} (write one with rwp-twin export c --out)")
+    text = path.read_text(encoding="utf-8")
+    found = dict(re.findall(r"^#define (RWP_\w+) (\S+)", text, re.MULTILINE))
+    try:
+        return ExportInfo(
+            real=header_real(folder),
+            estimator=found["RWP_ESTIMATOR_NAME"].strip('"'),
+            rate=float(found["RWP_RATE_HZ"]),
+            start_mode=MODE_NAMES[int(found["RWP_START_MODE"])],
+            after_fall=AFTER_FALL_NAMES[int(found["RWP_AFTER_FALL"])],
+            K=tuple(float(found[f"RWP_K{i}"].strip("()")) for i in (1, 2, 3)),  # type: ignore[arg-type]
+        )
+    except (KeyError, ValueError, IndexError):
+        raise UserError(f"{path}: not an rwp-twin export (its #define lines are missing)") from None
 
 
 def header_real(folder: Path) -> str:
