@@ -182,6 +182,22 @@ class GarbageSource(Protocol):
         ...
 
 
+class Firmware(Protocol):
+    """A loop step that runs inside the emulated rig on its own clock (``emulate --firmware``):
+    the exported C, say. The rig then drives its motor with what the step returns and the
+    host only watches."""
+
+    period: float
+    """The step's sample period [s]."""
+
+    def arm(self) -> None:
+        """Arm at the next step if its reading is safe."""
+
+    def step_at(self, now: float, t: float, theta: float, wheel_angle: float) -> float:
+        """One step on the reading (θ, θ_r) [rad] taken at ``t`` [s]; the current [A]."""
+        ...
+
+
 class EmulatorCore:
     """The plant, the operator's hold, the outbox with fault injection, the garbage pacing.
 
@@ -229,6 +245,15 @@ class EmulatorCore:
         self._frozen: Any = None
         """The family's encoder values as of ``freeze_after`` (None: not frozen)."""
         self._error_raised = False
+        self.firmware: Firmware | None = None
+        """A loop step run on the rig's own clock (set before :meth:`start`); None: the
+        motor makes what the host commands."""
+        self._firmware_due = math.inf
+        self._firmware_current = 0.0
+
+    def firmware_due(self) -> float:
+        """When the firmware's next step is due [s] (inf without firmware)."""
+        return self._firmware_due
 
     # --- what a family says ---------------------------------------------------------
 
@@ -255,6 +280,9 @@ class EmulatorCore:
     def start(self, now: float) -> None:
         """Begin at ``now`` [s] (a family also puts its first frames due)."""
         self._plant_time = now
+        if self.firmware is not None:
+            self._firmware_due = now
+            self.firmware.arm()
 
     def powered(self) -> bool:
         """Whether the drive makes torque now (else the operator may hold the pendulum)."""
@@ -274,6 +302,9 @@ class EmulatorCore:
         dt = now - self._plant_time
         if dt <= 0:
             return
+        if self.firmware is not None:
+            self._advance_with_firmware(now)
+            return
         self._plant_time = now
         current = self.motor_current()
         if not self.powered() and (self.hold_when_idle or not self._released):
@@ -283,6 +314,26 @@ class EmulatorCore:
             self.plant.advance(current, dt)
             self.last_current = float(self.plant.applied_current)
             self._maybe_kick(now)
+
+    def _advance_with_firmware(self, now: float) -> None:
+        """Integrate to ``now`` [s] stepping the firmware at each of its due times on the way:
+        it samples on the plant's own clock, so a late wake of this process delays no
+        reading the firmware sees (it holds its current between its steps, as a drive does)."""
+        firmware = self.firmware
+        assert firmware is not None and self._plant_time is not None
+        while True:
+            until = min(now, self._firmware_due)
+            if until > self._plant_time:
+                self.plant.advance(self._firmware_current, until - self._plant_time)
+                self._plant_time = until
+                self.last_current = float(self.plant.applied_current)
+                self._maybe_kick(until)
+            if self._firmware_due > now:
+                return
+            y_theta, y_wheel, _ = self.plant.reading()
+            due = self._firmware_due
+            self._firmware_current = firmware.step_at(due, due, y_theta, y_wheel)
+            self._firmware_due = due + firmware.period
 
     def _maybe_kick(self, now: float) -> None:
         elapsed, after = self.fault_time(now), self.faults.kick_after

@@ -94,6 +94,11 @@ def _add_drive_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--let-fall", action="store_true", help="let the pendulum fall when the axis disarms"
     )
+    group.add_argument(
+        "--firmware", metavar="DIR",
+        help="run an exported controller (rwp-twin export c --out DIR) inside the rig on "
+        "its own clock: the rig balances itself and the host only watches",
+    )
     options.add_seed(group, default=None, help="random seed (sensor noise, drops, garbage)",
                      high=options.MAX_SEED)
 
@@ -237,6 +242,11 @@ def _setup(
 def run(args: argparse.Namespace) -> int:
     """Serve until ``--duration``, Ctrl-C or SIGTERM; print the summary."""
     params, config, faults, bus_config, rig, overrides = _setup(args)
+    firmware = None
+    if args.firmware is not None:
+        from rwp_twin.export.loop import FirmwareStep, controller_folder
+
+        firmware = FirmwareStep(controller_folder(f"c:{args.firmware}", "--firmware"))
     try:
         if rig is not None and rig.protocol != "odrive":
             emulator: Any = emulator_for(
@@ -246,6 +256,7 @@ def run(args: argparse.Namespace) -> int:
             emulator = OdriveEmulator(params, config, faults, rng_seed=args.seed)
     except ValueError as exc:
         raise UserError(str(exc)) from None
+    emulator.firmware = firmware
     bus = open_bus(bus_config)
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -271,6 +282,8 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, previous)
         close_bus(bus)
     summary["realtime"] = realtime.message
+    if firmware is not None:
+        summary["firmware"] = firmware.summary()
     if args.json:
         write_json(args.json, summary)
     print(dumps_json(summary))

@@ -10,7 +10,8 @@ Modules:
 - ``reference``: the twin's loop step as the firmware runs it (control step, mode band,
   supervisor), in Python;
 - ``loop``: the simulated plant with the exported C as the whole loop step
-  (``simulate --controller c:DIR``);
+  (``simulate --controller c:DIR``), and the C as an emulated rig's own firmware
+  (``emulate --firmware DIR``);
 - ``verify``: the lockstep of the C and the Python step on closed loops of the twin.
 
 Docs: docs/firmware.md.

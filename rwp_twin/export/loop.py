@@ -29,13 +29,13 @@ PREFIX = "c:"
 """``--controller c:DIR``."""
 
 
-def controller_folder(text: str) -> Path:
+def controller_folder(text: str, option: str = "--controller") -> Path:
     """The export folder of ``--controller c:DIR``; a UserError for anything else."""
     if not text.startswith(PREFIX) or len(text) == len(PREFIX):
-        raise UserError(f"--controller: expected c:DIR (an export's folder), got {text!r}")
+        raise UserError(f"{option}: expected c:DIR (an export's folder), got {text!r}")
     folder = Path(text[len(PREFIX):])
     if not folder.is_dir():
-        raise UserError(f"--controller {text}: {folder} is not a folder")
+        raise UserError(f"{option} {text[len(PREFIX):]}: {folder} is not a folder")
     export_info(folder)
     return folder
 
@@ -95,3 +95,41 @@ def simulate_c(
         balance_start=balance_start,
     )
     return trajectory, info
+
+
+class FirmwareStep:
+    """The export in ``folder`` compiled for the host, as the emulated rig's own loop step
+    (``rwp-twin emulate --firmware DIR``, :class:`rwp_twin.can.emulator_core.Firmware`)."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.info = export_info(folder)
+        self.period = 1.0 / self.info.rate
+        """The export's sample period [s]."""
+        self.steps = 0
+        with tempfile.TemporaryDirectory(prefix="rwp-firmware-") as scratch:
+            # Loaded before the folder goes: the mapping outlives the file.
+            self.c = CController(build_host(folder, Path(scratch)), self.info.real)
+
+    def arm(self) -> None:
+        """Arm at the next step if its reading is safe."""
+        self.c.arm()
+
+    def step_at(self, now: float, t: float, theta: float, wheel_angle: float) -> float:
+        """One step of the C; the current [A]."""
+        self.steps += 1
+        return self.c.step_at(now, t, theta, wheel_angle)
+
+    def summary(self) -> dict[str, Any]:
+        """What the firmware did, for the emulator's summary."""
+        from rwp_twin.control.layout import MODE_NAMES
+
+        return {
+            "folder": str(self.folder),
+            "estimator": self.info.estimator,
+            "rate_hz": self.info.rate,
+            "steps": self.steps,
+            "mode": MODE_NAMES[self.c.mode],
+            "armed": self.c.armed,
+            "trip": self.c.trip,
+        }

@@ -343,7 +343,7 @@ class CanopenEmulator(EmulatorCore):
 
     def next_wakeup(self) -> float:
         """The earliest time anything is due [s]."""
-        times = [self.next_frame_due()]
+        times = [self.next_frame_due(), self.firmware_due()]
         for node in self._nodes():
             if node.heartbeat.period > 0:
                 times.append(node.heartbeat.due)

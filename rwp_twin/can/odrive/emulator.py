@@ -105,6 +105,7 @@ class OdriveEmulator(EmulatorCore):
             if t.period > 0
         ]
         times.append(self.next_frame_due())
+        times.append(self.firmware_due())
         if self.wheel.closed_loop and self.wheel.watchdog_timeout > 0:
             times.append(self.wheel.last_fed + self.wheel.watchdog_timeout)
         return min(times)
