@@ -40,6 +40,7 @@ TARGETS: dict[str, Command] = {
         "rwp_twin.bench.region",
         "catching-region maps (64x64, 16x16) against the full-horizon batch",
     ),
+    "export": Command("rwp_twin.bench.export", "host cost of one step of the exported C"),
 }
 
 
