@@ -6,7 +6,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: serve test lint bench clean cli-reference
+.PHONY: serve test lint bench clean cli-reference firmware-check
 
 $(BIN)/rwp-twin: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -37,6 +37,14 @@ lint: $(BIN)/rwp-twin
 cli-reference: $(BIN)/rwp-twin
 	$(BIN)/rwp-twin --cli-reference > docs/cli.md.new
 	mv docs/cli.md.new docs/cli.md
+
+# The exported controller on Cortex-M4F and Cortex-M3 under qemu (docs/firmware.md).
+firmware-check: $(BIN)/rwp-twin
+	mkdir -p build/firmware
+	for target in cortex-m4 cortex-m3; do for real in double float; do \
+	  $(BIN)/rwp-twin export c --preset rig --real $$real --out build/firmware/$$real \
+	    --verify --target $$target --json build/firmware/$$target-$$real.json || exit 1; \
+	done; done
 
 bench: $(BIN)/rwp-twin
 	$(BIN)/rwp-twin bench size

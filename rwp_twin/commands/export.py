@@ -42,6 +42,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     c.add_argument("--verify", action="store_true",
                    help="compile with the host's gcc and run in lockstep with the Python "
                    "step on the twin's closed loops")
+    c.add_argument("--target", choices=("host", "cortex-m4", "cortex-m3"), default="host",
+                   help="where --verify runs the C: the host (gcc, ctypes) or an MPS2 board "
+                   "under qemu-system-arm (default host)")
     options.add_duration(c, default=10.0, help="length of each --verify loop (default 10)")
     options.add_json(c, help="write the --verify report as JSON")
     c.set_defaults(func=run_c)
@@ -57,7 +60,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _common(parser: argparse.ArgumentParser) -> None:
     add_params_options(parser, default="rig")
-    options.add_rig(parser, help="take the parameters and the stale limit from a rig file")
+    from rwp_twin.shipped import rig_names_text
+
+    options.add_rig(parser, help="take the parameters and the stale limit from a rig file "
+                    f"(or a shipped rig: {rig_names_text()})")
     options.add_simulated_rate(parser, help="the firmware's loop rate (default 1000)")
     options.add_estimator(parser, default="homd-bias",
                           help="estimator compiled in (default homd-bias; not 'true')")
@@ -113,18 +119,27 @@ def run_c(args: argparse.Namespace) -> int:
     if args.json is not None and not args.verify:
         raise UserError("--json: the report is --verify's; add --verify")
     spec = spec_from_args(args, args.real)
-    if args.verify:
+    if args.verify and args.target == "host":
         from rwp_twin.export.build import compiler
 
         compiler()
+    elif args.verify:
+        from rwp_twin.export.target import check_toolchain
+
+        check_toolchain()
     written = write_export(spec, args.out)
     for path in written:
         print(f"wrote {path}")
     if not args.verify:
         return 0
-    from rwp_twin.export.verify import verify
+    if args.target == "host":
+        from rwp_twin.export.verify import verify
 
-    report = verify(spec, Path(args.out), duration=args.duration)
+        report = verify(spec, Path(args.out), duration=args.duration)
+    else:
+        from rwp_twin.export.target import verify_target
+
+        report = verify_target(spec, Path(args.out), args.target, duration=args.duration)
     _print_report(report)
     if args.json is not None:
         write_json(args.json, report)
@@ -143,6 +158,9 @@ def _print_report(report: dict[str, Any]) -> None:
         print(f"  {run['driver']:<6} {run['scenario']:<15} |Δ| {difference:.3g} A"
               f" at {run['at_time']:.3f} s, end |θ| {run['final_abs_theta']:.3g} rad, "
               f"{run['final_mode']}{', balanced' if run['balanced'] else ''}")
+    for key in ("flash_bytes", "ram_bytes", "instructions_per_step"):
+        if key in report:
+            print(f"  {key:<22} {report[key]:.0f}")
 
 
 def run_gains(args: argparse.Namespace) -> int:

@@ -57,10 +57,11 @@ def undefined_symbols(obj: Path, nm: str = "nm") -> set[str]:
     return {line.split()[-1] for line in out.splitlines() if line.strip()}
 
 
-def check_symbols(obj: Path, nm: str = "nm") -> set[str]:
-    """The object's undefined symbols, all of them libm's; else a UserError naming one."""
+def check_symbols(obj: Path, nm: str = "nm", runtime: tuple[str, ...] = ()) -> set[str]:
+    """The object's undefined symbols, all of them libm's (or the compiler's own runtime,
+    names starting with one of ``runtime``); else a UserError naming one."""
     symbols = undefined_symbols(obj, nm)
-    foreign = sorted(symbols - LIBM)
+    foreign = sorted(s for s in symbols - LIBM if not s.startswith(runtime or ("\0",)))
     if foreign:
         raise UserError(f"{obj.name}: undefined symbol {foreign[0]!r} is not libm's")
     return symbols

@@ -143,8 +143,12 @@ def run_scenario(
     duration: float = 10.0,
     driver: str = "python",
     seed: int = 0,
+    python_currents: list[float] | None = None,
 ) -> RunResult:
-    """Run ``scenario`` in lockstep; the plant holds the ``driver``'s current (python or c)."""
+    """Run ``scenario`` in lockstep; the plant holds the ``driver``'s current (python or c).
+
+    ``python_currents``: filled with the Python step's current of every sample.
+    """
     from rwp_twin.control.layout import MODE_NAMES
 
     sensors = spec.params.sensors
@@ -179,6 +183,8 @@ def run_scenario(
         y_theta, y_wheel, taken = reading
         i_python = python.step_at(now, taken, y_theta, y_wheel)
         i_c = c.step_at(now, taken, y_theta, y_wheel)
+        if python_currents is not None:
+            python_currents.append(i_python)
         difference = abs(i_c - i_python)
         if not difference <= worst:
             worst, worst_at = difference, now
