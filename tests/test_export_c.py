@@ -103,6 +103,7 @@ def test_export_c_writes_both_files(tmp_path, capsys):
     ("options", "message"),
     [
         (["--estimator", "true"], "--estimator true: it reads the simulated plant"),
+        (["--estimator", "nope"], "--estimator: unknown estimator 'nope'"),
         (["--gains", "1,1,1"], "--gains: K = (1, 1, 1) is unstable at 1000 Hz"),
         (["--gains", "1,2"], "--gains: expected 3 comma-separated numbers"),
         (["--rate", "5"], "--rate"),

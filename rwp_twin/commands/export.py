@@ -65,8 +65,9 @@ def _common(parser: argparse.ArgumentParser) -> None:
     options.add_rig(parser, help="take the parameters and the stale limit from a rig file "
                     f"(or a shipped rig: {rig_names_text()})")
     options.add_simulated_rate(parser, help="the firmware's loop rate (default 1000)")
-    options.add_estimator(parser, default="homd-bias",
-                          help="estimator compiled in (default homd-bias; not 'true')")
+    options.add_estimator(parser, default="homd-bias", checked=True,
+                          help="estimator compiled in: homd, homd-bias, constant-gain, "
+                          "canonical, reduced or finite-difference (default homd-bias)")
     parser.add_argument("--mode", choices=("balance", "swing-up"), default="balance",
                         help="start mode: balance (stay after a fall) or swing-up (pump "
                         "from hanging, again after a fall); default balance")

@@ -249,13 +249,31 @@ def add_repeats(container: Any, default: int, help: str) -> None:
 
 def add_estimator(
     container: Any, *, default: str | None = None, help: str | None = None,
-    required: bool = False,
+    required: bool = False, checked: bool = False,
 ) -> None:
-    """``--estimator NAME``: one of the estimators of :mod:`rwp_twin.estimators`."""
+    """``--estimator NAME``: one of the estimators of :mod:`rwp_twin.estimators`.
+
+    ``checked``: the name is judged after parsing (:func:`check_estimator`, one line naming
+    the option) instead of by argparse's choices (its usage and error).
+    """
     from rwp_twin.estimators import ESTIMATOR_NAMES
 
+    if checked:
+        _declare(container, "--estimator", check_estimator, default=default, metavar="NAME",
+                 required=required, help=help)
+        return
     _declare(container, "--estimator", None, choices=list(ESTIMATOR_NAMES), default=default,
              required=required, help=help)
+
+
+def check_estimator(option: str, value: str) -> str:
+    """An estimator name of :data:`rwp_twin.estimators.ESTIMATOR_NAMES`."""
+    from rwp_twin.estimators import ESTIMATOR_NAMES
+
+    if value not in ESTIMATOR_NAMES:
+        raise UserError(f"{option}: unknown estimator {value!r} (expected one of "
+                        f"{', '.join(ESTIMATOR_NAMES)})")
+    return value
 
 
 def add_backend(container: Any, default: str | None = "sim", help: str | None = None) -> None:
