@@ -16,7 +16,7 @@ def test_bench_export_reports_a_step_cost(tmp_path, capsys):
     path = tmp_path / "bench.json"
     assert main(["bench", "export", "--steps", "2000", "--repeats", "2", "--json", str(path)]) == 0
     figures = json.loads(path.read_text())
-    assert figures["best_ns_per_step"] > 0
+    assert figures["best_ns_per_step"] > 0 and figures["best_cpu_ns_per_step"] > 0
     assert figures["mean_ns_per_step"] >= figures["best_ns_per_step"]
     # The harness's trajectory is a balancing one: the controller is still balancing.
     assert figures["final_mode"] == 3

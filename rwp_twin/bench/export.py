@@ -3,7 +3,8 @@
 The export is compiled with the host's gcc (the verify flags, -O2) together with a
 timing harness (``rwp_twin/export/templates/bench.c.tmpl``) that steps it on a balancing
 trajectory in native code, so the figure is the step's and not ctypes' call overhead.
-Best and mean of ``--repeats`` runs of ``--steps`` steps, per step. A figure, never a
+Best and mean wall time of ``--repeats`` runs of ``--steps`` steps, per step, and the best
+CPU time (the process's own: on a loaded machine the wall time counts the time others ran). A figure, never a
 pass/fail test (issue 19's target: ≤ 1 µs for double, homd-bias).
 """
 
@@ -58,10 +59,11 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         flags = [f for f in HOST_FLAGS if f != "-pedantic"]
         subprocess.run([gcc, *flags, "-I", str(folder), str(folder / SOURCE),
                         str(folder / "bench.c"), "-o", str(program), "-lm"], check=True)
-        best, mean, mode = subprocess.run(
+        best, mean, mode, cpu = subprocess.run(
             [str(program)], capture_output=True, text=True, check=True).stdout.split()
     return {"estimator": args.estimator, "real": args.real, "steps": args.steps,
             "repeats": args.repeats, "best_ns_per_step": float(best),
+            "best_cpu_ns_per_step": float(cpu),
             "mean_ns_per_step": float(mean), "final_mode": int(mode), "compiler": gcc,
             "flags": " ".join(HOST_FLAGS), "load_average_1min": os.getloadavg()[0],
             "cpus": os.cpu_count()}
@@ -71,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
     """Print the figures; optionally write them as JSON."""
     figures = measure(args)
     print(f"bench export: {figures['estimator']} {figures['real']}, {figures['steps']} steps "
-          f"× {figures['repeats']}: best {figures['best_ns_per_step']:.1f} ns/step, mean "
+          f"× {figures['repeats']}: best {figures['best_ns_per_step']:.1f} ns/step wall "
+          f"({figures['best_cpu_ns_per_step']:.1f} ns CPU), mean "
           f"{figures['mean_ns_per_step']:.1f} ns/step ({figures['flags']}; load average "
           f"{figures['load_average_1min']:.1f} on {figures['cpus']} CPUs)")
     if args.json is not None:
