@@ -4,8 +4,8 @@ The export is compiled with the host's gcc (the verify flags, -O2) together with
 timing harness (``rwp_twin/export/templates/bench.c.tmpl``) that steps it on a balancing
 trajectory in native code, so the figure is the step's and not ctypes' call overhead.
 Best and mean wall time of ``--repeats`` runs of ``--steps`` steps, per step, and the best
-CPU time (the process's own: on a loaded machine the wall time counts the time others ran). A figure, never a
-pass/fail test (issue 19's target: ≤ 1 µs for double, homd-bias).
+CPU time (the process's own: on a loaded machine the wall time counts the time others
+ran). A figure, never a pass/fail test (issue 19's target: ≤ 1 µs for double, homd-bias).
 """
 
 from __future__ import annotations
