@@ -2,10 +2,14 @@
 outbox with fault injection, the garbage pacing and the real-time serving loop.
 
 A family (ODrive CAN Simple in :mod:`rwp_twin.can.odrive.emulator`, CANopen in
-:mod:`rwp_twin.can.canopen.emulator`) subclasses :class:`EmulatorCore` and says
-only what is its own: how frames are decoded and answered, when the drive makes
-torque (:meth:`EmulatorCore.powered`) and which current it makes
-(:meth:`EmulatorCore.motor_current`). Everything on explicit times [s], so tests
+:mod:`rwp_twin.can.canopen.emulator`, moteus in :mod:`rwp_twin.can.moteus.emulator`,
+MIT mode in :mod:`rwp_twin.can.mit.emulator`) subclasses :class:`EmulatorCore`, names
+its configuration class (:attr:`EmulatorCore.config_type`) and says only what is its
+own: its drives (:meth:`EmulatorCore.set_up`), how frames are decoded and answered,
+when the drive makes torque (:meth:`EmulatorCore.powered`) and which current it makes
+(:meth:`EmulatorCore.motor_current`). Every family is made the same way,
+``Family(params, config, faults, rng_seed=..., plant_options=...)``, and from a rig
+file by :meth:`EmulatorCore.for_rig`. Everything on explicit times [s], so tests
 step an emulator with no bus; :func:`run_emulator` serves one on a python-can bus.
 """
 
@@ -192,20 +196,28 @@ class EmulatorCore:
     through the full circle if it has the energy).
     """
 
+    config_type: ClassVar[type[EmulatedRig]] = EmulatedRig
+    """The family's configuration class (its defaults serve when no configuration is given)."""
+
     def __init__(
         self,
         params: Params,
-        faults: FaultPlan | None,
+        config: EmulatedRig | None = None,
+        faults: FaultPlan | None = None,
         *,
-        theta0: float,
-        hold_when_idle: bool,
-        rng_seed: int | None,
-        plant_options: dict[str, Any] | None,
+        rng_seed: int | None = None,
+        plant_options: dict[str, Any] | None = None,
     ) -> None:
+        self.config: Any = config if config is not None else self.config_type()
+        if not isinstance(self.config, self.config_type):
+            raise TypeError(
+                f"{type(self).__name__} takes a {self.config_type.__name__}, "
+                f"got {type(self.config).__name__}"
+            )
         self.params = params
         self.faults = faults or FaultPlan()
-        self.theta0 = theta0
-        self.hold_when_idle = hold_when_idle
+        theta0 = self.theta0 = self.config.theta0
+        self.hold_when_idle = self.config.hold_when_idle
         self.stats = EmulatorStats()
         self.plant = SimulatedPlant(params, rng_seed=rng_seed, **(plant_options or {}))
         # Compile the plant's kernels now: compiling at the first step after the
@@ -229,6 +241,23 @@ class EmulatorCore:
         self._frozen: Any = None
         """The family's encoder values as of ``freeze_after`` (None: not frozen)."""
         self._error_raised = False
+        self.set_up(rng_seed)
+
+    def set_up(self, rng_seed: int | None) -> None:
+        """The family's own drives, codec, timers and garbage source, once the core is set
+        up (``rng_seed`` seeds its garbage); the one place a family's set-up goes, so that
+        every family is made with the same arguments."""
+        raise NotImplementedError
+
+    @classmethod
+    def for_rig(
+        cls, rig: Rig, faults: FaultPlan | None = None, rng_seed: int | None = None,
+        **overrides: Any,
+    ) -> Self:
+        """The emulated drives that serve ``rig`` as its file describes them, with the
+        configuration's ``overrides`` (every family's ``emulator_for_rig``)."""
+        return cls(rig.params, cls.config_type.from_rig(rig, **overrides), faults,
+                   rng_seed=rng_seed)
 
     # --- what a family says ---------------------------------------------------------
 

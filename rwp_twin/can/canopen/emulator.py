@@ -52,7 +52,6 @@ from rwp_twin.can.canopen.heartbeat import consumer_fields, consumer_heartbeat
 from rwp_twin.can.canopen.layout import DUMMY_UNSIGNED16, EVENT_DRIVEN, Entry, variable
 from rwp_twin.can.emulator_core import Cyclic, EmulatedRig, EmulatorCore, FaultPlan
 from rwp_twin.can.rig import Rig
-from rwp_twin.params import Params
 
 TAU = 2.0 * math.pi
 RPM = TAU / 60.0
@@ -206,26 +205,18 @@ class _Node:
 
 
 class CanopenEmulator(EmulatorCore):
-    """An emulated CANopen drive (and encoder) and the plant they sit on, on explicit times."""
+    """An emulated CANopen drive (and encoder) and the plant they sit on, on explicit times.
 
-    def __init__(
-        self,
-        params: Params,
-        config: CanopenEmulatorConfig | None = None,
-        faults: FaultPlan | None = None,
-        *,
-        rng_seed: int | None = None,
-        plant_options: dict[str, Any] | None = None,
-    ) -> None:
-        self.config = cfg = config or CanopenEmulatorConfig()
-        super().__init__(
-            params,
-            faults,
-            theta0=cfg.theta0,
-            hold_when_idle=cfg.hold_when_idle,
-            rng_seed=rng_seed,
-            plant_options=plant_options,
-        )
+    Made as every family's emulator is (:class:`~rwp_twin.can.emulator_core.EmulatorCore`).
+    """
+
+    config_type = CanopenEmulatorConfig
+    config: CanopenEmulatorConfig
+
+    def set_up(self, rng_seed: int | None) -> None:
+        """The LocalNodes on their object dictionaries, the CiA 402 state machine and the
+        garbage (the core's ``__init__`` calls it)."""
+        cfg = self.config
         self.csp = cfg.protocol == "cia402"
         auxiliary = cfg.pendulum_source == "auxiliary"
         if auxiliary == (cfg.wheel_node != cfg.pendulum_node):
@@ -643,6 +634,4 @@ def emulator_for_rig(
     rig: Rig, faults: FaultPlan | None = None, rng_seed: int | None = None, **overrides: Any
 ) -> CanopenEmulator:
     """The emulated CANopen nodes that serve ``rig`` (the registry's entry)."""
-    hold = overrides.pop("hold_when_idle", True)
-    config = CanopenEmulatorConfig.from_rig(rig, hold_when_idle=hold, **overrides)
-    return CanopenEmulator(rig.params, config, faults, rng_seed=rng_seed)
+    return CanopenEmulator.for_rig(rig, faults, rng_seed, **overrides)

@@ -29,7 +29,6 @@ from rwp_twin.can.odrive.garbage import GarbageGenerator
 from rwp_twin.can.odrive.protocol import DRIVE, TAU, OdriveCodec, OdriveFrame
 from rwp_twin.can.rig import Rig
 from rwp_twin.can.transport import BusConfig
-from rwp_twin.params import Params
 
 DEFAULT_BUS = BusConfig("udp_multicast", "239.74.163.2", options={"port": 43113})
 """The bus ``rwp-twin emulate`` serves by default (hardware/emulated-odrive.toml's)."""
@@ -55,26 +54,18 @@ class EmulatorConfig(EmulatedRig):
 
 
 class OdriveEmulator(EmulatorCore):
-    """Two emulated ODrive axes and the plant they sit on, on explicit times [s]."""
+    """Two emulated ODrive axes and the plant they sit on, on explicit times [s].
 
-    def __init__(
-        self,
-        params: Params,
-        config: EmulatorConfig | None = None,
-        faults: FaultPlan | None = None,
-        *,
-        rng_seed: int | None = None,
-        plant_options: dict[str, Any] | None = None,
-    ) -> None:
-        self.config = cfg = config or EmulatorConfig()
-        super().__init__(
-            params,
-            faults,
-            theta0=cfg.theta0,
-            hold_when_idle=cfg.hold_when_idle,
-            rng_seed=rng_seed,
-            plant_options=plant_options,
-        )
+    Made as every family's emulator is: ``OdriveEmulator(params, config, faults,
+    rng_seed=..., plant_options=...)`` (:class:`~rwp_twin.can.emulator_core.EmulatorCore`).
+    """
+
+    config_type = EmulatorConfig
+    config: EmulatorConfig
+
+    def set_up(self, rng_seed: int | None) -> None:
+        """The axes, their codec and their timers (the core's ``__init__`` calls it)."""
+        cfg = self.config
         if cfg.wheel_node == cfg.pendulum_node:
             raise ValueError("the wheel and the pendulum encoder need different node ids")
         self.codec = OdriveCodec()
@@ -243,6 +234,4 @@ def emulator_for_rig(
     rig: Rig, faults: FaultPlan | None = None, rng_seed: int | None = None, **overrides: Any
 ) -> OdriveEmulator:
     """The emulated ODrive axes that serve ``rig`` (the registry's entry for ``odrive``)."""
-    return OdriveEmulator(
-        rig.params, EmulatorConfig.from_rig(rig, **overrides), faults, rng_seed=rng_seed
-    )
+    return OdriveEmulator.for_rig(rig, faults, rng_seed, **overrides)
