@@ -364,7 +364,7 @@ class CanBackend:
             self._send(frame)
 
     def _shutdown_frames(self) -> None:
-        estop = self.rig.safety.shutdown in ("estop", "quick_stop")
+        estop = self.rig.safety.shutdown in ("estop", "quick_stop", "brake")
         for frame in self.protocol.shutdown_frames(self.rig.wheel.node, estop=estop):
             try:
                 send_frame(self.bus, frame)

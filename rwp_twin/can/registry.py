@@ -27,18 +27,27 @@ PROTOCOL_MODULES = {
     "odrive": "rwp_twin.can.odrive.protocol",
     "cia402": "rwp_twin.can.canopen.protocol",
     "epos2-current": "rwp_twin.can.canopen.protocol",
+    "moteus": "rwp_twin.can.moteus.protocol",
+    "mit": "rwp_twin.can.mit.protocol",
 }
 EMULATOR_MODULES = {
     "odrive": "rwp_twin.can.odrive.emulator",
     "cia402": "rwp_twin.can.canopen.emulator",
     "epos2-current": "rwp_twin.can.canopen.emulator",
+    "moteus": "rwp_twin.can.moteus.emulator",
+    "mit": "rwp_twin.can.mit.emulator",
 }
 NODE_IDS = {
     "odrive": range(0, 64),
     "cia402": range(1, 128),
     "epos2-current": range(1, 128),
+    "moteus": range(1, 127),
+    "mit": range(1, 128),
 }
-"""Node ids each protocol can address (CAN Simple: 6 bits; CANopen: 1..127)."""
+"""Node ids each protocol can address (CAN Simple: 6 bits; CANopen: 1..127; moteus: 1..126,
+0 being the host's and 127 the broadcast id; MIT mode: 1..127, 0 being the host's)."""
+FD_PROTOCOLS = frozenset({"moteus"})
+"""Protocols whose frames are CAN-FD (a classic-CAN interface cannot carry them)."""
 
 
 def protocol_for(rig: NamedRig, nodes: Iterable[int] | None = None) -> DriveProtocol:

@@ -2,20 +2,22 @@
 
 Sections (SI units; docs/can.md has the full reference)::
 
-    [rig]       name, protocol ("odrive" | "cia402" | "epos2-current"),
+    [rig]       name, protocol ("odrive" | "cia402" | "epos2-current" | "moteus" |
+                "mit"),
                 preset | params (parameter file, relative to the rig file)
     [bus]       interface, channel, bitrate, timestamps ("frame" | "receive"),
                 [bus.options] further python-can keyword arguments
     [wheel]     node, sign, offset [rad], torque_constant [N·m/A],
                 current_limit [A], speed_limit [rad/s], watchdog_timeout [s],
-                counts_per_rev (CANopen position unit)
-    [pendulum]  source ("odrive" | "cia406" | "auxiliary"), node, sign,
-                offset [rad], counts_per_rev, object (auxiliary input's index)
+                counts_per_rev (CANopen position unit), model (MIT mode: "AK80-9", ...)
+    [pendulum]  source ("odrive" | "cia406" | "auxiliary" | "moteus" | "mit"), node,
+                sign, offset [rad], counts_per_rev, object (auxiliary input's index),
+                model (MIT mode)
     [messages]  encoder_period, heartbeat_period, torques_period,
                 errors_period [s] (0 = not sent)
     [safety]    startup_timeout, heartbeat_timeout, stale_limit [s],
                 shutdown ("idle" | "estop" for ODrive, "shutdown" | "quick_stop"
-                for CANopen)
+                for CANopen, "stop" | "brake" for moteus, "exit" for MIT mode)
     [canopen]   eds, encoder_eds (the drives' own EDS files, relative to the rig
                 file; default the project's), host_node, host_heartbeat_period [s],
                 configure_pdos (CANopen protocols only)
@@ -28,6 +30,7 @@ reason on one line.
 
 from __future__ import annotations
 
+import dataclasses
 import ipaddress
 import math
 from dataclasses import dataclass, field
@@ -39,7 +42,8 @@ from typing import Any
 from rwp_twin import checks
 from rwp_twin.can.canopen.heartbeat import HOST_NODE_IDS
 from rwp_twin.can.errors import CanConfigError
-from rwp_twin.can.registry import NODE_IDS, PROTOCOL_MODULES
+from rwp_twin.can.mit.codec import MODELS as MIT_MODELS
+from rwp_twin.can.registry import FD_PROTOCOLS, NODE_IDS, PROTOCOL_MODULES
 from rwp_twin.can.transport import TIMESTAMP_SOURCES, BusConfig
 from rwp_twin.errors import UserError
 from rwp_twin.params import PRESETS, Params, load_params, preset
@@ -50,10 +54,11 @@ PROTOCOLS = tuple(PROTOCOL_MODULES)
 """Motor-driver protocols a rig file may name (see :mod:`rwp_twin.can.registry`)."""
 CANOPEN_PROTOCOLS = ("cia402", "epos2-current")
 """Protocols of the CANopen family (they take a ``[canopen]`` section)."""
-PENDULUM_SOURCES = ("odrive", "cia406", "auxiliary")
+PENDULUM_SOURCES = ("odrive", "cia406", "auxiliary", "moteus", "mit")
 """Where the pendulum angle comes from: ``odrive`` = a node sending encoder estimates;
-``cia406`` = a CiA 406 encoder node; ``auxiliary`` = the wheel drive's auxiliary input."""
-SHUTDOWN_MODES = ("idle", "estop", "shutdown", "quick_stop")
+``cia406`` = a CiA 406 encoder node; ``auxiliary`` = the wheel drive's auxiliary input;
+``moteus``, ``mit`` = a second controller (actuator) of the family on the pivot."""
+SHUTDOWN_MODES = ("idle", "estop", "shutdown", "quick_stop", "stop", "brake", "exit")
 """What the backend sends after zero torque on a fault or exit."""
 MIN_PERIOD = 1e-3
 """Shortest period or timeout a rig file may give [s] other than 0 (off): the drives count
@@ -70,8 +75,15 @@ MAX_STARTUP_TIMEOUT = 60.0
 MAX_MESSAGE_PERIOD = 10.0
 """Longest cyclic message period [s] (heartbeat, torques, errors; CANopen's 0x1017 holds
 65.535 s, and a heartbeat slower than its timeout trips anyway)."""
-_SOURCES_BY_FAMILY = {"odrive": ("odrive",), "canopen": ("cia406", "auxiliary")}
-_SHUTDOWN_BY_FAMILY = {"odrive": ("idle", "estop"), "canopen": ("shutdown", "quick_stop")}
+_SOURCES_BY_FAMILY = {"odrive": ("odrive",), "canopen": ("cia406", "auxiliary"),
+                      "moteus": ("moteus",), "mit": ("mit",)}  # fmt: skip
+_SHUTDOWN_BY_FAMILY = {"odrive": ("idle", "estop"), "canopen": ("shutdown", "quick_stop"),
+                       "moteus": ("stop", "brake"), "mit": ("exit",)}  # fmt: skip
+_NO_HEARTBEAT_FAMILIES = ("canopen", "moteus", "mit")
+"""Families whose rigs may have no heartbeat: a CANopen drive may send none (the authors'
+EPOS2); a moteus or MIT-mode drive only answers, each answer carrying its status."""
+VIRTUAL_FD_INTERFACES = frozenset({"virtual"})
+"""Interfaces that carry CAN-FD frames with no ``fd`` option to ask for it."""
 
 
 def family(protocol: str) -> str:
@@ -100,6 +112,8 @@ class WheelAxis:
     CANopen: the drive's consumer heartbeat time for the host's heartbeat (0x1016)."""
     counts_per_rev: int = 4096
     """CANopen: position actual value (0x6064) counts per motor revolution."""
+    model: str | None = None
+    """MIT mode: the actuator's model (its ranges), one of :data:`MIT_MODELS`."""
 
 
 @dataclass(frozen=True)
@@ -118,6 +132,8 @@ class PendulumEncoder:
     """CANopen: encoder counts per revolution of the pendulum."""
     object: int = 0x2500
     """``auxiliary``: the drive's object holding the auxiliary encoder position (int32)."""
+    model: str | None = None
+    """MIT mode: the pivot actuator's model."""
 
 
 @dataclass(frozen=True)
@@ -195,11 +211,15 @@ class Rig:
         """The one-line warning for arming this rig, or None if the drive has a watchdog."""
         if not self.drive_watchdog_off:
             return None
+        heartbeat = (
+            f", [canopen] host_heartbeat_period = {self.canopen.host_heartbeat_period:g}"
+            if family(self.protocol) == "canopen"
+            else ""
+        )
         return (
             f"warning: {self.path} has no drive-side watchdog ([wheel] watchdog_timeout = "
-            f"{self.wheel.watchdog_timeout:g}, [canopen] host_heartbeat_period = "
-            f"{self.canopen.host_heartbeat_period:g}): if the loop is killed, the drive keeps "
-            "the last current; only the host's stale check watches this rig"
+            f"{self.wheel.watchdog_timeout:g}{heartbeat}): if the loop is killed, the drive "
+            "keeps the last current; only the host's stale check watches this rig"
         )
 
 
@@ -302,9 +322,9 @@ _KEYS = {
     "bus": ("interface", "channel", "bitrate", "timestamps", "options"),
     "wheel": (
         "node", "sign", "offset", "torque_constant", "current_limit", "speed_limit",
-        "watchdog_timeout", "counts_per_rev",
+        "watchdog_timeout", "counts_per_rev", "model",
     ),
-    "pendulum": ("node", "source", "sign", "offset", "counts_per_rev", "object"),
+    "pendulum": ("node", "source", "sign", "offset", "counts_per_rev", "object", "model"),
     "messages": ("encoder_period", "heartbeat_period", "torques_period", "errors_period"),
     "safety": ("startup_timeout", "heartbeat_timeout", "stale_limit", "shutdown"),
     "canopen": ("eds", "encoder_eds", "host_node", "host_heartbeat_period", "configure_pdos"),
@@ -354,6 +374,28 @@ def _bus(table: _Table) -> BusConfig:
             f"{', '.join(sorted(known or ()))})",
         )
     return BusConfig(interface, channel, bitrate, timestamps, dict(options))
+
+
+def _fd_bus(table: _Table, bus: BusConfig, protocol: str) -> BusConfig:
+    """A CAN-FD protocol's bus: refused on an interface that carries classic CAN only (its
+    bus class has no ``fd`` option) or with ``fd = false``; else opened with ``fd = true``."""
+    if protocol not in FD_PROTOCOLS:
+        return bus
+    fd = bus.options.get("fd")
+    if fd is not None and fd is not True:
+        raise table.fail("options.fd", f"{fd!r}, but protocol {protocol!r} sends CAN-FD frames")
+    if bus.interface in VIRTUAL_FD_INTERFACES:
+        return bus
+    known = _bus_keywords(bus.interface)
+    if known is None:  # an optional driver not installed: open_bus says so
+        return bus
+    if "fd" not in known:
+        raise table.fail(
+            "interface", f"{bus.interface!r} carries classic CAN only; protocol {protocol!r} "
+            "needs CAN-FD (socketcan on an FD adapter such as an fdcanusb, pcan, kvaser, "
+            "udp_multicast, virtual)"
+        )
+    return dataclasses.replace(bus, options={**bus.options, "fd": True})
 
 
 def _multicast_group(table: _Table, channel: str) -> None:
@@ -414,16 +456,51 @@ def _wheel(table: _Table, params: Params, protocol: str) -> WheelAxis:
         speed_limit=table.number("speed_limit", WheelAxis.speed_limit,
                                  maximum=motor.max_voltage / motor.torque_constant,
                                  unit="rad/s"),
-        # 0 = no consumer heartbeat, possible on CANopen only (an ODrive always has one).
+        # 0 = no consumer heartbeat (CANopen) or CAN timeout (MIT mode); an ODrive and a
+        # moteus always have their watchdog.
         watchdog_timeout=table.period(
             "watchdog_timeout", WheelAxis.watchdog_timeout, high=MAX_WATCHDOG,
-            off=family(protocol) == "canopen",
+            off=family(protocol) in ("canopen", "mit"),
         ),
         counts_per_rev=table.integer(
             "counts_per_rev", WheelAxis.counts_per_rev, low=1, high=2**31 - 1
         ),
+        model=_model(table, protocol),
     )
+    if wheel.model is not None:
+        _check_model_ranges(table, wheel)
     return wheel
+
+
+def _model(table: _Table, protocol: str) -> str | None:
+    """The MIT-mode model a rig names (required there, refused elsewhere)."""
+    if protocol != "mit":
+        if "model" in table.data:
+            raise table.fail("model", "only for protocol \"mit\" (an MIT-mode actuator's model)")
+        return None
+    name = table.string("model", _REQUIRED)
+    if name not in MIT_MODELS:
+        raise table.fail(
+            "model", f"unknown MIT-mode model {name!r} (known: {', '.join(MIT_MODELS)})"
+        )
+    return name
+
+
+def _check_model_ranges(table: _Table, wheel: WheelAxis) -> None:
+    """What the twin asks of the wheel must fit the model's MIT-mode ranges: the speed it
+    may reach is reported in ±velocity, the torque it commands sent in ±torque."""
+    model = MIT_MODELS[wheel.model or ""]
+    if wheel.speed_limit > model.velocity:
+        raise table.fail(
+            "speed_limit", f"{wheel.speed_limit:g} rad/s is beyond the {model.name}'s "
+            f"velocity range ±{model.velocity:g} rad/s"
+        )
+    torque = wheel.current_limit * wheel.torque_constant
+    if torque > model.torque:
+        raise table.fail(
+            "current_limit", f"{wheel.current_limit:g} A is {torque:g} N·m, beyond the "
+            f"{model.name}'s torque range ±{model.torque:g} N·m"
+        )
 
 
 def _pendulum(table: _Table, protocol: str) -> PendulumEncoder:
@@ -437,6 +514,7 @@ def _pendulum(table: _Table, protocol: str) -> PendulumEncoder:
             "counts_per_rev", PendulumEncoder.counts_per_rev, low=1, high=2**31 - 1
         ),
         object=table.integer("object", PendulumEncoder.object, low=0x2000, high=0x6FFF),
+        model=_model(table, protocol),
     )
     return pendulum
 
@@ -468,8 +546,7 @@ def _canopen(table: _Table, folder: Path, nodes: tuple[int, int]) -> CanopenSett
 
 
 def _messages(table: _Table, protocol: str) -> MessagePeriods:
-    # A CANopen drive may have no heartbeat at all (the authors' EPOS2 set-up).
-    canopen = family(protocol) == "canopen"
+    canopen = family(protocol) in _NO_HEARTBEAT_FAMILIES
     periods = MessagePeriods(
         encoder=table.period("encoder_period", MessagePeriods.encoder, high=MAX_STALE_LIMIT),
         heartbeat=table.period(
@@ -548,7 +625,8 @@ def rig_from_dict(data: dict[str, Any], path: Path) -> Rig:
     name = head.string("name") or path.stem
     protocol = head.choice("protocol", "odrive", PROTOCOLS)
     params, preset_name, params_file = _params(head, path.parent)
-    bus = _bus(_section(where, data, "bus", True))
+    bus_table = _section(where, data, "bus", True)
+    bus = _fd_bus(bus_table, _bus(bus_table), protocol)
     wheel = _wheel(_section(where, data, "wheel", True), params, protocol)
     pendulum = _pendulum(_section(where, data, "pendulum", True), protocol)
     auxiliary = pendulum.source == "auxiliary"

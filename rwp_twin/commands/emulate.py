@@ -3,7 +3,8 @@
 With no options it serves the shipped rig ``emulated-odrive`` (the file
 hardware/emulated-odrive.toml) on udp_multicast; ``--rig FILE`` (or a shipped
 rig's name) serves another rig file's nodes, signs, offsets and rates (a
-CANopen rig file: emulated CANopen nodes, see :mod:`rwp_twin.can.canopen.emulator`),
+CANopen, moteus or MIT-mode rig file: that family's emulated drives, through
+:mod:`rwp_twin.can.registry`),
 and the individual options override either.
 """
 
@@ -129,7 +130,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``emulate`` sub-command."""
     parser = subparsers.add_parser(
         "emulate",
-        help="serve an emulated ODrive or CANopen rig (simulated plant) on a CAN bus",
+        help="serve an emulated ODrive, CANopen, moteus or MIT-mode rig (simulated plant) on "
+        "a CAN bus",
     )
     plant = parser.add_mutually_exclusive_group()
     plant.add_argument(
