@@ -170,6 +170,21 @@ def test_frozen_encoders_keep_answering_with_the_same_values() -> None:
     stepped.close()
 
 
+def test_the_expected_reply_is_read_as_the_packages_parser_reads_it() -> None:
+    protocol = MoteusProtocol((1, 2), K, 0.05, wheel=1, pendulum=2)
+    emulator = MoteusEmulator(preset("rig"), MoteusEmulatorConfig(theta0=0.02), rng_seed=1)
+    emulator.start(0.0)
+    emulator.handle(protocol.current_frame(1, 0.3), 0.001)
+    emulator.update(0.002)
+    emulator.handle(protocol.cycle_frames(0.002)[0], 0.002)
+    for reply in emulator.pop_due(0.002):
+        data = bytes(reply.data)
+        fast = protocol._expected.read(data)
+        assert fast is not None, data.hex()
+        assert fast == pytest.approx(parse_registers(data).response, rel=1e-12)
+    assert protocol._expected.read(b"\x21\x00\x0a") is None, "another layout: the parser"
+
+
 def test_garbage_lands_in_the_counter_it_is_labelled_with() -> None:
     protocol = MoteusProtocol((1, 2), K, 0.05, wheel=1, pendulum=2)
     garbage = MoteusGarbage((1, 2), seed=3)

@@ -21,25 +21,31 @@ means the wheel's controller is in POSITION or CURRENT mode.
 
 from __future__ import annotations
 
-import io
 import math
+import struct
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import can
 from moteus import multiplex as mp
-from moteus.protocol import Mode, Register, Writer, scale_register
+from moteus.protocol import Mode, Register
 
 from rwp_twin.can.emulator_core import EmulatedRig, EmulatorCore
 from rwp_twin.can.moteus.garbage import MoteusGarbage
-from rwp_twin.can.moteus.protocol import REPLY_BIT, TAU, fd_frame, parse_bounded, reply_id
+from rwp_twin.can.moteus.protocol import (
+    REPLY_BIT,
+    TAU,
+    ReplyLayout,
+    fd_frame,
+    parse_bounded,
+    reply_id,
+    reply_layout,
+)
 from rwp_twin.can.rig import Rig
 
 DRIVER_FAULT = 33
 """The fault ``--error-after`` raises (MOTOR_DRIVER_FAULT)."""
-UNKNOWN_REGISTER = 1
-"""Error code of a READ_ERROR subframe for a register the emulator does not have."""
 _POWERED = (Mode.POSITION, Mode.CURRENT)
 _LATCHED = (Mode.FAULT, Mode.TIMEOUT)
 
@@ -144,6 +150,8 @@ class MoteusEmulator(EmulatorCore):
         self.pendulum = MoteusController(cfg.pendulum_node, has_motor=False)
         self.controllers = {c.node: c for c in (self.wheel, self.pendulum)}
         self._garbage = MoteusGarbage(self.controllers, seed=rng_seed)
+        self._layouts: dict[tuple[tuple[int, int], ...], ReplyLayout] = {}
+        self._measured: tuple[float | None, tuple[float, float]] | None = None
 
     def describe(self) -> str:
         """One line for ``rwp-twin emulate``'s start message."""
@@ -186,7 +194,10 @@ class MoteusEmulator(EmulatorCore):
         if self._frozen is not None:
             return self._frozen[controller.node]
         cfg, x = self.config, self.plant.state
-        y_theta, y_wheel = self.plant.measure()
+        # One encoder reading per plant step (a reply reads it several times).
+        if self._measured is None or self._measured[0] != self._plant_time:
+            self._measured = (self._plant_time, self.plant.measure())
+        y_theta, y_wheel = self._measured[1]
         if controller is self.wheel:
             return ((cfg.wheel_sign * y_wheel + cfg.wheel_offset) / TAU,
                     cfg.wheel_sign * x[2] / TAU)  # fmt: skip
@@ -271,25 +282,18 @@ class MoteusEmulator(EmulatorCore):
     def _reply(
         self, controller: MoteusController, query: list[tuple[int, int]], host: int
     ) -> can.Message:
-        """The reply frame: each queried register at its resolution, runs of neighbours with
-        one resolution in one subframe (as the firmware packs them), READ_ERROR for one the
-        emulator does not have."""
+        """The reply frame: each queried register at its resolution, scaled as the package
+        documents (its layout made once per query by moteus's writer, :func:`reply_layout`)."""
+        key = tuple(query)
+        layout = self._layouts.get(key)
+        if layout is None:
+            layout = self._layouts[key] = reply_layout(query, set(self._registers(controller)))
         values = self._registers(controller)
-        buffer = io.BytesIO()
-        writer = Writer(buffer)
-        for run in _runs([q for q in query if q[0] in values]):
-            start = run[0][0]
-            combiner = mp.WriteCombiner(writer, mp.REPLY_BASE, start, [r for _, r in run])
-            for register, resolution in run:
-                if combiner.maybe_write():
-                    scale = 1.0 if resolution == mp.F32 else scale_register(register, resolution, 1)
-                    writer.write(mp.saturate(values[register], resolution, scale), resolution)
-        for register, _ in query:
-            if register not in values:
-                writer.write_int8(mp.READ_ERROR)
-                writer.write_varuint(register)
-                writer.write_varuint(UNKNOWN_REGISTER)
-        return fd_frame(reply_id(controller.node, host), buffer.getvalue())
+        payload = bytearray(layout.template)
+        for offset, register, resolution, scale, _ in layout.fields:
+            raw = mp.saturate(values[register], resolution, scale)
+            struct.pack_into(mp.TYPES[resolution].format, payload, offset, raw)
+        return fd_frame(reply_id(controller.node, host), bytes(payload))
 
     # --- summary --------------------------------------------------------------------
 
@@ -307,18 +311,6 @@ class MoteusEmulator(EmulatorCore):
                 for node, c in self.controllers.items()
             },
         }
-
-
-def _runs(query: list[tuple[int, int]]) -> list[list[tuple[int, int]]]:
-    """Consecutive registers with the same resolution, in the order asked."""
-    runs: list[list[tuple[int, int]]] = []
-    for register, resolution in query:
-        last = runs[-1][-1] if runs else None
-        if last is not None and last[0] + 1 == register and last[1] == resolution:
-            runs[-1].append((register, resolution))
-        else:
-            runs.append([(register, resolution)])
-    return runs
 
 
 def emulator_for_rig(

@@ -20,14 +20,17 @@ Revolutions become radians and N·m becomes A at this edge only.
 
 from __future__ import annotations
 
+import io
 import math
+import struct
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import can
 import moteus
 from moteus import multiplex as mp
-from moteus.protocol import Mode, ParsedRegisters, Register, scale_register
+from moteus.protocol import Mode, ParsedRegisters, Register, Writer, scale_register
 
 from rwp_twin.can.errors import CanConfigError, MalformedFrame
 from rwp_twin.can.protocol import (
@@ -90,6 +93,8 @@ QUERY = _Query()
 """The query resolution every command asks for."""
 
 
+UNKNOWN_REGISTER = 1
+"""Error code of a READ_ERROR subframe for a register a controller does not have."""
 MAX_SUBFRAMES = 64
 """Most register subframes a frame may hold: each takes at least a byte of a 64-byte frame."""
 
@@ -115,6 +120,76 @@ def parse_bounded(data: bytes) -> ParsedRegisters:
             value = scale_register(sub.register, sub.resolution, sub.value)
             (command if sub.type == mp.SubframeType.WRITE else response)[sub.register] = value
     return ParsedRegisters(command, response, query, errors)
+
+
+@dataclass(frozen=True)
+class ReplyLayout:
+    """A reply's bytes with every value zero, and where each value goes."""
+
+    template: bytes
+    fields: tuple[tuple[int, int, int, float, bool], ...]
+    """(offset, register, resolution, scale, integer) of each value; an integer register
+    (mode, fault) is taken as it stands, as ``scale_register`` takes it."""
+
+    def read(self, data: bytes) -> dict[int, float] | None:
+        """The registers of ``data`` if it has exactly this layout (every byte outside the
+        values equal, NOP padding after), scaled as ``scale_register`` scales them; else
+        None (then the general parser reads it). The multiplex grammar is read left to
+        right, so equal header bytes at equal places parse the same."""
+        size = len(self.template)
+        if len(data) < size or data[size:].strip(bytes([PADDING])):
+            return None
+        values: dict[int, float] = {}
+        start = 0
+        for offset, register, resolution, scale, integer in self.fields:
+            if data[start:offset] != self.template[start:offset]:
+                return None
+            raw = struct.unpack_from(mp.TYPES[resolution].format, data, offset)[0]
+            if integer:
+                values[register] = int(raw)
+            elif resolution != mp.F32 and raw == -(1 << (8 * mp.resolution_size(resolution) - 1)):
+                values[register] = math.nan  # the protocol's "not a number"
+            else:
+                values[register] = raw * scale
+            start = offset + mp.resolution_size(resolution)
+        if data[start:size] != self.template[start:size]:
+            return None
+        return values
+
+
+def reply_layout(query: list[tuple[int, int]], known: set[int]) -> ReplyLayout:
+    """The reply to ``query``: runs of neighbouring registers with one resolution in one
+    subframe, headed as moteus's WriteCombiner heads them (the firmware packs them so),
+    READ_ERROR for a register the emulator does not have."""
+    buffer = io.BytesIO()
+    writer = Writer(buffer)
+    fields = []
+    for run in _runs([q for q in query if q[0] in known]):
+        combiner = mp.WriteCombiner(writer, mp.REPLY_BASE, run[0][0], [r for _, r in run])
+        for register, resolution in run:
+            if combiner.maybe_write():
+                scale = 1.0 if resolution == mp.F32 else scale_register(register, resolution, 1)
+                integer = isinstance(scale_register(register, mp.INT8, 1), int)
+                fields.append((writer.size(), register, resolution, float(scale), integer))
+                writer.write(0, resolution)
+    for register, _ in query:
+        if register not in known:
+            writer.write_int8(mp.READ_ERROR)
+            writer.write_varuint(register)
+            writer.write_varuint(UNKNOWN_REGISTER)
+    return ReplyLayout(buffer.getvalue(), tuple(fields))
+
+
+def _runs(query: list[tuple[int, int]]) -> list[list[tuple[int, int]]]:
+    """Consecutive registers with the same resolution, in the order asked."""
+    runs: list[list[tuple[int, int]]] = []
+    for register, resolution in query:
+        last = runs[-1][-1] if runs else None
+        if last is not None and last[0] + 1 == register and last[1] == resolution:
+            runs[-1].append((register, resolution))
+        else:
+            runs.append([(register, resolution)])
+    return runs
 
 
 def describe_moteus_fault(code: int) -> str:
@@ -196,8 +271,15 @@ class MoteusProtocol:
             for n in self.nodes
         }
         self._commanded = False
+        self._queries: dict[int, can.Message] = {}
+        self._templates: dict[tuple[int, float], tuple[bytes, int, can.Message]] = {}
         self.supply: dict[int, tuple[float, float]] = {}
         """Newest (voltage [V], temperature [°C]) each controller reported."""
+        query = mp.QueryParser.parse(moteus.Controller(id=1, query_resolution=QUERY)
+                                     .make_query().data)  # fmt: skip
+        self._expected = reply_layout(query, {r for r, _ in query})
+        """The reply a controller gives to this query, laid out as moteus's writer does:
+        a reply with exactly its header bytes is read without the general parser."""
 
     def _controller(self, node: int) -> Any:
         controller = self._controllers.get(node)
@@ -225,8 +307,12 @@ class MoteusProtocol:
             return _HOST_COMMAND  # a command to a controller (ours, echoed, or another host's)
         if source not in self.nodes:
             raise MalformedFrame("unknown_node", f"node {source}")
+        data = bytes(message.data)
+        values = self._expected.read(data)
+        if values is not None:
+            return self._events(source, message.timestamp, values)
         try:
-            values = parse_bounded(bytes(message.data)).response
+            values = parse_bounded(data).response
         except Exception as exc:  # struct.error, RuntimeError: a truncated or bad subframe
             raise MalformedFrame("bad_subframe", f"node {source}: {exc}") from None
         return self._events(source, message.timestamp, values)
@@ -298,7 +384,10 @@ class MoteusProtocol:
         for node in (self.wheel, self.pendulum):
             if node is None or (node == self.wheel and commanded):
                 continue
-            frames.append(command_frame(self._controller(node).make_query()))
+            query = self._queries.get(node)
+            if query is None:  # the same frame every tick: made once by moteus
+                query = self._queries[node] = command_frame(self._controller(node).make_query())
+            frames.append(_copy(query))
         return frames
 
     def current_frame(self, node: int, current: float) -> can.Message:
@@ -307,19 +396,39 @@ class MoteusProtocol:
         torque = self.torque_constant * current
         if not math.isfinite(torque):
             raise ValueError(f"current must be finite, got {current!r}")
-        command = self._controller(node).make_position(
-            position=math.nan,
-            velocity=0.0,
-            feedforward_torque=torque,
-            kp_scale=0.0,
-            kd_scale=0.0,
-            maximum_torque=self.maximum_torque,
-            watchdog_timeout=self.watchdog_timeout,
-            query=True,
-        )
         if node == self.wheel:
             self._commanded = True
-        return command_frame(command)
+        data, offset, frame = self._template(node)
+        # moteus laid the frame out once; every tick only the float32 torque differs.
+        payload = bytearray(data)
+        struct.pack_into("<f", payload, offset, torque)
+        return can.Message(arbitration_id=frame.arbitration_id, data=payload,
+                           is_extended_id=frame.is_extended_id, is_fd=True,
+                           bitrate_switch=True)  # fmt: skip
+
+    def _template(self, node: int) -> tuple[bytes, int, can.Message]:
+        """moteus's position command for ``node`` with a marker torque, and the marker's
+        offset: the frame every torque command copies (made again if the limit changes)."""
+        key = (node, self.maximum_torque)
+        template = self._templates.get(key)
+        if template is None:
+            command = self._controller(node).make_position(
+                position=math.nan,
+                velocity=0.0,
+                feedforward_torque=_MARKER,
+                kp_scale=0.0,
+                kd_scale=0.0,
+                maximum_torque=self.maximum_torque,
+                watchdog_timeout=self.watchdog_timeout,
+                query=True,
+            )
+            frame = command_frame(command)
+            data = bytes(frame.data)
+            offset = data.find(_MARKER_BYTES)
+            if offset < 0 or data.find(_MARKER_BYTES, offset + 1) >= 0:
+                raise AssertionError("moteus position command: the torque field is not unique")
+            template = self._templates[key] = (data, offset, frame)
+        return template
 
     def as_sent(self, current: float) -> float:
         """``current`` [A]: the float32 torque's rounding is within the round-trip match."""
@@ -342,6 +451,15 @@ class MoteusProtocol:
 
 _HOST_COMMAND = Ignored("host_command")
 _OTHER_PREFIX = Ignored("other_prefix")
+_MARKER = -12345.6787109375
+"""A torque [N·m] exact in float32, that no other field of a command carries."""
+_MARKER_BYTES = struct.pack("<f", _MARKER)
+
+
+def _copy(frame: can.Message) -> can.Message:
+    """A fresh frame with ``frame``'s id and bytes (a sent frame is the bus's to stamp)."""
+    return can.Message(arbitration_id=frame.arbitration_id, data=bytes(frame.data),
+                       is_extended_id=frame.is_extended_id, is_fd=True, bitrate_switch=True)
 
 
 def protocol_for_rig(rig: Rig, nodes: Iterable[int] | None = None) -> MoteusProtocol:
