@@ -21,7 +21,7 @@ from rwp_twin.can.emulator_core import run_emulator
 from rwp_twin.can.errors import CanConfigError, MalformedFrame
 from rwp_twin.can.moteus.emulator import MoteusEmulator, MoteusEmulatorConfig
 from rwp_twin.can.moteus.garbage import MoteusGarbage
-from rwp_twin.can.moteus.protocol import PADDING, MoteusProtocol, fd_length
+from rwp_twin.can.moteus.protocol import PADDING, MoteusProtocol, fd_length, parse_bounded
 from rwp_twin.can.rig import Rig, load_rig, rig_from_dict
 from rwp_twin.params import preset
 from tests.stepped_drives import HARDWARE, SteppedDrives, virtual_rig
@@ -183,6 +183,8 @@ def test_the_expected_reply_is_read_as_the_packages_parser_reads_it() -> None:
         assert fast is not None, data.hex()
         assert fast == pytest.approx(parse_registers(data).response, rel=1e-12)
     assert protocol._expected.read(b"\x21\x00\x0a") is None, "another layout: the parser"
+    command = bytes(protocol.current_frame(1, 0.3).data)
+    assert repr(parse_bounded(command)) == repr(parse_registers(command)), "as the package reads"
 
 
 def test_garbage_lands_in_the_counter_it_is_labelled_with() -> None:

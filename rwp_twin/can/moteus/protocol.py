@@ -20,6 +20,7 @@ Revolutions become radians and N·m becomes A at this edge only.
 
 from __future__ import annotations
 
+import functools
 import io
 import math
 import struct
@@ -117,7 +118,7 @@ def parse_bounded(data: bytes) -> ParsedRegisters:
             if sub.type == mp.SubframeType.READ:
                 query.append((sub.register, sub.resolution))
                 continue
-            value = scale_register(sub.register, sub.resolution, sub.value)
+            value = _scaled(sub.register, sub.resolution, sub.value)
             (command if sub.type == mp.SubframeType.WRITE else response)[sub.register] = value
     return ParsedRegisters(command, response, query, errors)
 
@@ -190,6 +191,24 @@ def _runs(query: list[tuple[int, int]]) -> list[list[tuple[int, int]]]:
         else:
             runs.append([(register, resolution)])
     return runs
+
+
+@functools.cache
+def _scale(register: int, resolution: int) -> tuple[float, bool]:
+    """(scale, integer) of a register at a resolution, from ``scale_register`` itself: its
+    chain of comparisons costs ~50 µs a frame here, so each pair is asked once."""
+    integer = isinstance(scale_register(register, mp.INT8, 1), int)
+    return float(scale_register(register, resolution, 1)), integer
+
+
+def _scaled(register: int, resolution: int, raw: Any) -> Any:
+    """What ``scale_register(register, resolution, raw)`` gives, from the cached scale."""
+    scale, integer = _scale(register, resolution)
+    if integer:
+        return int(raw)
+    if resolution != mp.F32 and raw == -(1 << (8 * mp.resolution_size(resolution) - 1)):
+        return math.nan  # the protocol's "not a number"
+    return raw * scale
 
 
 def describe_moteus_fault(code: int) -> str:
