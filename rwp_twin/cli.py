@@ -40,7 +40,7 @@ COMMANDS: dict[str, Command] = {
     ),
     "emulate": Command(
         "rwp_twin.commands.emulate",
-        "serve an emulated ODrive or CANopen rig (simulated plant) on a CAN bus",
+        "serve an emulated ODrive, CANopen, moteus or MIT-mode rig (simulated plant) on a CAN bus",
     ),
     "can-check": Command(
         "rwp_twin.commands.can_check",
