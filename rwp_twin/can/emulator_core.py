@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self
 
 import can
 
-from rwp_twin.can.errors import CanBusError
+from rwp_twin.can.errors import CanBusError, MalformedFrame
 from rwp_twin.can.protocol import FrameCounters
 from rwp_twin.can.transport import send_frame
 from rwp_twin.params import Params
@@ -184,6 +184,30 @@ class GarbageSource(Protocol):
     def frame(self) -> tuple[str, can.Message]:
         """(why it is malformed, the frame)."""
         ...
+
+
+class LabelledGarbage:
+    """A family's garbage drawn by kind and labelled by the host's own decoder.
+
+    A family names its ``kinds`` (``_<kind>()`` makes one frame; ``random`` may make a
+    valid one) and sets ``oracle`` (its host protocol) and ``rng``; the label of a frame is
+    the counter the oracle files it under, so a test can check the host counts each.
+    """
+
+    kinds: tuple[str, ...]
+    oracle: Any
+    rng: random.Random
+
+    def frame(self) -> tuple[str, can.Message]:
+        """(expected malformed-counter name, frame)."""
+        kind = self.rng.choice(self.kinds)
+        while True:
+            message = getattr(self, f"_{kind}")()
+            try:
+                self.oracle.decode(message)
+            except MalformedFrame as exc:
+                return exc.reason, message
+            kind = "random"  # only "random" can draw a valid frame; draw again
 
 
 class EmulatorCore:

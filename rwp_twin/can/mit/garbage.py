@@ -12,15 +12,15 @@ from collections.abc import Mapping
 
 import can
 
-from rwp_twin.can.errors import MalformedFrame
+from rwp_twin.can.emulator_core import LabelledGarbage
 from rwp_twin.can.mit.codec import HOST_ID, NODE_IDS, MitModel, MitReply, frame, pack_reply
 from rwp_twin.can.mit.protocol import MitProtocol
 
 GARBAGE_KINDS = ("wrong_dlc", "unknown_node", "extended_id", "fd_frame", "random")
-"""What :meth:`MitGarbage.frame` draws from, uniformly."""
+"""What :meth:`MitGarbage.frame` draws from, uniformly (``LabelledGarbage``)."""
 
 
-class MitGarbage:
+class MitGarbage(LabelledGarbage):
     """Draws malformed replies for a host that listens to the actuators of ``models``."""
 
     def __init__(self, models: Mapping[int, MitModel], seed: int | None = None) -> None:
@@ -29,17 +29,7 @@ class MitGarbage:
         self.others = tuple(n for n in NODE_IDS if n not in self.models)
         self.oracle = MitProtocol(self.models, 1.0, 0.0)
         self.rng = random.Random(seed)
-
-    def frame(self) -> tuple[str, can.Message]:
-        """(expected malformed-counter name, frame)."""
-        kind = self.rng.choice(GARBAGE_KINDS)
-        while True:
-            message = getattr(self, f"_{kind}")()
-            try:
-                self.oracle.decode(message)
-            except MalformedFrame as exc:
-                return exc.reason, message
-            kind = "random"  # only "random" can draw a valid reply; draw again
+        self.kinds = GARBAGE_KINDS
 
     def _bytes(self, size: int) -> bytes:
         return bytes(self.rng.getrandbits(8) for _ in range(size))

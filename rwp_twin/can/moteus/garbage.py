@@ -18,15 +18,15 @@ import can
 from moteus import multiplex as mp
 from moteus.protocol import Register, Writer
 
-from rwp_twin.can.errors import MalformedFrame
+from rwp_twin.can.emulator_core import LabelledGarbage
 from rwp_twin.can.moteus.protocol import NODE_IDS, MoteusProtocol, fd_frame, reply_id
 
 GARBAGE_KINDS = ("not_fd", "bad_subframe", "endless_read", "missing_register", "non_finite",
                  "unknown_node", "random")  # fmt: skip
-"""What :meth:`MoteusGarbage.frame` draws from, uniformly."""
+"""What :meth:`MoteusGarbage.frame` draws from, uniformly (``LabelledGarbage``)."""
 
 
-class MoteusGarbage:
+class MoteusGarbage(LabelledGarbage):
     """Draws malformed replies for a host that queries ``nodes``."""
 
     def __init__(self, nodes: Iterable[int], seed: int | None = None) -> None:
@@ -34,17 +34,7 @@ class MoteusGarbage:
         self.others = tuple(n for n in NODE_IDS if n not in self.nodes)
         self.oracle = MoteusProtocol(self.nodes, 1.0, 0.1)
         self.rng = random.Random(seed)
-
-    def frame(self) -> tuple[str, can.Message]:
-        """(expected malformed-counter name, frame)."""
-        kind = self.rng.choice(GARBAGE_KINDS)
-        while True:
-            message = getattr(self, f"_{kind}")()
-            try:
-                self.oracle.decode(message)
-            except MalformedFrame as exc:
-                return exc.reason, message
-            kind = "random"  # only "random" can draw a valid reply; draw again
+        self.kinds = GARBAGE_KINDS
 
     def _reply(self, position: float, node: int | None = None) -> bytes:
         """A well-formed reply body: mode, then position and velocity as float32."""

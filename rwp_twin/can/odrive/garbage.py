@@ -16,7 +16,7 @@ from collections.abc import Iterable
 
 import can
 
-from rwp_twin.can.errors import MalformedFrame
+from rwp_twin.can.emulator_core import LabelledGarbage
 from rwp_twin.can.odrive.protocol import (
     COMMAND_IDS,
     MAX_NODE,
@@ -40,7 +40,7 @@ _FLOAT_FEEDBACK = ("Get_Encoder_Estimates", "Get_Torques")
 _NON_FINITE = (math.nan, math.inf, -math.inf)
 
 
-class GarbageGenerator:
+class GarbageGenerator(LabelledGarbage):
     """Draws malformed frames for a host that listens to ``nodes``."""
 
     def __init__(self, nodes: Iterable[int], seed: int | None = None) -> None:
@@ -49,23 +49,7 @@ class GarbageGenerator:
         self.codec = OdriveCodec()
         self.oracle = OdriveProtocol(self.nodes, 1.0, self.codec)
         self.rng = random.Random(seed)
-
-    def frame(self) -> tuple[str, can.Message]:
-        """(expected malformed-counter name, frame)."""
-        kind = self.rng.choice(GARBAGE_KINDS)
-        while True:
-            message = getattr(self, f"_{kind}")()
-            reason = self._reason(message)
-            if reason is not None:
-                return reason, message
-            kind = "random"  # only "random" can draw a valid frame; draw again
-
-    def _reason(self, message: can.Message) -> str | None:
-        try:
-            self.oracle.decode(message)
-        except MalformedFrame as exc:
-            return exc.reason
-        return None
+        self.kinds = GARBAGE_KINDS
 
     def _bytes(self, size: int) -> bytes:
         return bytes(self.rng.getrandbits(8) for _ in range(size))
