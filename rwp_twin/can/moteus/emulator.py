@@ -46,6 +46,8 @@ from rwp_twin.can.rig import Rig
 
 DRIVER_FAULT = 33
 """The fault ``--error-after`` raises (MOTOR_DRIVER_FAULT)."""
+_PARSED_KEPT = 64
+"""Parsed frames kept (a torque command's bytes change every tick; its queries do not)."""
 _POWERED = (Mode.POSITION, Mode.CURRENT)
 _LATCHED = (Mode.FAULT, Mode.TIMEOUT)
 
@@ -151,6 +153,8 @@ class MoteusEmulator(EmulatorCore):
         self.controllers = {c.node: c for c in (self.wheel, self.pendulum)}
         self._garbage = MoteusGarbage(self.controllers, seed=rng_seed)
         self._layouts: dict[tuple[tuple[int, int], ...], ReplyLayout] = {}
+        self._parsed: dict[bytes, Any] = {}
+        """Frames parsed lately, by their bytes: the host's queries repeat byte for byte."""
         self._measured: tuple[float | None, tuple[float, float]] | None = None
 
     def describe(self) -> str:
@@ -219,11 +223,17 @@ class MoteusEmulator(EmulatorCore):
         if arbitration_id >> 16 or controller is None:
             counters.ignored["not_for_us"] += 1  # our replies echoed, other devices' frames
             return
-        try:
-            parsed = parse_bounded(bytes(message.data))
-        except Exception:  # struct.error, RuntimeError, ValueError: a bad or endless subframe
-            counters.malformed["bad_subframe"] += 1
-            return
+        data = bytes(message.data)
+        parsed = self._parsed.get(data)
+        if parsed is None:
+            try:
+                parsed = parse_bounded(data)
+            except Exception:  # struct.error, RuntimeError, ValueError: bad or endless subframes
+                counters.malformed["bad_subframe"] += 1
+                return
+            if len(self._parsed) >= _PARSED_KEPT:
+                self._parsed.clear()
+            self._parsed[data] = parsed
         counters.decoded += 1
         mode = parsed.command.get(Register.MODE)
         if mode is not None:
