@@ -8,9 +8,18 @@ measured current as the model's input. A file that cannot serve raises
 Column mapping for foreign CSV files (``--columns``)::
 
     time=NAME[:UNIT],current=NAME[:UNIT],wheel=NAME[:UNIT],pendulum=NAME[:UNIT][,reference=NAME[:UNIT]]
+    [,accel_ax=NAME[:UNIT],accel_ay=...,accel_bx=...,accel_by=...]
 
 NAME is the header text of the column (or its 0-based index); UNIT one of
-:data:`UNITS` (default: SI). Pendulum angles are taken as θ from upright.
+:data:`UNITS` (default: SI; accelerations default to g, the ADXL345's unit).
+Pendulum angles are taken as θ from upright. A file whose first line is all
+numbers has no header: its columns are named by their 0-based indices.
+
+The authors' accelerometer logs (tests/data/rig-2018-accel/README.md) are read
+without a mapping: the chirps' five-name header over nine columns, and the
+free swings' headerless six columns (µs, rad, four readings in g). Rows where
+all four readings are exactly zero are sensors not yet read and are dropped
+(a real reading carries about 1 g of gravity on some axis).
 """
 
 from __future__ import annotations
@@ -38,6 +47,8 @@ AUTHORS_HEADER = (
 """The header of the seed authors' five-column logs (data/rig-2018/README.md)."""
 
 UNITS: dict[str, float] = {
+    "g": 1.0,
+    "m/s2": 1.0 / 9.80665,
     "s": 1.0,
     "ms": 1e-3,
     "us": 1e-6,
@@ -49,11 +60,18 @@ UNITS: dict[str, float] = {
 }
 """Unit name → factor to SI."""
 
-ROLES = ("time", "current", "wheel", "pendulum", "reference")
+ACCEL_ROLES = ("accel_ax", "accel_ay", "accel_bx", "accel_by")
+"""The four accelerometer readings: sensor A (the one farther from the pivot) x, y; B x, y."""
+ROLES = ("time", "current", "wheel", "pendulum", "reference", *ACCEL_ROLES)
 REQUIRED_ROLES = ("time", "current", "wheel", "pendulum")
-_ROLE_KIND = {"time": "s", "current": "A", "reference": "A", "wheel": "rad", "pendulum": "rad"}
+_ROLE_KIND = {"time": "s", "current": "A", "reference": "A", "wheel": "rad", "pendulum": "rad",
+              **{role: "g" for role in ACCEL_ROLES}}
 _UNIT_KIND = {"s": "s", "ms": "s", "us": "s", "A": "A", "mA": "A", "rad": "rad", "deg": "rad",
-              "rev": "rad"}
+              "rev": "rad", "g": "g", "m/s2": "g"}
+AUTHORS_ACCEL_NAMES = ("accel A x(g)", "accel A y(g)", "accel B x(g)", "accel B y(g)")
+"""Names given to the four unnamed columns after the authors' five-name header."""
+FREE_SWING_NAMES = ("time(us)", "pendulum angle(rad)", *AUTHORS_ACCEL_NAMES)
+"""Names given to the six columns of the authors' headerless free-swing logs."""
 
 CLAMPED_SPREAD = 5e-3
 """A pendulum whose robust spread of angle (:func:`robust_spread`) is below this [rad] did
@@ -66,11 +84,13 @@ it is fitted as declared, with a warning that the declaration looks wrong."""
 MAX_LOG_BYTES = 64 << 20
 """Largest CSV log read [bytes] (64 MiB). The authors' logs are 0.2–1.2 MB (10 s at
 1–3 kHz); 64 MiB holds about ten minutes at 3 kHz, and parsing it takes about 1 GB."""
-LIMITS = {"time": 1e10, "current": 1e3, "reference": 1e3, "wheel": 1e9, "pendulum": 1e9}
+LIMITS = {"time": 1e10, "current": 1e3, "reference": 1e3, "wheel": 1e9, "pendulum": 1e9,
+          **{role: 1e3 for role in ACCEL_ROLES}}
 """Largest magnitude of each signal a log may hold (SI: s, A, rad): time stamps up to about
 300 years (Unix epoch times pass), currents up to 1 kA (far beyond any rig's driver),
 angles up to 1e9 rad (a wheel at 10⁴ rad/s for a day). Larger values are not a
-measurement, and overflow the fit's arithmetic (1e300 became inf, then a traceback)."""
+measurement, and overflow the fit's arithmetic (1e300 became inf, then a traceback).
+Accelerations up to 1000 g (the ADXL345 ends at 16 g)."""
 GAP_FACTOR = 50.0
 """A sample interval longer than this many median steps is a gap in the recording: the fit
 and the estimators cut the log there rather than integrate across it."""
@@ -113,6 +133,11 @@ class Log:
     ``free-swing``); None: judged from the θ trace."""
     experiment: str | None = None
     """The experiment that made the log (chirp, steps, free-swing), when it says so."""
+    accel: np.ndarray | None = None
+    """Accelerometer readings [g], one row per sample: A x, A y, B x, B y (A the sensor
+    farther from the pivot); None when the log has none."""
+    unread_rows: int = 0
+    """Rows dropped because every accelerometer reading was exactly zero (not yet read)."""
 
     @property
     def kind(self) -> str:
@@ -172,7 +197,7 @@ def parse_columns(spec: str) -> dict[str, tuple[str, float]]:
         if role in mapping:
             raise UserError(f"--columns: {role!r} given twice")
         name, _, unit = rest.rpartition(":") if ":" in rest else (rest, "", "")
-        unit = unit.strip() or {"s": "s", "A": "A", "rad": "rad"}[_ROLE_KIND[role]]
+        unit = unit.strip() or {"s": "s", "A": "A", "rad": "rad", "g": "g"}[_ROLE_KIND[role]]
         if unit not in UNITS:
             raise UserError(f"--columns: {role}: unknown unit {unit!r} (expected one of "
                             f"{', '.join(UNITS)})")
@@ -214,6 +239,20 @@ def _build(file: str, columns: dict[str, np.ndarray]) -> Log:
     signals: dict[str, np.ndarray] = {
         k: columns[k] for k in ("current", "wheel", "pendulum", "reference") if k in columns
     }
+    accel_given = [role for role in ACCEL_ROLES if role in columns]
+    if accel_given and len(accel_given) != len(ACCEL_ROLES):
+        missing = [role for role in ACCEL_ROLES if role not in columns]
+        raise LogError(f"{file}: accelerometer columns need all four of "
+                       f"{', '.join(ACCEL_ROLES)}; missing {', '.join(missing)}")
+    unread = 0
+    if accel_given:
+        accel = np.column_stack([columns[role] for role in ACCEL_ROLES])
+        # All four exactly zero: the sensors were not read yet (README of the logs).
+        keep = ~np.all(accel == 0.0, axis=1)
+        unread = int(np.count_nonzero(~keep))
+        columns = {role: values[keep] for role, values in columns.items()}
+        t = columns["time"]
+        signals = {k: columns[k] for k in (*signals, *ACCEL_ROLES)}
     _check(file, t, signals)
     return Log(
         file=file,
@@ -222,6 +261,8 @@ def _build(file: str, columns: dict[str, np.ndarray]) -> Log:
         wheel=columns["wheel"].copy(),
         theta=columns["pendulum"].copy(),
         reference=columns["reference"].copy() if "reference" in columns else None,
+        accel=np.column_stack([columns[r] for r in ACCEL_ROLES]) if accel_given else None,
+        unread_rows=unread,
     )
 
 
@@ -316,17 +357,60 @@ def read_csv(path: str | Path, columns: dict[str, tuple[str, float]] | None = No
         raise LogError(f"{file}: not UTF-8 text (byte {exc.start} of {len(raw)}); "
                        "a CSV log is UTF-8 or ASCII") from None
     typed = [name for name, _ in columns.values()] if columns else []
+    text, layout = _name_columns(text)
     header, table = _read_table(file, text, [*AUTHORS_HEADER, *typed])
+    if columns is None and layout == "free-swing":
+        # The authors' free swings: µs stamps from an arbitrary origin, no current, no wheel.
+        t = (table[:, 0] - table[0, 0]) * UNITS["us"] if len(table) else table[:, 0]
+        zeros = np.zeros(len(table))
+        data = {"time": t, "current": zeros, "wheel": zeros, "pendulum": table[:, 1],
+                **{role: table[:, 2 + i] for i, role in enumerate(ACCEL_ROLES)}}
+        return replace(_build(file, data), declared_kind="free-swing", experiment="free-swing")
     if columns is None:
-        if tuple(h.lower() for h in header) != tuple(h.lower() for h in AUTHORS_HEADER):
+        if layout == "authors-accel":
+            columns = {role: (str(i), 1.0) for i, role in enumerate(
+                ("time", "reference", "current", "wheel", "pendulum", *ACCEL_ROLES))}
+        elif tuple(h.lower() for h in header) != tuple(h.lower() for h in AUTHORS_HEADER):
             raise LogError(f"{file}: unknown CSV layout (a header of {len(header)} columns that "
                            f"is not the authors' {','.join(AUTHORS_HEADER)}); "
                            "give --columns time=...,current=...,wheel=...,pendulum=...")
-        columns = {role: (str(i), 1.0)
-                   for i, role in enumerate(("time", "reference", "current", "wheel", "pendulum"))}
+        else:
+            columns = {role: (str(i), 1.0) for i, role in
+                       enumerate(("time", "reference", "current", "wheel", "pendulum"))}
     data = {role: table[:, _column_index(file, header, name, role)] * factor
             for role, (name, factor) in columns.items()}
     return _build(file, data)
+
+
+def _is_number(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
+
+
+def _name_columns(text: str) -> tuple[str, str]:
+    """``text`` with a header line that names every column, and its layout.
+
+    Layouts: ``"authors-accel"`` (the authors' five names over nine columns: four
+    accelerometer columns appended), ``"free-swing"`` (the authors' headerless six
+    columns), ``"headerless"`` (any other file whose first line is all numbers: the
+    columns are named by their 0-based indices), ``"named"`` (left as it is).
+    """
+    first, newline, rest = text.partition("\n")
+    cells = [c.strip() for c in first.rstrip("\r").split(",")]
+    if cells and all(cells) and all(_is_number(c) for c in cells):
+        names = FREE_SWING_NAMES if len(cells) == len(FREE_SWING_NAMES) else \
+            [str(i) for i in range(len(cells))]
+        layout = "free-swing" if len(cells) == len(FREE_SWING_NAMES) else "headerless"
+        return ",".join(names) + "\n" + text, layout
+    if tuple(c.lower() for c in cells) == tuple(h.lower() for h in AUTHORS_HEADER):
+        second = rest.partition("\n")[0]
+        if second.count(",") + 1 == len(AUTHORS_HEADER) + len(AUTHORS_ACCEL_NAMES):
+            return ",".join([*AUTHORS_HEADER, *AUTHORS_ACCEL_NAMES]) + newline + rest, \
+                "authors-accel"
+    return text, "named"
 
 
 def read_recording(path: str | Path) -> Log:
@@ -429,7 +513,8 @@ def _piece(log: Log, lo: int, hi: int) -> Log:
     part = slice(lo, hi)
     return replace(log, t=log.t[part], current=log.current[part], wheel=log.wheel[part],
                    theta=log.theta[part],
-                   reference=None if log.reference is None else log.reference[part])
+                   reference=None if log.reference is None else log.reference[part],
+                   accel=None if log.accel is None else log.accel[part])
 
 
 def _long_enough(log: Log) -> bool:
