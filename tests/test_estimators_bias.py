@@ -184,9 +184,10 @@ def test_without_the_sign_switch_the_bias_runs_away_hanging():
     # L = +L0·sign(cos q): the kernel accepts what the class forbids.
     wrong._params[P_REDUCED_L0] = -wrong._params[P_REDUCED_L0]
     assert np.nanmax(np.abs(_bias_error(wrong, motion))) > 10 * DELTA
-    # Estimators whose gain has one sign only fail here too (seed §5.0.1).
+    # The HOMD-bias and constant-gain observers switch their bias gain with sign(cos q)
+    # too since issue 18 (item 5); hanging they converge (tests/test_estimators_hanging.py).
     for estimator in (HomdBiasObserver(params, DT), ConstantGainBiasObserver(params, DT)):
-        assert abs(_bias_error(estimator, motion)[-1]) > 10 * DELTA
+        assert abs(_bias_error(estimator, motion)[-1]) < 0.1 * DELTA
 
 
 @pytest.mark.parametrize("x0", [SWINGING, ROTATING], ids=["swing", "rotate"])

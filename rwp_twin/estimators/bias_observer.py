@@ -23,6 +23,12 @@ No constant L is stable for both cos q = +1 and −1 (the constant term of the
 error polynomial, −a1·cos q·l3, changes sign); for the upper half-plane the
 note's LMI design gives L = (546, 1100, −508). L at P_OBSERVER_L1..L3.
 
+Below the horizontal (cos q < 0) the kernel injects l3·sign(cos q), i.e. −l3 (issue 18
+item 5: with the constant l3 the replay of the rig's hanging chirp-b ended at
+d̂ = −2.01 rad). With the note's l3 < 0 the polynomial below the horizontal is then
+s³ + (l1 + |l3|)·s² + l2·s + a1·|cos q|·|l3|, Hurwitz for the note's L at hanging
+((546 + 508)·1100 > 49.9·508); upright the gains are the note's, unchanged.
+
 **Kind ``canonical``**: bias observer through the observable canonical form (seed §5.0.2).
 
 With z = T(q)·x, T(q) = [[0, 0, −a1·cos q], [0, 1, 0], [1, 0, 1]], the error
@@ -125,6 +131,8 @@ def _derivative(
         )
     else:
         l1, l2, l3 = p[P_OBSERVER_L1], p[P_OBSERVER_L2], p[P_OBSERVER_L3]
+        if math.cos(q) < 0.0:
+            l3 = -l3  # l3·sign(cos q): the constant l3 runs away hanging (module docstring)
     if p[P_BIAS_FROZEN] != 0.0:
         # d̂ held: what is left is s² + l1·s + l2 on (θ̃, θ̃'), Hurwitz for l1, l2 > 0;
         # the canonical l1 = c0/(a1·cos q) + c2 may be negative hanging, so its size is used.

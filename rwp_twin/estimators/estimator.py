@@ -155,7 +155,8 @@ class HomdEstimator(Estimator):
 
 
 class HomdBiasObserver(HomdEstimator):
-    """Kind ``homd-bias``: HOMD with bias estimation, d̂' = −L·k2·⌈e_p⌋^(2α−1); L < 0."""
+    """Kind ``homd-bias``: HOMD with bias estimation, d̂' = −L·sign(cos q)·k2·⌈e_p⌋^(2α−1);
+    L < 0 (the sign makes it valid hanging as well as upright: homd_bias.py)."""
 
     kind = KIND_HOMD_BIAS
     name = "homd-bias"
@@ -210,7 +211,8 @@ class ReducedOrderBiasObserver(HomdEstimator):
 
 
 class ConstantGainBiasObserver(Estimator):
-    """Kind ``constant-gain``: bias observer with constant injection L, for the upper half-plane."""
+    """Kind ``constant-gain``: bias observer with injection L = (l1, l2, l3·sign(cos q)): the
+    note's constant L in the upper half-plane, l3 mirrored below it (bias_observer.py)."""
 
     kind = KIND_CONSTANT_GAIN
     name = "constant-gain"
@@ -234,11 +236,12 @@ class ConstantGainBiasObserver(Estimator):
                 f"(error eigenvalue with real part {worst:.4g} >= 0)"
             )
         self._params[[P_OBSERVER_L1, P_OBSERVER_L2, P_OBSERVER_L3]] = gains
-        # Only the upper half-plane matters for the sub-step: the observer is
-        # unstable below the horizontal whatever the discretisation.
-        cosines = np.linspace(0.0, 1.0, 21)
+        # Below the horizontal the kernel injects l3·sign(cos q) (bias_observer.py), so
+        # the sub-step covers both halves with the gains each one uses.
+        flipped = gains * np.array([1.0, 1.0, -1.0])
+        cosines = np.linspace(-1.0, 1.0, 41)
         self._params[P_MAX_SUBSTEP] = max_substep_for(
-            [error_matrix(params.a1, c, gains) for c in cosines]
+            [error_matrix(params.a1, c, gains if c >= 0 else flipped) for c in cosines]
         )
         self._set_differentiator("wheel", wheel_alpha, wheel_gains)
         self._set_scheme(discretization)

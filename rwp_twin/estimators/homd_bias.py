@@ -9,6 +9,14 @@ Linearised about upright the error polynomial is
 s³ + (k1 + L·k2)·s² + k2·s − a1·L·k2, so L must be negative (the authors ran
 L = −0.033 with α = 0.75, k = (7, 12)). L is stored at P_HOMD_BIAS_L.
 
+**Over the whole circle** (issue 18 item 5): about any q the constant term is
+−a1·cos q·L·k2, which changes sign below the horizontal, so the authors' constant L
+runs away hanging (a final d̂ of 3.55 rad on the rig's hanging chirp-b). The kernel
+injects L·sign(cos q), q = y − d̂, as the reduced-order observer does: the constant
+term is a1·|cos q|·|L|·k2 > 0 on every trajectory, and the s² term k1 − |L|·k2 hanging
+stays positive (k1 = 7 > 0.4). Upright nothing changes; at cos q = 0 the bias is
+unobservable whatever the gain.
+
 Discretisation: within a sample d̂ is held, so the pendulum HOMD runs on the
 bias-corrected measurement y − d̂ (its x̂1 then estimates the true angle), and
 d̂ is updated afterwards with the error the HOMD step used. Treating d̂
@@ -65,7 +73,9 @@ def homd_bias_step(
     )
     if p[P_BIAS_FROZEN] == 0.0:
         beta = 2.0 * p[P_PENDULUM_ALPHA] - 1.0
-        state[S_BIAS] = bias - h * p[P_HOMD_BIAS_L] * p[P_PENDULUM_K2] * signed_power(e, beta)
+        # L·sign(cos q): the constant L is unstable below the horizontal (module docstring).
+        gain = p[P_HOMD_BIAS_L] if math.cos(theta_end) >= 0.0 else -p[P_HOMD_BIAS_L]
+        state[S_BIAS] = bias - h * gain * p[P_PENDULUM_K2] * signed_power(e, beta)
     wheel_homd_step(state, p, y_wheel, theta_start, theta_end, current, h)
     state[S_PREVIOUS_THETA] = y_theta
     write_estimate(out, state[S_PENDULUM_1], state[S_PENDULUM_2], state[S_WHEEL_2], state[S_BIAS])
