@@ -2,8 +2,9 @@
 
 Every quantity is SI (m, kg, s, rad, A, V, N·m). The file format is the one of
 docs/design.md §6: four sections ``[pendulum]``, ``[flywheel]``, ``[motor]`` and
-``[sensors]``. A bad file raises :class:`ParameterError` whose message is one
-line naming the file, the key and the reason.
+``[sensors]``, and the optional ``[accelerometers]`` (docs/accelerometers.md). A bad
+file raises :class:`ParameterError` whose message is one line naming the file, the key
+and the reason.
 """
 
 from __future__ import annotations
@@ -128,6 +129,64 @@ class Sensors:
     """Standard deviation of Gaussian noise on both measured angles [rad]."""
 
 
+ADXL345_RANGES = (2.0, 4.0, 8.0, 16.0)
+"""The ADXL345's selectable full-scale ranges [g]."""
+
+
+@dataclass(frozen=True)
+class Accelerometers:
+    """Two accelerometers fixed on the pendulum, A farther from the pivot than B
+    (docs/accelerometers.md). Each reads its x axis along the pendulum's tangent (the
+    direction θ grows) and its y axis along the pendulum, away from the pivot, in g.
+
+    The defaults are the authors' two ADXL345 boards as `rwp-twin identify --sensors`
+    found them on the chirps with accelerometers (tests/data/rig-2018-accel/).
+    """
+
+    distance_a: float = 0.18
+    """r_A: pivot to sensor A [m]."""
+    distance_b: float = 0.088
+    """r_B: pivot to sensor B [m]; μ = r_A/r_B cancels the acceleration terms."""
+    angle_a: float = 0.0
+    """φ_A: mounting misalignment of sensor A in the pendulum's plane [rad]."""
+    angle_b: float = 0.0
+    """φ_B: mounting misalignment of sensor B [rad]."""
+    offset_ax: float = 0.0
+    """Zero-g offset of A's x axis [g]."""
+    offset_ay: float = 0.0
+    """Zero-g offset of A's y axis [g]."""
+    offset_bx: float = 0.0
+    """Zero-g offset of B's x axis [g]."""
+    offset_by: float = 0.0
+    """Zero-g offset of B's y axis [g]."""
+    scale_ax: float = 1.0
+    """Scale factor of A's x axis (1 is exact)."""
+    scale_ay: float = 1.0
+    """Scale factor of A's y axis."""
+    scale_bx: float = 1.0
+    """Scale factor of B's x axis."""
+    scale_by: float = 1.0
+    """Scale factor of B's y axis."""
+    range: float = 2.0
+    """Full scale [g]: readings clip at ±range (the ADXL345 offers 2, 4, 8, 16 g)."""
+    resolution: float = 0.0078
+    """Step of a reading [g]; 0 is unquantised (the authors' logs step 0.0078 g)."""
+    rate: float = 500.0
+    """Output data rate [Hz]: a reading is held between samples (the chirps' 500 Hz)."""
+    noise_std: float = 0.0
+    """White noise on every axis [g] with the wheel at rest."""
+    vibration_current: float = 0.0
+    """Wheel-induced vibration per ampere of motor current [g/A] (the mount's)."""
+    vibration_speed: float = 0.0
+    """Wheel-induced vibration per rad/s of wheel speed [g·s/rad] (the mount's): the axis
+    noise is sqrt(noise_std² + (vibration_current·I)² + (vibration_speed·θ̇_r)²)."""
+
+    @property
+    def mu(self) -> float:
+        """μ = r_A/r_B of the two-sensor tilt."""
+        return self.distance_a / self.distance_b
+
+
 @dataclass(frozen=True)
 class Params:
     """A complete rig description and the constants derived from it."""
@@ -138,6 +197,8 @@ class Params:
     sensors: Sensors = field(default_factory=Sensors)
     gravity: float = GRAVITY
     """g [m/s²]."""
+    accelerometers: Accelerometers | None = None
+    """The pendulum's accelerometers, when the file has an ``[accelerometers]`` section."""
 
     @property
     def rotor_inertia(self) -> float:
@@ -207,6 +268,8 @@ class Params:
             "motor": dataclasses.asdict(self.motor),
             "sensors": dataclasses.asdict(self.sensors),
             "gravity": self.gravity,
+            **({"accelerometers": dataclasses.asdict(self.accelerometers)}
+               if self.accelerometers is not None else {}),
         }
 
 
@@ -217,8 +280,11 @@ _SECTIONS: dict[str, type] = {
     "flywheel": Flywheel,
     "motor": Motor,
     "sensors": Sensors,
+    "accelerometers": Accelerometers,
 }
 _REQUIRED_SECTIONS = ("pendulum", "flywheel", "motor")
+_OPTIONAL_SECTIONS = ("accelerometers",)
+"""Sections that are None in :class:`Params` when the file leaves them out."""
 MAX_CPR = 1 << 24
 """Finest encoder accepted [counts/rev]: 24 bits, a step of 0.37 µrad, about 1700× finer than
 the authors' 10000-count pendulum encoder; anything finer is as well modelled by 0 (ideal)."""
@@ -263,6 +329,20 @@ _LIMITS: dict[str, dict[str, tuple[str, float, str]]] = {
         "wheel_cpr": (_WHOLE, MAX_CPR, ""),
         "pendulum_bias": (_ANY, math.pi, "rad"),
         "noise_std": (_NON_NEGATIVE, 1.0, "rad"),
+    },
+    "accelerometers": {
+        "distance_a": (_POSITIVE, MAX_LENGTH, "m"),
+        "distance_b": (_POSITIVE, MAX_LENGTH, "m"),
+        "angle_a": (_ANY, math.pi, "rad"),
+        "angle_b": (_ANY, math.pi, "rad"),
+        **{f"offset_{axis}": (_ANY, 16.0, "g") for axis in ("ax", "ay", "bx", "by")},
+        **{f"scale_{axis}": (_POSITIVE, 10.0, "") for axis in ("ax", "ay", "bx", "by")},
+        "range": (_POSITIVE, 1e3, "g"),
+        "resolution": (_NON_NEGATIVE, 1.0, "g"),
+        "rate": (_POSITIVE, 1e5, "Hz"),
+        "noise_std": (_NON_NEGATIVE, 10.0, "g"),
+        "vibration_current": (_NON_NEGATIVE, 10.0, "g/A"),
+        "vibration_speed": (_NON_NEGATIVE, 10.0, "g·s/rad"),
     },
     "": {"gravity": (_POSITIVE, 100.0, "m/s²")},
 }
@@ -312,6 +392,9 @@ def params_from_dict(data: dict[str, Any], where: str = "<parameters>") -> Param
             raise ParameterError(f"{where}: [{section}]: missing section")
     built: dict[str, Any] = {}
     for section, cls in _SECTIONS.items():
+        if section in _OPTIONAL_SECTIONS and section not in data:
+            built[section] = None
+            continue
         table = data.get(section, {})
         if not isinstance(table, dict):
             raise ParameterError(f"{where}: [{section}]: expected a table, got {table!r}")
@@ -350,12 +433,30 @@ def validate(params: Params, where: str = "<parameters>") -> None:
         )
     for section, limits in _LIMITS.items():
         obj = getattr(params, section) if section else params
+        if obj is None:
+            continue  # an optional section the file leaves out
         for key in limits:
             value = getattr(obj, key)
             if value is not None:
                 check_value(where, section, key, value)
     if not params.flywheel.total_inertia > 0:
         raise ParameterError(f"{where}: [flywheel] inertia: the rotor inertia must be positive")
+    _validate_accelerometers(params.accelerometers, where)
+
+
+def _validate_accelerometers(acc: Accelerometers | None, where: str) -> None:
+    """The cross-key rules of ``[accelerometers]``; ParameterError naming the key."""
+    if acc is None:
+        return
+    if acc.distance_a == acc.distance_b:
+        raise ParameterError(
+            f"{where}: [accelerometers] distance_b: {acc.distance_b:g} m is distance_a's too: "
+            "two sensors at the same distance cannot separate gravity from the pendulum's "
+            "acceleration (μ = r_A/r_B would be 1)")
+    if acc.resolution >= acc.range:
+        raise ParameterError(
+            f"{where}: [accelerometers] resolution: {acc.resolution:g} g is not below the "
+            f"range {acc.range:g} g")
 
 
 def load_params(path: str | Path) -> Params:
@@ -375,6 +476,8 @@ def params_to_toml(params: Params) -> str:
     if params.gravity != GRAVITY:
         lines += [f"gravity = {params.gravity!r}", ""]
     for section in _SECTIONS:
+        if getattr(params, section) is None:
+            continue  # an optional section left out
         lines.append(f"[{section}]")
         for key, value in dataclasses.asdict(getattr(params, section)).items():
             if value is not None:
