@@ -139,13 +139,14 @@ class Accelerometers:
     (docs/accelerometers.md). Each reads its x axis along the pendulum's tangent (the
     direction θ grows) and its y axis along the pendulum, away from the pivot, in g.
 
-    The defaults are the authors' two ADXL345 boards as `rwp-twin identify --sensors`
-    found them on the chirps with accelerometers (tests/data/rig-2018-accel/).
+    The defaults are ideal boards (no offset, misalignment or noise) at the distances
+    ``rwp-twin identify --sensors`` found on the authors' chirps with accelerometers
+    (tests/data/rig-2018-accel/), with the ADXL345's ±2 g range and 0.0078 g step there.
     """
 
-    distance_a: float = 0.18
+    distance_a: float = 0.182
     """r_A: pivot to sensor A [m]."""
-    distance_b: float = 0.088
+    distance_b: float = 0.0878
     """r_B: pivot to sensor B [m]; μ = r_A/r_B cancels the acceleration terms."""
     angle_a: float = 0.0
     """φ_A: mounting misalignment of sensor A in the pendulum's plane [rad]."""

@@ -44,6 +44,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--cross-validate", action="store_true",
                         help="also refit without each log (or kind, --group) and predict it "
                              "open loop: a table per held-out log")
+    parser.add_argument("--sensors", action="store_true",
+                        help="fit the accelerometers instead (distances, mounting angles, "
+                             "offsets, noise and vibration) from logs with the encoder beside "
+                             "them; --out writes the [accelerometers] section, "
+                             "--cross-validate leaves each log out (docs/accelerometers.md)")
     parser.add_argument("--group", choices=GROUPS, default="log",
                         help="what --cross-validate holds out at once: one log (default) or "
                              "every log of one kind (free-swing, clamped)")
@@ -181,6 +186,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.group != "log" and not args.cross_validate:
         raise UserError(f"--group {args.group}: only with --cross-validate")
+    if args.sensors:
+        return run_sensors(args)
     fixed, torque_constant = parse_fix(args.fix)
     base = _base_params(args, torque_constant)
     columns = parse_columns(args.columns) if args.columns else None
@@ -268,4 +275,60 @@ def run(args: argparse.Namespace) -> int:
 
         plot_fit(args.plot, [(log, "fit") for log in logs]
                  + [(log, "validation") for log in held_out], result.lumped)
+    return 0
+
+
+def run_sensors(args: argparse.Namespace) -> int:
+    """``identify --sensors``: fit the accelerometers, report the angle errors, write them."""
+    import dataclasses
+
+    from rwp_twin.identify.logs import usable_pieces
+    from rwp_twin.identify.sensors import angle_errors, cross_validate_sensors, fit_sensors
+
+    for option, given in (("--fix", args.fix), ("--validate", args.validate),
+                          ("--plot", args.plot), ("--group", args.group != "log")):
+        if given:
+            raise UserError(f"{option}: not with --sensors")
+    base = _base_params(args, None)
+    columns = parse_columns(args.columns) if args.columns else None
+    check_outputs(args, expand_paths(args.logs))
+    logs, warnings = usable_pieces(read_logs(args.logs, columns))
+    _warn(warnings)
+    sensors, report = fit_sensors(logs, base.gravity)
+    params = dataclasses.replace(base, accelerometers=sensors)
+    print(f"rwp-twin identify --sensors: {len(logs)} log(s); μ = r_A/r_B = {sensors.mu:.4g}")
+    for key, value in dataclasses.asdict(sensors).items():
+        print(f"  {key:<18} {value:.6g}")
+    print("  angle RMS against the encoder after 2 s, offset included [rad] "
+          "(authors' formula, two-sensor tilt, observer):")
+    rows = []
+    for log in logs:
+        row = angle_errors(log, params)
+        rows.append(row)
+        print(f"  fit        {log.file}: {row['formula_rms']:.4f} {row['tilt_rms']:.4f} "
+              f"{row['observer_rms']:.4f}")
+    held_out: list[dict[str, Any]] = []
+    if args.cross_validate:
+        held_out = cross_validate_sensors(logs, base)
+        for row in held_out:
+            print(f"  held out   {row['file']}: {row['formula_rms']:.4f} {row['tilt_rms']:.4f} "
+                  f"{row['observer_rms']:.4f} (observer/formula "
+                  f"{row['observer_rms'] / row['formula_rms']:.2f})")
+    if args.out:
+        lines = ["# Identified by rwp-twin identify --sensors from: "
+                 + ", ".join(log.file for log in logs), ""]
+        try:
+            Path(args.out).write_text("\n".join(lines) + params_to_toml(params),
+                                      encoding="utf-8")
+        except OSError as exc:
+            raise UserError(f"{args.out}: cannot write: {exc.strerror}") from None
+        print(f"  parameters written to {args.out}")
+    if args.json:
+        def plain(row: dict[str, Any]) -> dict[str, Any]:
+            return {k: v for k, v in row.items()
+                    if k not in ("t", "formula", "tilt", "observer", "encoder")}
+
+        write_json(args.json, {**report, "params": params.to_dict(),
+                               "fit": [plain(r) for r in rows],
+                               "cross_validation": [plain(r) for r in held_out]})
     return 0

@@ -49,6 +49,7 @@ SHARED: frozenset[str] = frozenset({
     "--json", "--seed", "--repeats", "--estimator",
     "--stale-limit", "--wheel-speed-limit", "--theta0", "--current-lag", "--no-status",
     "--inject",
+    "--pendulum-sensor",
 })  # fmt: skip
 """The option strings only this module may declare."""
 
@@ -256,6 +257,18 @@ def add_estimator(
 
     _declare(container, "--estimator", None, choices=list(ESTIMATOR_NAMES), default=default,
              required=required, help=help)
+
+
+PENDULUM_SENSORS = ("encoder", "accelerometers")
+"""What measures the pendulum angle (docs/accelerometers.md)."""
+
+
+def add_pendulum_sensor(container: Any, help: str | None = None) -> None:
+    """``--pendulum-sensor encoder|accelerometers``: the pendulum's angle sensor."""
+    _declare(container, "--pendulum-sensor", None, choices=PENDULUM_SENSORS, default="encoder",
+             help=help or "what measures the pendulum angle: the encoder, or the two "
+                          "accelerometers through the model-based observer "
+                          "(docs/accelerometers.md; default encoder)")
 
 
 def add_backend(container: Any, default: str | None = "sim", help: str | None = None) -> None:

@@ -18,22 +18,28 @@ import numpy as np
 
 from rwp_twin.estimators import Estimator, estimator_reset, estimator_step
 from rwp_twin.identify.derivatives import smoothed_derivatives
-from rwp_twin.identify.logs import Log
+from rwp_twin.identify.logs import Log, LogError
+from rwp_twin.params import Params
 
 DEFAULT_SETTLE = 1.0
 """Time [s] left out of the RMS: the note's differentiators converge in about 1 s."""
 
 
-def run_estimator(log: Log, estimator: Estimator) -> np.ndarray:
-    """Rows (θ̂, θ̇̂, θ̇_r̂, d̂) per sample of ``log`` (NaN where the estimator gives none)."""
+def run_estimator(log: Log, estimator: Estimator, theta: np.ndarray | None = None) -> np.ndarray:
+    """Rows (θ̂, θ̇̂, θ̇_r̂, d̂) per sample of ``log`` (NaN where the estimator gives none).
+
+    ``theta`` [rad], when given, is the pendulum measurement in place of the log's encoder
+    (the accelerometers' angle, :func:`accelerometer_angle`).
+    """
+    measured = log.theta if theta is None else theta
     params = estimator.params_array()
     state = estimator.state
     out = np.full(4, np.nan)
     rows = np.full((len(log.t), 4), np.nan)
-    estimator_reset(estimator.kind, state, params, float(log.theta[0]), float(log.wheel[0]))
+    estimator_reset(estimator.kind, state, params, float(measured[0]), float(log.wheel[0]))
     for i in range(1, len(log.t)):
         current = 0.5 * (log.current[i - 1] + log.current[i])
-        estimator_step(estimator.kind, state, params, float(log.theta[i]), float(log.wheel[i]),
+        estimator_step(estimator.kind, state, params, float(measured[i]), float(log.wheel[i]),
                        float(current), float(log.t[i] - log.t[i - 1]), out)
         rows[i] = out
     return rows
@@ -73,3 +79,16 @@ def compare(log: Log, estimates: np.ndarray, settle: float = DEFAULT_SETTLE) -> 
         "wheel_speed_rms": _rms((estimates[:, 2] - wheel_speed)[after]),
         "bias_final": float(bias[-1]) if np.isfinite(bias[-1]) else None,
     }
+
+
+def accelerometer_angle(log: Log, params: Params) -> tuple[np.ndarray, np.ndarray]:
+    """(the pendulum measurement the estimators get, the observer's rows (θ̂, θ̇̂, δ̂)) from
+    ``log``'s accelerometers: the model-based observer's tilt θ̂ + δ̂ [rad], the angle as the
+    mounted sensors see it (the bias observers then estimate the offset δ from it)."""
+    from rwp_twin.estimators.accel_observer import AccelerometerObserver, run_observer
+
+    if log.accel is None:
+        raise LogError(f"{log.file}: no accelerometer columns (--pendulum-sensor "
+                       "accelerometers needs them; map them with --columns accel_ax=...)")
+    rows = run_observer(AccelerometerObserver(params), log.t, log.accel, log.current)
+    return rows[:, 0] + rows[:, 2], rows
