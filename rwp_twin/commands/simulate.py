@@ -74,6 +74,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--coulomb-wheel", type=float, default=0.0, metavar="NM", help="bearing Coulomb friction")
     add("--gains", metavar="K1,K2,K3", help="state-feedback gains instead of the LQR design")
     options.add_json(parser, help="write gains, metrics and time series as JSON")
+    options.add_pendulum_sensor(parser)
     modes = parser.add_argument_group("controller modes and swing-up (docs/swing-up.md)")
     add = modes.add_argument
     add_mode_options(add, target_default=1.0, margin_default=0.3)
@@ -215,10 +216,16 @@ def run(args: argparse.Namespace) -> int:
     dt = 1.0 / args.rate
     controller = _controller(args, params, dt)
     if args.monte_carlo is not None:
+        if args.pendulum_sensor != "encoder":
+            raise UserError("--pendulum-sensor accelerometers: not with --monte-carlo yet")
         return _monte_carlo(args, params, controller)
     options = {} if args.discretization is None else {"discretization": args.discretization}
     estimator = make_estimator(args.estimator, params, dt, **options)
-    trajectory = simulate(
+    if args.pendulum_sensor == "accelerometers":
+        from rwp_twin.sim.accel_runner import simulate_with_accelerometers as run_loop
+    else:
+        run_loop = simulate
+    trajectory = run_loop(
         params,
         estimator=estimator,
         controller=controller,
