@@ -8,7 +8,8 @@
 - :mod:`~rwp_twin.identify.validate`: open-loop prediction of held-out logs;
 - :mod:`~rwp_twin.identify.crossval`: refits without each log (or kind) and their predictions;
 - :mod:`~rwp_twin.identify.plot`: measured against predicted traces;
-- :mod:`~rwp_twin.identify.offline`: estimators run offline over a log (``rwp-twin estimate``).
+- :mod:`~rwp_twin.identify.offline`: estimators run offline over a log (``rwp-twin estimate``);
+- :mod:`~rwp_twin.identify.sensors`: the accelerometers' constants (``identify --sensors``).
 
 User documentation: docs/identification.md.
 """

@@ -3,7 +3,9 @@
 The compiled physics (:mod:`~rwp_twin.plant.kernels`), the encoder model
 (:mod:`~rwp_twin.plant.sensors`), the per-plant noise source
 (:mod:`~rwp_twin.plant.noise`) and :class:`SimulatedPlant`, the simulation
-backend (:mod:`~rwp_twin.plant.simulated`). Overview: docs/simulation.md.
+backend (:mod:`~rwp_twin.plant.simulated`). Overview: docs/simulation.md. The
+accelerometers on the pendulum (:mod:`~rwp_twin.plant.accelerometers`):
+docs/accelerometers.md.
 """
 
 from __future__ import annotations
