@@ -73,8 +73,15 @@ OBSERVER_PARAM_SIZE = 9
 X0 = 0
 P0 = N
 R0 = N + N * N
-OBSERVER_STATE_SIZE = N + N * N + READINGS
-"""x (4), P (4×4, row major), the axes' noise variances (4) [g²]."""
+F0 = R0 + READINGS
+T0 = F0 + N * N
+H0 = T0 + N * N
+Y0 = H0 + READINGS * N
+K0 = Y0 + READINGS
+OBSERVER_STATE_SIZE = K0 + N
+"""x (4), P (4×4, row major), the axes' noise variances (4) [g²], then scratch the step
+reuses so that it allocates nothing: F (4×4), a product (4×4), the measurement rows
+(4×4), the predicted readings (4), P·h (4)."""
 
 
 @njit(cache=True)
@@ -140,22 +147,23 @@ def accel_observer_reset(
 
 
 @njit(cache=True)
-def _update(st: np.ndarray, h: np.ndarray, innovation: float, noise: float, gate: float) -> None:
-    """One scalar Kalman update with measurement row ``h``; skipped past the gate."""
-    ph = np.zeros(N)
-    for i in range(N):
-        for j in range(N):
-            ph[i] += st[P0 + i * N + j] * h[j]
+def _update(st: np.ndarray, row: int, innovation: float, noise: float, gate: float) -> None:
+    """One scalar Kalman update with the measurement row at st[row:row + 4]; skipped past
+    the gate."""
     s = noise
     for i in range(N):
-        s += h[i] * ph[i]
+        acc = 0.0
+        for j in range(N):
+            acc += st[P0 + i * N + j] * st[row + j]
+        st[K0 + i] = acc
+        s += st[row + i] * acc
     if not (s > 0.0) or innovation * innovation > gate * gate * s:
         return
     for i in range(N):
-        st[X0 + i] += ph[i] / s * innovation
+        st[X0 + i] += st[K0 + i] / s * innovation
     for i in range(N):
         for j in range(N):
-            st[P0 + i * N + j] -= ph[i] * ph[j] / s
+            st[P0 + i * N + j] -= st[K0 + i] * st[K0 + j] / s
 
 
 @njit(cache=True)
@@ -178,54 +186,74 @@ def accel_observer_step(
     theta, rate, beta = st[X0], st[X0 + 1], st[X0 + 3]
     accel = a1 * math.sin(theta) + b1 * current + beta
     # F = ∂(x after)/∂(x before) of the step below (θ, θ̇ by a constant-acceleration step).
-    f = np.eye(N)
-    f[0, 1] = dt
-    f[0, 0] = 1.0 + 0.5 * dt * dt * a1 * math.cos(theta)
-    f[0, 3] = 0.5 * dt * dt
-    f[1, 0] = dt * a1 * math.cos(theta)
-    f[1, 3] = dt
+    for i in range(N * N):
+        st[F0 + i] = 0.0
+    for i in range(N):
+        st[F0 + i * N + i] = 1.0
+    st[F0 + 0 * N + 0] = 1.0 + 0.5 * dt * dt * a1 * math.cos(theta)
+    st[F0 + 0 * N + 1] = dt
+    st[F0 + 0 * N + 3] = 0.5 * dt * dt
+    st[F0 + 1 * N + 0] = dt * a1 * math.cos(theta)
+    st[F0 + 1 * N + 3] = dt
     st[X0] = theta + dt * rate + 0.5 * dt * dt * accel
     st[X0 + 1] = rate + dt * accel
-    p = st[P0:P0 + N * N].reshape((N, N))
-    p[:, :] = f @ p @ f.T
+    # P ← F·P·Fᵀ + Q through the scratch product T = F·P.
+    for i in range(N):
+        for j in range(N):
+            acc = 0.0
+            for m in range(N):
+                acc += st[F0 + i * N + m] * st[P0 + m * N + j]
+            st[T0 + i * N + j] = acc
+    for i in range(N):
+        for j in range(N):
+            acc = 0.0
+            for m in range(N):
+                acc += st[T0 + i * N + m] * st[F0 + j * N + m]
+            st[P0 + i * N + j] = acc
     q = op[OP_Q]
-    p[0, 0] += q * dt ** 3 / 3.0
-    p[0, 1] += q * dt ** 2 / 2.0
-    p[1, 0] += q * dt ** 2 / 2.0
-    p[1, 1] += q * dt
-    p[3, 3] += op[OP_QB] * dt
+    st[P0 + 0] += q * dt ** 3 / 3.0
+    st[P0 + 1] += q * dt ** 2 / 2.0
+    st[P0 + N] += q * dt ** 2 / 2.0
+    st[P0 + N + 1] += q * dt
+    st[P0 + 3 * N + 3] += op[OP_QB] * dt
     theta, rate, offset, beta = st[X0], st[X0 + 1], st[X0 + 2], st[X0 + 3]
     accel = a1 * math.sin(theta) + b1 * current + beta
     tilt = theta + offset
     g = ap[AP_GRAVITY]
     lam = min(1.0, dt / op[OP_TAU])
     floor2 = op[OP_FLOOR] ** 2
-    predicted = np.zeros(READINGS)
-    rows = np.zeros((READINGS, N))
     usable = 0
+    sin_tilt, cos_tilt, cos_theta = math.sin(tilt), math.cos(tilt), math.cos(theta)
     for k in range(2):
         r = ap[AP_DISTANCE_A + k]
         # The sensor sees gravity at the tilt θ + δ and moves with the true θ.
-        fx = r * accel / g - math.sin(tilt)
-        fy = math.cos(tilt) - r * rate * rate / g
-        dfx = (r * a1 * math.cos(theta) / g - math.cos(tilt), 0.0, -math.cos(tilt), r / g)
-        dfy = (-math.sin(tilt), -2.0 * r * rate / g, -math.sin(tilt), 0.0)
+        fx = r * accel / g - sin_tilt
+        fy = cos_tilt - r * rate * rate / g
         phi = ap[AP_ANGLE_A + k]
         c, s = math.cos(phi), math.sin(phi)
         sx, sy = ap[AP_SCALE_AX + 2 * k], ap[AP_SCALE_AY + 2 * k]
-        predicted[2 * k] = sx * (c * fx + s * fy) + ap[AP_OFFSET_AX + 2 * k]
-        predicted[2 * k + 1] = sy * (-s * fx + c * fy) + ap[AP_OFFSET_AY + 2 * k]
+        st[Y0 + 2 * k] = sx * (c * fx + s * fy) + ap[AP_OFFSET_AX + 2 * k]
+        st[Y0 + 2 * k + 1] = sy * (-s * fx + c * fy) + ap[AP_OFFSET_AY + 2 * k]
+        # ∂(f_x, f_y)/∂(θ, θ̇, δ, β), then turned and scaled like the readings.
         for i in range(N):
-            rows[2 * k, i] = sx * (c * dfx[i] + s * dfy[i])
-            rows[2 * k + 1, i] = sy * (-s * dfx[i] + c * dfy[i])
+            if i == 0:
+                dfx, dfy = r * a1 * cos_theta / g - cos_tilt, -sin_tilt
+            elif i == 1:
+                dfx, dfy = 0.0, -2.0 * r * rate / g
+            elif i == 2:
+                dfx, dfy = -cos_tilt, -sin_tilt
+            else:
+                dfx, dfy = r / g, 0.0
+            st[H0 + (2 * k) * N + i] = sx * (c * dfx + s * dfy)
+            st[H0 + (2 * k + 1) * N + i] = sy * (-s * dfx + c * dfy)
     for j in range(READINGS):
         if _in_range(ap, readings[j]):
             usable += 1
-            residual = readings[j] - predicted[j]
+            residual = readings[j] - st[Y0 + j]
             spread = 0.0
             for i in range(N):
                 for m in range(N):
-                    spread += rows[j, i] * p[i, m] * rows[j, m]
+                    spread += st[H0 + j * N + i] * st[P0 + i * N + m] * st[H0 + j * N + m]
             st[R0 + j] = (1.0 - lam) * st[R0 + j] + lam * max(residual * residual - spread,
                                                                floor2)
     gate = op[OP_GATE]
@@ -234,14 +262,13 @@ def accel_observer_step(
         # The tilt's noise: the axes' through the formula's weights (1, μ)/(μ − 1).
         mean_var = 0.25 * (st[R0] + st[R0 + 1] + st[R0 + 2] + st[R0 + 3])
         noise = op[OP_TILT_STD] ** 2 + mean_var * (1.0 + mu * mu) / ((mu - 1.0) ** 2)
-        h = np.zeros(N)
-        h[0] = 1.0
-        h[2] = 1.0
-        _update(st, h, _wrap(two_sensor_tilt(ap, readings) - tilt), noise, gate)
+        # The tilt's row (1, 0, 1, 0) goes in the first measurement row's place.
+        st[H0], st[H0 + 1], st[H0 + 2], st[H0 + 3] = 1.0, 0.0, 1.0, 0.0
+        _update(st, H0, _wrap(two_sensor_tilt(ap, readings) - tilt), noise, gate)
     else:
         for j in range(READINGS):
             if _in_range(ap, readings[j]):
-                _update(st, rows[j].copy(), readings[j] - predicted[j], st[R0 + j], gate)
+                _update(st, H0 + j * N, readings[j] - st[Y0 + j], st[R0 + j], gate)
     out[0] = st[X0]
     out[1] = st[X0 + 1]
     out[2] = st[X0 + 2]
