@@ -110,11 +110,13 @@ def simulate_with_accelerometers(
     kicks: Sequence[tuple[float, float]] = (),
     jitter: float = 0.0,
     jitter_seed: int | None = 0,
+    observer_options: dict[str, float] | None = None,
     **plant_options: Any,
 ) -> Trajectory:
     """:func:`rwp_twin.sim.runner.simulate` with the pendulum on the accelerometers of
     ``params`` (its ``[accelerometers]``, or the default boards). The observer is reset on
-    the first reading as at rest (its documented reset): start near an equilibrium."""
+    the first reading as at rest (its documented reset): start near an equilibrium.
+    ``observer_options`` tune it (:data:`rwp_twin.estimators.accel_observer.DEFAULTS`)."""
     if not (math.isfinite(rate) and rate > 0):
         raise ValueError(f"rate must be finite and > 0, got {rate!r}")
     if not (math.isfinite(duration) and duration > 0):
@@ -123,7 +125,7 @@ def simulate_with_accelerometers(
     plant = SimulatedPlant(params, **plant_options)
     step = ControlStep(params, estimator, controller, dt)
     plant.reset(theta0=theta0, theta_dot0=theta_dot0, wheel_speed0=wheel_speed0)
-    observer = AccelerometerObserver(params)
+    observer = AccelerometerObserver(params, **(observer_options or {}))
     hold = new_hold()
     block = plant.block()
     sense_accelerometers(block, observer.accel_params, hold)
