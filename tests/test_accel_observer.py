@@ -158,6 +158,12 @@ def test_estimate_with_the_accelerometers(tmp_path, capsys):
                  "--pendulum-sensor", "accelerometers", str(DATA / "chirp-neoprene.csv")]) == 0
     out = capsys.readouterr().out
     assert "accelerometers: observer θ RMS" in out and "authors' formula 0.13" in out
+    # The estimator's θ̂ on the encoder's turn (the sensors see hanging as +π or −π; the
+    # sponge log's tilt starts on the +π side and its replay was 2π off, θ RMS 6.25 rad).
+    assert main(["estimate", "--estimator", "reduced", "--params", str(params),
+                 "--pendulum-sensor", "accelerometers", str(DATA / "chirp-sponge.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "θ RMS 6." not in out and "θ RMS 4." in out, out
     chirp = Path(__file__).parent / "data" / "rig-2018" / "chirp-a.csv"
     assert main(["estimate", "--estimator", "homd", "--pendulum-sensor", "accelerometers",
                  str(chirp)]) == 2

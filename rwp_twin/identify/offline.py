@@ -84,11 +84,16 @@ def compare(log: Log, estimates: np.ndarray, settle: float = DEFAULT_SETTLE) -> 
 def accelerometer_angle(log: Log, params: Params) -> tuple[np.ndarray, np.ndarray]:
     """(the pendulum measurement the estimators get, the observer's rows (θ̂, θ̇̂, δ̂)) from
     ``log``'s accelerometers: the model-based observer's tilt θ̂ + δ̂ [rad], the angle as the
-    mounted sensors see it (the bias observers then estimate the offset δ from it)."""
+    mounted sensors see it (the bias observers then estimate the offset δ from it), on the
+    turn of the log's first encoder reading."""
     from rwp_twin.estimators.accel_observer import AccelerometerObserver, run_observer
 
     if log.accel is None:
         raise LogError(f"{log.file}: no accelerometer columns (--pendulum-sensor "
                        "accelerometers needs them; map them with --columns accel_ax=...)")
     rows = run_observer(AccelerometerObserver(params), log.t, log.accel, log.current)
+    # The accelerometers know the angle modulo 2π: put it on the encoder's turn, so that the
+    # replay's unwrapped comparison is not off by 2π (hanging is ±π to the sensors).
+    turn = 2.0 * np.pi * np.round((log.theta[0] - rows[0, 0]) / (2.0 * np.pi))
+    rows[:, 0] += turn
     return rows[:, 0] + rows[:, 2], rows
