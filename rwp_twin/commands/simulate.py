@@ -77,6 +77,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="run an exported C controller (rwp-twin export c --out DIR) in place of the "
         "Python step: its estimator, gains, modes and rate are the export's")
     options.add_json(parser, help="write gains, metrics and time series as JSON")
+    options.add_pendulum_sensor(parser)
     modes = parser.add_argument_group("controller modes and swing-up (docs/swing-up.md)")
     add = modes.add_argument
     add_mode_options(add, target_default=1.0, margin_default=0.3)
@@ -226,14 +227,22 @@ def run(args: argparse.Namespace) -> int:
     kicks = _kicks(args.kick, args.duration)
     dt = 1.0 / args.rate
     if args.controller is not None:
+        if args.pendulum_sensor != "encoder":
+            raise UserError("--pendulum-sensor accelerometers: not with --controller yet")
         trajectory, controller = _run_exported(args, params, kicks)
     else:
         controller = _controller(args, params, dt)
         if args.monte_carlo is not None:
+            if args.pendulum_sensor != "encoder":
+                raise UserError("--pendulum-sensor accelerometers: not with --monte-carlo yet")
             return _monte_carlo(args, params, controller, drawn_from)
         options = {} if args.discretization is None else {"discretization": args.discretization}
         estimator = make_estimator(args.estimator, params, dt, **options)
-        trajectory = simulate(
+        if args.pendulum_sensor == "accelerometers":
+            from rwp_twin.sim.accel_runner import simulate_with_accelerometers as run_loop
+        else:
+            run_loop = simulate
+        trajectory = run_loop(
             params,
             estimator=estimator,
             controller=controller,

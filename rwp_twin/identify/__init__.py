@@ -10,7 +10,8 @@
 - :mod:`~rwp_twin.identify.uncertainty`: the covariance table, its bootstrap check, plants drawn;
 - :mod:`~rwp_twin.identify.diagnostics`: residual whiteness tests and the friction curves;
 - :mod:`~rwp_twin.identify.plot`: measured against predicted traces;
-- :mod:`~rwp_twin.identify.offline`: estimators run offline over a log (``rwp-twin estimate``).
+- :mod:`~rwp_twin.identify.offline`: estimators run offline over a log (``rwp-twin estimate``);
+- :mod:`~rwp_twin.identify.sensors`: the accelerometers' constants (``identify --sensors``).
 
 User documentation: docs/identification.md.
 """
