@@ -2,8 +2,9 @@
 
 Every quantity is SI (m, kg, s, rad, A, V, N·m). The file format is the one of
 docs/design.md §6: four sections ``[pendulum]``, ``[flywheel]``, ``[motor]`` and
-``[sensors]``. A bad file raises :class:`ParameterError` whose message is one
-line naming the file, the key and the reason.
+``[sensors]``, and optionally a friction law per joint (``[friction.pendulum]``,
+``[friction.flywheel]``; viscous only without them). A bad file raises
+:class:`ParameterError` whose message is one line naming the file, the key and the reason.
 """
 
 from __future__ import annotations
@@ -128,6 +129,63 @@ class Sensors:
     """Standard deviation of Gaussian noise on both measured angles [rad]."""
 
 
+FRICTION_TERMS = ("viscous", "coulomb", "stribeck", "drag")
+"""The terms a friction law may combine (rwp_twin.plant.friction), in the order its name lists
+them: ``law = "viscous+coulomb+drag"``."""
+
+
+@dataclass(frozen=True)
+class FrictionLaw:
+    """A joint's friction law beyond its viscous coefficient (docs/design.md §6 and §9).
+
+    Torque f(ω) = C·ω + c_c·tanh(ω/ω_s) + (c_s − c_c)·exp(−(ω/ω_st)²)·tanh(ω/ω_s)
+    + c_d·ω·|ω|, the joint feeling −f(ω); C is the section's ``friction`` key. A
+    term the law does not name contributes nothing whatever its constant.
+    """
+
+    law: str = "viscous"
+    """The terms, joined by ``+`` in :data:`FRICTION_TERMS` order."""
+    coulomb: float = 0.0
+    """c_c: Coulomb torque [N·m]."""
+    coulomb_speed: float = 1e-3
+    """ω_s: the speed over which tanh smooths the Coulomb sign [rad/s]."""
+    static: float = 0.0
+    """c_s: Stribeck breakaway torque at rest [N·m]."""
+    stribeck_speed: float = 0.1
+    """ω_st: Stribeck speed, where the excess c_s − c_c has fallen to 1/e [rad/s]."""
+    drag: float = 0.0
+    """c_d: drag coefficient of the ω·|ω| term [N·m·s²/rad²]."""
+
+    @property
+    def terms(self) -> tuple[str, ...]:
+        """The terms the law names."""
+        return tuple(self.law.split("+"))
+
+    def has(self, term: str) -> bool:
+        """Whether the law has ``term``."""
+        return term in self.terms
+
+
+_FRICTION_TERM_KEYS: dict[str, tuple[str, ...]] = {
+    "viscous": ("viscous",),
+    "coulomb": ("coulomb", "coulomb_speed"),
+    "stribeck": ("static", "stribeck_speed"),
+    "drag": ("drag",),
+}
+"""Keys of a ``[friction.JOINT]`` table each term needs (``viscous`` may instead be the joint
+section's ``friction`` key)."""
+
+
+@dataclass(frozen=True)
+class Friction:
+    """The friction laws of both joints (``[friction.pendulum]``, ``[friction.flywheel]``)."""
+
+    pendulum: FrictionLaw = field(default_factory=FrictionLaw)
+    """The pivot's law."""
+    flywheel: FrictionLaw = field(default_factory=FrictionLaw)
+    """The rotor bearing's law."""
+
+
 @dataclass(frozen=True)
 class Params:
     """A complete rig description and the constants derived from it."""
@@ -138,6 +196,8 @@ class Params:
     sensors: Sensors = field(default_factory=Sensors)
     gravity: float = GRAVITY
     """g [m/s²]."""
+    friction: Friction = field(default_factory=Friction)
+    """Friction laws beyond the viscous ``friction`` keys (viscous only by default)."""
 
     @property
     def rotor_inertia(self) -> float:
@@ -200,14 +260,22 @@ class Params:
         }
 
     def to_dict(self) -> dict[str, Any]:
-        """The resolved parameters as nested plain data, sections as in a parameter file."""
-        return {
+        """The resolved parameters as nested plain data, sections as in a parameter file.
+
+        A ``friction`` table appears only for a law beyond viscous (the data of a
+        viscous-only rig is what it was before friction laws existed).
+        """
+        data: dict[str, Any] = {
             "pendulum": dataclasses.asdict(self.pendulum),
             "flywheel": dataclasses.asdict(self.flywheel),
             "motor": dataclasses.asdict(self.motor),
             "sensors": dataclasses.asdict(self.sensors),
             "gravity": self.gravity,
         }
+        laws = friction_tables(self.friction)
+        if laws:
+            data["friction"] = laws
+        return data
 
 
 # --- file format --------------------------------------------------------------
@@ -265,6 +333,14 @@ _LIMITS: dict[str, dict[str, tuple[str, float, str]]] = {
         "noise_std": (_NON_NEGATIVE, 1.0, "rad"),
     },
     "": {"gravity": (_POSITIVE, 100.0, "m/s²")},
+    "friction": {
+        "viscous": (_NON_NEGATIVE, 1e3, "N·m·s/rad"),
+        "coulomb": (_NON_NEGATIVE, 1e3, "N·m"),
+        "coulomb_speed": (_POSITIVE, 1e3, "rad/s"),
+        "static": (_NON_NEGATIVE, 1e3, "N·m"),
+        "stribeck_speed": (_POSITIVE, 1e3, "rad/s"),
+        "drag": (_NON_NEGATIVE, 1e3, "N·m·s²/rad²"),
+    },
 }
 """section → key → (rule, largest magnitude, unit); ``""`` is the top level."""
 
@@ -281,10 +357,14 @@ def _required_names(cls: type) -> list[str]:
     ]
 
 
-def check_value(where: str, section: str, key: str, value: Any) -> float | int:
-    """One parameter checked by its rule in the limits table; ParameterError names the key."""
+def check_value(
+    where: str, section: str, key: str, value: Any, table: str | None = None
+) -> float | int:
+    """One parameter checked by its rule in the limits table; ParameterError names the key
+    (in ``[table]``, default the section: ``friction.flywheel`` for the section friction)."""
     rule, high, unit = _LIMITS[section][key]
-    label = f"{where}: [{section}] {key}" if section else f"{where}: {key}"
+    shown = table or section
+    label = f"{where}: [{shown}] {key}" if section else f"{where}: {key}"
     with checks.as_error(ParameterError):
         if rule == _WHOLE:
             return checks.whole_number(label, value, 0, int(high))
@@ -301,11 +381,11 @@ def params_from_dict(data: dict[str, Any], where: str = "<parameters>") -> Param
     ``where`` names the source (a file path) in error messages. A top-level
     ``gravity`` key [m/s²] is accepted besides the four sections.
     """
-    unknown = sorted(set(data) - set(_SECTIONS) - {"gravity"})
+    unknown = sorted(set(data) - set(_SECTIONS) - {"gravity", "friction"})
     if unknown:
         raise ParameterError(
             f"{where}: [{unknown[0]}]: unknown section (expected one of "
-            f"{', '.join(_SECTIONS)}, or the key gravity)"
+            f"{', '.join(_SECTIONS)}, friction, or the key gravity)"
         )
     for section in _REQUIRED_SECTIONS:
         if section not in data:
@@ -327,9 +407,95 @@ def params_from_dict(data: dict[str, Any], where: str = "<parameters>") -> Param
         values = {key: check_value(where, section, key, value) for key, value in table.items()}
         built[section] = cls(**values)
     gravity = check_value(where, "", "gravity", data.get("gravity", GRAVITY))
-    params = Params(gravity=float(gravity), **built)
+    friction, viscous = _friction_from_dict(data, where)
+    for joint, value in viscous.items():
+        built[joint] = dataclasses.replace(built[joint], friction=value)
+    params = Params(gravity=float(gravity), friction=friction, **built)
     validate(params, where)
     return params
+
+
+def _friction_from_dict(
+    data: dict[str, Any], where: str
+) -> tuple[Friction, dict[str, float]]:
+    """The ``[friction.pendulum]`` and ``[friction.flywheel]`` tables: (laws, viscous
+    coefficients a table gives in place of its joint section's ``friction`` key)."""
+    tables = data.get("friction", {})
+    if not isinstance(tables, dict):
+        raise ParameterError(f"{where}: [friction]: expected a table, got {tables!r}")
+    for joint in tables:
+        if joint not in ("pendulum", "flywheel"):
+            raise ParameterError(
+                f"{where}: [friction.{joint}]: unknown joint (expected pendulum or flywheel)"
+            )
+    laws: dict[str, FrictionLaw] = {}
+    viscous: dict[str, float] = {}
+    for joint in ("pendulum", "flywheel"):
+        table = tables.get(joint)
+        if table is None:
+            laws[joint] = FrictionLaw()
+            continue
+        label = f"{where}: [friction.{joint}]"
+        if not isinstance(table, dict):
+            raise ParameterError(f"{label}: expected a table, got {table!r}")
+        keys = ("law", *_LIMITS["friction"])
+        for key in table:
+            if key not in keys:
+                raise ParameterError(
+                    f"{label} {key}: unknown key (expected one of {', '.join(keys)})"
+                )
+        if "law" not in table:
+            raise ParameterError(f"{label} law: missing key (terms joined by +: "
+                                 f"{', '.join(FRICTION_TERMS)})")
+        law = table["law"]
+        terms = law.split("+") if isinstance(law, str) else []
+        if not terms or any(t not in FRICTION_TERMS for t in terms) or len(set(terms)) != len(
+            terms
+        ):
+            raise ParameterError(f"{label} law: {law!r} is not terms joined by + (each of "
+                                 f"{', '.join(FRICTION_TERMS)} at most once)")
+        if "stribeck" in terms and "coulomb" not in terms:
+            raise ParameterError(f"{label} law: a stribeck term needs a coulomb term "
+                                 "(it rises from the Coulomb level to the static one)")
+        values = {key: check_value(where, "friction", key, value, f"friction.{joint}")
+                  for key, value in table.items() if key != "law"}
+        for term, needed in _FRICTION_TERM_KEYS.items():
+            for key in needed:
+                if term not in terms and key in values:
+                    raise ParameterError(f"{label} {key}: the law {law!r} has no {term} term")
+                if term in terms and key not in values and term != "viscous":
+                    raise ParameterError(f"{label} {key}: missing key (the law has a {term} "
+                                         "term)")
+        section = data.get(joint, {})
+        given = isinstance(section, dict) and "friction" in section
+        if "viscous" in values:
+            if given:
+                raise ParameterError(f"{label} viscous: also given as [{joint}] friction "
+                                     "(give one of the two)")
+            viscous[joint] = float(values.pop("viscous"))
+        elif given and "viscous" not in terms and float(section["friction"]) != 0.0:
+            raise ParameterError(f"{where}: [{joint}] friction: the law {law!r} of "
+                                 f"[friction.{joint}] has no viscous term")
+        ordered = "+".join(t for t in FRICTION_TERMS if t in terms)
+        laws[joint] = FrictionLaw(law=ordered, **{k: float(v) for k, v in values.items()})
+    return Friction(**laws), viscous
+
+
+def friction_tables(friction: Friction) -> dict[str, dict[str, Any]]:
+    """The ``[friction.JOINT]`` tables of ``friction`` (the viscous coefficient stays in the
+    joint's section); a joint whose law is viscous only has none."""
+    tables: dict[str, dict[str, Any]] = {}
+    for joint in ("pendulum", "flywheel"):
+        law: FrictionLaw = getattr(friction, joint)
+        if law.terms == ("viscous",):
+            continue
+        table: dict[str, Any] = {"law": law.law}
+        for term in law.terms:
+            for key in _FRICTION_TERM_KEYS[term]:
+                if key != "viscous":
+                    table[key] = getattr(law, key)
+        tables[joint] = table
+    return tables
 
 
 def validate(params: Params, where: str = "<parameters>") -> None:
@@ -349,11 +515,18 @@ def validate(params: Params, where: str = "<parameters>") -> None:
             "or mass and inertia)"
         )
     for section, limits in _LIMITS.items():
+        if section == "friction":
+            continue  # per joint, below
         obj = getattr(params, section) if section else params
         for key in limits:
             value = getattr(obj, key)
             if value is not None:
                 check_value(where, section, key, value)
+    for joint in ("pendulum", "flywheel"):
+        law: FrictionLaw = getattr(params.friction, joint)
+        for key in _LIMITS["friction"]:
+            if key != "viscous":
+                check_value(where, "friction", key, getattr(law, key), f"friction.{joint}")
     if not params.flywheel.total_inertia > 0:
         raise ParameterError(f"{where}: [flywheel] inertia: the rotor inertia must be positive")
 
@@ -379,6 +552,10 @@ def params_to_toml(params: Params) -> str:
         for key, value in dataclasses.asdict(getattr(params, section)).items():
             if value is not None:
                 lines.append(f"{key} = {value!r}")
+        lines.append("")
+    for joint, table in friction_tables(params.friction).items():
+        lines.append(f"[friction.{joint}]")
+        lines += [f"{key} = {value!r}" for key, value in table.items()]
         lines.append("")
     return "\n".join(lines)
 

@@ -14,7 +14,7 @@ from rwp_twin.params import load_params
 DATA = Path(__file__).parent / "data" / "rig-2018"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 LUMPED_KEYS = {"a1", "b1", "b2", "pendulum_viscous", "pendulum_coulomb", "wheel_viscous",
-               "wheel_coulomb"}
+               "wheel_coulomb", "pendulum_drag", "wheel_drag"}
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +51,10 @@ def test_the_parameter_file_is_accepted_by_the_other_commands(identified, capsys
     assert main(["params", "--params", str(out / "rig.toml")]) == 0
     assert main(["simulate", "--params", str(out / "rig.toml"), "--duration", "0.5",
                  "--json", str(out / "sim.json")]) == 0
-    assert "--coulomb-wheel" in (out / "rig.toml").read_text()  # what the format cannot hold
+    # The Coulomb terms identify found are the file's friction laws now.
+    assert params.friction.flywheel.has("coulomb")
+    assert params.friction.flywheel.coulomb == pytest.approx(
+        data["coulomb_torques"]["wheel"], rel=1e-9)
 
 
 def test_the_plot_is_a_png(identified):

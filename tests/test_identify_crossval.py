@@ -35,7 +35,9 @@ SHORT = 3.0
 ROW_KEYS = {"fold", "held_out", "kind", "status", "reason", "theta_rms", "wheel_rms",
             "fitted_on", "lumped", "change", "not_identifiable", "fit_seconds"}
 LUMPED_KEYS = {"a1", "b1", "b2", "pendulum_viscous", "pendulum_coulomb", "wheel_viscous",
-               "wheel_coulomb"}
+               "wheel_coulomb", "pendulum_drag", "wheel_drag"}
+MODEL = ("--model", "viscous+coulomb")
+"""The structure these tests cross-validate (``--model auto`` has its own tests)."""
 
 
 def _write_authors_csv(path: Path, log: Log) -> Path:
@@ -75,7 +77,8 @@ def cross_validated(short_logs, tmp_path_factory):
 
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(fit_module, "fit", recording_fit)
-        status = main(["identify", *short_logs, "--cross-validate", "--json", str(out)])
+        status = main(["identify", *short_logs, "--cross-validate", "--json", str(out),
+                       *MODEL])
     assert status == 0
     return calls, json.loads(out.read_text())
 
@@ -119,7 +122,8 @@ def test_the_numbers_are_those_of_a_refit_and_validate_by_hand(short_logs, cross
     row = data["cross_validation"][1]  # chirp-b held out
     rest = [f for f in short_logs if f != row["held_out"]]
     out = tmp_path / "manual.json"
-    assert main(["identify", *rest, "--validate", row["held_out"], "--json", str(out)]) == 0
+    assert main(["identify", *rest, "--validate", row["held_out"], "--json", str(out),
+                 *MODEL]) == 0
     manual = json.loads(out.read_text())
     (validation,) = manual["validation"]
     # Same code, same inputs: equal to rounding (1e-12 relative).
@@ -132,7 +136,7 @@ def test_the_numbers_are_those_of_a_refit_and_validate_by_hand(short_logs, cross
 
 def test_the_text_table_has_a_row_per_log(short_logs, capsys):
     # Two logs keep it quick: a chirp held out of a chirp, and the other way round.
-    assert main(["identify", short_logs[0], short_logs[1], "--cross-validate"]) == 0
+    assert main(["identify", short_logs[0], short_logs[1], "--cross-validate", *MODEL]) == 0
     out = capsys.readouterr().out
     lines = out.splitlines()
     at = next(i for i, line in enumerate(lines) if "held_out" in line)
@@ -146,7 +150,7 @@ def test_the_text_table_has_a_row_per_log(short_logs, capsys):
 
 def test_leaving_out_a_kind_reports_the_chirps_as_undetermined(short_logs, tmp_path, capsys):
     out = tmp_path / "kind.json"
-    assert main(["identify", *short_logs, "--cross-validate", "--group", "kind",
+    assert main(["identify", *short_logs, "--cross-validate", "--group", "kind", *MODEL,
                  "--json", str(out)]) == 0
     text = capsys.readouterr().out
     rows = json.loads(out.read_text())["cross_validation"]

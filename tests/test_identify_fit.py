@@ -131,7 +131,10 @@ def test_known_constants_are_recovered_from_quantised_logs(synthetic_logs):
     for name in ("pendulum_viscous", "wheel_viscous", "wheel_coulomb"):
         assert getattr(result.lumped, name) == pytest.approx(getattr(TRUE, name), rel=5e-2)
     assert result.not_identifiable == []
-    assert all(e is not None and e > 0 for e in result.stderr.values())
+    # The drag terms are not in the default structure (viscous + Coulomb): no error for them.
+    assert result.absent == ["pendulum_drag", "wheel_drag"]
+    assert all(e is not None and e > 0 for n, e in result.stderr.items() if n not in result.absent)
+    assert all(result.stderr[n] is None for n in result.absent)
 
 
 def test_clamped_runs_alone_say_what_they_cannot_determine(synthetic_logs):

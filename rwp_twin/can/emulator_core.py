@@ -28,6 +28,8 @@ from rwp_twin.can.errors import CanBusError
 from rwp_twin.can.protocol import FrameCounters
 from rwp_twin.can.transport import send_frame
 from rwp_twin.params import Params
+from rwp_twin.plant.friction import spin_down
+from rwp_twin.plant.kernels import P_FRICTION_WHEEL, P_SUBSTEP
 from rwp_twin.plant.simulated import SimulatedPlant
 
 if TYPE_CHECKING:  # a rig file only fills a configuration; the emulator never reads one
@@ -292,11 +294,13 @@ class EmulatorCore:
         self.plant.kick(self.faults.kick_impulse)
 
     def _coast_held(self, dt: float) -> None:
-        # Pendulum held still: the rotor spins on its bearing alone, J_r·ω̇ = −C_r·ω.
+        # Pendulum held still: the rotor spins on its bearing alone, J_r·ω̇ = −f_r(ω), with the
+        # plant's own bearing law and sub-step.
         x = self.plant.state
-        decay = math.exp(-self.params.flywheel.friction / self.params.rotor_inertia * dt)
-        speed = x[2] * decay
-        self.plant.reset(theta0=self.theta0, wheel_speed0=speed, wheel_angle0=x[0] + speed * dt)
+        p = self.plant.plant_params
+        speed, turned = spin_down(p, P_FRICTION_WHEEL, self.params.rotor_inertia, float(x[2]),
+                                  dt, float(p[P_SUBSTEP]))
+        self.plant.reset(theta0=self.theta0, wheel_speed0=speed, wheel_angle0=x[0] + turned)
 
     def mark_enabled(self, now: float) -> None:
         """The drive has just started making torque: the pendulum is released, fault

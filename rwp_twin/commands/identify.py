@@ -16,6 +16,7 @@ from rwp_twin.errors import UserError
 from rwp_twin.identify.crossval import GROUPS
 from rwp_twin.identify.logs import expand_paths, parse_columns, read_logs, time_unit_hint
 from rwp_twin.identify.model import LUMPED_NAMES, LUMPED_UNITS, check_fixed
+from rwp_twin.identify.structure import AUTO, CANDIDATES, DEFAULT_STRUCTURE, by_name
 from rwp_twin.params import Params, params_to_toml, resolve
 
 TORQUE_CONSTANT_NAMES = ("k", "torque_constant")
@@ -32,7 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_params_options(parser)
     parser.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
                         help="hold a constant (a1, b1, b2, pendulum_viscous, pendulum_coulomb, "
-                             "wheel_viscous, wheel_coulomb; k = the torque constant, N·m/A)")
+                             "wheel_viscous, wheel_coulomb, pendulum_drag, wheel_drag; k = the "
+                             "torque constant, N·m/A)")
     parser.add_argument("--columns", metavar="MAP",
                         help="column mapping for foreign CSV files: time=NAME[:UNIT],"
                              "current=...,wheel=...,pendulum=...[,reference=...]")
@@ -47,6 +49,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--group", choices=GROUPS, default="log",
                         help="what --cross-validate holds out at once: one log (default) or "
                              "every log of one kind (free-swing, clamped)")
+    parser.add_argument("--model", default=AUTO, metavar="NAME",
+                        help="the model structure: auto (default: fit every candidate, choose "
+                             "by cross-validation with the one-standard-error rule) or one of "
+                             + ", ".join(s.name for s in CANDIDATES))
     parser.set_defaults(func=run)
 
 
@@ -116,22 +122,26 @@ def _format_value(value: float | None, error: float | None) -> str:
 
 def parameter_file_text(params: Params, result: Any, coulomb: tuple[float, float],
                         sources: list[str]) -> str:
-    """The ``--out`` file: §6 sections plus comments with what the format cannot hold."""
+    """The ``--out`` file: §6 sections (the friction laws in ``[friction.*]``) plus comments
+    with what the format cannot hold."""
     lines = [
         "# Identified by rwp-twin identify from: " + ", ".join(sources),
+        f"# Model structure: {result.structure}",
         "# Lumped constants: " + ", ".join(f"{n} = {v:.6g}"
                                            for n, v in result.lumped.as_dict().items()),
-        f"# Coulomb friction torques (not in the file format): pivot {coulomb[0]:.6g} N·m, "
-        f"bearing {coulomb[1]:.6g} N·m",
-        f"#   simulate with: --coulomb-pendulum {coulomb[0]:.6g} --coulomb-wheel {coulomb[1]:.6g}"
-        + (f" --current-lag {result.current_lag:.6g}" if result.current_lag else ""),
-        "",
+        f"# Coulomb friction torques: pivot {coulomb[0]:.6g} N·m, bearing {coulomb[1]:.6g} N·m "
+        "(in the [friction.*] laws below)",
     ]
-    return "\n".join(lines) + params_to_toml(params)
+    if result.model_lag is not None:
+        lines.append(f"# Torque lag behind the measured current (fitted): {result.model_lag:.6g} s")
+    if result.current_lag:
+        lines.append(f"#   simulate with: --current-lag {result.current_lag:.6g}")
+    return "\n".join([*lines, ""]) + params_to_toml(params)
 
 
 CONSTANT_LABELS = {"a1": "a1", "b1": "b1", "b2": "b2", "pendulum_viscous": "c_p",
-                   "pendulum_coulomb": "F_p", "wheel_viscous": "c_w", "wheel_coulomb": "F_w"}
+                   "pendulum_coulomb": "F_p", "wheel_viscous": "c_w", "wheel_coulomb": "F_w",
+                   "pendulum_drag": "d_p", "wheel_drag": "d_w"}
 """Short column headers of the cross-validation table (the model's symbols)."""
 
 
@@ -168,9 +178,31 @@ class CrossValidationTable:
         """The notes of rows not predicted, the legend and the time taken."""
         for note in self.notes:
             print(note)
-        print("    (constants of each refit; c_p, F_p: pendulum_viscous, pendulum_coulomb; "
-              "c_w, F_w: wheel_viscous, wheel_coulomb; units as above)")
+        print("    (constants of each refit; c_p, F_p, d_p: pendulum_viscous, pendulum_coulomb, "
+              "pendulum_drag; c_w, F_w, d_w: the wheel's; units as above)")
         print(f"    {refits} refit(s) in {seconds:.1f} s")
+
+
+def _cv_text(value: float | None) -> str:
+    return f"{value:.3f}" if value is not None else "—"
+
+
+def print_candidates(candidates: list[Any], seconds: float) -> None:
+    """The ``--model auto`` table: each structure's fit and cross-validated error."""
+    width = max(len("structure"), *(len(c.structure.name) for c in candidates))
+    print("  model structures (leave one log out; error e = √((θ RMS/0.01 rad)² + (wheel "
+          "RMS/1 rad)²), clamped logs wheel only):")
+    print(f"    {'structure':<{width}} {'free':>4} {'fit e':>8} {'cv e':>8} {'± s.e.':>7} "
+          f"{'status':<12} chosen")
+    for c in candidates:
+        se = f"{c.cv_se:.3f}" if c.cv_se is not None else "—"
+        print(f"    {c.structure.name:<{width}} {len(c.parameters):>4} {c.fit_rms:8.3f} "
+              f"{_cv_text(c.cv_rms):>8} {se:>7} {c.status:<12} {'*' if c.chosen else ''}")
+    for c in candidates:
+        if c.reason:
+            print(f"    {c.structure.name}: {c.status}: {c.reason}")
+    print("    (chosen: the fewest free constants within one standard error of the lowest "
+          f"cv e; {len(candidates)} structures in {seconds:.1f} s)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -181,13 +213,33 @@ def run(args: argparse.Namespace) -> int:
 
     if args.group != "log" and not args.cross_validate:
         raise UserError(f"--group {args.group}: only with --cross-validate")
+    structure = None if args.model == AUTO else by_name(args.model)
     fixed, torque_constant = parse_fix(args.fix)
     base = _base_params(args, torque_constant)
     columns = parse_columns(args.columns) if args.columns else None
     check_outputs(args, expand_paths([*args.logs, *args.validate]))
     logs = read_logs(args.logs, columns)
     held_out = read_logs(args.validate, columns) if args.validate else []
-    result = fit(logs, lumped_of(base), fixed)
+    candidates: list[Any] = []
+    chosen = None
+    choose_seconds = 0.0
+    auto_note = None
+    if structure is None and len(logs) < 2:
+        structure = DEFAULT_STRUCTURE
+        auto_note = (f"--model auto: one log leaves nothing to cross-validate; fitted "
+                     f"{structure.name} (the default structure)")
+    if structure is None:
+        from rwp_twin.identify.choose import choose
+
+        start = time.perf_counter()
+        # Always by leaving one log out: with --group kind a chirp held out of the clamped
+        # runs is undetermined for every structure, which would leave nothing to choose by.
+        chosen, candidates = choose(logs, lumped_of(base), fixed, "log")
+        choose_seconds = time.perf_counter() - start
+        result = chosen.result
+        structure = chosen.structure
+    else:
+        result = fit(logs, lumped_of(base), fixed, structure=structure)
     _warn(result.warnings)
     try:
         params = params_of(result.lumped, base)
@@ -198,7 +250,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{exc} (the time unit? {hints[0]})") from None
     coulomb = coulomb_torques(result.lumped, params.motor.torque_constant)
     fit_rows = result.rms()
-    validation = [predict(log, result.lumped) for log in held_out]
+    validation = [predict(log, result.lumped, result.model_lag) for log in held_out]
 
     lumped: dict[str, float | None] = dict(result.lumped.as_dict())
     lumped["current_lag"] = result.current_lag
@@ -210,7 +262,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {Path(log.file).name}: {log.kind} ({log.kind_reason()})")
     if len(result.logs) != len(logs):
         print(f"  fitted as {len(result.logs)} pieces (cut at gaps, see the warnings)")
+    if candidates:
+        print_candidates(candidates, choose_seconds)
+    how = " (chosen by cross-validation)" if candidates else " (--model)"
+    print(f"  model structure: {result.structure}" + (f" ({auto_note})" if auto_note else how))
     for name in LUMPED_NAMES:
+        if name in result.absent:
+            print(f"  {name:<17} {'0':>12} {LUMPED_UNITS[name]:<12} not in the structure")
+            continue
         if name in result.not_identifiable:
             note = "not identifiable from these logs" + (
                 " (kept from the parameters)" if name in result.fixed else "")
@@ -220,6 +279,9 @@ def run(args: argparse.Namespace) -> int:
             note = "at its bound" if name in result.at_bound else ""
         print(f"  {name:<17} {_format_value(lumped[name], stderr[name])} "
               f"{LUMPED_UNITS[name]:<12} {note}")
+    if result.model_lag is not None:
+        print(f"  {'model_lag':<17} {_format_value(result.model_lag, result.model_lag_stderr)}"
+              " s            (torque behind the measured current, fitted)")
     if result.current_lag is not None:
         print(f"  {'current_lag':<17} {_format_value(result.current_lag, stderr['current_lag'])}"
               " s            (reference → measured current)")
@@ -238,8 +300,16 @@ def run(args: argparse.Namespace) -> int:
 
         table = CrossValidationTable(logs, args.group)
         start = time.perf_counter()
-        cross_validation = cross_validate(logs, lumped_of(base), fixed, args.group,
-                                          full=result.lumped, on_row=table.row)
+        if chosen is not None and args.group == "log":
+            # The chosen structure was cross-validated to be chosen: its rows are the table.
+            cross_validation = chosen.rows
+            for row in cross_validation:
+                table.row(row)
+        else:
+            cross_validation = cross_validate(logs, lumped_of(base), fixed, args.group,
+                                              full=result.lumped, on_row=table.row,
+                                              structure=structure,
+                                              warm=result if chosen is not None else None)
         table.end(time.perf_counter() - start,
                   sum(1 for fold in folds(logs, args.group) if len(fold) < len(logs)))
     if args.out:
@@ -262,6 +332,11 @@ def run(args: argparse.Namespace) -> int:
             "fit": fit_rows,
             "validation": validation,
             **({"cross_validation": cross_validation} if cross_validation is not None else {}),
+            "structure": result.structure,
+            "absent": result.absent,
+            "model_lag": result.model_lag,
+            "model_lag_stderr": result.model_lag_stderr,
+            **({"candidates": [c.as_dict() for c in candidates]} if candidates else {}),
         })
     if args.plot:
         from rwp_twin.identify.plot import plot_fit

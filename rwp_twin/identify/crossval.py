@@ -47,6 +47,7 @@ if TYPE_CHECKING:
     # The fit imports scipy's optimiser (seconds on a loaded machine): not at every start of
     # the command line, whose parser names GROUPS.
     from rwp_twin.identify.fit import FitResult
+    from rwp_twin.identify.structure import Structure
 
 GROUPS = ("log", "kind")
 """What a fold holds out: one log, or every log of one kind (free-swing, clamped)."""
@@ -55,7 +56,7 @@ NEEDS: dict[str, tuple[str, ...]] = {
     "free-swing": LUMPED_NAMES,
     # Clamped: θ̈_r = (b1 + b2)·(I − f_r) with f_r = (c_w·θ̇_r + F_w·σ)/b2. A fit of clamped
     # runs holds b1 at the prior and moves b2 to match b1 + b2, so b1 alone is not needed.
-    "clamped": ("b2", "wheel_viscous", "wheel_coulomb"),
+    "clamped": ("b2", "wheel_viscous", "wheel_coulomb", "wheel_drag"),
 }
 """Constants the open-loop prediction of a log of each kind depends on (see the model)."""
 
@@ -149,7 +150,7 @@ def _row(number: int, log: Log, refit: FitResult | None, full: Lumped | None,
                           f"= {product:.3g}, beyond RK4's stability ({RK4_STABILITY}); a gap "
                           "in the log?")
         return row
-    predicted = predict(log, refit.lumped)
+    predicted = predict(log, refit.lumped, refit.model_lag)
     bad = _first_nonfinite(log, predicted)
     if bad is not None:
         row.update(status="diverged",
@@ -163,7 +164,9 @@ def _row(number: int, log: Log, refit: FitResult | None, full: Lumped | None,
 def cross_validate(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
                    group: str = "log", full: Lumped | None = None,
                    on_row: Callable[[Row], None] | None = None,
-                   fitter: Callable[..., FitResult] | None = None) -> list[Row]:
+                   fitter: Callable[..., FitResult] | None = None,
+                   structure: Structure | None = None,
+                   warm: FitResult | None = None) -> list[Row]:
     """One row per log of ``logs``: refitted without its fold, then predicted.
 
     ``prior`` and ``fixed`` are passed to every refit as to the fit of all logs;
@@ -176,17 +179,23 @@ def cross_validate(logs: list[Log], prior: Lumped, fixed: dict[str, float] | Non
     the fit's own inputs), lumped, change, not_identifiable, fit_seconds [s].
     ``fitter`` replaces :func:`rwp_twin.identify.fit.fit` (looked up at the call, so
     a test can watch its inputs). A KeyboardInterrupt stops it between any two
-    simulations (each a few milliseconds).
+    simulations (each a few milliseconds). ``structure`` and ``warm`` go to every
+    refit (:func:`rwp_twin.identify.fit.fit`; given only when not None).
     """
     if fitter is None:
         from rwp_twin.identify import fit as fit_module
 
         fitter = fit_module.fit
     rows: list[Row] = []
+    extra: dict[str, Any] = {}
+    if structure is not None:
+        extra["structure"] = structure
+    if warm is not None:
+        extra["warm"] = warm
     for number, held in enumerate(folds(logs, group), start=1):
         rest = [log for i, log in enumerate(logs) if i not in held]
         start = time.perf_counter()
-        refit = fitter(rest, prior, dict(fixed or {})) if rest else None
+        refit = fitter(rest, prior, dict(fixed or {}), **extra) if rest else None
         seconds = time.perf_counter() - start
         # What the refit really saw (its inputs cut at gaps), not what it was meant to see.
         fitted = refit.logs if refit is not None else []

@@ -30,6 +30,7 @@ from rwp_twin.identify import model
 from rwp_twin.identify.derivatives import smoothed_derivatives
 from rwp_twin.identify.logs import Log, usable_pieces
 from rwp_twin.identify.model import LUMPED_NAMES, PHYSICAL, Lumped, check_fixed
+from rwp_twin.identify.structure import DEFAULT_STRUCTURE, LAG_BOUNDS, Structure
 
 THETA_SCALE = 0.01
 """Residual scale of θ [rad]: the misfit weighs θ errors 100× more than wheel errors of
@@ -99,9 +100,21 @@ class Prepared:
         return cls(log, kind, x0, float(np.max(np.diff(log.t))))
 
     def simulate(self, p: np.ndarray) -> np.ndarray:
-        """Rows (θ, θ̇, θ_r, θ̇_r) of the open-loop response with constants ``p``."""
-        return model.simulate(p, self.kind, self.log.t, self.log.current, self.x0, 1,
-                              model.stable_step(p))
+        """Rows (θ, θ̇, θ_r, θ̇_r) of the open-loop response with constants ``p``.
+
+        A vector one longer than :data:`LUMPED_NAMES` carries a torque lag τ [s] last
+        (a structure with ``lag``): the model is driven by the measured current through
+        τ·İ = I_meas − I; τ ≤ 0 is none.
+        """
+        current = self.log.current
+        constants = p
+        if len(p) > len(LUMPED_NAMES):
+            constants = p[: len(LUMPED_NAMES)]
+            if p[len(LUMPED_NAMES)] > 0.0:
+                current = lag_response(self.log.t, current, current[0],
+                                       float(p[len(LUMPED_NAMES)]))
+        return model.simulate(constants, self.kind, self.log.t, current, self.x0, 1,
+                              model.stable_step(constants))
 
 
 @dataclass
@@ -123,10 +136,22 @@ class FitResult:
     evaluations: int = 0
     warnings: list[str] = field(default_factory=list)
     """Lines to show the user: gaps cut, samples left out, doubtful kinds and time units."""
+    structure: str = DEFAULT_STRUCTURE.name
+    """The model structure fitted (:mod:`rwp_twin.identify.structure`)."""
+    absent: list[str] = field(default_factory=list)
+    """Constants held at 0 because the structure has no such term (not in ``fixed``)."""
+    model_lag: float | None = None
+    """Torque lag behind the measured current [s], fitted when the structure has ``lag``."""
+    model_lag_stderr: float | None = None
+
+    def vector(self) -> np.ndarray:
+        """What :meth:`Prepared.simulate` takes: the constants, and the lag when fitted."""
+        p = self.lumped.vector()
+        return p if self.model_lag is None else np.append(p, self.model_lag)
 
     def rms(self) -> list[dict[str, float | str]]:
         """Per log: kind, θ RMS and wheel-angle RMS of the open-loop fit [rad], every sample."""
-        return [misfit(Prepared.of(log), self.lumped.vector()) for log in self.logs]
+        return [misfit(Prepared.of(log), self.vector()) for log in self.logs]
 
 
 def misfit(prepared: Prepared, p: np.ndarray) -> dict[str, float | str]:
@@ -263,21 +288,28 @@ def _stderr(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
-        simulator: Simulator = compiled_simulator) -> FitResult:
+        simulator: Simulator = compiled_simulator, structure: Structure | None = None,
+        warm: FitResult | None = None) -> FitResult:
     """Fit the lumped constants to ``logs`` jointly; ``fixed`` holds named constants.
 
     ``prior`` supplies the constants no log determines (reported as not
     identifiable) and the fixed ones not in ``fixed``. ``simulator`` is
     replaceable so that the benchmark can run the same fit on scipy's solve_ivp.
+    ``structure`` (default :data:`DEFAULT_STRUCTURE`, viscous + Coulomb, the model
+    before structures were chosen) holds its absent terms at 0 and may add a torque
+    lag. ``warm``, a fit of the same structure on other logs, starts the optimiser
+    from its constants (a cross-validation refit: the same optimum, fewer steps).
     """
     if not logs:
         raise UserError("no logs to fit")
+    structure = structure or DEFAULT_STRUCTURE
     fixed = dict(fixed or {})
     unknown = sorted(set(fixed) - set(LUMPED_NAMES))
     if unknown:
         raise UserError(f"--fix {unknown[0]}: not a lumped constant "
                         f"(one of {', '.join(LUMPED_NAMES)})")
     check_fixed(fixed)
+    absent = [n for n in structure.absent if n not in fixed]
     # A gap in a log is no interval to integrate across (one late row cost minutes), and a
     # few samples identify nothing: cut and drop here, for every caller of the fit.
     logs, warnings = usable_pieces(logs)
@@ -285,49 +317,61 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
     if not any(log.kind == "free-swing" for log in logs):
         # Clamped runs only: the pendulum never moves, so gravity and the pivot are invisible,
         # and the wheel sees only b1 + b2: b1 stays at the prior (the datasheet k and J).
-        for name in ("a1", "b1", "pendulum_viscous", "pendulum_coulomb"):
-            if name not in fixed:
+        for name in ("a1", "b1", "pendulum_viscous", "pendulum_coulomb", "pendulum_drag"):
+            if name not in fixed and name not in absent:
                 fixed[name] = getattr(prior, name)
                 not_identifiable.append(name)
     start = equation_error_start(logs, prior).as_dict()
+    if warm is not None:
+        start.update({n: v for n, v in warm.lumped.as_dict().items() if n not in fixed})
+    start.update({n: 0.0 for n in absent})
     start.update(fixed)
+    held = {**fixed, **{n: 0.0 for n in absent}}
     prepared = [Prepared.of(log, FIT_STEP) for log in logs]
-    free_names = [n for n in LUMPED_NAMES if n not in fixed]
+    free_names = [n for n in LUMPED_NAMES if n not in held]
     base = Lumped(**start).vector()
     index = [LUMPED_NAMES.index(n) for n in free_names]
     lower = np.array([LOWER[n] for n in free_names])
     upper = np.array([UPPER[n] for n in free_names])
+    lag0 = None
+    if structure.lag:
+        tau, _ = fit_current_lag(logs)
+        lag0 = warm.model_lag if warm is not None and warm.model_lag else (tau or 1e-3)
+        lower, upper = np.append(lower, LAG_BOUNDS[0]), np.append(upper, LAG_BOUNDS[1])
 
     def full(q: np.ndarray) -> np.ndarray:
         p = base.copy()
-        p[index] = q
-        return p
+        p[index] = q[: len(index)]
+        return p if lag0 is None else np.append(p, q[len(index)])
 
     # The prior's own constants (a --params file) may lie outside: the start is clipped in.
-    q0 = np.clip(base[index], lower, upper)
+    q0 = base[index] if lag0 is None else np.append(base[index], lag0)
+    q0 = np.clip(q0, lower, upper)
     evaluations = 0
-    if free_names:
+    names = free_names + (["model_lag"] if lag0 is not None else [])
+    if names:
         solution = least_squares(lambda q: residuals(full(q), prepared, simulator), q0,
                                  bounds=(lower, upper), x_scale="jac", method="trf")
         q, jac, r = solution.x, solution.jac, solution.fun
         evaluations = int(solution.nfev + (solution.njev or 0) * len(q))
         errors, singular = _stderr(jac, r)
-        at_bound = [n for n, active in zip(free_names, solution.active_mask, strict=True)
+        at_bound = [n for n, active in zip(names, solution.active_mask, strict=True)
                     if active != 0]
         # The direction of the smallest singular value names the constants it mixes.
         if singular[-1] < NOT_IDENTIFIABLE:
             _, _, vt = np.linalg.svd(jac, full_matrices=False)
             weak = np.abs(vt[-1]) > 0.3
-            not_identifiable += [n for n, w in zip(free_names, weak, strict=True) if w]
+            not_identifiable += [n for n, w in zip(names, weak, strict=True) if w]
     else:
         q, errors, at_bound = q0, np.zeros(0), []
     stderr: dict[str, float | None] = {n: None for n in LUMPED_NAMES}
-    for n, e in zip(free_names, errors, strict=True):
+    for n, e in zip(names, errors, strict=True):
         stderr[n] = None if n in not_identifiable else float(e)
     tau, tau_err = fit_current_lag(logs)
+    p = full(q)
     return FitResult(
-        lumped=Lumped.from_vector(full(q)),
-        stderr=stderr,
+        lumped=Lumped.from_vector(p[: len(LUMPED_NAMES)]),
+        stderr={n: stderr[n] for n in LUMPED_NAMES},
         fixed={n: start[n] for n in fixed},
         not_identifiable=not_identifiable,
         at_bound=at_bound,
@@ -336,4 +380,8 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
         logs=logs,
         evaluations=evaluations,
         warnings=warnings,
+        structure=structure.name,
+        absent=absent,
+        model_lag=None if lag0 is None else float(p[len(LUMPED_NAMES)]),
+        model_lag_stderr=stderr.get("model_lag") if lag0 is not None else None,
     )

@@ -1,18 +1,20 @@
 """The lumped current-input model that identification fits, and its compiled simulator.
 
 Lumped constants (SI): a1 [1/s²], b1 and b2 [rad/(s²·A)], friction per unit
-of the joint's mobility, viscous [1/s] and Coulomb [rad/s²]. With the bearing's
-friction expressed as an equivalent current f_r = (c_w·θ̇_r + F_w·σ(θ̇_r/v_w))/b2
-(the torque it takes away from the motor, divided by k), the seed's eq. (1)
-with viscous and Coulomb friction at both joints reads, free to swing,
+of the joint's mobility, viscous [1/s], Coulomb [rad/s²] and drag [1/rad]. Each
+joint's friction is the law of :mod:`rwp_twin.plant.friction` (the very compiled
+function the simulated plant runs), f(ω) = c·ω + F·σ(ω/v) + d·ω·|ω|, in these
+units. With the bearing's friction expressed as an equivalent current
+f_r = f_w(θ̇_r)/b2 (the torque it takes away from the motor, divided by k), the
+seed's eq. (1) with friction at both joints reads, free to swing,
 
-    θ̈   =  a1·sin θ + b1·(I − f_r) − c_p·θ̇ − F_p·σ(θ̇/v_p)
-    θ̈_r = −a1·sin θ + b2·(I − f_r) + c_p·θ̇ + F_p·σ(θ̇/v_p)
+    θ̈   =  a1·sin θ + b1·(I − f_r) − f_p(θ̇)
+    θ̈_r = −a1·sin θ + b2·(I − f_r) + f_p(θ̇)
 
 and, the pendulum clamped (θ̇ = 0), θ̈_r = (b1 + b2)·(I − f_r), since
 b1 + b2 = k/J_r. σ = tanh smooths the sign. This is exactly the simulated
 plant's physics (rwp_twin.plant.kernels) rewritten in lumped constants:
-c_p = C_p/J, F_p = τ_p/J, c_w = C_r·b2/k, F_w = τ_r·b2/k.
+c_p = C_p/J, F_p = τ_p/J, d_p = D_p/J, c_w = C_r·b2/k, F_w = τ_r·b2/k, d_w = D_r·b2/k.
 """
 
 from __future__ import annotations
@@ -24,6 +26,15 @@ import numpy as np
 from numba import njit
 
 from rwp_twin import checks
+from rwp_twin.plant.friction import (
+    LAW_COULOMB,
+    LAW_COULOMB_SPEED,
+    LAW_DRAG,
+    LAW_SIZE,
+    LAW_VISCOUS,
+    friction_torque,
+    slope_bound,
+)
 
 LUMPED_NAMES = (
     "a1",
@@ -33,8 +44,11 @@ LUMPED_NAMES = (
     "pendulum_coulomb",
     "wheel_viscous",
     "wheel_coulomb",
+    "pendulum_drag",
+    "wheel_drag",
 )
-"""The fitted constants, in the order of the parameter vector."""
+"""The fitted constants, in the order of the parameter vector (the drag terms last: they came
+later, and a vector of the first seven still reads)."""
 LUMPED_UNITS = {
     "a1": "1/s^2",
     "b1": "rad/(s^2*A)",
@@ -43,6 +57,8 @@ LUMPED_UNITS = {
     "pendulum_coulomb": "rad/s^2",
     "wheel_viscous": "1/s",
     "wheel_coulomb": "rad/s^2",
+    "pendulum_drag": "1/rad",
+    "wheel_drag": "1/rad",
 }
 
 PHYSICAL = {
@@ -53,6 +69,8 @@ PHYSICAL = {
     "pendulum_coulomb": (0.0, 1e3),
     "wheel_viscous": (0.0, 100.0),
     "wheel_coulomb": (0.0, 1e4),
+    "pendulum_drag": (0.0, 10.0),
+    "wheel_drag": (0.0, 0.1),
 }
 """Range of each lumped constant that a rig can have (units as LUMPED_UNITS); the fit's
 bounds and what ``--fix`` accepts. The authors' rig: a1 = 49, b1 = −1.5, b2 = 31,
@@ -60,7 +78,9 @@ viscous 0.04 and 0.02, Coulomb 0 and 2.2. a1 = g/l of a point pendulum is 1e4 at
 |b1| = k/J and b2 reach 1e4–1e5 only for a pendulum of a few grams; a viscous rate of
 100/s stops a joint in 10 ms; Coulomb decelerations of 1e3 (pivot, 20× the rig's gravity
 term) and 1e4 rad/s² (bearing) hold any rig still. They also bound a simulation's cost:
-the friction slopes set the RK4 sub-steps (:func:`stable_step`), ≤ 200 per 1 ms sample."""
+the friction slopes set the RK4 sub-steps (:func:`stable_step`), ≤ 200 per 1 ms sample.
+The drag terms d·ω·|ω|: 10/rad at the pivot is 10× gravity at 7 rad/s; 0.1/rad at the
+bearing takes 3600 rad/s² at 190 rad/s, 100× what the rig's 5 A gives (b2·5 ≈ 150)."""
 
 
 def check_fixed(fixed: dict[str, float], where: str = "--fix") -> dict[str, float]:
@@ -96,6 +116,8 @@ class Lumped:
     pendulum_coulomb: float = 0.0
     wheel_viscous: float = 0.0
     wheel_coulomb: float = 0.0
+    pendulum_drag: float = 0.0
+    wheel_drag: float = 0.0
 
     def vector(self) -> np.ndarray:
         """The constants in :data:`LUMPED_NAMES` order."""
@@ -118,12 +140,42 @@ interval that would is integrated with this many and may diverge, which the fit 
 miss, rather than run for hours)."""
 
 
+PENDULUM_SPEED_BOUND = 50.0
+"""|θ̇| [rad/s] up to which :func:`stable_step` bounds the pivot's drag slope 2·d_p·|θ̇| (the
+shared chirps swing at most ~15 rad/s)."""
+WHEEL_SPEED_BOUND = 1000.0
+"""|θ̇_r| [rad/s] up to which :func:`stable_step` bounds the bearing's drag slope."""
+P_LAWS = len(LUMPED_NAMES)
+"""Where :func:`simulate`'s two law blocks start in its work vector (pivot, then bearing)."""
+
+
+def laws(p: np.ndarray) -> np.ndarray:
+    """(pivot, bearing) friction law blocks of the constants ``p``, concatenated (lumped
+    units: the pivot's in rad/s², the bearing's in rad/s² of b2·current)."""
+    out = np.zeros(2 * LAW_SIZE)
+    for start, (viscous, coulomb, drag, speed) in (
+        (0, (p[3], p[4], p[7], PENDULUM_COULOMB_SPEED)),
+        (LAW_SIZE, (p[5], p[6], p[8], WHEEL_COULOMB_SPEED)),
+    ):
+        out[start + LAW_VISCOUS], out[start + LAW_COULOMB] = viscous, coulomb
+        out[start + LAW_COULOMB_SPEED], out[start + LAW_DRAG] = speed, drag
+    return out
+
+
+def full_vector(p: np.ndarray) -> np.ndarray:
+    """``p`` with every constant of :data:`LUMPED_NAMES` (the drag terms 0 if absent)."""
+    out = np.zeros(len(LUMPED_NAMES))
+    out[: len(p)] = p
+    return out
+
+
 def stable_step(p: np.ndarray) -> float:
     """Longest RK4 sub-step [s] the friction slopes of ``p`` allow (STIFFNESS_STEP_FACTOR
-    over the largest slope of the friction laws)."""
-    slope_p = abs(p[4]) / PENDULUM_COULOMB_SPEED + abs(p[3])
+    over the largest slope of the friction laws, drag bounded at the speed bounds)."""
+    blocks = laws(full_vector(np.abs(p)))
+    slope_p = slope_bound(blocks, 0, PENDULUM_SPEED_BOUND)
     # The bearing's friction reaches the wheel through (b1 + b2)/b2 ≤ 1 when clamped, 1 free.
-    slope_w = abs(p[6]) / WHEEL_COULOMB_SPEED + abs(p[5])
+    slope_w = slope_bound(blocks, LAW_SIZE, WHEEL_SPEED_BOUND)
     slope = max(slope_p, slope_w, 1e-12)
     return STIFFNESS_STEP_FACTOR / slope
 
@@ -139,19 +191,36 @@ def substeps_for(p: np.ndarray, dt_max: float) -> int:
 @njit(cache=True)
 def _accel(p: np.ndarray, kind: int, theta: float, theta_dot: float, wheel_speed: float,
            current: float) -> tuple[float, float]:
-    """(θ̈, θ̈_r) [rad/s²] of the lumped model at current ``current`` [A]."""
+    """(θ̈, θ̈_r) [rad/s²] of the lumped model at current ``current`` [A]; ``p`` is
+    :func:`simulate`'s work vector (the constants, then the law blocks at P_LAWS)."""
     a1, b1, b2 = p[0], p[1], p[2]
-    bearing = (p[5] * wheel_speed + p[6] * math.tanh(wheel_speed / WHEEL_COULOMB_SPEED)) / b2
+    bearing = friction_torque(p, P_LAWS + LAW_SIZE, wheel_speed) / b2
     effective = current - bearing
     if kind == CLAMPED:
         return 0.0, (b1 + b2) * effective
-    pivot = p[3] * theta_dot + p[4] * math.tanh(theta_dot / PENDULUM_COULOMB_SPEED)
+    pivot = friction_torque(p, P_LAWS, theta_dot)
     gravity = a1 * math.sin(theta)
     return gravity + b1 * effective - pivot, -gravity + b2 * effective + pivot
 
 
-@njit(cache=True)
+def work_vector(p: np.ndarray) -> np.ndarray:
+    """What the compiled simulator reads: the constants ``p`` (:data:`LUMPED_NAMES`), then
+    their friction law blocks (:func:`laws`)."""
+    full = full_vector(p)
+    return np.concatenate([full, laws(full)])
+
+
 def simulate(p: np.ndarray, kind: int, t: np.ndarray, current: np.ndarray, x0: np.ndarray,
+             substeps: int, max_step: float = math.inf) -> np.ndarray:
+    """Open-loop response on the log's own time stamps; rows (θ, θ̇, θ_r, θ̇_r).
+
+    ``p`` holds the constants (:data:`LUMPED_NAMES`); see :func:`simulate_work`.
+    """
+    return simulate_work(work_vector(p), kind, t, current, x0, substeps, max_step)
+
+
+@njit(cache=True)
+def simulate_work(p: np.ndarray, kind: int, t: np.ndarray, current: np.ndarray, x0: np.ndarray,
              substeps: int, max_step: float = math.inf) -> np.ndarray:
     """Open-loop response on the log's own time stamps; rows (θ, θ̇, θ_r, θ̇_r).
 
@@ -201,5 +270,5 @@ def simulate(p: np.ndarray, kind: int, t: np.ndarray, current: np.ndarray, x0: n
 
 def derivative(p: np.ndarray, kind: int, x: np.ndarray, current: float) -> np.ndarray:
     """ẋ of x = (θ, θ̇, θ_r, θ̇_r) at ``current`` [A] (for scipy's integrators and tests)."""
-    theta_ddot, wheel_ddot = _accel(p, kind, x[0], x[1], x[3], current)
+    theta_ddot, wheel_ddot = _accel(work_vector(p), kind, x[0], x[1], x[3], current)
     return np.array([x[1], theta_ddot, x[3], wheel_ddot])

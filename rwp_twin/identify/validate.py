@@ -16,12 +16,15 @@ from rwp_twin.identify.logs import Log
 from rwp_twin.identify.model import Lumped
 
 
-def predict(log: Log, lumped: Lumped) -> dict[str, Any]:
+def predict(log: Log, lumped: Lumped, lag: float | None = None) -> dict[str, Any]:
     """Predicted θ and wheel angle (relative to the start) of ``log`` and their RMS errors [rad].
+
+    ``lag`` [s] is a fitted torque lag (a structure with ``lag``), None for none.
 
     Keys: file, kind, t [s], theta [rad], wheel_angle [rad], theta_rms, wheel_rms.
     """
-    x = Prepared.of(log).simulate(lumped.vector())
+    p = lumped.vector() if lag is None else np.append(lumped.vector(), lag)
+    x = Prepared.of(log).simulate(p)
     theta, wheel = x[:, 0], x[:, 2]
     return {
         "file": log.file,

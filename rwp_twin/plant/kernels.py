@@ -14,11 +14,14 @@ exactly at every Runge–Kutta stage, so a fast current loop never makes the
 integration stiff. The mechanics, eq. (1) of the note through
 :func:`rwp_twin.model.accelerations`, are integrated with fixed-step RK4.
 
-Coulomb friction (pivot and rotor bearing) is F_c·tanh(v / v_s): a smooth
-stand-in for F_c·sign(v) whose slope F_c/v_s near v = 0 acts as a very stiff
-viscous friction that holds the joint almost still ("stick") instead of
-chattering. The sub-step is shortened until RK4 resolves that slope accurately
-(see :func:`substep_limit` and :data:`FRICTION_STEP_FACTOR`).
+Friction (pivot and rotor bearing) is each joint's law of
+:mod:`rwp_twin.plant.friction`, in torques [N·m]: viscous, Coulomb smoothed as
+c_c·tanh(ω/ω_s), Stribeck and ω·|ω| drag. The smooth Coulomb sign's slope c_c/ω_s
+near ω = 0 acts as a very stiff viscous friction that holds the joint almost
+still ("stick") instead of chattering. The sub-step is shortened until RK4
+resolves the laws' steepest slope accurately (see :func:`substep_limit` and
+:data:`FRICTION_STEP_FACTOR`). The viscous coefficients are the laws' own: the
+C_p and C_r slots of the constants are 0, so no friction is applied twice.
 
 Parameter vector (float64 array of :data:`PLANT_PARAM_SIZE`), indices below.
 """
@@ -31,6 +34,7 @@ import numpy as np
 from numba import njit
 
 from rwp_twin.model import PlantConstants, accelerations
+from rwp_twin.plant.friction import LAW_SIZE, friction_torque, slope_bound
 
 PLANT_STATE_SIZE = 5
 """Length of the plant state x = (θ_r, θ, θ̇_r, θ̇, I)."""
@@ -43,15 +47,13 @@ P_MAX_CURRENT = 8
 """Current limit of the driver [A]."""
 P_CURRENT_LAG = 9
 """Time constant τ_I of the current loop [s]; 0 = ideal."""
-P_COULOMB_PENDULUM = 10
-"""Coulomb friction torque in the pivot [N·m]."""
-P_COULOMB_WHEEL = 11
-"""Coulomb friction torque in the rotor bearing [N·m]."""
-P_COULOMB_SPEED = 12
-"""Velocity scale v_s of the tanh friction law [rad/s]."""
-P_SUBSTEP = 13
+P_FRICTION_PENDULUM = 10
+"""Start of the pivot's friction law block (LAW_SIZE slots, torques [N·m])."""
+P_FRICTION_WHEEL = P_FRICTION_PENDULUM + LAW_SIZE
+"""Start of the rotor bearing's friction law block (LAW_SIZE slots, torques [N·m])."""
+P_SUBSTEP = P_FRICTION_WHEEL + LAW_SIZE
 """Largest RK4 sub-step [s]."""
-PLANT_PARAM_SIZE = 14
+PLANT_PARAM_SIZE = P_SUBSTEP + 1
 
 FRICTION_STEP_FACTOR = 0.25
 """h·(friction slope) is kept below this. RK4 is stable up to ≈ 2.79, but crossing
@@ -59,24 +61,21 @@ the narrow tanh zone accurately needs a finer step: at 0.25 a Coulomb closed loo
 stays within 1e-8 rad of solve_ivp (tests/test_plant.py), at 0.5 only 3e-7."""
 
 
-def substep_limit(
-    constants: PlantConstants,
-    max_substep: float,
-    coulomb_pendulum: float,
-    coulomb_wheel: float,
-    coulomb_speed: float,
-) -> float:
-    """Largest RK4 sub-step [s] that is ≤ ``max_substep`` and fine enough for the friction slope.
+def substep_limit(constants: PlantConstants, max_substep: float, p: np.ndarray) -> float:
+    """Largest RK4 sub-step [s] that is ≤ ``max_substep`` and fine enough for the friction laws.
 
-    The slope of the tanh law is F_c/v_s; it acts on θ̇ through 1/J and on the
-    relative wheel speed through (J + J_r)/(J·J_r) (the inverse mass matrix).
+    The laws' steepest slopes (:func:`rwp_twin.plant.friction.slope_bound`, torque per
+    speed) act on θ̇ through 1/J and on the relative wheel speed through
+    (J + J_r)/(J·J_r) (the inverse mass matrix). ``p`` is the parameter vector with
+    both law blocks filled.
     """
-    if coulomb_pendulum == 0.0 and coulomb_wheel == 0.0:
-        return max_substep
-    rate_pendulum = coulomb_pendulum / (coulomb_speed * constants.J)
+    rate_pendulum = slope_bound(p, P_FRICTION_PENDULUM) / constants.J
     wheel_mobility = (constants.J + constants.Jr) / (constants.J * constants.Jr)
-    rate_wheel = coulomb_wheel * wheel_mobility / coulomb_speed
-    return min(max_substep, FRICTION_STEP_FACTOR / max(rate_pendulum, rate_wheel))
+    rate_wheel = slope_bound(p, P_FRICTION_WHEEL) * wheel_mobility
+    rate = max(rate_pendulum, rate_wheel)
+    if rate <= 0.0:
+        return max_substep
+    return min(max_substep, FRICTION_STEP_FACTOR / rate)
 
 
 @njit(cache=True)
@@ -94,13 +93,9 @@ def mechanics_derivative(
     wheel_speed: float,
     current: float,
 ) -> tuple[float, float]:
-    """(θ̈_r, θ̈) [rad/s²] with motor current [A] and both Coulomb friction torques."""
-    wheel_friction, pivot = 0.0, 0.0
-    # tanh is most of the cost of an evaluation: skip it for a frictionless joint.
-    if p[P_COULOMB_WHEEL] != 0.0:
-        wheel_friction = p[P_COULOMB_WHEEL] * math.tanh(wheel_speed / p[P_COULOMB_SPEED])
-    if p[P_COULOMB_PENDULUM] != 0.0:
-        pivot = -p[P_COULOMB_PENDULUM] * math.tanh(theta_dot / p[P_COULOMB_SPEED]) / c.J
+    """(θ̈_r, θ̈) [rad/s²] with motor current [A] and both joints' friction laws."""
+    wheel_friction = friction_torque(p, P_FRICTION_WHEEL, wheel_speed)
+    pivot = -friction_torque(p, P_FRICTION_PENDULUM, theta_dot) / c.J
     # Bearing friction acts between rotor and pendulum exactly like the motor torque.
     wheel_ddot, theta_ddot = accelerations(
         c, theta, theta_dot, wheel_speed, c.k * current - wheel_friction

@@ -17,12 +17,14 @@ import numpy as np
 from numba import njit
 
 from rwp_twin.model import energy, plant_constants
-from rwp_twin.params import Params
+from rwp_twin.params import FrictionLaw, Params
+from rwp_twin.plant.friction import LAW_COULOMB, LAW_COULOMB_SPEED, LAW_SIZE, law_block
 from rwp_twin.plant.kernels import (
-    P_COULOMB_PENDULUM,
-    P_COULOMB_SPEED,
-    P_COULOMB_WHEEL,
+    P_CP,
+    P_CR,
     P_CURRENT_LAG,
+    P_FRICTION_PENDULUM,
+    P_FRICTION_WHEEL,
     P_MAX_CURRENT,
     P_SUBSTEP,
     PLANT_PARAM_SIZE,
@@ -48,8 +50,8 @@ from rwp_twin.plant.sensors import (
 DEFAULT_MAX_SUBSTEP = 1e-3
 """Default longest RK4 sub-step [s]: one per 1 kHz sample; 1e-11 rad from solve_ivp over 10 s
 of closed loop (the fastest closed-loop pole is far below 1/h, so RK4's h⁵ error is tiny)."""
-DEFAULT_COULOMB_SPEED = 1e-3
-"""Default velocity scale of the tanh friction law [rad/s]."""
+DEFAULT_COULOMB_SPEED = FrictionLaw().coulomb_speed
+"""Default velocity scale of the tanh friction law [rad/s] (1e-3)."""
 
 
 def _non_negative(name: str, value: float) -> float:
@@ -58,39 +60,70 @@ def _non_negative(name: str, value: float) -> float:
     return float(value)
 
 
+def friction_laws(params: Params) -> tuple[np.ndarray, np.ndarray]:
+    """(pivot, bearing) friction law blocks [N·m] (:mod:`rwp_twin.plant.friction`) of
+    ``params``: each joint's viscous ``friction`` key and its ``[friction.JOINT]`` law."""
+    return (
+        _law_of(params.pendulum.friction, params.friction.pendulum),
+        _law_of(params.flywheel.friction, params.friction.flywheel),
+    )
+
+
+def _law_of(viscous: float, law: FrictionLaw) -> np.ndarray:
+    return law_block(
+        viscous=viscous,
+        coulomb=law.coulomb if law.has("coulomb") else 0.0,
+        coulomb_speed=law.coulomb_speed,
+        static=law.static if law.has("stribeck") else None,
+        stribeck_speed=law.stribeck_speed,
+        drag=law.drag if law.has("drag") else 0.0,
+    )
+
+
 def plant_params(
     params: Params,
     *,
     current_lag: float = 0.0,
     coulomb_pendulum: float = 0.0,
     coulomb_wheel: float = 0.0,
-    coulomb_speed: float = DEFAULT_COULOMB_SPEED,
+    coulomb_speed: float | None = None,
     max_current: float | None = None,
     max_substep: float = DEFAULT_MAX_SUBSTEP,
 ) -> np.ndarray:
     """The plant parameter vector of :mod:`rwp_twin.plant.kernels` (SI units).
 
-    ``max_current`` defaults to ``params.motor.max_current``; viscous friction
-    comes from ``params``. Raises ValueError naming a bad argument.
+    ``max_current`` defaults to ``params.motor.max_current``; the friction laws come
+    from ``params`` (:func:`friction_laws`). A nonzero ``coulomb_pendulum`` or
+    ``coulomb_wheel`` [N·m] (the command line's ``--coulomb-*``) replaces that joint's
+    Coulomb torque; ``coulomb_speed`` [rad/s], when given, replaces both laws' ω_s
+    (default: the laws' own, 1e-3 rad/s unless the file states one). Raises
+    ValueError naming a bad argument.
     """
     limit = params.motor.max_current if max_current is None else max_current
     if not (math.isfinite(limit) and limit > 0):
         raise ValueError(f"max_current must be finite and > 0, got {limit!r}")
-    if not (math.isfinite(coulomb_speed) and coulomb_speed > 0):
+    if coulomb_speed is not None and not (math.isfinite(coulomb_speed) and coulomb_speed > 0):
         raise ValueError(f"coulomb_speed must be finite and > 0, got {coulomb_speed!r}")
     if not (math.isfinite(max_substep) and max_substep > 0):
         raise ValueError(f"max_substep must be finite and > 0, got {max_substep!r}")
     constants = plant_constants(params)
     p = np.zeros(PLANT_PARAM_SIZE)
     p[: len(constants)] = constants
+    # The viscous coefficients are the law blocks' own (rwp_twin.plant.kernels).
+    p[P_CP] = p[P_CR] = 0.0
     p[P_MAX_CURRENT] = limit
     p[P_CURRENT_LAG] = _non_negative("current_lag", current_lag)
-    p[P_COULOMB_PENDULUM] = _non_negative("coulomb_pendulum", coulomb_pendulum)
-    p[P_COULOMB_WHEEL] = _non_negative("coulomb_wheel", coulomb_wheel)
-    p[P_COULOMB_SPEED] = coulomb_speed
-    p[P_SUBSTEP] = substep_limit(
-        constants, max_substep, p[P_COULOMB_PENDULUM], p[P_COULOMB_WHEEL], coulomb_speed
-    )
+    pivot, bearing = friction_laws(params)
+    for start, law, coulomb, name in (
+        (P_FRICTION_PENDULUM, pivot, coulomb_pendulum, "coulomb_pendulum"),
+        (P_FRICTION_WHEEL, bearing, coulomb_wheel, "coulomb_wheel"),
+    ):
+        if _non_negative(name, coulomb) > 0.0:
+            law[LAW_COULOMB] = coulomb
+        if coulomb_speed is not None:
+            law[LAW_COULOMB_SPEED] = coulomb_speed
+        p[start : start + LAW_SIZE] = law
+    p[P_SUBSTEP] = substep_limit(constants, max_substep, p)
     return p
 
 
@@ -174,9 +207,10 @@ class SimulatedPlant:
     ``state`` is x = (θ_r, θ, θ̇_r, θ̇, I) [rad, rad, rad/s, rad/s, A], θ_r the
     rotor angle relative to the pendulum, I the current actually flowing.
     Sensor settings default to ``params.sensors``; ``current_lag`` is the
-    current loop's time constant [s] (0 = ideal); ``coulomb_*`` are Coulomb
-    friction torques [N·m]; ``delay_samples`` delays the readings by whole
-    samples; ``rng_seed`` makes the noise reproducible.
+    current loop's time constant [s] (0 = ideal); the friction laws are
+    ``params``' (:func:`friction_laws`), ``coulomb_*`` replace their Coulomb torques
+    [N·m] and smoothing speed [rad/s] (:func:`plant_params`); ``delay_samples``
+    delays the readings by whole samples; ``rng_seed`` makes the noise reproducible.
     """
 
     def __init__(
@@ -187,7 +221,7 @@ class SimulatedPlant:
         current_lag: float = 0.0,
         coulomb_pendulum: float = 0.0,
         coulomb_wheel: float = 0.0,
-        coulomb_speed: float = DEFAULT_COULOMB_SPEED,
+        coulomb_speed: float | None = None,
         delay_samples: int = 0,
         max_current: float | None = None,
         max_substep: float = DEFAULT_MAX_SUBSTEP,
