@@ -137,6 +137,22 @@ def run(args: argparse.Namespace) -> int:
         print(f"  cross-validation: {len(rows)} refits and predictions "
               f"{figures['cross_validation_s']:.2f} s; with the full fit "
               f"{figures['identify_cross_validate_s']:.2f} s (reading excluded)")
+        if len(logs) > 1:
+            # What `identify --cross-validate` runs by default (--model auto): every candidate
+            # structure fitted and cross-validated; the chosen one's rows are the table.
+            from rwp_twin.identify.choose import choose
+
+            start, cpu = time.perf_counter(), time.process_time()
+            chosen, candidates = choose(logs, prior, {})
+            figures["model_auto_s"] = time.perf_counter() - start
+            figures["model_auto_cpu_s"] = time.process_time() - cpu
+            figures["model_auto_chosen"] = chosen.structure.name
+            figures["model_auto_candidates_s"] = {c.structure.name: c.seconds
+                                                  for c in candidates}
+            print(f"  --model auto: {len(candidates)} structures fitted and cross-validated "
+                  f"in {figures['model_auto_s']:.2f} s ({figures['model_auto_cpu_s']:.2f} s "
+                  f"of CPU), chose {chosen.structure.name}: "
+                  + ", ".join(f"{c.structure.name} {c.seconds:.1f} s" for c in candidates))
     if args.baseline_full:
         start = time.perf_counter()
         slow = fit(logs, prior, simulator=solve_ivp_simulator)

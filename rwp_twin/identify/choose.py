@@ -13,7 +13,9 @@ for the wheel angle):
 
 ``cv_rms`` is the mean of e over the held-out logs and ``cv_se`` its standard error
 (sample standard deviation / √n); ``fit_rms`` is the same mean over the fit of every
-log. **The one-standard-error rule** chooses: among the structures whose ``cv_rms`` is
+log. The refits stop at a relative tolerance of :data:`CV_TOLERANCE`.
+
+**The one-standard-error rule** chooses: among the structures whose ``cv_rms`` is
 within one ``cv_se`` of the lowest, the one with the fewest fitted constants (ties: the
 lower ``cv_rms``). A structure with a held-out log that diverged or was undetermined has
 no ``cv_rms`` (None, its ``status`` says which and ``reason`` why) and is not chosen.
@@ -32,6 +34,12 @@ from rwp_twin.identify.fit import THETA_SCALE, WHEEL_SCALE, FitResult, fit
 from rwp_twin.identify.logs import Log
 from rwp_twin.identify.model import LUMPED_NAMES, Lumped
 from rwp_twin.identify.structure import CANDIDATES, Structure, free_count
+
+CV_TOLERANCE = 1e-6
+"""The optimiser's relative tolerance (cost and step) in the candidates' refits, against 1e-8
+for every fit that is reported: started from the structure's own fit, a refit stops within
+1e-6 of its optimum's cost, which moves a held-out error by far less than the spread of the
+errors over the logs that the rule compares with (and halves the refits' cost)."""
 
 
 @dataclass
@@ -97,12 +105,13 @@ def _mean_se(values: list[float]) -> tuple[float, float]:
 
 
 def evaluate(structure: Structure, logs: list[Log], prior: Lumped, fixed: dict[str, float],
-             group: str = "log") -> Candidate:
-    """Fit ``structure`` to ``logs`` and cross-validate it."""
+             group: str = "log", warm: FitResult | None = None) -> Candidate:
+    """Fit ``structure`` to ``logs`` (started from ``warm``, a simpler structure's fit, when
+    given) and cross-validate it (each refit started from this fit)."""
     start = time.perf_counter()
-    result = fit(logs, prior, dict(fixed), structure=structure)
+    result = fit(logs, prior, dict(fixed), structure=structure, warm=warm)
     rows = cross_validate(logs, prior, fixed, group, full=result.lumped, structure=structure,
-                          warm=result)
+                          warm=result, tolerance=CV_TOLERANCE)
     held = set(result.absent) | set(result.fixed)
     parameters = [n for n in LUMPED_NAMES if n not in held]
     if structure.lag:
@@ -154,7 +163,8 @@ def choose(logs: list[Log], prior: Lumped, fixed: dict[str, float], group: str =
                         "structure with --model")
     done: list[Candidate] = []
     for structure in candidates:
-        candidate = evaluate(structure, logs, prior, fixed, group)
+        warm = next((c.result for c in done if c.structure.name == structure.warm_from), None)
+        candidate = evaluate(structure, logs, prior, fixed, group, warm)
         done.append(candidate)
         if on_candidate is not None:
             on_candidate(candidate)

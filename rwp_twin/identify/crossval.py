@@ -166,7 +166,8 @@ def cross_validate(logs: list[Log], prior: Lumped, fixed: dict[str, float] | Non
                    on_row: Callable[[Row], None] | None = None,
                    fitter: Callable[..., FitResult] | None = None,
                    structure: Structure | None = None,
-                   warm: FitResult | None = None) -> list[Row]:
+                   warm: FitResult | None = None,
+                   tolerance: float | None = None) -> list[Row]:
     """One row per log of ``logs``: refitted without its fold, then predicted.
 
     ``prior`` and ``fixed`` are passed to every refit as to the fit of all logs;
@@ -180,7 +181,8 @@ def cross_validate(logs: list[Log], prior: Lumped, fixed: dict[str, float] | Non
     ``fitter`` replaces :func:`rwp_twin.identify.fit.fit` (looked up at the call, so
     a test can watch its inputs). A KeyboardInterrupt stops it between any two
     simulations (each a few milliseconds). ``structure`` and ``warm`` go to every
-    refit (:func:`rwp_twin.identify.fit.fit`; given only when not None).
+    refit (:func:`rwp_twin.identify.fit.fit`; given only when not None), and so does
+    ``tolerance``, the optimiser's.
     """
     if fitter is None:
         from rwp_twin.identify import fit as fit_module
@@ -192,6 +194,8 @@ def cross_validate(logs: list[Log], prior: Lumped, fixed: dict[str, float] | Non
         extra["structure"] = structure
     if warm is not None:
         extra["warm"] = warm
+    if tolerance is not None:
+        extra["tolerance"] = tolerance
     for number, held in enumerate(folds(logs, group), start=1):
         rest = [log for i, log in enumerate(logs) if i not in held]
         start = time.perf_counter()

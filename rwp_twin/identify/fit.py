@@ -289,7 +289,7 @@ def _stderr(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
         simulator: Simulator = compiled_simulator, structure: Structure | None = None,
-        warm: FitResult | None = None) -> FitResult:
+        warm: FitResult | None = None, tolerance: float = 1e-8) -> FitResult:
     """Fit the lumped constants to ``logs`` jointly; ``fixed`` holds named constants.
 
     ``prior`` supplies the constants no log determines (reported as not
@@ -299,6 +299,8 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
     before structures were chosen) holds its absent terms at 0 and may add a torque
     lag. ``warm``, a fit of the same structure on other logs, starts the optimiser
     from its constants (a cross-validation refit: the same optimum, fewer steps).
+    ``tolerance`` is the optimiser's relative tolerance on the cost and the step
+    (scipy's ``ftol`` and ``xtol``; its default 1e-8).
     """
     if not logs:
         raise UserError("no logs to fit")
@@ -336,7 +338,9 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
     lag0 = None
     if structure.lag:
         tau, _ = fit_current_lag(logs)
-        lag0 = warm.model_lag if warm is not None and warm.model_lag else (tau or 1e-3)
+        # The measured current already carries the drive's lag (5.9 ms on the authors' rig):
+        # what is left to fit is small, so start at 1 ms rather than at that lag.
+        lag0 = warm.model_lag if warm is not None and warm.model_lag else 1e-3
         lower, upper = np.append(lower, LAG_BOUNDS[0]), np.append(upper, LAG_BOUNDS[1])
 
     def full(q: np.ndarray) -> np.ndarray:
@@ -351,7 +355,8 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
     names = free_names + (["model_lag"] if lag0 is not None else [])
     if names:
         solution = least_squares(lambda q: residuals(full(q), prepared, simulator), q0,
-                                 bounds=(lower, upper), x_scale="jac", method="trf")
+                                 bounds=(lower, upper), x_scale="jac", method="trf",
+                                 ftol=tolerance, xtol=tolerance)
         q, jac, r = solution.x, solution.jac, solution.fun
         evaluations = int(solution.nfev + (solution.njev or 0) * len(q))
         errors, singular = _stderr(jac, r)

@@ -33,6 +33,9 @@ class Structure:
     """Whether a torque lag behind the measured current [s] is fitted."""
     description: str = ""
     """One line for the table's legend."""
+    warm_from: str | None = None
+    """A simpler candidate whose fit starts this one's (``--model auto``): the same
+    constants plus one term converge in fewer steps from there."""
 
 
 CANDIDATES = (
@@ -42,10 +45,11 @@ CANDIDATES = (
     Structure("viscous+drag", ("pendulum_coulomb", "wheel_coulomb", "pendulum_drag"),
               description="viscous at both joints, ω·|ω| drag at the bearing"),
     Structure("viscous+coulomb+drag", ("pendulum_drag",),
-              description="viscous + Coulomb at both joints, ω·|ω| drag at the bearing"),
+              description="viscous + Coulomb at both joints, ω·|ω| drag at the bearing",
+              warm_from="viscous+coulomb"),
     Structure("viscous+coulomb+drag+lag", ("pendulum_drag",), lag=True,
               description="as viscous+coulomb+drag, and a torque lag behind the measured "
-                          "current"),
+                          "current", warm_from="viscous+coulomb+drag"),
 )
 """What ``--model auto`` compares, simplest first. Drag is fitted at the bearing only: the
 pendulum's speeds (≤ 15 rad/s on the chirps) against the wheel's 100–250 rad/s leave a
