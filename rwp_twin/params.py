@@ -185,6 +185,13 @@ class Friction:
     flywheel: FrictionLaw = field(default_factory=FrictionLaw)
     """The rotor bearing's law."""
 
+    def beyond_viscous(self) -> list[str]:
+        """``friction.JOINT = LAW`` for each joint whose law has more than a viscous term
+        (what a proof for viscous friction alone does not cover)."""
+        return [f"friction.{joint} = {law.law}"
+                for joint, law in (("pendulum", self.pendulum), ("flywheel", self.flywheel))
+                if law.terms != ("viscous",)]
+
 
 @dataclass(frozen=True)
 class Params:

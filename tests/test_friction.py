@@ -305,3 +305,15 @@ def test_the_plant_resolves_the_steepest_law(laws_params) -> None:
                slope_bound(p, P_FRICTION_WHEEL) * mobility)
     assert p[P_SUBSTEP] == pytest.approx(min(1e-3, 0.25 / rate))
     assert len(p[P_FRICTION_WHEEL:P_FRICTION_WHEEL + LAW_SIZE]) == LAW_SIZE
+
+
+def test_the_region_stop_rule_refuses_a_law_beyond_viscous(laws_params) -> None:
+    # The early stop's proof (sim/stop_rule) is for viscous friction: a file's Coulomb or drag
+    # law must not run under it, any more than the --coulomb-* options.
+    from rwp_twin.sim.batch import run_batch
+
+    with pytest.raises(ValueError, match=r"friction.flywheel = viscous\+coulomb\+drag"):
+        run_batch(laws_params, theta0=0.01, stop_rule=np.zeros(8), duration=0.01)
+    assert laws_params.friction.beyond_viscous() == [
+        "friction.pendulum = viscous+coulomb+stribeck", "friction.flywheel = viscous+coulomb+drag"]
+    assert rig().friction.beyond_viscous() == []

@@ -64,7 +64,7 @@ def test_the_plot_is_a_png(identified):
 
 def test_fixing_k_scales_the_inertias_not_the_lumped_constants(tmp_path):
     files = [str(DATA / n) for n in ("vise-constant-0.25a.csv", "vise-constant-0.5a.csv")]
-    argv = ["identify", *files, "--fix", "b1=-1.49", "--json"]
+    argv = ["identify", *files, "--fix", "b1=-1.49", "--model", "viscous+coulomb", "--json"]
     assert main([*argv, str(tmp_path / "a.json")]) == 0
     assert main([*argv, str(tmp_path / "b.json"), "--fix", "k=0.0738"]) == 0
     a, b = (json.loads((tmp_path / f"{n}.json").read_text()) for n in "ab")

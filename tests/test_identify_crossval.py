@@ -226,7 +226,7 @@ machine, where the interpreter's teardown alone can take seconds."""
 @pytest.mark.serial  # SIGINT and a deadline on the exit (docs/testing.md)
 def test_ctrl_c_during_the_refits_stops_with_the_interrupted_exit():
     command = [sys.executable, "-m", "rwp_twin.cli", "identify", *(str(DATA / n) for n in NAMES),
-               "--cross-validate"]
+               "--cross-validate", *MODEL]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         assert process.stdout is not None

@@ -59,6 +59,14 @@ def test_a_structure_that_cannot_be_predicted_is_never_chosen():
         one_standard_error([_candidate("viscous", None, None, "diverged")], {})
 
 
+def test_structures_are_compared_on_the_logs_all_of_them_predicted():
+    a, b = _candidate("viscous", 9.0, 1.0), _candidate("viscous+coulomb", 9.0, 1.0)
+    a.scores, b.scores = [1.0, 3.0, None], [2.0, 4.0, 0.5]
+    choose_module.on_common_logs([a, b])
+    assert (a.cv_rms, b.cv_rms) == (2.0, 3.0)
+    assert a.cv_se == pytest.approx(math.sqrt(2.0) / math.sqrt(2.0))  # s.d. √2 over √2 logs
+
+
 def test_a_diverged_fold_is_reported_not_averaged(monkeypatch):
     logs = [read_csv(Path(p)) for p in CLAMPED[:2]]
     real = choose_module.cross_validate

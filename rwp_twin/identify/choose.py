@@ -17,8 +17,10 @@ log. The refits stop at a relative tolerance of :data:`CV_TOLERANCE`.
 
 **The one-standard-error rule** chooses: among the structures whose ``cv_rms`` is
 within one ``cv_se`` of the lowest, the one with the fewest fitted constants (ties: the
-lower ``cv_rms``). A structure with a held-out log that diverged or was undetermined has
-no ``cv_rms`` (None, its ``status`` says which and ``reason`` why) and is not chosen.
+lower ``cv_rms``). A structure with a held-out log that diverged has no ``cv_rms`` (None,
+its ``status`` says so and ``reason`` where) and is not chosen. A held-out log the other
+logs cannot determine (a chirp held out of clamped runs) is the data's limit, not the
+structure's: it is left out of every candidate's ``cv_rms`` and named in ``reason``.
 """
 
 from __future__ import annotations
@@ -121,18 +123,42 @@ def evaluate(structure: Structure, logs: list[Log], prior: Lumped, fixed: dict[s
     fit_rms = sum(e for e in fitted if e is not None) / len(fitted)
     scores = [score(r["kind"], r["theta_rms"], r["wheel_rms"]) if r["status"] == "ok" else None
               for r in rows]
-    bad = [r for r in rows if r["status"] != "ok"]
+    diverged = [r for r in rows if r["status"] == "diverged"]
+    undetermined = [r for r in rows if r["status"] == "undetermined"]
     cv_rms = cv_se = None
     status, reason = "ok", None
-    if bad:
-        worst = "diverged" if any(r["status"] == "diverged" for r in bad) else bad[0]["status"]
-        first = next(r for r in bad if r["status"] == worst)
-        status = worst
-        reason = f"held out {first['held_out']}: {first['reason']}"
+    if diverged:
+        status = "diverged"
+        reason = f"held out {diverged[0]['held_out']}: {diverged[0]['reason']}"
+    elif not any(e is not None for e in scores):
+        status = "undetermined"
+        reason = f"held out {undetermined[0]['held_out']}: {undetermined[0]['reason']}"
     else:
         cv_rms, cv_se = _mean_se([e for e in scores if e is not None])
+        if undetermined:
+            # The data's limit, not the structure's: scored without them (choose() compares
+            # every candidate on the same held-out logs).
+            reason = "not scored: " + "; ".join(
+                f"held out {r['held_out']}: undetermined ({r['reason']})" for r in undetermined)
     return Candidate(structure, result, rows, parameters, fit_rms, cv_rms, cv_se, status,
                      reason, time.perf_counter() - start, scores=scores)
+
+
+def on_common_logs(candidates: list[Candidate]) -> None:
+    """Recompute ``cv_rms`` and ``cv_se`` of the scored candidates over the held-out logs
+    every one of them predicted, so that the rule compares like with like (a log another
+    structure's refit could not determine drops out for all)."""
+    scored = [c for c in candidates if c.cv_rms is not None]
+    if not scored:
+        return
+    common = [i for i in range(len(scored[0].scores))
+              if all(c.scores[i] is not None for c in scored)]
+    for c in scored:
+        if not common:
+            c.cv_rms = c.cv_se = None
+            c.status, c.reason = "undetermined", "no held-out log every structure predicted"
+            continue
+        c.cv_rms, c.cv_se = _mean_se([float(c.scores[i] or 0.0) for i in common])
 
 
 def one_standard_error(candidates: list[Candidate],
@@ -168,4 +194,5 @@ def choose(logs: list[Log], prior: Lumped, fixed: dict[str, float], group: str =
         done.append(candidate)
         if on_candidate is not None:
             on_candidate(candidate)
+    on_common_logs(done)
     return one_standard_error(done, fixed), done

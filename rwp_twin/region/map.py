@@ -153,7 +153,8 @@ def catching_map(
         rate=rate,
         duration=horizon,
         tolerances=tol,
-        stop_rule=rule.vector if early else None,
+        # The rule's proof holds for viscous friction only: with another law, no early stop.
+        stop_rule=rule.vector if early and not params.friction.beyond_viscous() else None,
         progress=progress,
     )
     # A lost verdict already fails the batch's success; a caught one never passed the cut-off.

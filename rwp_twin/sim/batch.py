@@ -399,7 +399,8 @@ def run_batch(
     actual spacing. ``plant_options`` go to :func:`rwp_twin.plant.simulated.plant_params`.
     ``stop_rule`` (:func:`rwp_twin.sim.stop_rule.design_stop_rule`'s vector) stops each
     scenario once its outcome is proved (``verdict``); it is valid only for the plant it
-    was derived for, without measurement delay, current lag or Coulomb friction.
+    was derived for, without measurement delay, current lag or a friction law beyond
+    viscous (Coulomb, Stribeck, drag: options or the parameters' ``[friction.*]``).
     The scenarios run in compiled calls of about ``chunk_seconds`` [s] each, all of them a
     stretch of samples at a time (the result does not depend on it): Ctrl-C stops the
     batch between two calls (KeyboardInterrupt), and ``progress`` is called after each
@@ -422,6 +423,8 @@ def run_batch(
         rule = np.ascontiguousarray(stop_rule, dtype=np.float64)
         outside = [k for k in ("current_lag", "coulomb_pendulum", "coulomb_wheel")
                    if plant_options.get(k, 0.0)]
+        # A parameter file's friction law beyond viscous is outside the proof too.
+        outside += sorted({law for item in sets for law in item.friction.beyond_viscous()})
         if delay_samples or jitter or outside:
             raise ValueError(
                 "stop_rule: the proof covers no delay, jitter, current lag or Coulomb "
