@@ -61,9 +61,11 @@ def solve_ivp_simulator(prepared: Prepared, p: np.ndarray) -> np.ndarray:
     from rwp_twin.identify import model
 
     log = prepared.log
+    work = model.work_vector(p)  # once, as the compiled simulator does
 
     def rhs(t: float, x: np.ndarray) -> np.ndarray:
-        return model.derivative(p, prepared.kind, x, float(np.interp(t, log.t, log.current)))
+        return model.derivative_work(work, prepared.kind, x,
+                                     float(np.interp(t, log.t, log.current)))
 
     solution = solve_ivp(rhs, (log.t[0], log.t[-1]), prepared.x0, t_eval=log.t,
                          rtol=1e-6, atol=1e-8)

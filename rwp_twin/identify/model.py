@@ -270,5 +270,10 @@ def simulate_work(p: np.ndarray, kind: int, t: np.ndarray, current: np.ndarray, 
 
 def derivative(p: np.ndarray, kind: int, x: np.ndarray, current: float) -> np.ndarray:
     """ẋ of x = (θ, θ̇, θ_r, θ̇_r) at ``current`` [A] (for scipy's integrators and tests)."""
-    theta_ddot, wheel_ddot = _accel(work_vector(p), kind, x[0], x[1], x[3], current)
+    return derivative_work(work_vector(p), kind, x, current)
+
+
+def derivative_work(work: np.ndarray, kind: int, x: np.ndarray, current: float) -> np.ndarray:
+    """:func:`derivative` from a :func:`work_vector` made once (an integrator's many calls)."""
+    theta_ddot, wheel_ddot = _accel(work, kind, x[0], x[1], x[3], current)
     return np.array([x[1], theta_ddot, x[3], wheel_ddot])
