@@ -14,7 +14,7 @@ from rwp_twin.params import load_params
 DATA = Path(__file__).parent / "data" / "rig-2018"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 LUMPED_KEYS = {"a1", "b1", "b2", "pendulum_viscous", "pendulum_coulomb", "wheel_viscous",
-               "wheel_coulomb"}
+               "wheel_coulomb", "pendulum_drag", "wheel_drag"}
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +51,10 @@ def test_the_parameter_file_is_accepted_by_the_other_commands(identified, capsys
     assert main(["params", "--params", str(out / "rig.toml")]) == 0
     assert main(["simulate", "--params", str(out / "rig.toml"), "--duration", "0.5",
                  "--json", str(out / "sim.json")]) == 0
-    assert "--coulomb-wheel" in (out / "rig.toml").read_text()  # what the format cannot hold
+    # The Coulomb terms identify found are the file's friction laws now.
+    assert params.friction.flywheel.has("coulomb")
+    assert params.friction.flywheel.coulomb == pytest.approx(
+        data["coulomb_torques"]["wheel"], rel=1e-9)
 
 
 def test_the_plot_is_a_png(identified):
@@ -61,7 +64,7 @@ def test_the_plot_is_a_png(identified):
 
 def test_fixing_k_scales_the_inertias_not_the_lumped_constants(tmp_path):
     files = [str(DATA / n) for n in ("vise-constant-0.25a.csv", "vise-constant-0.5a.csv")]
-    argv = ["identify", *files, "--fix", "b1=-1.49", "--json"]
+    argv = ["identify", *files, "--fix", "b1=-1.49", "--model", "viscous+coulomb", "--json"]
     assert main([*argv, str(tmp_path / "a.json")]) == 0
     assert main([*argv, str(tmp_path / "b.json"), "--fix", "k=0.0738"]) == 0
     a, b = (json.loads((tmp_path / f"{n}.json").read_text()) for n in "ab")
