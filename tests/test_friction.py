@@ -232,12 +232,13 @@ def test_the_fused_runner_decelerates_by_the_law(laws_params) -> None:
 
 
 def test_the_emulators_coast_on_the_law(laws_params) -> None:
-    # Both families (ODrive, CANopen) are EmulatorCore: its plant is SimulatedPlant (above),
-    # and while the operator holds the pendulum the wheel coasts on the bearing's law.
-    from rwp_twin.can.emulator_core import EmulatorCore
+    # Every family (ODrive, CANopen, moteus, MIT) is an EmulatorCore: its plant is
+    # SimulatedPlant (above), and while the operator holds the pendulum the wheel coasts on
+    # the bearing's law. The ODrive family stands for them (the coast is the core's).
+    from rwp_twin.can.odrive.emulator import EmulatorConfig, OdriveEmulator
 
-    core = EmulatorCore(laws_params, None, theta0=0.0, hold_when_idle=True, rng_seed=1,
-                        plant_options=None)
+    core = OdriveEmulator(laws_params, EmulatorConfig(theta0=0.0, hold_when_idle=True),
+                          rng_seed=1)
     core.plant.reset(theta0=0.0, wheel_speed0=300.0)
     core._coast_held(1e-5)
     decel = (300.0 - core.plant.state[2]) / 1e-5

@@ -66,7 +66,7 @@ def white_fit(white_logs):
 
 def test_the_covariance_holds_the_standard_errors_of_the_free_constants(white_fit):
     names = white_fit.covariance_names
-    assert names == [n for n in LUMPED_NAMES if n not in FIXED]
+    assert names == [n for n in LUMPED_NAMES if n not in FIXED and n not in white_fit.absent]
     cov = white_fit.covariance
     assert cov.shape == (len(names), len(names))
     np.testing.assert_allclose(cov, cov.T, rtol=1e-12, atol=0)
@@ -119,7 +119,9 @@ def test_the_table_reads_back_from_the_parameter_file(identified):
     back = P.params_from_toml(text, "x.toml")
     assert back == identified
     assert back.uncertainty is not None
-    assert back.uncertainty.names == tuple(n for n in LUMPED_NAMES if n not in FIXED)
+    # The free constants of the fitted structure (viscous + Coulomb: no drag terms).
+    assert back.uncertainty.names == tuple(n for n in LUMPED_NAMES
+                                           if n not in FIXED and "drag" not in n)
 
 
 def _table(text: str) -> str:

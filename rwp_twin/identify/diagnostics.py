@@ -114,9 +114,10 @@ def bearing_torque(p: np.ndarray, speed: np.ndarray, torque_constant: float) -> 
     current that holds the clamped wheel there (the model's own accelerations, which are
     linear in the current)."""
     out = np.empty(len(speed))
+    work = model.work_vector(p)  # the constants with their friction law blocks
     for i, w in enumerate(speed):
-        _, at_zero = model._accel(p, model.CLAMPED, 0.0, 0.0, float(w), 0.0)
-        _, at_one = model._accel(p, model.CLAMPED, 0.0, 0.0, float(w), 1.0)
+        _, at_zero = model._accel(work, model.CLAMPED, 0.0, 0.0, float(w), 0.0)
+        _, at_one = model._accel(work, model.CLAMPED, 0.0, 0.0, float(w), 1.0)
         out[i] = -at_zero / (at_one - at_zero) * torque_constant
     return out
 
@@ -125,7 +126,8 @@ def pivot_torque(p: np.ndarray, speed: np.ndarray, torque_constant: float) -> np
     """Friction torque of the pivot [N·m] at pendulum speeds ``speed`` [rad/s]: J = −k/b1
     times the deceleration of the free pendulum there (upright, wheel at rest, no current)."""
     inertia = -torque_constant / p[1]
-    return np.array([-model._accel(p, model.FREE, 0.0, float(w), 0.0, 0.0)[0] * inertia
+    work = model.work_vector(p)
+    return np.array([-model._accel(work, model.FREE, 0.0, float(w), 0.0, 0.0)[0] * inertia
                      for w in speed])
 
 
