@@ -249,29 +249,39 @@ class ReplayPanel:
             attempt.timer.cancel()
         if abandoned:
             return
-        try:
-            if isinstance(outcome, UserError):
-                raise outcome
-            with self._lock:
+        # Under the guard's lock: the click that started this load reports "loading…" while
+        # holding it, so an outcome written without it (a file rejected at once) was
+        # overwritten by that progress message and the rejection never seen.
+        with self._lock:
+            try:
+                if isinstance(outcome, UserError):
+                    raise outcome
                 self.guard.status.accepted(self._show(attempt.path, outcome))
-        except UserError as exc:
-            self.guard.status.reject(str(exc))
-        except Exception as exc:  # a recording whose columns the replay cannot use
-            self.guard.status.reject(f"replay: {attempt.path}: cannot be shown "
-                                     f"({type(exc).__name__}: {exc})")
+            except UserError as exc:
+                self.guard.status.reject(str(exc))
+            except Exception as exc:  # a recording whose columns the replay cannot use
+                self.guard.status.reject(f"replay: {attempt.path}: cannot be shown "
+                                         f"({type(exc).__name__}: {exc})")
 
     def _give_up(self, attempt: _Attempt) -> None:
         with self._loads_lock:
             if attempt not in self._loads:
                 return
             attempt.given_up = True
-        self.guard.status.reject(
-            f"replay: {attempt.path} still unreadable after {LOAD_TIMEOUT:g} s "
-            "(a FIFO or a hung network path?); gave up")
+        with self._lock:  # as above: after the click's own "loading…"
+            self.guard.status.reject(
+                f"replay: {attempt.path} still unreadable after {LOAD_TIMEOUT:g} s "
+                "(a FIFO or a hung network path?); gave up")
 
     def _read(self, path: str) -> Recording:
         if self._loader is None:
             raise UserError("replay: no recording loader is available")
+        if path.lower().endswith(".csv") and Path(path).is_file():
+            # A log of the authors' (tests/data/rig-2018) is a CSV, not a recording folder:
+            # say where such a log is used instead of only that a meta.json is missing.
+            raise UserError(f"replay: {path} is a CSV log, not a recording folder (what "
+                            "`--record DIR` writes); run an estimator over it with "
+                            "'Run estimator on log' below, or fit it in the Identify folder")
         return self._loader(path)
 
     def _show(self, path: str, recording: Recording) -> str:
