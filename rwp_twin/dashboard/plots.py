@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
+from rwp_twin.dashboard.angles import wrapped_series
 from rwp_twin.dashboard.axes import PADDING_PX, AxisLayout, updated_layout, x_axis
 from rwp_twin.dashboard.telemetry import (
     TelemetryWindow,
@@ -73,6 +74,11 @@ def _channel(name: str, factor: float = 1.0) -> Callable[..., np.ndarray]:
     return lambda w, i, _ratio: factor * getattr(w, name)[i]
 
 
+def _angle(name: str) -> Callable[..., np.ndarray]:
+    """A tilt channel wrapped into (−π, π] (dashboard/angles.py): the loop's θ counts turns."""
+    return lambda w, i, _ratio: wrapped_series(getattr(w, name)[i])
+
+
 def _reference(w: TelemetryWindow, true_name: str, angle_name: str, baseline: float) -> np.ndarray:
     """True velocity if known, else the centred finite difference of the measured angle."""
     truth = getattr(w, true_name)
@@ -112,7 +118,7 @@ def charts(optional: frozenset[str]) -> tuple[Chart, ...]:
     """
     has_truth = {"theta", "theta_dot", "wheel_speed"} <= optional
     ref = "true" if has_truth else "finite diff."
-    theta_curves = (Curve("θ true", _GREY, _channel("theta")),) if "theta" in optional else ()
+    theta_curves = (Curve("θ true", _GREY, _angle("theta")),) if "theta" in optional else ()
     bias_curves = (
         (Curve("δ injected", _GREY, _channel("bias_injected"), dash=True),)
         if "bias_injected" in optional else ()
@@ -124,8 +130,8 @@ def charts(optional: frozenset[str]) -> tuple[Chart, ...]:
     return (
         Chart("theta", "θ and θ̂ [rad]", (
             *theta_curves,
-            Curve("y measured", _ORANGE, _channel("theta_measured")),
-            Curve("θ̂", _BLUE, _channel("theta_hat")),
+            Curve("y measured", _ORANGE, _angle("theta_measured")),
+            Curve("θ̂", _BLUE, _angle("theta_hat")),
         ), min_span=0.002),
         Chart("velocity_error", f"velocity-estimation error vs {ref} [rad/s]", (
             Curve("θ̇̂ − θ̇", _BLUE, _theta_dot_error),

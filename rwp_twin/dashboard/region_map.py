@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import viser
 
+from rwp_twin.dashboard.angles import wrapped
 from rwp_twin.dashboard.worker import GIB, Budget, CancelledError, Worker
 from rwp_twin.errors import UserError
 from rwp_twin.estimators.layout import BIAS_KINDS
@@ -257,6 +258,7 @@ class RegionMapPanel:
         if self._base is None or self.result is None:
             return
         theta, rate = self._estimate()
+        theta = wrapped(theta)  # the loop's θ counts turns; the map's axis is one turn
         x_of, y_of = _axes(self.result, PIXELS)
         finite = math.isfinite(theta) and math.isfinite(rate)
         # A new picture only when the dot moved by a pixel: the estimate dithers by less.
