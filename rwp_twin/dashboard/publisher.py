@@ -130,15 +130,12 @@ class Publisher:
     def frame(self, index: int) -> None:
         """Publish one frame (called by the thread; tests call it directly)."""
         feed = self._feed()
+        if index % STATUS_EVERY == 0:  # first: a feed that fails below must still be shown
+            with self._server.atomic():
+                self._publish_status(feed)
         window = feed.window(WINDOW_SECONDS)
         with self._server.atomic():
             self._scene.set_geometry(self._geometry())
-            if index % STATUS_EVERY == 0:
-                status = feed.status()
-                self._scene.show_status(status.armed, status.fault)
-                self._on_status(status)
-                if feed.changed_elsewhere():
-                    self._on_resync()
             if window is None or len(window) == 0:
                 self.stats.empty += 1
                 return
@@ -146,6 +143,22 @@ class Publisher:
             self._scene.show_mode(mode_of(window))
             self._plots.update(window, self._ratio())
             self._on_window(window)
+
+    def _publish_status(self, feed: Feed) -> None:
+        """The feed's status to the scene and the panels; a feed that raises (a closed or
+        vanished loop) is shown as unreachable, with the reason, rather than not at all."""
+        try:
+            status = feed.status()
+            resync = feed.changed_elsewhere()
+        except Exception as exc:
+            status = LoopStatus(connected=False, backend=getattr(feed, "backend", "sim"),
+                                state="unreachable", mode="unknown",
+                                detail=f"{type(exc).__name__}: {exc}")
+            resync = False
+        self._scene.show_status(status.armed, status.fault)
+        self._on_status(status)
+        if resync:
+            self._on_resync()
 
     def _run(self) -> None:
         start, cpu0 = time.perf_counter(), time.thread_time()

@@ -151,7 +151,14 @@ class RuntimeLink:
         origin = "started by this dashboard" if self.process is not None else "attached"
         detail = (f"loop '{self.client.name}', pid {reader.writer_pid} ({origin}) · "
                   f"{self.client.rate:g} Hz · tunables v{self._version}")
-        return LoopStatus(connected=connected, backend=self._backend, state=reader.state,
+        state = reader.state
+        if not alive:  # the ring still says "running": its writer died without a word
+            code = self.process.popen.returncode if self.process is not None else None
+            state, detail = "dead", f"{detail} · exit status {code}"
+        elif not connected and state == "running":
+            shown = f"{age:.1f} s" if math.isfinite(age) else "ever"
+            detail = f"{detail} · no new reading for {shown}"
+        return LoopStatus(connected=connected, backend=self._backend, state=state,
                           mode=mode, fault=self._fault if mode != "armed" else None,
                           detail=detail)
 
