@@ -189,7 +189,7 @@ def test_a_loop_with_tiny_limits_still_gets_a_dashboard(server):
     assert tilt.min <= tilt.value == 0.005 <= tilt.max
     # The reset tilt is bounded by the tilt cut-off and by what 0.05 A can still catch.
     reset = panels.inputs["reset_tilt"]
-    assert reset.min <= reset.value <= reset.max <= 0.005
+    assert abs(reset.value) <= _session.reset_tilt_bound() <= 0.005
 
 
 def test_the_supervisors_limits_bound_the_controllers(server):
@@ -311,10 +311,11 @@ def test_disturbance_inputs_are_bounded_by_what_the_configuration_survives(serve
     slider = panels.inputs["bias"]
     assert env.bias < 0.02 <= slider.max and slider.min == -slider.max
     assert f"|δ| ≤ {env.bias:.3g} rad is ridden out" in slider.hint
-    assert 0 < panels.inputs["reset_tilt"].max <= env.tilt
+    # No browser-side bound (it clamped silently): the hint states it, the click clamps.
+    assert panels.inputs["reset_tilt"].max is None and panels.inputs["kick_impulse"].max is None
+    assert f"|θ0| ≤ {math.floor(env.tilt * 1000) / 1000:g} rad" in panels.inputs["reset_tilt"].hint
     assert abs(panels.inputs["reset_tilt"].value) <= env.tilt
-    assert 0 < panels.inputs["kick_impulse"].max <= env.kick
-    assert f"{env.holdable_tilt:.3g} rad of tilt" in panels.envelope_text.content
+    assert f"**{env.holdable_tilt:.3g} rad**: the most tilt" in panels.envelope_text.content
     status = panels.guards["sensors"].status
     slider.value = 0.5 * env.bias
     assert not status.rejected and status.warning == ""
@@ -373,7 +374,9 @@ def test_lowering_the_current_limit_narrows_the_bounds(server):
     panels.inputs["current_limit"].value = 2.5
     after = session.envelope()
     assert after.holdable_tilt < before.holdable_tilt and after.tilt < before.tilt
-    assert panels.inputs["reset_tilt"].max <= after.tilt
+    assert abs(panels.inputs["reset_tilt"].value) <= after.tilt
+    bound = math.floor(after.tilt * 1000) / 1000
+    assert f"|θ0| ≤ {bound:g} rad" in panels.inputs["reset_tilt"].hint
 
 
 def test_the_parameters_dropdown_switches_preset_through_the_dashboard(server):

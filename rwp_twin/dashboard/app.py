@@ -22,9 +22,19 @@ from pathlib import Path
 import viser
 
 from rwp_twin.dashboard.access import WILDCARD_HOSTS, DashboardAccess, guard, new_token
+from rwp_twin.dashboard.carry import carry_over
 from rwp_twin.dashboard.fit_monitor import FitMonitor, FitMonitorPlot
+from rwp_twin.dashboard.health import HealthView
 from rwp_twin.dashboard.identify_panel import IdentifyPanel, IdentifyState, UseParams
-from rwp_twin.dashboard.launch import LoopRequest, connect, loop_spec, start, stop_owned
+from rwp_twin.dashboard.launch import (
+    DASHBOARD_ESTIMATOR,
+    LoopRequest,
+    connect,
+    loop_spec,
+    start,
+    stop_owned,
+)
+from rwp_twin.dashboard.limit_cycle import analyse
 from rwp_twin.dashboard.link import LoopLink, LoopStatus
 from rwp_twin.dashboard.panels import BACKEND_LABELS, BackendSwitch, Panels
 from rwp_twin.dashboard.plots import LivePlots
@@ -35,12 +45,14 @@ from rwp_twin.dashboard.replay_estimator import ReplayEstimator
 from rwp_twin.dashboard.scene import TwinGeometry, TwinScene, place_camera
 from rwp_twin.dashboard.session import Session
 from rwp_twin.dashboard.telemetry import TelemetryWindow
-from rwp_twin.dashboard.worker import ensure_fork_server
+from rwp_twin.dashboard.worker import CancelledError, ensure_fork_server
 from rwp_twin.errors import UserError
 from rwp_twin.identify.model import Lumped
 from rwp_twin.identify.physical import lumped_of
 from rwp_twin.params import Params, preset
 from rwp_twin.runtime.recorder import load_recording
+from rwp_twin.runtime.supervisor import SafetyLimits
+from rwp_twin.runtime.tunables import Tunables
 
 PLOTS_WIDTH = 460
 """Width of the docked plots panel [px]."""
@@ -89,6 +101,9 @@ class Dashboard:
         self._use_params = use_params
         self.identify_state = IdentifyState()
         """What the Identify folder fitted and used (kept across the rebuild after a restart)."""
+        self.alarm = ""
+        """A standing failure the loop's status cannot show (a backend switch or restart that
+        failed), in the banner of every page until a later switch succeeds ('' if none)."""
         self._build(link)
 
     # --- layout -----------------------------------------------------------------------------
@@ -101,6 +116,7 @@ class Dashboard:
         place_camera(self.server, geometry)
         gui = self.server.gui
         gui.main_panel.dock_right()
+        self.health = HealthView(gui)  # first: the top of the panel, above every folder
         self.panels = Panels(gui, self.session, self._switch, self._switch_preset,
                              notify_all=self._notify_estop)
         self.identify = IdentifyPanel(gui, self.session, self.identify_state, self._recordings,
@@ -185,10 +201,57 @@ class Dashboard:
     def _show_status(self, status: LoopStatus) -> None:
         if not self.replay.active:
             self.panels.show_status(status)
+        else:  # the badge and banner are about the live loop, which a replay does not stop
+            try:
+                status = self.link.status()
+            except Exception as exc:
+                status = LoopStatus(connected=False, backend=self.link.backend,
+                                    state="unreachable", detail=f"{type(exc).__name__}: {exc}")
+        self.health.show(status, self.alarm, self.panels.inputs.get("button_arm"))
+
+    def carry_into(self, link: LoopLink, tunables: Tunables) -> None:
+        """Apply the edits carried over to a restarted loop, then check whether the twin
+        settles or sits in a limit cycle (dashboard/limit_cycle.py), in a worker."""
+        state = self.identify_state
+        try:
+            link.apply(tunables)
+        except UserError as exc:
+            state.carried = f"your edits could not be carried over ({exc})"
+        with self._lock:
+            self.panels.sync()
+            self.identify.show()
+        used = state.used
+        if used is None or self.link.backend != "sim":
+            return
+        state.verdict = "checking whether the twin settles or sits in a limit cycle…"
+        self.identify.show()
+        args = (self.session.params, self.session.tunables, 1.0 / self.link.dt,
+                used.plant_options())
+        threading.Thread(target=self._judge_cycle, args=args, daemon=True,
+                         name="limit-cycle").start()
+
+    def _judge_cycle(self, *args: object) -> None:
+        state = self.identify_state
+        try:
+            verdict = state.cycle_worker.run(analyse, *args)
+            state.verdict = verdict.markdown()
+        except CancelledError:
+            return
+        except Exception as exc:  # said in the folder, not lost with the thread
+            state.verdict = f"the limit-cycle check failed: {_reason(exc)}"
+        panel = state.panel
+        if panel is not None:
+            panel.show()
+
+    def fail(self, message: str) -> None:
+        """Show ``message`` in every page's banner until a later switch succeeds."""
+        self.alarm = message
+        self.panels.guards["plant"].status.reject(message)
 
     def attach(self, link: LoopLink) -> None:
         """Show another loop (after a backend switch): rebuild GUI and scene for it."""
         with self._lock:
+            self.alarm = ""
             if self.publisher is not None:
                 self.publisher.stop()
             self.region_map.stop()
@@ -279,24 +342,74 @@ class BackendSwitcher:
         if getattr(old, "process", None) is None:
             raise UserError("use for the twin: this dashboard attached to a running loop; "
                             "write the parameters (`rwp-twin identify --out`) and serve them")
+        limits = SafetyLimits.for_params(params)
+        carried = carry_over(
+            dashboard.session.tunables,
+            Tunables.defaults(old.params, estimator=DASHBOARD_ESTIMATOR),
+            Tunables.defaults(params, estimator=DASHBOARD_ESTIMATOR), params,
+            self.request.rate, limits.max_current, limits.tilt_limit)
+        dashboard.identify_state.carried = carried.summary()
         self.request = dataclasses.replace(self.request, params=params,
                                            plant_options=dict(plant_options))
-        threading.Thread(target=self._switch, args=(dashboard, "sim"), daemon=True).start()
+        threading.Thread(target=self._switch, args=(dashboard, "sim", carried.tunables),
+                         daemon=True).start()
+        kept = f"; {carried.summary()}" if carried.summary() else ""
         return (f"restarting the simulated plant on the parameters {label}: a1 = "
-                f"{params.a1:.5g}, b1 = {params.b1:.5g}, b2 = {params.b2:.5g}…")
+                f"{params.a1:.5g}, b1 = {params.b1:.5g}, b2 = {params.b2:.5g}{kept}…")
 
-    def _switch(self, dashboard: Dashboard, backend: str) -> None:
-        """Stop the old loop (zero current), start the new one; fall back if it fails."""
+    def _switch(self, dashboard: Dashboard, backend: str,
+                tunables: Tunables | None = None) -> None:
+        """Stop the old loop (zero current), start the new one; fall back if it fails.
+
+        Every failure reaches the page (the banner of every browser, until a later switch
+        succeeds), never only this process's stderr: a thread's exception is seen by no one.
+        """
         previous = dashboard.link.backend
         stop_owned(dashboard.link)  # type: ignore[arg-type]
         try:
-            link = start(self.request, backend)
-        except UserError as exc:
-            dashboard.attach(start(self.request, previous))
-            _notify_all(dashboard.server, f"{BACKEND_LABELS[backend]} unavailable", str(exc),
+            link = start(self._fresh_record(), backend)
+        except Exception as exc:
+            reason = _reason(exc)
+            try:
+                fallback = start(self._fresh_record(), previous)
+            except Exception as again:
+                dashboard.fail(f"Switching to the {BACKEND_LABELS[backend]} failed ({reason}), "
+                               f"and restarting the {BACKEND_LABELS[previous]} failed too "
+                               f"({_reason(again)}): no loop runs. Restart `rwp-twin serve`.")
+                return
+            dashboard.attach(fallback)
+            dashboard.fail(f"Switching to the {BACKEND_LABELS[backend]} failed ({reason}); "
+                           f"back on the {BACKEND_LABELS[previous]}.")
+            _notify_all(dashboard.server, f"{BACKEND_LABELS[backend]} unavailable", reason,
                         "red")
             return
         dashboard.attach(link)
+        if tunables is not None:  # the user's edits, carried over (dashboard/carry.py)
+            dashboard.carry_into(link, tunables)
+
+    def _fresh_record(self) -> LoopRequest:
+        """The request with a recording folder no earlier loop wrote: ``DIR``, else ``DIR-2``,
+        ``DIR-3`` … (the recorder refuses a folder that is not empty, and the loop this one
+        replaces wrote ``DIR``)."""
+        record = self.request.record
+        if record is None or not _used(record):
+            return self.request
+        n = 2
+        while _used(record.with_name(f"{record.name}-{n}")):
+            n += 1
+        self.request = dataclasses.replace(self.request,
+                                           record=record.with_name(f"{record.name}-{n}"))
+        return self.request
+
+
+def _used(folder: Path) -> bool:
+    """Whether ``folder`` exists and is not an empty directory (the recorder refuses it)."""
+    return folder.exists() and (not folder.is_dir() or any(folder.iterdir()))
+
+
+def _reason(exc: BaseException) -> str:
+    """One line on why a loop did not start."""
+    return str(exc) if isinstance(exc, UserError) else f"{type(exc).__name__}: {exc}"
 
 
 def is_loopback(host: str) -> bool:

@@ -188,6 +188,17 @@ class FitMonitor:
                 return math.nan
             return math.sqrt(sum(s.squared_error for s in self.segments) / count)
 
+    def baseline_rms(self) -> float:
+        """RMS [rad] of what holding each segment's first reading would miss: the scale the
+        prediction error is read against (NaN: none yet)."""
+        with self._lock:
+            count = sum(len(s.t) - 1 for s in self.segments)
+            if count == 0:
+                return math.nan
+            held = sum(float(np.nansum((s.measured[1:] - s.measured[0]) ** 2))
+                       for s in self.segments)
+            return math.sqrt(held / count)
+
     def last_rms(self) -> float:
         """RMS of the newest segment [rad] (NaN: none yet)."""
         with self._lock:
@@ -201,6 +212,33 @@ class FitMonitor:
             return (np.concatenate([s.t for s in self.segments]),
                     np.concatenate([s.measured for s in self.segments]),
                     np.concatenate([s.predicted for s in self.segments]))
+
+
+MATCHED_RMS = 0.0038
+"""Prediction-error RMS [rad] of a model that matches the plant, `rig` preset, five resets
+(the table in docs/dashboard.md, measured by tests/test_dashboard_fit_monitor.py)."""
+
+
+def explained(rms: float, last: float, baseline: float, a1: float, horizon: float,
+              history: float) -> str:
+    """The monitor's figure with what it is measured against and how to read it (markdown).
+
+    ``rms``/``last``/``baseline`` [rad]: the running and newest prediction-error RMS, and
+    what holding each segment's first reading would miss; ``a1`` [1/s²]; ``horizon`` and
+    ``history`` [s]."""
+    growth = math.exp(math.sqrt(max(a1, 0.0)) * horizon)
+    share = (f"; holding each segment's first reading would miss by "
+             f"{1e3 * baseline:.3g} mrad, so the model's error is {rms / baseline:.0%} of that"
+             if math.isfinite(baseline) and baseline > 0 else "")
+    return (
+        f"prediction-error RMS over the last {history:g} s: **{1e3 * rms:.3g} mrad** (newest "
+        f"{horizon:g} s: {1e3 * last:.3g} mrad){share}.  \n"
+        f"How to read it: each prediction starts from the *estimated* state, and the upright "
+        f"pendulum's instability grows the estimate's small error ×{growth:.0f} "
+        f"(e^(√a1·{horizon:g} s)) by the segment's end, so even a model that matches the plant "
+        f"leaves a few mrad ({1e3 * MATCHED_RMS:.2g} mrad on the rig preset over five resets); a "
+        "reset, kick or swing-up in the window is a disturbance no model knows, and its "
+        "segment adds its miss. A model with a1 20 % off leaves 3–4× the matching one's figure.")
 
 
 class FitMonitorPlot:
@@ -247,6 +285,6 @@ class FitMonitorPlot:
             self.chart.axes = (x_axis(self._monitor.history), self._layout.axis(scale="y"))
         self.chart.data = (x, np.nan_to_num(m), np.nan_to_num(p, nan=0.0, posinf=0.0,
                                                                neginf=0.0))
-        self.rms_text.content = (f"prediction-error RMS over the last {self._monitor.history:g} s:"
-                                 f" **{rms:.4g} rad** (newest {self._monitor.horizon:g} s: "
-                                 f"{last:.4g} rad)")
+        self.rms_text.content = explained(rms, last, self._monitor.baseline_rms(),
+                                          self._monitor.lumped.a1, self._monitor.horizon,
+                                          self._monitor.history)

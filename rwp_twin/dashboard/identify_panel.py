@@ -59,6 +59,9 @@ MAX_POINTS = 600
 FIT_BUDGET = Budget(seconds=600.0, memory=3 * GIB)
 """What one fit may use: the five shipped logs (96 000 rows) fit in about 12 s on a loaded
 2-core machine; 3 GiB of address space holds a fit of them (about 0.65 GB) several times."""
+CYCLE_BUDGET = Budget(seconds=600.0, memory=3 * GIB)
+"""What the limit-cycle check after *Use for the twin* may use: five 20 s closed-loop runs
+took 163 s, compiling included, on a 2-core machine at load 13 (dashboard/limit_cycle.py)."""
 
 UseParams = Callable[[Params, dict[str, float], str], str]
 """Restart the simulated loop on (parameters, plant options, what they are); a report."""
@@ -250,6 +253,14 @@ class IdentifyState:
     """The process fits run in (kept across the folder's rebuilds)."""
     panel: IdentifyPanel | None = None
     """The folder shown now (the dashboard rebuilds it after a loop restart)."""
+    carried: str = ""
+    """What *Use for the twin* kept of the user's edits and what it discarded."""
+    verdict: str = ""
+    """Whether the twin settles or sits in a limit cycle, why, and the cures
+    (dashboard/limit_cycle.py; '' before a *Use for the twin*)."""
+    cycle_worker: Worker = field(default_factory=lambda: Worker("limit-cycle check",
+                                                                CYCLE_BUDGET))
+    """The process the limit-cycle check runs in."""
 
 
 def default_choices(recordings: Callable[[], list[str]] | None) -> tuple[str, ...]:
@@ -426,7 +437,9 @@ class IdentifyPanel:
     def show(self) -> None:
         """Redraw from the state: the twin's model, the constants, the first file's traces."""
         state, params = self._state, self._session.params
-        self.twin.content = twin_line(params, state.used)
+        extra = [text for text in (state.carried and f"Use for the twin {state.carried}.",
+                                   state.verdict) if text]
+        self.twin.content = "\n\n".join([twin_line(params, state.used), *extra])
         found = state.found
         if found is None:
             self.constants.content = ("Fit the seed's current-input model (with friction) to "

@@ -59,6 +59,12 @@ class StatusLine:
         self._markdown.content = (f"**⚠ applied, but:** {warning}  \n{message}" if warning
                                   else f"✓ {message}")
 
+    def clear(self) -> None:
+        """Forget the last message (it no longer describes what is in force)."""
+        if self._text or self._markdown.content:
+            self._text, self._rejected, self._warning = "", False, ""
+            self._markdown.content = ""
+
     def reject(self, message: str) -> None:
         """Show a rejected change and its reason."""
         self._text, self._rejected, self._warning = message, True, ""

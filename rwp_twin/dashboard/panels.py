@@ -23,6 +23,7 @@ from rwp_twin.dashboard.estop import EstopButton, Notify
 from rwp_twin.dashboard.flywheel import DIAMETER_RANGE, MATERIALS, THICKNESS_RANGE
 from rwp_twin.dashboard.inputs import Guard, StatusLine
 from rwp_twin.dashboard.link import LoopStatus
+from rwp_twin.dashboard.readouts import poles_line, tilt_budget
 from rwp_twin.dashboard.session import GAIN_MODES, MAX_BIAS, MAX_KICK, MAX_NOISE, Session
 from rwp_twin.errors import UserError, Warned
 from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
@@ -89,6 +90,8 @@ def _vector(values: Any) -> str:
 
 BIAS_STEP = 0.0005
 """Step of the bias slider [rad]."""
+DIAMETER_STEP, DIAMETER_DIGITS = 0.0001, 4
+"""Step [m] of the diameter slider, and the decimals it shows and takes."""
 
 
 def _floor_to(value: float, step: float) -> float:
@@ -146,9 +149,17 @@ class Panels:
         def accept_and_refresh(value: Any) -> str:
             report = accept(value)
             self._refresh_derived()
+            self._clear_other_status(guard)
             return report
 
         guard.bind(handle, accept_and_refresh)
+
+    def _clear_other_status(self, guard: Guard) -> None:
+        """An accepted change makes the other folders' last messages stale (a K quoted by
+        the Flywheel folder before a Q change): they are cleared, this one's is shown."""
+        for other in self.guards.values():
+            if other is not guard:
+                other.status.clear()
 
     # --- Plant ------------------------------------------------------------------------------
 
@@ -181,6 +192,10 @@ class Panels:
                 "reset tilt θ0 [rad]", min(0.05, tilt / 2), min=-tilt, max=tilt, step=0.01)
             self.inputs["kick_impulse"] = self.gui.add_number(
                 "kick impulse [N·m·s]", 0.01, min=-MAX_KICK, max=MAX_KICK, step=0.001)
+            for where in ("upright", "hanging"):
+                button = self.gui.add_button(f"Reset to {where}")
+                self.inputs[f"button_reset_{where}"] = button
+                guard.bind_button(button, lambda where=where: s.reset_to(where))
             self.envelope_text = self.gui.add_markdown("")
             self._build_swing_up(guard)
 
@@ -209,16 +224,34 @@ class Panels:
 
     def _command(self, name: str) -> Callable[[], str]:
         def run() -> str:
-            value = 0.0
-            if name == "reset":
-                value = self.inputs["reset_tilt"].value
-            elif name == "kick":
-                value = self.inputs["kick_impulse"].value
+            value, clamped = 0.0, ""
+            if name in ("reset", "kick"):
+                value, clamped = self._clamped(name)
             report = self.session.command(name, value)
+            if clamped:
+                return Warned(report, clamped)
             if name == "arm" and self.watchdog_warning:
                 return Warned(report, self.watchdog_warning.upper()[:1] + self.watchdog_warning[1:])
             return report
         return run
+
+    def _clamped(self, name: str) -> tuple[float, str]:
+        """The reset tilt or kick typed, clamped to what the configuration in force takes,
+        and what the clamp did ('' when nothing): the browser does not clamp these inputs
+        (it would, silently), so the one who typed 3.14 hears that 3.14 was not used."""
+        key, label, unit = (("reset_tilt", "reset tilt θ0", "rad") if name == "reset"
+                            else ("kick_impulse", "kick impulse", "N·m·s"))
+        handle = self.inputs[key]
+        typed = float(handle.value)
+        bound = _floor_to(self.session.reset_tilt_bound() if name == "reset"
+                          else self.session.envelope().kick, 0.001)
+        if not math.isfinite(typed) or abs(typed) <= bound:
+            return typed, ""
+        value = math.copysign(bound, typed)
+        handle.value = value
+        more = " (Reset to hanging puts the pendulum at π)" if name == "reset" else ""
+        return value, (f"{label} {typed:g} {unit} was clamped to {value:g} {unit}, the most "
+                       f"this configuration is known to ride out{more}")
 
     # --- Flywheel ---------------------------------------------------------------------------
 
@@ -227,9 +260,12 @@ class Panels:
         s = self.session
         fly = s.params.flywheel
         with folder:
+            # Step 0.1 mm: viser shows and takes as many decimals as the step has, and the
+            # rig's wheel is the disk of D = 0.1689 m (a step of 1 mm made it 0.169).
             diameter = self.gui.add_slider(
-                "diameter D [m]", min=DIAMETER_RANGE[0], max=DIAMETER_RANGE[1], step=0.001,
-                initial_value=float(np.clip(round(fly.display_diameter, 3), *DIAMETER_RANGE)))
+                "diameter D [m]", min=DIAMETER_RANGE[0], max=DIAMETER_RANGE[1],
+                step=DIAMETER_STEP, initial_value=float(np.clip(
+                    round(fly.display_diameter, DIAMETER_DIGITS), *DIAMETER_RANGE)))
             self._bind(guard, "diameter", diameter, lambda v: s.set_flywheel(diameter=v))
             thickness = self.gui.add_number(
                 "thickness [m]", round(s.thickness, 4), min=THICKNESS_RANGE[0],
@@ -267,6 +303,15 @@ class Panels:
                                        max=high, step=0.01)
             self._bind(guard, "tilt_cutoff", tilt, s.set_tilt_cutoff)
             self.controller_text = self.gui.add_markdown("")
+            preset = self.gui.add_button("Reset to preset")
+            self.inputs["button_reset_preset"] = preset
+            guard.bind_button(preset, self._reset_to_preset)
+
+    def _reset_to_preset(self) -> str:
+        report = self.session.reset_to_preset()
+        self.sync()
+        self._clear_other_status(self.guards["controller"])
+        return report
 
     # --- Sensors ----------------------------------------------------------------------------
 
@@ -348,11 +393,13 @@ class Panels:
         explicit = " (mass and inertia from the parameters)" if fw.inertia is not None else ""
         self.flywheel_text.content = (
             f"m_r = {fw.total_mass:.3f} kg, J_r = {fw.total_inertia:.3e} kg·m²{explicit}  \n"
-            f"max recoverable tilt θ0 = {curve.current_nonlinear:.3f} rad (nonlinear), "
-            f"{curve.current_linear:.3f} rad (linear)")
+            f"what this wheel could catch at best: {curve.current_nonlinear:.3f} rad "
+            "(the tilt budget in the Plant folder says what that means)")
         limits = s.link.limits
         self.controller_text.content = (
-            f"K = {_vector(controller.K)}  \n−k1/k3 = {s.wheel_speed_per_bias:.4g} (rad/s)/rad  \n"
+            f"K = {_vector(controller.K)}  \n"
+            f"{poles_line(params, controller.K, 1.0 / s.link.dt)}  \n"
+            f"−k1/k3 = {s.wheel_speed_per_bias:.4g} (rad/s)/rad  \n"
             f"supervisor (fixed for this loop): |I| ≤ {limits.max_current:g} A, "
             f"|θ| ≤ {limits.tilt_limit:g} rad, |θ̇r| ≤ {limits.wheel_speed_limit:g} rad/s")
         self._show_gain_inputs()
@@ -367,19 +414,27 @@ class Panels:
         self.inputs["bias"].hint = (f"|δ| ≤ {env.bias:.3g} rad is ridden out; a larger bias "
                                     "is applied with a warning (the pendulum may topple)")
         tilt, kick = self.inputs["reset_tilt"], self.inputs["kick_impulse"]
-        tilt.min, tilt.max = -_floor_to(env.tilt, 0.001), _floor_to(env.tilt, 0.001)
-        kick.min, kick.max = -_floor_to(env.kick, 0.001), _floor_to(env.kick, 0.001)
+        # No min/max in the browser: it would clamp a typed value silently; the click clamps
+        # it and says so (_clamped). The bound is in the hint.
+        tilt.min = tilt.max = kick.min = kick.max = None
+        tilt.hint = (f"|θ0| ≤ {_floor_to(env.tilt, 0.001):g} rad; a larger value is clamped, "
+                     "and the status line says so")
+        kick.hint = (f"|impulse| ≤ {_floor_to(env.kick, 0.001):g} N·m·s; a larger value is "
+                     "clamped, and the status line says so")
         for handle, bound in ((tilt, env.tilt), (kick, env.kick)):
             if abs(handle.value) > bound:  # a default beyond the new bound: offer the bound
                 handle.value = math.copysign(_floor_to(bound, 0.001), handle.value)
-        limit = self.session.prepared.controller.max_current
+        controller = self.session.prepared.controller
+        budget = tilt_budget(
+            caught=_floor_to(self.session.reset_tilt_bound(), 0.001),
+            holdable=env.holdable_tilt, max_current=controller.max_current,
+            cutoff=controller.tilt_limit, supervisor_cutoff=self.session.link.tilt_limit,
+            recoverable=self.session.sizing().current_nonlinear)
         self.envelope_text.content = (
-            f"This configuration rides out |δ| ≤ {env.bias:.3g} rad, a reset tilt |θ0| ≤ "
-            f"{env.tilt:.3g} rad and a kick ≤ {env.kick:.3g} N·m·s. A larger reset tilt or "
-            f"kick is refused; a larger bias (a fact of the sensor) is applied with a warning, "
-            f"as it may topple the pendulum. {limit:g} A holds at most "
-            f"{env.holdable_tilt:.3g} rad of tilt; −δ·k1/k3 reaches the wheel-speed limit at |δ| = "
-            f"{env.bias_at_wheel_limit:.3g} rad.")
+            f"{budget}\n\nThis configuration also rides out a kick ≤ {env.kick:.3g} N·m·s and "
+            f"an encoder bias |δ| ≤ {env.bias:.3g} rad; a larger bias (a fact of the sensor) "
+            "is applied with a warning, as it may topple the pendulum; −δ·k1/k3 reaches the "
+            f"wheel-speed limit at |δ| = {env.bias_at_wheel_limit:.3g} rad.")
 
     def _show_gain_inputs(self) -> None:
         s = self.session
@@ -419,7 +474,7 @@ class Panels:
         tun, controller, fly = s.tunables, s.prepared.controller, s.params.flywheel
         opts = dict(tun.estimator_options)
         values = {
-            ("flywheel", "diameter"): round(fly.display_diameter, 3),
+            ("flywheel", "diameter"): round(fly.display_diameter, DIAMETER_DIGITS),
             ("flywheel", "thickness"): round(fly.thickness or s.thickness, 4),
             ("flywheel", "material"): s.material,
             ("controller", "current_limit"): controller.max_current,

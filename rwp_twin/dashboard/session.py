@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -26,6 +27,7 @@ from rwp_twin.dashboard.flywheel import (
     material_of,
     sizing_curve,
 )
+from rwp_twin.dashboard.launch import DASHBOARD_ESTIMATOR
 from rwp_twin.dashboard.link import LoopLink
 from rwp_twin.errors import UserError, Warned
 from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
@@ -51,6 +53,12 @@ MAX_KICK = 0.05
 """Largest kick impulse offered [N·m·s]."""
 ENCODERS = ("pendulum", "wheel")
 """The simulated encoders whose resolution the Sensors folder sets."""
+REARM_WAIT = 0.05
+"""How long a re-arm after a reset waits before its second try [s] (a few loop ticks: the
+supervisor refuses to arm before it has a reading of the reset plant)."""
+HANGING = math.pi - 1e-9
+"""Where *Reset to hanging* puts the pendulum [rad]: at rest straight down, just inside the
+loop's (−π, π) for a reset (as ``rwp_twin.sim.trials.HANGING``)."""
 
 
 def _fmt_vector(values: Sequence[float]) -> str:
@@ -315,6 +323,24 @@ class Session:
             shown = ", ".join(f"{k} = {v}" for k, v in options.items())
             return f"estimator {name}" + (f": {shown}" if shown else "")
 
+    def reset_to_preset(self) -> str:
+        """Every setting back to the defaults of the loop's parameters (the preset or file it
+        was started on): wheel, gains, limits, sensors, estimator, swing-up; the plant and
+        the arming are untouched."""
+        with self._lock:
+            params = self._link.params
+            defaults = Tunables.defaults(params, estimator=DASHBOARD_ESTIMATOR)
+            limits = self._link.limits
+            defaults = defaults.replace(max_current=min(defaults.max_current, limits.max_current),
+                                        tilt_limit=min(defaults.tilt_limit, limits.tilt_limit))
+            self._link.apply(defaults)
+            fly = params.flywheel
+            self._thickness = fly.thickness or DEFAULT_THICKNESS
+            self._material = material_of(fly.density)
+            self._curve = None
+            return f"every setting back to the defaults of the loop's parameters: K = " \
+                   f"{_fmt_vector(self.gains)}"
+
     # --- commands ---------------------------------------------------------------------------
 
     def set_swing_up(self, name: str, value: Any) -> str:
@@ -352,4 +378,49 @@ class Session:
                                        self._link.tilt_limit, "rad")
                 if self._link.backend == "sim":  # a rig's reset does not move the pendulum
                     self._within_envelope("reset tilt θ0", value, self.envelope().tilt, "rad")
+                return self._reset_keeping_arm(value)
             return self._link.command(name, value)
+
+    def _reset_keeping_arm(self, theta0: float) -> str:
+        """Reset to ``theta0`` [rad]; a loop that was armed is armed again at once, so that a
+        Reset does not silently disarm a balancing pendulum (the loop's reset disarms)."""
+        was_armed = self._armed()
+        report = self._link.command("reset", theta0)
+        if not was_armed:
+            return f"reset to θ0 = {theta0:g} rad: {report.split(': ', 1)[-1]}"
+        try:
+            try:
+                self._link.command("arm")
+            except UserError:  # the loop may not have read the reset plant yet: once more
+                time.sleep(REARM_WAIT)
+                self._link.command("arm")
+        except UserError as exc:
+            return Warned(f"reset to θ0 = {theta0:g} rad", f"it was armed, and arming again was "
+                          f"refused ({exc}): the pendulum is disarmed")
+        return f"reset to θ0 = {theta0:g} rad and armed again (it was armed)"
+
+    def _armed(self) -> bool:
+        try:
+            return self._link.status().armed
+        except Exception:  # a status that cannot be read: the reset itself will say why
+            return False
+
+    def reset_to(self, where: str) -> str:
+        """*Reset to hanging*: the simulated pendulum at rest straight down, disarmed (the
+        balance controller would trip at once; Swing-up brings it up). *Reset to upright*:
+        θ0 = 0 at rest, armed again if it was armed."""
+        with self._lock:
+            where = check.choice("reset to", where, ("hanging", "upright"))
+            if where == "upright":
+                return self._reset_keeping_arm(0.0)
+            self._require_sim("reset to hanging")
+            self._link.command("reset", HANGING)
+            return ("reset to hanging (θ0 = π), disarmed: Swing-up brings it up "
+                    "and balances it")
+
+    def reset_tilt_bound(self) -> float:
+        """The largest reset tilt |θ0| [rad] the Reset button takes in force now."""
+        bound = self._link.tilt_limit
+        if self._link.backend == "sim":
+            bound = min(bound, self.envelope().tilt)
+        return bound
