@@ -303,6 +303,8 @@ class BackendSwitcher:
     def __init__(self, request: LoopRequest) -> None:
         self.request = request
         self.dashboard: Dashboard | None = None
+        self._record = request.record
+        """The recording folder asked for; restarts record beside it (_fresh_record)."""
 
     def __call__(self, backend: str) -> str:
         dashboard = self.dashboard
@@ -391,14 +393,13 @@ class BackendSwitcher:
         """The request with a recording folder no earlier loop wrote: ``DIR``, else ``DIR-2``,
         ``DIR-3`` … (the recorder refuses a folder that is not empty, and the loop this one
         replaces wrote ``DIR``)."""
-        record = self.request.record
-        if record is None or not _used(record):
+        record = self._record
+        if record is None:
             return self.request
-        n = 2
-        while _used(record.with_name(f"{record.name}-{n}")):
-            n += 1
-        self.request = dataclasses.replace(self.request,
-                                           record=record.with_name(f"{record.name}-{n}"))
+        fresh, n = record, 2
+        while _used(fresh):
+            fresh, n = record.with_name(f"{record.name}-{n}"), n + 1
+        self.request = dataclasses.replace(self.request, record=fresh)
         return self.request
 
 
