@@ -193,10 +193,15 @@ def test_reset_to_hanging_then_swing_up_in_the_page_and_theta_is_wrapped(dashboa
         _wait(page, lambda: (w := link.window(0.05)) is not None
               and abs(_wrapped(w.theta[-1:]))[0] > 3.0, 60, "the plant hanging")
         assert not link.status().armed
-        page.wait_for_timeout(4000)  # homd-bias learned d̂ → π within ~3 s here before
-        w = link.window(1.0)
+        # Swinging below, disarmed (a pendulum that fell): homd-bias learned d̂ ≈ 3.4 rad
+        # here in 12 s before (`run --theta0 3.0 --no-arm`), its upright model reading the
+        # swing as a bias; now the loop holds d̂ and θ̂ follows the reading.
+        link.client.request("reset", theta0=2.9)
+        page.wait_for_timeout(6000)
+        w = link.window(2.0)
         assert np.nanmax(np.abs(w.bias_hat)) < 0.05, "d̂ learned while hanging disarmed"
-        assert abs(_wrapped(w.theta_hat[-1:]))[0] > 3.0, "the ghost is not hanging"
+        error = _wrapped(w.theta_hat - w.theta_measured)
+        assert np.nanmax(np.abs(error[-500:])) < 0.1, "θ̂ does not follow the reading"
         _click(page, panels.inputs["button_swing_up"])
 
         def balanced():

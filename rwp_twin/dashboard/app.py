@@ -225,16 +225,23 @@ class Dashboard:
             return
         state.verdict = "checking whether the twin settles or sits in a limit cycle…"
         self.identify.show()
+        with state.lock:
+            state.cycle_generation += 1
+            generation = state.cycle_generation
+        state.cycle_worker.supersede()  # a check of the twin before this restart is stale
         args = (self.session.params, self.session.tunables, 1.0 / self.link.dt,
                 used.plant_options())
-        threading.Thread(target=self._judge_cycle, args=args, daemon=True,
+        threading.Thread(target=self._judge_cycle, args=(generation, *args), daemon=True,
                          name="limit-cycle").start()
 
-    def _judge_cycle(self, *args: object) -> None:
+    def _judge_cycle(self, generation: int, *args: object) -> None:
         state = self.identify_state
         try:
             verdict = state.cycle_worker.run(analyse, *args)
-            state.verdict = verdict.markdown()
+            with state.lock:
+                if generation != state.cycle_generation:
+                    return  # a newer restart's check will say
+                state.verdict = verdict.markdown()
         except CancelledError:
             return
         except Exception as exc:  # said in the folder, not lost with the thread

@@ -261,6 +261,8 @@ class IdentifyState:
     cycle_worker: Worker = field(default_factory=lambda: Worker("limit-cycle check",
                                                                 CYCLE_BUDGET))
     """The process the limit-cycle check runs in."""
+    cycle_generation: int = 0
+    """Serial number of the newest limit-cycle check (an older one's verdict is dropped)."""
 
 
 def default_choices(recordings: Callable[[], list[str]] | None) -> tuple[str, ...]:
