@@ -147,6 +147,10 @@ def test_reset_re_arms_what_was_armed_and_reset_to_hanging_says_it_disarms():
     assert link.commands[-1] == ("reset", 0.0) and not link.armed  # it was not armed
     with pytest.raises(UserError, match="reset to hanging: the CAN rig"):
         Session(FakeLink(rig(), backend="can")).reset_to("hanging")
+    rig_link = ArmedLink(rig(), backend="can")  # a real rig is never armed by a Reset
+    report = Session(rig_link).command("reset", 0.0)
+    assert isinstance(report, Warned) and "press Arm" in report.warning
+    assert rig_link.commands == [("reset", 0.0)] and not rig_link.armed
 
 
 def test_a_typed_reset_tilt_beyond_the_bound_is_clamped_and_the_report_says_so(server):

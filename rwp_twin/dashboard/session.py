@@ -382,12 +382,16 @@ class Session:
             return self._link.command(name, value)
 
     def _reset_keeping_arm(self, theta0: float) -> str:
-        """Reset to ``theta0`` [rad]; a loop that was armed is armed again at once, so that a
-        Reset does not silently disarm a balancing pendulum (the loop's reset disarms)."""
+        """Reset to ``theta0`` [rad]; a simulated loop that was armed is armed again at once,
+        so that a Reset does not silently disarm a balancing pendulum (the loop's reset
+        disarms); a rig that was armed stays disarmed, with a warning that says so."""
         was_armed = self._armed()
         report = self._link.command("reset", theta0)
         if not was_armed:
             return f"reset to θ0 = {theta0:g} rad: {report.split(': ', 1)[-1]}"
+        if self._link.backend != "sim":  # on a real rig arming stays a person's act
+            return Warned(f"reset to θ0 = {theta0:g} rad", "it was armed and is now disarmed: "
+                          "on the CAN rig press Arm to arm it again")
         try:
             try:
                 self._link.command("arm")
