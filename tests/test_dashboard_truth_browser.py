@@ -123,7 +123,7 @@ def test_a_csv_log_in_the_replay_tab_ends_in_a_rejection_that_stays(dashboard, b
     "loading chirp-a.csv…" the click reported, is what the page shows, and it stays."""
     page = browser_page
     _open(page, dashboard)
-    _press(page, page.get_by_text("Replay", exact=True).first)
+    _press(page, page.get_by_role("tab", name="Replay").first)
     replay = dashboard.replay
     _type(page, replay.path, CHIRP)
     _wait(page, lambda: replay.path.value == CHIRP, 30, "the typed path to reach the server")
@@ -175,7 +175,7 @@ def test_the_numbers_a_newcomer_reads(dashboard, browser_page):
           "the preset's settings back")
     assert panels.inputs["q"].value[0] == pytest.approx(session.tunables.Q[0])
     # The model-fit monitor explains its figure.
-    _press(page, page.get_by_text("Model fit", exact=True).first)
+    _press(page, page.get_by_role("tab", name="Model fit").first)
     _wait(page, lambda: "How to read it" in _text(page), 120, "the explained model-fit figure")
     assert "holding each segment's first reading would miss by" in _text(page)
 
