@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,7 @@ from rwp_twin.dashboard.axes import (
     layout_for,
     nice_step,
     step_decimals,
+    time_axis_from_zero,
     updated_layout,
     x_axis,
 )
@@ -78,10 +81,33 @@ def test_a_range_is_kept_while_the_data_fills_it_and_rebuilt_when_it_leaves_or_s
     assert shrunk.high - shrunk.low < first.high - first.low
 
 
-def test_the_time_axis_is_labelled_with_signed_whole_seconds():
-    axis = x_axis(10.0)
-    assert axis["values"][0] == f"{MINUS}10" and axis["values"][-1] == "0"
+def test_the_live_time_axis_leaves_round_ticks_to_uplot_and_is_labelled():
+    axis = x_axis()
+    assert "splits" not in axis and "values" not in axis  # fixed splits: off a moving range
+    assert all(round(s / 10 ** math.floor(math.log10(s)), 9) in (1, 2, 3, 5, 6)
+               for s in axis["incrs"])
     assert "[s]" in axis["label"]
+
+
+@pytest.mark.parametrize(("end", "values"), [
+    (10.0, ["0", "2", "4", "6", "8", "10"]),  # not "0 2 5 8 10" (2.5 s steps, 0 decimals)
+    (3.0, ["0", "1", "2", "3"]),
+    (2.0, ["0.0", "0.5", "1.0", "1.5", "2.0"]),
+    (120.0, ["0", "30", "60", "90", "120"]),
+])
+def test_a_logs_time_axis_has_round_steps_with_the_decimals_they_need(end, values):
+    assert time_axis_from_zero(end)["values"] == values
+
+
+def test_the_energy_charts_modes_are_named_on_horizontal_ticks_that_fit():
+    chart = next(c for c in charts(frozenset({"energy", "controller_mode"})) if c.key == "energy")
+    layout = chart_layout(chart, tuple(np.zeros(5) for _ in chart.curves))
+    right = uplot_axes(chart, layout)[2]
+    assert right["values"] == ["idle", "swing-up", "catch", "balance"]
+    assert right["splits"] == [0.0, 1.0, 2.0, 3.0]
+    assert layout.right.low < 0 and layout.right.high > 3
+    assert all(label_width(v) + TICK_PX + GAP_PX <= right["size"] for v in right["values"])
+    assert len(right["label"]) <= 6  # a rotated label longer than the chart is cut
 
 
 def test_every_chart_sends_sized_axes_and_a_locked_y_range():

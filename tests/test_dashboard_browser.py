@@ -235,11 +235,10 @@ def test_tick_labels_keep_their_sign_and_fit_their_axes_after_a_kick(dashboard,
     assert checked >= 20 and negative >= 3, f"only {checked} labels ({negative} negative)"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known defect: on a page loaded after the estimator changed, the velocity-error and "
-    "bias charts are drawn with no tick labels at all (seen in dashboard-kick.png); "
-    "not diagnosed yet"))
 def test_every_live_chart_has_tick_labels_after_a_kick(dashboard, browser_page):
+    """Was a strict xfail: a chart whose axes never changed after it was created at width 0
+    kept no tick labels (plots.uplot_scales explains why; test_dashboard_scope_browser.py
+    checks every event that resizes a chart)."""
     _kicked_charts(browser_page, dashboard, every_live_chart_labelled=True)
 
 

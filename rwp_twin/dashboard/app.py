@@ -33,6 +33,7 @@ from rwp_twin.dashboard.region_map import RegionMapPanel
 from rwp_twin.dashboard.replay import Loader, ReplayPanel
 from rwp_twin.dashboard.replay_estimator import ReplayEstimator
 from rwp_twin.dashboard.scene import TwinGeometry, TwinScene, place_camera
+from rwp_twin.dashboard.scope import ScopeControls, configuration_command
 from rwp_twin.dashboard.session import Session
 from rwp_twin.dashboard.telemetry import TelemetryWindow
 from rwp_twin.dashboard.worker import ensure_fork_server
@@ -70,6 +71,7 @@ class Dashboard:
         switch_preset: BackendSwitch | None = None,
         opening_tilt: float | None = None,
         use_params: UseParams | None = None,
+        loop_request: Callable[[], LoopRequest] | None = None,
     ) -> None:
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner regardless
             self.server = viser.ViserServer(host=host, port=port, label="rwp-twin",
@@ -87,6 +89,7 @@ class Dashboard:
         self._lock = threading.RLock()
         self.publisher: Publisher | None = None
         self._use_params = use_params
+        self._loop_request = loop_request
         self.identify_state = IdentifyState()
         """What the Identify folder fitted and used (kept across the rebuild after a restart)."""
         self._build(link)
@@ -111,6 +114,7 @@ class Dashboard:
         plots_panel = gui.add_panel()
         with plots_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
             self.plots = LivePlots(gui)
+            self.scope = ScopeControls(gui, self.plots, self._command_line)
         with plots_panel.add_tab("Model fit", viser.Icon.CHART_DOTS):
             self.monitor_plot = FitMonitorPlot(gui, self.monitor)
         with plots_panel.add_tab("Replay", viser.Icon.PLAYER_PLAY):
@@ -119,6 +123,7 @@ class Dashboard:
                                                     self._replayed_path)
         plots_panel.dock_left()
         plots_panel.set_width(PLOTS_WIDTH)
+        self.plots_panel = plots_panel
         self.publisher = Publisher(
             self.server, self.scene, self.plots, self._feed,
             geometry=lambda: TwinGeometry.from_params(self.session.params),
@@ -144,6 +149,18 @@ class Dashboard:
             self.monitor.set_model(model)
         if self.monitor.update(window) or self.monitor.paused:
             self.monitor_plot.update(float(window.t[-1]))
+
+    def _command_line(self) -> tuple[str, str]:
+        """The ``rwp-twin serve`` line of this loop and a note (Scope folder's *copy as
+        command*)."""
+        request = self._loop_request() if self._loop_request is not None else None
+        line, written = configuration_command(
+            self.link.backend, None if request is None else request.rig, self.session.params,
+            request.name if request is not None
+            else str(getattr(getattr(self.link, "client", None), "name", "default")),
+            1.0 / self.link.dt, Path.cwd())
+        note = "" if written is None else f"the parameters are no preset's: written to {written}"
+        return line, note
 
     def _replayed_path(self) -> str | None:
         replay = self.replay.replay
@@ -323,6 +340,7 @@ def serve(request: LoopRequest, *, host: str = "127.0.0.1", port: int = 8080,
                               load_recording=load_recording,
                               switch_preset=switcher.switch_preset,
                               use_params=switcher.switch_params,
+                              loop_request=lambda: switcher.request,
                               opening_tilt=OPENING_TILT if owned_sim else None)
     except BaseException:
         if keep_loop:

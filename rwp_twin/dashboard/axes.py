@@ -155,9 +155,37 @@ def updated_layout(previous: AxisLayout | None, values: np.ndarray, min_span: fl
     return layout_for(low, high, min_span, integer)
 
 
-def x_axis(seconds: float) -> dict[str, Any]:
-    """The time axis of a ``seconds`` window ending at 0 [s], labelled, with true minus signs."""
-    step = nice_step(seconds, 6)
-    splits = [float(v) for v in np.arange(-seconds, step / 2, step)]
-    return {"splits": splits, "values": [format_tick(v, 0) for v in splits],
-            "label": X_LABEL, "labelSize": 18, "labelFont": f"{FONT_PX:g}px sans-serif"}
+TIME_INCRS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 30.0, 60.0)
+"""Tick steps uPlot may pick for a time axis [s]: 1, 2, 5 × 10ᵏ (no 2.5: "0 2 5 8 10")."""
+
+
+def time_step(span: float, max_ticks: int = 6) -> float:
+    """The smallest step of :data:`TIME_INCRS` (or a larger power-of-ten multiple) that
+    covers ``span`` [s] in ``max_ticks`` − 1 steps."""
+    raw = span / max(max_ticks - 1, 1)
+    for step in TIME_INCRS:
+        if step >= raw * (1 - 1e-12):
+            return step
+    return 10.0 ** math.ceil(math.log10(raw))
+
+
+def time_axis_from_zero(end: float, label: str = "t [s]") -> dict[str, Any]:
+    """A static time axis from 0 to ``end`` [s] (a fitted log, not a live window): round
+    steps of 1, 2 or 5 × 10ᵏ with the decimals they need."""
+    step = time_step(end)
+    splits = [float(v) for v in np.arange(0.0, end + step / 2, step)]
+    decimals = step_decimals(step)
+    return {"splits": splits, "values": [format_tick(v, decimals) for v in splits],
+            "label": label, "labelSize": 18}
+
+
+def x_axis() -> dict[str, Any]:
+    """The time axis of a live chart: uPlot picks round ticks (:data:`TIME_INCRS`) for the
+    range shown, so a zoom, a longer window or the first seconds keep readable ticks.
+
+    No static splits: a live chart's x range follows its data (see
+    :func:`rwp_twin.dashboard.plots.uplot_scales` for why), and fixed splits would fall
+    outside a range that is not exactly theirs.
+    """
+    return {"incrs": list(TIME_INCRS), "label": X_LABEL, "labelSize": 18,
+            "labelFont": f"{FONT_PX:g}px sans-serif"}

@@ -220,11 +220,12 @@ class FitMonitorPlot:
                     {"label": "θ measured (y − d̂)", "stroke": "#ff7f0e", "width": 1.5},
                     {"label": "θ predicted", "stroke": "#1f77b4", "width": 1.5}),
             title="model fit: predicted vs measured θ [rad]",
-            scales=self._scales(), axes=(x_axis(monitor.history), self._layout.axis(scale="y")),
+            scales=self._scales(), axes=(x_axis(), self._layout.axis(scale="y")),
             legend={"live": False}, aspect=2.2, padding=PADDING_PX)
 
     def _scales(self) -> dict:
-        return {"x": {"time": False, "range": (-self._monitor.history, 0.0)},
+        # x follows the data (no fixed range): see plots.uplot_scales for why.
+        return {"x": {"time": False},
                 "y": {"auto": False, "range": (self._layout.low, self._layout.high)}}
 
     def update(self, now: float) -> None:
@@ -244,7 +245,7 @@ class FitMonitorPlot:
         if not self._layout.holds(low, high):
             self._layout = layout_for(low, high, 0.002)
             self.chart.scales = self._scales()
-            self.chart.axes = (x_axis(self._monitor.history), self._layout.axis(scale="y"))
+            self.chart.axes = (x_axis(), self._layout.axis(scale="y"))
         self.chart.data = (x, np.nan_to_num(m), np.nan_to_num(p, nan=0.0, posinf=0.0,
                                                                neginf=0.0))
         self.rms_text.content = (f"prediction-error RMS over the last {self._monitor.history:g} s:"

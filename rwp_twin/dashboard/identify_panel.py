@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import viser
 
-from rwp_twin.dashboard.axes import PADDING_PX, format_tick, layout_for, nice_step
+from rwp_twin.dashboard.axes import PADDING_PX, layout_for, time_axis_from_zero
 from rwp_twin.dashboard.inputs import Guard, StatusLine
 from rwp_twin.dashboard.session import Session
 from rwp_twin.dashboard.telemetry import decimation_indices
@@ -264,10 +264,7 @@ def default_choices(recordings: Callable[[], list[str]] | None) -> tuple[str, ..
 
 
 def _x_axis(end: float) -> dict[str, Any]:
-    step = nice_step(end, 6)
-    splits = [float(v) for v in np.arange(0.0, end + step / 2, step)]
-    return {"splits": splits, "values": [format_tick(v, 0) for v in splits],
-            "label": "t [s]", "labelSize": 18}
+    return time_axis_from_zero(end)  # round steps: 2.5 s steps read "0 2 5 8 10"
 
 
 class IdentifyPanel:

@@ -8,19 +8,34 @@ finite difference of the encoder angles (:func:`centred_difference`).
 
 Each update sends whole arrays (uPlot has no append), decimated to
 :data:`MAX_POINTS` per series: more points than a panel has pixels buy nothing.
-The axes (range, ticks, labels, width) come from :mod:`rwp_twin.dashboard.axes`,
-resent only when the data leaves its range.
+The y axes (range, ticks, labels, width) come from :mod:`rwp_twin.dashboard.axes`,
+resent only when the data leaves its range; the x axis follows the data and uPlot
+picks its round ticks (:func:`uplot_scales` says why). Hovering a chart reads every
+series out in its legend; a drag zooms in time (kept while the data scrolls), a
+double-click zooms back out.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import viser
 
-from rwp_twin.dashboard.axes import PADDING_PX, AxisLayout, updated_layout, x_axis
+from rwp_twin.control.layout import MODE_NAMES
+from rwp_twin.dashboard.axes import (
+    GAP_PX,
+    PADDING_PX,
+    SLACK_PX,
+    TICK_PX,
+    AxisLayout,
+    label_width,
+    updated_layout,
+    x_axis,
+)
+from rwp_twin.dashboard.scope import History
 from rwp_twin.dashboard.telemetry import (
     TelemetryWindow,
     bucket_max,
@@ -67,6 +82,8 @@ class Chart:
     """Smallest y range shown [chart unit]: a flat series is drawn centred in it."""
     right_axis: str | None = None
     """Label of a second y axis (scale 'right') if any curve uses it; it counts (whole steps)."""
+    right_names: tuple[str, ...] = ()
+    """Tick labels of the right axis at 0, 1, 2 … (the controller's modes), if it names them."""
 
 
 def _channel(name: str, factor: float = 1.0) -> Callable[..., np.ndarray]:
@@ -161,9 +178,12 @@ def _energy_charts(optional: frozenset[str]) -> tuple[Chart, ...]:
         (Curve("mode", _GREY, _channel("controller_mode"), scale="right"),)
         if "controller_mode" in optional else ()
     )
+    # The modes are named on the right axis's ticks, horizontally: a rotated axis label
+    # listing them ran past the chart's height and was cut.
     return (Chart("energy", "pendulum energy E/J [rad²/s²] and controller mode", (
         Curve("E", _BLUE, _channel("energy")), *modes,
-    ), min_span=1.0, right_axis="mode: 0 idle 1 swing-up 2 catch 3 balance" if modes else None),)
+    ), min_span=1.0, right_axis="mode" if modes else None,
+        right_names=MODE_NAMES if modes else ()),)
 
 
 def _series(chart: Chart) -> tuple[dict, ...]:
@@ -198,15 +218,24 @@ def chart_layout(chart: Chart, ys: tuple[np.ndarray, ...],
 
     left = updated_layout(previous.left if previous else None, gathered("y"), chart.min_span)
     right = None
-    if chart.right_axis is not None:
+    if chart.right_names:
+        right = named_layout(chart.right_names)
+    elif chart.right_axis is not None:
         right = updated_layout(previous.right if previous else None, gathered("right"),
                                RIGHT_MIN_SPAN, integer=True)
     return ChartLayout(left, right)
 
 
+def named_layout(names: tuple[str, ...]) -> AxisLayout:
+    """A fixed axis with ``names`` at 0, 1, 2 …, a quarter step of room at each end."""
+    splits = tuple(float(k) for k in range(len(names)))
+    size = math.ceil(max(label_width(n) for n in names) + TICK_PX + GAP_PX + SLACK_PX)
+    return AxisLayout(-0.25, len(names) - 0.75, splits, tuple(names), float(size))
+
+
 def uplot_axes(chart: Chart, layout: ChartLayout) -> tuple[dict, ...]:
     """uPlot ``axes``: the labelled time axis, then the y axes sized to their labels."""
-    axes: list[dict] = [x_axis(WINDOW_SECONDS), layout.left.axis(scale="y")]
+    axes: list[dict] = [x_axis(), layout.left.axis(scale="y")]
     if layout.right is not None:
         axes.append(layout.right.axis(scale="right", side=1, label=chart.right_axis,
                                       labelSize=18, grid={"show": False}))
@@ -214,8 +243,18 @@ def uplot_axes(chart: Chart, layout: ChartLayout) -> tuple[dict, ...]:
 
 
 def uplot_scales(layout: ChartLayout) -> dict:
-    """uPlot ``scales``: the fixed window, and each y scale locked to its layout's range."""
-    scales: dict = {"x": {"time": False, "range": (-WINDOW_SECONDS, 0.0)},
+    """uPlot ``scales``: x following the data, each y scale locked to its layout's range.
+
+    Why x is not a fixed range: uplot-react (inside viser's client) resizes a chart with
+    ``setSize`` and then, for the data that arrives in the same render, calls
+    ``redraw()``, which clears uPlot's "recompute the axes" flag that ``setSize`` had set.
+    A live chart gets data 30 times a second, so a chart created at width 0 (every chart
+    is, before its panel is measured) or resized (a tab switch, a narrower panel) kept
+    axes computed for the old size: no tick labels, or labels piled on each other. uPlot
+    recomputes the axes whenever a scale's range changes; an x range that follows the
+    data changes with every new sample, so the next frame puts the axes right.
+    """
+    scales: dict = {"x": {"time": False},
                     "y": {"auto": False, "range": (layout.left.low, layout.left.high)}}
     if layout.right is not None:
         scales["right"] = {"auto": False, "range": (layout.right.low, layout.right.high)}
@@ -231,6 +270,12 @@ class LivePlots:
         self._handles: dict[str, viser.GuiUplotHandle] = {}
         self._charts: tuple[Chart, ...] = ()
         self._layouts: dict[str, ChartLayout] = {}
+        self.window_seconds = WINDOW_SECONDS
+        """Length of the window shown [s] (the Scope folder sets 10, 30 or 60)."""
+        self.frozen = False
+        """Whether updates are held (the Scope folder's *freeze plots*)."""
+        self.history = History()
+        self._shown: dict[str, tuple[str, tuple[str, ...], tuple[np.ndarray, ...]]] = {}
         # The charts go into the container current at construction (a tab, a folder).
         self._container = gui.add_folder(None, order=order)
         self.configure(frozenset(SIMULATED_CHANNELS))
@@ -246,6 +291,19 @@ class LivePlots:
         return dict(self._handles)
 
     @property
+    def shown(self) -> dict[str, tuple[str, tuple[str, ...], tuple[np.ndarray, ...]]]:
+        """Chart key → (title, series labels, (x, y1 …)) as last pushed (the export)."""
+        return dict(self._shown)
+
+    def set_frozen(self, frozen: bool) -> None:
+        """Hold (True) or resume the updates."""
+        self.frozen = bool(frozen)
+
+    def set_window(self, seconds: float) -> None:
+        """Show the last ``seconds`` (at most the history's length)."""
+        self.window_seconds = min(float(seconds), self.history.seconds)
+
+    @property
     def layouts(self) -> dict[str, ChartLayout]:
         """Chart key → the axes last sent."""
         return dict(self._layouts)
@@ -256,6 +314,7 @@ class LivePlots:
             handle.remove()
         self._handles.clear()
         self._layouts.clear()
+        self._shown.clear()
         self._optional = optional
         self._charts = charts(optional)
         empty = np.zeros(2)
@@ -269,23 +328,29 @@ class LivePlots:
                     title=chart.title,
                     scales=uplot_scales(layout),
                     axes=uplot_axes(chart, layout),
-                    # Live legend values would change on hover only; labels are what matter.
-                    legend={"live": False},
+                    # Hovering reads every series out in the legend (a scope's cursor).
+                    legend={"live": True},
                     aspect=2.8,
                     padding=PADDING_PX,
                     order=self._order + k,
                 )
 
     def update(self, window: TelemetryWindow, wheel_speed_per_bias: float) -> None:
-        """Push the newest :data:`WINDOW_SECONDS` of ``window``.
+        """Push the newest :attr:`window_seconds` of ``window`` (longer: of the history),
+        unless frozen.
 
         ``wheel_speed_per_bias`` is −k1/k3 of the gains in use [(rad/s)/rad].
         """
         if len(window) < 2:
             return
+        self.history.add(window)  # frozen too: a thaw to 60 s shows the last 60 s
+        if self.frozen:
+            return
         if window.optional_channels != self._optional:
             self.configure(window.optional_channels)
-        recent = window.since(window.t[-1] - WINDOW_SECONDS)
+        if self.window_seconds > WINDOW_SECONDS:
+            window = self.history.window() or window
+        recent = window.since(window.t[-1] - self.window_seconds)
         indices = decimation_indices(recent.tick, MAX_POINTS)
         x = recent.t[indices] - recent.t[-1]
         for chart in self._charts:
@@ -299,6 +364,8 @@ class LivePlots:
                 handle.scales = uplot_scales(layout)
                 handle.axes = uplot_axes(chart, layout)
             handle.data = (x, *ys)
+            self._shown[chart.key] = (chart.title, tuple(c.label for c in chart.curves),
+                                      (x, *ys))
 
 
 def _drawable(values: np.ndarray) -> np.ndarray:

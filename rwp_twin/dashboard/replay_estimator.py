@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import viser
 
-from rwp_twin.dashboard.axes import PADDING_PX, format_tick, layout_for, nice_step
+from rwp_twin.dashboard.axes import PADDING_PX, layout_for, time_axis_from_zero
 from rwp_twin.dashboard.identify_panel import SHIPPED_LOGS
 from rwp_twin.dashboard.inputs import Guard, StatusLine
 from rwp_twin.dashboard.telemetry import decimation_indices
@@ -100,10 +100,7 @@ def read_and_estimate(path: str | None, log: Log | None, params: Params, name: s
 
 
 def _x_axis(end: float) -> dict[str, Any]:
-    step = nice_step(end, 6)
-    splits = [float(v) for v in np.arange(0.0, end + step / 2, step)]
-    return {"splits": splits, "values": [format_tick(v, 0) for v in splits],
-            "label": "t [s]", "labelSize": 18}
+    return time_axis_from_zero(end)  # round steps: 2.5 s steps read "0 2 5 8 10"
 
 
 def _rms(value: float | None, unit: str) -> str:
