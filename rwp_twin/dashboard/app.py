@@ -32,6 +32,7 @@ from rwp_twin.dashboard.publisher import Feed, Publisher
 from rwp_twin.dashboard.region_map import RegionMapPanel
 from rwp_twin.dashboard.replay import Loader, ReplayPanel
 from rwp_twin.dashboard.replay_estimator import ReplayEstimator
+from rwp_twin.dashboard.rig_picker import RigPicker, SwitchRig
 from rwp_twin.dashboard.scene import TwinGeometry, TwinScene, place_camera
 from rwp_twin.dashboard.scope import ScopeControls, configuration_command
 from rwp_twin.dashboard.session import Session
@@ -72,6 +73,7 @@ class Dashboard:
         opening_tilt: float | None = None,
         use_params: UseParams | None = None,
         loop_request: Callable[[], LoopRequest] | None = None,
+        switch_rig: SwitchRig | None = None,
     ) -> None:
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner regardless
             self.server = viser.ViserServer(host=host, port=port, label="rwp-twin",
@@ -90,6 +92,7 @@ class Dashboard:
         self.publisher: Publisher | None = None
         self._use_params = use_params
         self._loop_request = loop_request
+        self._switch_rig = switch_rig
         self.identify_state = IdentifyState()
         """What the Identify folder fitted and used (kept across the rebuild after a restart)."""
         self._build(link)
@@ -106,6 +109,9 @@ class Dashboard:
         gui.main_panel.dock_right()
         self.panels = Panels(gui, self.session, self._switch, self._switch_preset,
                              notify_all=self._notify_estop)
+        with self.panels.folders["plant"]:  # under the backend dropdown
+            self.rig_picker = RigPicker(gui, self._switch_rig, getattr(link, "rig_file", None),
+                                        order=self.panels.inputs["backend"].order + 0.01)
         self.identify = IdentifyPanel(gui, self.session, self.identify_state, self._recordings,
                                       self._use_params)
         self.monitor = FitMonitor(self._monitor_model())
@@ -302,6 +308,20 @@ class BackendSwitcher:
         return (f"restarting the simulated plant on the parameters {label}: a1 = "
                 f"{params.a1:.5g}, b1 = {params.b1:.5g}, b2 = {params.b2:.5g}…")
 
+    def switch_rig(self, rig: str) -> str:
+        """Restart the loop this dashboard started on the CAN backend with the rig file
+        ``rig`` (a path or a shipped name), read and checked before the loop is touched."""
+        dashboard = self.dashboard
+        assert dashboard is not None
+        if getattr(dashboard.link, "process", None) is None:
+            raise UserError(f"rig {rig}: this dashboard attached to a running loop; stop it "
+                            f"and start `rwp-twin serve --rig {rig}`")
+        request = dataclasses.replace(self.request, rig=Path(rig))
+        loop_spec(request, "can")  # a rig file that does not load fails here: loop untouched
+        self.request = request
+        threading.Thread(target=self._switch, args=(dashboard, "can"), daemon=True).start()
+        return f"switching to the CAN rig {rig}…"
+
     def _switch(self, dashboard: Dashboard, backend: str) -> None:
         """Stop the old loop (zero current), start the new one; fall back if it fails."""
         previous = dashboard.link.backend
@@ -341,6 +361,7 @@ def serve(request: LoopRequest, *, host: str = "127.0.0.1", port: int = 8080,
                               switch_preset=switcher.switch_preset,
                               use_params=switcher.switch_params,
                               loop_request=lambda: switcher.request,
+                              switch_rig=switcher.switch_rig,
                               opening_tilt=OPENING_TILT if owned_sim else None)
     except BaseException:
         if keep_loop:

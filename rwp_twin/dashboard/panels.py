@@ -119,6 +119,8 @@ class Panels:
         self._switch_backend = switch_backend
         self._switch_preset = switch_preset or _no_preset_switch
         self.guards: dict[str, Guard] = {}
+        self.folders: dict[str, Any] = {}
+        """Folder handles by key (another module adds its rows to one: the rig picker)."""
         self._lock = threading.RLock()
         self.inputs: dict[str, Any] = {}
         """Input handles by a stable key (tests and the browser test use these)."""
@@ -138,6 +140,7 @@ class Panels:
         with folder:
             guard = Guard(StatusLine(self.gui, order=1000.0), self._lock)
         self.guards[key] = guard
+        self.folders[key] = folder
         return folder, guard
 
     def _bind(self, guard: Guard, key: str, handle: Any, accept: Callable[[Any], str]) -> None:
