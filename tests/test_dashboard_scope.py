@@ -90,3 +90,22 @@ def test_the_rig_list_is_the_shipped_rigs_then_a_folders_files(tmp_path):
     assert rig_choices(None) == tuple(rig_names())
     assert rig_choices(tmp_path) == (*rig_names(), str(tmp_path / "a.toml"),
                                      str(tmp_path / "b.toml"))
+
+
+def test_a_rig_file_that_does_not_load_is_refused_before_the_loop_is_touched(tmp_path):
+    from types import SimpleNamespace
+
+    from rwp_twin.dashboard.app import BackendSwitcher
+    from rwp_twin.dashboard.launch import LoopRequest
+    from rwp_twin.errors import UserError
+
+    bad = tmp_path / "broken.toml"
+    bad.write_text("[drive\nfamily = 3\n", encoding="utf-8")
+    request = LoopRequest(name="x", params=rig())
+    switcher = BackendSwitcher(request)
+    # A dashboard whose loop it owns (a process); any touch of the loop would need more.
+    switcher.dashboard = SimpleNamespace(link=SimpleNamespace(process=object(), backend="sim"))
+    with pytest.raises(UserError, match=r"broken\.toml") as refused:
+        switcher.switch_rig(str(bad))
+    assert "\n" not in str(refused.value)
+    assert switcher.request is request  # nothing changed: the loop keeps running as it was
