@@ -42,7 +42,9 @@ from rwp_twin.dashboard.publisher import Feed, Publisher
 from rwp_twin.dashboard.region_map import RegionMapPanel
 from rwp_twin.dashboard.replay import Loader, ReplayPanel
 from rwp_twin.dashboard.replay_estimator import ReplayEstimator
+from rwp_twin.dashboard.rig_picker import RigPicker, SwitchRig
 from rwp_twin.dashboard.scene import TwinGeometry, TwinScene, place_camera
+from rwp_twin.dashboard.scope import ScopeControls, configuration_command
 from rwp_twin.dashboard.session import Session
 from rwp_twin.dashboard.telemetry import TelemetryWindow
 from rwp_twin.dashboard.worker import CancelledError, ensure_fork_server
@@ -82,6 +84,8 @@ class Dashboard:
         switch_preset: BackendSwitch | None = None,
         opening_tilt: float | None = None,
         use_params: UseParams | None = None,
+        loop_request: Callable[[], LoopRequest] | None = None,
+        switch_rig: SwitchRig | None = None,
     ) -> None:
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner regardless
             self.server = viser.ViserServer(host=host, port=port, label="rwp-twin",
@@ -99,6 +103,8 @@ class Dashboard:
         self._lock = threading.RLock()
         self.publisher: Publisher | None = None
         self._use_params = use_params
+        self._loop_request = loop_request
+        self._switch_rig = switch_rig
         self.identify_state = IdentifyState()
         """What the Identify folder fitted and used (kept across the rebuild after a restart)."""
         self.alarm = ""
@@ -119,6 +125,9 @@ class Dashboard:
         self.health = HealthView(gui)  # first: the top of the panel, above every folder
         self.panels = Panels(gui, self.session, self._switch, self._switch_preset,
                              notify_all=self._notify_estop)
+        with self.panels.folders["plant"]:  # under the backend dropdown
+            self.rig_picker = RigPicker(gui, self._switch_rig, getattr(link, "rig_file", None),
+                                        order=self.panels.inputs["backend"].order + 0.01)
         self.identify = IdentifyPanel(gui, self.session, self.identify_state, self._recordings,
                                       self._use_params)
         self.monitor = FitMonitor(self._monitor_model())
@@ -128,6 +137,7 @@ class Dashboard:
         plots_panel = gui.add_panel()
         with plots_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
             self.plots = LivePlots(gui)
+            self.scope = ScopeControls(gui, self.plots, self._command_line)
         with plots_panel.add_tab("Model fit", viser.Icon.CHART_DOTS):
             self.monitor_plot = FitMonitorPlot(gui, self.monitor)
         with plots_panel.add_tab("Replay", viser.Icon.PLAYER_PLAY):
@@ -136,6 +146,7 @@ class Dashboard:
                                                     self._replayed_path)
         plots_panel.dock_left()
         plots_panel.set_width(PLOTS_WIDTH)
+        self.plots_panel = plots_panel
         self.publisher = Publisher(
             self.server, self.scene, self.plots, self._feed,
             geometry=lambda: TwinGeometry.from_params(self.session.params),
@@ -166,6 +177,18 @@ class Dashboard:
             self.monitor.set_model(model)
         if self.monitor.update(window) or self.monitor.paused:
             self.monitor_plot.update(float(window.t[-1]))
+
+    def _command_line(self) -> tuple[str, str]:
+        """The ``rwp-twin serve`` line of this loop and a note (Scope folder's *copy as
+        command*)."""
+        request = self._loop_request() if self._loop_request is not None else None
+        line, written = configuration_command(
+            self.link.backend, None if request is None else request.rig, self.session.params,
+            request.name if request is not None
+            else str(getattr(getattr(self.link, "client", None), "name", "default")),
+            1.0 / self.link.dt, Path.cwd())
+        note = "" if written is None else f"the parameters are no preset's: written to {written}"
+        return line, note
 
     def _replayed_path(self) -> str | None:
         replay = self.replay.replay
@@ -372,6 +395,20 @@ class BackendSwitcher:
         return (f"restarting the simulated plant on the parameters {label}: a1 = "
                 f"{params.a1:.5g}, b1 = {params.b1:.5g}, b2 = {params.b2:.5g}{kept}…")
 
+    def switch_rig(self, rig: str) -> str:
+        """Restart the loop this dashboard started on the CAN backend with the rig file
+        ``rig`` (a path or a shipped name), read and checked before the loop is touched."""
+        dashboard = self.dashboard
+        assert dashboard is not None
+        if getattr(dashboard.link, "process", None) is None:
+            raise UserError(f"rig {rig}: this dashboard attached to a running loop; stop it "
+                            f"and start `rwp-twin serve --rig {rig}`")
+        request = dataclasses.replace(self.request, rig=Path(rig))
+        loop_spec(request, "can")  # a rig file that does not load fails here: loop untouched
+        self.request = request
+        threading.Thread(target=self._switch, args=(dashboard, "can"), daemon=True).start()
+        return f"switching to the CAN rig {rig}…"
+
     def _switch(self, dashboard: Dashboard, backend: str,
                 tunables: Tunables | None = None) -> None:
         """Stop the old loop (zero current), start the new one; fall back if it fails.
@@ -450,6 +487,8 @@ def serve(request: LoopRequest, *, host: str = "127.0.0.1", port: int = 8080,
                               load_recording=load_recording,
                               switch_preset=switcher.switch_preset,
                               use_params=switcher.switch_params,
+                              loop_request=lambda: switcher.request,
+                              switch_rig=switcher.switch_rig,
                               opening_tilt=OPENING_TILT if owned_sim else None)
     except BaseException:
         if keep_loop:
