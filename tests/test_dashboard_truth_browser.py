@@ -93,7 +93,9 @@ def _click(page, handle) -> None:
 
 def _type(page, handle, text: str, index: int = 0) -> None:
     """Type ``text`` into the ``index``-th text box of the input ``handle`` and leave it."""
-    box = page.locator(f"[id='{handle._impl.uuid}'] input:not([type=hidden])").nth(index)
+    # A text field's id is its <input>'s own; a number field's is a wrapper around it.
+    uuid = handle._impl.uuid
+    box = page.locator(f"input[id='{uuid}'], [id='{uuid}'] input:not([type=hidden])").nth(index)
     box.wait_for(timeout=60_000)
     box.evaluate("e => e.scrollIntoView({block: 'center'})")
     box.fill(text, timeout=60_000)
@@ -123,7 +125,7 @@ def test_a_csv_log_in_the_replay_tab_ends_in_a_rejection_that_stays(dashboard, b
     "loading chirp-a.csv…" the click reported, is what the page shows, and it stays."""
     page = browser_page
     _open(page, dashboard)
-    _press(page, page.get_by_role("tab", name="Replay").first)
+    _press(page, page.get_by_text("Replay", exact=True).first)
     replay = dashboard.replay
     _type(page, replay.path, CHIRP)
     _wait(page, lambda: replay.path.value == CHIRP, 30, "the typed path to reach the server")
