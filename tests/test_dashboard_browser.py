@@ -237,8 +237,7 @@ def test_tick_labels_keep_their_sign_and_fit_their_axes_after_a_kick(dashboard,
 
 def test_every_live_chart_has_tick_labels_after_a_kick(dashboard, browser_page):
     """Was a strict xfail: a chart whose axes never changed after it was created at width 0
-    kept no tick labels (plots.uplot_scales explains why; test_dashboard_scope_browser.py
-    checks every event that resizes a chart)."""
+    kept no tick labels (plots.uplot_scales explains why)."""
     _kicked_charts(browser_page, dashboard, every_live_chart_labelled=True)
 
 

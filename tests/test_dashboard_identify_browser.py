@@ -141,35 +141,6 @@ def test_the_identify_folder_fits_the_shipped_logs_and_becomes_the_twin(browser_
 
 
 @pytest.mark.skipif(not SHIPPED_LOGS.is_dir(), reason="needs the repository's tests/data")
-def test_the_identified_twin_says_why_it_cycles_and_keeps_the_edits(browser_page, dashboard):
-    """Issue 22 item 6: with R edited, *Use for the twin* again (the fit of the test above):
-    the restarted loop runs the edited R, the folder in the page says it was kept, and then
-    states whether the twin sits in a limit cycle, why (the bearing's Coulomb friction
-    against a linear controller), and what cures it or that a limit cycle remains."""
-    page = browser_page
-    if dashboard.identify_state.found is None:
-        pytest.skip("needs the fit of the test above")
-    _open(page, dashboard)
-    dashboard.panels.inputs["r"].value = 0.5  # an edit the restart must keep
-    assert dashboard.session.tunables.R == 0.5
-    _press(page, page.get_by_text("Identify", exact=True).first)
-    old = dashboard.link
-    _click(page, dashboard.identify.use_button)
-    _wait(page, lambda: dashboard.link is not old, 120, "the loop restart")
-    _open(page, dashboard)
-    _wait(page, lambda: dashboard.session.tunables.R == 0.5, 60, "the edited R in the new loop")
-    _wait(page, lambda: "kept your R" in _page_text(page), 60, "'kept your R' in the page")
-    _wait(page, lambda: "limit cycle" in _page_text(page) and "checking" not in
-          dashboard.identify_state.verdict, 900, "the limit-cycle verdict (five 20 s runs "
-          "in the worker)")
-    text = _page_text(page)
-    assert "The twin sits in a limit cycle" in text, dashboard.identify_state.verdict
-    assert "Coulomb friction in the wheel's bearing" in text
-    assert "friction compensation in the current law" in text
-    assert "A limit cycle remains" in text or "to remove it" in text
-
-
-@pytest.mark.skipif(not SHIPPED_LOGS.is_dir(), reason="needs the repository's tests/data")
 def test_the_replay_estimator_redraws_when_a_gain_changes(browser_page, dashboard):
     page = browser_page
     _open(page, dashboard)

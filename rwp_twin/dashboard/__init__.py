@@ -8,7 +8,12 @@ Modules: :mod:`.scene` (the 3D twin), :mod:`.panels` with :mod:`.inputs` and
 :mod:`.publisher` (the 30 Hz publishing thread), :mod:`.region_map` (the live
 catching region), :mod:`.fit_monitor` (the Model fit tab's shadow model),
 :mod:`.identify_panel` (the Identify folder), :mod:`.replay` with
-:mod:`.replay_estimator` (the Replay tab), :mod:`.worker` (heavy work in a process
+:mod:`.replay_estimator` (the Replay tab), :mod:`.scope` (freeze, window, export, copy
+as command), :mod:`.rig_picker` (switching rigs without a restart), :mod:`.health` (the
+badge and the problem banner), :mod:`.angles` (angles wrapped for people),
+:mod:`.readouts` (poles, settling time, the tilt budget), :mod:`.carry` (what *Use for
+the twin* keeps of the user's edits), :mod:`.limit_cycle` (whether the identified twin
+cycles, and why), :mod:`.worker` (heavy work in a process
 of its own), :mod:`.estop` (E-STOP apart from every other input), :mod:`.link` and
 :mod:`.runtime_link` (the loop as the dashboard sees it), :mod:`.launch` (finding or
 starting the loop process), :mod:`.access` (the per-launch secret in the address)

@@ -495,6 +495,7 @@ class Panels:
         }
         for (folder, key), value in values.items():
             self.guards[folder].set(self.inputs[key], value)
+        self._show_gain_inputs()  # Q, R, K and the gain mode (Reset to preset changes them)
         self._refresh_derived()
 
     # --- status -----------------------------------------------------------------------------

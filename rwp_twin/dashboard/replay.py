@@ -212,6 +212,7 @@ class ReplayPanel:
 
     def start_load(self, path: str) -> str:
         """Load ``path`` on a thread of its own; the outcome appears in the status line."""
+        _refuse_csv(path)  # at once, whatever loader there is: a CSV is never a recording
         if self._loader is None:
             raise UserError("replay: no recording loader is available")
         with self._loads_lock:
@@ -274,14 +275,9 @@ class ReplayPanel:
                 "(a FIFO or a hung network path?); gave up")
 
     def _read(self, path: str) -> Recording:
+        _refuse_csv(path)
         if self._loader is None:
             raise UserError("replay: no recording loader is available")
-        if path.lower().endswith(".csv") and Path(path).is_file():
-            # A log of the authors' (tests/data/rig-2018) is a CSV, not a recording folder:
-            # say where such a log is used instead of only that a meta.json is missing.
-            raise UserError(f"replay: {path} is a CSV log, not a recording folder (what "
-                            "`--record DIR` writes); run an estimator over it with "
-                            "'Run estimator on log' below, or fit it in the Identify folder")
         return self._loader(path)
 
     def _show(self, path: str, recording: Recording) -> str:
@@ -370,3 +366,12 @@ class ReplayPanel:
         if replay.clock.playing and wall - self._last_slider >= 1.0 / SLIDER_UPDATES_PER_SECOND:
             self._last_slider = wall
             self.guard.set(self.time, round(replay.clock.now(), 3))
+
+
+def _refuse_csv(path: str) -> None:
+    """A log of the authors' (tests/data/rig-2018) is a CSV, not a recording folder: say
+    where such a log is used instead of only that a meta.json is missing."""
+    if path.lower().endswith(".csv") and Path(path).is_file():
+        raise UserError(f"replay: {path} is a CSV log, not a recording folder (what "
+                        "`--record DIR` writes); run an estimator over it with "
+                        "'Run estimator on log' below, or fit it in the Identify folder")

@@ -7,6 +7,8 @@
 - :mod:`~rwp_twin.identify.physical`: lumped constants ↔ a docs/design.md §6 parameter set;
 - :mod:`~rwp_twin.identify.validate`: open-loop prediction of held-out logs;
 - :mod:`~rwp_twin.identify.crossval`: refits without each log (or kind) and their predictions;
+- :mod:`~rwp_twin.identify.structure`: the candidate model structures (friction terms, lag);
+- :mod:`~rwp_twin.identify.choose`: ``--model auto``, the structure chosen by cross-validation;
 - :mod:`~rwp_twin.identify.uncertainty`: the covariance table, its bootstrap check, plants drawn;
 - :mod:`~rwp_twin.identify.diagnostics`: residual whiteness tests and the friction curves;
 - :mod:`~rwp_twin.identify.plot`: measured against predicted traces;
