@@ -59,7 +59,10 @@ def _read_until(process: subprocess.Popen, marker: bytes, deadline: float) -> by
 @pytest.mark.parametrize("kind", sorted(LONG))
 def test_ctrl_c_stops_long_work_with_the_interrupted_exit(kind):
     command = [sys.executable, "-m", "rwp_twin.cli", *LONG[kind], "--allow-long", "--progress"]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # SIGINT at its default in the child: a suite started in the background by a shell
+    # (CI runners, `make test &`) inherits SIGINT ignored, and the test would measure that.
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               preexec_fn=_default_sigint)
     try:
         started = _read_until(process, b"%", time.monotonic() + STARTUP_DEADLINE)
         assert b"%" in started, f"no progress line within {STARTUP_DEADLINE} s: {started!r}"
@@ -81,3 +84,7 @@ def test_ctrl_c_stops_long_work_with_the_interrupted_exit(kind):
     assert err.decode().strip().splitlines()[-1] == f"rwp-twin {name}: interrupted"
     assert out == b"", "nothing of a result is printed for interrupted work"
     assert b"\n" not in started.split(b"\r")[-1], "progress is one carriage-return line"
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

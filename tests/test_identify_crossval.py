@@ -227,7 +227,10 @@ machine, where the interpreter's teardown alone can take seconds."""
 def test_ctrl_c_during_the_refits_stops_with_the_interrupted_exit():
     command = [sys.executable, "-m", "rwp_twin.cli", "identify", *(str(DATA / n) for n in NAMES),
                "--cross-validate", *MODEL]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # SIGINT at its default in the child: a suite started in the background by a shell
+    # (CI runners, `make test &`) inherits SIGINT ignored, and the test would measure that.
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               preexec_fn=_default_sigint)
     try:
         assert process.stdout is not None
         selector = selectors.DefaultSelector()
@@ -261,3 +264,7 @@ def test_group_without_cross_validate_is_one_line_and_exit_2(capsys):
     assert main(["identify", str(DATA / "chirp-a.csv"), "--group", "kind"]) == 2
     err = capsys.readouterr().err.strip()
     assert err == "rwp-twin identify: error: --group kind: only with --cross-validate"
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
