@@ -98,3 +98,4 @@ def test_both_families_take_the_shared_rig_settings_and_faults_from_one_place() 
         )
         with pytest.raises(ValueError, match=f"bogus: not an option of the {config.family} "):
             config.from_rig(loaded, bogus=1)
+

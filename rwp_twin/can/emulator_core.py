@@ -262,10 +262,12 @@ class EmulatorCore:
         self.hold_when_idle = self.config.hold_when_idle
         self.stats = EmulatorStats()
         self.plant = SimulatedPlant(params, rng_seed=rng_seed, **(plant_options or {}))
-        # Compile the plant's kernels now: compiling at the first step after the
-        # pendulum's release would stall the emulated drives for up to seconds.
+        # Compile the plant's kernels now, the held rotor's spin-down too: compiling at the
+        # first step (0.9 s on a cold cache) would stall the emulated drives' first frames
+        # past a host's listening window (CI: can-check heard nothing in 0.5 s).
         self.plant.advance(0.0, 1e-4)
         self.plant.measure()
+        self._coast_held(1e-4)
         self.plant.reset(theta0=theta0)
         self.armed_at: float | None = None
         """When the drive first made torque [s]."""
