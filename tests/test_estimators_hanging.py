@@ -16,10 +16,12 @@ import pytest
 from plant_harness import settling_time, simulate
 
 from rwp_twin.bench.chatter import run_estimator as replay_motion
+from rwp_twin.control.step import ControlStep
 from rwp_twin.estimators import make_estimator
 from rwp_twin.identify.logs import read_log
 from rwp_twin.identify.offline import run_estimator
 from rwp_twin.params import rig
+from rwp_twin.plant.simulated import SimulatedPlant
 
 DATA = Path(__file__).parent / "data" / "rig-2018"
 BIAS_KINDS = ("homd-bias", "constant-gain", "canonical", "reduced")
@@ -52,3 +54,33 @@ def test_a_known_offset_is_found_hanging(name):
     with np.errstate(all="ignore"):
         estimates = replay_motion(make_estimator(name, rig(), DT), motion, 0, 0, bias=DELTA)
     assert settling_time(DT, estimates[:, 3] - DELTA, 0.01 * DELTA) < 10.0
+
+
+NO_TRUTH = np.zeros(5)
+"""The true state the ``true`` estimator kind alone reads."""
+
+
+@pytest.mark.parametrize("name", ["homd-bias", "constant-gain", "canonical"])
+@pytest.mark.parametrize("theta0", [math.pi, 2.9], ids=["at-rest", "swinging"])
+def test_the_loops_step_disarmed_below_learns_no_bias(name, theta0):
+    # What the real-time loop runs while disarmed (issue 22, item 2): the controller in
+    # balance mode lets the bias be learned, and the loop adds no gate of its own (its
+    # Python gate went once the observers switched gain with sign(cos q)). Before that
+    # fix, homd-bias learned d̂ ≈ π here in a few seconds (θ̂ ≈ 0: a ghost upright).
+    params = rig()
+    plant = SimulatedPlant(params, rng_seed=1)
+    plant.reset(theta0=theta0)
+    step = ControlStep(params, name, dt=1e-3)
+    y_theta, y_wheel, _ = plant.reading()
+    step.reset(y_theta, y_wheel, timestamp=0.0)
+    bias, error = [], []
+    for k in range(1, 8001):
+        plant.advance(0.0, 1e-3)
+        y_theta, y_wheel, _ = plant.reading()
+        step.tick(y_theta, y_wheel, 0.0, NO_TRUTH, timestamp=k * 1e-3)
+        bias.append(step.estimate[3])
+        error.append(math.remainder(step.estimate[0] - y_theta, 2 * math.pi))
+    assert step.mode_name == "balance", "the gate under test is the balance mode's"
+    # Measured: |d̂| ≤ 3e-4 rad, |θ̂ − y| ≤ 2e-4 rad at the end (8 s, the rig's noise).
+    assert np.nanmax(np.abs(bias)) < 0.01, f"{name}: learned a bias hanging disarmed"
+    assert abs(error[-1]) < 0.01, f"{name}: θ̂ does not follow the reading"

@@ -32,7 +32,6 @@ from typing import Any, TextIO
 
 from rwp_twin.control.step import ControlStep
 from rwp_twin.control.swing_up import pendulum_energy
-from rwp_twin.estimators.layout import P_BIAS_FROZEN
 from rwp_twin.params import Params
 from rwp_twin.runtime.backend import Backend, Measurement, SimulationControls
 from rwp_twin.runtime.channel import CommandServer
@@ -46,7 +45,6 @@ from rwp_twin.runtime.runs import LoopRuns
 from rwp_twin.runtime.scheduler import RealtimeStatus, Scheduler
 from rwp_twin.runtime.supervisor import MODE_ARMED, SafetyLimits, Supervisor
 from rwp_twin.runtime.telemetry import TelemetryWriter
-from rwp_twin.runtime.tilt_band import wrap_angle
 from rwp_twin.runtime.tunables import PreparedTunables, Tunables, beyond_limits, tightened_to
 
 
@@ -177,7 +175,6 @@ class LoopEngine:
             request = step.tick(
                 m.theta, m.wheel_angle, applied, m.true_state, timestamp=m.timestamp
             )
-            self._gate_bias(m.theta)
         request = self.mode_band.follow(m, request)
         # Right after a reset the estimate is NaN by design: only a diverged one is a trip.
         estimate = step.estimate if step.estimating else None
@@ -186,23 +183,6 @@ class LoopEngine:
             request, estimate = self.experiment.request(now, m), None
         current = self.supervisor.command(now, m, request, estimate)
         self._write_row(m, request, current, lateness, self._row_clock() - started)
-
-    def _gate_bias(self, theta: float) -> None:
-        """Hold the bias estimate while disarmed with the measured tilt beyond the
-        controller's cut-off (docs/dashboard.md, "Swing-up from hanging").
-
-        The bias observers' model is the upright linearisation: a pendulum hanging at rest
-        (θ = π, disarmed, the controller still in balance mode) looks to them like an
-        upright one read through a bias of π, and d̂ → π in a few seconds, so θ̂ ≈ 0 (a ghost
-        standing upright, and a swing-up that sends no current). Armed, the controller's own
-        mode gate decides (bias learning in balance only); disarmed away from upright the
-        estimate is held, from the next sample on, so θ̂ follows the reading.
-        """
-        est_params = self.step.est_params
-        if est_params.shape[0] <= P_BIAS_FROZEN or self.supervisor.armed:
-            return
-        if abs(wrap_angle(theta)) > self.prepared.controller.tilt_limit:
-            est_params[P_BIAS_FROZEN] = 1.0
 
     def _check_gap(self, interval: float) -> None:
         """Trip after ``max_missed_periods`` periods without a sample, and start the estimator
