@@ -19,13 +19,14 @@ serve: $(BIN)/rwp-twin
 
 # The suite in two steps (docs/testing.md): what does not depend on the machine's timing on
 # two xdist workers, one test file per worker, then the timing-sensitive tests alone. Both
-# steps run; the target fails if either does.
+# steps run; the target fails if either does. Each prints its slowest tests: where the
+# suite's time goes (docs/testing.md).
 test: $(BIN)/rwp-twin
 	$(BIN)/ruff check rwp_twin tests
 	$(BIN)/mypy
 	status=0; \
-	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not serial" || status=$$?; \
-	$(BIN)/python -m pytest -m serial || status=$$?; \
+	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not serial" --durations=15 || status=$$?; \
+	$(BIN)/python -m pytest -m serial --durations=25 || status=$$?; \
 	exit $$status
 
 lint: $(BIN)/rwp-twin
