@@ -4,7 +4,9 @@ Double: max |Δ current| ≤ 1e-9 A over 10 s loops for every estimator kind the
 can run, in balance and in swing-up (balance from a tilt, a kick, a bias, jittered sample
 times, a stale reading; swing-up from hanging, with jitter and bias, after a kick that
 knocks it over, with a stale reading). Float: the loops the C drives itself still
-balance and swing up. The lockstep is shown able to fail: a gain one ulp off is caught.
+balance and swing up, and one float step from the double build's state is within the stated
+bound. The lockstep is shown able to fail: a gain one ulp off is caught (double), a gain a
+thousandth off is caught (float).
 """
 
 from __future__ import annotations
@@ -16,9 +18,9 @@ import numpy as np
 import pytest
 
 from rwp_twin.cli import main
-from rwp_twin.export.c import SOURCE, write_export
+from rwp_twin.export.c import SOURCE, c_number, write_export
 from rwp_twin.export.spec import EXPORTABLE_ESTIMATORS, build_spec
-from rwp_twin.export.verify import DOUBLE_BOUND, verify
+from rwp_twin.export.verify import DOUBLE_BOUND, scenarios_for, verify
 from rwp_twin.params import rig
 
 pytestmark = pytest.mark.skipif(
@@ -82,3 +84,32 @@ def test_export_c_verify_writes_the_json(tmp_path, capsys):
     assert data["max_abs_current_difference"] <= DOUBLE_BOUND
     assert data["estimator"] == "homd" and data["real"] == "double"
     assert "verify homd balance double" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("mode", ["balance", "swing-up"])
+def test_one_float_step_from_the_double_state_is_within_the_stated_bound(mode):
+    report = verify(build_spec(rig(), mode=mode, real="float"), duration=10.0)
+    resynced = _runs(report, "resync")
+    assert set(resynced) == {s.name for s in scenarios_for(mode)}
+    # The double build the float one is set from equals the Python step on the way.
+    assert all(r["max_double_difference"] <= DOUBLE_BOUND for r in resynced.values())
+    # Measured: the worst step is 0.24 of the bound (homd-bias, kick-over; the floor 1e-3 A
+    # and |K3|·ulp(θ_r)/period), so a 2.5-fold margin for other libm's and compilers.
+    assert report["within_bound"] and report["max_float_step_ratio"] <= 1.0, resynced
+    assert report["ok"]
+
+
+def test_a_float_gain_a_thousandth_off_breaks_the_float_bound(tmp_path):
+    spec = build_spec(rig(), mode="balance", real="float")
+    folder = tmp_path / "fw"
+    write_export(spec, folder)
+    k1 = spec.controller.K[0]
+    source = folder / SOURCE
+    text = source.read_text()
+    written = c_number(k1, "float")
+    assert text.count(written) == 1, written
+    # 0.1 % of K1 at the tilt scenario's 0.05 rad: 0.015 A, fifteen times the floor.
+    source.write_text(text.replace(written, c_number(k1 * 1.001, "float")))
+    report = verify(spec, folder, duration=2.0)
+    assert report["max_float_step_ratio"] > 1.0
+    assert not report["within_bound"] and not report["ok"]

@@ -9,6 +9,7 @@ import pytest
 
 from rwp_twin import model as M
 from rwp_twin.control.swing_up import (
+    REST_SPEED,
     SwingUpLaw,
     current_window,
     pendulum_energy,
@@ -58,8 +59,12 @@ def test_current_window_follows_the_back_emf() -> None:
 def test_the_law_pushes_from_rest_and_never_spins_the_wheel_past_its_limit() -> None:
     p = rig()
     law = SwingUpLaw().as_array(p.a1)
-    # At rest at the bottom: the whole window, forward.
+    # At rest at the bottom: the whole window, forward; also for a θ̇ of rounding size
+    # below REST_SPEED, of either sign (a float and a double build pushed opposite ways).
     assert swing_up_current(law, p.a1, p.b2, math.pi, 0.0, 0.0, -5.0, 5.0) == -5.0
+    for tiny in (-0.5 * REST_SPEED, -REST_SPEED, 1e-12):
+        assert swing_up_current(law, p.a1, p.b2, math.pi, tiny, 0.0, -5.0, 5.0) == -5.0
+    assert swing_up_current(law, p.a1, p.b2, math.pi, -2 * REST_SPEED, 0.0, -5.0, 5.0) == 5.0
     # Moving: against the velocity while short of the target energy (I·θ̇ < 0 adds energy).
     assert swing_up_current(law, p.a1, p.b2, math.pi, 3.0, 0.0, -5.0, 5.0) < 0
     assert swing_up_current(law, p.a1, p.b2, math.pi, -3.0, 0.0, -5.0, 5.0) > 0

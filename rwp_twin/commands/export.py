@@ -150,10 +150,15 @@ def run_c(args: argparse.Namespace) -> int:
 def _print_report(report: dict[str, Any]) -> None:
     bound = report["bound"]
     judged = (f"bound {bound:g} A" if bound is not None
-              else "float: judged on the loops it drives")
+              else "float: judged on the loops it drives and on one step, below")
     print(f"verify {report['estimator']} {report['mode']} {report['real']}: "
           f"max |Δ current| {report['max_abs_current_difference']:.3g} A ({judged}) → "
           f"{'ok' if report['ok'] else 'FAILED'}")
+    if report.get("max_float_step_ratio") is not None:
+        print(f"  one float step from the double build's state: max |Δ current| "
+              f"{report['max_float_step_difference']:.3g} A, "
+              f"{report['max_float_step_ratio']:.3g} of the bound "
+              f"({report['float_step_bound']})")
     for run in report["runs"]:
         difference = run["max_abs_current_difference"]
         print(f"  {run['driver']:<6} {run['scenario']:<15} |Δ| {difference:.3g} A"

@@ -36,6 +36,11 @@ from numba import njit
 LAW_GAIN, LAW_TARGET, LAW_START_SPEED, LAW_WHEEL_SOFT, LAW_WHEEL_LIMIT = range(5)
 """Slots of :meth:`SwingUpLaw.as_array`."""
 LAW_SIZE = 5
+REST_SPEED = 1e-4
+"""|θ̇| [rad/s] at or below which the pendulum is at rest for the push from rest, which then
+goes forward. Against the velocity's sign below it, the push's direction would be a few
+rounding errors' sign (a float build and a double build pushed opposite ways from rest,
+docs/firmware.md); a real rig's estimate at rest is noise far above it."""
 
 
 @dataclass(frozen=True)
@@ -140,7 +145,7 @@ def current_for_excess(
     """
     if abs(theta_dot) < law[LAW_START_SPEED] and excess < 0.0:
         # From rest the law gives nothing: push against the velocity (or forward at rest).
-        current = -high if theta_dot >= 0.0 else -low
+        current = -high if theta_dot >= -REST_SPEED else -low
     else:
         current = law[LAW_GAIN] * excess * theta_dot
     # Spinning the wheel further out is scaled down near its limit; braking it never is.

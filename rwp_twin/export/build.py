@@ -147,6 +147,11 @@ class CController:
             getattr(lib, f"rwp_controller_{name}").restype = ctypes.c_int
         lib.rwp_controller_estimate.argtypes = [vp]
         lib.rwp_controller_estimate.restype = ctypes.POINTER(r)
+        lib.rwp_controller_flat_size.restype = ctypes.c_size_t
+        self._flat = np.zeros(int(lib.rwp_controller_flat_size()))
+        flat = ctypes.POINTER(ctypes.c_double)
+        lib.rwp_controller_save.argtypes = [vp, flat]
+        lib.rwp_controller_load.argtypes = [vp, flat]
         self._step = lib.rwp_controller_step_at
         self.init()
 
@@ -161,6 +166,21 @@ class CController:
     def step_at(self, now: float, t: float, theta: float, wheel_angle: float) -> float:
         """One step at loop clock ``now`` [s] on a reading taken at ``t`` [s]; the current [A]."""
         return float(self._step(self._ptr, now, t, theta, wheel_angle))
+
+    def save(self) -> np.ndarray:
+        """The whole state as doubles (the shim's flat order: est, estimate, ctrl, the
+        scalars, the flags); a copy."""
+        self.lib.rwp_controller_save(self._ptr, self._flat.ctypes.data_as(
+            ctypes.POINTER(ctypes.c_double)))
+        return self._flat.copy()
+
+    def load(self, state: np.ndarray) -> None:
+        """Set the whole state from :meth:`save`'s doubles (rounded to this build's real)."""
+        flat = np.ascontiguousarray(state, dtype=float)
+        if flat.shape != self._flat.shape:
+            raise ValueError(f"a state of {self._flat.size} doubles, got {flat.shape}")
+        self.lib.rwp_controller_load(self._ptr, flat.ctypes.data_as(
+            ctypes.POINTER(ctypes.c_double)))
 
     @property
     def mode(self) -> int:

@@ -221,6 +221,7 @@ def render(spec: ExportSpec) -> dict[str, str]:
         "sup_speed_window": c_number(spec.limits.speed_window, "double"),
         "period": c_number(spec.period, "double"),
         "max_missed_periods": c_number(float(spec.max_missed_periods), "double"),
+        "rest_speed": c_number(swing_up.REST_SPEED, real),
     }
     return {
         HEADER: _template(HEADER + ".tmpl").substitute(values),
