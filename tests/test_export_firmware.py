@@ -55,3 +55,27 @@ def test_firmware_folder_must_be_an_export(tmp_path, capsys):
     assert main(["emulate", "--firmware", str(tmp_path), "--duration", "0.1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "no rwp_controller.h" in err and len(err.splitlines()) == 1
+
+
+def test_the_rigs_frames_report_the_firmwares_command_not_the_hosts(tmp_path):
+    # The host only watches (it sends nothing): the Get_Torques frame's target is what the
+    # firmware asks for, in the drive's direction, as a drive running its own loop reports it.
+    out = tmp_path / "fw"
+    assert main(["export", "c", "--preset", "rig", "--out", str(out)]) == 0
+    emulator = OdriveEmulator(rig(), EmulatorConfig(theta0=0.05), rng_seed=0)
+    emulator.firmware = FirmwareStep(out)
+    emulator.start(0.0)
+    now, targets = 0.0, []
+    for _ in range(300):  # 0.3 s of plant time, while the pendulum is caught
+        now += 1e-3
+        emulator.update(now)
+        for frame in emulator.pop_due(now):
+            decoded = emulator.codec.decode(frame)
+            if decoded.name == "Get_Torques" and decoded.node == emulator.config.wheel_node:
+                firmware = emulator.config.wheel_sign * emulator._firmware_current
+                targets.append((decoded.signals["torque_target"],
+                                firmware * emulator.config.torque_constant))
+    assert len(targets) > 10
+    assert any(abs(asked) > 1e-3 for _, asked in targets), "the firmware pushed"
+    for reported, asked in targets:
+        assert reported == pytest.approx(asked, abs=1e-6)

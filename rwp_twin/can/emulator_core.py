@@ -341,6 +341,15 @@ class EmulatorCore:
             self._firmware_due = now
             self.firmware.arm()
 
+    def drive_target(self, host_target: float) -> float:
+        """The current the wheel's drive is asked for [A], drive direction, as its frames
+        report it: the firmware's own command while a firmware runs the loop on the rig (the
+        host only watches, and its setpoints are not what the motor makes), else
+        ``host_target``, what the host's frames set."""
+        if self.firmware is None:
+            return host_target
+        return self.config.wheel_sign * self._firmware_current
+
     def powered(self) -> bool:
         """Whether the drive makes torque now (else the operator may hold the pendulum)."""
         raise NotImplementedError

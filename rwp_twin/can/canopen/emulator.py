@@ -571,6 +571,10 @@ class CanopenEmulator(EmulatorCore):
         if self.csp:
             rated_torque = node.get(0x6076)
             demand = self._torque_demand() if self.drive.torque_on else 0
+            if self.firmware is not None and rated_torque:
+                # The rig's own loop asks for the torque, not the host's frames.
+                demand = _int16(round(self.drive_target(0.0) * cfg.torque_constant * 1e6
+                                      / rated_torque))  # fmt: skip
             node.store(0x6074, 0, demand)
             actual = flowing * cfg.torque_constant * 1e6 / rated_torque if rated_torque else 0
             node.store(0x6077, 0, _int16(round(actual)))

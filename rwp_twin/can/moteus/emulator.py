@@ -272,7 +272,7 @@ class MoteusEmulator(EmulatorCore):
         position, velocity = self._raw(controller)
         wheel = controller is self.wheel
         flowing = self.config.wheel_sign * self.last_current if wheel else 0.0  # drive direction
-        commanded = self._drive_current() if wheel else 0.0
+        commanded = self.drive_target(self._drive_current()) if wheel else 0.0
         k = self.config.torque_constant
         return {
             Register.MODE: controller.mode,

@@ -205,7 +205,10 @@ class OdriveEmulator(EmulatorCore):
 
     def _torques_frame(self, axis: OdriveAxis) -> can.Message:
         velocity = self.config.wheel_sign * self.plant.state[2] / TAU
-        target = axis.torque_setpoint(velocity) if axis is self.wheel else 0.0
+        target = 0.0
+        if axis is self.wheel:
+            k = axis.torque_constant
+            target = self.drive_target(axis.torque_setpoint(velocity) / k) * k if k else 0.0
         flowing = self.config.wheel_sign * self.last_current if axis is self.wheel else 0.0
         return self.codec.encode(
             axis.node,
