@@ -173,10 +173,10 @@ def test_estimate_with_the_accelerometers(tmp_path, capsys):
 def test_simulate_balances_the_rig_on_the_accelerometers(capsys):
     # The target: simulate --pendulum-sensor accelerometers --theta0 0.05 balances
     # the rig preset (the default boards, ideal: the model's ±2 g and 0.0078 g steps).
-    from rwp_twin.sim.accel_runner import simulate_with_accelerometers
+    from rwp_twin.sim.runner import simulate
 
-    trajectory = simulate_with_accelerometers(rig(), estimator="homd-bias", duration=6.0,
-                                              theta0=0.05)
+    trajectory = simulate(rig(), estimator="homd-bias", duration=6.0, theta0=0.05,
+                          pendulum_sensor="accelerometers")
     assert np.max(np.abs(trajectory.theta)) < 0.1
     assert np.max(np.abs(trajectory.theta[trajectory.t > 4.0])) < 0.02
     # The estimator's pendulum measurement was the observer's, not the encoder's reading.

@@ -238,11 +238,7 @@ def run(args: argparse.Namespace) -> int:
             return _monte_carlo(args, params, controller, drawn_from)
         options = {} if args.discretization is None else {"discretization": args.discretization}
         estimator = make_estimator(args.estimator, params, dt, **options)
-        if args.pendulum_sensor == "accelerometers":
-            from rwp_twin.sim.accel_runner import simulate_with_accelerometers as run_loop
-        else:
-            run_loop = simulate
-        trajectory = run_loop(
+        trajectory = simulate(
             params,
             estimator=estimator,
             controller=controller,
@@ -257,6 +253,7 @@ def run(args: argparse.Namespace) -> int:
             delay_samples=args.delay or 0,
             coulomb_pendulum=args.coulomb_pendulum,
             coulomb_wheel=args.coulomb_wheel,
+            pendulum_sensor=args.pendulum_sensor,
         )
     metrics = loop_metrics(trajectory)
     gains = np.asarray(controller.K, dtype=float)

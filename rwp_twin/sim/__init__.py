@@ -4,7 +4,8 @@ The fused runner (:mod:`~rwp_twin.sim.runner`), the parallel batch
 (:mod:`~rwp_twin.sim.batch`), the metrics (:mod:`~rwp_twin.sim.metrics`), the
 catching region's proved early stop the batch calls (:mod:`~rwp_twin.sim.stop_rule`)
 and the swing-up trials (:mod:`~rwp_twin.sim.trials`). Docs: docs/simulation.md. The
-runner with the pendulum on the accelerometers: :mod:`~rwp_twin.sim.accel_runner`.
+pendulum on the accelerometers: ``pendulum_sensor="accelerometers"`` of the runner and the
+batch (:mod:`rwp_twin.control.pendulum_sensor`).
 """
 
 from __future__ import annotations

@@ -25,6 +25,17 @@ from numba import njit
 
 from rwp_twin.control.layout import CS_BALANCE_START, CS_MODE, CS_TIME, MODE_NAMES
 from rwp_twin.control.lqr import ControllerBlock, ControllerConfig
+from rwp_twin.control.pendulum_sensor import (
+    SensorBlock,
+    angle_from_python,
+    encoder_block,
+    pendulum_angle,
+    restart_from_python,
+    sample_from_python,
+    sensor_block,
+    sensor_name,
+    sensor_sample,
+)
 from rwp_twin.control.step import ControlStep, EstimatorLike, Sample, control_tick
 from rwp_twin.estimators import EstimatorBlock
 from rwp_twin.params import Params
@@ -72,6 +83,7 @@ def run_steps(
     applied: float,
     kicks: Kicks,
     rec: Records,
+    sensor: SensorBlock,
 ) -> tuple[float, float]:
     """Run ``len(intervals)`` samples in place.
 
@@ -82,6 +94,8 @@ def run_steps(
     not). Each reading carries the simulated time it was taken, and the
     estimator integrates the time since the reading it last used
     (``last_reading_time`` [s] at the start; a reading not newer is held).
+    The pendulum angle is ``sensor``'s (:mod:`rwp_twin.control.pendulum_sensor`: the
+    encoder's reading, or the accelerometer observer's); the measurement recorded is it.
     """
     next_kick = 0
     last_time = last_reading_time
@@ -91,18 +105,20 @@ def run_steps(
             next_kick += 1
         rec.time[k] = plant.clock[0]
         rec.state[k, :] = plant.state
-        y_theta, y_wheel, taken = read_sensors(plant)
-        rec.measurement[k, 0] = y_theta
-        rec.measurement[k, 1] = y_wheel
+        y_encoder, y_wheel, taken = read_sensors(plant)
         since = taken - last_time
         if since > 0.0:
             last_time = taken
+        y_theta = pendulum_angle(sensor, y_encoder, applied, since)
+        rec.measurement[k, 0] = y_theta
+        rec.measurement[k, 1] = y_wheel
         sample = Sample(y_theta, y_wheel, applied, since)
         command = control_tick(est, ctrl, sample, plant.state, estimate)
         rec.estimate[k, :] = estimate
         rec.command[k] = command
         rec.mode[k] = ctrl.state[CS_MODE]
         applied = advance_and_sense(plant, command, intervals[k])
+        sensor_sample(sensor, plant)
         rec.current[k] = applied
     return applied, last_time
 
@@ -176,16 +192,30 @@ class Trajectory:
 
 
 class ClosedLoop:
-    """A :class:`SimulatedPlant` under a :class:`ControlStep`, run headless."""
+    """A :class:`SimulatedPlant` under a :class:`ControlStep`, run headless.
 
-    def __init__(self, plant: SimulatedPlant, step: ControlStep) -> None:
+    ``sensor`` measures the pendulum (:func:`rwp_twin.control.pendulum_sensor.sensor_block`;
+    default the plant's encoder): with the accelerometers, the plant's boards are read after
+    each step and the observer's sensed tilt is the estimator's pendulum angle.
+    """
+
+    def __init__(self, plant: SimulatedPlant, step: ControlStep,
+                 sensor: SensorBlock | None = None) -> None:
         self.plant = plant
         self.step = step
+        self.sensor = encoder_block() if sensor is None else sensor
+
+    @property
+    def pendulum_sensor(self) -> str:
+        """"encoder" or "accelerometers"."""
+        return sensor_name(self.sensor)
 
     def reset(self, **initial: float) -> None:
-        """Reset the plant (keywords of :meth:`SimulatedPlant.reset`), then the estimator."""
+        """Reset the plant (keywords of :meth:`SimulatedPlant.reset`), the pendulum sensor,
+        then the estimator."""
         self.plant.reset(**initial)
-        y_theta, y_wheel, taken = self.plant.reading()
+        y_encoder, y_wheel, taken = self.plant.reading()
+        y_theta = restart_from_python(*self.sensor, *self.plant.block(), y_encoder)
         self.step.reset(y_theta, y_wheel, timestamp=taken)
 
     def tick(self, dt: float | None = None) -> float:
@@ -193,10 +223,13 @@ class ClosedLoop:
 
         The plant then holds it for ``dt`` [s] (default: the step's nominal period).
         """
-        y_theta, y_wheel, taken = self.plant.reading()
+        y_encoder, y_wheel, taken = self.plant.reading()
         plant, step = self.plant, self.step
+        y_theta = angle_from_python(*self.sensor, y_encoder, plant.applied_current,
+                                    step.interval(taken))
         command = step.tick(y_theta, y_wheel, plant.applied_current, plant.state, timestamp=taken)
         plant.advance(command, step.dt if dt is None else dt)
+        sample_from_python(*self.sensor, *plant.block())
         return command
 
     def run(
@@ -231,6 +264,7 @@ class ClosedLoop:
             plant.applied_current,
             _kick_schedule(kicks, times, spacing),
             rec,
+            self.sensor,
         )
         step.last_time = last_time
         # The controller's clock runs on the readings' stamps: map it onto the run's.
@@ -306,6 +340,8 @@ def simulate(
     kicks: Sequence[tuple[float, float]] = (),
     jitter: float = 0.0,
     jitter_seed: int | None = 0,
+    pendulum_sensor: str = "encoder",
+    observer_options: dict[str, float] | None = None,
     **plant_options: Any,
 ) -> Trajectory:
     """One closed-loop run of ``duration`` seconds at ``rate`` Hz from the given initial state.
@@ -315,6 +351,10 @@ def simulate(
     ``current_lag``, ``coulomb_pendulum``, ``delay_samples``, ...). ``jitter``
     spaces the samples unevenly (:func:`sample_intervals`, seeded by
     ``jitter_seed``); the estimator integrates the actual spacing.
+    ``pendulum_sensor`` "accelerometers" measures the pendulum with ``params``'
+    ``[accelerometers]`` (or the default boards) through the model-based observer
+    (``observer_options``: :data:`rwp_twin.estimators.accel_observer.DEFAULTS`), reset as at
+    rest on the first reading (start near an equilibrium; docs/accelerometers.md).
     """
     if not (math.isfinite(rate) and rate > 0):
         raise ValueError(f"rate must be finite and > 0, got {rate!r}")
@@ -322,7 +362,8 @@ def simulate(
         raise ValueError(f"duration must be finite and > 0, got {duration!r}")
     dt = 1.0 / rate
     plant = SimulatedPlant(params, **plant_options)
-    loop = ClosedLoop(plant, ControlStep(params, estimator, controller, dt))
+    sensor = sensor_block(params, pendulum_sensor, observer_options)
+    loop = ClosedLoop(plant, ControlStep(params, estimator, controller, dt), sensor)
     loop.reset(theta0=theta0, theta_dot0=theta_dot0, wheel_speed0=wheel_speed0)
     steps = max(1, round(duration * rate))
     return loop.run(steps, kicks, sample_intervals(steps, dt, jitter, jitter_seed))
