@@ -124,6 +124,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"plants drawn per cell with --uncertainty (default {DEFAULT_PLANTS})")
     options.add_seed(parser, default=0, high=options.MAX_SEED,
                      help="seed of the plants drawn with --uncertainty (default 0)")
+    options.add_pendulum_sensor(parser)
     add_long_work_options(parser)
     parser.set_defaults(func=run)
 
@@ -201,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
             result = catching_map(
                 params, theta, theta_dot, wheel_speed=args.wheel_speed,
                 estimator=args.estimator, rate=args.rate, horizon=args.horizon,
-                progress=progress,
+                progress=progress, pendulum_sensor=args.pendulum_sensor,
             )
         else:
             from rwp_twin.region.map import catching_probability
@@ -209,14 +210,14 @@ def run(args: argparse.Namespace) -> int:
             result = catching_probability(
                 params, plants, theta, theta_dot, wheel_speed=args.wheel_speed,
                 estimator=args.estimator, rate=args.rate, horizon=args.horizon,
-                progress=progress,
+                progress=progress, pendulum_sensor=args.pendulum_sensor,
             )
     finally:
         progress.close()
     elapsed = time.perf_counter() - start
     print(f"catching region: {theta.size} x {theta_dot.size} cells (theta x theta_dot), "
           f"wheel at {args.wheel_speed:g} rad/s, {args.estimator} at {args.rate:g} Hz, "
-          f"horizon {args.horizon:g} s")
+          f"horizon {args.horizon:g} s, pendulum on the {args.pendulum_sensor}")
     print(f"caught: {int(result.caught.sum())} of {cells} cells; decided early: "
           f"{int(result.decided_early.sum())}; {elapsed:.2f} s")
     print(f"catching slab (current input): |theta + {result.bound.row[1]:.4g}*theta_dot"

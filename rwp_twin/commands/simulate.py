@@ -233,8 +233,6 @@ def run(args: argparse.Namespace) -> int:
     else:
         controller = _controller(args, params, dt)
         if args.monte_carlo is not None:
-            if args.pendulum_sensor != "encoder":
-                raise UserError("--pendulum-sensor accelerometers: not with --monte-carlo yet")
             return _monte_carlo(args, params, controller, drawn_from)
         options = {} if args.discretization is None else {"discretization": args.discretization}
         estimator = make_estimator(args.estimator, params, dt, **options)
@@ -404,6 +402,7 @@ def _monte_carlo_runs(
         seed=args.seed,
         progress=progress,
         plants=plants,
+        pendulum_sensor=args.pendulum_sensor,
     )
 
 

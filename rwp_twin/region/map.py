@@ -73,6 +73,8 @@ class RegionMap:
     cell is caught, shape as ``caught``; None otherwise."""
     plants: int = 0
     """Plants drawn per cell for ``probability`` (0: none)."""
+    pendulum_sensor: str = "encoder"
+    """What measured the pendulum: "encoder" or "accelerometers"."""
 
     def to_json(self) -> dict[str, Any]:
         """The JSON document of ``rwp-twin region --json`` (NaN becomes null on writing)."""
@@ -94,6 +96,7 @@ class RegionMap:
             "horizon": self.horizon,
             "rate": self.rate,
             "estimator": self.estimator,
+            "pendulum_sensor": self.pendulum_sensor,
             "caught_cells": int(self.caught.sum()),
             "samples": int(self.steps_run.sum()),
             **({} if self.probability is None else {
@@ -115,6 +118,7 @@ def catching_map(
     tolerances: Tolerances | None = None,
     progress: Progress | None = None,
     plant: Params | None = None,
+    pendulum_sensor: str = "encoder",
 ) -> RegionMap:
     """The catching region of ``params``' loop over the grid ``theta`` × ``theta_dot``.
 
@@ -124,7 +128,9 @@ def catching_map(
     ``progress`` is called with the fraction done as the batch goes (Ctrl-C stops it between
     two of its chunks: :func:`rwp_twin.sim.batch.run_batch`). ``plant`` is the rig the loop
     runs on (default ``params``, the model the controller and the estimator are designed on);
-    the stop rule is derived for it.
+    the stop rule is derived for it. ``pendulum_sensor`` "accelerometers" measures the
+    pendulum with the plant's boards through the observer (:func:`rwp_twin.sim.batch.run_batch`);
+    the stop rule's proof covers the encoder only, so every cell then runs the full horizon.
     """
     plant = params if plant is None else plant
     if isinstance(estimator, str):
@@ -171,8 +177,10 @@ def catching_map(
         duration=horizon,
         tolerances=tol,
         # The rule's proof holds for viscous friction only: with another law, no early stop.
-        stop_rule=rule.vector if early and not params.friction.beyond_viscous() else None,
+        stop_rule=rule.vector if early and not params.friction.beyond_viscous()
+        and pendulum_sensor == "encoder" else None,
         progress=progress,
+        pendulum_sensor=pendulum_sensor,
     )
     # A lost verdict already fails the batch's success; a caught one never passed the cut-off.
     caught = result.success & (result.max_abs_theta <= config.tilt_limit)
@@ -191,6 +199,7 @@ def catching_map(
         horizon=float(horizon),
         rate=float(rate),
         estimator=name,
+        pendulum_sensor=pendulum_sensor,
     )
 
 

@@ -29,6 +29,13 @@ from numba import njit, prange
 from rwp_twin.control.layout import CS_BALANCE_START, CS_MODE
 from rwp_twin.control.lqr import CONTROLLER_STATE_SIZE, ControllerBlock, ControllerConfig
 from rwp_twin.control.modes import wrapped
+from rwp_twin.control.pendulum_sensor import (
+    SensorBlock,
+    pendulum_angle,
+    sensor_block,
+    sensor_restart,
+    sensor_sample,
+)
 from rwp_twin.control.step import (
     EstimatorLike,
     Sample,
@@ -83,6 +90,9 @@ class Scenarios(NamedTuple):
     """Last estimates, (N, ESTIMATE_SIZE)."""
     timing_rng: np.ndarray
     """Generator state of each scenario's sample-time jitter, (N, 1) uint64."""
+    sensor: SensorBlock
+    """The pendulum sensors' arrays, each with a leading scenario axis (the encoder: rows
+    of length 0)."""
 
 
 class Schedule(NamedTuple):
@@ -114,11 +124,12 @@ CARRY_SIZE = 12
 @njit(cache=True)
 def start_scenario(
     plant: PlantBlock, est: EstimatorBlock, ctrl: ControllerBlock, estimate: np.ndarray,
-    schedule: Schedule, carry: np.ndarray,
+    schedule: Schedule, carry: np.ndarray, sensor: SensorBlock,
 ) -> None:
     """Reset one scenario (sensors, estimator, controller) and its carry, before sample 0."""
     restart_sensors(plant)
-    y_theta, y_wheel, last_time = read_sensors(plant)
+    y_encoder, y_wheel, last_time = read_sensors(plant)
+    y_theta = sensor_restart(sensor, plant, y_encoder)
     control_reset(est, ctrl, y_theta, y_wheel, estimate)
     carry[:] = 0.0
     carry[C_APPLIED] = plant.state[X_CURRENT]
@@ -139,6 +150,7 @@ def advance_scenario(
     carry: np.ndarray,
     stop_rule: np.ndarray,
     until: int,
+    sensor: SensorBlock,
 ) -> None:
     """Run one started scenario from its next sample up to (not including) sample ``until``,
     or to the end or its stop rule's verdict; the carry holds where it got to.
@@ -175,10 +187,11 @@ def advance_scenario(
             max_wheel = wheel
         if k >= steps - window:
             wheel_sum += x[X_WHEEL_SPEED]
-        y_theta, y_wheel, taken = read_sensors(plant)
+        y_encoder, y_wheel, taken = read_sensors(plant)
         since = taken - last_time
         if since > 0.0:
             last_time = taken
+        y_theta = pendulum_angle(sensor, y_encoder, applied, since)
         sample = Sample(y_theta, y_wheel, applied, since)
         command = control_tick(est, ctrl, sample, x, estimate)
         if stopping:
@@ -190,6 +203,7 @@ def advance_scenario(
         if schedule.jitter > 0.0:
             interval *= 1.0 + schedule.jitter * (2.0 * uniform_open(timing_rng) - 1.0)
         applied = advance_and_sense(plant, command, interval)
+        sensor_sample(sensor, plant)
         square_sum += applied * applied
         k += 1
     carry[C_APPLIED], carry[C_LAST_TIME] = applied, last_time
@@ -241,6 +255,7 @@ def run_scenarios(
         batch.est_state, batch.est_params, batch.ctrl_params, batch.ctrl_state
     )
     estimate, timing_rng = batch.estimate, batch.timing_rng
+    accel, hold, observer, observer_state, observed = batch.sensor
     kind, dt, jitter = schedule.kind, schedule.dt, schedule.jitter
     steps, band, window = schedule.steps, schedule.settle_band, schedule.window_steps
     for j in prange(high - low):
@@ -249,11 +264,12 @@ def run_scenarios(
         est = EstimatorBlock(kind, est_state[i], est_params[i])
         ctrl = ControllerBlock(ctrl_params[i], ctrl_state[i])
         sched = Schedule(kind, dt, jitter, steps, band, window)
+        sensor = SensorBlock(accel[i], hold[i], observer[i], observer_state[i], observed[i])
         if phase == PHASE_START:
-            start_scenario(plant, est, ctrl, estimate[i], sched, carry[i])
+            start_scenario(plant, est, ctrl, estimate[i], sched, carry[i], sensor)
         elif phase == PHASE_ADVANCE:
             advance_scenario(plant, est, ctrl, estimate[i], timing_rng[i], sched, carry[i],
-                             stop_rule, until)
+                             stop_rule, until, sensor)
         else:
             finish_scenario(plant, ctrl, sched, carry[i], figures[i])
 
@@ -379,6 +395,7 @@ def run_batch(
     stop_rule: np.ndarray | None = None,
     progress: Progress | None = None,
     chunk_seconds: float = CHUNK_SECONDS,
+    pendulum_sensor: str = "encoder",
     **plant_options: Any,
 ) -> BatchResult:
     """Run N closed loops; N is the common length of the per-scenario arguments.
@@ -404,7 +421,10 @@ def run_batch(
     The scenarios run in compiled calls of about ``chunk_seconds`` [s] each, all of them a
     stretch of samples at a time (the result does not depend on it): Ctrl-C stops the
     batch between two calls (KeyboardInterrupt), and ``progress`` is called after each
-    with the fraction done.
+    with the fraction done. ``pendulum_sensor`` "accelerometers" measures each scenario's
+    pendulum with its parameter set's ``[accelerometers]`` (or the default boards) through
+    the observer designed on that set, as :func:`rwp_twin.sim.runner.simulate` does; the
+    stop rule's proof does not cover it.
     """
     if not (math.isfinite(rate) and rate > 0):
         raise ValueError(f"rate must be finite and > 0, got {rate!r}")
@@ -425,6 +445,9 @@ def run_batch(
                    if plant_options.get(k, 0.0)]
         # A parameter file's friction law beyond viscous is outside the proof too.
         outside += sorted({law for item in sets for law in item.friction.beyond_viscous()})
+        if pendulum_sensor != "encoder":
+            raise ValueError("stop_rule: the proof covers the encoder as the pendulum's "
+                             f"sensor, not {pendulum_sensor!r}")
         if delay_samples or jitter or outside:
             raise ValueError(
                 "stop_rule: the proof covers no delay, jitter, current lag or Coulomb "
@@ -462,6 +485,7 @@ def run_batch(
         np.zeros((n, CONTROLLER_STATE_SIZE)),
         estimate,
         timing,
+        _sensor_arrays(sets, pendulum_sensor),
     )
     figures = np.zeros((n, FIGURE_SIZE))
     schedule = Schedule(kind, dt, float(jitter), steps, tol.settle_theta, window)
@@ -485,6 +509,14 @@ def run_batch(
         verdict=verdict,
         steps_run=figures[:, F_STEPS_RUN].astype(np.int64),
     )
+
+
+def _sensor_arrays(sets: list[Params], sensor: str) -> SensorBlock:
+    """Each scenario's pendulum-sensor arrays, stacked (each distinct parameter set once)."""
+    made: dict[int, SensorBlock] = {}
+    rows = [made.setdefault(id(item), sensor_block(item, sensor)) for item in sets]
+    # np.stack copies: every scenario has rows of its own, though a design's are shared.
+    return SensorBlock(*(np.stack([row[field] for row in rows]) for field in range(5)))
 
 
 def _per_scenario(name: str, value: Any, n: int) -> list[Any]:

@@ -156,6 +156,7 @@ def swing_up_monte_carlo(
     seed: int = 0,
     progress: Progress | None = None,
     plants: Sequence[Params] | None = None,
+    pendulum_sensor: str = "encoder",
 ) -> MonteCarloResult:
     """``runs`` swing-ups from hanging at rest with plants off the model by ±``spread``.
 
@@ -166,6 +167,9 @@ def swing_up_monte_carlo(
     two of its chunks: :func:`rwp_twin.sim.batch.run_batch`). ``plants`` (``runs`` of them,
     e.g. drawn from an identification's covariance) replace the perturbed ones; their
     sensors are the model's with ``noise``, and ``factors`` is then empty, (runs, 0).
+    ``pendulum_sensor`` "accelerometers": the pendulum measured by each plant's boards
+    through the observer (:func:`rwp_twin.sim.batch.run_batch`); ``noise`` is then the
+    wheel encoder's only.
     """
     if not (isinstance(runs, int) and runs >= 1):
         raise ValueError(f"runs must be a whole number >= 1, got {runs!r}")
@@ -193,6 +197,7 @@ def swing_up_monte_carlo(
         tolerances=Tolerances(settle_theta=band, steady_window=hold),
         delay_samples=delay_samples,
         progress=progress,
+        pendulum_sensor=pendulum_sensor,
     )
     balanced_at = np.where(result.success, result.settling_time, math.nan)
     success = result.success & (balanced_at <= within)
