@@ -65,6 +65,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--bias", type=float, metavar="RAD", help="simulated encoder bias δ (default: params)")
     add("--noise", type=float, metavar="STD", help="simulated encoder noise σ [rad]")
     add("--diameter", type=float, metavar="M", help="flywheel disk diameter (geometry presets)")
+    options.add_pendulum_sensor(tunables)
     add_mode_options(add)
     sim = parser.add_argument_group("simulated plant (--backend sim only)")
     options.add_theta0(sim, default=None, help="initial tilt (0)")
@@ -131,6 +132,7 @@ def _tunables(args: argparse.Namespace, params: Any) -> Tunables:
         "tilt_limit": args.tilt_limit,
         "start_mode": args.mode,
         "after_fall": args.after_fall or ("swing-up" if args.mode == "swing-up" else "stay"),
+        "pendulum_sensor": args.pendulum_sensor,
     }
     optional = {
         "swing_gain": args.swing_gain,
@@ -200,6 +202,9 @@ def _check(args: argparse.Namespace) -> None:
             checks.positive(option, value, high, unit)
     if args.backend != "sim":
         _refuse_sim_only(args)
+        if args.pendulum_sensor != "encoder":
+            raise UserError(f"--pendulum-sensor {args.pendulum_sensor}: only with --backend sim "
+                            "(no CAN rig reports accelerometer readings yet)")
 
 
 def _spec(args: argparse.Namespace) -> tuple[LoopSpec, LoopPlant]:
@@ -230,6 +235,8 @@ def _spec(args: argparse.Namespace) -> tuple[LoopSpec, LoopPlant]:
              "delay_samples": args.delay}
     if args.backend == "sim":
         options = {k: v for k, v in plant.items() if v is not None}
+        if args.pendulum_sensor == "accelerometers":
+            options["accelerometers"] = True
     else:
         options = {"rig": args.rig}
     spec = LoopSpec(

@@ -50,6 +50,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--loop-grace", type=float, default=PARENT_GRACE, metavar="SECONDS",
         help="how long a loop it started outlives a killed dashboard with no client attached "
              f"(default {PARENT_GRACE:g})")
+    options.add_pendulum_sensor(
+        parser, help="what a loop it starts measures the pendulum with at first: the encoder, "
+        "or the two accelerometers through the model-based observer (the Sensors folder "
+        "switches it; docs/accelerometers.md; default encoder)")
     parser.set_defaults(func=run)
 
 
@@ -71,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
     request = LoopRequest(name=args.name, backend=backend, params=params_from_args(args),
                           rig=None if args.rig is None else Path(args.rig),
                           record=args.record, rate=args.rate,
-                          keep_loop=args.keep_loop, loop_grace=args.loop_grace)
+                          keep_loop=args.keep_loop, loop_grace=args.loop_grace,
+                          pendulum_sensor=args.pendulum_sensor)
     stop = threading.Event()
     serving = threading.Event()
 

@@ -199,3 +199,12 @@ def angle_from_python(
     return pendulum_angle(SensorBlock(accel, hold, observer, state, out), y_encoder, applied,
                           since)
 
+
+
+@njit(cache=True)
+def observer_restart_from_python(
+    accel: np.ndarray, hold: np.ndarray, observer: np.ndarray, state: np.ndarray,
+    out: np.ndarray, y_encoder: float,
+) -> float:
+    """:func:`observer_restart` with the bundle built inside compiled code."""
+    return observer_restart(SensorBlock(accel, hold, observer, state, out), y_encoder)

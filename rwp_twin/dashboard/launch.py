@@ -59,6 +59,9 @@ class LoopRequest:
     """A loop the dashboard starts outlives the dashboard (even its SIGKILL) for good."""
     loop_grace: float = PARENT_GRACE
     """Otherwise: how long it outlives a dead dashboard with no client attached [s]."""
+    pendulum_sensor: str = "encoder"
+    """What a loop the dashboard starts measures the pendulum with at first (the Sensors
+    folder switches it)."""
 
 
 def _rig_params(rig: Path) -> Params:
@@ -83,6 +86,8 @@ def loop_spec(request: LoopRequest, backend: str) -> LoopSpec:
         if request.params is None:
             raise UserError("backend sim: needs parameters")
         params, options = request.params, dict(request.plant_options)
+        # The boards ride along, so that the Sensors folder can switch to them live.
+        options.setdefault("accelerometers", True)
     simulated = backend == "sim"
     config = LoopConfig(
         rate=request.rate,
@@ -92,7 +97,8 @@ def loop_spec(request: LoopRequest, backend: str) -> LoopSpec:
         arm=simulated,
         on_clients_gone="keep-balancing" if simulated else "disarm",
     )
-    tunables = Tunables.defaults(params, estimator=DASHBOARD_ESTIMATOR)
+    tunables = Tunables.defaults(params, estimator=DASHBOARD_ESTIMATOR,
+                                 pendulum_sensor=request.pendulum_sensor)
     return LoopSpec(params=params, tunables=tunables, config=config,
                     name=request.name, backend=backend, backend_options=options,
                     record=None if request.record is None else str(request.record),

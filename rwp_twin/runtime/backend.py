@@ -25,8 +25,10 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
+from rwp_twin.control.pendulum_sensor import encoder_block, sample_from_python, sensor_block
 from rwp_twin.errors import UserError
 from rwp_twin.params import Params
+from rwp_twin.plant.accelerometers import H_TIME, READINGS
 from rwp_twin.plant.sensors import SP_BIAS
 from rwp_twin.plant.simulated import SimulatedPlant
 
@@ -47,6 +49,9 @@ class Measurement(NamedTuple):
     """Wheel speed θ̇_r if the driver measures it [rad/s]; NaN: not measured."""
     true_state: np.ndarray | None = None
     """Simulated plant only: x = (θ_r, θ, θ̇_r, θ̇, I) at ``timestamp``."""
+    accelerometers: np.ndarray | None = None
+    """The pendulum's two accelerometers, (A x, A y, B x, B y) [g], the reading last taken
+    (held between their samples); None: the backend has none (docs/accelerometers.md)."""
 
 
 class Backend(Protocol):
@@ -110,6 +115,10 @@ class SimBackend:
     longer, as a real rig would); with ``fixed_step`` [s] (headless runs) every
     poll advances exactly ``fixed_step``. ``plant_options`` go to
     :class:`~rwp_twin.plant.simulated.SimulatedPlant` (rng_seed, current_lag, delay, …).
+    ``accelerometers``: the plant also carries the two boards of ``params``'
+    ``[accelerometers]`` (or the default boards), read after each step at their rate, and
+    every measurement reports them (the loop's ``pendulum_sensor`` tunable then may use
+    them); their readings are not delayed.
     """
 
     name = "sim"
@@ -120,11 +129,17 @@ class SimBackend:
         *,
         theta0: float = 0.0,
         fixed_step: float | None = None,
+        accelerometers: bool = False,
         **plant_options: Any,
     ) -> None:
         self._options = plant_options
         self.plant = SimulatedPlant(params, **plant_options)
+        self.accelerometers = bool(accelerometers)
+        """Whether the measurements carry accelerometer readings."""
+        self._boards = sensor_block(params, "accelerometers") if accelerometers \
+            else encoder_block()
         self.plant.reset(theta0=theta0)
+        self._sample_boards(restart=True)
         self._fixed_step = fixed_step
         self._time: float | None = None
         self._command = 0.0
@@ -138,6 +153,7 @@ class SimBackend:
             step = self._fixed_step if self._fixed_step is not None else now - self._time
             if step > 0.0:
                 plant.advance(self._command, step)
+                self._sample_boards()
         self._time = now
         y_theta, y_wheel, taken = plant.reading()
         # A delayed reading is stamped with when it was taken, not when it was read.
@@ -148,7 +164,16 @@ class SimBackend:
             plant.applied_current,
             math.nan,
             plant.state.copy(),
+            self._boards.hold[:READINGS].copy() if self.accelerometers else None,
         )
+
+    def _sample_boards(self, restart: bool = False) -> None:
+        """The boards' reading of the plant now, when due (``restart``: whatever the last)."""
+        if not self.accelerometers:
+            return
+        if restart:
+            self._boards.hold[H_TIME] = -math.inf
+        sample_from_python(*self._boards, *self.plant.block())
 
     def latest(self) -> Measurement | None:
         """The reading taken at the last :meth:`poll`."""
@@ -179,6 +204,8 @@ class SimBackend:
         spare.measure()
         spare.kick(0.0)
         spare.reset(theta0=0.0)
+        if self.accelerometers:
+            sample_from_python(*sensor_block(spare.params, "accelerometers"), *spare.block())
 
     def describe(self) -> dict[str, Any]:
         """The plant options and the sensor settings in force."""
@@ -187,6 +214,7 @@ class SimBackend:
             "fixed_step": self._fixed_step,
             "plant_options": dict(self._options),
             "sensor_bias": self.sensor_bias(),
+            "accelerometers": self.accelerometers,
         }
 
     # --- SimulationControls -------------------------------------------------------
@@ -194,6 +222,7 @@ class SimBackend:
     def reset(self, theta0: float = 0.0) -> None:
         """Restart at rest with θ = ``theta0`` [rad]; the next reading is the new state."""
         self.plant.reset(theta0=theta0)
+        self._sample_boards(restart=True)
         self._latest = None
         self._time = None
 

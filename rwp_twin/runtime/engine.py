@@ -30,6 +30,13 @@ import time
 from dataclasses import asdict, replace
 from typing import Any, TextIO
 
+from rwp_twin.control.pendulum_sensor import (
+    O_RAW_TILT,
+    SensorBlock,
+    angle_from_python,
+    observer_restart_from_python,
+    sensor_block,
+)
 from rwp_twin.control.step import ControlStep
 from rwp_twin.control.swing_up import pendulum_energy
 from rwp_twin.estimators.layout import P_BIAS_FROZEN
@@ -103,6 +110,11 @@ class LoopEngine:
         self._now = 0.0
         self._measurement: Measurement | None = None
         self._row_clock = time.perf_counter
+        self._boards: SensorBlock | None = None
+        """The accelerometer observer, while the tunables' pendulum sensor is theirs."""
+        self._sensed = (math.nan, math.nan)
+        """(the boards' two-sensor tilt, the angle the estimator got) of the last tick [rad]."""
+        self._use_sensor(prepared)
         if self.sim is not None:
             self.sim.set_sensors(**_sim_sensors(prepared.tunables))
             if prepared.params != params:
@@ -166,18 +178,23 @@ class LoopEngine:
                 self.emit("safety", "arm refused", refused)
         step = self.step
         request = 0.0
+        read = m
         if m is not None:
             if self._primed:
                 self._check_gap(step.interval(m.timestamp))
-            if not self._primed:
-                step.reset(m.theta, m.wheel_angle, timestamp=m.timestamp)
-                self._primed = True
             # A backend that cannot report the current: what the supervisor last sent.
             applied = self.supervisor.current if math.isnan(m.current) else m.current
+            theta = self._pendulum_angle(m, applied)
+            if theta != m.theta:
+                # The loop acts on what it senses: the supervisor's and the mode band's tilt.
+                m = m._replace(theta=theta)
+            if not self._primed:
+                step.reset(theta, m.wheel_angle, timestamp=m.timestamp)
+                self._primed = True
             request = step.tick(
-                m.theta, m.wheel_angle, applied, m.true_state, timestamp=m.timestamp
+                theta, m.wheel_angle, applied, m.true_state, timestamp=m.timestamp
             )
-            self._gate_bias(m.theta)
+            self._gate_bias(theta)
         request = self.mode_band.follow(m, request)
         # Right after a reset the estimate is NaN by design: only a diverged one is a trip.
         estimate = step.estimate if step.estimating else None
@@ -185,7 +202,37 @@ class LoopEngine:
             # The open-loop profile replaces the controller; it does not act on the estimate.
             request, estimate = self.experiment.request(now, m), None
         current = self.supervisor.command(now, m, request, estimate)
-        self._write_row(m, request, current, lateness, self._row_clock() - started)
+        self._write_row(read, request, current, lateness, self._row_clock() - started)
+
+    def _pendulum_angle(self, m: Measurement, applied: float) -> float:
+        """The pendulum angle the estimator gets [rad]: the encoder's reading, or the
+        accelerometer observer's sensed tilt (reset, as at rest, when the loop is not primed;
+        docs/accelerometers.md)."""
+        boards = self._boards
+        if boards is None or m.accelerometers is None:
+            self._sensed = (math.nan, m.theta)
+            return m.theta
+        boards.hold[: m.accelerometers.shape[0]] = m.accelerometers
+        if self._primed:
+            theta = angle_from_python(*boards, m.theta, applied, self.step.interval(m.timestamp))
+        else:
+            theta = observer_restart_from_python(*boards, m.theta)
+        self._sensed = (float(boards.out[O_RAW_TILT]), theta)
+        return theta
+
+    def _use_sensor(self, prepared: PreparedTunables) -> None:
+        """Build the accelerometer observer of ``prepared`` (None for the encoder); a loop
+        whose backend reports no accelerometers keeps the encoder and says so."""
+        if prepared.tunables.pendulum_sensor != "accelerometers":
+            self._boards = None
+            return
+        if not getattr(self.backend, "accelerometers", False):
+            self._boards = None
+            self.emit("tunables", "pendulum sensor",
+                      f"backend {self.backend.name} reports no accelerometer readings: the "
+                      "pendulum stays on its encoder")
+            return
+        self._boards = sensor_block(prepared.params, "accelerometers")
 
     def _gate_bias(self, theta: float) -> None:
         """Hold the bias estimate while disarmed with the measured tilt beyond the
@@ -245,6 +292,7 @@ class LoopEngine:
             1.0 if sup.mode == MODE_ARMED else 0.0, sup.mode, self.version,
             *true_values, self.step.mode, self.step.balance_start,
             pendulum_energy.py_func(self.prepared.params.a1, est[0], est[1]),
+            *(self._sensed if m is not None else (nan, nan)),
         )
         self.telemetry.write(row, self._now)
         if compute > 0.0:
@@ -259,6 +307,12 @@ class LoopEngine:
             )
         if prepared.controller != old.controller:
             self.step.configure(controller=prepared.controller)
+        sensor = prepared.tunables.pendulum_sensor
+        if sensor != old.tunables.pendulum_sensor or (
+                sensor != "encoder" and prepared.params != old.params):
+            self._use_sensor(prepared)
+            # Another angle (or another observer model): the estimator starts afresh from it.
+            self._primed = False
         if self.sim is not None:
             sensors = _sim_sensors(prepared.tunables)
             if sensors != _sim_sensors(old.tunables):

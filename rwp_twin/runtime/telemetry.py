@@ -79,6 +79,10 @@ TELEMETRY_COLUMNS: tuple[Column, ...] = (
     Column("controller_mode", "1", "controller mode: 0 idle, 1 swing-up, 2 catch, 3 balance"),
     Column("balance_start", "s", "controller time when balance last began (NaN: not yet)"),
     Column("energy", "rad²/s²", "pendulum energy per J of the estimate, ½θ̇̂² + a1·(cos θ̂ − 1)"),
+    Column("theta_accelerometers", "rad",
+           "two-sensor tilt of the accelerometers' reading (NaN: the backend has none)"),
+    Column("theta_sensed", "rad",
+           "pendulum angle the estimator got: the encoder's, or the accelerometer observer's"),
 )
 COLUMN_NAMES = tuple(c.name for c in TELEMETRY_COLUMNS)
 COLUMN_INDEX = {name: i for i, name in enumerate(COLUMN_NAMES)}

@@ -33,6 +33,7 @@ from rwp_twin.control.lqr import (
     design_lqr,
 )
 from rwp_twin.control.modes import deadbeat_gain
+from rwp_twin.control.pendulum_sensor import PENDULUM_SENSORS
 from rwp_twin.control.swing_up import SwingUpLaw
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, PARAM_SIZE, estimator_options, make_estimator
@@ -140,6 +141,9 @@ class Tunables:
     """Swing-up target energy factor η (E* = (η − 1)·2·a1; 1 aims at upright)."""
     catch_margin: float = 0.3
     """Fraction of the catching slab kept as margin when swing-up hands over to catch."""
+    pendulum_sensor: str = "encoder"
+    """What the estimator's pendulum angle comes from: "encoder", or "accelerometers" (the
+    backend's boards through the model-based observer; docs/accelerometers.md)."""
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATOR_NAMES:
@@ -179,7 +183,8 @@ class Tunables:
         object.__setattr__(self, "pendulum_cpr", _counts("pendulum_cpr", self.pendulum_cpr))
         object.__setattr__(self, "wheel_cpr", _counts("wheel_cpr", self.wheel_cpr))
         object.__setattr__(self, "flywheel", _flywheel_overrides(self.flywheel))
-        for name, names in (("start_mode", MODE_NAMES), ("after_fall", AFTER_FALL_NAMES)):
+        for name, names in (("start_mode", MODE_NAMES), ("after_fall", AFTER_FALL_NAMES),
+                            ("pendulum_sensor", PENDULUM_SENSORS)):
             if getattr(self, name) not in names:
                 raise TunablesError(
                     f"tunable {name}: unknown {getattr(self, name)!r} "
