@@ -90,3 +90,12 @@ def test_monte_carlo_runs_on_the_accelerometers(capsys):
     assert main(["simulate", "--preset", "rig", "--monte-carlo", "2", "--within", "2",
                  "--hold", "1", "--pendulum-sensor", "accelerometers"]) == 0
     assert "Monte Carlo        2 swing-ups" in capsys.readouterr().out
+
+
+def test_bench_accelerometers_prints_both_paths(capsys):
+    assert main(["bench", "accelerometers", "--preset", "rig", "--repeats", "1", "--steps", "50",
+                 "--batch-size", "4", "--batch-steps", "5"]) == 0
+    out = capsys.readouterr().out
+    for label in ("fused runner, encoder", "fused runner, accelerometers", "accelerometers add",
+                  "target ≤ 2×", "scenario-steps/s  (cost ratio"):
+        assert label in out

@@ -41,6 +41,10 @@ TARGETS: dict[str, Command] = {
         "catching-region maps (64x64, 16x16) against the full-horizon batch",
     ),
     "export": Command("rwp_twin.bench.export", "host cost of one step of the exported C"),
+    "accelerometers": Command(
+        "rwp_twin.bench.accelerometers",
+        "per-step cost of the accelerometer path against the encoder's",
+    ),
 }
 
 

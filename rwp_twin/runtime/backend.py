@@ -25,7 +25,13 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from rwp_twin.control.pendulum_sensor import encoder_block, sample_from_python, sensor_block
+from rwp_twin.control.pendulum_sensor import (
+    angle_from_python,
+    encoder_block,
+    observer_restart_from_python,
+    sample_from_python,
+    sensor_block,
+)
 from rwp_twin.errors import UserError
 from rwp_twin.params import Params
 from rwp_twin.plant.accelerometers import H_TIME, READINGS
@@ -205,7 +211,11 @@ class SimBackend:
         spare.kick(0.0)
         spare.reset(theta0=0.0)
         if self.accelerometers:
-            sample_from_python(*sensor_block(spare.params, "accelerometers"), *spare.block())
+            # The loop's observer too: a client may switch the pendulum to the boards live.
+            boards = sensor_block(spare.params, "accelerometers")
+            sample_from_python(*boards, *spare.block())
+            observer_restart_from_python(*boards, 0.0)
+            angle_from_python(*boards, 0.0, 0.0, dt)
 
     def describe(self) -> dict[str, Any]:
         """The plant options and the sensor settings in force."""
