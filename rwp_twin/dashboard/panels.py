@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import viser
 
+from rwp_twin.control.pendulum_sensor import PENDULUM_SENSORS
 from rwp_twin.dashboard.estop import EstopButton, Notify
 from rwp_twin.dashboard.flywheel import DIAMETER_RANGE, MATERIALS, THICKNESS_RANGE
 from rwp_twin.dashboard.inputs import Guard, StatusLine
@@ -337,6 +338,10 @@ class Panels:
             wcpr = self.gui.add_number("wheel encoder [counts/rev]", float(tun.wheel_cpr),
                                        min=0, max=MAX_CPR, step=1)
             self._bind(guard, "wheel_cpr", wcpr, lambda v: s.set_resolution("wheel", v))
+            # The pendulum's angle sensor (docs/accelerometers.md): live, through the tunables.
+            sensor = self.gui.add_dropdown("pendulum sensor", PENDULUM_SENSORS,
+                                           initial_value=tun.pendulum_sensor)
+            self._bind(guard, "pendulum_sensor", sensor, s.set_pendulum_sensor)
             self.sensors_text = self.gui.add_markdown("")
 
     # --- Estimators -------------------------------------------------------------------------
@@ -486,6 +491,7 @@ class Panels:
             ("sensors", "noise"): tun.noise_std,
             ("sensors", "pendulum_cpr"): float(tun.pendulum_cpr),
             ("sensors", "wheel_cpr"): float(tun.wheel_cpr),
+            ("sensors", "pendulum_sensor"): tun.pendulum_sensor,
             ("plant", "swing_gain"): controller.law.gain,
             ("plant", "swing_target"): tun.swing_target,
             ("plant", "catch_margin"): tun.catch_margin,
@@ -505,6 +511,8 @@ class Panels:
         for key in ("bias", "noise", "pendulum_cpr", "wheel_cpr", "diameter", "thickness",
                     "material", "kick_impulse", "button_kick", "parameters"):
             self.inputs[key].disabled = not simulated
+        # No rig reports accelerometer readings yet: there the encoder is the only choice.
+        self.inputs["pendulum_sensor"].disabled = not simulated
         self.sensors_text.content = (
             "Resolution 0 = an ideal encoder; every change applies from the plant's next reading."
             if simulated else

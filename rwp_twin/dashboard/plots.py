@@ -136,6 +136,9 @@ def charts(optional: frozenset[str]) -> tuple[Chart, ...]:
     has_truth = {"theta", "theta_dot", "wheel_speed"} <= optional
     ref = "true" if has_truth else "finite diff."
     theta_curves = (Curve("θ true", _GREY, _angle("theta")),) if "theta" in optional else ()
+    if "theta_accelerometers" in optional:
+        # The pendulum on the boards: their own tilt beside the encoder and the estimate.
+        theta_curves += (Curve("θ accelerometers", _GREEN, _angle("theta_accelerometers")),)
     bias_curves = (
         (Curve("δ injected", _GREY, _channel("bias_injected"), dash=True),)
         if "bias_injected" in optional else ()

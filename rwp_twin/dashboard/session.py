@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from rwp_twin import checks as check
+from rwp_twin.control.pendulum_sensor import PENDULUM_SENSORS
 from rwp_twin.dashboard.envelope import Envelope, envelope
 from rwp_twin.dashboard.flywheel import (
     DEFAULT_THICKNESS,
@@ -306,6 +307,20 @@ class Session:
             return f"{label}: {value} counts/rev, a step of {2 * math.pi / value:.3g} rad"
 
     # --- estimator --------------------------------------------------------------------------
+
+    def set_pendulum_sensor(self, sensor: Any) -> str:
+        """What the loop's estimator measures the pendulum with: "encoder" or
+        "accelerometers" (the simulated boards through the model-based observer, reset as
+        at rest on the switch; docs/accelerometers.md)."""
+        with self._lock:
+            value = check.choice("pendulum sensor", sensor, PENDULUM_SENSORS)
+            if value == "accelerometers":
+                self._require_sim("pendulum sensor accelerometers")
+            self._apply(pendulum_sensor=value)
+            if value == "encoder":
+                return "pendulum sensor: the encoder"
+            return ("pendulum sensor: the accelerometers, through the model-based observer "
+                    "(restarted as at rest: switch with the pendulum still)")
 
     def set_estimator(self, name: Any = None, **options: Any) -> str:
         """Switch estimator and/or change options; options the estimator lacks are dropped."""

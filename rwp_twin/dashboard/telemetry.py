@@ -17,7 +17,7 @@ import numpy as np
 
 OPTIONAL_CHANNELS = (
     "theta", "theta_dot", "wheel_angle", "wheel_speed", "bias_injected", "current_measured",
-    "controller_mode", "energy",
+    "controller_mode", "energy", "theta_accelerometers",
 )
 """Channels that only some backends have."""
 
@@ -66,6 +66,9 @@ class TelemetryWindow:
     """Controller mode (0 idle, 1 swing-up, 2 catch, 3 balance); absent in old recordings."""
     energy: np.ndarray | None = None
     """Pendulum energy per J of the estimate [rad²/s²]: 0 on the orbit through upright."""
+    theta_accelerometers: np.ndarray | None = None
+    """The accelerometers' two-sensor tilt [rad], while the loop measures the pendulum with
+    them (docs/accelerometers.md)."""
 
     def __post_init__(self) -> None:
         n = len(self.t)
