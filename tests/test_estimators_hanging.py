@@ -52,3 +52,34 @@ def test_a_known_offset_is_found_hanging(name):
     with np.errstate(all="ignore"):
         estimates = replay_motion(make_estimator(name, rig(), DT), motion, 0, 0, bias=DELTA)
     assert settling_time(DT, estimates[:, 3] - DELTA, 0.01 * DELTA) < 10.0
+
+
+# The lumped constants `rwp-twin identify LOG --out` fits on each chirp alone (viscous and
+# Coulomb friction chosen by cross-validation): a1 [1/s²], b1 [rad/(s²·A)], b2.
+FITTED = {"chirp-a.csv": (48.863, -1.48758, 31.3658), "chirp-b.csv": (48.8875, -1.48852, 31.3405)}
+
+
+@pytest.mark.parametrize(("log", "fitted_on"), [("chirp-a.csv", "chirp-b.csv"),
+                                                ("chirp-b.csv", "chirp-a.csv")])
+def test_canonical_ends_within_a_hundredth_on_the_model_of_the_rig(log, fitted_on):
+    # Why the canonical observer ends at 0.015–0.017 rad on the preset (issue 18 item 5):
+    # its bias mode (poles −10, −12, −14: about 0.1 s) follows the model error w of the
+    # chirp's ±5 A as d̃ ≈ w/(a1·cos q), and the preset's b1 = −1.391 is 7 % off the chirps'
+    # −1.488: w ≈ 0.1·5 rad/s², d̃ ≈ 0.01–0.018 rad at the last sample, mid-chirp. With the
+    # model fitted on the other chirp (left out: no fit to the log replayed) it is the
+    # encoder's offset, 0, to within 0.01 rad, like the slow observers on the preset.
+    from rwp_twin.identify.model import Lumped
+    from rwp_twin.identify.physical import params_of
+
+    a1, b1, b2 = FITTED[fitted_on]
+    model = params_of(Lumped(a1=a1, b1=b1, b2=b2), rig())
+    assert model.a1 == pytest.approx(a1) and model.b1 == pytest.approx(b1)
+    data = read_log(DATA / log)
+    dt = float(np.median(np.diff(data.t)))
+    on_model = run_estimator(data, make_estimator("canonical", model, dt))[:, 3]
+    on_preset = run_estimator(data, make_estimator("canonical", rig(), dt))[:, 3]
+    # Measured: 0.0029 (chirp-a), 0.0046 (chirp-b) on the fitted model; 0.0149, 0.0171 preset.
+    assert abs(on_model[-1]) < 0.01, f"final bias {on_model[-1]:.4g} rad on the fitted model"
+    late = data.t > data.t[-1] - 2.0
+    # The ripple is the model error: it halves, at least, on the fitted model.
+    assert np.std(on_model[late]) < 0.6 * np.std(on_preset[late])
