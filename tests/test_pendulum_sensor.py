@@ -99,3 +99,37 @@ def test_bench_accelerometers_prints_both_paths(capsys):
     for label in ("fused runner, encoder", "fused runner, accelerometers", "accelerometers add",
                   "target ≤ 2×", "scenario-steps/s  (cost ratio"):
         assert label in out
+
+
+def test_a_study_sweeps_the_pendulum_sensor(tmp_path):
+    from rwp_twin.studies.chunk import run_chunk
+    from rwp_twin.studies.dask_run import chunk_input, core_of
+    from rwp_twin.studies.expand import chunks, expand
+    from rwp_twin.studies.spec import load_spec
+
+    spec_file = tmp_path / "spec.toml"
+    spec_file.write_text('[study]\npreset = "rig"\nduration = 1.5\n\n[success]\n'
+                         'steady_window = 0.5\n\n[factors]\n'
+                         'pendulum_sensor = { grid = ["encoder", "accelerometers"] }\n'
+                         'theta0 = { grid = [0.02, 0.04] }\n', encoding="utf-8")
+    spec = load_spec(spec_file)
+    scenarios = expand(spec)
+    groups = chunks(spec, scenarios)
+    assert len(groups) == 2  # one compiled batch per sensor
+    settled = {}
+    for group in groups:
+        sensor = str(scenarios.values["pendulum_sensor"][group.rows[0]])
+        assert {str(v) for v in scenarios.values["pendulum_sensor"][group.rows]} == {sensor}
+        figures = run_chunk(core_of(spec, scenarios), chunk_input(scenarios, group), None)
+        settled[sensor] = figures["rms_current"]
+    assert not np.array_equal(settled["encoder"], settled["accelerometers"])
+
+
+def test_a_study_refuses_an_unknown_pendulum_sensor(tmp_path):
+    from rwp_twin.studies.spec import SpecError, load_spec
+
+    spec_file = tmp_path / "spec.toml"
+    spec_file.write_text('[study]\npreset = "rig"\n\n[factors]\npendulum_sensor = "gyro"\n',
+                         encoding="utf-8")
+    with pytest.raises(SpecError, match="unknown pendulum sensor 'gyro'"):
+        load_spec(spec_file)

@@ -165,6 +165,8 @@ def batch_arguments(core: StudyCore, task: ChunkInput) -> dict[str, Any]:
 
     rate = float(column("rate", 1000.0)[0])
     estimator_name = str(column("estimator", "homd-bias")[0])
+    # One per chunk, like the estimator (the chunks are grouped by it: expand.chunks).
+    pendulum_sensor = str(column("pendulum_sensor", "encoder")[0])
     dt = 1.0 / rate
     names = set(task.values) | set(core.constants)
     # Sensor factors change the plant's encoders, never the design: keeping them
@@ -232,6 +234,7 @@ def batch_arguments(core: StudyCore, task: ChunkInput) -> dict[str, Any]:
         "tolerances": tolerances,
         "delay_samples": _delay_samples(core, task, rate),
         "noise_seeds": task.noise_seed,
+        "pendulum_sensor": pendulum_sensor,
         **options,
     }
 

@@ -169,7 +169,7 @@ def chunks(spec: StudySpec, scenarios: Scenarios) -> list[Chunk]:
     """
     size = chunk_size(spec, steps_per_scenario(spec, scenarios))
     codes = np.zeros(len(scenarios), dtype=np.int64)
-    for name in (*LOOP_FACTORS, "estimator"):
+    for name in (*LOOP_FACTORS, "estimator", "pendulum_sensor"):
         column = scenarios.values.get(name)
         if column is None:
             continue

@@ -30,6 +30,7 @@ from typing import Any
 
 from rwp_twin import checks
 from rwp_twin._numba_cache import source_digest
+from rwp_twin.control.pendulum_sensor import PENDULUM_SENSORS
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, make_estimator
 from rwp_twin.estimators.factory import estimator_options
@@ -231,7 +232,7 @@ def known_factor(name: str) -> str | None:
     """None if ``name`` is a factor; else the reason it is not."""
     if name in LOOP_FACTORS or name in STATE_FACTORS or name in CONTROLLER_FACTORS:
         return None
-    if name in ("estimator", "flywheel.material", "gravity"):
+    if name in ("estimator", "flywheel.material", "gravity", "pendulum_sensor"):
         return None
     parts = name.split(".")
     if parts[0] == "estimator" and len(parts) == 2:
@@ -272,6 +273,11 @@ def _check_value(name: str, value: Any) -> str | None:
     if name == "estimator":
         if value not in ESTIMATOR_NAMES:
             return f"unknown estimator {value!r} (expected one of {', '.join(ESTIMATOR_NAMES)})"
+        return None
+    if name == "pendulum_sensor":
+        if value not in PENDULUM_SENSORS:
+            return (f"unknown pendulum sensor {value!r} (expected one of "
+                    f"{', '.join(PENDULUM_SENSORS)})")
         return None
     if name == "flywheel.material":
         if value not in MATERIALS:
@@ -366,7 +372,7 @@ def _parse_factor(name: str, entry: Any, errors: list[str], where: str) -> Facto
             errors.append(f"{at}: grid has repeated values")
             return None
         return Factor(name, "grid", tuple(raw))
-    if name in ("estimator", "flywheel.material"):
+    if name in ("estimator", "flywheel.material", "pendulum_sensor"):
         errors.append(f"{at}: a named choice takes a grid, not {kind}")
         return None
     numbers = raw if isinstance(raw, list) else None
