@@ -53,6 +53,15 @@ def test_the_monte_carlo_floor_fails_a_law_that_aims_below_upright(tmp_path):
     assert data["success_rate"] < 0.9, "a swing-up short of upright must fail the floor"
 
 
+def test_monte_carlo_swings_up_and_refuses_a_mode_that_never_does(capsys):
+    # Its runs start hanging at rest: without --mode it is swing-up, and an explicit balance
+    # or idle, which never leaves the bottom (a 0 % with no pumping before), is refused.
+    for mode in ("balance", "idle"):
+        assert main(["simulate", "--preset", "rig", "--mode", mode, "--monte-carlo", "2"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--monte-carlo" in err[0] and "--mode swing-up" in err[0], err
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

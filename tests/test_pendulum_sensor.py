@@ -4,6 +4,7 @@ tick-by-tick path and the batch (region, Monte Carlo) run the same compiled mode
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -86,10 +87,14 @@ def test_region_on_the_accelerometers_is_no_larger_than_on_the_encoder(capsys, t
     assert not (cells["accelerometers"] & ~cells["encoder"]).any()
 
 
-def test_monte_carlo_runs_on_the_accelerometers(capsys):
+def test_monte_carlo_runs_on_the_accelerometers(tmp_path, capsys):
+    out = tmp_path / "mc.json"
     assert main(["simulate", "--preset", "rig", "--monte-carlo", "2", "--within", "2",
-                 "--hold", "1", "--pendulum-sensor", "accelerometers"]) == 0
+                 "--hold", "1", "--pendulum-sensor", "accelerometers", "--json", str(out)]) == 0
     assert "Monte Carlo        2 swing-ups" in capsys.readouterr().out
+    # Swing-ups indeed (--monte-carlo starts in swing-up mode): the pumping spins the wheel
+    # (measured 70 rad/s in 3 s; a controller left in balance mode sent nothing: 0 rad/s).
+    assert json.loads(out.read_text())["max_wheel_speed"] > 10.0
 
 
 def test_bench_accelerometers_prints_both_paths(capsys):

@@ -95,6 +95,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--hold", type=float, default=5.0, metavar="S",
         help="balanced: |θ| < 0.02 rad for this long (default 5)")
     add_long_work_options(modes)
+    # No --mode given: balance for one run, swing-up for --monte-carlo (_check resolves it).
+    for action in parser._actions:
+        if action.dest == "mode":
+            action.default = None
+            action.help = (f"{action.help} (default balance; swing-up with --monte-carlo, whose "
+                           "runs start hanging)")
     parser.set_defaults(func=run)
 
 
@@ -106,6 +112,12 @@ MAX_SAMPLES = 2_000_000
 
 
 def _check(args: argparse.Namespace) -> None:
+    if args.mode is None:
+        args.mode = "swing-up" if args.monte_carlo is not None else "balance"
+    elif args.monte_carlo is not None and args.mode != "swing-up":
+        # Its runs start hanging at rest: a balance or idle controller never leaves the bottom.
+        raise UserError(f"--monte-carlo: N swing-ups from hanging need --mode swing-up "
+                        f"(got --mode {args.mode}, which never leaves the bottom)")
     with checks.as_error(UserError):
         samples = args.duration * args.rate
         if samples < 2:
