@@ -41,7 +41,7 @@ def test_names_kinds_and_sizes_are_the_contract():
         "reduced": 5,
         "finite-difference": 6,
     }
-    assert (ESTIMATE_SIZE, STATE_SIZE, PARAM_SIZE) == (4, 8, 16)
+    assert (ESTIMATE_SIZE, STATE_SIZE, PARAM_SIZE) == (4, 8, 31)
     assert set(ESTIMATOR_CLASSES) == set(ESTIMATOR_NAMES)
     for name, cls in ESTIMATOR_CLASSES.items():
         assert cls.kind == ESTIMATOR_NAMES[name] and cls.name == name

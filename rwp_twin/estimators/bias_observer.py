@@ -65,6 +65,7 @@ import math
 import numpy as np
 from numba import njit
 
+from rwp_twin.estimators.friction import friction_accelerations
 from rwp_twin.estimators.homd_pair import wheel_homd_step
 from rwp_twin.estimators.layout import (
     P_A1,
@@ -117,6 +118,7 @@ def _derivative(
     bias: float,
     y: float,
     current: float,
+    friction: float,
 ) -> tuple[float, float, float]:
     a1 = p[P_A1]
     q = y - bias
@@ -142,7 +144,7 @@ def _derivative(
     residual = theta + bias - y
     return (
         rate - l1 * residual,
-        p[P_B1] * current + a1 * math.sin(q) - l2 * residual,
+        p[P_B1] * current + friction + a1 * math.sin(q) - l2 * residual,
         -l3 * residual,
     )
 
@@ -156,10 +158,13 @@ def integrate_observer(
     y_end: float,
     current: float,
     h: float,
+    friction: float,
 ) -> None:
     """Advance (θ̂, θ̂', d̂) over a sample of ``h`` [s] from measurement y_start to y_end [rad].
 
-    ``canonical`` selects the gains −T⁻¹(q)·L0 (P_CANONICAL_*: c0, c1, c2, ε)
+    ``friction`` [rad/s²] is what the joints' friction laws add to θ̈, held over the sample
+    (:func:`rwp_twin.estimators.friction.friction_accelerations`). ``canonical`` selects
+    the gains −T⁻¹(q)·L0 (P_CANONICAL_*: c0, c1, c2, ε)
     instead of the constant L (P_OBSERVER_L1..L3).
     """
     n = substep_count(h, p[P_MAX_SUBSTEP])
@@ -168,9 +173,10 @@ def integrate_observer(
     for i in range(n):
         y0 = y_start + (y_end - y_start) * (i / n)
         y1 = y_start + (y_end - y_start) * ((i + 1) / n)
-        d1 = _derivative(p, canonical, theta, rate, bias, y0, current)
+        d1 = _derivative(p, canonical, theta, rate, bias, y0, current, friction)
         d2 = _derivative(
-            p, canonical, theta + hs * d1[0], rate + hs * d1[1], bias + hs * d1[2], y1, current
+            p, canonical, theta + hs * d1[0], rate + hs * d1[1], bias + hs * d1[2], y1, current,
+            friction,
         )
         theta += 0.5 * hs * (d1[0] + d2[0])
         rate += 0.5 * hs * (d1[1] + d2[1])
@@ -212,7 +218,11 @@ def linear_observer_step(
     """
     bias = state[S_BIAS]
     y_previous = state[S_PREVIOUS_THETA]
-    integrate_observer(state, p, canonical, y_previous, y_theta, current, h)
-    wheel_homd_step(state, p, y_wheel, y_previous - bias, y_theta - bias, current, h)
+    pendulum_friction, wheel_friction = friction_accelerations(
+        p, state[S_PENDULUM_2], state[S_WHEEL_2], h
+    )
+    integrate_observer(state, p, canonical, y_previous, y_theta, current, h, pendulum_friction)
+    wheel_homd_step(state, p, y_wheel, y_previous - bias, y_theta - bias, current, h,
+                    wheel_friction)
     state[S_PREVIOUS_THETA] = y_theta
     write_estimate(out, state[S_PENDULUM_1], state[S_PENDULUM_2], state[S_WHEEL_2], state[S_BIAS])

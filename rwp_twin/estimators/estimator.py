@@ -17,6 +17,7 @@ from rwp_twin.checks import MAX_GAIN
 from rwp_twin.errors import UserError
 from rwp_twin.estimators.bias_observer import error_matrix, max_substep_for
 from rwp_twin.estimators.dispatch import estimator_reset, estimator_step
+from rwp_twin.estimators.friction import fill_friction
 from rwp_twin.estimators.homogeneous import (
     as_number,
     check_alpha,
@@ -59,6 +60,7 @@ from rwp_twin.estimators.layout import (
     STATE_SIZE,
 )
 from rwp_twin.params import Params
+from rwp_twin.plant.simulated import friction_laws
 
 NOTE_ALPHA = 0.75
 """α of the note's differentiators (seed §4.2)."""
@@ -78,6 +80,8 @@ class Estimator:
         self._params[P_A1] = params.a1
         self._params[P_B1] = params.b1
         self._params[P_B2] = params.b2
+        # The plant's own friction laws in the known model part (estimators/friction.py).
+        fill_friction(self._params, *friction_laws(params), params.J, params.rotor_inertia)
         self.state = np.zeros(STATE_SIZE)
         self.out = np.full(ESTIMATE_SIZE, math.nan)
         """(θ̂, θ̇̂, θ̇_r̂, d̂) after the last step; NaN where not estimated."""

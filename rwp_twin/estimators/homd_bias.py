@@ -34,6 +34,7 @@ import math
 import numpy as np
 from numba import njit
 
+from rwp_twin.estimators.friction import friction_accelerations
 from rwp_twin.estimators.homd_kernels import signed_power
 from rwp_twin.estimators.homd_pair import pendulum_homd_step, wheel_homd_step
 from rwp_twin.estimators.layout import (
@@ -66,7 +67,10 @@ def homd_bias_step(
     bias = state[S_BIAS]
     theta_start = state[S_PREVIOUS_THETA] - bias
     theta_end = y_theta - bias
-    drive = p[P_B1] * current
+    pendulum_friction, wheel_friction = friction_accelerations(
+        p, state[S_PENDULUM_2], state[S_WHEEL_2], h
+    )
+    drive = p[P_B1] * current + pendulum_friction
     a1 = p[P_A1]
     e = pendulum_homd_step(
         state, p, theta_end, drive + a1 * math.sin(theta_start), drive + a1 * math.sin(theta_end), h
@@ -76,6 +80,6 @@ def homd_bias_step(
         # L·sign(cos q): the constant L is unstable below the horizontal (module docstring).
         gain = p[P_HOMD_BIAS_L] if math.cos(theta_end) >= 0.0 else -p[P_HOMD_BIAS_L]
         state[S_BIAS] = bias - h * gain * p[P_PENDULUM_K2] * signed_power(e, beta)
-    wheel_homd_step(state, p, y_wheel, theta_start, theta_end, current, h)
+    wheel_homd_step(state, p, y_wheel, theta_start, theta_end, current, h, wheel_friction)
     state[S_PREVIOUS_THETA] = y_theta
     write_estimate(out, state[S_PENDULUM_1], state[S_PENDULUM_2], state[S_WHEEL_2], state[S_BIAS])

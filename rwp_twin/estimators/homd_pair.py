@@ -1,6 +1,7 @@
 """Kind ``homd``: one 2nd-order HOMD per degree of freedom (seed §4.2), no bias estimate.
 
-Pendulum: model part f_p = b1·I + a1·sin(y_θ). Wheel: f_r = b2·I − a1·sin θ,
+Pendulum: model part f_p = b1·I + a1·sin(y_θ). Wheel: f_r = b2·I − a1·sin θ (both plus
+the joints' friction laws, :mod:`rwp_twin.estimators.friction`),
 with θ the best available angle (the measured one here, the bias-corrected one
 in the bias estimators, which reuse :func:`wheel_homd_step`). Both model parts
 are evaluated at the previous and at the new measurement (the ``implicit``
@@ -15,6 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
+from rwp_twin.estimators.friction import friction_accelerations
 from rwp_twin.estimators.homd_kernels import homd2_step
 from rwp_twin.estimators.layout import (
     P_A1,
@@ -70,12 +72,15 @@ def wheel_homd_step(
     theta_end: float,
     current: float,
     h: float,
+    friction: float,
 ) -> None:
-    """Advance the wheel HOMD: f_r = b2·I − a1·sin θ with θ [rad] at both ends of the sample.
+    """Advance the wheel HOMD: f_r = b2·I − a1·sin θ + friction, θ [rad] at both ends.
 
-    ``current`` [A] is held over the sample of ``h`` [s].
+    ``current`` [A] and ``friction`` [rad/s²] (what the joints' friction laws add,
+    :func:`rwp_twin.estimators.friction.friction_accelerations`) are held over the sample
+    of ``h`` [s].
     """
-    drive = p[P_B2] * current
+    drive = p[P_B2] * current + friction
     x1, x2, _ = homd2_step(
         state[S_WHEEL_1],
         state[S_WHEEL_2],
@@ -104,11 +109,14 @@ def homd_pair_step(
 ) -> None:
     """One sample of kind ``homd``; θ̂ is x̂1, the filtered *measured* angle."""
     previous = state[S_PREVIOUS_THETA]
-    drive = p[P_B1] * current
+    pendulum_friction, wheel_friction = friction_accelerations(
+        p, state[S_PENDULUM_2], state[S_WHEEL_2], h
+    )
+    drive = p[P_B1] * current + pendulum_friction
     a1 = p[P_A1]
     pendulum_homd_step(
         state, p, y_theta, drive + a1 * math.sin(previous), drive + a1 * math.sin(y_theta), h
     )
-    wheel_homd_step(state, p, y_wheel, previous, y_theta, current, h)
+    wheel_homd_step(state, p, y_wheel, previous, y_theta, current, h, wheel_friction)
     state[S_PREVIOUS_THETA] = y_theta
     write_estimate(out, state[S_PENDULUM_1], state[S_PENDULUM_2], state[S_WHEEL_2], math.nan)

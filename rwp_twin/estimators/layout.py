@@ -77,7 +77,7 @@ S_PREVIOUS_WHEEL = 6
 """Last measured wheel angle (finite difference) [rad]."""
 
 # --- parameter vector -----------------------------------------------------------
-PARAM_SIZE = 16
+PARAM_SIZE = 31
 P_A1 = 0
 """a1 = ml·g/J [1/s²]."""
 P_B1 = 1
@@ -112,6 +112,20 @@ P_BIAS_FROZEN = 15
 """Set by the loop, not by a kind: nonzero holds the bias estimate d̂ (its injection is
 stable only near upright, docs/design.md §4), so the controller's mode decides when it learns.
 The position and velocity estimates run on as ever."""
+
+P_FRICTION = 16
+"""Nonzero: the model parts carry the joints' friction laws (:mod:`rwp_twin.estimators.friction`);
+0 (a rig without friction beyond none at all) skips them, so such an estimator is what it
+was before friction entered its model part."""
+P_INV_J = 17
+"""1/J [1/(kg·m²)]: pendulum plus rotor mass about the pivot."""
+P_INV_JR = 18
+"""1/J_r [1/(kg·m²)]: the rotor."""
+P_FRICTION_PENDULUM = 19
+"""Start of the pivot's friction law block (``rwp_twin.plant.friction``, LAW_SIZE slots,
+torques [N·m]), the plant's own."""
+P_FRICTION_WHEEL = 25
+"""Start of the rotor bearing's friction law block (LAW_SIZE slots, torques [N·m])."""
 
 SCHEME_EULER = 0.0
 """Explicit Euler: the correction uses the error before the step."""

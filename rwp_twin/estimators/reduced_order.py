@@ -2,7 +2,10 @@
 
 With the velocity x_2 taken from the HOMD, the bias estimate is
 
-    d̂ = L·(x_2 + z),   ż = −a1·sin q − b1·I,   q = y − d̂.
+    d̂ = L·(x_2 + z),   ż = −a1·sin q − b1·I,   q = y − d̂
+
+(plus the friction the model part knows, :mod:`rwp_twin.estimators.friction`, in ż and in
+the HOMD alike).
 
 Sign convention, worked out: along the plant, ẋ_2 = b1·I + a1·sin(y − d), so
 d̂' = L·(ẋ_2 + ż) = L·a1·(sin(y − d) − sin q) ≈ L·a1·cos q·(d̂ − d). The bias
@@ -24,6 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
+from rwp_twin.estimators.friction import friction_accelerations
 from rwp_twin.estimators.homd_kernels import velocity_drift
 from rwp_twin.estimators.homd_pair import pendulum_homd_step, wheel_homd_step
 from rwp_twin.estimators.layout import (
@@ -59,14 +63,18 @@ def reduced_order_step(
     gain = -p[P_REDUCED_L0] if math.cos(q_end) >= 0.0 else p[P_REDUCED_L0]
     if p[P_BIAS_FROZEN] != 0.0:
         gain = 0.0  # the loop holds d̂ (layout.P_BIAS_FROZEN)
-    accel_start = b1 * current + a1 * math.sin(q_start)
-    accel_end = b1 * current + a1 * math.sin(q_end)
+    pendulum_friction, wheel_friction = friction_accelerations(
+        p, state[S_PENDULUM_2], state[S_WHEEL_2], h
+    )
+    drive = b1 * current + pendulum_friction
+    accel_start = drive + a1 * math.sin(q_start)
+    accel_end = drive + a1 * math.sin(q_end)
     velocity_before = state[S_PENDULUM_2]
     pendulum_homd_step(state, p, y_theta, accel_start, accel_end, h)
     # ż = −a1·sin q − b1·I, integrated exactly as the HOMD integrates its model part.
     z_increment = -h * velocity_drift(accel_start, accel_end, p[P_SCHEME])
     state[S_BIAS] = bias + gain * (state[S_PENDULUM_2] - velocity_before + z_increment)
-    wheel_homd_step(state, p, y_wheel, q_start, q_end, current, h)
+    wheel_homd_step(state, p, y_wheel, q_start, q_end, current, h, wheel_friction)
     state[S_PREVIOUS_THETA] = y_theta
     bias = state[S_BIAS]
     write_estimate(out, state[S_PENDULUM_1] - bias, state[S_PENDULUM_2], state[S_WHEEL_2], bias)
