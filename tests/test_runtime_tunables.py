@@ -7,6 +7,7 @@ import pytest
 
 from rwp_twin.control.lqr import design_lqr
 from rwp_twin.estimators import make_estimator
+from rwp_twin.estimators.layout import PARAM_SIZE
 from rwp_twin.params import design_study, rig
 from rwp_twin.runtime.tunables import (
     LQR_TOLERANCE,
@@ -89,7 +90,7 @@ def test_wire_round_trip_is_exact_and_cheap_checks_catch_tampering():
     assert from_wire(wire, params, DT) == prepared
     with pytest.raises(TunablesError, match="is not that of 'reduced'"):
         from_wire({**wire, "estimator_kind": 1}, params, DT)
-    with pytest.raises(TunablesError, match="estimator_params: expected 16 numbers"):
+    with pytest.raises(TunablesError, match=f"estimator_params: expected {PARAM_SIZE} numbers"):
         from_wire({**wire, "estimator_params": [0.0] * 3}, params, DT)
     with pytest.raises(TunablesError, match="lacks 'K'"):
         from_wire({k: v for k, v in wire.items() if k != "K"}, params, DT)

@@ -25,6 +25,7 @@ from rwp_twin.control.swing_up import SwingUpLaw
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import make_estimator
 from rwp_twin.params import MAX_CPR, Params
+from rwp_twin.plant.simulated import with_coulomb
 from rwp_twin.runtime.command_handler import MAX_KICK
 from rwp_twin.sim.metrics import LoopMetrics, Tolerances, estimation_errors, loop_metrics
 from rwp_twin.sim.runner import Trajectory, simulate
@@ -73,6 +74,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--coulomb-pendulum", type=float, default=0.0, metavar="NM", help="pivot Coulomb friction")
     add("--coulomb-wheel", type=float, default=0.0, metavar="NM", help="bearing Coulomb friction")
     add("--gains", metavar="K1,K2,K3", help="state-feedback gains instead of the LQR design")
+    add("--friction-compensation", action="store_true",
+        help="add the bearing's friction torque at the estimated wheel speed, over k, to the "
+        "LQR's current (before the clamp): the cure of a Coulomb bearing's limit cycle")
     add("--controller", metavar="c:DIR",
         help="run an exported C controller (rwp-twin export c --out DIR) in place of the "
         "Python step: its estimator, gains, modes and rate are the export's")
@@ -176,7 +180,9 @@ def _modes(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _controller(args: argparse.Namespace, params: Params, dt: float) -> ControllerConfig:
-    modes = _modes(args)
+    modes: dict[str, Any] = dict(_modes(args))
+    if args.friction_compensation:
+        modes["friction_compensation"] = True
     if args.gains is None:
         return ControllerConfig.from_params(params, dt=dt, **modes)
     with checks.as_error(UserError):
@@ -223,7 +229,9 @@ def run(args: argparse.Namespace) -> int:
     drawn_from = uncertainty_params(args)
     model = params_from_args(args) if drawn_from is None or args.params or args.preset \
         else dataclasses.replace(drawn_from, uncertainty=None)
-    params = _with_sensors(args, model)
+    # The --coulomb-* torques are the rig's: the model the estimator and the friction
+    # compensation know gets them too (one law everywhere, issue 17 item 2).
+    params = with_coulomb(_with_sensors(args, model), args.coulomb_pendulum, args.coulomb_wheel)
     kicks = _kicks(args.kick, args.duration)
     dt = 1.0 / args.rate
     if args.controller is not None:

@@ -11,6 +11,7 @@ machine of :mod:`rwp_twin.control.modes`.
 from __future__ import annotations
 
 from rwp_twin.control.swing_up import LAW_SIZE
+from rwp_twin.plant.friction import LAW_SIZE as _FRICTION_LAW_SIZE
 
 # --- parameter vector -----------------------------------------------------------
 CP_K1, CP_K2, CP_K3 = 0, 1, 2
@@ -54,7 +55,16 @@ CP_SETTLE_TIME = CP_SLAB_REACH + 4
 """Time [s] within the settle band after which catch becomes balance."""
 CP_WHEEL_TERM_LIMIT = CP_SETTLE_TIME + 1
 """Bound [A] on the LQR's wheel-speed term k3·θ̇_r in catch and balance (inf: none)."""
-CONTROLLER_SIZE = CP_WHEEL_TERM_LIMIT + 1
+CP_COMPENSATION = CP_WHEEL_TERM_LIMIT + 1
+"""Nonzero: friction compensation, the LQR's current (catch and balance) plus
+f_r(θ̇_r̂)/k, the bearing's friction torque at the estimated wheel speed over the torque
+constant, before the clamp (0: off, the plain LQR bit for bit)."""
+CP_BEARING_LAW = CP_COMPENSATION + 1
+"""First of the bearing's friction law block (``rwp_twin.plant.friction``, FRICTION_LAW_SIZE
+slots, torques [N·m]): the model's law, the one the plant and the estimators run."""
+FRICTION_LAW_SIZE = _FRICTION_LAW_SIZE
+"""Length of the bearing's law block (``rwp_twin.plant.friction.LAW_SIZE``)."""
+CONTROLLER_SIZE = CP_BEARING_LAW + FRICTION_LAW_SIZE
 """Length of a :class:`~rwp_twin.control.lqr.ControllerBlock`'s parameter vector."""
 
 # --- state vector ---------------------------------------------------------------

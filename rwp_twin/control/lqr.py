@@ -38,8 +38,10 @@ from rwp_twin.control.layout import (
     CP_AFTER_FALL,
     CP_B1,
     CP_B2,
+    CP_BEARING_LAW,
     CP_CATCH_ENTER,
     CP_CATCH_EXIT,
+    CP_COMPENSATION,
     CP_K1,
     CP_K2,
     CP_K3,
@@ -56,6 +58,7 @@ from rwp_twin.control.layout import (
     CP_TORQUE_CONSTANT,
     CP_WHEEL_TERM_LIMIT,
     CS_COMMAND,
+    FRICTION_LAW_SIZE,
     LQR_SIZE,
     MODE_NAMES,
 )
@@ -64,6 +67,7 @@ from rwp_twin.control.swing_up import LAW_SIZE, SwingUpLaw
 from rwp_twin.errors import UserError
 from rwp_twin.model import linearize_current
 from rwp_twin.params import Params
+from rwp_twin.plant.simulated import friction_laws
 
 __all__ = [
     "CONTROLLER_SIZE",
@@ -210,6 +214,9 @@ class ControllerModel:
     """w of the catching slab on (θ, θ̇, θ̇_r), w_θ = 1."""
     slab_reach_per_amp: float
     """The slab's reach per ampere of clamp [rad/A] (it is linear in the clamp)."""
+    bearing_friction: tuple[float, ...] = ()
+    """The bearing's friction law block [N·m] (``rwp_twin.plant.friction``), what friction
+    compensation adds; empty: none known."""
 
     @classmethod
     def from_params(cls, params: Params) -> ControllerModel:
@@ -232,6 +239,7 @@ def _controller_model(params: Params) -> ControllerModel:
         max_voltage=motor.max_voltage,
         slab_row=tuple(float(v) for v in bound.row),  # type: ignore[arg-type]
         slab_reach_per_amp=bound.reach,
+        bearing_friction=tuple(float(v) for v in friction_laws(params)[1]),
     )
 
 
@@ -274,6 +282,10 @@ class ControllerConfig:
     """Time [s] settled after which catch becomes balance (and the bias estimator runs)."""
     model: ControllerModel | None = None
     """The plant model for swing-up and the slab (required when swing-up can be entered)."""
+    friction_compensation: bool = False
+    """Add the bearing's friction torque at the estimated wheel speed, over k, to the LQR's
+    current before the clamp (catch and balance; needs the model, whose friction law it
+    is). Off: the plain LQR, bit for bit."""
 
     def __post_init__(self) -> None:
         k = tuple(float(v) for v in _as_array(self.K, "controller: K").reshape(-1))
@@ -293,6 +305,12 @@ class ControllerConfig:
                 bound = "a fraction in [0, 1)" if high == 1.0 else "finite and >= 0"
                 raise UserError(f"controller: {name} must be {bound}, got {value!r}")
             object.__setattr__(self, name, value)
+        if not isinstance(self.friction_compensation, bool):
+            raise UserError("controller: friction_compensation must be true or false, got "
+                            f"{self.friction_compensation!r}")
+        if self.friction_compensation and self.model is None:
+            raise UserError("controller: friction_compensation needs the plant model "
+                            "(ControllerConfig.from_params), whose bearing friction it adds")
         _mode_code(self.start_mode, MODE_NAMES, "start_mode")
         policy = _mode_code(self.after_fall, AFTER_FALL_NAMES, "after_fall")
         if self.swing_up is not None and not isinstance(self.swing_up, SwingUpLaw):
@@ -373,6 +391,9 @@ class ControllerConfig:
             p[CP_SLAB_ROW : CP_SLAB_ROW + 3] = model.slab_row
             # What the wheel's term may take is not there for catching the pendulum.
             p[CP_SLAB_REACH] = model.slab_reach_per_amp * self.max_current * (1.0 - share)
+            if self.friction_compensation:
+                p[CP_COMPENSATION] = 1.0
+                p[CP_BEARING_LAW:CP_BEARING_LAW + FRICTION_LAW_SIZE] = model.bearing_friction
         return p
 
     @property

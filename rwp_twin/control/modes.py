@@ -47,8 +47,10 @@ from rwp_twin.control.layout import (
     CP_A1,
     CP_AFTER_FALL,
     CP_B2,
+    CP_BEARING_LAW,
     CP_CATCH_ENTER,
     CP_CATCH_EXIT,
+    CP_COMPENSATION,
     CP_K1,
     CP_K2,
     CP_K3,
@@ -85,6 +87,7 @@ from rwp_twin.control.swing_up import (
     current_window,
     pendulum_energy,
 )
+from rwp_twin.plant.friction import friction_torque
 
 
 @njit(cache=True)
@@ -135,12 +138,20 @@ def slab_coordinate(p: np.ndarray, theta: float, theta_dot: float, wheel_speed: 
 @njit(cache=True)
 def lqr_current(p: np.ndarray, theta: float, theta_dot: float, wheel_speed: float) -> float:
     """−K·X clamped to ±max_current [A], the wheel's term k3·θ̇_r bounded by
-    CP_WHEEL_TERM_LIMIT; 0 beyond the tilt cut-off (θ already wrapped)."""
+    CP_WHEEL_TERM_LIMIT; 0 beyond the tilt cut-off (θ already wrapped).
+
+    With CP_COMPENSATION set, f_r(θ̇_r)/k is added before the clamp: the motor then also
+    delivers the bearing's friction torque at the estimated wheel speed, which the
+    bearing takes back (the pendulum feels −k·I + f_r, so the LQR's part is what it
+    feels), and a Coulomb bearing no longer makes the linear law cycle.
+    """
     if abs(theta) > p[CP_TILT_LIMIT]:
         return 0.0
     bound = p[CP_WHEEL_TERM_LIMIT]
     wheel_term = min(max(p[CP_K3] * wheel_speed, -bound), bound)
     current: float = -(p[CP_K1] * theta + p[CP_K2] * theta_dot + wheel_term)
+    if p[CP_COMPENSATION] != 0.0:
+        current += friction_torque(p, CP_BEARING_LAW, wheel_speed) / p[CP_TORQUE_CONSTANT]
     limit: float = p[CP_MAX_CURRENT]
     return min(max(current, -limit), limit)
 

@@ -12,8 +12,13 @@ wonders, with the cause measured and the cures that exist:
   the cycle goes with the term, the friction against the linear law makes it);
 - a controller designed for the identified plant with a heavier weight on the wheel's
   speed (Q3 × 10 and × 100, and R / 10): the cycle's size with each, and which is best;
-- friction compensation in the current law (I += τc/kt·sign θ̇_r) is the classical cure:
-  the twin's current law has no such term, which is said rather than hidden.
+- friction compensation in the current law (I += f_r(θ̇_r̂)/k, the model's bearing law at
+  the estimated wheel speed: the Controller folder's "friction compensation", `simulate
+  --friction-compensation`): the twin run with it, and the cycle's size.
+
+The bearing's Coulomb torque of the plant options is put into the model too
+(:func:`rwp_twin.plant.simulated.with_coulomb`), so the estimators' model part knows it (as
+``simulate --coulomb-wheel`` does).
 
 Each run is the project's own closed loop (:func:`rwp_twin.sim.runner.simulate`: the
 estimator, the sampled controller and the plant with its friction and lag) for
@@ -86,6 +91,8 @@ class Verdict:
     twin: Cycle
     without_coulomb: Cycle
     retunes: tuple[Retune, ...]
+    compensated: Cycle | None = None
+    """The twin with friction compensation in the current law (None: not tried)."""
 
     @property
     def best(self) -> Retune | None:
@@ -119,10 +126,14 @@ class Verdict:
             lines.append(f"Without the bearing's Coulomb term it still cycles "
                          f"({_mrad(bare.theta_pp)}): the friction is not the only cause.")
         compensation = self.coulomb_wheel / self.torque_constant if self.torque_constant else 0
+        cured = self.compensated
+        outcome = "" if cured is None else (
+            f": with it the twin {'settles' if not cured.cycling else 'still cycles'}, "
+            f"θ {_mrad(cured.theta_pp)}{_at(cured)}")
         lines.append(
-            f"Cures: friction compensation in the current law (I += {compensation:.3g} A·sign "
-            "θ̇r, the bearing's torque over k_t) is the classical one; this twin's current "
-            "law has no such term yet.")
+            f"Cures: friction compensation in the current law (I += f_r(θ̇r)/k_t, about "
+            f"{compensation:.3g} A·sign θ̇r; the Controller folder's \"friction compensation\")"
+            f"{outcome}.")
         best = self.best
         for retune in self.retunes:
             if retune.cycle is None:
@@ -168,9 +179,12 @@ def measure(t: np.ndarray, theta: np.ndarray, wheel_speed: np.ndarray,
 
 
 def _run(params: Params, tunables: Any, rate: float, plant_options: dict[str, float]) -> Cycle:
+    from rwp_twin.plant.simulated import with_coulomb
     from rwp_twin.runtime.tunables import prepare
     from rwp_twin.sim.runner import simulate
 
+    params = with_coulomb(params, float(plant_options.get("coulomb_pendulum", 0.0)),
+                          float(plant_options.get("coulomb_wheel", 0.0)))
     prepared = prepare(tunables, params, 1.0 / rate)
     run = simulate(prepared.params, estimator=tunables.estimator,
                    controller=prepared.controller, rate=rate, duration=DURATION,
@@ -187,7 +201,10 @@ def analyse(params: Params, tunables: Any, rate: float,
     bare_options = {**plant_options, "coulomb_wheel": 0.0}
     bare = _run(params, tunables, rate, bare_options)
     retunes: list[Retune] = []
+    compensated = None
     if twin.cycling:
+        compensated = _run(params, tunables.replace(friction_compensation=True), rate,
+                           plant_options)
         q0, r0 = tuple(tunables.Q), float(tunables.R)
         for label, factors, r_factor in RETUNES:
             q = tuple(float(a * b) for a, b in zip(q0, factors, strict=True))
@@ -199,4 +216,5 @@ def analyse(params: Params, tunables: Any, rate: float,
                 continue
             retunes.append(Retune(label, q, r, cycle))  # type: ignore[arg-type]
     return Verdict(float(plant_options.get("coulomb_wheel", 0.0)),
-                   float(params.motor.torque_constant), twin, bare, tuple(retunes))
+                   float(params.motor.torque_constant), twin, bare, tuple(retunes),
+                   compensated)

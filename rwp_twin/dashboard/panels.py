@@ -305,6 +305,10 @@ class Panels:
             tilt = self.gui.add_number("tilt cut-off [rad]", c.tilt_limit, min=low,
                                        max=high, step=0.01)
             self._bind(guard, "tilt_cutoff", tilt, s.set_tilt_cutoff)
+            compensation = self.gui.add_checkbox("friction compensation",
+                                                 tun.friction_compensation)
+            self._bind(guard, "friction_compensation", compensation,
+                       s.set_friction_compensation)
             self.controller_text = self.gui.add_markdown("")
             preset = self.gui.add_button("Reset to preset")
             self.inputs["button_reset_preset"] = preset

@@ -352,6 +352,14 @@ class Session:
             prepared = self._apply(**{name: value})
             return f"{name.replace('_', ' ')} {getattr(prepared.tunables, name):g}"
 
+    def set_friction_compensation(self, on: Any) -> str:
+        """Friction compensation in the current law on or off (the bearing's friction
+        torque of the model at the estimated wheel speed, over k, added to the LQR's)."""
+        with self._lock:
+            prepared = self._apply(friction_compensation=on)
+            state = "on" if prepared.tunables.friction_compensation else "off"
+            return f"friction compensation {state}"
+
     def swing_up(self) -> str:
         """Swing up from wherever the pendulum is, and again after every fall: the tunables'
         after-fall policy becomes swing-up, then the loop switches and arms."""

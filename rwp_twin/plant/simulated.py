@@ -10,6 +10,7 @@ arrays. The physics and the sensor model are documented in
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any, NamedTuple
 
@@ -17,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from rwp_twin.model import energy, plant_constants
-from rwp_twin.params import FrictionLaw, Params
+from rwp_twin.params import FRICTION_TERMS, Friction, FrictionLaw, Params
 from rwp_twin.plant.friction import LAW_COULOMB, LAW_COULOMB_SPEED, LAW_SIZE, law_block
 from rwp_twin.plant.kernels import (
     P_CP,
@@ -67,6 +68,26 @@ def friction_laws(params: Params) -> tuple[np.ndarray, np.ndarray]:
         _law_of(params.pendulum.friction, params.friction.pendulum),
         _law_of(params.flywheel.friction, params.friction.flywheel),
     )
+
+
+def with_coulomb(params: Params, pendulum: float = 0.0, wheel: float = 0.0) -> Params:
+    """``params`` with the Coulomb torques [N·m] of the command line's ``--coulomb-*`` in its
+    friction laws (0 leaves a joint's law as it is), so that the model the estimators and
+    the controller's friction compensation know has the friction the plant gets: the plant
+    of the result is the plant :func:`plant_params` makes from ``params`` with the same
+    ``coulomb_*`` overrides. Raises ValueError naming a bad torque."""
+    laws = {}
+    for joint, value, name in (("pendulum", pendulum, "coulomb_pendulum"),
+                               ("flywheel", wheel, "coulomb_wheel")):
+        law: FrictionLaw = getattr(params.friction, joint)
+        if _non_negative(name, value) > 0.0:
+            terms = set(law.terms) | {"coulomb"}
+            named = "+".join(t for t in FRICTION_TERMS if t in terms)
+            law = dataclasses.replace(law, law=named, coulomb=float(value))
+        laws[joint] = law
+    if pendulum == 0.0 and wheel == 0.0:
+        return params
+    return dataclasses.replace(params, friction=Friction(**laws))
 
 
 def _law_of(viscous: float, law: FrictionLaw) -> np.ndarray:

@@ -140,6 +140,9 @@ class Tunables:
     """Swing-up target energy factor η (E* = (η − 1)·2·a1; 1 aims at upright)."""
     catch_margin: float = 0.3
     """Fraction of the catching slab kept as margin when swing-up hands over to catch."""
+    friction_compensation: bool = False
+    """Add the bearing's friction torque at the estimated wheel speed, over k, to the LQR's
+    current (``ControllerConfig.friction_compensation``); off: the plain LQR."""
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATOR_NAMES:
@@ -192,6 +195,9 @@ class Tunables:
                                                          low=0.0, high=MAX_TARGET_FACTOR))
         object.__setattr__(self, "catch_margin", _number("catch_margin", self.catch_margin,
                                                          low=0.0, high=0.95))
+        if not isinstance(self.friction_compensation, bool):
+            raise TunablesError("tunable friction_compensation: expected true or false, got "
+                                f"{self.friction_compensation!r}")
 
     @classmethod
     def defaults(cls, params: Params, **changes: Any) -> Tunables:
@@ -358,6 +364,7 @@ def controller_config(
             swing_up=law,
             catch_margin=tunables.catch_margin,
             model=model,
+            friction_compensation=tunables.friction_compensation,
         )
     except (UserError, ValueError) as exc:
         raise TunablesError(f"tunables: {exc}") from None
