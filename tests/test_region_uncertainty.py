@@ -47,6 +47,41 @@ def test_each_plant_runs_the_models_loop_and_counts_once():
     assert (full_weak.caught < own.caught).any()
 
 
+def test_plants_beyond_viscous_run_in_one_batch_with_their_own_maps_counts():
+    """With a Coulomb bearing no stop rule can run: every plant's grid goes into one batch
+    (no rule designed per plant), and each cell still counts what that plant's own map
+    (per-plant batch, the same noise stream per cell) catches. Noise makes the streams
+    matter."""
+    from rwp_twin.params import FrictionLaw
+    from rwp_twin.region import map as region_map
+
+    base = rig()
+    noisy = dataclasses.replace(base, sensors=dataclasses.replace(base.sensors, noise_std=2e-4))
+    coulomb = dataclasses.replace(noisy, friction=dataclasses.replace(
+        noisy.friction, flywheel=FrictionLaw(law="viscous+coulomb", coulomb=0.003,
+                                              coulomb_speed=0.1)))
+    weak = dataclasses.replace(coulomb, motor=dataclasses.replace(
+        coulomb.motor, torque_constant=0.5 * coulomb.motor.torque_constant))
+    options = {"estimator": "homd-bias", "horizon": 2.0}
+    designed = []
+    original = region_map.design_stop_rule
+
+    def counting(*args, **kwargs):
+        designed.append(1)
+        return original(*args, **kwargs)
+
+    region_map.design_stop_rule = counting
+    try:
+        result = catching_probability(coulomb, [coulomb, weak], THETA, RATE, **options)
+    finally:
+        region_map.design_stop_rule = original
+    assert len(designed) == 1  # the model's map alone (its rule is shown, not used)
+    own = [catching_map(coulomb, THETA, RATE, plant=plant, **options).caught
+           for plant in (coulomb, weak)]
+    np.testing.assert_array_equal(result.probability, (own[0] + own[1].astype(float)) / 2)
+    assert (own[1] < own[0]).any()
+
+
 @pytest.fixture
 def uncertain_file(tmp_path):
     params = rig()

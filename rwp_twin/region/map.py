@@ -238,9 +238,64 @@ def catching_probability(
 
     nominal = catching_map(params, theta, theta_dot, estimator=estimator_object, rate=rate,
                            controller=config, progress=part(0), **options)
+    beyond = params.friction.beyond_viscous() or any(p.friction.beyond_viscous() for p in plants)
+    if beyond or not options.get("early", True):
+        # No early stop can run (the rule's proof is for viscous friction), so no plant
+        # needs its rule designed: every plant's grid goes into one batch. Its scenarios
+        # are those of the per-plant batches, each with the noise stream it had there (its
+        # cell's index), so the counts are the same; the batch's Python work is paid once.
+        count = _caught_together(plants, theta, theta_dot, estimator_object, rate, config,
+                                 part(1), len(plants), **options)
+        return dataclasses.replace(nominal, probability=count / len(plants),
+                                   plants=len(plants))
     count = np.zeros(nominal.caught.shape)
     for i, plant in enumerate(plants, start=1):
         drawn = catching_map(params, theta, theta_dot, estimator=estimator_object, rate=rate,
                              controller=config, progress=part(i), plant=plant, **options)
         count += drawn.caught
     return dataclasses.replace(nominal, probability=count / len(plants), plants=len(plants))
+
+
+def _caught_together(
+    plants: Sequence[Params],
+    theta: np.ndarray | list[float],
+    theta_dot: np.ndarray | list[float],
+    estimator: EstimatorLike,
+    rate: float,
+    config: ControllerConfig,
+    progress: Progress | None,
+    parts: int,
+    *,
+    wheel_speed: float = 0.0,
+    horizon: float = 5.0,
+    tolerances: Tolerances | None = None,
+    early: bool = True,
+) -> np.ndarray:
+    """Per cell, how many of ``plants`` catch it: :func:`catching_map`'s batch for every
+    plant at once, without a stop rule (``early`` is then moot). ``progress`` gets the
+    fraction of ``parts`` map runs done (the plants')."""
+    del early
+    if (config.start_mode, config.after_fall) != ("balance", "stay"):
+        config = dataclasses.replace(config, start_mode="balance", after_fall="stay")
+    grid_theta, grid_rate = np.meshgrid(np.asarray(theta, dtype=np.float64),
+                                        np.asarray(theta_dot, dtype=np.float64))
+    cells = grid_theta.size
+    m = len(plants)
+    # Cell i of every plant draws stream i of seed 0, as in a batch of one plant's grid.
+    streams = np.random.SeedSequence(0).generate_state(cells, np.uint64)
+    report = None if progress is None else (lambda fraction: progress(fraction * parts))
+    result = run_batch(
+        [plant for plant in plants for _ in range(cells)],
+        theta0=np.tile(grid_theta.ravel(), m),
+        theta_dot0=np.tile(grid_rate.ravel(), m),
+        wheel_speed0=float(wheel_speed),
+        estimator=estimator,
+        controller=config,
+        rate=rate,
+        duration=horizon,
+        tolerances=tolerances or Tolerances(),
+        noise_seeds=np.tile(streams, m),
+        progress=report,
+    )
+    caught = result.success & (result.max_abs_theta <= config.tilt_limit)
+    return caught.reshape(m, *grid_theta.shape).sum(axis=0).astype(float)
