@@ -84,6 +84,9 @@ class Prepared:
     x0: np.ndarray
     """Initial state (θ, θ̇, θ_r, θ̇_r): the first samples and smoothed velocities."""
     max_step: float
+    lagged: tuple[float, np.ndarray] | None = field(default=None, repr=False, compare=False)
+    """The last (τ, lagged current): a Jacobian's columns for the other constants ask for the
+    same τ again (4 % of `identify --model auto --cross-validate` was recomputing it)."""
 
     @classmethod
     def of(cls, log: Log, min_step: float = 0.0) -> Prepared:
@@ -110,9 +113,11 @@ class Prepared:
         constants = p
         if len(p) > len(LUMPED_NAMES):
             constants = p[: len(LUMPED_NAMES)]
-            if p[len(LUMPED_NAMES)] > 0.0:
-                current = lag_response(self.log.t, current, current[0],
-                                       float(p[len(LUMPED_NAMES)]))
+            tau = float(p[len(LUMPED_NAMES)])
+            if tau > 0.0:
+                if self.lagged is None or self.lagged[0] != tau:
+                    self.lagged = (tau, lag_response(self.log.t, current, current[0], tau))
+                current = self.lagged[1]
         return model.simulate(constants, self.kind, self.log.t, current, self.x0, 1,
                               model.stable_step(constants))
 
