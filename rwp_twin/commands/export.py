@@ -95,7 +95,9 @@ def _params(args: argparse.Namespace) -> tuple[Params, str, Path | None, float]:
     return params, f"preset {args.preset or 'rig'}", None, args.stale_limit
 
 
-def spec_from_args(args: argparse.Namespace, real: str = "double") -> Any:
+def spec_from_args(
+    args: argparse.Namespace, real: str = "double", check_friction: bool = True
+) -> Any:
     """The :class:`~rwp_twin.export.spec.ExportSpec` the options ask for (all checked)."""
     from rwp_twin.export.spec import build_spec
 
@@ -109,6 +111,7 @@ def spec_from_args(args: argparse.Namespace, real: str = "double") -> Any:
         params, estimator=args.estimator, rate=args.rate, mode=args.mode, real=real,
         gains=gains, after_fall=args.after_fall, stale_limit=stale,
         wheel_speed_limit=args.wheel_speed_limit, params_source=source, params_file=file,
+        check_friction=check_friction,
     )
 
 
@@ -179,7 +182,7 @@ def run_gains(args: argparse.Namespace) -> int:
             raise UserError(f"--out {args.out}: is a folder, not a file")
         if not out.parent.is_dir():
             raise UserError(f"--out {args.out}: its folder {out.parent} does not exist")
-    text = gains_text(spec_from_args(args), args.format)
+    text = gains_text(spec_from_args(args, check_friction=False), args.format)
     if args.out is None:
         sys.stdout.write(text)
     else:
