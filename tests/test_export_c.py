@@ -22,7 +22,7 @@ from rwp_twin.estimators import layout as estimator_layout
 from rwp_twin.export.build import LIBM, WARNINGS, check_symbols
 from rwp_twin.export.c import FILES, HEADER, SOURCE, render, write_export
 from rwp_twin.export.spec import EXPORTABLE_ESTIMATORS, build_spec
-from rwp_twin.params import params_to_toml, rig
+from rwp_twin.params import rig
 
 GCC = shutil.which("gcc")
 needs_gcc = pytest.mark.skipif(GCC is None, reason="no gcc on PATH (apt-get install gcc)")
@@ -147,19 +147,3 @@ def test_gains_in_every_format_carry_the_design_and_provenance(tmp_path, capsys)
     text = capsys.readouterr().out
     assert f"rwp_K[3] = {{{k[0]!r}, {k[1]!r}, {k[2]!r}}}" in text
 
-
-def test_a_file_with_friction_is_refused_and_nothing_is_written(tmp_path, capsys):
-    # The twin's estimators carry the file's friction in their model part; the exported C
-    # does not yet, so its --verify failed by 5.3 A on an identified file: refused up front.
-    params = tmp_path / "identified.toml"
-    params.write_text(params_to_toml(rig()) + "\n[friction.flywheel]\nlaw = "
-                      '"viscous+coulomb"\ncoulomb = 0.00295\ncoulomb_speed = 0.001\n')
-    out = tmp_path / "fw"
-    assert main(["export", "c", "--params", str(params), "--out", str(out)]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "has friction" in err[0] and "coulomb 0.00295" in err[0], err
-    assert str(params) in err[0]
-    assert not out.exists()
-    # The gains alone do not run the estimators: they are exported as ever.
-    assert main(["export", "gains", "--params", str(params)]) == 0
-    assert "rwp_max_current = 5.0" in capsys.readouterr().out

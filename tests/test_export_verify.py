@@ -21,7 +21,7 @@ from rwp_twin.cli import main
 from rwp_twin.export.c import SOURCE, c_number, write_export
 from rwp_twin.export.spec import EXPORTABLE_ESTIMATORS, build_spec
 from rwp_twin.export.verify import DOUBLE_BOUND, scenarios_for, verify
-from rwp_twin.params import rig
+from rwp_twin.params import load_params, params_to_toml, rig
 
 pytestmark = pytest.mark.skipif(
     shutil.which("gcc") is None, reason="no gcc on PATH: the export cannot be compiled"
@@ -113,3 +113,48 @@ def test_a_float_gain_a_thousandth_off_breaks_the_float_bound(tmp_path):
     report = verify(spec, folder, duration=2.0)
     assert report["max_float_step_ratio"] > 1.0
     assert not report["within_bound"] and not report["ok"]
+
+
+FRICTION = """
+[friction.pendulum]
+law = "viscous+coulomb"
+coulomb = 0.002
+coulomb_speed = 0.01
+
+[friction.flywheel]
+law = "coulomb+stribeck+drag"
+coulomb = 0.00295
+coulomb_speed = 0.001
+static = 0.004
+stribeck_speed = 0.1
+drag = 2e-7
+"""
+"""Every term of the friction law on both joints (the bearing's Coulomb torque is the
+identified rig's): what the estimators' model part and friction compensation carry."""
+
+
+@pytest.mark.parametrize("name", EXPORTABLE_ESTIMATORS)
+def test_a_file_with_friction_is_exported_and_proved_equal(name, tmp_path):
+    # The estimators carry the file's friction laws in their known model part; before the C
+    # did too, an identified file's --verify failed by 5.3 A.
+    path = tmp_path / "friction.toml"
+    path.write_text(params_to_toml(rig()) + FRICTION)
+    params = load_params(path)
+    report = verify(build_spec(params, estimator=name, mode="swing-up"), duration=4.0)
+    assert report["max_abs_current_difference"] <= DOUBLE_BOUND, _runs(report)
+    assert report["ok"]
+
+
+def test_friction_compensation_is_exported_and_proved_equal(tmp_path):
+    path = tmp_path / "friction.toml"
+    path.write_text(params_to_toml(rig()) + FRICTION)
+    spec = build_spec(load_params(path), friction_compensation=True)
+    assert spec.controller.friction_compensation
+    report = verify(spec, duration=4.0)
+    assert report["max_abs_current_difference"] <= DOUBLE_BOUND, _runs(report)
+    # The compensation is in the C: the same export without it differs by amperes' worth
+    # of friction current at the wheel speeds the loops reach (measured ≥ 0.05 A).
+    plain = tmp_path / "plain"
+    write_export(build_spec(load_params(path)), plain)
+    without = verify(spec, plain, duration=4.0)
+    assert without["max_abs_current_difference"] > 1e-3

@@ -45,6 +45,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     c.add_argument("--target", choices=("host", "cortex-m4", "cortex-m3"), default="host",
                    help="where --verify runs the C: the host (gcc, ctypes) or an MPS2 board "
                    "under qemu-system-arm (default host)")
+    c.add_argument("--friction-compensation", action="store_true",
+                   help="add the bearing's friction current at the estimated wheel speed to "
+                   "the LQR's (the parameter file's law; docs/controller.md)")
     options.add_duration(c, default=10.0, help="length of each --verify loop (default 10)")
     options.add_json(c, help="write the --verify report as JSON")
     c.set_defaults(func=run_c)
@@ -95,9 +98,7 @@ def _params(args: argparse.Namespace) -> tuple[Params, str, Path | None, float]:
     return params, f"preset {args.preset or 'rig'}", None, args.stale_limit
 
 
-def spec_from_args(
-    args: argparse.Namespace, real: str = "double", check_friction: bool = True
-) -> Any:
+def spec_from_args(args: argparse.Namespace, real: str = "double") -> Any:
     """The :class:`~rwp_twin.export.spec.ExportSpec` the options ask for (all checked)."""
     from rwp_twin.export.spec import build_spec
 
@@ -111,7 +112,7 @@ def spec_from_args(
         params, estimator=args.estimator, rate=args.rate, mode=args.mode, real=real,
         gains=gains, after_fall=args.after_fall, stale_limit=stale,
         wheel_speed_limit=args.wheel_speed_limit, params_source=source, params_file=file,
-        check_friction=check_friction,
+        friction_compensation=getattr(args, "friction_compensation", False),
     )
 
 
@@ -182,7 +183,7 @@ def run_gains(args: argparse.Namespace) -> int:
             raise UserError(f"--out {args.out}: is a folder, not a file")
         if not out.parent.is_dir():
             raise UserError(f"--out {args.out}: its folder {out.parent} does not exist")
-    text = gains_text(spec_from_args(args, check_friction=False), args.format)
+    text = gains_text(spec_from_args(args), args.format)
     if args.out is None:
         sys.stdout.write(text)
     else:

@@ -26,9 +26,9 @@ WARNINGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 """The export compiles cleanly under these."""
 HOST_FLAGS = (*WARNINGS, "-O2", "-ffp-contract=off")
 LIBM = frozenset({
-    "sin", "cos", "sincos", "exp", "pow", "sqrt", "fabs", "floor", "ceil", "copysign",
+    "sin", "cos", "sincos", "exp", "tanh", "pow", "sqrt", "fabs", "floor", "ceil", "copysign",
     "remainder", "nearbyint",
-    "sinf", "cosf", "sincosf", "expf", "powf", "sqrtf", "fabsf", "floorf", "ceilf",
+    "sinf", "cosf", "sincosf", "expf", "tanhf", "powf", "sqrtf", "fabsf", "floorf", "ceilf",
     "copysignf", "remainderf",
 })
 """What the export may leave to the C library: <math.h>'s functions it calls (gcc may

@@ -21,6 +21,7 @@ from rwp_twin.control import swing_up
 from rwp_twin.errors import UserError
 from rwp_twin.estimators import layout as estimator_layout
 from rwp_twin.export.spec import ExportSpec
+from rwp_twin.plant import friction
 
 HEADER = "rwp_controller.h"
 SOURCE = "rwp_controller.c"
@@ -143,6 +144,11 @@ def slot_defines() -> str:
                 continue
             text = str(value) if isinstance(value, int) else f"RWP_C({value!r})"
             lines.append(f"#define RWP_{name} {text}")
+    # The friction law block's offsets share swing-up's LAW_ prefix: FRICTION_LAW_* here.
+    for name in sorted(vars(friction)):
+        value = getattr(friction, name)
+        if name.startswith("LAW_") and isinstance(value, int):
+            lines.append(f"#define RWP_FRICTION_{name} {value}")
     return "\n".join(lines)
 
 

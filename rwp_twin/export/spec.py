@@ -27,8 +27,6 @@ from rwp_twin.errors import UserError
 from rwp_twin.estimators import ESTIMATOR_NAMES, KIND_TRUE, make_estimator
 from rwp_twin.estimators.estimator import Estimator
 from rwp_twin.params import Params
-from rwp_twin.plant.friction import LAW_COULOMB, LAW_DRAG, LAW_STRIBECK, LAW_VISCOUS
-from rwp_twin.plant.simulated import friction_laws
 from rwp_twin.runtime.config import LoopConfig
 from rwp_twin.runtime.supervisor import SafetyLimits
 
@@ -119,34 +117,6 @@ def check_estimator(name: str) -> str:
     return name
 
 
-FRICTION_COEFFICIENTS = [LAW_VISCOUS, LAW_COULOMB, LAW_STRIBECK, LAW_DRAG]
-"""The coefficients of a friction law block (its speeds are not: 0 coefficients, no law)."""
-
-
-def check_no_friction(params: Params, source: str) -> None:
-    """A one-line UserError when ``params`` has a friction law: the twin's estimators carry
-    the file's friction in their known model part (docs/estimators.md), and the exported C
-    does not yet, so a firmware made from it would not be the twin's step (its --verify
-    fails by amperes). Nothing is written."""
-    pivot, bearing = friction_laws(params)
-    if not (np.any(pivot[FRICTION_COEFFICIENTS] != 0.0)
-            or np.any(bearing[FRICTION_COEFFICIENTS] != 0.0)):
-        return
-    where = source or "the parameters"
-    raise UserError(
-        f"export: {where} has friction (pivot {_law_text(pivot)}, bearing {_law_text(bearing)}), "
-        "which the twin's estimators model and the exported C does not yet; export from a "
-        "file without the friction keys and [friction.*] tables (docs/firmware.md)"
-    )
-
-
-def _law_text(block: np.ndarray) -> str:
-    names = ("viscous", "coulomb", "stribeck", "drag")
-    terms = [f"{n} {block[i]:.3g}" for n, i in zip(names, FRICTION_COEFFICIENTS, strict=True)
-             if block[i] != 0.0]
-    return ", ".join(terms) if terms else "none"
-
-
 def params_digest(params: Params, source: Path | None) -> str:
     """sha256 of the parameter file's bytes, or of ``params``' canonical JSON without one."""
     if source is not None:
@@ -169,12 +139,13 @@ def build_spec(
     wheel_speed_limit: float = 500.0,
     params_source: str = "",
     params_file: Path | None = None,
-    check_friction: bool = True,
+    friction_compensation: bool = False,
 ) -> ExportSpec:
     """The export of ``params``' loop at ``rate`` [Hz]; every bad value is a UserError.
 
-    ``check_friction``: refuse a file with friction (:func:`check_no_friction`); off only
-    for what does not run the estimators (the gains alone).
+    The estimators carry ``params``' friction laws in their known model part, as the twin's
+    do; ``friction_compensation`` adds the bearing's friction current to the LQR's
+    (``ControllerConfig.friction_compensation``).
 
     ``gains`` (K on θ, θ̇, θ̇_r) replace the LQR design and must be stable at ``rate``
     under zero-order hold; without them the LQR is designed for the period 1/rate.
@@ -197,7 +168,7 @@ def build_spec(
     if gains is None:
         controller = ControllerConfig.from_params(
             params, dt=period, tilt_limit=limits.tilt_limit, start_mode=mode,
-            after_fall=after_fall, swing_up=law,
+            after_fall=after_fall, swing_up=law, friction_compensation=friction_compensation,
         )
     else:
         with checks.as_error(UserError):
@@ -206,7 +177,7 @@ def build_spec(
             )
         controller = ControllerConfig.from_params(
             params, K=np.array(stable), tilt_limit=limits.tilt_limit, start_mode=mode,
-            after_fall=after_fall, swing_up=law,
+            after_fall=after_fall, swing_up=law, friction_compensation=friction_compensation,
         )
     if controller.max_current > limits.max_current or not math.isfinite(controller.max_current):
         raise UserError(
@@ -214,8 +185,6 @@ def build_spec(
             f"{limits.max_current:g} A"
         )
     estimator_object = make_estimator(estimator, params, period)
-    if check_friction:
-        check_no_friction(params, params_source)
     return ExportSpec(
         params=params,
         estimator_name=estimator,
