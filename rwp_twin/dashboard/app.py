@@ -39,6 +39,7 @@ from rwp_twin.dashboard.link import LoopLink, LoopStatus
 from rwp_twin.dashboard.panels import BACKEND_LABELS, BackendSwitch, Panels
 from rwp_twin.dashboard.plots import LivePlots
 from rwp_twin.dashboard.publisher import Feed, Publisher
+from rwp_twin.dashboard.record import RecordPanel
 from rwp_twin.dashboard.region_map import RegionMapPanel
 from rwp_twin.dashboard.replay import Loader, ReplayPanel
 from rwp_twin.dashboard.replay_estimator import ReplayEstimator
@@ -86,6 +87,7 @@ class Dashboard:
         use_params: UseParams | None = None,
         loop_request: Callable[[], LoopRequest] | None = None,
         switch_rig: SwitchRig | None = None,
+        record_folder: Path | None = None,
     ) -> None:
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner regardless
             self.server = viser.ViserServer(host=host, port=port, label="rwp-twin",
@@ -105,6 +107,8 @@ class Dashboard:
         self._use_params = use_params
         self._loop_request = loop_request
         self._switch_rig = switch_rig
+        self._record_folder = record_folder if record_folder is not None else Path("recordings")
+        """Where the *record* button makes its folders (``serve --recordings``)."""
         self.identify_state = IdentifyState()
         """What the Identify folder fitted and used (kept across the rebuild after a restart)."""
         self.alarm = ""
@@ -138,6 +142,8 @@ class Dashboard:
         with plots_panel.add_tab("Live plots", viser.Icon.CHART_LINE):
             self.plots = LivePlots(gui)
             self.scope = ScopeControls(gui, self.plots, self._command_line)
+            with gui.add_folder("Record", order=40.0):  # above the Scope folder and charts
+                self.record = RecordPanel(gui, lambda: self.link, self._record_folder)
         with plots_panel.add_tab("Model fit", viser.Icon.CHART_DOTS):
             self.monitor_plot = FitMonitorPlot(gui, self.monitor)
         with plots_panel.add_tab("Replay", viser.Icon.PLAYER_PLAY):
@@ -288,6 +294,7 @@ class Dashboard:
         """Show another loop (after a backend switch): rebuild GUI and scene for it."""
         with self._lock:
             self.alarm = ""
+            self.record.close()  # a recording is of one loop: it ends with it
             if self.publisher is not None:
                 self.publisher.stop()
             self.region_map.stop()
@@ -317,6 +324,7 @@ class Dashboard:
         """Stop publishing and serving, kill the worker processes; the loop is left running
         and untouched."""
         self.identify_state.worker.close()
+        self.record.close()
         self.replay_estimator.close()
         if self.publisher is not None:
             self.publisher.stop()
@@ -489,6 +497,7 @@ def serve(request: LoopRequest, *, host: str = "127.0.0.1", port: int = 8080,
                               use_params=switcher.switch_params,
                               loop_request=lambda: switcher.request,
                               switch_rig=switcher.switch_rig,
+                              record_folder=recordings,
                               opening_tilt=OPENING_TILT if owned_sim else None)
     except BaseException:
         if keep_loop:

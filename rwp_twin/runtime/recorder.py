@@ -28,6 +28,7 @@ import signal
 import stat
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -100,7 +101,8 @@ def _header(columns: Any) -> str:
 class Recorder:
     """Copies a loop's telemetry ring and event log into a recording directory."""
 
-    def __init__(self, path: str | Path, reader: TelemetryReader, meta: dict[str, Any]) -> None:
+    def __init__(self, path: str | Path, reader: TelemetryReader, meta: dict[str, Any],
+                 midway: bool = False) -> None:
         self.path = check_new_recording(path)
         self.path.mkdir(exist_ok=True)
         (self.path / "meta.json").write_text(json.dumps(meta, indent=2, default=str) + "\n")
@@ -109,8 +111,13 @@ class Recorder:
         self._events: TextIO = open(self.path / "events.jsonl", "w", encoding="utf-8")
         self._csv.write(_header(meta["columns"]) + "\n")
         self._csv.flush()
-        self._next_row = 0
-        self._next_event = 0
+        # Midway (the dashboard's record button on a running loop): from near the oldest row
+        # the ring still holds (the seconds before the click) and no "lost" rows before them;
+        # a second of rows spare, which the loop overwrites before the first drain reads them.
+        self._next_row, self._next_event = 0, 0
+        if midway:
+            oldest_row, self._next_event = reader.oldest()
+            self._next_row = min(oldest_row + int(reader.rate), reader.head)
         self.rows = 0
         self.rows_lost = 0
 
@@ -136,8 +143,10 @@ class Recorder:
         self.rows += len(rows)
         return len(rows)
 
-    def run(self, writer_alive: Callable[[], bool]) -> str:
-        """Record until the loop stops or vanishes; returns how it ended."""
+    def run(self, writer_alive: Callable[[], bool],
+            stop_requested: Callable[[], bool] = lambda: False) -> str:
+        """Record until the loop stops or vanishes, or ``stop_requested()`` (SIGTERM of the
+        recorder process: the dashboard's *stop recording*); returns how it ended."""
         while True:
             self.drain()
             if self.reader.state in ("stopped", "faulted"):
@@ -145,6 +154,9 @@ class Recorder:
                 break
             if not writer_alive():
                 ended = "loop process vanished"
+                break
+            if stop_requested():
+                ended = "stopped on request"
                 break
             time.sleep(FLUSH_INTERVAL)
         self.drain()
@@ -163,9 +175,11 @@ class Recorder:
 
 
 def start_recorder(
-    path: Path, segment: str, meta: dict[str, Any], timeout: float = 30.0
+    path: Path, segment: str, meta: dict[str, Any], timeout: float = 30.0,
+    midway: bool = False,
 ) -> subprocess.Popen:
-    """Spawn a recorder process on telemetry segment ``segment``; returns once it attached."""
+    """Spawn a recorder process on telemetry segment ``segment``; returns once it attached.
+    ``midway``: the loop runs already (see :class:`Recorder`)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "rwp_twin.runtime.recorder"],
         stdin=subprocess.PIPE,
@@ -175,7 +189,8 @@ def start_recorder(
         start_new_session=True,
     )
     assert proc.stdin is not None and proc.stdout is not None
-    proc.stdin.write(json.dumps({"path": str(path), "segment": segment, "meta": meta}, default=str))
+    proc.stdin.write(json.dumps({"path": str(path), "segment": segment, "meta": meta,
+                                 "midway": midway}, default=str))
     proc.stdin.close()
     line = _read_line(proc, timeout)
     reply = json.loads(line) if line else {"error": "recorder exited before it was ready"}
@@ -197,7 +212,7 @@ def _main() -> int:
     spec = json.loads(sys.stdin.read())
     try:
         reader = TelemetryReader.attach(spec["segment"])
-        recorder = Recorder(spec["path"], reader, spec["meta"])
+        recorder = Recorder(spec["path"], reader, spec["meta"], spec.get("midway", False))
     except (OSError, ValueError) as exc:
         print(json.dumps({"error": str(exc)}), flush=True)
         return 1
@@ -205,7 +220,10 @@ def _main() -> int:
     with contextlib.suppress(OSError):
         sys.stdout.close()
     pid = reader.writer_pid
-    recorder.run(lambda: pid_alive(pid))
+    # SIGTERM ends the recording as the loop's stop does: drained, with its end event.
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda _signum, _frame: stop.set())
+    recorder.run(lambda: pid_alive(pid), stop.is_set)
     return 0
 
 

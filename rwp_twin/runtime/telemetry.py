@@ -267,6 +267,13 @@ class TelemetryReader:
         """Process id of the loop (0 for a private, in-process ring)."""
         return int(self._views.ints[H_PID])
 
+    def oldest(self) -> tuple[int, int]:
+        """(index of the oldest row, of the oldest event) the ring still holds: where a reader
+        that attaches to a running loop starts without counting older ones as lost."""
+        slots = self._views.events.shape[0]
+        events = int(self._views.ints[H_EVENT_HEAD])
+        return max(self.head - self.capacity + 1, 0), max(events - slots + 1, 0)
+
     def rows_since(self, start: int) -> tuple[int, np.ndarray, int]:
         """Rows with index ≥ ``start`` written so far: (first index, rows, rows lost).
 
