@@ -9,7 +9,8 @@ Modules: :mod:`.scene` (the 3D twin), :mod:`.panels` with :mod:`.inputs` and
 catching region), :mod:`.fit_monitor` (the Model fit tab's shadow model),
 :mod:`.identify_panel` (the Identify folder), :mod:`.replay` with
 :mod:`.replay_estimator` (the Replay tab), :mod:`.scope` (freeze, window, export, copy
-as command), :mod:`.rig_picker` (switching rigs without a restart), :mod:`.health` (the
+as command), :mod:`.record` (the record button), :mod:`.rig_picker` (switching rigs
+without a restart), :mod:`.health` (the
 badge and the problem banner), :mod:`.angles` (angles wrapped for people),
 :mod:`.readouts` (poles, settling time, the tilt budget), :mod:`.carry` (what *Use for
 the twin* keeps of the user's edits), :mod:`.limit_cycle` (whether the identified twin
