@@ -113,3 +113,41 @@ def drag_slider(page, uuid: str, value: float, low: float, high: float) -> float
     page.mouse.move(x, y, steps=5)
     page.mouse.up()
     return page.evaluate("() => window.__moves[window.__moves.length - 1]") / 1e3
+
+
+def text_box(page, handle, index: int = 0):
+    """The ``index``-th text box of the viser input ``handle``: viser gives Mantine's <input>
+    an id of its own, and only the row's label names the handle (``label[for=uuid]``)."""
+    uuid = handle._impl.uuid
+    row = f"//label[@for='{uuid}']/ancestor::div[contains(@class, 'mantine-Flex-root')][1]"
+    return page.locator(f"xpath=//*[@id='{uuid}']//input[not(@type='hidden')] | "
+                        f"{row}//input[not(@type='hidden')]").nth(index)
+
+
+def dispatch_click(locator, timeout: float = 120.0) -> None:
+    """Click ``locator`` by dispatching the DOM event (React handles it as a click): no
+    pointer geometry, so a notification lying over it or a page that re-renders 30 times a
+    second under software WebGL cannot make Playwright wait for an "actionable" element."""
+    locator.first.wait_for(timeout=timeout * 1e3)
+    locator.first.dispatch_event("click", timeout=timeout * 1e3)
+
+
+def mouse_click(page, locator, timeout: float = 180.0) -> None:
+    """Click the middle of ``locator`` with the mouse, retrying while the busy page moves it
+    (a Mantine tab switches on a real pointer click, not on a dispatched click event)."""
+    import time
+
+    from playwright.sync_api import Error as PlaywrightError
+
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            locator.first.scroll_into_view_if_needed(timeout=20_000)
+            box = locator.first.bounding_box(timeout=20_000)
+            if box is not None:
+                page.mouse.click(box["x"] + 0.5 * box["width"], box["y"] + 0.5 * box["height"])
+                return
+        except PlaywrightError:
+            pass
+        if time.monotonic() > deadline:
+            raise AssertionError(f"could not click {locator} within {timeout:g} s")
