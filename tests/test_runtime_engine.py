@@ -246,6 +246,8 @@ def _tampered(engine, **changes):
     for key, value in changes.items():
         if value == "b1=0":  # the loop's own array with one model constant changed
             wire[key] = [v if i != 1 else 0.0 for i, v in enumerate(wire[key])]
+        elif value == "each=1e300":  # the loop's own array's length, every entry huge
+            wire[key] = [1e300] * len(wire[key])
         elif key in wire:
             wire[key] = value
         else:
@@ -260,7 +262,7 @@ def _tampered(engine, **changes):
         ({"K": [1000.0, 0.0, 0.0]}, r"is unstable at 1000 Hz under zero-order hold"),
         ({"K": [1e6, 1e6, 1e6]}, r"is unstable at 1000 Hz"),
         ({"K": [1e300, 0.0, 0.0]}, r"tunable K\[0\]: 1e\+300 is outside"),
-        ({"estimator_params": [1e300] * 16}, r"estimator_params\[0\]: 1e\+300 is outside"),
+        ({"estimator_params": "each=1e300"}, r"estimator_params\[0\]: 1e\+300 is outside"),
         ({"estimator_params": "b1=0"}, r"b1 = 0 is not the loop's"),
         ({"estimator_options": {"bias_gain": -1e308}}, r"bias_gain: -1e\+308 is outside"),
         ({"estimator_options": {"gains": [1e308, 1e308]}},
