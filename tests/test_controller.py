@@ -57,6 +57,23 @@ def test_discrete_gains_match_the_zoh_riccati_solution():
     assert np.max(np.abs(np.linalg.eigvals(ad - bd @ k[None, :]))) < 1
 
 
+@pytest.mark.parametrize(("q", "r"), [((1e-3, 0.0, 1e-6), 1e6), ((1e6, 1e6, 1e6), 1e-6)])
+def test_discrete_gains_are_the_riccati_fixed_point_at_extreme_weights(q, r):
+    """At 2 kHz and extreme weights the Riccati solver alone is ~1e-5 from optimal (machine-
+    dependent); the design's policy-iteration polish makes K the fixed point K = K*(P(K)), where
+    P(K) solves P = Q + KᵀRK + AclᵀP·Acl (checked here with scipy's Lyapunov solver)."""
+    params, dt = rig(), 5e-4
+    a, b = linearize_current(params)
+    ad, bd, *_ = scipy.signal.cont2discrete((a, b.reshape(3, 1), np.eye(3), 0), dt, "zoh")
+    bd = bd.reshape(3)
+    k = design_lqr(params, Q=q, R=r, dt=dt)
+    closed = ad - np.outer(bd, k)
+    p = scipy.linalg.solve_discrete_lyapunov(closed.T, np.diag(q) + r * np.outer(k, k))
+    optimal = (bd @ p @ ad) / (r + bd @ p @ bd)
+    # 1e-9 relative: the Lyapunov solve's conditioning (~1e13 here) leaves ~1e-12 of noise.
+    assert np.max(np.abs(optimal - k)) / np.max(np.abs(k)) < 1e-9
+
+
 def test_discrete_gains_tend_to_the_continuous_ones_at_first_order_in_dt():
     params = rig()
     continuous = design_lqr(params)

@@ -168,10 +168,45 @@ def design_lqr(
         else:
             discrete = control.c2d(control.ss(a, b, np.eye(3), np.zeros((3, 1))), dt, "zoh")
             gains, _, _ = control.dlqr(discrete.A, discrete.B, q, r)
+            gains = _polish_discrete(
+                np.asarray(discrete.A, dtype=float), np.asarray(discrete.B, dtype=float).reshape(3),
+                q, float(r), np.asarray(gains, dtype=float).reshape(3),
+            )
     except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:
         raise UserError(f"LQR: no solution for Q={q.tolist()}, R={r}: {exc}") from None
     k = np.asarray(gains, dtype=float).reshape(3)
     _check_stabilising(params, k, dt, q)
+    return k
+
+
+def _polish_discrete(
+    phi: np.ndarray, gamma: np.ndarray, q: np.ndarray, r: float, k: np.ndarray, steps: int = 2
+) -> np.ndarray:
+    """``k`` refined by ``steps`` of Hewer's policy iteration (Newton's method on the DARE).
+
+    Why: the Riccati solver's gain at extreme weights and fast rates (Q = diag(1e-3, 0, 1e-6),
+    R = 1e6 at 2 kHz) is only within ~1e-5 of optimal, and how close depends on the machine's
+    BLAS kernels; the loop's own check (``lqr_deviation``) measures exactly this fixed point.
+    Each step solves the closed loop's Lyapunov equation for the cost-to-go P of ``k`` and
+    takes the gain optimal for P; from a stabilising gain it converges quadratically (two steps
+    reach ~1e-13). A step that leaves the loop unstable or not finite is not taken."""
+    for _ in range(steps):
+        closed = phi - np.outer(gamma, k)
+        if not np.all(np.isfinite(closed)) or np.max(np.abs(np.linalg.eigvals(closed))) >= 1.0:
+            break
+        cost = q + r * np.outer(k, k)
+        at = closed.T
+        n = phi.shape[0]
+        lyapunov = np.eye(n * n) - np.kron(at, at)
+        try:
+            p = np.linalg.solve(lyapunov, cost.reshape(-1)).reshape(n, n)
+        except np.linalg.LinAlgError:
+            break
+        p = 0.5 * (p + p.T)
+        refined = (gamma @ p @ phi) / (r + gamma @ p @ gamma)
+        if not np.all(np.isfinite(refined)):
+            break
+        k = refined
     return k
 
 
