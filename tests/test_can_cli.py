@@ -14,6 +14,7 @@ from rwp_twin.can.emulator_core import FaultPlan, run_emulator
 from rwp_twin.can.odrive.emulator import EmulatorConfig, OdriveEmulator
 from rwp_twin.cli import main
 from rwp_twin.params import rig
+from tests.runtime_helpers import wait_for
 
 RIG_TEMPLATE = """
 [rig]
@@ -46,6 +47,12 @@ def served() -> Iterator[OdriveEmulator]:
         target=run_emulator, args=(emulator, bus), kwargs={"stop": stop}, daemon=True
     )
     thread.start()
+    # The emulator's first step loads the plant's compiled kernels, which on a loaded machine
+    # takes longer than a 0.5 s listen: the check would hear nothing and fail for that.
+    wait_for(
+        lambda: emulator.stats.sent["Get_Encoder_Estimates"] > 0,
+        what="the emulator's first encoder frame (its thread had not started sending)",
+    )
     yield emulator
     stop.set()
     thread.join(2.0)
