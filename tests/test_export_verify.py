@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import shutil
 
-import numpy as np
 import pytest
 
 from rwp_twin.cli import main
@@ -61,7 +60,12 @@ def test_float_export_still_balances_and_swings_up(mode):
     assert report["ok"] and report["bound"] is None
 
 
-def test_a_gain_one_ulp_off_is_caught(tmp_path):
+def test_a_gain_off_by_1e_8_of_itself_is_caught_at_the_first_step(tmp_path):
+    """The lockstep's bound is 1e-9 A, so what it catches is a gain error worth more than that:
+    K1 off by 1e-8 of itself (7e-7, ~5e7 ulp) moves the tilt run's first current by
+    |δK1|·θ0 = 7e-7 · 0.05 rad ≈ 3.6e-8 A, 36× the bound, with no chaos to amplify it. (One ulp
+    is worth ~1e-15 A: within the bound, and excluded instead by the export writing every gain
+    as its shortest round-trip repr, checked first.)"""
     spec = build_spec(rig(), mode="balance")
     folder = tmp_path / "fw"
     write_export(spec, folder)
@@ -69,9 +73,10 @@ def test_a_gain_one_ulp_off_is_caught(tmp_path):
     source = folder / SOURCE
     text = source.read_text()
     assert text.count(f"({k1!r})") == 1
-    source.write_text(text.replace(f"({k1!r})", f"({float(np.nextafter(k1, 0.0))!r})"))
+    source.write_text(text.replace(f"({k1!r})", f"({k1 * (1.0 + 1e-8)!r})"))
     report = verify(spec, folder, duration=2.0)
-    assert report["max_abs_current_difference"] > DOUBLE_BOUND
+    tilt = next(run for run in report["runs"] if run["scenario"] == "tilt")
+    assert tilt["max_abs_current_difference"] > 10 * DOUBLE_BOUND, tilt
     assert not report["ok"]
 
 
