@@ -73,7 +73,8 @@ def test_frames_waiting_on_the_bus_are_all_handled_at_their_arrival_before_time_
 
 
 def test_both_families_take_the_shared_rig_settings_and_faults_from_one_place() -> None:
-    """Issue 20 item 5: twelve shared fields, one from_rig, one fault timeline."""
+    """Issue 20 item 5: the shared fields (twelve, and the accelerometer boards' two since issue
+    18), one from_rig, one fault timeline."""
     from dataclasses import fields
     from pathlib import Path
 
@@ -83,7 +84,8 @@ def test_both_families_take_the_shared_rig_settings_and_faults_from_one_place() 
     from rwp_twin.can.rig import load_rig
 
     shared = [f.name for f in fields(EmulatedRig)]
-    assert len(shared) == 12
+    assert len(shared) == 14
+    assert shared[-2:] == ["accelerometer_frame_id", "accelerometer_extended"]
     hardware = Path(__file__).resolve().parents[1] / "hardware"
     for config, emulator, rig_name in (
         (EmulatorConfig, OdriveEmulator, "emulated-odrive"),

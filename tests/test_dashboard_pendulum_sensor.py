@@ -1,5 +1,6 @@
 """The dashboard's pendulum-sensor switch: the Sensors folder's dropdown reaches the tunables
-the loop swaps in, the rig refuses it, and the θ chart shows the boards' tilt."""
+the loop swaps in, a rig without boards refuses it (one with them takes it), and the θ chart
+shows the boards' tilt."""
 
 from __future__ import annotations
 
@@ -7,9 +8,12 @@ import numpy as np
 import pytest
 import viser
 
+from rwp_twin.dashboard.panels import Panels
 from rwp_twin.dashboard.plots import charts
+from rwp_twin.dashboard.session import Session
 from rwp_twin.dashboard.telemetry import window_from_columns
-from tests.test_dashboard_panels import make_panels
+from rwp_twin.params import design_study
+from tests.test_dashboard_panels import FakeLink, make_panels
 
 
 @pytest.fixture
@@ -35,7 +39,7 @@ def test_the_rig_refuses_the_accelerometers(server):
     panels.inputs["pendulum_sensor"].value = "accelerometers"
     assert link.tunables.tunables.pendulum_sensor == "encoder"
     assert panels.inputs["pendulum_sensor"].value == "encoder"
-    assert "CAN rig's hardware is real" in panels.guards["sensors"].status.text
+    assert "reports no accelerometer readings" in panels.guards["sensors"].status.text
 
 
 def _columns(n: int, boards: bool) -> dict[str, np.ndarray]:
@@ -62,3 +66,15 @@ def test_the_theta_chart_shows_the_boards_beside_the_encoder_and_the_estimate():
 def test_the_dropdown_is_read_only_on_the_rig(server):
     _, _, panels = make_panels(server, backend="can")
     assert panels.inputs["pendulum_sensor"].disabled
+
+
+def test_a_rig_whose_boards_report_switches_to_them(server):
+    # A rig file with [accelerometers] (docs/can.md): the link says its loop has them.
+    link = FakeLink(design_study(), backend="can")
+    link.reports_accelerometers = True
+    panels = Panels(server.gui, Session(link), lambda name: f"now {name}")
+    dropdown = panels.inputs["pendulum_sensor"]
+    assert not dropdown.disabled
+    dropdown.value = "accelerometers"
+    assert link.tunables.tunables.pendulum_sensor == "accelerometers"
+    assert not panels.guards["sensors"].status.rejected

@@ -78,8 +78,8 @@ def test_every_preset_is_a_shipped_file_and_reads_back_as_its_file() -> None:
     for name in PRESETS:
         assert preset(name) == load_params(HARDWARE / "params" / f"{name}.toml")
     assert rig_names() == [
-        "authors-rig-epos2", "authors-rig-odrive", "emulated-ak", "emulated-epos2",
-        "emulated-epos4", "emulated-moteus", "emulated-odrive",
+        "authors-rig-epos2", "authors-rig-odrive", "emulated-accelerometers", "emulated-ak",
+        "emulated-epos2", "emulated-epos4", "emulated-moteus", "emulated-odrive",
     ]
 
 
@@ -103,8 +103,8 @@ def test_a_shipped_rig_is_found_by_name_from_any_directory(tmp_path, monkeypatch
     with pytest.raises(CanConfigError, match=r"^emulated-odrive: \[bus\]: missing section"):
         load_rig("emulated-odrive")
     with pytest.raises(CanConfigError, match="shipped rigs, usable by name: authors-rig-epos2, "
-                       "authors-rig-odrive, emulated-ak, emulated-epos2, emulated-epos4, "
-                       "emulated-moteus, emulated-odrive"):
+                       "authors-rig-odrive, emulated-accelerometers, emulated-ak, emulated-epos2, "
+                       "emulated-epos4, emulated-moteus, emulated-odrive"):
         load_rig("no-such-rig")
 
 

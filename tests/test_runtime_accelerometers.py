@@ -79,11 +79,6 @@ def test_a_bad_sensor_tunable_is_refused():
         Tunables(pendulum_sensor="gyro")
 
 
-def test_run_refuses_the_accelerometers_on_a_can_rig(capsys):
-    assert main(["run", "--backend", "can", "--rig", "emulated-odrive",
-                 "--pendulum-sensor", "accelerometers", "--duration", "1"]) == 2
-    assert "--pendulum-sensor accelerometers: only with --backend sim" in capsys.readouterr().err
-
 
 def test_run_balances_on_the_accelerometers(tmp_path):
     out = tmp_path / "run.json"

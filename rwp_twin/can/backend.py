@@ -42,6 +42,7 @@ from typing import Any, NoReturn
 
 import can
 
+from rwp_twin.can.accelerometers import AccelerometerCodec
 from rwp_twin.can.arming import ARMING, DISARMED, ENABLED, ArmingWatch
 from rwp_twin.can.errors import CanBusError
 from rwp_twin.can.feedback import ROUND_TRIP_MATCH, FeedbackIntake
@@ -88,9 +89,16 @@ class CanBackend:
         self._owns_bus = bus is None
         self.bus = bus if bus is not None else open_bus(rig.bus)
         self.clock = clock
+        self.accelerometers = rig.accelerometers is not None
+        """Whether the rig's pendulum boards report (its ``[accelerometers]``): every
+        measurement then carries their newest sample."""
+        decode = self.protocol.decode
+        if rig.accelerometers is not None:
+            boards = AccelerometerCodec(rig.accelerometers.frame_id, rig.accelerometers.extended)
+            decode = boards.decoder(decode)
         self.pump = ReceivePump(
             self.bus,
-            self.protocol.decode,
+            decode,
             timestamps=rig.bus.timestamps,
             clock=clock,
             wall_clock=wall_clock,
@@ -145,7 +153,7 @@ class CanBackend:
         try:
             while self.clock() < deadline:
                 self.poll(self.clock())
-                if self._latest is not None:
+                if self._latest is not None and not self.intake.silent():
                     return self._latest
                 if self.watch.connect.done:
                     self._send_cycle()
@@ -157,8 +165,9 @@ class CanBackend:
         silent = self.intake.silent()
         if self._owns_bus:
             close_bus(self.bus)
+        heard = "encoder estimates" if "node" in silent[0] else "samples"
         raise CanBusError(
-            f"no encoder estimates from the {' or the '.join(silent)} within {timeout:g} s "
+            f"no {heard} from the {' or the '.join(silent)} within {timeout:g} s "
             f"on {self.rig.bus.describe()} (is the drive, or `rwp-twin emulate`, running?)"
         )
 
@@ -303,6 +312,7 @@ class CanBackend:
             "protocol": self.protocol.name,
             "bus": self.rig.bus.describe(),
             "nodes": {str(n): role for n, role in self.intake.roles.items()},
+            "accelerometers": self.accelerometers,
             "state": self.state,
             "fault": self.fault,
             "frames": self.pump.counters.as_dict(),

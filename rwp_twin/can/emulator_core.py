@@ -28,10 +28,14 @@ from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self
 
 import can
 
+from rwp_twin.can.accelerometers import MESSAGE as ACCELEROMETER_MESSAGE
+from rwp_twin.can.accelerometers import AccelerometerCodec
 from rwp_twin.can.errors import CanBusError, MalformedFrame
 from rwp_twin.can.protocol import FrameCounters
 from rwp_twin.can.transport import send_frame
+from rwp_twin.control.pendulum_sensor import SensorBlock, sample_from_python, sensor_block
 from rwp_twin.params import Params
+from rwp_twin.plant.accelerometers import AP_PERIOD, H_TIME, READINGS
 from rwp_twin.plant.friction import spin_down
 from rwp_twin.plant.kernels import P_FRICTION_WHEEL, P_SUBSTEP
 from rwp_twin.plant.simulated import SimulatedPlant
@@ -114,6 +118,11 @@ class EmulatedRig:
     """Where the operator holds the pendulum before arming [rad]."""
     hold_when_idle: bool = True
     """Hold the pendulum at theta0 whenever the drive makes no torque."""
+    accelerometer_frame_id: int | None = None
+    """The pendulum's accelerometer boards send each sample on this frame (the boards of
+    the parameters' ``[accelerometers]``, at their rate); None: the rig has none."""
+    accelerometer_extended: bool = False
+    """The boards' frame id is a 29-bit one."""
 
     @classmethod
     def from_rig(cls, rig: Rig, **overrides: Any) -> Self:
@@ -136,6 +145,9 @@ class EmulatedRig:
             "encoder_period": rig.messages.encoder,
             "heartbeat_period": rig.messages.heartbeat,
         }
+        if rig.accelerometers is not None:
+            values["accelerometer_frame_id"] = rig.accelerometers.frame_id
+            values["accelerometer_extended"] = rig.accelerometers.extended
         values.update(cls.own_values(rig))
         values.update(overrides)
         return cls(**values)
@@ -290,7 +302,30 @@ class EmulatorCore:
         motor makes what the host commands."""
         self._firmware_due = math.inf
         self._firmware_current = 0.0
+        self._set_up_accelerometers()
         self.set_up(rng_seed)
+
+    def _set_up_accelerometers(self) -> None:
+        """The boards the rig's frame reports, sampled on their own schedule, their compiled
+        code loaded now (as the plant's above: a first frame must not wait on it)."""
+        self._boards: SensorBlock | None = None
+        frame_id = self.config.accelerometer_frame_id
+        if frame_id is None:
+            return
+        self._boards = sensor_block(self.params, "accelerometers")
+        self._accel_codec = AccelerometerCodec(frame_id, self.config.accelerometer_extended)
+        self._accel_timer = Cyclic(float(self._boards.accel[AP_PERIOD]))
+        sample_from_python(*self._boards, *self.plant.block())
+
+    def send_accelerometers(self, now: float) -> None:
+        """Queue the boards' frame when their next sample is due at ``now`` [s]: a reading
+        of the plant as it is now (every family's ``update`` calls this)."""
+        if self._boards is None or not self._accel_timer.fire(now):
+            return
+        hold = self._boards.hold
+        hold[H_TIME] = -math.inf  # the schedule is the timer's: the plant's clock restarts
+        sample_from_python(*self._boards, *self.plant.block())
+        self.queue(self._accel_codec.encode(hold[:READINGS]), ACCELEROMETER_MESSAGE, now)
 
     def set_up(self, rng_seed: int | None) -> None:
         """The family's own drives, codec, timers and garbage source, once the core is set
@@ -455,8 +490,10 @@ class EmulatorCore:
         return due
 
     def next_frame_due(self) -> float:
-        """When the next queued or garbage frame goes out [s] (inf: none)."""
-        return min(self._garbage_due, self._outbox[0][0] if self._outbox else math.inf)
+        """When the next queued or garbage frame or the boards' next sample goes out [s]
+        (inf: none)."""
+        boards = self._accel_timer.due if self._boards is not None else math.inf
+        return min(self._garbage_due, self._outbox[0][0] if self._outbox else math.inf, boards)
 
     def send_garbage(self, now: float) -> None:
         """Queue the malformed frames due by ``now`` (they bypass drop and latency)."""

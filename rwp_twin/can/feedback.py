@@ -15,7 +15,10 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any, Protocol
 
+import numpy as np
+
 from rwp_twin.can.protocol import (
+    AccelerometerReading,
     CurrentEstimate,
     DriveEmergency,
     DriveErrors,
@@ -62,12 +65,17 @@ class FeedbackIntake:
         self.pendulum: EncoderEstimate | None = None
         self.emergencies: list[DriveEmergency] = []
         """Every EMCY heard, oldest first."""
+        self.accelerometers: AccelerometerReading | None = None
+        """The boards' newest sample (a rig with ``[accelerometers]``)."""
         self._sent: deque[tuple[float, float]] = deque(maxlen=64)
         self.round_trip = LogHistogram()
         """Command-to-feedback time [s]: torque sent → the drive reporting it as its target."""
 
     def take(self, event: FeedbackEvent) -> None:
         """Keep what ``event`` says."""
+        if isinstance(event, AccelerometerReading):  # the boards are no drive node
+            self.accelerometers = event
+            return
         node = event.node
         self._heard_any.add(node)
         if isinstance(event, DriveStatus | NodeHeartbeat):
@@ -96,21 +104,29 @@ class FeedbackIntake:
         if wheel is None or pendulum is None:
             return None
         w, p = self.rig.wheel, self.rig.pendulum
+        boards = self.accelerometers
         return Measurement(
             timestamp=min(wheel.timestamp, pendulum.timestamp),
             theta=p.sign * (pendulum.position - p.offset),
             wheel_angle=w.sign * (wheel.position - w.offset),
             current=applied,
             wheel_speed=w.sign * wheel.velocity,
+            accelerometers=None if boards is None else np.array(boards.readings),
+            accelerometers_at=math.nan if boards is None else boards.timestamp,
         )
 
     def silent(self) -> list[str]:
-        """``role node N`` of each encoder that has not reported yet."""
-        return [
+        """``role node N`` of each encoder (and ``accelerometers frame 0x…`` of the boards)
+        that has not reported yet."""
+        silent = [
             f"{role} node {node}"
             for node, role in self.roles.items()
             if (self.wheel if role == "wheel" else self.pendulum) is None
         ]
+        boards = self.rig.accelerometers
+        if boards is not None and self.accelerometers is None:
+            silent.append(f"accelerometers frame 0x{boards.frame_id:X}")
+        return silent
 
     def sent(self, at: float, current: float) -> None:
         """A non-zero current [A, twin direction, as the drive receives it] sent at ``at`` [s]."""

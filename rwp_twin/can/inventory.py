@@ -17,8 +17,10 @@ from typing import Any
 
 import can
 
+from rwp_twin.can.accelerometers import AccelerometerCodec
 from rwp_twin.can.errors import CanBusError
 from rwp_twin.can.protocol import (
+    AccelerometerReading,
     CurrentEstimate,
     DriveEmergency,
     DriveErrors,
@@ -32,6 +34,7 @@ from rwp_twin.can.protocol import (
 from rwp_twin.can.registry import NODE_IDS, protocol_for
 from rwp_twin.can.rig import Rig, family
 from rwp_twin.can.transport import ReceivePump, send_frame
+from rwp_twin.params import Accelerometers
 
 _KINDS: dict[type, str] = {
     DriveStatus: "heartbeat",
@@ -41,6 +44,7 @@ _KINDS: dict[type, str] = {
     NodeHeartbeat: "heartbeat",
     DriveEmergency: "emcy",
     SdoAnswer: "sdo",
+    AccelerometerReading: "samples",
 }
 
 RATE_TOLERANCE = 0.9
@@ -66,6 +70,8 @@ class NodeReport:
     """Identity object 0x1018 (vendor_id, product_code, revision, serial), if read."""
     answers: dict[str, int] = field(default_factory=dict)
     """Objects read after listening, by name (e.g. ``statusword``), as the node answered."""
+    readings: tuple[float, ...] | None = None
+    """The accelerometer boards' last sample (A x, A y, B x, B y) [g] (their report only)."""
 
     def add(self, event: FeedbackEvent) -> None:
         kind = _KINDS[type(event)]
@@ -82,6 +88,8 @@ class NodeReport:
             self.nmt = event.state
         elif isinstance(event, DriveEmergency):
             self.emergencies.append(event)
+        elif isinstance(event, AccelerometerReading):
+            self.readings = event.readings
 
     def rate(self, kind: str, duration: float) -> float:
         """Messages per second [Hz]: from first to last arrival, or count/duration for one."""
@@ -101,10 +109,18 @@ class Inventory:
     counters: dict[str, Any]
     bus_error: str | None
     problems: list[str]
+    accelerometers: NodeReport | None = None
+    """What the pendulum's accelerometer boards sent (a rig with ``[accelerometers]``)."""
 
     def as_dict(self, protocol: DriveProtocol) -> dict[str, Any]:
         """Plain data for ``--json``."""
+        boards = self.accelerometers
         return {
+            "accelerometers": None if boards is None else {
+                "frame_id": boards.node,
+                "rate_hz": boards.rate("samples", self.duration),
+                "readings_g": list(boards.readings) if boards.readings else None,
+            },
             "duration": self.duration,
             "bus_error": self.bus_error,
             "frames": self.counters,
@@ -138,14 +154,19 @@ def listen(
     *,
     timestamps: str = "frame",
     clock: Callable[[], float] = time.monotonic,
+    boards: AccelerometerCodec | None = None,
 ) -> tuple[dict[int, NodeReport], ReceivePump]:
-    """Drain ``bus`` for ``duration`` [s] and group what was heard by node; sends nothing."""
-    pump = ReceivePump(bus, protocol.decode, timestamps=timestamps, clock=clock)
+    """Drain ``bus`` for ``duration`` [s] and group what was heard by node; sends nothing.
+    ``boards``: the accelerometer frame is theirs, and its samples go under their frame id
+    (``boards.frame_id``), apart from the drives' node ids."""
+    decode = protocol.decode if boards is None else boards.decoder(protocol.decode)
+    pump = ReceivePump(bus, decode, timestamps=timestamps, clock=clock)
     nodes: dict[int, NodeReport] = {}
     end = clock() + duration
     while clock() < end and pump.bus_error is None:
         for event in pump.drain():
-            nodes.setdefault(event.node, NodeReport(event.node)).add(event)
+            key = -1 if isinstance(event, AccelerometerReading) else event.node
+            nodes.setdefault(key, NodeReport(event.node)).add(event)
         time.sleep(0.001)
     return nodes, pump
 
@@ -153,16 +174,20 @@ def listen(
 def check_rig(rig: Rig, duration: float, bus: can.BusABC) -> Inventory:
     """Listen on ``bus`` as ``rig`` describes it and list what does not match the rig file."""
     protocol = protocol_for(rig, nodes=NODE_IDS[rig.protocol])
-    nodes, pump = listen(bus, protocol, duration, timestamps=rig.bus.timestamps)
+    frame = rig.accelerometers
+    codec = None if frame is None else AccelerometerCodec(frame.frame_id, frame.extended)
+    nodes, pump = listen(bus, protocol, duration, timestamps=rig.bus.timestamps, boards=codec)
+    boards = nodes.pop(-1, None)
     foreign = pump.counters.ignored.get("host_command", 0)
     if pump.bus_error is None:
         _ask(bus, protocol, pump, nodes)
     problems = _problems(rig, nodes, duration, protocol)
+    problems += _board_problems(rig, boards, duration)
     if foreign:
         problems.append(f"{foreign} host commands seen: another controller is talking on this bus")
     if pump.bus_error:
         problems.append(pump.bus_error)
-    return Inventory(duration, nodes, pump.counters.as_dict(), pump.bus_error, problems)
+    return Inventory(duration, nodes, pump.counters.as_dict(), pump.bus_error, problems, boards)
 
 
 ANSWER_TIMEOUT = 0.2
@@ -224,3 +249,20 @@ def _problems(
                     f"{role} node {node}: {kind} at {rate:.1f} Hz, rig file expects {wanted:.1f} Hz"
                 )
     return problems
+
+
+def _board_problems(rig: Rig, boards: NodeReport | None, duration: float) -> list[str]:
+    """The accelerometer frame missing or slower than the boards' rate (the parameters')."""
+    frame = rig.accelerometers
+    if frame is None:
+        return []
+    where = f"accelerometers frame 0x{frame.frame_id:X}"
+    if boards is None:
+        return [f"{where}: nothing heard"]
+    wanted = (rig.params.accelerometers or Accelerometers()).rate
+    if duration < 3.0 / wanted:
+        return []
+    rate = boards.rate("samples", duration)
+    if rate < RATE_TOLERANCE * wanted:
+        return [f"{where}: samples at {rate:.1f} Hz, the boards' rate is {wanted:.1f} Hz"]
+    return []

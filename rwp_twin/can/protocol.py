@@ -141,6 +141,19 @@ class SdoAnswer:
     """True for the answer to an upload (read), False for a download (write)."""
 
 
+@dataclass(frozen=True, slots=True)
+class AccelerometerReading:
+    """One sample of the pendulum's two accelerometer boards on the CAN bus
+    (:mod:`rwp_twin.can.accelerometers`)."""
+
+    node: int
+    """The frame id the boards send on (they are no drive node)."""
+    timestamp: float
+    """Receive time of the frame [s, wall clock]."""
+    readings: tuple[float, float, float, float]
+    """A x, A y, B x, B y [g], each in its board's own frame."""
+
+
 FeedbackEvent = (
     DriveStatus
     | EncoderEstimate
@@ -149,6 +162,7 @@ FeedbackEvent = (
     | NodeHeartbeat
     | DriveEmergency
     | SdoAnswer
+    | AccelerometerReading
 )
 """Any decoded drive-to-host frame."""
 

@@ -21,6 +21,9 @@ Sections (SI units; docs/can.md has the full reference)::
     [canopen]   eds, encoder_eds (the drives' own EDS files, relative to the rig
                 file; default the project's), host_node, host_heartbeat_period [s],
                 configure_pdos (CANopen protocols only)
+    [accelerometers]  frame_id, extended: the pendulum's two accelerometer boards send
+                each sample on this frame (:mod:`rwp_twin.can.accelerometers`); what
+                the boards are is the parameter file's [accelerometers]. Optional.
 
 Encoder conventions: the twin's angle is ``sign · (raw − offset)``, where raw
 is the drive's reading in radians; the wheel's sign also turns the twin's
@@ -177,6 +180,16 @@ class SafetySettings:
 
 
 @dataclass(frozen=True)
+class AccelerometerFrame:
+    """Where the pendulum's accelerometer boards send their samples on the bus."""
+
+    frame_id: int
+    """The frame's arbitration id (no drive's protocol may use it)."""
+    extended: bool = False
+    """A 29-bit id (else 11-bit)."""
+
+
+@dataclass(frozen=True)
 class Rig:
     """A validated rig file."""
 
@@ -195,6 +208,8 @@ class Rig:
     """Parameter preset name, if the rig names one."""
     params_file: Path | None = None
     """Parameter file, if the rig names one (resolved against the rig's folder)."""
+    accelerometers: AccelerometerFrame | None = None
+    """The pendulum's accelerometer boards on the bus; None: the rig has none."""
 
     @property
     def drive_watchdog_off(self) -> bool:
@@ -328,6 +343,7 @@ _KEYS = {
     "messages": ("encoder_period", "heartbeat_period", "torques_period", "errors_period"),
     "safety": ("startup_timeout", "heartbeat_timeout", "stale_limit", "shutdown"),
     "canopen": ("eds", "encoder_eds", "host_node", "host_heartbeat_period", "configure_pdos"),
+    "accelerometers": ("frame_id", "extended"),
 }  # fmt: skip
 _SECTIONS = tuple(_KEYS)
 
@@ -577,6 +593,35 @@ def _safety(table: _Table, protocol: str) -> SafetySettings:
     return safety
 
 
+_CANOPEN_SHARED_IDS = (0x000, 0x080, 0x100)
+"""CANopen ids of no node: NMT, SYNC, TIME."""
+
+
+def _accelerometers(table: _Table, protocol: str, nodes: tuple[int, ...]) -> AccelerometerFrame:
+    """The boards' frame, refused where the drives' protocol uses the id: matched first, it
+    would hide a drive's frame from the backend."""
+    extended = table.data.get("extended", False)
+    if not isinstance(extended, bool):
+        raise table.fail("extended", f"expected true or false, got {extended!r}")
+    frame_id = table.integer("frame_id", _REQUIRED, low=1,
+                             high=0x1FFFFFFF if extended else 0x7FF)
+    kind = family(protocol)
+    used: str | None = None
+    if kind == "odrive" and not extended and frame_id >> 5 in nodes:
+        used = f"CAN Simple frame of node {frame_id >> 5} (node << 5 | command)"
+    elif kind == "canopen" and not extended and (
+            frame_id in _CANOPEN_SHARED_IDS or frame_id & 0x7F in nodes):
+        used = ("an NMT, SYNC or TIME frame" if frame_id in _CANOPEN_SHARED_IDS
+                else f"a CANopen frame of node {frame_id & 0x7F} (function code + node)")
+    elif kind == "mit" and not extended and frame_id in (0, *nodes):
+        used = "an MIT-mode command or reply id"
+    elif kind == "moteus" and extended and frame_id >> 16 == 0:
+        used = "a moteus id (source << 8 | destination, extended)"
+    if used is not None:
+        raise table.fail("frame_id", f"0x{frame_id:X} is {used}; choose an id no drive uses")
+    return AccelerometerFrame(frame_id, extended)
+
+
 def _check_timing(
     where: str,
     protocol: str,
@@ -650,6 +695,14 @@ def rig_from_dict(data: dict[str, Any], path: Path) -> Rig:
         _section(where, data, "canopen", False), path.parent, (wheel.node, pendulum.node)
     )
     _check_timing(where, protocol, wheel, messages, safety, canopen)
+    nodes = (wheel.node, pendulum.node)
+    if family(protocol) == "canopen":
+        nodes = (*nodes, canopen.host_node)
+    accelerometers = None
+    if "accelerometers" in data:
+        accelerometers = _accelerometers(
+            _section(where, data, "accelerometers", True), protocol, nodes
+        )
     return Rig(
         path,
         name,
@@ -663,6 +716,7 @@ def rig_from_dict(data: dict[str, Any], path: Path) -> Rig:
         canopen,
         preset_name,
         params_file,
+        accelerometers,
     )
 
 

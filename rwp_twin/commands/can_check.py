@@ -86,6 +86,12 @@ def _print(rig: Rig, inventory: Inventory) -> None:
             )
         for emcy in report.emergencies:
             print(f"    EMCY {emcy.name} (error register 0x{emcy.register:02X})")
+    boards = inventory.accelerometers
+    if boards is not None:
+        last = ", ".join(f"{v:+.3f}" for v in boards.readings or ())
+        print(f"  accelerometers frame 0x{boards.node:X}: samples "
+              f"{boards.rate('samples', inventory.duration):.1f} Hz; last A x, A y, B x, B y "
+              f"{last} g")
     for kind in ("ignored", "malformed"):
         if frames[kind]:
             detail = ", ".join(f"{k} {v}" for k, v in sorted(frames[kind].items()))

@@ -202,15 +202,18 @@ def _check(args: argparse.Namespace) -> None:
             checks.positive(option, value, high, unit)
     if args.backend != "sim":
         _refuse_sim_only(args)
-        if args.pendulum_sensor != "encoder":
-            raise UserError(f"--pendulum-sensor {args.pendulum_sensor}: only with --backend sim "
-                            "(no CAN rig reports accelerometer readings yet)")
 
 
 def _spec(args: argparse.Namespace) -> tuple[LoopSpec, LoopPlant]:
     _check(args)
     plant_choice = loop_plant(args)
     params = plant_choice.params
+    rig = plant_choice.rig
+    if args.pendulum_sensor == "accelerometers" and rig is not None \
+            and rig.accelerometers is None:
+        raise UserError(f"--pendulum-sensor accelerometers: the rig file {rig.path} has no "
+                        "[accelerometers] section (the frame its pendulum's boards send; "
+                        "docs/can.md)")
     try:
         limits = SafetyLimits.for_params(
             params,

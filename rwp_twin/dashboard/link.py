@@ -97,3 +97,10 @@ class LoopLink(Protocol):
 
     def close(self) -> None:
         """Detach (the loop keeps running)."""
+
+
+def reports_accelerometers(link: LoopLink) -> bool:
+    """Whether ``link``'s loop has the pendulum's accelerometer readings to switch to (a
+    link that cannot tell: a simulated plant has its boards, a rig not)."""
+    known = getattr(link, "reports_accelerometers", None)
+    return link.backend == "sim" if known is None else bool(known)

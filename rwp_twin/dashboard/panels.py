@@ -23,7 +23,7 @@ from rwp_twin.control.pendulum_sensor import PENDULUM_SENSORS
 from rwp_twin.dashboard.estop import EstopButton, Notify
 from rwp_twin.dashboard.flywheel import DIAMETER_RANGE, MATERIALS, THICKNESS_RANGE
 from rwp_twin.dashboard.inputs import Guard, StatusLine
-from rwp_twin.dashboard.link import LoopStatus
+from rwp_twin.dashboard.link import LoopStatus, reports_accelerometers
 from rwp_twin.dashboard.readouts import poles_line, tilt_budget
 from rwp_twin.dashboard.session import GAIN_MODES, MAX_BIAS, MAX_KICK, MAX_NOISE, Session
 from rwp_twin.errors import UserError, Warned
@@ -515,8 +515,8 @@ class Panels:
         for key in ("bias", "noise", "pendulum_cpr", "wheel_cpr", "diameter", "thickness",
                     "material", "kick_impulse", "button_kick", "parameters"):
             self.inputs[key].disabled = not simulated
-        # No rig reports accelerometer readings yet: there the encoder is the only choice.
-        self.inputs["pendulum_sensor"].disabled = not simulated
+        # A rig whose file has no [accelerometers] has only its encoder to choose.
+        self.inputs["pendulum_sensor"].disabled = not reports_accelerometers(self.session.link)
         self.sensors_text.content = (
             "Resolution 0 = an ideal encoder; every change applies from the plant's next reading."
             if simulated else

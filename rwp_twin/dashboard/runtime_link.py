@@ -68,6 +68,23 @@ class RuntimeLink:
         return str(rig) if rig else None
 
     @property
+    def reports_accelerometers(self) -> bool:
+        """Whether the loop's backend reports the pendulum's accelerometer readings: the
+        simulated plant started with its boards, or a rig file with ``[accelerometers]``."""
+        options = self.client.announcement.get("backend_options") or {}
+        if self._backend != "can":
+            return bool(options.get("accelerometers", False))
+        rig = self.rig_file
+        if rig is None:
+            return False
+        from rwp_twin.can.rig import load_rig  # the CAN stack only for a CAN loop
+
+        try:
+            return load_rig(rig).accelerometers is not None
+        except UserError:  # the loop runs it, so it loaded once; a file edited since
+            return False
+
+    @property
     def tunables(self) -> PreparedTunables:
         """The snapshot in force as this link knows it."""
         return self._prepared

@@ -29,7 +29,7 @@ from rwp_twin.dashboard.flywheel import (
     sizing_curve,
 )
 from rwp_twin.dashboard.launch import DASHBOARD_ESTIMATOR
-from rwp_twin.dashboard.link import LoopLink
+from rwp_twin.dashboard.link import LoopLink, reports_accelerometers
 from rwp_twin.errors import UserError, Warned
 from rwp_twin.estimators import ESTIMATOR_NAMES, estimator_options
 from rwp_twin.params import Params
@@ -314,8 +314,10 @@ class Session:
         at rest on the switch; docs/accelerometers.md)."""
         with self._lock:
             value = check.choice("pendulum sensor", sensor, PENDULUM_SENSORS)
-            if value == "accelerometers":
-                self._require_sim("pendulum sensor accelerometers")
+            if value == "accelerometers" and not reports_accelerometers(self._link):
+                raise UserError("pendulum sensor accelerometers: this loop's backend reports "
+                                "no accelerometer readings (a CAN rig needs [accelerometers] "
+                                "in its rig file: docs/can.md)")
             self._apply(pendulum_sensor=value)
             if value == "encoder":
                 return "pendulum sensor: the encoder"

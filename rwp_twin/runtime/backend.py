@@ -58,6 +58,9 @@ class Measurement(NamedTuple):
     accelerometers: np.ndarray | None = None
     """The pendulum's two accelerometers, (A x, A y, B x, B y) [g], the reading last taken
     (held between their samples); None: the backend has none (docs/accelerometers.md)."""
+    accelerometers_at: float = math.nan
+    """When ``accelerometers`` was taken, on the loop clock [s] (the loop judges its age
+    as it judges the encoders': a reading older than the stale limit trips)."""
 
 
 class Backend(Protocol):
@@ -162,6 +165,7 @@ class SimBackend:
                 self._sample_boards()
         self._time = now
         y_theta, y_wheel, taken = plant.reading()
+        boards = self._boards.hold if self.accelerometers else None
         # A delayed reading is stamped with when it was taken, not when it was read.
         self._latest = Measurement(
             now - (plant.time - taken),
@@ -170,7 +174,8 @@ class SimBackend:
             plant.applied_current,
             math.nan,
             plant.state.copy(),
-            self._boards.hold[:READINGS].copy() if self.accelerometers else None,
+            None if boards is None else boards[:READINGS].copy(),
+            math.nan if boards is None else now - (plant.time - boards[H_TIME]),
         )
 
     def _sample_boards(self, restart: bool = False) -> None:

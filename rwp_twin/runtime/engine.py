@@ -210,8 +210,18 @@ class LoopEngine:
             self._sensed = (math.nan, m.theta)
             return m.theta
         boards.hold[: m.accelerometers.shape[0]] = m.accelerometers
+        since = self.step.interval(m.timestamp)
+        age = m.timestamp - m.accelerometers_at
+        if age > self.supervisor.limits.stale_limit:
+            # Boards gone quiet: the observer would run on a reading ever older. Its
+            # angle is held (no step) and an armed loop trips, as on a stale encoder.
+            since = 0.0
+            if self.supervisor.armed:
+                self.supervisor.trip("stale accelerometers", (
+                    f"the newest accelerometer sample is {1e3 * age:.1f} ms older than the "
+                    f"encoders' (limit {1e3 * self.supervisor.limits.stale_limit:.1f} ms)"))
         if self._primed:
-            theta = angle_from_python(*boards, m.theta, applied, self.step.interval(m.timestamp))
+            theta = angle_from_python(*boards, m.theta, applied, since)
         else:
             theta = observer_restart_from_python(*boards, m.theta)
         self._sensed = (float(boards.out[O_RAW_TILT]), theta)

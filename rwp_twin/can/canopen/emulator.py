@@ -514,6 +514,7 @@ class CanopenEmulator(EmulatorCore):
                         self._refresh(node)
                         refreshed = True
                     self._emit_pdo(node, cob, entries)
+        self.send_accelerometers(now)
         self.send_garbage(now)
 
     def _check_consumer(self, now: float) -> None:

@@ -257,6 +257,7 @@ class MoteusEmulator(EmulatorCore):
             self.stats.watchdog_trips += 1
             self.stats.watchdog_overshoot.append(now - deadline)
         self.apply_faults(now)
+        self.send_accelerometers(now)
         self.send_garbage(now)
 
     def raise_error(self, now: float) -> None:

@@ -171,6 +171,7 @@ class OdriveEmulator(EmulatorCore):
         if self._errors.fire(now):
             for axis in self.axes.values():
                 self.queue(self._error_frame(axis), "Get_Error", now)
+        self.send_accelerometers(now)
         self.send_garbage(now)
 
     def raise_error(self, now: float) -> None:
