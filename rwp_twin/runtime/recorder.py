@@ -209,6 +209,11 @@ def _read_line(proc: subprocess.Popen, timeout: float) -> str:
 def _main() -> int:
     """Recorder process: spec on stdin, one ready line on stdout, then record."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # SIGTERM ends the recording as the loop's stop does: drained, with its end event. The
+    # handler is in place before the ready line: a stop sent the moment start_recorder
+    # returned (the dashboard's record then stop) killed the recorder with no end event.
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda _signum, _frame: stop.set())
     spec = json.loads(sys.stdin.read())
     try:
         reader = TelemetryReader.attach(spec["segment"])
@@ -220,9 +225,6 @@ def _main() -> int:
     with contextlib.suppress(OSError):
         sys.stdout.close()
     pid = reader.writer_pid
-    # SIGTERM ends the recording as the loop's stop does: drained, with its end event.
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda _signum, _frame: stop.set())
     recorder.run(lambda: pid_alive(pid), stop.is_set)
     return 0
 
