@@ -42,11 +42,12 @@ machine can stall any one process for tens of ms now and then (the worker runs a
 Today's tree holds each click behind a compiled call of seconds."""
 
 
-def long_log(folder: Path, copies: int = 280, gap: float = 100.0) -> Path:
+def long_log(folder: Path, copies: int = 280, gap: float = 100.0,
+             name: str = "chirp_long_gap.csv") -> Path:
     """chirp-a ``copies`` times over (times continuing) with its last row ``gap`` s late
     (probe: chirp_gapN). Since identify cuts a log at such a gap and sizes its sub-steps
     per interval, only the length makes the fit long: 16 copies fit in about 2.5 s of CPU,
-    280 (60 MB, within the 64 MiB a log may have) in about half a minute."""
+    280 (60 MB, within the 64 MiB a log may have) in about 16 s (measured 2026-12-23)."""
     lines = (SHIPPED_LOGS / "chirp-a.csv").read_text().splitlines()
     header, rows = lines[0], [line.split(",") for line in lines[1:]]
     span = float(rows[-1][0]) + 0.002
@@ -55,7 +56,7 @@ def long_log(folder: Path, copies: int = 280, gap: float = 100.0) -> Path:
         out += [",".join([f"{float(r[0]) + k * span:.5f}", *r[1:]]) for r in rows]
     last = out[-1].split(",")
     out[-1] = ",".join([f"{float(last[0]) + gap:.5f}", *last[1:]])
-    path = folder / "chirp_long_gap.csv"
+    path = folder / name
     path.write_text("\n".join(out) + "\n")
     return path
 
@@ -109,7 +110,10 @@ def test_estop_reaches_the_loop_within_50_ms_while_a_long_fit_runs(link, tmp_pat
     board = Dashboard(link, port=0)
     try:
         origin = _loop_origin(link)
-        board.identify.paths.value = str(long_log(tmp_path))
+        # Three of the longest logs a log may be: one (16 CPU s) ended before the five clicks
+        # were done (measured: 5 CPU s in, 15 CPU s at the fifth), and Cancel ends it anyway.
+        board.identify.paths.value = "; ".join(
+            str(long_log(tmp_path, name=f"chirp_long_gap_{k}.csv")) for k in range(3))
         board.identify.start_fit()
         # Well inside the fit: run in the serve process, today's tree held the interpreter
         # lock for 1.4 s after about 15 s of the fit's CPU time, then for over a minute.
