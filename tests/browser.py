@@ -151,3 +151,19 @@ def mouse_click(page, locator, timeout: float = 180.0) -> None:
             pass
         if time.monotonic() > deadline:
             raise AssertionError(f"could not click {locator} within {timeout:g} s")
+
+
+def poll(page, predicate, timeout: float, what: str, state=None):
+    """``predicate()``'s first truthy value, polled every 250 ms on the page's own timer (so
+    the page keeps rendering), or an AssertionError saying what was waited for and, with
+    ``state``, what was seen last: software WebGL makes every page slow on this machine."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        page.wait_for_timeout(250)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}"
+                         + (f" ({state()})" if state is not None else ""))

@@ -11,7 +11,8 @@ catching region), :mod:`.fit_monitor` (the Model fit tab's shadow model),
 :mod:`.replay_estimator` (the Replay tab), :mod:`.scope` (freeze, window, export, copy
 as command), :mod:`.record` (the record button), :mod:`.rig_picker` (switching rigs
 without a restart), :mod:`.health` (the
-badge and the problem banner), :mod:`.angles` (angles wrapped for people),
+badge and the problem banner), :mod:`.phone` (the one chart a phone shows under E-STOP),
+:mod:`.angles` (angles wrapped for people),
 :mod:`.readouts` (poles, settling time, the tilt budget), :mod:`.carry` (what *Use for
 the twin* keeps of the user's edits), :mod:`.limit_cycle` (whether the identified twin
 cycles, and why), :mod:`.worker` (heavy work in a process

@@ -37,6 +37,7 @@ from rwp_twin.dashboard.launch import (
 from rwp_twin.dashboard.limit_cycle import analyse
 from rwp_twin.dashboard.link import LoopLink, LoopStatus
 from rwp_twin.dashboard.panels import BACKEND_LABELS, BackendSwitch, Panels
+from rwp_twin.dashboard.phone import PhoneChart
 from rwp_twin.dashboard.plots import LivePlots
 from rwp_twin.dashboard.publisher import Feed, Publisher
 from rwp_twin.dashboard.record import RecordPanel
@@ -153,6 +154,8 @@ class Dashboard:
         plots_panel.dock_left()
         plots_panel.set_width(PLOTS_WIDTH)
         self.plots_panel = plots_panel
+        # Under the badge and E-STOP, above the Plant folder; shown on a phone only.
+        self.phone = PhoneChart(gui, self.plots, order=self.panels.folders["plant"].order - 0.4)
         self.publisher = Publisher(
             self.server, self.scene, self.plots, self._feed,
             geometry=lambda: TwinGeometry.from_params(self.session.params),
@@ -183,6 +186,7 @@ class Dashboard:
             self.monitor.set_model(model)
         if self.monitor.update(window) or self.monitor.paused:
             self.monitor_plot.update(float(window.t[-1]))
+        self.phone.update()
 
     def _command_line(self) -> tuple[str, str]:
         """The ``rwp-twin serve`` line of this loop and a note (Scope folder's *copy as

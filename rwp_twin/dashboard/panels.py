@@ -181,16 +181,11 @@ class Panels:
             self._bind(guard, "parameters", params, self._choose_preset)
             self.connection = self.gui.add_markdown("")
             buttons = (("arm", "Arm", "green"), ("disarm", "Disarm", "gray"),
-                       ("estop", "E-STOP", "red"), ("reset", "Reset", None),
-                       ("kick", "Kick", None))
+                       ("reset", "Reset", None), ("kick", "Kick", None))
             for name, label, color in buttons:
                 button = self.gui.add_button(label, color=color)
                 self.inputs[f"button_{name}"] = button
-                if name == "estop":  # apart from every other input: no shared lock, no pool
-                    self.estop = EstopButton(button, s.link.estop, guard.status,
-                                             self._notify_all)
-                else:
-                    guard.bind_button(button, self._command(name))
+                guard.bind_button(button, self._command(name))
             tilt = s.link.tilt_limit
             self.inputs["reset_tilt"] = self.gui.add_number(
                 "reset tilt θ0 [rad]", min(0.05, tilt / 2), min=-tilt, max=tilt, step=0.01)
@@ -202,6 +197,15 @@ class Panels:
                 guard.bind_button(button, lambda where=where: s.reset_to(where))
             self.envelope_text = self.gui.add_markdown("")
             self._build_swing_up(guard)
+        # E-STOP sits outside the folder, right under the badge and banner (created before
+        # the Plant folder, so of lower order): at the top of every page, visible without
+        # scrolling on a phone's bottom sheet too (issue 22 item 10). Apart from every other
+        # input: no shared lock, no pool; a failed send is said in the Plant folder's line.
+        estop = self.gui.add_button("E-STOP", color="red", icon=viser.Icon.HAND_STOP,
+                                    order=folder.order - 0.5,
+                                    hint="latch zero current now (Reset releases it)")
+        self.inputs["button_estop"] = estop
+        self.estop = EstopButton(estop, s.link.estop, guard.status, self._notify_all)
 
     def _build_swing_up(self, guard: Guard) -> None:
         """The Swing-up button: pump from wherever the pendulum is, catch, balance, and pump
