@@ -115,6 +115,14 @@ def drag_slider(page, uuid: str, value: float, low: float, high: float) -> float
     return page.evaluate("() => window.__moves[window.__moves.length - 1]") / 1e3
 
 
+def slider_value(page, uuid: str) -> float:
+    """The value the page's slider ``uuid`` shows (its thumb's aria-valuenow). After a drag
+    this is the last value the page sent: the server sees the drag's steps one by one, and
+    a wait for "the server's value equals the loop's" may end on one of the steps."""
+    return float(page.locator(f"[id='{uuid}'] [role=slider]").first
+                 .get_attribute("aria-valuenow"))
+
+
 def text_box(page, handle, index: int = 0):
     """The ``index``-th text box of the viser input ``handle``: viser gives Mantine's <input>
     an id of its own, and only the row's label names the handle (``label[for=uuid]``)."""

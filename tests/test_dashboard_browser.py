@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 import pytest
-from browser import artifact_path, drag_slider
+from browser import artifact_path, drag_slider, slider_value
 
 from rwp_twin.dashboard.plots import charts
 from rwp_twin.dashboard.session import MAX_BIAS
@@ -109,8 +109,10 @@ def _drag_bias(page, dashboard, value: float) -> tuple[float, float]:
     handle = dashboard.panels.inputs["bias"]
     assert -MAX_BIAS <= handle.min < value < handle.max <= MAX_BIAS
     moved = drag_slider(page, handle._impl.uuid, value, handle.min, handle.max)
-    bias = _wait(page, lambda: handle.value == dashboard.link.tunables.tunables.sensor_bias
-                 and handle.value, 30, "the dragged δ to reach the loop",
+    final = slider_value(page, handle._impl.uuid)  # not one of the drag's steps on the way
+    bias = _wait(page, lambda: handle.value == final
+                 and dashboard.link.tunables.tunables.sensor_bias == final and final, 30,
+                 f"the dragged δ = {final:g} (the page's slider) to reach the loop",
                  lambda: f"the slider (server) at {handle.value!r}, the loop's δ at "
                          f"{dashboard.link.tunables.tunables.sensor_bias!r}, the Sensors "
                          f"status {dashboard.panels.guards['sensors'].status.text!r}")

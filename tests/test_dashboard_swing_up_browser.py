@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 import pytest
-from browser import drag_slider
+from browser import drag_slider, slider_value
 
 from rwp_twin.control.layout import MODE_BALANCE
 from tests.runtime_helpers import rig_dashboard
@@ -97,8 +97,10 @@ def test_a_bias_dragged_past_the_envelope_warns_in_the_page_and_the_map_redraws(
     assert target > 1.5 * bound, (target, bound)
     drawn = _wait(lambda: region.maps_drawn, 60, "a first catching-region map")
     drag_slider(page, handle._impl.uuid, target, handle.min, handle.max)
-    bias = _wait(lambda: (b := link.tunables.tunables.sensor_bias) > 1.5 * bound and b, 30,
-                 "the dragged δ to reach the loop")
+    final = slider_value(page, handle._impl.uuid)  # not one of the drag's steps on the way
+    assert final > 1.5 * bound, (final, bound)
+    bias = _wait(lambda: (b := link.tunables.tunables.sensor_bias) == final and b, 30,
+                 f"the dragged δ = {final:g} (the page's slider) to reach the loop")
     # The warning, in the page, at once.
     page.get_by_text("Applied, with a warning").first.wait_for(timeout=30_000)
     assert page.get_by_text("may topple the pendulum").count() >= 1
