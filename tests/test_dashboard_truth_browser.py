@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 import pytest
-from browser import dispatch_click
+from browser import dispatch_click, text_box
 
 from rwp_twin.control.layout import MODE_BALANCE
 from rwp_twin.dashboard.region_map import PIXELS
@@ -89,18 +89,9 @@ def _click(page, handle) -> None:
     dispatch_click(page.locator(f"[id='{handle._impl.uuid}']"))
 
 
-def _box(page, handle, index: int = 0):
-    """The ``index``-th text box of the input ``handle``: viser gives Mantine's <input> an id
-    of its own, and only the row's label names the handle (for=uuid)."""
-    uuid = handle._impl.uuid
-    row = f"//label[@for='{uuid}']/ancestor::div[contains(@class, 'mantine-Flex-root')][1]"
-    return page.locator(f"xpath=//*[@id='{uuid}']//input[not(@type='hidden')] | "
-                        f"{row}//input[not(@type='hidden')]").nth(index)
-
-
 def _type(page, handle, text: str, index: int = 0) -> None:
     """Type ``text`` into the ``index``-th text box of the input ``handle`` and leave it."""
-    box = _box(page, handle, index)
+    box = text_box(page, handle, index)
     box.wait_for(timeout=60_000)
     box.evaluate("e => e.scrollIntoView({block: 'center'})")
     box.fill(text, timeout=60_000)
