@@ -1,9 +1,12 @@
-"""In Chromium: the dashboard never shows a state that is not true (issue 22, items 1, 2, 4, 5).
+"""In Chromium: the dashboard never shows a state that is not true (issue 22, items 1, 2, 4, 5, 7).
 
 One dashboard on a live simulated loop (the `rig` preset, as `make serve` opens it), driven
 through the page with the mouse and the keyboard; each test reads back what the page shows
 (its text, its charts' data) and what the loop did. In order:
 - a CSV log loaded in the Replay tab ends in a rejection that stays (item 5);
+- the numbers a newcomer reads: the tilt budget, poles and settling time after a Q change
+  with no line left quoting the old K, a typed 0.1523 kept, *Reset to preset*, the
+  model-fit figure explained (item 7);
 - *Reset to hanging* in the page, the estimate staying true while it hangs disarmed, and
   *Swing-up* bringing it to balance (item 2); θ in the page's charts wrapped into (−π, π]
   after swing-ups that left the loop's θ a turn away (item 4);
@@ -133,6 +136,60 @@ def test_a_csv_log_in_the_replay_tab_ends_in_a_rejection_that_stays(dashboard, b
     assert "not a recording folder" in text and "loading chirp-a.csv" not in text
     assert replay.guard.status.rejected and replay.loads_in_flight == 0
     assert not replay.active
+
+
+def test_the_numbers_a_newcomer_reads(dashboard, browser_page):
+    """Item 7: one tilt budget; a Q change shows poles and a settling time (and no line
+    quoting the old K); 0.1689 typed stays 0.1689; *Reset to preset*; the model-fit figure
+    comes with how to read it."""
+    page, panels, session = browser_page, dashboard.panels, dashboard.session
+    _open(page, dashboard)
+    _wait(page, lambda: "Tilt budget" in _text(page), 60, "the tilt budget in the page")
+    text = _text(page)
+    assert "what this wheel could catch with the motor's whole supply voltage" in text
+    assert "max recoverable tilt" not in text  # the four loose figures are gone
+    _wait(page, lambda: "closed-loop poles" in _text(page), 60, "the poles in the page")
+    # The rig's wheel is the disk of D = 0.1689 m: the page shows 0.1689 (it showed 0.169),
+    # and four decimals typed are the ones applied.
+    box = text_box(page, panels.inputs["diameter"])
+    _wait(page, lambda: box.input_value() == "0.1689", 30, "the page showing D = 0.1689")
+    _type(page, panels.inputs["diameter"], "0.1523")
+    _wait(page, lambda: dict(session.tunables.flywheel).get("diameter") == 0.1523, 60,
+          "D = 0.1523 m in force")
+    _wait(page, lambda: box.input_value() == "0.1523", 30, "the page showing 0.1523")
+    # The flywheel folder quotes K; a Q change then must not leave that old K on screen.
+    thickness = round(session.thickness + 0.001, 4)
+    panels.inputs["thickness"].value = thickness
+    # Its callback runs on viser's pool: wait for its status line, or it may land after Q's.
+    old_k = _wait(page, lambda: (text := panels.guards["flywheel"].status.text)
+                  and f"{1e3 * thickness:.0f} mm" in text and text, 60,
+                  "the thickness change's status line")
+    assert "K = " in old_k
+    q = panels.inputs["q"]
+    before = session.gains
+    _type(page, q, "2", index=0)
+    # The Controller folder's own line is written last, after the redesign and the other
+    # folders' lines are cleared: Q[0] in force alone is seen while that is still under way.
+    controller = panels.guards["controller"].status
+    _wait(page, lambda: controller.text.startswith("Q = (2,"), 60, "Q's status line")
+    assert session.tunables.Q[0] == 2.0 and session.gains != before
+    assert panels.guards["flywheel"].status.text == ""
+    _wait(page, lambda: "settles (2 %)" in (text := _text(page)) and old_k not in text
+          and "Q = (2," in text, 60, "the page to show the settling time and Q's line, "
+          "with the old K gone")
+    # Reset to preset: Q, the wheel and the rest back to the rig's defaults.
+    _click(page, panels.inputs["button_reset_preset"])
+    _wait(page, lambda: session.tunables.Q[0] != 2.0 and not session.tunables.flywheel, 60,
+          "the preset's settings back")
+    assert panels.inputs["q"].value[0] == pytest.approx(session.tunables.Q[0])
+    # The model-fit monitor explains its figure.
+    _press(page, page.get_by_role("tab", name="Model fit").first)
+    _wait(page, lambda: "How to read it" in _text(page), 120, "the explained model-fit figure")
+    # What the figure is read against: the growth of the estimate's error over a segment and
+    # a matching model's figure (the held-reading scale needs θ to move: a pendulum at rest
+    # on 10000 counts/rev reads one count, scale 0, and the line leaves it out).
+    text = _text(page)
+    assert "grows the estimate's small error" in text and "mrad on the rig preset" in text
 
 
 def test_reset_to_hanging_then_swing_up_in_the_page_and_theta_is_wrapped(dashboard, browser_page):
