@@ -230,4 +230,6 @@ class ScopeControls:
         name = f"rwp-twin-plots-{stamp()}.{kind}"
         targets = [client] if client is not None else []
         for target in targets:
-            target.send_file_download(name, content)
+            # save_immediately: the click is the request; viser's default instead shows
+            # a notification with a link the user must click a second time.
+            target.send_file_download(name, content, save_immediately=True)

@@ -1,0 +1,259 @@
+"""In Chromium: every chart keeps readable axes through the events that resize it, and the
+Live plots tab does what a scope does (issue 22, items 3 and 8).
+
+Readable, for every live chart as uPlot drew it (read from the uPlot instance the page
+registers; the tick labels are drawn on a canvas): uPlot sized to its container (not the
+width-0 size it is created at, not a 20 px sliver), at least two labels on every axis, no
+two labels overlapping (x: their measured widths; y: the font's height), time ticks at round
+steps (1, 2 or 5 × 10ᵏ s: not "0 2 5 8 10"), and the energy chart's modes named on
+horizontal ticks. Checked after the page loads (flat series: the pendulum rests upright,
+disarmed), after a tab switch, after the GUI is rebuilt (what a loop restart or a backend
+switch does) and in a 290 px panel (where the CAN switch left it).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import math
+import shlex
+import time
+
+import pytest
+from browser import artifact_path, poll
+
+from rwp_twin.cli import build_parser
+from rwp_twin.dashboard.axes import TIME_INCRS
+from rwp_twin.dashboard.plots import charts
+from tests.runtime_helpers import rig_dashboard
+
+# Serial (docs/testing.md): Chromium under software WebGL and a real-time loop.
+pytestmark = pytest.mark.serial
+
+NARROW = 290
+"""Width of the plots panel the CAN switch left behind [px]."""
+
+# Each live chart as drawn: its size against its container's, and per axis the split
+# values, the labels, their measured widths and their positions on the canvas [CSS px].
+_DRAWN = """() => Object.values(window.__viserTestpoints?.uplots ?? {}).map(({chart}) => ({
+  title: chart.root.querySelector('.u-title')?.textContent ?? '',
+  width: chart.width, container: chart.root.closest('.uplot-container')?.clientWidth ?? 0,
+  plotHeight: chart.bbox.height / devicePixelRatio,
+  axes: chart.axes.map(a => {
+    chart.ctx.save();
+    chart.ctx.font = a.font[0];
+    const values = (a._values ?? []).map(String);
+    const widths = values.map(v => chart.ctx.measureText(v).width / devicePixelRatio);
+    chart.ctx.restore();
+    const splits = a._splits ?? [];
+    return {side: a.side, scale: a.scale, fontPx: a.font[1] / devicePixelRatio, values, widths,
+            splits, positions: splits.map(s => chart.valToPos(s, a.scale))};
+  }),
+}))"""
+
+
+SMALL_VIEWPORT = {"width": 1000, "height": 760}
+"""Fewer software-WebGL pixels than the suite's 1400 × 900: on a loaded 2-core machine the
+page's main thread, not the code under test, was what a page.evaluate waited minutes for."""
+
+
+@pytest.fixture
+def page(chromium_browser):
+    context = chromium_browser.new_context(viewport=SMALL_VIEWPORT)
+    context.set_default_timeout(120_000)  # a click waits on the same busy main thread
+    try:
+        yield context.new_page()
+    finally:
+        context.close()
+
+
+@pytest.fixture(scope="module")
+def dashboard():
+    with rig_dashboard("test-scope") as board:
+        yield board
+
+
+def _problems(drawn: list[dict], live: set[str]) -> list[str]:
+    """Why the live charts are not readable (empty: they are)."""
+    found = {c["title"]: c for c in drawn}
+    problems = [f"{t!r}: not drawn" for t in sorted(live - set(found))]
+    for title in sorted(live & set(found)):
+        chart = found[title]
+        if chart["width"] < 0.8 * chart["container"] or chart["plotHeight"] < 40:
+            problems.append(f"{title!r}: uPlot {chart['width']:.0f} px wide in a "
+                            f"{chart['container']:.0f} px container, plot "
+                            f"{chart['plotHeight']:.0f} px tall")
+            continue
+        for axis in chart["axes"]:
+            where = f"{title!r} axis on side {axis['side']}"
+            values, pos, widths = axis["values"], axis["positions"], axis["widths"]
+            if len(values) < 2:
+                problems.append(f"{where}: {len(values)} tick labels")
+                continue
+            order = sorted(range(len(pos)), key=lambda i: pos[i])
+            for a, b in itertools.pairwise(order):
+                gap = abs(pos[b] - pos[a])
+                need = (0.5 * (widths[a] + widths[b]) if axis["side"] in (0, 2)
+                        else axis["fontPx"])
+                if gap < need:
+                    problems.append(f"{where}: labels {values[a]!r} and {values[b]!r} "
+                                    f"{gap:.1f} px apart, {need:.1f} px needed")
+            if axis["side"] == 2:  # time: a round step, every label its split
+                step = abs(axis["splits"][1] - axis["splits"][0])
+                if not any(math.isclose(step, s, rel_tol=1e-6) for s in TIME_INCRS):
+                    problems.append(f"{where}: time step {step:g} s is not round")
+                for split, label in zip(axis["splits"], values, strict=True):
+                    if not math.isclose(float(label.replace("−", "-").replace(",", "")),
+                                        split, abs_tol=1e-9 + 1e-6 * step):
+                        problems.append(f"{where}: tick {split:g} labelled {label!r}")
+        if title.startswith("pendulum energy"):
+            right = [a for a in chart["axes"] if a["side"] == 1]
+            if right and right[0]["values"] != ["idle", "swing-up", "catch", "balance"]:
+                problems.append(f"{where}: modes labelled {right[0]['values']}")
+    return problems
+
+
+def _wait_readable(page, dashboard, event: str, timeout: float = 90.0) -> list[dict]:
+    live = {chart.title for chart in charts(dashboard.plots.optional_channels)}
+    deadline, problems = time.monotonic() + timeout, ["nothing read yet"]
+    while time.monotonic() < deadline:
+        drawn = page.evaluate(_DRAWN)
+        problems = _problems(drawn, live)
+        if not problems:
+            return drawn
+        page.wait_for_timeout(250)
+    page.screenshot(path=str(artifact_path(f"scope-axes-{event.replace(' ', '-')}.png")))
+    raise AssertionError(f"{timeout:g} s after {event}, the charts are not readable: "
+                         + "; ".join(problems[:8]))
+
+
+def _open(page, dashboard) -> None:
+    page.goto(dashboard.url, timeout=300_000, wait_until="commit")  # a loaded machine
+    page.get_by_text("Live plots", exact=True).first.wait_for(timeout=300_000)
+
+
+@pytest.mark.timeout(1800)  # four events, each waited for on a page a loaded machine slows
+def test_every_chart_stays_readable_through_load_tab_switch_rebuild_and_a_narrow_panel(
+        dashboard, page):
+    _open(page, dashboard)
+    _wait_readable(page, dashboard, "the page loaded")
+    # dispatch_event: viser's notices may lie over the tabs; the click is the tab's own.
+    page.get_by_text("Model fit", exact=True).first.dispatch_event("click")
+    page.wait_for_timeout(500)
+    page.get_by_text("Live plots", exact=True).first.dispatch_event("click")
+    _wait_readable(page, dashboard, "a tab switch")
+    dashboard.attach(dashboard.link)  # what a loop restart and a backend switch do
+    _wait_readable(page, dashboard, "the GUI was rebuilt")
+    dashboard.plots_panel.set_width(NARROW)
+    _wait_readable(page, dashboard, f"the panel narrowed to {NARROW} px")
+    page.screenshot(path=str(artifact_path("scope-axes-narrow.png")))
+    dashboard.plots_panel.set_width(460)
+
+
+# --- item 8: what a scope does ------------------------------------------------------------
+
+_CHART = """title => {
+  const found = Object.values(window.__viserTestpoints?.uplots ?? {})
+    .find(({chart}) => chart.root.querySelector('.u-title')?.textContent === title);
+  if (!found) return null;
+  const c = found.chart;
+  return {x: Array.from(c.data[0]), min: c.scales.x.min, max: c.scales.x.max,
+          legend: Array.from(c.root.querySelectorAll('.u-legend .u-value')).map(e => e.textContent),
+          box: c.over.getBoundingClientRect().toJSON()};
+}"""
+THETA = "θ and θ̂ [rad]"
+
+
+def _chart(page) -> dict:
+    return page.evaluate(_CHART, THETA)
+
+
+def _scope_folder(page) -> None:
+    """Open the Scope folder: a click the busy page dropped is clicked again, but only while
+    the folder is still shut (a second click on an open folder would close it)."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    header = page.get_by_text("Scope: freeze, window, export, command", exact=True).first
+    inside = page.get_by_text("freeze plots", exact=True).first
+    deadline = time.monotonic() + 180.0
+    while not inside.is_visible():
+        assert time.monotonic() < deadline, "the Scope folder did not open in 180 s"
+        header.click()
+        try:
+            inside.wait_for(timeout=20_000)
+        except PlaywrightTimeout:
+            pass
+
+
+def test_freeze_hover_zoom_and_a_60_s_window(dashboard, page):
+    _open(page, dashboard)
+    poll(page, lambda: _chart(page) and len(_chart(page)["x"]) > 10, 90, "θ chart data")
+    _scope_folder(page)
+    scope = dashboard.scope
+    # Freeze: the page's data stops changing while the loop runs on.
+    page.get_by_label("freeze plots").first.check()
+    poll(page, lambda: dashboard.plots.frozen, 10, "the freeze to reach the server")
+    page.wait_for_timeout(500)  # frames already sent
+    before, ticks = _chart(page)["x"], dashboard.link.window(0.1).tick[-1]
+    page.wait_for_timeout(2000)
+    assert _chart(page)["x"] == before, "frozen charts changed"
+    assert dashboard.link.window(0.1).tick[-1] > ticks + 1000, "the loop stopped with the plots"
+    # Hover: the legend reads the series out at the cursor.
+    box = _chart(page)["box"]
+    page.mouse.move(box["x"] + 0.5 * box["width"], box["y"] + 0.5 * box["height"])
+    legend = poll(page, lambda: [v for v in _chart(page)["legend"] if v not in ("", "--")],
+                   10, "hover values in the legend")
+    assert len(legend) >= 3, legend  # t and at least two series
+    # Zoom: a drag across the chart narrows the time range, and it stays narrowed.
+    full = _chart(page)
+    page.mouse.move(box["x"] + 0.3 * box["width"], box["y"] + 0.5 * box["height"])
+    page.mouse.down()
+    page.mouse.move(box["x"] + 0.6 * box["width"], box["y"] + 0.5 * box["height"], steps=5)
+    page.mouse.up()
+    zoomed = poll(page, lambda: (c := _chart(page)) and c["max"] - c["min"]
+                   < 0.5 * (full["max"] - full["min"]) and c, 10, "the drag to zoom in")
+    scope.freeze.value = False
+    page.wait_for_timeout(1500)
+    after = _chart(page)
+    assert after["max"] - after["min"] < 0.5 * (full["max"] - full["min"]), (
+        f"the zoom was lost when the data moved on: {zoomed} then {after}")
+    # 60 s: the history outgrows the loop's 20 s ring.
+    page.mouse.dblclick(box["x"] + 0.5 * box["width"], box["y"] + 0.5 * box["height"])
+    scope.window.value = "60 s"
+    span = poll(page, lambda: (c := _chart(page)) and c["x"][-1] - c["x"][0] > 22.0
+                 and c["x"][-1] - c["x"][0], 90, "more than the ring's 20 s in the θ chart")
+    assert span <= 60.0 + 1e-6
+    scope.window.value = "10 s"
+
+
+def test_export_csv_and_png_and_copy_as_command(dashboard, page, tmp_path):
+    _open(page, dashboard)
+    poll(page, lambda: _chart(page) and len(_chart(page)["x"]) > 10, 90, "θ chart data")
+    _scope_folder(page)
+    dashboard.scope.freeze.value = True  # so the file holds what the page shows
+    page.wait_for_timeout(1000)
+    shown = _chart(page)["x"]
+    with page.expect_download(timeout=60_000) as download:
+        page.get_by_role("button", name="export CSV").first.click()
+    path = tmp_path / download.value.suggested_filename
+    download.value.save_as(path)
+    rows = list(csv.reader(io.StringIO(path.read_text())))
+    assert rows[0][0] == "t [s]" and f"{THETA}: θ̂" in rows[0]
+    assert len(rows) - 1 == len(shown)
+    assert [float(r[0]) for r in rows[1:]] == pytest.approx(shown, abs=1e-8)
+    with page.expect_download(timeout=60_000) as download:
+        page.get_by_role("button", name="export PNG").first.click()
+    png = tmp_path / download.value.suggested_filename
+    download.value.save_as(png)
+    assert png.suffix == ".png" and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    dashboard.scope.freeze.value = False
+    # Copy as command: the shown line parses with the CLI's own parser.
+    page.get_by_role("button", name="copy as command").first.click()
+    code = page.locator("pre, code", has_text="rwp-twin serve").first  # a fenced block: <pre>
+    code.wait_for(timeout=30_000)
+    words = shlex.split(code.inner_text())
+    assert words[:2] == ["rwp-twin", "serve"]
+    args = build_parser(words[1:]).parse_args(words[1:])
+    assert args.backend == "sim" and args.preset == "rig"
+    assert args.name == dashboard.link.client.name
