@@ -76,9 +76,11 @@ def server():
     srv.stop()
 
 
-def test_the_rig_starts_disarmed_and_simulation_settings_are_refused(link, server):
+def test_the_rig_starts_disarmed_and_simulation_settings_are_refused(link, server, rig_file):
     status = wait_for(lambda: (s := link.status()).connected and s, what="the loop")
     assert status.backend == "can" and status.mode == "disarmed"
+    # The rig file the loop announced (the drive-watchdog warning and the rig picker read it).
+    assert link.rig_file == str(rig_file)
     session = Session(link)
     panels = Panels(server.gui, session, lambda name: name)
     assert panels.inputs["bias"].disabled and panels.inputs["diameter"].disabled

@@ -159,6 +159,16 @@ def test_the_supervisors_limits_come_from_the_loop(link, server):
     assert link.tunables.tunables.max_current == reported.max_current
 
 
+def test_the_loop_announces_its_plant_options(link, server):
+    """The link reads what the loop was started with from its announcement: a simulated
+    plant that carries the accelerometer boards lets the Sensors folder switch to them (the
+    announcement once held no plant options, and the dropdown stayed disabled)."""
+    assert link.client.announcement["backend_options"]["accelerometers"] is True
+    assert link.reports_accelerometers and link.rig_file is None
+    panels = Panels(server.gui, Session(link), lambda name: name)
+    assert not panels.inputs["pendulum_sensor"].disabled
+
+
 def test_encoder_resolution_from_the_sensors_folder_reaches_the_plant(link, server):
     """Ideal encoders (0 counts/rev) with no noise read the true angles exactly; the
     design study's 10000/48-count encoders do not."""

@@ -139,6 +139,9 @@ def _announce(spec: LoopSpec, telemetry: TelemetryWriter, socket: Path) -> Path:
             "segment": telemetry.segment.name,
             "rate": spec.config.rate,
             "backend": spec.backend,
+            # What a client reads of the plant: the rig file a CAN loop runs (the drive's
+            # watchdog warning, the rig picker), whether a simulated one carries the boards.
+            "backend_options": spec.backend_options,
             "params": params_to_plain(spec.params),
             "started": time.time(),
         },
