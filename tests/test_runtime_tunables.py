@@ -153,3 +153,41 @@ def test_status_reports_the_k_that_runs_and_where_it_came_from():
     status = engine.report.status()
     assert status["gains"] == {"K": own, "source": "user"} and status["tunables"]["K"] == own
     assert engine.report.summary()["gains"] == {"K": own, "source": "user"}
+
+
+def _with_friction(params, pivot: float, bearing: float):
+    """``params`` with viscous friction [N·m·s] at the pivot and in the wheel's bearing."""
+    import dataclasses
+
+    return dataclasses.replace(
+        params, pendulum=dataclasses.replace(params.pendulum, friction=pivot),
+        flywheel=dataclasses.replace(params.flywheel, friction=bearing))
+
+
+@pytest.mark.parametrize("rate", [100.0, 1000.0, 2000.0])
+def test_an_identified_plants_friction_is_in_the_loops_lqr_check(rate):
+    """An identified rig has viscous friction (bearing ≈ 0.0116/s of J_r, as `identify` finds
+    on the shipped logs); the design keeps it, and so must the loop's check: a frictionless
+    check refused every gain change of the identified twin (off by 0.25 % of |K|)."""
+    base = rig()
+    params = _with_friction(base, pivot=0.01 * base.J, bearing=0.0116 * base.rotor_inertia)
+    q, r, dt = (0.9, 0.6, 0.6), 0.5, 1.0 / rate
+    prepared = prepare(Tunables.defaults(params, Q=q, R=r), params, dt)
+    assert lqr_deviation(params, q, r, prepared.controller.K, dt) <= LQR_TOLERANCE / 10
+    assert from_wire(prepared.to_wire(), params, dt) == prepared
+    # What the friction is worth: the same K against the frictionless model is refused.
+    assert lqr_deviation(base, q, r, prepared.controller.K, dt) > LQR_TOLERANCE
+
+
+def test_the_zoh_model_with_friction_tends_to_the_closed_form():
+    """The matrix exponential (friction) and the closed form (none) are one model: at a
+    friction of 1e-12 N·m·s they agree to 1e-10 of each entry's scale at 1 kHz (the
+    difference is then the friction's own effect, ~1e-12·dt/J, plus rounding)."""
+    from rwp_twin import checks
+    from rwp_twin.control.lqr import zoh_current
+
+    base = rig()
+    phi, gamma = zoh_current(_with_friction(base, 1e-12, 1e-12), 1e-3)
+    closed_phi, closed_gamma = checks.zoh_current_model(base.a1, base.b1, base.b2, 1e-3)
+    np.testing.assert_allclose(phi, closed_phi, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(gamma, closed_gamma, rtol=1e-10, atol=1e-14)

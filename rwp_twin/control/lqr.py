@@ -166,17 +166,45 @@ def design_lqr(
         if dt is None:
             gains, _, _ = control.lqr(a, b, q, r)
         else:
-            discrete = control.c2d(control.ss(a, b, np.eye(3), np.zeros((3, 1))), dt, "zoh")
-            gains, _, _ = control.dlqr(discrete.A, discrete.B, q, r)
-            gains = _polish_discrete(
-                np.asarray(discrete.A, dtype=float), np.asarray(discrete.B, dtype=float).reshape(3),
-                q, float(r), np.asarray(gains, dtype=float).reshape(3),
-            )
+            phi, gamma = zoh_current(params, dt)
+            gains, _, _ = control.dlqr(phi, gamma.reshape(3, 1), q, r)
+            gains = _polish_discrete(phi, gamma, q, float(r),
+                                     np.asarray(gains, dtype=float).reshape(3))
     except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:
         raise UserError(f"LQR: no solution for Q={q.tolist()}, R={r}: {exc}") from None
     k = np.asarray(gains, dtype=float).reshape(3)
     _check_stabilising(params, k, dt, q)
     return k
+
+
+def zoh_current(params: Params, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretisation (Φ, Γ) over ``dt`` [s] of ``linearize_current(params)``,
+    friction kept: the model both :func:`design_lqr` and the loop's check of a client's K
+    (``runtime.tunables.lqr_deviation``) use, so that the check never refuses the design.
+
+    Without friction the closed form of :func:`rwp_twin.checks.zoh_current_model`
+    (~8 µs); with it, the matrix exponential of the 4×4 augmented system (~120 µs, cached
+    per plant and step). Why both: an identified rig's viscous friction moves the LQR gain by
+    ~0.3 %, thirty times the check's tolerance, so a frictionless check refused every gain
+    change of an identified twin.
+    """
+    if params.pendulum.friction == 0.0 and params.flywheel.friction == 0.0:
+        return checks.zoh_current_model(params.a1, params.b1, params.b2, dt)
+    phi, gamma = _zoh_with_friction(params, dt)
+    return phi.copy(), gamma.copy()  # the cached arrays stay unchanged
+
+
+@functools.lru_cache(maxsize=16)
+def _zoh_with_friction(params: Params, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    # Cached: the loop checks every gain change against the same plant (only a flywheel
+    # edit changes it), and scipy's expm costs ~0.1 ms of the loop's time between ticks.
+    from scipy.linalg import expm  # only for a plant with friction
+
+    a, b = linearize_current(params)
+    augmented = np.zeros((4, 4))
+    augmented[:3, :3], augmented[:3, 3] = a, b
+    step = expm(augmented * dt)
+    return step[:3, :3], step[:3, 3]
 
 
 def _polish_discrete(

@@ -31,6 +31,7 @@ from rwp_twin.control.lqr import (
     ControllerConfig,
     ControllerModel,
     design_lqr,
+    zoh_current,
 )
 from rwp_twin.control.modes import deadbeat_gain
 from rwp_twin.control.pendulum_sensor import PENDULUM_SENSORS
@@ -396,7 +397,7 @@ def lqr_deviation(
     gain that is optimal for the cost-to-go P of K itself (P = Q + KᵀRK + AclᵀP·Acl, a 9×9
     linear solve, well under a millisecond, no Riccati iteration). K* = K exactly when K is
     the LQR gain (policy iteration's fixed point); a K not optimal moves."""
-    phi, gamma = checks.zoh_current_model(params.a1, params.b1, params.b2, dt)
+    phi, gamma = zoh_current(params, dt)  # the design's own model, friction kept
     k = np.asarray(gains, dtype=float)
     closed = phi - np.outer(gamma, k)
     cost = np.diag(q) + r * np.outer(k, k)
