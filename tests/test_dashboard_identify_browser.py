@@ -1,4 +1,5 @@
-"""In Chromium: the Identify folder fits the shipped logs and makes them the twin; the Replay
+"""In Chromium: the Identify folder fits the shipped logs and makes them the twin, keeps the
+user's edits and says whether the twin sits in a limit cycle (issue 22 item 6); the Replay
 tab's estimator redraws when a gain changes.
 
 A dashboard on a live simulated loop (the `rig` preset) that can restart its loop, as
@@ -138,6 +139,59 @@ def test_the_identify_folder_fits_the_shipped_logs_and_becomes_the_twin(browser_
     status = dashboard.link.status()
     assert status.connected and status.mode == "armed"  # the identified twin balances
     assert dashboard.monitor.lumped == found.lumped  # the shadow model is the identified one
+
+
+@pytest.mark.skipif(not SHIPPED_LOGS.is_dir(), reason="needs the repository's tests/data")
+def test_the_identified_twin_says_why_it_cycles_and_keeps_the_edits(browser_page, dashboard):
+    """Issue 22 item 6: with the tilt cut-off edited, *Use for the twin* again (the fit of
+    the test above): the restarted loop runs the edited cut-off, the page says it was kept, then
+    states whether the twin settles or sits in a limit cycle and, if it cycles, why (measured
+    by taking the bearing's Coulomb term out) and what cures it or that a cycle remains. The
+    identified twin of the shipped logs settles (1.1 mrad); with R = 2 it cycles (2.3 mrad,
+    2.4 without the Coulomb term: "not the only cause"). Whichever it predicts, the page
+    must say all of its branch."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    page = browser_page
+    if dashboard.identify_state.found is None:
+        pytest.skip("needs the fit of the test above")
+    _open(page, dashboard)
+    # An edit the restart must keep that leaves the controller as designed (an R edit
+    # changes the cycle itself: 1.2 mrad, no cycle, at R = 0.5).
+    dashboard.panels.inputs["tilt_cutoff"].value = 0.25
+    assert dashboard.session.tunables.tilt_limit == 0.25, \
+        dashboard.panels.guards["controller"].status.text
+    # After a fit the rebuilt folder opens by itself: a click on its title would shut it.
+    use = page.locator(f"[id='{dashboard.identify.use_button._impl.uuid}']").first
+    try:
+        use.wait_for(timeout=20_000)
+    except PlaywrightTimeout:
+        _press(page, page.get_by_text("Identify", exact=True).first)
+    old = dashboard.link
+    _click(page, dashboard.identify.use_button)
+    _wait(page, lambda: dashboard.link is not old, 120, "the loop restart")
+    _open(page, dashboard)
+    _wait(page, lambda: dashboard.session.tunables.tilt_limit == 0.25, 60,
+          "the edited tilt cut-off in the new loop")
+    _wait(page, lambda: "kept your tilt cut-off" in _page_text(page), 60,
+          "'kept your tilt cut-off' in the page")
+    _wait(page, lambda: "limit cycle" in _page_text(page) and "checking" not in
+          dashboard.identify_state.verdict, 900, "the limit-cycle verdict (five 20 s runs "
+          "in the worker)")
+    verdict = dashboard.identify_state.verdict
+    headline = verdict.split("  \n")[0].replace("**", "")
+    text = _wait(page, lambda: headline in (t := _page_text(page)) and t, 60,
+                 f"the verdict {headline!r} in the page")
+    if "The twin settles" in verdict:
+        # The twin of the five shipped logs (friction laws of issue 17): 1.1 mrad measured.
+        assert "mrad peak to peak" in text and "a limit cycle would be ≥ 2 mrad" in text
+    else:
+        assert "The twin sits in a limit cycle" in text, verdict
+        # The cause, measured with the Coulomb term taken out, and the cures tried.
+        assert ("Coulomb friction in the wheel's bearing" in text
+                or "the friction is not the only cause" in text), verdict
+        assert "friction compensation in the current law" in text, verdict
+        assert "A limit cycle remains" in text or "to remove it" in text, verdict
 
 
 @pytest.mark.skipif(not SHIPPED_LOGS.is_dir(), reason="needs the repository's tests/data")
