@@ -6,8 +6,9 @@ registers; the tick labels are drawn on a canvas): uPlot sized to its container 
 width-0 size it is created at, not a 20 px sliver), at least two labels on every axis, no
 two labels overlapping (x: their measured widths; y: the font's height), time ticks at round
 steps (1, 2 or 5 × 10ᵏ s: not "0 2 5 8 10"), and the energy chart's modes named on
-horizontal ticks. Checked after the page loads (flat series: the pendulum rests upright,
-disarmed), after a tab switch, after the GUI is rebuilt (what a loop restart or a backend
+horizontal ticks, and the time shown the data's own. Checked after the page loads (flat
+series: the pendulum rests upright), after a tab switch, after a bias change and a kick (new
+y ranges), after the GUI is rebuilt (what a loop restart or a backend
 switch does) and in a 290 px panel (where the CAN switch left it).
 """
 
@@ -40,6 +41,8 @@ _DRAWN = """() => Object.values(window.__viserTestpoints?.uplots ?? {}).map(({ch
   title: chart.root.querySelector('.u-title')?.textContent ?? '',
   width: chart.width, container: chart.root.closest('.uplot-container')?.clientWidth ?? 0,
   plotHeight: chart.bbox.height / devicePixelRatio,
+  shown: [chart.scales.x.min, chart.scales.x.max],
+  data: chart.data[0].length ? [chart.data[0][0], chart.data[0][chart.data[0].length - 1]] : [],
   axes: chart.axes.map(a => {
     chart.ctx.save();
     chart.ctx.font = a.font[0];
@@ -85,6 +88,14 @@ def _problems(drawn: list[dict], live: set[str]) -> list[str]:
                             f"{chart['container']:.0f} px container, plot "
                             f"{chart['plotHeight']:.0f} px tall")
             continue
+        (low, high), data = chart["shown"], chart["data"]
+        if len(data) == 2 and data[1] > data[0]:
+            span = data[1] - data[0]  # the time shown must be the data's, not beside it
+            if low is None or high is None or abs(low - data[0]) > 0.1 * span \
+                    or abs(high - data[1]) > 0.1 * span:
+                problems.append(f"{title!r}: x shown [{low}, {high}] s, data [{data[0]:.3g}, "
+                                f"{data[1]:.3g}] s")
+                continue
         for axis in chart["axes"]:
             where = f"{title!r} axis on side {axis['side']}"
             values, pos, widths = axis["values"], axis["positions"], axis["widths"]
@@ -143,6 +154,16 @@ def test_every_chart_stays_readable_through_load_tab_switch_rebuild_and_a_narrow
     page.wait_for_timeout(500)
     page.get_by_text("Live plots", exact=True).first.dispatch_event("click")
     _wait_readable(page, dashboard, "a tab switch")
+    # A bias change moves the y ranges (new axes: the charts are rebuilt in the page; they
+    # were left at x ∈ [0, 1] s, beside the data); a kick does it again.
+    dashboard.panels.inputs["bias"].value = 0.01
+    poll(page, lambda: dashboard.panels.guards["sensors"].status.text, 30, "the bias applied")
+    page.wait_for_timeout(3000)  # the estimate moves: the ranges follow
+    _wait_readable(page, dashboard, "a bias change")
+    dashboard.session.command("kick", 0.01)
+    page.wait_for_timeout(2000)
+    _wait_readable(page, dashboard, "a kick")
+    dashboard.panels.inputs["bias"].value = 0.0
     dashboard.attach(dashboard.link)  # what a loop restart and a backend switch do
     _wait_readable(page, dashboard, "the GUI was rebuilt")
     dashboard.plots_panel.set_width(NARROW)

@@ -327,22 +327,28 @@ class LivePlots:
         self._optional = optional
         self._charts = charts(optional)
         empty = np.zeros(2)
+        for k, chart in enumerate(self._charts):
+            layout = chart_layout(chart, (empty,) * len(chart.curves))
+            self._layouts[chart.key] = layout
+            self._handles[chart.key] = self._add_chart(
+                chart, layout, (np.array([-WINDOW_SECONDS, 0.0]),) + (empty,) * len(chart.curves),
+                self._order + k)
+
+    def _add_chart(self, chart: Chart, layout: ChartLayout, data: tuple[np.ndarray, ...],
+                   order: float) -> viser.GuiUplotHandle:
         with self._container:
-            for k, chart in enumerate(self._charts):
-                layout = chart_layout(chart, (empty,) * len(chart.curves))
-                self._layouts[chart.key] = layout
-                self._handles[chart.key] = self._gui.add_uplot(
-                    data=(np.array([-WINDOW_SECONDS, 0.0]),) + (empty,) * len(chart.curves),
-                    series=_series(chart),
-                    title=chart.title,
-                    scales=uplot_scales(layout),
-                    axes=uplot_axes(chart, layout),
-                    # Hovering reads every series out in the legend (a scope's cursor).
-                    legend={"live": True},
-                    aspect=2.8,
-                    padding=PADDING_PX,
-                    order=self._order + k,
-                )
+            return self._gui.add_uplot(
+                data=data,
+                series=_series(chart),
+                title=chart.title,
+                scales=uplot_scales(layout),
+                axes=uplot_axes(chart, layout),
+                # Hovering reads every series out in the legend (a scope's cursor).
+                legend={"live": True},
+                aspect=2.8,
+                padding=PADDING_PX,
+                order=order,
+            )
 
     def update(self, window: TelemetryWindow, wheel_speed_per_bias: float) -> None:
         """Push the newest :attr:`window_seconds` of ``window`` (longer: of the history),
@@ -369,10 +375,17 @@ class LivePlots:
             handle = self._handles[chart.key]
             layout = chart_layout(chart, ys, self._layouts[chart.key])
             if layout != self._layouts[chart.key]:
+                # A new chart, not new scales and axes on the old one: viser's client
+                # rebuilds the uPlot on changed options and carries the old x range over
+                # from the destroyed chart, whose scale is then empty: every later frame
+                # was drawn at x ∈ [0, 1] s, off the data's [−10, 0] (an empty chart).
                 self._layouts[chart.key] = layout
-                handle.scales = uplot_scales(layout)
-                handle.axes = uplot_axes(chart, layout)
-            handle.data = (x, *ys)
+                order = handle.order
+                handle.remove()
+                handle = self._add_chart(chart, layout, (x, *ys), order)
+                self._handles[chart.key] = handle
+            else:
+                handle.data = (x, *ys)
             self._shown[chart.key] = (chart.title, tuple(c.label for c in chart.curves),
                                       (x, *ys))
 
