@@ -4,7 +4,7 @@ A recording made from the dashboard of a live simulated loop loads back complete
 recorder drained the ring and wrote its end event on *stop recording*); a name already
 taken, by a folder holding the user's file or by a plain file, is skipped and what was
 there is left as it was. In Chromium the same through the page's buttons is in
-tests/test_dashboard_truth_browser.py.
+tests/test_dashboard_scope_browser.py.
 """
 
 from __future__ import annotations

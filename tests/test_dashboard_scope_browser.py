@@ -22,7 +22,7 @@ import shlex
 import time
 
 import pytest
-from browser import artifact_path, poll
+from browser import artifact_path, dispatch_click, poll
 
 from rwp_twin.cli import build_parser
 from rwp_twin.dashboard.axes import TIME_INCRS
@@ -278,3 +278,38 @@ def test_export_csv_and_png_and_copy_as_command(dashboard, page, tmp_path):
     args = build_parser(words[1:]).parse_args(words[1:])
     assert args.backend == "sim" and args.preset == "rig"
     assert args.name == dashboard.link.client.name
+
+
+def test_the_record_button_makes_a_new_complete_recording(dashboard, page, tmp_path,
+                                                          monkeypatch):
+    """Item 8's record button, through the page: *record* starts a recording in a new
+    folder (the name taken by a folder of the user's is skipped, its file left alone), the
+    page names the folder, *stop recording* ends it with the recorder's end event."""
+    from rwp_twin.dashboard import record
+    from rwp_twin.runtime.recorder import load_recording
+
+    panel = dashboard.record
+    monkeypatch.setattr(panel, "folder", tmp_path)
+    monkeypatch.setattr(record, "stamp", lambda: "T")  # so that the name collides
+    taken = tmp_path / "rec-T"
+    taken.mkdir()
+    (taken / "notes.txt").write_text("mine", encoding="utf-8")
+    _open(page, dashboard)
+    dispatch_click(page.get_by_role("button", name="record", exact=True))
+    poll(page, lambda: panel.recording, 60, "the recorder to start",
+         lambda: panel.guard.status.text)
+    made = tmp_path / "rec-T-2"
+    assert panel.path == made
+    poll(page, lambda: f"recording into {made}" in page.evaluate(
+        "() => document.body.innerText"), 60, "the page to name the recording's folder")
+    csv_file = made / "telemetry.csv"
+    poll(page, lambda: csv_file.is_file() and len(csv_file.read_text().splitlines()) > 200,
+         60, "200 rows written by the recorder")
+    dispatch_click(page.get_by_role("button", name="stop recording", exact=True))
+    poll(page, lambda: not panel.recording and "recorded into" in panel.guard.status.text,
+         60, "the recording to end", lambda: panel.guard.status.text)
+    recording = load_recording(made)
+    assert recording.complete, "no end event: the recorder was killed, not stopped"
+    assert len(recording["tick"]) > 200
+    assert sorted(p.name for p in taken.iterdir()) == ["notes.txt"]  # the user's, untouched
+    assert (taken / "notes.txt").read_text(encoding="utf-8") == "mine"
