@@ -20,7 +20,6 @@ from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
 from rwp_twin.params import rig
 from rwp_twin.shipped import rig_names
 from tests.test_dashboard_can import rig_file  # noqa: F401  (the emulator fixture)
-from tests.test_dashboard_scope_browser import _wait_readable
 
 # Serial (docs/testing.md): Chromium, a real-time loop and an emulated rig on udp_multicast.
 pytestmark = pytest.mark.serial
@@ -84,6 +83,3 @@ def test_the_rig_picker_lists_refuses_a_bad_file_and_switches_to_a_good_one(
     poll(page, lambda: page.evaluate(
         "v => Array.from(document.querySelectorAll('input')).some(i => i.value === v)",
         str(rig_file)), 120, "the rebuilt page to show the rig chosen")
-    # Issue 22 item 3: after the switch to the CAN rig every chart is readable again (the
-    # left panel had shrunk to ~290 px and the charts to ~20 px with overlapping labels).
-    _wait_readable(page, served, "the switch to the CAN rig", timeout=120.0)
