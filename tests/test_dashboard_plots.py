@@ -146,3 +146,36 @@ def test_live_plots_relayout_for_the_rig(server):
     # No truth: the reference is the finite difference of the measured ramp (3 rad/s).
     np.testing.assert_allclose(data[1], 3.0, atol=1e-9)
     assert len(plots.handles["current"].data) == 3
+
+
+def _scaled(window, factor: float):
+    """``window`` with every pendulum angle multiplied by ``factor``."""
+    from dataclasses import replace
+    return replace(window, theta=window.theta * factor, theta_hat=window.theta_hat * factor,
+                   theta_measured=window.theta_measured * factor)
+
+
+def test_held_axes_keep_every_chart_and_its_layout_while_the_data_leaves_them(server):
+    """*hold y axes*: a θ that grows tenfold leaves the θ chart's axis. Free, the chart is
+    re-laid out on a new chart (which loses the page's zoom); held, it is neither re-laid
+    out nor replaced, and the data still goes out (the page clips it); released again,
+    the next window re-lays it out."""
+    free, held = LivePlots(server.gui), LivePlots(server.gui)
+    held.set_axes_held(True)
+    first, big = synthetic_window(3000), _scaled(synthetic_window(3000, start_tick=3000), 10.0)
+    for plots in (free, held):
+        plots.update(first, wheel_speed_per_bias=-40.0)
+    before = {p: (p.handles["theta"], p.layouts["theta"]) for p in (free, held)}
+    for plots in (free, held):
+        plots.update(big, wheel_speed_per_bias=-40.0)
+    assert free.handles["theta"] is not before[free][0]
+    assert free.layouts["theta"] != before[free][1]
+    assert held.handles["theta"] is before[held][0]
+    assert held.layouts["theta"] == before[held][1]
+    shown = held.handles["theta"].data
+    assert max(float(np.abs(y).max()) for y in shown[1:]) > 0.4  # 10 × 0.05 rad, sent
+    held.set_axes_held(False)
+    held.update(_scaled(synthetic_window(3000, start_tick=6000), 10.0),
+                wheel_speed_per_bias=-40.0)
+    assert held.handles["theta"] is not before[held][0]
+    assert held.layouts["theta"] == free.layouts["theta"]

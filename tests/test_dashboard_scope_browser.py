@@ -223,7 +223,10 @@ def test_freeze_hover_zoom_and_a_60_s_window(dashboard, page):
     legend = poll(page, lambda: [v for v in _chart(page)["legend"] if v not in ("", "--")],
                    10, "hover values in the legend")
     assert len(legend) >= 3, legend  # t and at least two series
-    # Zoom: a drag across the chart narrows the time range, and it stays narrowed.
+    # Zoom: a drag across the chart narrows the time range, and with the y axes held it
+    # stays narrowed (free axes redraw a chart whose data leaves them, zoomed out).
+    page.get_by_label("hold y axes").first.check()
+    poll(page, lambda: dashboard.plots.axes_held, 10, "the hold to reach the server")
     full = _chart(page)
     page.mouse.move(box["x"] + 0.3 * box["width"], box["y"] + 0.5 * box["height"])
     page.mouse.down()
@@ -236,6 +239,7 @@ def test_freeze_hover_zoom_and_a_60_s_window(dashboard, page):
     after = _chart(page)
     assert after["max"] - after["min"] < 0.5 * (full["max"] - full["min"]), (
         f"the zoom was lost when the data moved on: {zoomed} then {after}")
+    scope.hold_axes.value = False
     # 60 s: the history outgrows the loop's 20 s ring.
     page.mouse.dblclick(box["x"] + 0.5 * box["width"], box["y"] + 0.5 * box["height"])
     scope.window.value = "60 s"

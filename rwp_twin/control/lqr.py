@@ -185,7 +185,7 @@ def zoh_current(params: Params, dt: float) -> tuple[np.ndarray, np.ndarray]:
     Without friction the closed form of :func:`rwp_twin.checks.zoh_current_model`
     (~8 µs); with it, the matrix exponential of the 4×4 augmented system (~120 µs, cached
     per plant and step). Why both: an identified rig's viscous friction moves the LQR gain by
-    ~0.3 %, thirty times the check's tolerance, so a frictionless check refused every gain
+    ~0.25 %, 25 times the check's tolerance, so a frictionless check refused every gain
     change of an identified twin.
     """
     if params.pendulum.friction == 0.0 and params.flywheel.friction == 0.0:

@@ -11,8 +11,10 @@ Each update sends whole arrays (uPlot has no append), decimated to
 The y axes (range, ticks, labels, width) come from :mod:`rwp_twin.dashboard.axes`,
 resent only when the data leaves its range; the x axis follows the data and uPlot
 picks its round ticks (:func:`uplot_scales` says why). Hovering a chart reads every
-series out in its legend; a drag zooms in time (kept while the data scrolls), a
-double-click zooms back out.
+series out in its legend; a drag zooms in time, a double-click zooms back out. The zoom
+is kept while the data scrolls, until that chart's y axis changes: the chart is then
+drawn anew (zoomed out, see :meth:`LivePlots.update` for why). The Scope folder's *hold
+y axes* (:meth:`LivePlots.set_axes_held`) keeps every y axis, and so the zoom.
 """
 
 from __future__ import annotations
@@ -283,6 +285,8 @@ class LivePlots:
         """Length of the window shown [s] (the Scope folder sets 10, 30 or 60)."""
         self.frozen = False
         """Whether updates are held (the Scope folder's *freeze plots*)."""
+        self.axes_held = False
+        """Whether the y axes are kept as they are (the Scope folder's *hold y axes*)."""
         self.history = History()
         self._shown: dict[str, tuple[str, tuple[str, ...], tuple[np.ndarray, ...]]] = {}
         # The charts go into the container current at construction (a tab, a folder).
@@ -307,6 +311,11 @@ class LivePlots:
     def set_frozen(self, frozen: bool) -> None:
         """Hold (True) or resume the updates."""
         self.frozen = bool(frozen)
+
+    def set_axes_held(self, held: bool) -> None:
+        """Keep every chart's y axes as they are (True: a trace that leaves them is
+        clipped, and a zoom is never lost to a redrawn chart) or let them follow the data."""
+        self.axes_held = bool(held)
 
     def set_window(self, seconds: float) -> None:
         """Show the last ``seconds`` (at most the history's length)."""
@@ -373,12 +382,16 @@ class LivePlots:
                 _drawable(c.values(recent, indices, wheel_speed_per_bias)) for c in chart.curves
             )
             handle = self._handles[chart.key]
-            layout = chart_layout(chart, ys, self._layouts[chart.key])
+            layout = self._layouts[chart.key]
+            if not self.axes_held:
+                layout = chart_layout(chart, ys, layout)
             if layout != self._layouts[chart.key]:
                 # A new chart, not new scales and axes on the old one: viser's client
                 # rebuilds the uPlot on changed options and carries the old x range over
                 # from the destroyed chart, whose scale is then empty: every later frame
                 # was drawn at x ∈ [0, 1] s, off the data's [−10, 0] (an empty chart).
+                # Either way the client's zoom is lost with the old chart (it is the
+                # client's alone): *hold y axes* is the way to keep it.
                 self._layouts[chart.key] = layout
                 order = handle.order
                 handle.remove()

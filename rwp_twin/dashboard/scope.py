@@ -3,6 +3,9 @@
 - **freeze plots** stops pushing data to the charts: what is shown stays, to be zoomed
   (drag across a chart; double-click zooms out), hovered (the legend reads every series
   out at the cursor) and exported, while the loop runs on.
+- **hold y axes** keeps every chart's y axis as it is. A zoom lives in the page and is
+  kept while the data scrolls, but a chart whose y axis must change is drawn anew, zoomed
+  out; held axes keep the zoom (a trace that leaves its axis is clipped).
 - **window** 10, 30 or 60 s. The loop's shared ring holds 20 s, so the dashboard keeps its
   own :class:`History`: every :data:`HISTORY_EVERY`-th tick (the ticks between count in
   the lateness, a maximum), :data:`HISTORY_SECONDS` long.
@@ -188,6 +191,9 @@ class ShownPlots(Protocol):
     def set_window(self, seconds: float) -> None:
         """Show the last ``seconds``."""
 
+    def set_axes_held(self, held: bool) -> None:
+        """Keep the y axes (True) or let them follow the data."""
+
 
 class ScopeControls:
     """The controls above the live charts (see the module docstring)."""
@@ -200,12 +206,17 @@ class ScopeControls:
                             expand_by_default=False):
             self.freeze = gui.add_checkbox("freeze plots", False,
                                            hint="stop updating the charts (the loop runs on)")
+            self.hold_axes = gui.add_checkbox(
+                "hold y axes", False,
+                hint="keep every y axis as it is: a zoom is kept, a trace that leaves its "
+                     "axis is clipped")
             self.window = gui.add_dropdown("window", WINDOWS, initial_value=WINDOWS[0])
             self.export_csv = gui.add_button("export CSV", icon=viser.Icon.FILE_SPREADSHEET)
             self.export_png = gui.add_button("export PNG", icon=viser.Icon.PHOTO)
             self.copy_command = gui.add_button("copy as command", icon=viser.Icon.TERMINAL)
             self.command_text = gui.add_markdown("")
         self.freeze.on_update(lambda _e: self._plots.set_frozen(self.freeze.value))
+        self.hold_axes.on_update(lambda _e: self._plots.set_axes_held(self.hold_axes.value))
         self.window.on_update(lambda _e: self._set_window())
         self.export_csv.on_click(lambda e: self._send(e.client, "csv"))
         self.export_png.on_click(lambda e: self._send(e.client, "png"))
