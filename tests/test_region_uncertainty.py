@@ -82,6 +82,27 @@ def test_plants_beyond_viscous_run_in_one_batch_with_their_own_maps_counts():
     assert (own[1] < own[0]).any()
 
 
+def test_plants_beyond_viscous_in_one_batch_read_the_pendulum_sensor_asked_for():
+    """``pendulum_sensor`` reaches the one batch of every plant (``region --uncertainty`` of
+    an identified file with a Coulomb bearing passes it): each cell counts what the plant's
+    own map on the accelerometers catches."""
+    from rwp_twin.params import FrictionLaw
+
+    base = rig()
+    coulomb = dataclasses.replace(base, friction=dataclasses.replace(
+        base.friction, flywheel=FrictionLaw(law="viscous+coulomb", coulomb=0.003,
+                                             coulomb_speed=0.1)))
+    weak = dataclasses.replace(coulomb, motor=dataclasses.replace(
+        coulomb.motor, torque_constant=0.5 * coulomb.motor.torque_constant))
+    theta, rate = np.linspace(-0.2, 0.2, 3), np.linspace(-1.0, 1.0, 2)
+    options = {"estimator": "homd-bias", "horizon": 1.5, "pendulum_sensor": "accelerometers"}
+    result = catching_probability(coulomb, [coulomb, weak], theta, rate, **options)
+    assert result.pendulum_sensor == "accelerometers"
+    own = [catching_map(coulomb, theta, rate, plant=plant, **options).caught
+           for plant in (coulomb, weak)]
+    np.testing.assert_array_equal(result.probability, (own[0] + own[1].astype(float)) / 2)
+
+
 @pytest.fixture
 def uncertain_file(tmp_path):
     params = rig()

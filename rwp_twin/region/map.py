@@ -279,10 +279,12 @@ def _caught_together(
     horizon: float = 5.0,
     tolerances: Tolerances | None = None,
     early: bool = True,
+    pendulum_sensor: str = "encoder",
 ) -> np.ndarray:
     """Per cell, how many of ``plants`` catch it: :func:`catching_map`'s batch for every
-    plant at once, without a stop rule (``early`` is then moot). ``progress`` gets the
-    fraction of ``parts`` map runs done (the plants')."""
+    plant at once, without a stop rule (``early`` is then moot), the pendulum measured by
+    ``pendulum_sensor`` (each plant's own boards and observer with "accelerometers", as in
+    its own map). ``progress`` gets the fraction of ``parts`` map runs done (the plants')."""
     del early
     if (config.start_mode, config.after_fall) != ("balance", "stay"):
         config = dataclasses.replace(config, start_mode="balance", after_fall="stay")
@@ -305,6 +307,7 @@ def _caught_together(
         tolerances=tolerances or Tolerances(),
         noise_seeds=np.tile(streams, m),
         progress=report,
+        pendulum_sensor=pendulum_sensor,
     )
     caught = result.success & (result.max_abs_theta <= config.tilt_limit)
     return caught.reshape(m, *grid_theta.shape).sum(axis=0).astype(float)
