@@ -18,7 +18,7 @@ from rwp_twin.estimators import KIND_TRUE
 from rwp_twin.params import Params, design_study, rig
 from rwp_twin.region.map import catching_map
 from rwp_twin.sim.batch import run_batch
-from rwp_twin.sim.stop_rule import CAUGHT, LOST, design_stop_rule
+from rwp_twin.sim.stop_rule import CAUGHT, LOST, cutoff_rule, design_stop_rule
 
 THETA = np.linspace(-0.3, 0.3, 16)
 THETA_DOT = np.linspace(-2.0, 2.0, 16)
@@ -94,6 +94,40 @@ def test_a_stop_rule_is_refused_outside_its_proof():
     with pytest.raises(ValueError, match="coulomb"):
         run_batch(params, theta0=0.01, estimator="true", coulomb_wheel=1e-3,
                   stop_rule=rule.vector)
+
+
+def test_the_cutoff_rule_stops_only_past_the_cut_off_and_catches_as_the_full_horizon():
+    """The cut-off rule needs no proof: with a Coulomb bearing, noise, a measurement delay
+    and jitter (all outside the proved rule) a scenario is caught with it exactly when it
+    is over the full horizon, and it stops only those whose tilt passed the cut-off."""
+    from rwp_twin.params import FrictionLaw
+
+    base = noisy(rig(), noise=2e-4)
+    params = dataclasses.replace(base, friction=dataclasses.replace(
+        base.friction, flywheel=FrictionLaw(law="viscous+coulomb+drag", coulomb=0.003,
+                                             coulomb_speed=0.1, drag=2e-7)))
+    config = ControllerConfig.from_params(params, dt=1e-3)
+    theta, theta_dot = (g.ravel() for g in np.meshgrid(np.linspace(-0.3, 0.3, 6),
+                                                       np.linspace(-2.0, 2.0, 4)))
+    options = {"theta0": theta, "theta_dot0": theta_dot, "estimator": "homd-bias",
+               "controller": config, "duration": 2.0, "delay_samples": 1, "jitter": 0.1}
+    early = run_batch(params, stop_rule=cutoff_rule(config.tilt_limit), **options)
+    full = run_batch(params, **options)
+
+    def caught(result):
+        return result.success & (result.max_abs_theta <= config.tilt_limit)
+
+    np.testing.assert_array_equal(caught(early), caught(full))
+    assert caught(full).any() and not caught(full).all()
+    stopped = early.steps_run < early.steps
+    assert stopped.any() and not (early.verdict == CAUGHT).any()
+    np.testing.assert_array_equal(stopped, early.verdict == LOST)
+    assert (full.max_abs_theta[stopped] > config.tilt_limit).all()
+    assert (early.max_abs_theta[stopped] > config.tilt_limit).all()
+    # Where it did not stop, it ran the full horizon to the same figures.
+    np.testing.assert_array_equal(early.max_abs_theta[~stopped], full.max_abs_theta[~stopped])
+    with pytest.raises(ValueError, match="tilt_limit"):
+        cutoff_rule(0.0)
 
 
 def _independent_outcome(params: Params, config: ControllerConfig, theta0: float,

@@ -34,7 +34,7 @@ from rwp_twin.estimators import ESTIMATOR_NAMES
 from rwp_twin.params import Params
 from rwp_twin.sim.batch import Progress, run_batch
 from rwp_twin.sim.metrics import Tolerances
-from rwp_twin.sim.stop_rule import StopRule, design_stop_rule
+from rwp_twin.sim.stop_rule import StopRule, cutoff_rule, design_stop_rule
 
 LAYOUT = "caught[i][j] is theta_dot[i], theta[j]"
 """The grid layout, said in the JSON too."""
@@ -219,7 +219,11 @@ def catching_probability(
     ``plants`` (rigs drawn from what the logs allow) on which the same loop catches it.
 
     The controller and the estimator are designed once, on ``params``; each plant runs the
-    whole grid as one batch with the stop rule proved for that plant. ``caught`` and the
+    whole grid as one batch with the stop rule proved for that plant. Where no proved rule
+    can run (a friction law beyond viscous in the model or a plant, the accelerometers,
+    ``early=False``), every plant's grid is one batch instead, whose scenarios stop only
+    once their tilt passes the cut-off (not with ``early=False``): the counts are the
+    full horizon's. ``caught`` and the
     other fields are the model's own map; ``probability`` counts every plant equally.
     ``options`` go to :func:`catching_map` (``wheel_speed``, ``horizon``, ``early``, …).
     """
@@ -248,11 +252,13 @@ def catching_probability(
     nominal = catching_map(params, theta, theta_dot, estimator=estimator_object, rate=rate,
                            controller=config, progress=part(0), **options)
     beyond = params.friction.beyond_viscous() or any(p.friction.beyond_viscous() for p in plants)
-    if beyond or not options.get("early", True):
-        # No early stop can run (the rule's proof is for viscous friction), so no plant
-        # needs its rule designed: every plant's grid goes into one batch. Its scenarios
-        # are those of the per-plant batches, each with the noise stream it had there (its
-        # cell's index), so the counts are the same; the batch's Python work is paid once.
+    if beyond or not options.get("early", True) \
+            or options.get("pendulum_sensor", "encoder") != "encoder":
+        # No proved early stop can run (the rule's proof is for viscous friction and the
+        # encoder), so no plant needs its rule designed: every plant's grid goes into one
+        # batch. Its scenarios are those of the per-plant batches, each with the noise
+        # stream it had there (its cell's index), so the counts are the same; the batch's
+        # Python work is paid once.
         count = _caught_together(plants, theta, theta_dot, estimator_object, rate, config,
                                  part(1), len(plants), **options)
         return dataclasses.replace(nominal, probability=count / len(plants),
@@ -282,10 +288,12 @@ def _caught_together(
     pendulum_sensor: str = "encoder",
 ) -> np.ndarray:
     """Per cell, how many of ``plants`` catch it: :func:`catching_map`'s batch for every
-    plant at once, without a stop rule (``early`` is then moot), the pendulum measured by
-    ``pendulum_sensor`` (each plant's own boards and observer with "accelerometers", as in
-    its own map). ``progress`` gets the fraction of ``parts`` map runs done (the plants')."""
-    del early
+    plant at once, the pendulum measured by ``pendulum_sensor`` (each plant's own boards
+    and observer with "accelerometers", as in its own map). No proved rule runs; a
+    scenario stops at the first sample its tilt passes the cut-off
+    (:func:`rwp_twin.sim.stop_rule.cutoff_rule`), where it is lost for good, which counts
+    what the full horizon counts, to the bit; ``early=False`` runs every scenario over the
+    full horizon. ``progress`` gets the fraction of ``parts`` map runs done (the plants')."""
     if (config.start_mode, config.after_fall) != ("balance", "stay"):
         config = dataclasses.replace(config, start_mode="balance", after_fall="stay")
     grid_theta, grid_rate = np.meshgrid(np.asarray(theta, dtype=np.float64),
@@ -306,6 +314,7 @@ def _caught_together(
         duration=horizon,
         tolerances=tolerances or Tolerances(),
         noise_seeds=np.tile(streams, m),
+        stop_rule=cutoff_rule(config.tilt_limit) if early else None,
         progress=report,
         pendulum_sensor=pendulum_sensor,
     )

@@ -56,7 +56,7 @@ from rwp_twin.plant.simulated import (
     restart_sensors,
 )
 from rwp_twin.sim.metrics import Tolerances
-from rwp_twin.sim.stop_rule import LOST, UNDECIDED, stop_verdict
+from rwp_twin.sim.stop_rule import LOST, UNDECIDED, needs_proof, stop_verdict
 
 F_MAX_THETA, F_SETTLED_AT, F_WHEEL_MEAN, F_RMS_CURRENT, F_LAST_OUTSIDE, F_MAX_WHEEL = range(6)
 """Columns of the per-scenario figures: max |θ| [rad], time after the last sample with
@@ -418,6 +418,8 @@ def run_batch(
     scenario once its outcome is proved (``verdict``); it is valid only for the plant it
     was derived for, without measurement delay, current lag or a friction law beyond
     viscous (Coulomb, Stribeck, drag: options or the parameters' ``[friction.*]``).
+    :func:`rwp_twin.sim.stop_rule.cutoff_rule`'s vector (LOST once |θ| passes the cut-off)
+    needs no proof and runs with any of them.
     The scenarios run in compiled calls of about ``chunk_seconds`` [s] each, all of them a
     stretch of samples at a time (the result does not depend on it): Ctrl-C stops the
     batch between two calls (KeyboardInterrupt), and ``progress`` is called after each
@@ -441,6 +443,7 @@ def run_batch(
         rule = np.zeros(0)
     else:
         rule = np.ascontiguousarray(stop_rule, dtype=np.float64)
+    if rule.size and needs_proof(rule):
         outside = [k for k in ("current_lag", "coulomb_pendulum", "coulomb_wheel")
                    if plant_options.get(k, 0.0)]
         # A parameter file's friction law beyond viscous is outside the proof too.

@@ -306,6 +306,38 @@ def design_stop_rule(
     return StopRule(vector, tuple(limits.tolist()), budget, _triple(centre), "")
 
 
+def cutoff_rule(tilt_limit: float) -> np.ndarray:
+    """A rule vector with the cut-off test alone: LOST at the first sample with |θ| >
+    ``tilt_limit`` [rad] or a non-finite state, never CAUGHT (the caught test and the
+    escape test off).
+
+    It needs no proof, so it holds for any plant, friction law, delay, jitter or pendulum
+    sensor: the scenario it stops is one the supervisor trips on (|θ| past the cut-off),
+    and its largest |θ| is then already past the cut-off, as over the full horizon; a
+    non-finite state stays non-finite. Whether a scenario is caught (success and largest
+    |θ| within the cut-off) is the same with it as over the full horizon, to the bit.
+    """
+    if not (math.isfinite(tilt_limit) and tilt_limit > 0.0):
+        raise ValueError(f"tilt_limit must be finite and > 0, got {tilt_limit!r}")
+    header = np.zeros(HEADER_SIZE)
+    header[R_ENABLED] = 1.0
+    header[R_BUDGET : R_BUDGET + 3] = math.inf
+    header[R_TILT_LIMIT] = tilt_limit
+    header[R_HOLD] = math.inf
+    header[R_STRIDE] = 1.0
+    return header
+
+
+def needs_proof(rule: np.ndarray) -> bool:
+    """Whether the rule vector ``rule`` makes a proved decision (its caught test or its
+    escape test is on), valid only for the design it was derived for; False for
+    :func:`cutoff_rule`'s, which holds for any plant (a vector shorter than a rule's
+    header is no cut-off rule: True)."""
+    if rule.shape[0] < HEADER_SIZE:
+        return True
+    return bool(rule[R_CAUGHT_ON] > 0.0 or math.isfinite(rule[R_HOLD]))
+
+
 def _triple(v: np.ndarray) -> tuple[float, float, float]:
     return float(v[0]), float(v[1]), float(v[2])
 
