@@ -14,8 +14,9 @@ import time
 
 import pytest
 from browser import dispatch_click, poll, text_box
+from chart_readability import wait_charts_wide, wait_readable
 
-from rwp_twin.dashboard.app import BackendSwitcher, Dashboard
+from rwp_twin.dashboard.app import PLOTS_WIDTH, BackendSwitcher, Dashboard
 from rwp_twin.dashboard.launch import LoopRequest, start, stop_owned
 from rwp_twin.params import rig
 from rwp_twin.shipped import rig_names
@@ -83,3 +84,7 @@ def test_the_rig_picker_lists_refuses_a_bad_file_and_switches_to_a_good_one(
     poll(page, lambda: page.evaluate(
         "v => Array.from(document.querySelectorAll('input')).some(i => i.value === v)",
         str(rig_file)), 120, "the rebuilt page to show the rig chosen")
+    # Issue 22 item 3: after the switch to the CAN rig every chart is readable again (the
+    # plots panel had been left at ~290 px and the charts ~20 px tall, labels overlapping).
+    wait_readable(page, served.plots, "the switch to the CAN rig", timeout=120.0)
+    wait_charts_wide(page, 0.85 * PLOTS_WIDTH, "the switch to the CAN rig", timeout=120.0)

@@ -1,60 +1,36 @@
 """In Chromium: every chart keeps readable axes through the events that resize it, and the
 Live plots tab does what a scope does (issue 22, items 3 and 8).
 
-Readable, for every live chart as uPlot drew it (read from the uPlot instance the page
-registers; the tick labels are drawn on a canvas): uPlot sized to its container (not the
-width-0 size it is created at, not a 20 px sliver), at least two labels on every axis, no
-two labels overlapping (x: their measured widths; y: the font's height), time ticks at round
-steps (1, 2 or 5 × 10ᵏ s: not "0 2 5 8 10"), and the energy chart's modes named on
-horizontal ticks, and the time shown the data's own. Checked after the page loads (flat
-series: the pendulum rests upright), after a tab switch, after a bias change and a kick (new
-y ranges). Not yet after a GUI rebuild (a loop restart, a backend switch) or in a 290 px
-panel: see the comment in the test.
+Readable as :mod:`chart_readability` checks it. Checked after the page loads (flat series:
+the pendulum rests upright), after a tab switch, after a bias change and a kick (new y
+ranges), after the GUI is rebuilt (what a loop restart or a backend switch does; the
+rebuilt plots panel had been left at ~300 px) and in a 290 px panel (where the rebuild
+had left it: charts were 22 px tall, their y labels on top of each other).
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import itertools
-import math
 import shlex
 import time
 
 import pytest
 from browser import artifact_path, dispatch_click, poll
+from chart_readability import wait_charts_wide, wait_readable
 
 from rwp_twin.cli import build_parser
-from rwp_twin.dashboard.axes import TIME_INCRS
-from rwp_twin.dashboard.plots import charts
+from rwp_twin.dashboard.app import PLOTS_WIDTH
 from tests.runtime_helpers import rig_dashboard
 
 # Serial (docs/testing.md): Chromium under software WebGL and a real-time loop.
 pytestmark = pytest.mark.serial
 
 NARROW = 290
-"""Width of the plots panel the CAN switch left behind [px]."""
+"""A narrow plots panel [px]: what a rebuild had left the page with."""
 
-# Each live chart as drawn: its size against its container's, and per axis the split
-# values, the labels, their measured widths and their positions on the canvas [CSS px].
-_DRAWN = """() => Object.values(window.__viserTestpoints?.uplots ?? {}).map(({chart}) => ({
-  title: chart.root.querySelector('.u-title')?.textContent ?? '',
-  width: chart.width, container: chart.root.closest('.uplot-container')?.clientWidth ?? 0,
-  plotHeight: chart.bbox.height / devicePixelRatio,
-  shown: [chart.scales.x.min, chart.scales.x.max],
-  data: chart.data[0].length ? [chart.data[0][0], chart.data[0][chart.data[0].length - 1]] : [],
-  axes: chart.axes.map(a => {
-    chart.ctx.save();
-    chart.ctx.font = a.font[0];
-    const values = (a._values ?? []).map(String);
-    const widths = values.map(v => chart.ctx.measureText(v).width / devicePixelRatio);
-    chart.ctx.restore();
-    const splits = a._splits ?? [];
-    return {side: a.side, scale: a.scale, fontPx: a.font[1] / devicePixelRatio, values, widths,
-            splits, positions: splits.map(s => chart.valToPos(s, a.scale))};
-  }),
-}))"""
-
+_CHART_WIDTHS = ("() => Array.from(document.querySelectorAll('.uplot-container'))"
+                 ".map(e => e.clientWidth).filter(w => w > 0)")
 
 SMALL_VIEWPORT = {"width": 1000, "height": 760}
 """Fewer software-WebGL pixels than the suite's 1400 × 900: on a loaded 2-core machine the
@@ -77,68 +53,6 @@ def dashboard():
         yield board
 
 
-def _problems(drawn: list[dict], live: set[str]) -> list[str]:
-    """Why the live charts are not readable (empty: they are)."""
-    found = {c["title"]: c for c in drawn}
-    problems = [f"{t!r}: not drawn" for t in sorted(live - set(found))]
-    for title in sorted(live & set(found)):
-        chart = found[title]
-        if chart["width"] < 0.8 * chart["container"] or chart["plotHeight"] < 40:
-            problems.append(f"{title!r}: uPlot {chart['width']:.0f} px wide in a "
-                            f"{chart['container']:.0f} px container, plot "
-                            f"{chart['plotHeight']:.0f} px tall")
-            continue
-        (low, high), data = chart["shown"], chart["data"]
-        if len(data) == 2 and data[1] > data[0]:
-            span = data[1] - data[0]  # the time shown must be the data's, not beside it
-            if low is None or high is None or abs(low - data[0]) > 0.1 * span \
-                    or abs(high - data[1]) > 0.1 * span:
-                problems.append(f"{title!r}: x shown [{low}, {high}] s, data [{data[0]:.3g}, "
-                                f"{data[1]:.3g}] s")
-                continue
-        for axis in chart["axes"]:
-            where = f"{title!r} axis on side {axis['side']}"
-            values, pos, widths = axis["values"], axis["positions"], axis["widths"]
-            if len(values) < 2:
-                problems.append(f"{where}: {len(values)} tick labels")
-                continue
-            order = sorted(range(len(pos)), key=lambda i: pos[i])
-            for a, b in itertools.pairwise(order):
-                gap = abs(pos[b] - pos[a])
-                need = (0.5 * (widths[a] + widths[b]) if axis["side"] in (0, 2)
-                        else axis["fontPx"])
-                if gap < need:
-                    problems.append(f"{where}: labels {values[a]!r} and {values[b]!r} "
-                                    f"{gap:.1f} px apart, {need:.1f} px needed")
-            if axis["side"] == 2:  # time: a round step, every label its split
-                step = abs(axis["splits"][1] - axis["splits"][0])
-                if not any(math.isclose(step, s, rel_tol=1e-6) for s in TIME_INCRS):
-                    problems.append(f"{where}: time step {step:g} s is not round")
-                for split, label in zip(axis["splits"], values, strict=True):
-                    if not math.isclose(float(label.replace("−", "-").replace(",", "")),
-                                        split, abs_tol=1e-9 + 1e-6 * step):
-                        problems.append(f"{where}: tick {split:g} labelled {label!r}")
-        if title.startswith("pendulum energy"):
-            right = [a for a in chart["axes"] if a["side"] == 1]
-            if right and right[0]["values"] != ["idle", "swing-up", "catch", "balance"]:
-                problems.append(f"{where}: modes labelled {right[0]['values']}")
-    return problems
-
-
-def _wait_readable(page, dashboard, event: str, timeout: float = 90.0) -> list[dict]:
-    live = {chart.title for chart in charts(dashboard.plots.optional_channels)}
-    deadline, problems = time.monotonic() + timeout, ["nothing read yet"]
-    while time.monotonic() < deadline:
-        drawn = page.evaluate(_DRAWN)
-        problems = _problems(drawn, live)
-        if not problems:
-            return drawn
-        page.wait_for_timeout(250)
-    page.screenshot(path=str(artifact_path(f"scope-axes-{event.replace(' ', '-')}.png")))
-    raise AssertionError(f"{timeout:g} s after {event}, the charts are not readable: "
-                         + "; ".join(problems[:8]))
-
-
 def _open(page, dashboard) -> None:
     page.goto(dashboard.url, timeout=300_000, wait_until="commit")  # a loaded machine
     page.get_by_text("Live plots", exact=True).first.wait_for(timeout=300_000)
@@ -148,25 +62,32 @@ def _open(page, dashboard) -> None:
 def test_every_chart_stays_readable_through_load_tab_switch_rebuild_and_a_narrow_panel(
         dashboard, page):
     _open(page, dashboard)
-    _wait_readable(page, dashboard, "the page loaded")
+    wait_readable(page, dashboard.plots, "the page loaded")
     # dispatch_event: viser's notices may lie over the tabs; the click is the tab's own.
     page.get_by_text("Model fit", exact=True).first.dispatch_event("click")
     page.wait_for_timeout(500)
     page.get_by_text("Live plots", exact=True).first.dispatch_event("click")
-    _wait_readable(page, dashboard, "a tab switch")
+    wait_readable(page, dashboard.plots, "a tab switch")
     # A bias change moves the y ranges (new axes: the charts are rebuilt in the page; they
     # were left at x ∈ [0, 1] s, beside the data); a kick does it again.
     dashboard.panels.inputs["bias"].value = 0.01
     poll(page, lambda: dashboard.panels.guards["sensors"].status.text, 30, "the bias applied")
     page.wait_for_timeout(3000)  # the estimate moves: the ranges follow
-    _wait_readable(page, dashboard, "a bias change")
+    wait_readable(page, dashboard.plots, "a bias change")
     dashboard.session.command("kick", 0.01)
     page.wait_for_timeout(2000)
-    _wait_readable(page, dashboard, "a kick")
+    wait_readable(page, dashboard.plots, "a kick")
     dashboard.panels.inputs["bias"].value = 0.0
-    # Not checked here yet: after the GUI is rebuilt (a loop restart, a backend switch) and in
-    # a NARROW panel. On a fresh-clone CI run the rebuilt page kept the plots panel at ~290 px
-    # with plots ~20 px tall and their y labels on top of each other (issue 22 item 3, open).
+    dashboard.attach(dashboard.link)  # what a loop restart and a backend switch do
+    wait_readable(page, dashboard.plots, "the GUI was rebuilt")
+    wait_charts_wide(page, 0.85 * PLOTS_WIDTH, "the GUI was rebuilt")
+    page.screenshot(path=str(artifact_path("scope-axes-rebuilt.png")))
+    dashboard.plots_panel.set_width(NARROW)
+    poll(page, lambda: max(page.evaluate(_CHART_WIDTHS) or [1e9]) <= NARROW, 90,
+         f"the panel to narrow to {NARROW} px")
+    wait_readable(page, dashboard.plots, f"the panel narrowed to {NARROW} px")
+    page.screenshot(path=str(artifact_path("scope-axes-narrow.png")))
+    dashboard.plots_panel.set_width(PLOTS_WIDTH)
 
 
 # --- item 8: what a scope does ------------------------------------------------------------

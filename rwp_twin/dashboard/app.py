@@ -16,6 +16,7 @@ import math
 import socket
 import sys
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -60,6 +61,11 @@ from rwp_twin.runtime.tunables import Tunables
 
 PLOTS_WIDTH = 460
 """Width of the docked plots panel [px]."""
+REBUILT_WIDTH_AGAIN_S = (1.0, 3.0, 10.0)
+"""When the plots panel's width is sent again after a rebuild [s after it]. viser 1.1.1's
+client can leave a panel that replaces a docked one at its default ~300 px (seen after a
+bias change, a kick and a rebuild: 280 px charts); the same width sent once the page
+holds the new panel is applied. A user's drag in those 10 s is undone once."""
 OPENING_TILT = 0.05
 """Tilt [rad] a simulated loop this dashboard started is reset to, and armed from, when the
 first browser connects, so that the page opens on the controller catching the pendulum."""
@@ -115,6 +121,8 @@ class Dashboard:
         self.alarm = ""
         """A standing failure the loop's status cannot show (a backend switch or restart that
         failed), in the banner of every page until a later switch succeeds ('' if none)."""
+        self._layout_due = threading.Event()
+        """Set to cancel the pending width re-sends of the last rebuild."""
         self._build(link)
 
     # --- layout -----------------------------------------------------------------------------
@@ -306,6 +314,23 @@ class Dashboard:
             self.server.gui.reset()
             self.server.scene.reset()
             self._build(link)
+            self._send_width_again(self.plots_panel)
+
+    def _send_width_again(self, panel: viser.PanelHandle) -> None:
+        """Send ``panel``'s width again at :data:`REBUILT_WIDTH_AGAIN_S` (see there why),
+        until the next rebuild or :meth:`stop` cancels it."""
+        self._layout_due.set()
+        cancelled = self._layout_due = threading.Event()
+
+        def run() -> None:
+            start = time.monotonic()
+            for due in REBUILT_WIDTH_AGAIN_S:
+                if cancelled.wait(max(0.0, start + due - time.monotonic())):
+                    return
+                with contextlib.suppress(RuntimeError):  # removed meanwhile: nothing to do
+                    panel.set_width(PLOTS_WIDTH)
+
+        threading.Thread(target=run, name="rwp-twin-panel-width", daemon=True).start()
 
     # --- lifetime ---------------------------------------------------------------------------
 
@@ -327,6 +352,7 @@ class Dashboard:
     def stop(self) -> None:
         """Stop publishing and serving, kill the worker processes; the loop is left running
         and untouched."""
+        self._layout_due.set()
         self.identify_state.worker.close()
         self.record.close()
         self.replay_estimator.close()

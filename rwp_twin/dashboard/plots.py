@@ -52,6 +52,10 @@ WINDOW_SECONDS = 10.0
 """Length of the scrolling window [s]."""
 MAX_POINTS = 500
 """Most samples sent per series per update."""
+CHART_HEIGHT_PX = 160
+"""Height of a live chart, its time axis included [px]. Fixed, not a width/height ratio:
+in a panel narrowed to 290 px (a user's drag, or a page that keeps a narrower panel) a
+ratio of 2.8 left a plot 22 px tall with its y labels on top of each other."""
 PENDULUM_FD_BASELINE = 0.010
 """Finite-difference baseline for θ̇ on the rig [s]: 10000 cpr gives 0.06 rad/s resolution."""
 WHEEL_FD_BASELINE = 0.050
@@ -354,7 +358,7 @@ class LivePlots:
                 axes=uplot_axes(chart, layout),
                 # Hovering reads every series out in the legend (a scope's cursor).
                 legend={"live": True},
-                aspect=2.8,
+                height=CHART_HEIGHT_PX,
                 padding=PADDING_PX,
                 order=order,
             )
