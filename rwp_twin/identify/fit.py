@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit
 from scipy.optimize import least_squares, minimize_scalar
 
+from rwp_twin.blas import blas_threads
 from rwp_twin.errors import UserError
 from rwp_twin.identify import model
 from rwp_twin.identify.derivatives import smoothed_derivatives
@@ -313,8 +314,17 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
     lag. ``warm``, a fit of the same structure on other logs, starts the optimiser
     from its constants (a cross-validation refit: the same optimum, fewer steps).
     ``tolerance`` is the optimiser's relative tolerance on the cost and the step
-    (scipy's ``ftol`` and ``xtol``; its default 1e-8).
+    (scipy's ``ftol`` and ``xtol``; its default 1e-8). OpenBLAS runs on one thread
+    meanwhile (:mod:`rwp_twin.blas`: its threads slow the tall, narrow products down).
     """
+    with blas_threads(1):
+        return _fit(logs, prior, fixed, simulator, structure, warm, tolerance)
+
+
+def _fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None,
+         simulator: Simulator, structure: Structure | None, warm: FitResult | None,
+         tolerance: float) -> FitResult:
+    """:func:`fit`'s work."""
     if not logs:
         raise UserError("no logs to fit")
     structure = structure or DEFAULT_STRUCTURE
