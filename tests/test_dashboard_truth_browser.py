@@ -291,6 +291,13 @@ def test_the_badge_the_arm_colour_and_the_dead_loop_banner(dashboard, chromium_b
                   "the DISARMED badge in each page")
         assert arm.color == "green"
         assert not any("Problem" in _text(p) for p in pages)
+        # Both pages are measured (a localStorage round trip each), so the publisher keeps
+        # to their pace and the banner below does not queue behind a backlog of frames.
+        _wait(pages[0], lambda: dashboard.page_lag.answered()
+              >= set(dashboard.server.get_clients()), 60, "both pages' lag measured")
+        pace = dashboard.publisher.pace
+        print(f"\npages' lag {dashboard.page_lag.seconds():.2f} s, scene and charts at "
+              f"{pace.rate if pace else 30:.0f} Hz")
         os.kill(link.process.pid, signal.SIGKILL)
         killed = time.monotonic()
         # The dashboard's part: the banner's content, sent to every page, within 2 s.

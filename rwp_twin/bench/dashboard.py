@@ -11,8 +11,9 @@ and, in this process, phases of ``--duration`` seconds each:
 
 For each phase: updates per second at the client, CPU of the publishing thread
 and of the whole dashboard process (viser's threads included) as a fraction of
-one core, the browser's CPU, and the loop's lateness percentiles with their
-ratio to phase 1 (figures of one run on a shared machine; nothing here passes
+one core, the browser's CPU, the page's lag (the localStorage round trip of
+:mod:`rwp_twin.dashboard.pace`) with the frame rate the publisher kept to it,
+and the loop's lateness percentiles with their ratio to phase 1 (figures of one run on a shared machine; nothing here passes
 or fails).
 """
 
@@ -20,12 +21,16 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import shutil
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from rwp_twin.bench.loop import RATIO_FLOOR_US
 from rwp_twin.commands import options
@@ -97,9 +102,23 @@ def _measure(link: RuntimeLink, board: Dashboard | None, probe: Probe | None,
     cpu0, wall0 = time.process_time(), time.perf_counter()
     pub0 = stats.cpu if stats else 0.0
     browser0 = sum(_cpu_seconds(p) for p in browser_pids)
+    lags: list[float] = []
+    paced: list[float] = []
+    done = threading.Event()
+
+    def sample() -> None:  # the pages' lag and the rate the publisher keeps to it
+        while board is not None and not done.wait(0.25):
+            lags.append(board.page_lag.seconds())
+            pace = board.publisher.pace if board.publisher is not None else None
+            paced.append(pace.rate if pace is not None else math.nan)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
     rates = probe.rates(seconds) if probe is not None else {}
     if probe is None:
         time.sleep(seconds)
+    done.set()
+    sampler.join()
     wall = time.perf_counter() - wall0
     out: dict[str, Any] = {
         "client_rates": rates,
@@ -107,6 +126,8 @@ def _measure(link: RuntimeLink, board: Dashboard | None, probe: Probe | None,
         "publisher_cpu": (stats.cpu - pub0) / wall if stats else 0.0,
         "browser_cpu": (sum(_cpu_seconds(p) for p in browser_pids) - browser0) / wall,
         "loop": _loop_timing(link),
+        "page_lag_s": {"p50": float(np.median(lags)), "max": max(lags)} if lags else None,
+        "paced_hz": float(np.median(paced)) if paced else None,
     }
     return out
 
@@ -172,6 +193,11 @@ def _print(phases: dict[str, dict[str, Any]]) -> None:
             print(f"  CPU (1.0 = one core): publisher thread {figures['publisher_cpu']:.3f}, "
                   f"dashboard process {figures['dashboard_cpu']:.3f}"
                   + (f", chromium {figures['browser_cpu']:.2f}" if figures["browser_cpu"] else ""))
+        lag = figures.get("page_lag_s")
+        if lag is not None and figures["browser_cpu"]:
+            print(f"  pages' lag (localStorage round trip) median {lag['p50']:.2f} s, max "
+                  f"{lag['max']:.2f} s; scene and charts paced to {figures['paced_hz']:.0f} Hz "
+                  "(median)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -37,6 +37,7 @@ from rwp_twin.dashboard.launch import (
 )
 from rwp_twin.dashboard.limit_cycle import analyse
 from rwp_twin.dashboard.link import LoopLink, LoopStatus
+from rwp_twin.dashboard.pace import Pace, PageLag
 from rwp_twin.dashboard.panels import BACKEND_LABELS, BackendSwitch, Panels
 from rwp_twin.dashboard.phone import PhoneChart
 from rwp_twin.dashboard.plots import LivePlots
@@ -107,6 +108,10 @@ class Dashboard:
         self._switch_preset = switch_preset
         self._opening_tilt = opening_tilt
         self.server.on_client_connect(lambda _client: self._open_with_a_catch())
+        self.page_lag = PageLag(self.server.get_clients)
+        """How far behind the slowest page is (the publisher keeps its pace to it)."""
+        self.server.on_client_connect(lambda _client: self.page_lag.poll())
+        self.server.on_client_disconnect(lambda _client: self.page_lag.poll())
         self._recordings = recordings
         self._load_recording = load_recording
         self._lock = threading.RLock()
@@ -171,6 +176,7 @@ class Dashboard:
             on_status=self._show_status,
             on_resync=self.panels.sync,
             on_window=self._monitor_window,
+            pace=lambda rate: Pace(self.page_lag.seconds, rate),
         )
         self.publisher.start()
 
@@ -353,6 +359,7 @@ class Dashboard:
         """Stop publishing and serving, kill the worker processes; the loop is left running
         and untouched."""
         self._layout_due.set()
+        self.page_lag.stop()
         self.identify_state.worker.close()
         self.record.close()
         self.replay_estimator.close()

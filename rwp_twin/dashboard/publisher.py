@@ -7,6 +7,11 @@ keeps an absolute schedule (frame k at t0 + k/rate) so a slow frame does not
 shift the next ones, and it skips frames it is too late for rather than
 queueing them. Its own CPU time is measured so that the publishing cost can
 be reported (``rwp-twin bench dashboard``).
+
+With a :class:`~rwp_twin.dashboard.pace.Pace` it publishes the scene and the charts
+only every :meth:`~rwp_twin.dashboard.pace.Pace.divider`-th frame, so that a page that
+cannot keep up (software WebGL) is not buried under a backlog that would delay the
+banner; the status (the banner, the badge) keeps its five updates a second.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import viser
 
 from rwp_twin.control.layout import MODE_NAMES
 from rwp_twin.dashboard.link import LoopStatus
+from rwp_twin.dashboard.pace import Pace
 from rwp_twin.dashboard.plots import WINDOW_SECONDS, LivePlots
 from rwp_twin.dashboard.scene import TwinGeometry, TwinScene
 from rwp_twin.dashboard.telemetry import TelemetryWindow
@@ -103,6 +109,7 @@ class Publisher:
         on_resync: Callable[[], None] = lambda: None,
         on_window: Callable[[TelemetryWindow], None] = lambda _window: None,
         rate: float = FRAME_RATE,
+        pace: Callable[[float], Pace] | None = None,
     ) -> None:
         self._server = server
         self._scene, self._plots = scene, plots
@@ -111,6 +118,10 @@ class Publisher:
         self._on_window = on_window
         """Called with each frame's window after the plots (the model-fit monitor)."""
         self._period = 1.0 / rate
+        self.pace = pace(rate) if pace is not None else None
+        """The scene and charts' rate, kept to the slowest page's (None: every frame)."""
+        self._next_data = 0
+        """The first frame index at which the scene and charts are published again."""
         self._stop = threading.Event()
         self.stats = PublisherStats()
         self.errors: list[str] = []
@@ -133,6 +144,10 @@ class Publisher:
         if index % STATUS_EVERY == 0:  # first: a feed that fails below must still be shown
             with self._server.atomic():
                 self._publish_status(feed)
+        if self.pace is not None:
+            if index < self._next_data:
+                return
+            self._next_data = index + self.pace.divider()
         window = feed.window(WINDOW_SECONDS)
         with self._server.atomic():
             self._scene.set_geometry(self._geometry())
@@ -165,6 +180,8 @@ class Publisher:
         index = 0
         while not self._stop.is_set():
             try:
+                if self.pace is not None:
+                    self.pace.update()
                 self.frame(index)
             except Exception as exc:  # a frame's failure must not end the dashboard
                 self.errors.append(f"{type(exc).__name__}: {exc}")
