@@ -13,8 +13,8 @@ For each phase: updates per second at the client, CPU of the publishing thread
 and of the whole dashboard process (viser's threads included) as a fraction of
 one core, the browser's CPU, the page's lag (the localStorage round trip of
 :mod:`rwp_twin.dashboard.pace`) with the frame rate the publisher kept to it,
-and the loop's lateness percentiles with their ratio to phase 1 (figures of one run on a shared machine; nothing here passes
-or fails).
+and the loop's lateness percentiles with their ratio to phase 1 (figures of one
+run on a shared machine; nothing here passes or fails).
 """
 
 from __future__ import annotations
