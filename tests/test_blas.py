@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from rwp_twin.blas import blas_threads, openblas_pools
+from rwp_twin.identify.blas import blas_threads, openblas_pools
 
 
 def test_both_wheels_openblas_are_found_and_set_for_the_block_only():

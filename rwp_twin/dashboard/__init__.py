@@ -5,7 +5,8 @@ Modules: :mod:`.scene` (the 3D twin), :mod:`.panels` with :mod:`.inputs` and
 :mod:`.envelope` (the disturbances the configuration in force survives),
 :mod:`.flywheel` (disk parameters and the sizing curve), :mod:`.plots` with
 :mod:`.telemetry` and :mod:`.axes` (live uPlot charts and their axes),
-:mod:`.publisher` (the 30 Hz publishing thread), :mod:`.region_map` (the live
+:mod:`.publisher` (the 30 Hz publishing thread) with :mod:`.pace` (its rate kept to the
+slowest page's), :mod:`.region_map` (the live
 catching region), :mod:`.fit_monitor` (the Model fit tab's shadow model),
 :mod:`.identify_panel` (the Identify folder), :mod:`.replay` with
 :mod:`.replay_estimator` (the Replay tab), :mod:`.scope` (freeze, window, export, copy

@@ -25,9 +25,9 @@ import numpy as np
 from numba import njit
 from scipy.optimize import least_squares, minimize_scalar
 
-from rwp_twin.blas import blas_threads
 from rwp_twin.errors import UserError
 from rwp_twin.identify import model
+from rwp_twin.identify.blas import blas_threads
 from rwp_twin.identify.derivatives import smoothed_derivatives
 from rwp_twin.identify.logs import Log, usable_pieces
 from rwp_twin.identify.model import LUMPED_NAMES, PHYSICAL, Lumped, check_fixed
@@ -315,7 +315,7 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
     from its constants (a cross-validation refit: the same optimum, fewer steps).
     ``tolerance`` is the optimiser's relative tolerance on the cost and the step
     (scipy's ``ftol`` and ``xtol``; its default 1e-8). OpenBLAS runs on one thread
-    meanwhile (:mod:`rwp_twin.blas`: its threads slow the tall, narrow products down).
+    meanwhile (:mod:`rwp_twin.identify.blas`: its threads slow the tall, narrow products down).
     """
     with blas_threads(1):
         return _fit(logs, prior, fixed, simulator, structure, warm, tolerance)
