@@ -438,3 +438,32 @@ def test_arming_a_rig_without_a_drive_side_watchdog_says_so_loudly(server, rig_f
     assert "keeps the last current" in status.warning
     panels.show_status(LoopStatus(connected=True, backend="can", mode="armed"))
     assert "**⚠ no drive-side watchdog" in panels.connection.content
+
+
+def test_the_width_sent_again_after_a_rebuild_is_the_width_last_chosen(server, monkeypatch):
+    """The width re-sends after a rebuild (viser's client may keep a replaced panel at ~300 px)
+    send the width the server chose last, not the default: a narrowing in those seconds stays
+    (a fresh-clone CI run saw the charts go back to 460 px after ``set_width(290)``)."""
+    import time
+
+    from rwp_twin.dashboard import app
+    from rwp_twin.params import rig
+
+    monkeypatch.setattr(app, "REBUILT_WIDTH_AGAIN_S", (0.3, 0.6))
+    board = app.Dashboard(FakeLink(rig()), port=0)
+    try:
+        sent: list[float] = []
+        board.attach(board.link)
+        panel = board.plots_panel
+        real = panel.set_width
+        monkeypatch.setattr(panel, "set_width", lambda width: (sent.append(width), real(width)))
+        board.set_plots_width(290)
+        deadline = time.monotonic() + 30.0  # two re-sends due within 0.6 s; a loaded machine
+        while len(sent) < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert sent == [290.0, 290.0, 290.0], f"widths sent after the rebuild: {sent}"
+        for bad in (0, -5, math.nan, math.inf, "wide"):
+            with pytest.raises(UserError, match="plots panel's width"):
+                board.set_plots_width(bad)
+    finally:
+        board.stop()

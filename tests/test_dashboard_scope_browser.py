@@ -82,12 +82,12 @@ def test_every_chart_stays_readable_through_load_tab_switch_rebuild_and_a_narrow
     wait_readable(page, dashboard.plots, "the GUI was rebuilt")
     wait_charts_wide(page, 0.85 * PLOTS_WIDTH, "the GUI was rebuilt")
     page.screenshot(path=str(artifact_path("scope-axes-rebuilt.png")))
-    dashboard.plots_panel.set_width(NARROW)
+    dashboard.set_plots_width(NARROW)
     poll(page, lambda: max(page.evaluate(_CHART_WIDTHS) or [1e9]) <= NARROW, 90,
          f"the panel to narrow to {NARROW} px")
     wait_readable(page, dashboard.plots, f"the panel narrowed to {NARROW} px")
     page.screenshot(path=str(artifact_path("scope-axes-narrow.png")))
-    dashboard.plots_panel.set_width(PLOTS_WIDTH)
+    dashboard.set_plots_width(PLOTS_WIDTH)
 
 
 # --- item 8: what a scope does ------------------------------------------------------------

@@ -66,7 +66,9 @@ REBUILT_WIDTH_AGAIN_S = (1.0, 3.0, 10.0)
 """When the plots panel's width is sent again after a rebuild [s after it]. viser 1.1.1's
 client can leave a panel that replaces a docked one at its default ~300 px (seen after a
 bias change, a kick and a rebuild: 280 px charts); the same width sent once the page
-holds the new panel is applied. A user's drag in those 10 s is undone once."""
+holds the new panel is applied. What is sent again is the width last chosen by
+:meth:`Dashboard.set_plots_width`, never a stale one; a user's drag in the page (which
+viser does not report to the server) in those 10 s is undone once."""
 OPENING_TILT = 0.05
 """Tilt [rad] a simulated loop this dashboard started is reset to, and armed from, when the
 first browser connects, so that the page opens on the controller catching the pendulum."""
@@ -128,6 +130,8 @@ class Dashboard:
         failed), in the banner of every page until a later switch succeeds ('' if none)."""
         self._layout_due = threading.Event()
         """Set to cancel the pending width re-sends of the last rebuild."""
+        self._plots_width = float(PLOTS_WIDTH)
+        """The plots panel's width last chosen on the server [px]: what a re-send sends."""
         self._build(link)
 
     # --- layout -----------------------------------------------------------------------------
@@ -165,8 +169,8 @@ class Dashboard:
             self.replay_estimator = ReplayEstimator(gui, lambda: self.session.params,
                                                     self._replayed_path)
         plots_panel.dock_left()
-        plots_panel.set_width(PLOTS_WIDTH)
         self.plots_panel = plots_panel
+        self.set_plots_width(self._plots_width)
         # Under the badge and E-STOP, above the Plant folder; shown on a phone only.
         self.phone = PhoneChart(gui, self.plots, order=self.panels.folders["plant"].order - 0.4)
         self.publisher = Publisher(
@@ -322,9 +326,21 @@ class Dashboard:
             self._build(link)
             self._send_width_again(self.plots_panel)
 
+    def set_plots_width(self, width: float) -> None:
+        """Make the docked plots panel ``width`` px wide in every page, now and in the width
+        re-sends after a rebuild (which would otherwise put a stale width back).
+
+        Raises UserError for a width that is not a finite number of pixels ≥ 1."""
+        if not (isinstance(width, (int, float)) and math.isfinite(width) and width >= 1):
+            raise UserError(f"the plots panel's width must be a finite number of pixels ≥ 1, "
+                            f"got {width!r}")
+        self._plots_width = float(width)
+        self.plots_panel.set_width(self._plots_width)
+
     def _send_width_again(self, panel: viser.PanelHandle) -> None:
-        """Send ``panel``'s width again at :data:`REBUILT_WIDTH_AGAIN_S` (see there why),
-        until the next rebuild or :meth:`stop` cancels it."""
+        """Send ``panel`` the width last chosen (:meth:`set_plots_width`) again at
+        :data:`REBUILT_WIDTH_AGAIN_S` (see there why), until the next rebuild or :meth:`stop`
+        cancels it."""
         self._layout_due.set()
         cancelled = self._layout_due = threading.Event()
 
@@ -334,7 +350,7 @@ class Dashboard:
                 if cancelled.wait(max(0.0, start + due - time.monotonic())):
                     return
                 with contextlib.suppress(RuntimeError):  # removed meanwhile: nothing to do
-                    panel.set_width(PLOTS_WIDTH)
+                    panel.set_width(self._plots_width)
 
         threading.Thread(target=run, name="rwp-twin-panel-width", daemon=True).start()
 
