@@ -12,6 +12,7 @@ from rwp_twin.dashboard.axes import (
     KEEP_FILL,
     MINUS,
     TICK_PX,
+    TIME_INCRS,
     format_tick,
     label_width,
     layout_for,
@@ -87,6 +88,26 @@ def test_the_live_time_axis_leaves_round_ticks_to_uplot_and_is_labelled():
     assert all(round(s / 10 ** math.floor(math.log10(s)), 9) in (1, 2, 3, 5, 6)
                for s in axis["incrs"])
     assert "[s]" in axis["label"]
+
+
+def _uplot_time_ticks(span: float, plot_px: float, space: float) -> int:
+    """How many ticks uPlot draws on a live time axis of ``span`` [s] ending at 0 in a plot
+    ``plot_px`` wide: the smallest step of the axis's ``incrs`` at least ``space`` px
+    apart (uPlot's ``findIncr``), its multiples in [−span, 0]."""
+    step = next((s for s in TIME_INCRS if s * plot_px / span >= space), 0.0)
+    return 0 if step == 0.0 else math.floor(span / step + 1e-9) + 1
+
+
+@pytest.mark.parametrize("window", [10.0, 30.0, 60.0])
+def test_a_live_time_axis_keeps_two_labels_in_the_narrowest_plot(window):
+    # The energy chart's plot in a 290 px panel is 92 px wide; a window shows a little
+    # less than its length (9.988 s of a 10 s one). uPlot's default 50 px showed "0" alone.
+    space = x_axis()["space"]
+    assert _uplot_time_ticks(9.988, 92.0, 50.0) == 1  # the model reproduces what was seen
+    assert _uplot_time_ticks(9.988, 92.0, space) == 2
+    for plot_px in np.arange(2.5 * space, 600.0, 1.0):
+        for span in (0.9988 * window, window, 1.0, 2.5):
+            assert _uplot_time_ticks(span, plot_px, space) >= 2, (span, plot_px)
 
 
 @pytest.mark.parametrize(("end", "values"), [

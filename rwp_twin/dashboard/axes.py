@@ -157,6 +157,12 @@ def updated_layout(previous: AxisLayout | None, values: np.ndarray, min_span: fl
 
 TIME_INCRS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 30.0, 60.0)
 """Tick steps uPlot may pick for a time axis [s]: 1, 2, 5 × 10ᵏ (no 2.5: "0 2 5 8 10")."""
+X_TICK_SPACE_PX = 30.0
+"""Least distance between time ticks uPlot may choose [CSS px] (its default is 50). uPlot
+takes the smallest step of :data:`TIME_INCRS` at least this far apart; consecutive steps
+differ by at most 2.5×, so a plot at least 2.5 × this wide shows two time labels. With 50
+px the energy chart in a 290 px panel (its plot 92 px wide, between the y axis and the
+named modes) showed the single label "0"."""
 
 
 def time_step(span: float, max_ticks: int = 6) -> float:
@@ -187,5 +193,5 @@ def x_axis() -> dict[str, Any]:
     :func:`rwp_twin.dashboard.plots.uplot_scales` for why), and fixed splits would fall
     outside a range that is not exactly theirs.
     """
-    return {"incrs": list(TIME_INCRS), "label": X_LABEL, "labelSize": 18,
-            "labelFont": f"{FONT_PX:g}px sans-serif"}
+    return {"incrs": list(TIME_INCRS), "space": X_TICK_SPACE_PX, "label": X_LABEL,
+            "labelSize": 18, "labelFont": f"{FONT_PX:g}px sans-serif"}
