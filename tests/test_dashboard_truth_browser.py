@@ -181,7 +181,10 @@ def test_the_numbers_a_newcomer_reads(dashboard, browser_page):
     _click(page, panels.inputs["button_reset_preset"])
     _wait(page, lambda: session.tunables.Q[0] != 2.0 and not session.tunables.flywheel, 60,
           "the preset's settings back")
-    assert panels.inputs["q"].value[0] == pytest.approx(session.tunables.Q[0])
+    # The button's callback applies the preset, then writes it into the inputs: the inputs
+    # follow the session a moment later (a fresh-clone CI run read Q's input in between).
+    _wait(page, lambda: panels.inputs["q"].value[0] == pytest.approx(session.tunables.Q[0]),
+          60, "Q's input showing the preset's Q")
     # The model-fit monitor explains its figure.
     _press(page, page.get_by_role("tab", name="Model fit").first)
     _wait(page, lambda: "How to read it" in _text(page), 120, "the explained model-fit figure")
