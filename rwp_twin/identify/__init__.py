@@ -4,7 +4,6 @@
 - :mod:`~rwp_twin.identify.model`: the lumped model and its compiled open-loop simulator;
 - :mod:`~rwp_twin.identify.derivatives`: smoothed derivatives on uneven time stamps;
 - :mod:`~rwp_twin.identify.fit`: equation-error start, output-error fit, standard errors;
-- :mod:`~rwp_twin.identify.blas`: OpenBLAS held to one thread while a fit runs;
 - :mod:`~rwp_twin.identify.physical`: lumped constants ↔ a docs/design.md §6 parameter set;
 - :mod:`~rwp_twin.identify.validate`: open-loop prediction of held-out logs;
 - :mod:`~rwp_twin.identify.crossval`: refits without each log (or kind) and their predictions;

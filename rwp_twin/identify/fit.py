@@ -24,10 +24,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 from scipy.optimize import least_squares, minimize_scalar
+from threadpoolctl import threadpool_limits
 
 from rwp_twin.errors import UserError
 from rwp_twin.identify import model
-from rwp_twin.identify.blas import blas_threads
 from rwp_twin.identify.derivatives import smoothed_derivatives
 from rwp_twin.identify.logs import Log, usable_pieces
 from rwp_twin.identify.model import LUMPED_NAMES, PHYSICAL, Lumped, check_fixed
@@ -46,7 +46,14 @@ NOT_IDENTIFIABLE = 1e-7
 largest does not change the misfit: the files do not determine it."""
 LOWER = {n: low for n, (low, _) in PHYSICAL.items()}
 UPPER = {n: high for n, (_, high) in PHYSICAL.items()}
-
+FIT_BLAS_THREADS = 1
+"""BLAS threads while a fit runs (every BLAS of the process: numpy's and scipy's wheels
+each bundle an OpenBLAS with a pool of its own; threadpoolctl finds and sets both). The
+fit's linear algebra is on tall, narrow matrices (≈ 50 000 residuals × 8 constants: the
+SVD of scipy's trust region, the J·v products of its step), which OpenBLAS's threads make
+slower on a 2-core machine (the SVD of a 50 000 × 9 matrix 25 ms on one thread against
+41 ms on two; ``identify --cross-validate`` 2.5× less CPU, docs/identification.md), and
+one thread makes the result independent of the machine's core count."""
 
 FIT_STEP = 1e-3
 """Samples closer than this [s] are thinned to about one per FIT_STEP for the fit: the
@@ -314,10 +321,10 @@ def fit(logs: list[Log], prior: Lumped, fixed: dict[str, float] | None = None,
     lag. ``warm``, a fit of the same structure on other logs, starts the optimiser
     from its constants (a cross-validation refit: the same optimum, fewer steps).
     ``tolerance`` is the optimiser's relative tolerance on the cost and the step
-    (scipy's ``ftol`` and ``xtol``; its default 1e-8). OpenBLAS runs on one thread
-    meanwhile (:mod:`rwp_twin.identify.blas`: its threads slow the tall, narrow products down).
+    (scipy's ``ftol`` and ``xtol``; its default 1e-8). The BLAS runs on one thread meanwhile
+    (see :data:`FIT_BLAS_THREADS` why), put back after the fit.
     """
-    with blas_threads(1):
+    with threadpool_limits(limits=FIT_BLAS_THREADS, user_api="blas"):
         return _fit(logs, prior, fixed, simulator, structure, warm, tolerance)
 
 

@@ -1,0 +1,34 @@
+"""The fit holds the BLAS to one thread (numpy's and scipy's OpenBLAS) and puts it back."""
+
+from __future__ import annotations
+
+import pytest
+from threadpoolctl import threadpool_info
+
+from rwp_twin.identify import fit as fit_module
+
+
+def _blas_threads() -> list[int]:
+    """The thread count of every BLAS loaded in this process."""
+    return [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+
+
+def test_the_fit_runs_on_one_blas_thread_and_puts_the_count_back(monkeypatch):
+    import scipy.linalg  # noqa: F401  (scipy's OpenBLAS is loaded once imported)
+
+    before = _blas_threads()
+    if not before:
+        pytest.skip("no BLAS that threadpoolctl can see")
+    seen = []
+
+    def recording(*args, **kwargs):
+        seen.append(_blas_threads())
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(fit_module, "_fit", recording)
+    with pytest.raises(RuntimeError, match="stop here"):
+        fit_module.fit([], None)  # type: ignore[arg-type]
+    # numpy's and scipy's wheels each bundle one OpenBLAS: both held, both given back even
+    # though the fit raised.
+    assert seen == [[fit_module.FIT_BLAS_THREADS] * len(before)]
+    assert _blas_threads() == before
