@@ -217,6 +217,15 @@ def test_reset_to_hanging_then_swing_up_in_the_page_and_theta_is_wrapped(dashboa
         assert np.nanmax(np.abs(w.bias_hat)) < 0.05, "d̂ learned while hanging disarmed"
         error = _wrapped(w.theta_hat - w.theta_measured)
         assert np.nanmax(np.abs(error[-500:])) < 0.1, "θ̂ does not follow the reading"
+        # The swing-up then starts at rest a hair inside −π (the reset's open range): from rest
+        # the law pushes forward, and from there it catches at −2π, a turn away (`simulate
+        # --preset rig --theta0=-3.14159 --mode swing-up`: θ ends at −6.283 with seeds 0–3,
+        # rates 950–1050 Hz, a delay of 1–2 samples or a 1 ms current lag). Clicked while
+        # the reset pendulum still swung, as before, it ended at 0 or 2π by the swing's phase:
+        # three times at 0 in a fresh-clone CI run.
+        link.client.request("reset", theta0=-(math.pi - 1e-6))
+        _wait(page, lambda: (w := link.window(0.05)) is not None
+              and abs(w.theta[-1] + math.pi) < 1e-3, 30, "the plant at rest at −π")
         _click(page, panels.inputs["button_swing_up"])
 
         def balanced():
@@ -230,7 +239,8 @@ def test_reset_to_hanging_then_swing_up_in_the_page_and_theta_is_wrapped(dashboa
         if abs(link.window(0.1).theta[-1]) > math.pi:
             break
     else:
-        pytest.fail("three swing-ups all ended at θ ≈ 0: the wrap is not exercised")
+        pytest.fail("three swing-ups from rest at −π all ended at θ ≈ 0, not −2π: the wrap "
+                    "is not exercised")
     page.wait_for_timeout(1500)  # a few frames of the balanced, unwrapped θ
     data = _wait(page, lambda: page.evaluate(_CHART_DATA, THETA_CHART), 60, "the θ chart")
     values = np.array([v for series in data[1:] for v in series if v is not None], float)
