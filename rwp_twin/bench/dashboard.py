@@ -7,11 +7,12 @@ and, in this process, phases of ``--duration`` seconds each:
 1. ``loop alone``: no dashboard; the loop's own timing is the baseline;
 2. ``dashboard + ws client``: the dashboard publishing, a scripted websocket
    client (:mod:`rwp_twin.dashboard.probe`) counting scene and chart updates;
-3. ``+ chromium`` (``--browser``): a headless Chromium page on the dashboard too.
+3. ``+ chromium`` (``--browser``): headless Chromium on the dashboard too, ``--pages``
+   pages of it (each in a context of its own, as two people's browsers would be).
 
 For each phase: updates per second at the client, CPU of the publishing thread
 and of the whole dashboard process (viser's threads included) as a fraction of
-one core, the browser's CPU, the page's lag (the localStorage round trip of
+one core, the browser's CPU, the slowest page's lag (the localStorage round trip of
 :mod:`rwp_twin.dashboard.pace`) with the frame rate the publisher kept to it,
 and the loop's lateness percentiles with their ratio to phase 1 (figures of one
 run on a shared machine; nothing here passes or fails).
@@ -32,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from rwp_twin import checks
 from rwp_twin.bench.loop import RATIO_FLOOR_US
 from rwp_twin.commands import options
 from rwp_twin.commands.common import add_params_options, params_from_args, write_json
@@ -44,6 +46,8 @@ from rwp_twin.shipped import rig_names_text
 
 BIAS = 0.01
 """Encoder bias during the benchmark [rad]: the wheel settles at −δ·k1/k3, never still."""
+MAX_PAGES = 4
+"""Most Chromium pages ``--pages`` opens (each software-WebGL page takes most of a core)."""
 CHROMIUM_FLAGS = (
     "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
     "--enable-unsafe-swiftshader", "--disable-background-networking",
@@ -58,6 +62,9 @@ def register(targets: argparse._SubParsersAction) -> None:
     add = parser.add_argument
     options.add_duration(parser, default=10.0, help="seconds per phase, at least 1 (10)")
     add("--browser", action="store_true", help="add a phase with headless Chromium attached")
+    add("--pages", type=int, default=1,
+        help=f"Chromium pages in that phase, 1–{MAX_PAGES} (1); the lag shown is the "
+             "slowest page's")
     options.add_rig(parser, "run on this CAN rig file, or shipped rig by name "
                     f"({rig_names_text()}), instead of the simulated plant (armed, no bias "
                     "injected)")
@@ -127,14 +134,16 @@ def _measure(link: RuntimeLink, board: Dashboard | None, probe: Probe | None,
         "browser_cpu": (sum(_cpu_seconds(p) for p in browser_pids) - browser0) / wall,
         "loop": _loop_timing(link),
         "page_lag_s": {"p50": float(np.median(lags)), "max": max(lags)} if lags else None,
+        "pages_measured": len(board.page_lag.answered()) if board is not None else 0,
         "paced_hz": float(np.median(paced)) if paced else None,
     }
     return out
 
 
 @contextlib.contextmanager
-def _chromium_page(url: str) -> Iterator[list[int]]:
-    """A headless Chromium on ``url``; yields the browser's process ids."""
+def _chromium_pages(url: str, count: int) -> Iterator[list[int]]:
+    """A headless Chromium with ``count`` pages on ``url``, each in a browser context of its
+    own; yields the browser's process ids once every page shows the GUI."""
     executable = shutil.which("chromium")
     if executable is None:
         raise UserError("--browser: Chromium not found (apt-get install -y chromium)")
@@ -144,14 +153,33 @@ def _chromium_page(url: str) -> Iterator[list[int]]:
         browser = playwright.chromium.launch(executable_path=executable,
                                              args=list(CHROMIUM_FLAGS), headless=True)
         try:
-            page = browser.new_context(viewport={"width": 1400, "height": 900}).new_page()
-            page.goto(url)
-            page.get_by_text("Sizing", exact=True).first.wait_for(timeout=120_000)
+            pages = [browser.new_context(viewport={"width": 1400, "height": 900}).new_page()
+                     for _ in range(count)]
+            for page in pages:
+                page.goto(url)
+            for page in pages:
+                page.get_by_text("Sizing", exact=True).first.wait_for(timeout=120_000)
             pids = [p for p in _descendants(os.getpid())
                     if "chrom" in open(f"/proc/{p}/comm").read()]
             yield pids
         finally:
             browser.close()
+
+
+PAGES_MEASURED_WITHIN_S = 120.0
+"""How long the Chromium phase waits for every page's first lag figure [s] (a page answers
+from behind its backlog: seconds on a loaded machine)."""
+
+
+def _wait_measured(board: Dashboard, pages: int) -> None:
+    """Return once the dashboard has a lag figure from each of ``pages`` pages, so that the
+    phase measures them all; after :data:`PAGES_MEASURED_WITHIN_S` a UserError."""
+    deadline = time.monotonic() + PAGES_MEASURED_WITHIN_S
+    while len(board.page_lag.answered()) < pages:
+        if time.monotonic() > deadline:
+            raise UserError(f"--pages {pages}: {len(board.page_lag.answered())} of the pages "
+                            f"answered the lag probe within {PAGES_MEASURED_WITHIN_S:g} s")
+        time.sleep(0.1)
 
 
 def _phases(args: argparse.Namespace, link: RuntimeLink) -> dict[str, dict[str, Any]]:
@@ -164,7 +192,8 @@ def _phases(args: argparse.Namespace, link: RuntimeLink) -> dict[str, dict[str, 
             time.sleep(1.0)  # backlog first
             phases["dashboard + ws client"] = _measure(link, board, probe, seconds, [])
             if args.browser:
-                with _chromium_page(url) as pids:
+                with _chromium_pages(url, args.pages) as pids:
+                    _wait_measured(board, args.pages)
                     time.sleep(2.0)
                     phases["+ chromium"] = _measure(link, board, probe, seconds, pids)
     finally:
@@ -195,7 +224,8 @@ def _print(phases: dict[str, dict[str, Any]]) -> None:
                   + (f", chromium {figures['browser_cpu']:.2f}" if figures["browser_cpu"] else ""))
         lag = figures.get("page_lag_s")
         if lag is not None and figures["browser_cpu"]:
-            print(f"  pages' lag (localStorage round trip) median {lag['p50']:.2f} s, max "
+            print(f"  slowest page's lag (localStorage round trip; {figures['pages_measured']} "
+                  f"pages measured) median {lag['p50']:.2f} s, max "
                   f"{lag['max']:.2f} s; scene and charts paced to {figures['paced_hz']:.0f} Hz "
                   "(median)")
 
@@ -204,6 +234,10 @@ def run(args: argparse.Namespace) -> int:
     """Run the phases and print their figures."""
     if not args.duration >= 1.0:
         raise UserError(f"--duration: at least 1 s, got {args.duration!r}")
+    with checks.as_error(UserError):
+        checks.whole_number("--pages", args.pages, 1, MAX_PAGES)
+    if args.pages != 1 and not args.browser:
+        raise UserError(f"--pages {args.pages}: pages are opened only with --browser")
     request = LoopRequest(name=f"bench-dashboard-{os.getpid()}", params=params_from_args(args),
                           rig=None if args.rig is None else Path(args.rig))
     link = start(request, "sim" if args.rig is None else "can")
