@@ -98,3 +98,17 @@ def rig_dashboard(prefix: str) -> Iterator[Any]:
     finally:
         board.stop()
         stop_owned(link)
+
+
+_KEPT: list[Any] = []
+
+
+def keep_a_semaphore() -> int:
+    """A worker job that makes a multiprocessing semaphore and keeps it for the process's
+    life, as numba's threading layer does with its init lock (an RLock of the worker's
+    default context, the fork server's, which names it and registers the name with the
+    resource tracker); returns the process id."""
+    import multiprocessing
+
+    _KEPT.append(multiprocessing.get_context().RLock())
+    return os.getpid()

@@ -271,3 +271,26 @@ def test_ctrl_c_while_the_fork_server_imports_prints_no_traceback_and_keeps_it()
     assert done.returncode == 0, done.stderr
     assert "KeyboardInterrupt" not in done.stderr, done.stderr
     assert done.stdout.strip() == "True", "the job did not run in the fork server that got SIGINT"
+
+
+_IDLE_CLOSE = """
+import sys
+sys.path.insert(0, {tests!r})
+from rwp_twin.dashboard.worker import GIB, Budget, Worker
+from runtime_helpers import keep_a_semaphore
+worker = Worker("job", Budget(seconds=60.0, memory=2 * GIB))
+worker.run(keep_a_semaphore)
+worker.close()
+"""
+
+
+def test_closing_an_idle_worker_lets_it_end_and_release_its_semaphores():
+    # numba's parallel code makes a multiprocessing lock in the worker that keeps it; a
+    # killed worker left it to the resource tracker, which warned of a leaked semaphore at
+    # every `serve` exit after the region map had run. Closed while idle, the worker ends by
+    # itself and releases it.
+    tests = str(Path(__file__).resolve().parent)
+    done = subprocess.run([sys.executable, "-c", _IDLE_CLOSE.format(tests=tests)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "leaked semaphore" not in done.stderr, done.stderr

@@ -54,6 +54,9 @@ PRELOAD = ("rwp_twin.dashboard.identify_panel", "rwp_twin.dashboard.replay_estim
            "rwp_twin.identify.uncertainty")
 """Modules the fork server imports once, so that a restarted worker starts in milliseconds
 (imported only: calling a parallel compiled function there would start threads)."""
+IDLE_EXIT_S = 2.0
+"""How long :meth:`Worker.close` waits for an idle worker to end by itself [s] before it is
+killed (it ends in milliseconds; seconds on a loaded machine)."""
 CPU_MARGIN = 30.0
 """CPU seconds a job may use beyond its time budget before the kernel kills its process."""
 POLL = 0.1
@@ -310,13 +313,25 @@ class Worker:
         return self.cancel()
 
     def close(self) -> None:
-        """Cancel whatever runs and end the process; later calls to :meth:`run` are cancelled."""
+        """Cancel whatever runs and end the process; later calls to :meth:`run` are cancelled.
+
+        An idle process is asked to end (its pipe closed) and waited for, up to
+        :data:`IDLE_EXIT_S`, before it is killed: ending by itself, it runs its exit
+        handlers, and numba's threading layer's lock (a multiprocessing semaphore a
+        parallel function creates) is released. A killed one leaves that semaphore to
+        multiprocessing's resource tracker, which said "There appear to be 1 leaked
+        semaphore objects" at every ``serve`` exit after the region map had run."""
         with self._lock:
             self._closed = True
             self._epoch += 1
-            process = self._process
-        if process is not None:
-            self._kill(process)
+            process, connection = self._process, self._connection
+        if process is None:
+            return
+        if not self.busy:
+            with contextlib.suppress(Exception):
+                connection.close()  # the worker's recv() ends: it returns and exits
+            process.join(IDLE_EXIT_S)
+        self._kill(process)
 
 
 def _exit_reason(code: int | None) -> str:
