@@ -224,8 +224,9 @@ def _print(phases: dict[str, dict[str, Any]]) -> None:
                   + (f", chromium {figures['browser_cpu']:.2f}" if figures["browser_cpu"] else ""))
         lag = figures.get("page_lag_s")
         if lag is not None and figures["browser_cpu"]:
-            print(f"  slowest page's lag (localStorage round trip; {figures['pages_measured']} "
-                  f"pages measured) median {lag['p50']:.2f} s, max "
+            measured = figures["pages_measured"]
+            print(f"  slowest page's lag (localStorage round trip; {measured} "
+                  f"page{'' if measured == 1 else 's'} measured) median {lag['p50']:.2f} s, max "
                   f"{lag['max']:.2f} s; scene and charts paced to {figures['paced_hz']:.0f} Hz "
                   "(median)")
 
