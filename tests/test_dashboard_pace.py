@@ -101,6 +101,24 @@ def test_a_refused_read_is_an_answer_and_a_gone_page_ends_its_probing():
     assert lag.seconds() == 0.0
 
 
+def test_a_forgotten_page_is_sent_nothing_more_while_viser_still_lists_it():
+    # viser's disconnect callback runs while get_clients() may still list the client; a probe
+    # sent then was queued on a closed connection and viser warned in serve's output (seen
+    # in a CI run's warnings summary, 2 of the serial step's tests).
+    clock = Clock()
+    storage = Storage(clock, delay=0.1)
+    pages = {1: FakePage(1, storage)}
+    lag = _lag_of(pages, clock)
+    assert lag.probe_once(pages[1]) and storage.reads == 1
+    lag.forget(1)
+    assert not lag.probe_once(pages[1]) and storage.reads == 1  # nothing sent
+    lag.poll()  # still listed: not probed again
+    assert 1 not in lag._probes and lag.answered() == set() and lag.seconds() == 0.0
+    del pages[1]
+    lag.poll()
+    assert lag._gone == set()  # once viser stops listing it, it is done with
+
+
 def test_poll_starts_one_probe_thread_per_new_page():
     """The real threads: a page answering at once is probed again and again."""
     answered = threading.Event()

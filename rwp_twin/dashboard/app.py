@@ -113,7 +113,7 @@ class Dashboard:
         self.page_lag = PageLag(self.server.get_clients)
         """How far behind the slowest page is (the publisher keeps its pace to it)."""
         self.server.on_client_connect(lambda _client: self.page_lag.poll())
-        self.server.on_client_disconnect(lambda _client: self.page_lag.poll())
+        self.server.on_client_disconnect(lambda client: self.page_lag.forget(client.client_id))
         self._recordings = recordings
         self._load_recording = load_recording
         self._lock = threading.RLock()

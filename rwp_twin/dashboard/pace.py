@@ -80,6 +80,8 @@ class PageLag:
                  period: float = PROBE_PERIOD) -> None:
         self._pages, self._clock, self._period = pages, clock, period
         self._probes: dict[int, _Probe] = {}
+        self._gone: set[int] = set()
+        """Clients :meth:`forget` was told of that ``pages`` may still list."""
         self._lock = threading.Lock()
         self._stop = threading.Event()
 
@@ -89,7 +91,9 @@ class PageLag:
         with self._lock:
             for gone in set(self._probes) - set(pages):
                 del self._probes[gone]
-            new = [page for cid, page in pages.items() if cid not in self._probes]
+            self._gone &= set(pages)  # ids are not reused: one no longer listed is done with
+            new = [page for cid, page in pages.items()
+                   if cid not in self._probes and cid not in self._gone]
             for page in new:
                 self._probes[page.client_id] = _Probe()
         for page in new:
@@ -108,6 +112,17 @@ class PageLag:
         """Client ids of the pages that have answered a probe (the pages measured)."""
         with self._lock:
             return {cid for cid, p in self._probes.items() if p.answered}
+
+    def forget(self, client_id: int) -> None:
+        """Stop probing ``client_id``, which disconnected: its thread sends nothing more.
+
+        Called from viser's disconnect callback, while ``pages`` may still list the client:
+        a probe sent then was queued on a closed connection, and viser warned of it in
+        serve's output ("Queued a LocalStorageGetItemRequestMessage on a closed
+        connection") on a page closed or reloaded."""
+        with self._lock:
+            self._gone.add(client_id)
+            self._probes.pop(client_id, None)
 
     def stop(self) -> None:
         """End every probe thread (each at its next answer or timeout)."""
