@@ -22,6 +22,7 @@ from pathlib import Path
 
 import viser
 
+from rwp_twin import checks
 from rwp_twin.dashboard.access import WILDCARD_HOSTS, DashboardAccess, guard, new_token
 from rwp_twin.dashboard.carry import carry_over
 from rwp_twin.dashboard.fit_monitor import FitMonitor, FitMonitorPlot
@@ -331,10 +332,9 @@ class Dashboard:
         re-sends after a rebuild (which would otherwise put a stale width back).
 
         Raises UserError for a width that is not a finite number of pixels ≥ 1."""
-        if not (isinstance(width, (int, float)) and math.isfinite(width) and width >= 1):
-            raise UserError(f"the plots panel's width must be a finite number of pixels ≥ 1, "
-                            f"got {width!r}")
-        self._plots_width = float(width)
+        with checks.as_error(UserError):
+            self._plots_width = checks.in_range("the plots panel's width", width, 1.0,
+                                                math.inf, "px")
         self.plots_panel.set_width(self._plots_width)
 
     def _send_width_again(self, panel: viser.PanelHandle) -> None:
