@@ -89,12 +89,17 @@ def problems_of(drawn: list[dict], live: set[str]) -> list[str]:
     return problems
 
 
-def wait_readable(page, plots, event: str, timeout: float = 90.0) -> list[dict]:
-    """Poll until every live chart of ``plots`` (a ``LivePlots``) is readable in ``page``;
-    after ``timeout`` [s] a screenshot and an AssertionError naming ``event`` and why not."""
-    live = {chart.title for chart in charts(plots.optional_channels)}
+def wait_readable(page, dashboard, event: str, timeout: float = 90.0) -> list[dict]:
+    """Poll until every live chart of ``dashboard`` (a ``Dashboard``) is readable in ``page``;
+    after ``timeout`` [s] a screenshot and an AssertionError naming ``event`` and why not.
+
+    The live charts are read again on every poll: after a switch of backend the plots are
+    laid out for the new telemetry's channels only at its first window (the CAN rig has no
+    true state, so no "vs true" chart), and the dashboard may have rebuilt its plots.
+    """
     deadline, problems = time.monotonic() + timeout, ["nothing read yet"]
     while time.monotonic() < deadline:
+        live = {chart.title for chart in charts(dashboard.plots.optional_channels)}
         drawn = page.evaluate(_DRAWN)
         problems = problems_of(drawn, live)
         if not problems:

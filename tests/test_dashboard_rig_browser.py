@@ -86,5 +86,5 @@ def test_the_rig_picker_lists_refuses_a_bad_file_and_switches_to_a_good_one(
         str(rig_file)), 120, "the rebuilt page to show the rig chosen")
     # Issue 22 item 3: after the switch to the CAN rig every chart is readable again (the
     # plots panel had been left at ~290 px and the charts ~20 px tall, labels overlapping).
-    wait_readable(page, served.plots, "the switch to the CAN rig", timeout=120.0)
+    wait_readable(page, served, "the switch to the CAN rig", timeout=120.0)
     wait_charts_wide(page, 0.85 * PLOTS_WIDTH, "the switch to the CAN rig", timeout=120.0)

@@ -62,30 +62,30 @@ def _open(page, dashboard) -> None:
 def test_every_chart_stays_readable_through_load_tab_switch_rebuild_and_a_narrow_panel(
         dashboard, page):
     _open(page, dashboard)
-    wait_readable(page, dashboard.plots, "the page loaded")
+    wait_readable(page, dashboard, "the page loaded")
     # dispatch_event: viser's notices may lie over the tabs; the click is the tab's own.
     page.get_by_text("Model fit", exact=True).first.dispatch_event("click")
     page.wait_for_timeout(500)
     page.get_by_text("Live plots", exact=True).first.dispatch_event("click")
-    wait_readable(page, dashboard.plots, "a tab switch")
+    wait_readable(page, dashboard, "a tab switch")
     # A bias change moves the y ranges (new axes: the charts are rebuilt in the page; they
     # were left at x ∈ [0, 1] s, beside the data); a kick does it again.
     dashboard.panels.inputs["bias"].value = 0.01
     poll(page, lambda: dashboard.panels.guards["sensors"].status.text, 30, "the bias applied")
     page.wait_for_timeout(3000)  # the estimate moves: the ranges follow
-    wait_readable(page, dashboard.plots, "a bias change")
+    wait_readable(page, dashboard, "a bias change")
     dashboard.session.command("kick", 0.01)
     page.wait_for_timeout(2000)
-    wait_readable(page, dashboard.plots, "a kick")
+    wait_readable(page, dashboard, "a kick")
     dashboard.panels.inputs["bias"].value = 0.0
     dashboard.attach(dashboard.link)  # what a loop restart and a backend switch do
-    wait_readable(page, dashboard.plots, "the GUI was rebuilt")
+    wait_readable(page, dashboard, "the GUI was rebuilt")
     wait_charts_wide(page, 0.85 * PLOTS_WIDTH, "the GUI was rebuilt")
     page.screenshot(path=str(artifact_path("scope-axes-rebuilt.png")))
     dashboard.set_plots_width(NARROW)
     poll(page, lambda: max(page.evaluate(_CHART_WIDTHS) or [1e9]) <= NARROW, 90,
          f"the panel to narrow to {NARROW} px")
-    wait_readable(page, dashboard.plots, f"the panel narrowed to {NARROW} px")
+    wait_readable(page, dashboard, f"the panel narrowed to {NARROW} px")
     page.screenshot(path=str(artifact_path("scope-axes-narrow.png")))
     dashboard.set_plots_width(PLOTS_WIDTH)
 
