@@ -315,7 +315,8 @@ def test_killed_client_then_resume_equals_an_uninterrupted_run(
         "not land mid-study (the machine too fast or too slow for these chunk sizes)"
     )
     assert not (out / "results.parquet").exists()
-    assert not list((out / "chunks").glob(".*tmp")), "a partial chunk file was left behind"
+    # SIGKILL runs no handler: the chunk being written may be left as its temporary file,
+    # never under a chunk's name (counted above); --resume removes it.
     # The same cluster: a fresh LocalCluster would cost its workers' kernel load again (the
     # LocalCluster path itself is the test above).
     resumed = _sweep(
@@ -324,6 +325,7 @@ def test_killed_client_then_resume_equals_an_uninterrupted_run(
     stdout, stderr = resumed.communicate(timeout=CLUSTER_TIMEOUT)
     assert resumed.returncode == 0, stderr
     assert f"{KILL_CHUNKS} chunks ({written} already written)" in stdout
+    assert not list(out.glob("**/.*.tmp")), "a partial file was left behind after --resume"
     assert_equals_reference(out, reference)
 
 

@@ -8,6 +8,7 @@ one is named and run again; --report on a damaged study is one line.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import textwrap
 from collections.abc import Iterator
@@ -224,6 +225,35 @@ def test_a_finished_study_resumed_runs_nothing_and_says_so(finished, tmp_path, c
     # Without --resume the study's own folder is refused too, with the way out named.
     assert main(["sweep", str(spec_path), "--out", str(copy)]) == 2
     assert "already holds this study; pass --resume" in one_error(capsys)
+
+
+def test_a_killed_writers_partial_files_are_removed_on_resume_a_live_ones_kept(
+    finished, tmp_path, capsys, threads_address
+):
+    """A run killed by SIGKILL mid-write leaves its ``.NAME.PID.tmp`` (no handler runs):
+    --resume removes it and says so; a file of a process still running is left alone."""
+    import subprocess
+    import sys
+
+    spec_path, out, expected = finished
+    copy = _copy(out, tmp_path)
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()  # its pid no longer runs
+    partial = copy / "chunks" / f".chunk-000001.parquet.{gone.pid}.tmp"
+    partial.write_bytes(_chunk(copy, 1).read_bytes()[:100])
+    merged = copy / f".results.parquet.{gone.pid}.tmp"
+    merged.write_bytes(b"PAR1")
+    live = copy / "chunks" / f".chunk-000002.parquet.{os.getpid()}.tmp"
+    live.write_bytes(b"")
+    capsys.readouterr()
+    run = _resume(spec_path, copy, threads_address)
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert not partial.exists() and not merged.exists(), warnings
+    assert live.exists(), "the file of a running process was removed"
+    assert sum("partial file of a run killed mid-write, removed" in w for w in warnings) == 2, \
+        warnings
+    assert run.chunks_run == 0
+    assert same(pq.read_table(copy / "results.parquet"), expected)
 
 
 # --- S13: --report on a damaged study ----------------------------------------------------

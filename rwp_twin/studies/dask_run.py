@@ -263,7 +263,7 @@ def run_study(
         # Every chunk file is checked before anything runs: a file that is not whole, not
         # this study's or not this chunk's is named and its chunk run again.
         done, problems = store.verified_chunks(out, plan, spec.digest)
-        for problem in problems:
+        for problem in store.remove_partial_files(out) + problems:
             _warn(problem)
         if progress:
             print(

@@ -10,7 +10,9 @@ Layout of ``OUT/``::
     plots/*.png             see :mod:`rwp_twin.studies.report`
 
 A chunk file appears only complete (written to a temporary name, then renamed),
-so a killed run leaves whole chunks and nothing else. Each carries, in its
+so a killed run leaves whole chunks, and at most the temporary file of the chunk it was
+writing when it was killed without a chance to clean up (SIGKILL, a power cut): ``--resume``
+removes those (:func:`remove_partial_files`). Each carries, in its
 Parquet key-value metadata, what identifies it (:func:`chunk_identity`: the
 study's digest, the chunk number, its scenarios and a digest of its content);
 ``--resume`` keeps only the chunks whose file checks out and runs the others again.
@@ -291,6 +293,38 @@ def _write_atomic(path: Path, data: bytes | None = None, table: pa.Table | None 
     except BaseException:
         temporary.unlink(missing_ok=True)
         raise
+
+
+def _writer_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs on this machine (a live writer's file is left alone)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's process: alive
+    return True
+
+
+def remove_partial_files(out: Path) -> list[str]:
+    """Remove the temporary files that writers killed mid-write left in ``out`` and its
+    ``chunks/`` (``.NAME.PID.tmp`` of :func:`_write_atomic` whose process ``PID`` no longer
+    runs); one line per file removed. A file of a live process is kept (it may be writing)."""
+    removed: list[str] = []
+    for folder in (out, out / "chunks"):
+        for path in sorted(folder.glob(".*.tmp")):
+            pid = path.name.rsplit(".", 2)[-2]
+            if not pid.isdigit() or _writer_alive(int(pid)):
+                continue
+            try:
+                path.unlink()
+            except FileNotFoundError:
+                continue
+            except OSError as exc:
+                raise UserError(f"{path}: a killed run's partial file cannot be removed: "
+                                f"{exc.strerror}") from None
+            removed.append(f"{path}: the partial file of a run killed mid-write, removed")
+    return removed
 
 
 def write_chunk(out: Path, index: int, table: pa.Table) -> None:
