@@ -536,7 +536,8 @@ def serve(request: LoopRequest, *, host: str = "127.0.0.1", port: int = 8080,
     """Run the dashboard until ``stop`` is set (SIGINT/SIGTERM set it under the CLI).
 
     On the way out the dashboard stops; a loop it started is stopped too unless
-    ``keep_loop`` (a later ``serve`` then re-attaches to it).
+    ``keep_loop`` (a later ``serve`` then re-attaches to it). ``ready`` is called with the
+    dashboard once it serves, before its address is printed.
     """
     ensure_fork_server()  # here, in the main thread: see its docstring
     link = connect(request)
@@ -560,9 +561,11 @@ def serve(request: LoopRequest, *, host: str = "127.0.0.1", port: int = 8080,
         raise
     switcher.dashboard = dashboard
     try:
-        announce(dashboard, host, port)
+        # Ready before the address is printed: whoever reads it may signal at once, and a
+        # SIGTERM must then set `stop` (serve's handler unwinds only until it is ready).
         if ready is not None:
             ready(dashboard)
+        announce(dashboard, host, port)
         (stop or threading.Event()).wait()
     finally:
         dashboard.stop()
