@@ -213,3 +213,42 @@ def test_the_publisher_sends_scene_and_charts_every_divider_th_frame_and_status_
     for index in range(4):
         plain.frame(index)
     assert len(data_calls) == 4
+
+
+def test_a_probe_to_a_page_whose_connection_just_closed_warns_nothing():
+    """A real viser server and client: the page closes before viser's disconnect callback
+    could run ``forget``, and the probe is sent on its closed connection. viser warned in
+    serve's output ("Queued a LocalStorageGetItemRequestMessage on a closed connection",
+    CI, stop 28); the probe's send is one of viser's sanctioned dead writes now."""
+    import time
+    import warnings
+
+    import viser
+    from websockets.sync.client import connect
+
+    from rwp_twin.dashboard.probe import _camera_message
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        url = f"ws://127.0.0.1:{server.get_port()}/"
+        with connect(url, subprotocols=[f"viser-v{viser.__version__}"],
+                     open_timeout=10) as socket:
+            socket.send(_camera_message())  # viser lists a client once it has a camera
+            deadline = time.monotonic() + 10.0
+            while not server.get_clients() and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert server.get_clients(), "the client was not listed within 10 s"
+            (page,) = server.get_clients().values()
+        deadline = time.monotonic() + 10.0  # closed: wait for viser to see it
+        while server.get_clients() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert not server.get_clients(), "viser still lists the closed client after 10 s"
+        lag = PageLag(server.get_clients)
+        with lag._lock:  # still probed: forget() has not run (the race of the CI run)
+            lag._probes[page.client_id] = pace._Probe()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            assert not lag.probe_once(page)  # the read raises at once: the page is gone
+        assert not [str(w.message) for w in caught], [str(w.message) for w in caught]
+    finally:
+        server.stop()

@@ -20,11 +20,12 @@ from inside that same ordered queue: its round trip is the page's lag.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 PROBE_PERIOD = 0.5
 """Time between the end of one probe of a page and the start of the next [s]."""
@@ -136,7 +137,8 @@ class PageLag:
                 return False
             probe.sent = self._clock()
         try:
-            page.local_storage.get_item(PROBE_KEY, timeout=PROBE_TIMEOUT)
+            with _closing_page_writes(page):
+                page.local_storage.get_item(PROBE_KEY, timeout=PROBE_TIMEOUT)
             answered = True
         except TimeoutError:
             answered = False
@@ -161,6 +163,23 @@ class PageLag:
     def _probe_loop(self, page: Page) -> None:
         while not self._stop.is_set() and self.probe_once(page):
             self._stop.wait(self._period)
+
+
+def _closing_page_writes(page: Page) -> contextlib.AbstractContextManager[Any]:
+    """viser's own scope for writes that are benign no-ops on a closed connection.
+
+    A page can close between the check that it is still probed and the probe's send, before
+    viser's disconnect callback has run :meth:`PageLag.forget`: the probe then lands on a
+    closed connection and viser warns of it in serve's output ("Queued a
+    LocalStorageGetItemRequestMessage on a closed connection", CI, stop 28), although the
+    read raises at once and the probing ends. No check can close that window, so the send
+    goes in ``sanctioned_dead_writes``, which viser provides for such writes (viser is
+    pinned in pyproject.toml; a page without it, a test's fake, gets no scope).
+    """
+    connection = getattr(page, "_websock_connection", None)
+    buffer = getattr(connection, "get_message_buffer", lambda: None)()
+    scope = getattr(buffer, "sanctioned_dead_writes", None)
+    return scope() if scope is not None else contextlib.nullcontext()
 
 
 class Pace:
