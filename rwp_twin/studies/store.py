@@ -36,6 +36,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rwp_twin.errors import UserError
+from rwp_twin.runtime.shm import pid_alive
 from rwp_twin.studies.chunk import RESULT_COLUMNS
 from rwp_twin.studies.expand import Chunk, Scenarios
 from rwp_twin.studies.spec import StudySpec
@@ -295,17 +296,6 @@ def _write_atomic(path: Path, data: bytes | None = None, table: pa.Table | None 
         raise
 
 
-def _writer_alive(pid: int) -> bool:
-    """Whether process ``pid`` runs on this machine (a live writer's file is left alone)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True  # someone else's process: alive
-    return True
-
-
 def remove_partial_files(out: Path) -> list[str]:
     """Remove the temporary files that writers killed mid-write left in ``out`` and its
     ``chunks/`` (``.NAME.PID.tmp`` of :func:`_write_atomic` whose process ``PID`` no longer
@@ -314,7 +304,7 @@ def remove_partial_files(out: Path) -> list[str]:
     for folder in (out, out / "chunks"):
         for path in sorted(folder.glob(".*.tmp")):
             pid = path.name.rsplit(".", 2)[-2]
-            if not pid.isdigit() or _writer_alive(int(pid)):
+            if not pid.isdigit() or pid_alive(int(pid)):
                 continue
             try:
                 path.unlink()
