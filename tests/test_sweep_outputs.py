@@ -227,6 +227,40 @@ def test_a_finished_study_resumed_runs_nothing_and_says_so(finished, tmp_path, c
     assert "already holds this study; pass --resume" in one_error(capsys)
 
 
+def test_chunks_run_again_in_one_client_scatter_a_core_of_their_own(finished, threads_address):
+    """`bench sweep` runs the same chunks several times in one client. Scattered under its
+    content's key, the second run's core could meet the first's release, and the scheduler
+    cancelled every chunk for "lost dependencies" (CI, stop 29; dask/distributed#3703)."""
+    from distributed import Client
+
+    from rwp_twin.studies.dask_run import run_chunks
+    from rwp_twin.studies.expand import chunks, expand
+
+    spec_path, _, expected = finished
+    spec = load_spec(spec_path)
+    scenarios = expand(spec)
+    plan = chunks(spec, scenarios)
+    keys: list[str] = []
+    with Client(threads_address) as client:
+        scatter = client.scatter
+
+        def spy(*args, **kwargs):
+            future = scatter(*args, **kwargs)
+            keys.append(future.key)
+            return future
+
+        client.scatter = spy  # type: ignore[method-assign]
+        results = [run_chunks(client, spec, scenarios, plan, None, progress=False)
+                   for _ in range(4)]
+    assert len(set(keys)) == 4, f"the runs scattered their core under the keys {keys}"
+    for kept in results[1:]:
+        for index, figures in kept.items():
+            for name in ("success", "max_abs_theta"):
+                assert np.array_equal(figures[name], results[0][index][name], equal_nan=True)
+    assert sorted(results[0]) == [c.index for c in plan]
+    assert expected.num_rows == sum(len(c.rows) for c in plan)
+
+
 def test_a_killed_writers_partial_files_are_removed_on_resume_a_live_ones_kept(
     finished, tmp_path, capsys, threads_address
 ):

@@ -318,7 +318,11 @@ def run_chunks(
     from distributed.client import FutureCancelledError
     from tqdm import tqdm
 
-    core = client.scatter(core_of(spec, scenarios), broadcast=True)
+    # A key of its own (hash=False), not the content's: scattering the same data again under
+    # the same key while the previous call's future is being released makes the scheduler
+    # cancel the new chunks for "lost dependencies" (dask/distributed#3703), and every
+    # resubmission with it (`bench sweep`'s second run in one client did in CI).
+    core = client.scatter(core_of(spec, scenarios), broadcast=True, hash=False)
     by_key: dict[str, Chunk] = {}
     futures: list[Any] = []
 
@@ -364,4 +368,5 @@ def run_chunks(
         except BaseException:
             client.cancel(futures)
             raise
+    core.release()  # the workers' copies go now, not when the garbage collector gets to it
     return kept
