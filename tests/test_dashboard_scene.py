@@ -73,3 +73,19 @@ def test_status_marker(server):
     assert twin.lamp_state == "fault"
     assert twin.status_text == "CUT-OFF: tilt 0.31 rad > 0.3 rad"
     assert twin._status_label.visible
+
+
+def test_the_twin_is_lit_without_an_hdri(server, monkeypatch):
+    """No environment map (its prefiltering stalls a software-WebGL page for seconds at every
+    load, docs/dashboard.md *Lighting*), and a hemisphere light for the fill it gave."""
+    from viser import _messages
+
+    sent: list[object] = []
+    interface = server.scene._websock_interface
+    queue = interface.queue_message
+    monkeypatch.setattr(interface, "queue_message", lambda m: (sent.append(m), queue(m))[1])
+    TwinScene(server.scene, TwinGeometry.from_params(rig()), "simulated plant")
+    maps = [m for m in sent if isinstance(m, _messages.EnvironmentMapMessage)]
+    assert maps and maps[-1].hdri_data is None, "the twin must switch viser's HDRI off"
+    fills = [m for m in sent if isinstance(m, _messages.HemisphereLightMessage)]
+    assert len(fills) == 1 and fills[0].props.intensity > 1.0

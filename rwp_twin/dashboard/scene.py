@@ -34,6 +34,20 @@ _MARKER = (220, 40, 40)
 _GHOST = (80, 150, 255)
 _GHOST_OPACITY = 0.35
 _LAMP_COLORS = {"armed": (40, 190, 80), "disarmed": (230, 170, 30), "fault": (220, 40, 40)}
+_SKY, _GROUND, _HEMISPHERE_INTENSITY = (255, 255, 255), (150, 150, 160), 3.0
+
+
+def light(scene: viser.SceneApi) -> None:
+    """Light the twin with viser's default lights and a hemisphere light, not an HDRI.
+
+    viser's default environment map ("city") is prefiltered in the page (PMREM) when the
+    page opens: under software WebGL (a machine without a GPU, a VM, CI) that stalls the
+    page for 5–8 s at every load (docs/dashboard.md, *Lighting*). The twin is a drawing of
+    bars and a disk with nothing to reflect; a hemisphere light gives the same even fill.
+    """
+    scene.configure_environment_map(None)
+    scene.add_light_hemisphere("/lights/fill", sky_color=_SKY, ground_color=_GROUND,
+                               intensity=_HEMISPHERE_INTENSITY)
 
 
 def y_rotation(angle: float) -> tuple[float, float, float, float]:
@@ -93,6 +107,7 @@ class TwinScene:
         self._scene = scene
         self._geometry = geometry
         self._status_key: tuple[str, str] | None = None
+        light(scene)
         self._add_stand()
         self._pendulum = scene.add_frame("/twin/pendulum", show_axes=False, position=self._pivot)
         self._add_body("/twin/pendulum", _ALUMINIUM, opacity=None)
