@@ -21,14 +21,14 @@ from rwp_twin.can.accelerometers import FULL_SCALE, AccelerometerCodec
 from rwp_twin.can.emulator_core import FaultPlan, run_emulator
 from rwp_twin.can.errors import CanConfigError, MalformedFrame
 from rwp_twin.can.feedback import FeedbackIntake
-from rwp_twin.can.inventory import check_rig
+from rwp_twin.can.inventory import RATE_TOLERANCE, check_rig
 from rwp_twin.can.odrive.emulator import EmulatorConfig, OdriveEmulator
 from rwp_twin.can.protocol import AccelerometerReading, EncoderEstimate
 from rwp_twin.can.rig import load_rig
 from rwp_twin.can.transport import ReceivePump
 from rwp_twin.cli import main
 from rwp_twin.estimators.accel_observer import two_sensor_tilt
-from rwp_twin.params import rig
+from rwp_twin.params import Accelerometers, rig
 from rwp_twin.plant.accelerometers import accel_params_of
 from rwp_twin.runtime.backend import SimBackend
 from rwp_twin.runtime.config import LoopConfig
@@ -250,16 +250,35 @@ def virtual_boards_rig(tmp_path) -> Iterator[tuple[Path, OdriveEmulator]]:
         bus.shutdown()
 
 
+LISTEN = 0.5
+"""The check's listening window in the boards' inventory test [s]."""
+
+
 @pytest.mark.serial  # a listening window on a real-time emulator thread (docs/testing.md)
 def test_can_check_lists_the_boards_beside_the_nodes(virtual_boards_rig):
-    path, _ = virtual_boards_rig
+    path, emulator = virtual_boards_rig
     loaded = load_rig(path)
     bus = can.Bus(interface="virtual", channel=loaded.bus.channel)
+    sent = emulator.stats.sent
+    before = {kind: sent[kind] for kind in ("Get_Encoder_Estimates", "Pendulum_Accelerometers")}
     try:
-        inventory = check_rig(loaded, 0.5, bus)
+        inventory = check_rig(loaded, LISTEN, bus)
     finally:
         bus.shutdown()
-    assert inventory.problems == [], inventory.problems
+    # The emulator is a thread of this process: beside a CPU hog it once sent 677 of its
+    # 1000 encoder frames a second, and the check said so. A rate problem is the truth only
+    # when the emulator itself sent too few frames for it, counted over the whole call (which
+    # holds the listening window): per node fewer than (tolerance + 5 %) of a window's worth.
+    wanted = {"encoder": 1.0 / loaded.messages.encoder,
+              "samples": (loaded.params.accelerometers or Accelerometers()).rate}
+    frames = {"encoder": (sent["Get_Encoder_Estimates"] - before["Get_Encoder_Estimates"]) / 2,
+              "samples": sent["Pendulum_Accelerometers"] - before["Pendulum_Accelerometers"]}
+    slow = {kind for kind in wanted
+            if frames[kind] < (RATE_TOLERANCE + 0.05) * wanted[kind] * LISTEN}
+    untrue = [p for p in inventory.problems
+              if not any(f": {kind} at " in p for kind in slow)]
+    assert untrue == [], (f"{untrue}; the emulator sent {frames} frames per node over the "
+                          f"check, a {LISTEN:g} s window wants {wanted} Hz")
     boards = inventory.accelerometers
     assert boards is not None and boards.node == 0x3F0 and boards.counts["samples"] > 0
     assert set(inventory.nodes) == {0, 1}  # the boards are no drive node
