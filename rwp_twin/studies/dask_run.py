@@ -368,5 +368,6 @@ def run_chunks(
         except BaseException:
             client.cancel(futures)
             raise
-    core.release()  # the workers' copies go now, not when the garbage collector gets to it
+        finally:
+            core.release()  # the workers' copies go now, failed or not, not at garbage collection
     return kept
