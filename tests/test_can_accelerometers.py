@@ -271,7 +271,8 @@ def test_can_check_lists_the_boards_beside_the_nodes(virtual_boards_rig):
     # holds the listening window): per node fewer than (tolerance + 5 %) of a window's worth.
     wanted = {"encoder": 1.0 / loaded.messages.encoder,
               "samples": (loaded.params.accelerometers or Accelerometers()).rate}
-    frames = {"encoder": (sent["Get_Encoder_Estimates"] - before["Get_Encoder_Estimates"]) / 2,
+    nodes = len({loaded.wheel.node, loaded.pendulum.node})  # the emulator counts both axes'
+    frames = {"encoder": (sent["Get_Encoder_Estimates"] - before["Get_Encoder_Estimates"]) / nodes,
               "samples": sent["Pendulum_Accelerometers"] - before["Pendulum_Accelerometers"]}
     slow = {kind for kind in wanted
             if frames[kind] < (RATE_TOLERANCE + 0.05) * wanted[kind] * LISTEN}
