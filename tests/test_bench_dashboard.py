@@ -42,4 +42,7 @@ def test_two_pages_are_both_measured(tmp_path):
     chromium = figures["+ chromium"]
     assert chromium["pages_measured"] == 2 and chromium["page_lag_s"] is not None
     assert "2 pages measured" in run.stdout, run.stdout
+    loads = chromium["page_load_s"]
+    assert len(loads) == 2 and all(0 < load < 120 for load in loads), loads
+    assert "page load (goto to the panel shown)" in run.stdout, run.stdout
     assert figures["loop alone"]["pages_measured"] == 0

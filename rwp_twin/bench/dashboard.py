@@ -14,8 +14,9 @@ For each phase: updates per second at the client, CPU of the publishing thread
 and of the whole dashboard process (viser's threads included) as a fraction of
 one core, the browser's CPU, the slowest page's lag (the localStorage round trip of
 :mod:`rwp_twin.dashboard.pace`) with the frame rate the publisher kept to it,
-and the loop's lateness percentiles with their ratio to phase 1 (figures of one
-run on a shared machine; nothing here passes or fails).
+and the loop's lateness percentiles with their ratio to phase 1; with Chromium, each
+page's load time from ``goto`` to its panel shown (figures of one run on a shared
+machine; nothing here passes or fails).
 """
 
 from __future__ import annotations
@@ -141,9 +142,11 @@ def _measure(link: RuntimeLink, board: Dashboard | None, probe: Probe | None,
 
 
 @contextlib.contextmanager
-def _chromium_pages(url: str, count: int) -> Iterator[list[int]]:
+def _chromium_pages(url: str, count: int) -> Iterator[tuple[list[int], list[float]]]:
     """A headless Chromium with ``count`` pages on ``url``, each in a browser context of its
-    own; yields the browser's process ids once every page shows the GUI."""
+    own; once every page shows the GUI, yields the browser's process ids and each page's
+    load time: from its ``goto`` to its panel shown [s] (the pages load at once, sharing
+    the CPU; a page found shown after an earlier one's wait counts until then)."""
     executable = shutil.which("chromium")
     if executable is None:
         raise UserError("--browser: Chromium not found (apt-get install -y chromium)")
@@ -155,13 +158,17 @@ def _chromium_pages(url: str, count: int) -> Iterator[list[int]]:
         try:
             pages = [browser.new_context(viewport={"width": 1400, "height": 900}).new_page()
                      for _ in range(count)]
+            opened = []
             for page in pages:
+                opened.append(time.perf_counter())
                 page.goto(url)
-            for page in pages:
+            loads = []
+            for page, since in zip(pages, opened, strict=True):
                 page.get_by_text("Sizing", exact=True).first.wait_for(timeout=120_000)
+                loads.append(time.perf_counter() - since)
             pids = [p for p in _descendants(os.getpid())
                     if "chrom" in open(f"/proc/{p}/comm").read()]
-            yield pids
+            yield pids, loads
         finally:
             browser.close()
 
@@ -192,10 +199,11 @@ def _phases(args: argparse.Namespace, link: RuntimeLink) -> dict[str, dict[str, 
             time.sleep(1.0)  # backlog first
             phases["dashboard + ws client"] = _measure(link, board, probe, seconds, [])
             if args.browser:
-                with _chromium_pages(url, args.pages) as pids:
+                with _chromium_pages(url, args.pages) as (pids, loads):
                     _wait_measured(board, args.pages)
                     time.sleep(2.0)
                     phases["+ chromium"] = _measure(link, board, probe, seconds, pids)
+                    phases["+ chromium"]["page_load_s"] = loads
     finally:
         board.stop()
     return phases
@@ -222,6 +230,10 @@ def _print(phases: dict[str, dict[str, Any]]) -> None:
             print(f"  CPU (1.0 = one core): publisher thread {figures['publisher_cpu']:.3f}, "
                   f"dashboard process {figures['dashboard_cpu']:.3f}"
                   + (f", chromium {figures['browser_cpu']:.2f}" if figures["browser_cpu"] else ""))
+        loads = figures.get("page_load_s")
+        if loads:
+            print("  page load (goto to the panel shown) "
+                  + ", ".join(f"{load:.1f} s" for load in loads))
         lag = figures.get("page_lag_s")
         if lag is not None and figures["browser_cpu"]:
             measured = figures["pages_measured"]
