@@ -41,9 +41,10 @@ def light(scene: viser.SceneApi) -> None:
     """Light the twin with viser's default lights and a hemisphere light, not an HDRI.
 
     viser's default environment map ("city") is prefiltered in the page (PMREM) when the
-    page opens: under software WebGL (a machine without a GPU, a VM, CI) that stalls the
-    page for 5–8 s at every load (docs/dashboard.md, *Lighting*). The twin is a drawing of
-    bars and a disk with nothing to reflect; a hemisphere light gives the same even fill.
+    page opens: under software WebGL (a machine without a GPU, a VM, CI) that stalled the
+    page for 8 s at every load, in one trace (docs/dashboard.md, *Lighting*). The twin is
+    a drawing of bars and a disk with nothing to reflect; a hemisphere light gives the same
+    even fill.
     """
     scene.configure_environment_map(None)
     scene.add_light_hemisphere("/lights/fill", sky_color=_SKY, ground_color=_GROUND,
